@@ -1,0 +1,419 @@
+//! Solver benchmark: our methods against the `k` crate's `JacobianIkSolver` on the same chains
+//! and the same 10,000 reachable cold-start targets.
+//!
+//! `cargo bench --bench solver` first prints a table (solve rate at 1e-3·reach, median and p95
+//! iterations, median µs per solve, ns per iteration, and the ratio to a measured arithmetic
+//! floor), then runs criterion on each chain and solver. `BENCH_TARGETS=N` uses fewer targets.
+
+use std::hint::black_box;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use bevy_jacobian_ik::solver::{Chain, Dof, Joint, Method, SolveSettings, Solver};
+use criterion::Criterion;
+use glam::{Affine3A, Mat3A, Vec3, Vec3A};
+use k::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use k::{InverseKinematicsSolver, JointType, NodeBuilder, SerialChain};
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+
+const SEED: u64 = 0x1c_2026;
+
+/// A benchmark chain: ours, and the same kinematics as a `k` serial chain.
+struct Bench {
+    name: &'static str,
+    chain: Chain,
+    targets: Vec<Vec3>,
+}
+
+/// The 7-DOF arm: shoulder 3, elbow 1, wrist 3; the effector at the hand's tip.
+fn arm7() -> Chain {
+    Chain::new(Affine3A::IDENTITY)
+        .with_joint(Joint::new(Vec3::ZERO, Dof::XYZ))
+        .with_joint(Joint::new(Vec3::X * 0.30, Dof::Y))
+        .with_joint(Joint::new(Vec3::X * 0.25, Dof::XYZ))
+        .with_effector(Vec3::X * 0.08)
+}
+
+/// `n` ball joints, 0.1 apart along a wiggly, mostly upward line.
+fn snake(n: usize, rng: &mut StdRng) -> Chain {
+    let mut chain = Chain::new(Affine3A::IDENTITY);
+    for i in 0..n {
+        let dir = Vec3::new(rng.random_range(-1.0..1.0), 2.0, rng.random_range(-1.0..1.0)).normalize();
+        let t = if i == 0 { Vec3::ZERO } else { dir * 0.1 };
+        chain = chain.with_joint(Joint::new(t, Dof::XYZ));
+    }
+    chain.with_effector(Vec3::Y * 0.1)
+}
+
+fn random_targets(chain: &Chain, n: usize, rng: &mut StdRng) -> Vec<Vec3> {
+    (0..n)
+        .map(|_| {
+            let mut posed = chain.clone();
+            for link in &mut posed.links {
+                for axis in 0..3 {
+                    if link.joint.dof.has(axis) {
+                        link.joint.angles[axis] = rng.random_range(-1.0..1.0);
+                    }
+                }
+            }
+            posed.effector_position()
+        })
+        .collect()
+}
+
+/// The same chain for `k`: a ball joint becomes three revolute joints X, Y, Z (glam's intrinsic
+/// XYZ order), the effector a fixed joint.
+fn k_chain(chain: &Chain) -> SerialChain<f32> {
+    let v = |v: Vec3| Vector3::new(v.x, v.y, v.z);
+    let mut nodes = Vec::new();
+    for (i, link) in chain.links.iter().enumerate() {
+        let mut first = true;
+        for axis in 0..3 {
+            if !link.joint.dof.has(axis) {
+                continue;
+            }
+            let unit = [Vector3::x_axis(), Vector3::y_axis(), Vector3::z_axis()][axis];
+            let t = if first { link.joint.translation } else { Vec3::ZERO };
+            first = false;
+            nodes.push(
+                NodeBuilder::new()
+                    .name(&format!("j{i}_{axis}"))
+                    .translation(Translation3::from(v(t)))
+                    .joint_type(JointType::Rotational { axis: unit })
+                    .into_node(),
+            );
+        }
+    }
+    nodes.push(
+        NodeBuilder::new()
+            .name("effector")
+            .translation(Translation3::from(v(chain.effector)))
+            .joint_type(JointType::Fixed)
+            .into_node(),
+    );
+    for pair in nodes.windows(2) {
+        pair[1].set_parent(&pair[0]);
+    }
+    let end = nodes.last().expect("at least the effector");
+    SerialChain::from_end(end)
+}
+
+fn k_target(p: Vec3) -> Isometry3<f32> {
+    Isometry3::from_parts(Translation3::new(p.x, p.y, p.z), UnitQuaternion::identity())
+}
+
+fn k_position_only() -> k::Constraints {
+    k::Constraints { rotation_x: false, rotation_y: false, rotation_z: false, ..Default::default() }
+}
+
+/// The solvers compared.
+#[derive(Clone, Copy)]
+enum Contender {
+    Ours(&'static str, Method),
+    KDefault,
+    KTuned,
+}
+
+impl Contender {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Ours(name, _) => name,
+            Self::KDefault => "k (defaults)",
+            Self::KTuned => "k (tuned: ×1.0, 100 tries)",
+        }
+    }
+}
+
+const CONTENDERS: [Contender; 5] = [
+    Contender::Ours("ours DLS", Method::damped_least_squares()),
+    Contender::Ours("ours SDLS", Method::selectively_damped()),
+    Contender::Ours("ours pseudo-inverse", Method::pseudo_inverse()),
+    Contender::KDefault,
+    Contender::KTuned,
+];
+
+fn k_solver(contender: Contender, reach: f32) -> k::JacobianIkSolver<f32> {
+    match contender {
+        Contender::KTuned => k::JacobianIkSolver::new(1e-3 * reach, 1.0, 1.0, 100),
+        _ => k::JacobianIkSolver::default(),
+    }
+}
+
+struct Row {
+    rate: f64,
+    median_iterations: Option<u32>,
+    p95_iterations: Option<u32>,
+    median_us: f64,
+    ns_per_iteration: f64,
+}
+
+fn percentile<T: Copy + Ord>(v: &mut [T], p: usize) -> T {
+    v.sort_unstable();
+    v[(v.len() - 1) * p / 100]
+}
+
+fn median_f64(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Runs every target once, timing each solve.
+fn measure(bench: &Bench, contender: Contender) -> Row {
+    let reach = bench.chain.reach();
+    let tolerance = 1e-3 * reach;
+    let mut times = Vec::with_capacity(bench.targets.len());
+    let mut iterations = Vec::with_capacity(bench.targets.len());
+    let mut reached = 0usize;
+    let mut total_iterations = 0u64;
+    let mut total_time = 0.0f64;
+    match contender {
+        Contender::Ours(_, method) => {
+            let settings = SolveSettings::default().with_method(method);
+            let mut solver = Solver::new();
+            let mut chain = bench.chain.clone();
+            for &target in &bench.targets {
+                chain.clone_from(&bench.chain);
+                let start = Instant::now();
+                let report = solver.solve(&mut chain, target, &settings).expect("valid chain");
+                let t = start.elapsed().as_secs_f64();
+                times.push(t);
+                total_time += t;
+                total_iterations += u64::from(report.iterations);
+                iterations.push(report.iterations);
+                if chain.effector_position().distance(target) <= tolerance {
+                    reached += 1;
+                }
+            }
+        }
+        Contender::KDefault | Contender::KTuned => {
+            let arm = k_chain(&bench.chain);
+            let zeros = vec![0.0; arm.dof()];
+            let solver = k_solver(contender, reach);
+            let constraints = k_position_only();
+            for &target in &bench.targets {
+                arm.set_joint_positions_clamped(&zeros);
+                let goal = k_target(target);
+                let start = Instant::now();
+                let _ = black_box(solver.solve_with_constraints(&arm, &goal, &constraints));
+                times.push(start.elapsed().as_secs_f64());
+                let end = arm.end_transform().translation.vector;
+                if Vec3::new(end.x, end.y, end.z).distance(target) <= tolerance {
+                    reached += 1;
+                }
+            }
+            // Iterations: counted through the null-space hook, which k calls once per iteration
+            // (a zero subtask leaves the step unchanged); not part of the timing above.
+            let calls = Arc::new(AtomicUsize::new(0));
+            let mut counting = k_solver(contender, reach);
+            let counter = Arc::clone(&calls);
+            counting.set_nullspace_function(Box::new(move |q: &[f32]| {
+                counter.fetch_add(1, Ordering::Relaxed);
+                vec![0.0; q.len()]
+            }));
+            for &target in &bench.targets {
+                arm.set_joint_positions_clamped(&zeros);
+                let before = calls.load(Ordering::Relaxed);
+                let _ = counting.solve_with_constraints(&arm, &k_target(target), &constraints);
+                iterations.push((calls.load(Ordering::Relaxed) - before) as u32);
+            }
+            // Time per iteration: a run that can never converge does exactly num_max_try.
+            let fixed = k::JacobianIkSolver::new(0.0, 0.0, 0.1, 50);
+            let n = bench.targets.len().min(200);
+            let start = Instant::now();
+            for &target in &bench.targets[..n] {
+                arm.set_joint_positions_clamped(&zeros);
+                let _ = black_box(fixed.solve_with_constraints(&arm, &k_target(target), &constraints));
+            }
+            total_time = start.elapsed().as_secs_f64();
+            total_iterations = n as u64 * 50;
+        }
+    }
+    let n = bench.targets.len();
+    Row {
+        rate: reached as f64 / n as f64,
+        median_iterations: Some(percentile(&mut iterations.clone(), 50)),
+        p95_iterations: Some(percentile(&mut iterations, 95)),
+        median_us: median_f64(&mut times) * 1e6,
+        ns_per_iteration: total_time * 1e9 / total_iterations.max(1) as f64,
+    }
+}
+
+/// The arithmetic floor of one iteration: per free angle, the column `L·(a × d)` (24 flops),
+/// the gradient `c·e` for the limit test (5), the 3×3 accumulation `A += c·cᵀ` (12), the step
+/// `c·y` (5) and the update with clamping (~4): about 50-56 flops per DOF, on the same data
+/// layout, with nothing else (no Euler angles, no trigonometry, no forward kinematics).
+fn floor_ns_per_iteration(dofs: usize) -> f64 {
+    let axes: Vec<Vec3A> = (0..dofs).map(|i| Vec3A::new(1.0, i as f32 * 0.01, 0.5).normalize()).collect();
+    let ds: Vec<Vec3A> = (0..dofs).map(|i| Vec3A::new(0.3, 1.0, i as f32 * 0.02)).collect();
+    let frames: Vec<Mat3A> = (0..dofs).map(|i| Mat3A::from_rotation_y(i as f32 * 0.1)).collect();
+    let mut cols = vec![Vec3A::ZERO; dofs];
+    let mut theta = vec![0.0f32; dofs];
+    let e = black_box(Vec3A::new(0.1, 0.2, 0.3));
+    let y = black_box(Vec3A::new(0.01, -0.02, 0.03));
+    let reps = 200_000 / dofs.max(1);
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let start = Instant::now();
+        for _ in 0..reps {
+            let mut a = [0.0f32; 6];
+            let mut g = 0.0;
+            for i in 0..dofs {
+                let c = frames[i] * axes[i].cross(ds[i]);
+                cols[i] = c;
+                g += c.dot(e);
+                a[0] += c.x * c.x;
+                a[1] += c.x * c.y;
+                a[2] += c.x * c.z;
+                a[3] += c.y * c.y;
+                a[4] += c.y * c.z;
+                a[5] += c.z * c.z;
+            }
+            black_box((a, g));
+            for (t, c) in theta.iter_mut().zip(&cols) {
+                *t = (*t + 0.5 * c.dot(y)).clamp(-3.0, 3.0);
+            }
+            black_box(&mut theta);
+        }
+        best = best.min(start.elapsed().as_secs_f64() * 1e9 / reps as f64);
+    }
+    best
+}
+
+fn benches() -> Vec<Bench> {
+    let n: usize = std::env::var("BENCH_TARGETS").ok().and_then(|s| s.parse().ok()).unwrap_or(10_000);
+    let mut rng = StdRng::seed_from_u64(SEED);
+    let mut out = Vec::new();
+    for (name, chain) in [
+        ("7-DOF arm (3-1-3)", arm7()),
+        ("10 joints × 3 DOF", snake(10, &mut rng)),
+        ("30 joints × 3 DOF", snake(30, &mut rng)),
+    ] {
+        let targets = random_targets(&chain, n, &mut rng);
+        out.push(Bench { name, chain, targets });
+    }
+    out
+}
+
+/// Checks that the `k` chain has the same kinematics as ours.
+fn check_same_kinematics(bench: &Bench) {
+    let arm = k_chain(&bench.chain);
+    let mut posed = bench.chain.clone();
+    let mut q = Vec::new();
+    for (i, link) in posed.links.iter_mut().enumerate() {
+        for axis in 0..3 {
+            if link.joint.dof.has(axis) {
+                let a = 0.3 * (i as f32 + axis as f32).sin();
+                link.joint.angles[axis] = a;
+                q.push(a);
+            }
+        }
+    }
+    arm.set_joint_positions(&q).expect("within k's (absent) limits");
+    let end = arm.end_transform().translation.vector;
+    let ours = posed.effector_position();
+    assert!(
+        Vec3::new(end.x, end.y, end.z).distance(ours) < 1e-4,
+        "{}: k chain differs from ours ({end:?} vs {ours:?})",
+        bench.name
+    );
+}
+
+fn print_table(benches: &[Bench]) {
+    println!(
+        "\n| chain | solver | solve rate | median it. | p95 it. | median µs/solve | ns/iteration | × floor |"
+    );
+    println!("|---|---|---:|---:|---:|---:|---:|---:|");
+    for bench in benches {
+        check_same_kinematics(bench);
+        let floor = floor_ns_per_iteration(bench.chain.dof_count());
+        let mut k_tuned_us = 0.0;
+        let mut rows = Vec::new();
+        let skip_k = std::env::var_os("BENCH_SKIP_K").is_some();
+        for contender in CONTENDERS {
+            if skip_k && !matches!(contender, Contender::Ours(..)) {
+                continue;
+            }
+            let row = measure(bench, contender);
+            if matches!(contender, Contender::KTuned) {
+                k_tuned_us = row.median_us;
+            }
+            rows.push((contender, row));
+        }
+        for (contender, row) in rows {
+            let it = |v: Option<u32>| v.map_or("–".to_owned(), |v| v.to_string());
+            println!(
+                "| {} | {} | {:.1}% | {} | {} | {:.2} | {:.0} | {:.1} |",
+                bench.name,
+                contender.name(),
+                row.rate * 100.0,
+                it(row.median_iterations),
+                it(row.p95_iterations),
+                row.median_us,
+                row.ns_per_iteration,
+                row.ns_per_iteration / floor
+            );
+            if let Contender::Ours(..) = contender {
+                println!(
+                    "|  | ↳ {:.0}× faster per solve than tuned k |  |  |  |  |  |  |",
+                    k_tuned_us / row.median_us
+                );
+            }
+        }
+        println!("|  | arithmetic floor ({} DOF) |  |  |  |  | {floor:.0} | 1.0 |", bench.chain.dof_count());
+    }
+    println!();
+}
+
+fn criterion_benches(c: &mut Criterion, benches: &[Bench]) {
+    for bench in benches {
+        let mut group = c.benchmark_group(format!("solve/{}", bench.name));
+        group.sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+        let reach = bench.chain.reach();
+        for contender in CONTENDERS {
+            match contender {
+                Contender::Ours(name, method) => {
+                    let settings = SolveSettings::default().with_method(method);
+                    let mut solver = Solver::new();
+                    let mut chain = bench.chain.clone();
+                    let mut i = 0;
+                    group.bench_function(name, |b| {
+                        b.iter(|| {
+                            chain.clone_from(&bench.chain);
+                            i = (i + 1) % bench.targets.len();
+                            black_box(solver.solve(&mut chain, bench.targets[i], &settings).ok())
+                        });
+                    });
+                }
+                Contender::KDefault | Contender::KTuned => {
+                    let arm = k_chain(&bench.chain);
+                    let zeros = vec![0.0; arm.dof()];
+                    let solver = k_solver(contender, reach);
+                    let constraints = k_position_only();
+                    let mut i = 0;
+                    group.bench_function(contender.name(), |b| {
+                        b.iter(|| {
+                            arm.set_joint_positions_clamped(&zeros);
+                            i = (i + 1) % bench.targets.len();
+                            black_box(
+                                solver
+                                    .solve_with_constraints(&arm, &k_target(bench.targets[i]), &constraints)
+                                    .ok(),
+                            )
+                        });
+                    });
+                }
+            }
+        }
+        group.finish();
+    }
+}
+
+fn main() {
+    let benches = benches();
+    print_table(&benches);
+    let mut c = Criterion::default().configure_from_args();
+    criterion_benches(&mut c, &benches);
+    c.final_summary();
+}

@@ -1,0 +1,4 @@
+//! Iterative Jacobian inverse kinematics for Bevy.
+#![doc = "See [`solver`]."]
+
+pub mod solver;

@@ -1,0 +1,482 @@
+//! Joints: degrees of freedom, Euler orders, limits and the local transform.
+
+use core::ops::{BitAnd, BitOr, BitOrAssign, Not};
+
+use glam::{Affine3A, EulerRot, Mat3A, Quat, Vec3, Vec3A};
+
+/// Which of a joint's three Euler angles the solver may change.
+///
+/// Bit `i` frees angle `i` of the joint's [`EulerRot`] (the `x`, `y`, `z` fields of
+/// [`Joint::angles`]). With the default [`EulerRot::XYZ`] order these are rotations about the
+/// joint's rest-frame X, Y and Z axes, hence the names.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct Dof(u8);
+
+impl Dof {
+    /// No free angle: the joint is rigid.
+    pub const NONE: Self = Self(0);
+    /// The first angle (`angles.x`).
+    pub const X: Self = Self(1);
+    /// The second angle (`angles.y`).
+    pub const Y: Self = Self(2);
+    /// The third angle (`angles.z`).
+    pub const Z: Self = Self(4);
+    /// First and second angles.
+    pub const XY: Self = Self(3);
+    /// First and third angles.
+    pub const XZ: Self = Self(5);
+    /// Second and third angles.
+    pub const YZ: Self = Self(6);
+    /// All three angles: a ball joint.
+    pub const XYZ: Self = Self(7);
+
+    /// Builds a mask from three flags, one per Euler angle.
+    #[must_use]
+    pub const fn from_flags(x: bool, y: bool, z: bool) -> Self {
+        Self(x as u8 | (y as u8) << 1 | (z as u8) << 2)
+    }
+
+    /// The raw bits (bit 0 = first angle).
+    #[must_use]
+    pub const fn bits(self) -> u8 {
+        self.0
+    }
+
+    /// Builds a mask from raw bits; bits above the third are ignored.
+    #[must_use]
+    pub const fn from_bits(bits: u8) -> Self {
+        Self(bits & 7)
+    }
+
+    /// Whether Euler angle `axis` (0, 1 or 2) is free.
+    #[must_use]
+    pub const fn has(self, axis: usize) -> bool {
+        axis < 3 && self.0 & (1 << axis) != 0
+    }
+
+    /// Number of free angles (0 to 3).
+    #[must_use]
+    pub const fn count(self) -> usize {
+        self.0.count_ones() as usize
+    }
+
+    /// Whether no angle is free.
+    #[must_use]
+    pub const fn is_none(self) -> bool {
+        self.0 == 0
+    }
+}
+
+impl BitOr for Dof {
+    type Output = Self;
+    fn bitor(self, rhs: Self) -> Self {
+        Self(self.0 | rhs.0)
+    }
+}
+
+impl BitOrAssign for Dof {
+    fn bitor_assign(&mut self, rhs: Self) {
+        self.0 |= rhs.0;
+    }
+}
+
+impl BitAnd for Dof {
+    type Output = Self;
+    fn bitand(self, rhs: Self) -> Self {
+        Self(self.0 & rhs.0)
+    }
+}
+
+impl Not for Dof {
+    type Output = Self;
+    fn not(self) -> Self {
+        Self(!self.0 & 7)
+    }
+}
+
+/// One factor of an Euler product: rotation about unit axis `axis` (0 = X, 1 = Y, 2 = Z) by
+/// angle number `angle` (an index into [`Joint::angles`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct EulerFactor {
+    /// The coordinate axis the factor rotates about: 0 = X, 1 = Y, 2 = Z.
+    pub axis: usize,
+    /// Which of the three angles drives it.
+    pub angle: usize,
+}
+
+/// The three factors of `Quat::from_euler(order, a, b, c)` as a left-to-right product.
+///
+/// glam's intrinsic orders (`XYZ`, `XYX`, ...) multiply the factors in the order they are named,
+/// each driven by the angle in the same position; the extrinsic ones (`XYZEx`, ...) multiply
+/// them in reverse. A unit test checks this table against glam for all 24 orders.
+#[must_use]
+pub const fn euler_factors(order: EulerRot) -> [EulerFactor; 3] {
+    use EulerRot as E;
+    const X: usize = 0;
+    const Y: usize = 1;
+    const Z: usize = 2;
+    let (axes, extrinsic) = match order {
+        E::XYZ => ([X, Y, Z], false),
+        E::XZY => ([X, Z, Y], false),
+        E::YXZ => ([Y, X, Z], false),
+        E::YZX => ([Y, Z, X], false),
+        E::ZXY => ([Z, X, Y], false),
+        E::ZYX => ([Z, Y, X], false),
+        E::XYX => ([X, Y, X], false),
+        E::XZX => ([X, Z, X], false),
+        E::YXY => ([Y, X, Y], false),
+        E::YZY => ([Y, Z, Y], false),
+        E::ZXZ => ([Z, X, Z], false),
+        E::ZYZ => ([Z, Y, Z], false),
+        E::XYZEx => ([X, Y, Z], true),
+        E::XZYEx => ([X, Z, Y], true),
+        E::YXZEx => ([Y, X, Z], true),
+        E::YZXEx => ([Y, Z, X], true),
+        E::ZXYEx => ([Z, X, Y], true),
+        E::ZYXEx => ([Z, Y, X], true),
+        E::XYXEx => ([X, Y, X], true),
+        E::XZXEx => ([X, Z, X], true),
+        E::YXYEx => ([Y, X, Y], true),
+        E::YZYEx => ([Y, Z, Y], true),
+        E::ZXZEx => ([Z, X, Z], true),
+        E::ZYZEx => ([Z, Y, Z], true),
+    };
+    if extrinsic {
+        [
+            EulerFactor { axis: axes[2], angle: 2 },
+            EulerFactor { axis: axes[1], angle: 1 },
+            EulerFactor { axis: axes[0], angle: 0 },
+        ]
+    } else {
+        [
+            EulerFactor { axis: axes[0], angle: 0 },
+            EulerFactor { axis: axes[1], angle: 1 },
+            EulerFactor { axis: axes[2], angle: 2 },
+        ]
+    }
+}
+
+/// `(sin x, cos x)` to within 2.5e-7, several times faster than the libm calls.
+///
+/// Cody-Waite reduction by multiples of π/2, then the Cephes minimax polynomials on
+/// [-π/4, π/4]. The solver evaluates three of these per joint per iteration, which made
+/// trigonometry the largest single cost of an iteration with `f32::sin_cos`.
+#[inline]
+#[must_use]
+pub fn fast_sin_cos(x: f32) -> (f32, f32) {
+    const FRAC_2_PI: f32 = core::f32::consts::FRAC_2_PI;
+    // π/2 split into parts with trailing zero bits, so `q·PIO2_A` is exact (Cephes' DP1..DP3).
+    const PIO2_A: f32 = 1.570_312_5;
+    const PIO2_B: f32 = 4.837_513e-4;
+    const PIO2_C: f32 = 7.549_79e-8;
+    // Round to nearest without `f32::round` (a libm call on baseline x86-64).
+    let q = (x * FRAC_2_PI + 0.5f32.copysign(x)) as i32 as f32;
+    let r = ((x - q * PIO2_A) - q * PIO2_B) - q * PIO2_C;
+    let z = r * r;
+    let s = ((-1.951_529_6e-4 * z + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
+    let c = ((2.443_315_7e-5 * z - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - 0.5 * z + 1.0;
+    match (q as i32) & 3 {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
+    }
+}
+
+/// Rotation about coordinate axis `axis` by `angle` radians.
+#[inline]
+pub(crate) fn axis_rotation(axis: usize, angle: f32) -> Quat {
+    let (s, c) = fast_sin_cos(angle * 0.5);
+    match axis {
+        0 => Quat::from_xyzw(s, 0.0, 0.0, c),
+        1 => Quat::from_xyzw(0.0, s, 0.0, c),
+        _ => Quat::from_xyzw(0.0, 0.0, s, c),
+    }
+}
+
+/// Column `axis` of the rotation matrix of unit quaternion `q`: `q * unit_axis`.
+#[inline]
+pub(crate) fn rotated_unit(q: Quat, axis: usize) -> Vec3A {
+    let (x, y, z, w) = (q.x, q.y, q.z, q.w);
+    match axis {
+        0 => Vec3A::new(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
+        1 => Vec3A::new(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
+        _ => Vec3A::new(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)),
+    }
+}
+
+/// A joint of a kinematic chain, with its place in the parent's frame and its IK state.
+///
+/// Its local transform is, as for a Bevy `Transform`,
+/// `translate(translation) · rotate(rest · Quat::from_euler(euler, a.x, a.y, a.z)) · scale(scale)`
+/// where `a` = [`angles`](Self::angles). Angles are radians, relative to the rest rotation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Joint {
+    /// Position of the joint's pivot in its parent's frame (the parent's local units).
+    pub translation: Vec3,
+    /// Rotation when every angle is zero, in the parent's frame.
+    pub rest: Quat,
+    /// Local scale, applied before the rotation (like `Transform::scale`).
+    pub scale: Vec3,
+    /// Order of the Euler product; angle `i` of [`angles`](Self::angles) is its `i`-th angle.
+    pub euler: EulerRot,
+    /// Which angles the solver may change. Angles that are not free are never changed.
+    pub dof: Dof,
+    /// Lower bound per angle, radians. `-inf` for none.
+    pub min: Vec3,
+    /// Upper bound per angle, radians. `+inf` for none.
+    pub max: Vec3,
+    /// Resistance per angle (default 1): the solver moves an angle of stiffness `s` as if it
+    /// were `s` times as costly. Larger values make a spine move less than an arm.
+    pub stiffness: Vec3,
+    /// Current Euler angles, radians, relative to [`rest`](Self::rest).
+    pub angles: Vec3,
+}
+
+impl Default for Joint {
+    fn default() -> Self {
+        Self::fixed(Vec3::ZERO)
+    }
+}
+
+impl Joint {
+    /// Default stiffness of every angle.
+    pub const DEFAULT_STIFFNESS: Vec3 = Vec3::ONE;
+
+    /// A joint with the given free angles, no limits, identity rest rotation and unit scale.
+    #[must_use]
+    pub const fn new(translation: Vec3, dof: Dof) -> Self {
+        Self {
+            translation,
+            rest: Quat::IDENTITY,
+            scale: Vec3::ONE,
+            euler: EulerRot::XYZ,
+            dof,
+            min: Vec3::NEG_INFINITY,
+            max: Vec3::INFINITY,
+            stiffness: Self::DEFAULT_STIFFNESS,
+            angles: Vec3::ZERO,
+        }
+    }
+
+    /// A rigid joint (no free angle).
+    #[must_use]
+    pub const fn fixed(translation: Vec3) -> Self {
+        Self::new(translation, Dof::NONE)
+    }
+
+    /// Sets the angle limits (radians, relative to the rest rotation).
+    #[must_use]
+    pub const fn with_limits(mut self, min: Vec3, max: Vec3) -> Self {
+        self.min = min;
+        self.max = max;
+        self
+    }
+
+    /// Sets the rest rotation.
+    #[must_use]
+    pub const fn with_rest(mut self, rest: Quat) -> Self {
+        self.rest = rest;
+        self
+    }
+
+    /// Sets the local scale.
+    #[must_use]
+    pub const fn with_scale(mut self, scale: Vec3) -> Self {
+        self.scale = scale;
+        self
+    }
+
+    /// Sets the Euler order.
+    #[must_use]
+    pub const fn with_euler(mut self, euler: EulerRot) -> Self {
+        self.euler = euler;
+        self
+    }
+
+    /// Sets the per-angle stiffness.
+    #[must_use]
+    pub const fn with_stiffness(mut self, stiffness: Vec3) -> Self {
+        self.stiffness = stiffness;
+        self
+    }
+
+    /// Sets the current angles.
+    #[must_use]
+    pub const fn with_angles(mut self, angles: Vec3) -> Self {
+        self.angles = angles;
+        self
+    }
+
+    /// The local rotation `rest · Quat::from_euler(euler, angles.x, angles.y, angles.z)`.
+    ///
+    /// Computed as the product of the three factors with [`fast_sin_cos`], exactly as the
+    /// solver does, so it agrees with glam's `from_euler` to about 1e-7.
+    #[must_use]
+    pub fn rotation(&self) -> Quat {
+        let mut q = self.rest;
+        for f in euler_factors(self.euler) {
+            let angle = self.angles[f.angle];
+            if angle != 0.0 {
+                q *= axis_rotation(f.axis, angle);
+            }
+        }
+        q
+    }
+
+    /// The local transform (parent frame ← joint frame).
+    #[must_use]
+    pub fn local_transform(&self) -> Affine3A {
+        Affine3A::from_scale_rotation_translation(self.scale, self.rotation(), self.translation)
+    }
+
+    /// Whether every field is finite.
+    #[must_use]
+    pub fn is_finite(&self) -> bool {
+        self.translation.is_finite()
+            && self.rest.is_finite()
+            && self.scale.is_finite()
+            && self.angles.is_finite()
+    }
+
+    /// Clamps `angles` to the limits on free angles; locked angles are left as they are.
+    pub fn clamp_to_limits(&mut self) {
+        for axis in 0..3 {
+            if self.dof.has(axis) {
+                self.angles[axis] = self.angles[axis].clamp(self.min[axis], self.max[axis]);
+            }
+        }
+    }
+
+    /// Rotation, the world-independent Euler axes and the scale-free rotation matrix, in one go.
+    ///
+    /// Returns the local rotation and, for each of the three angles, the unit axis it turns
+    /// about, expressed in the parent's frame: the rest frame turned by the Euler factors that
+    /// stand to its left in the product.
+    #[inline]
+    pub(crate) fn rotation_and_axes(&self) -> (Quat, [Vec3A; 3]) {
+        let factors = euler_factors(self.euler);
+        let mut partial = self.rest;
+        let mut axes = [Vec3A::ZERO; 3];
+        for f in factors {
+            axes[f.angle] = rotated_unit(partial, f.axis);
+            let angle = self.angles[f.angle];
+            if angle != 0.0 {
+                partial *= axis_rotation(f.axis, angle);
+            }
+        }
+        (partial, axes)
+    }
+
+    /// The linear part of the local transform: rotation matrix times scale.
+    #[inline]
+    pub(crate) fn linear(rotation: Quat, scale: Vec3) -> Mat3A {
+        let m = Mat3A::from_quat(rotation);
+        Mat3A::from_cols(m.x_axis * scale.x, m.y_axis * scale.y, m.z_axis * scale.z)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ALL_ORDERS: [EulerRot; 24] = [
+        EulerRot::XYZ,
+        EulerRot::XZY,
+        EulerRot::YXZ,
+        EulerRot::YZX,
+        EulerRot::ZXY,
+        EulerRot::ZYX,
+        EulerRot::XYX,
+        EulerRot::XZX,
+        EulerRot::YXY,
+        EulerRot::YZY,
+        EulerRot::ZXZ,
+        EulerRot::ZYZ,
+        EulerRot::XYZEx,
+        EulerRot::XZYEx,
+        EulerRot::YXZEx,
+        EulerRot::YZXEx,
+        EulerRot::ZXYEx,
+        EulerRot::ZYXEx,
+        EulerRot::XYXEx,
+        EulerRot::XZXEx,
+        EulerRot::YXYEx,
+        EulerRot::YZYEx,
+        EulerRot::ZXZEx,
+        EulerRot::ZYZEx,
+    ];
+
+    #[test]
+    fn factor_table_matches_glam_for_all_orders() {
+        let angles = [0.3_f32, -1.1, 0.7];
+        for order in ALL_ORDERS {
+            let expected = Quat::from_euler(order, angles[0], angles[1], angles[2]);
+            let mut q = Quat::IDENTITY;
+            for f in euler_factors(order) {
+                q *= axis_rotation(f.axis, angles[f.angle]);
+            }
+            assert!(
+                q.dot(expected).abs() > 1.0 - 1e-6,
+                "factor table wrong for {order:?}: {q:?} vs {expected:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn fast_sin_cos_is_accurate() {
+        let mut worst = 0.0f32;
+        for i in -200_000..=200_000 {
+            let x = i as f32 * 1e-4;
+            let (s, c) = fast_sin_cos(x);
+            let (s0, c0) = f64::from(x).sin_cos();
+            worst = worst.max((f64::from(s) - s0).abs() as f32).max((f64::from(c) - c0).abs() as f32);
+        }
+        assert!(worst < 2.5e-7, "fast_sin_cos error {worst} on [-20, 20]");
+        let (s, c) = fast_sin_cos(f32::NAN);
+        assert!(s.is_nan() && c.is_nan(), "NaN stays NaN");
+    }
+
+    #[test]
+    fn rotation_matches_glam_from_euler() {
+        for order in ALL_ORDERS {
+            let joint = Joint::new(Vec3::ZERO, Dof::XYZ)
+                .with_rest(Quat::from_rotation_z(0.3))
+                .with_euler(order)
+                .with_angles(Vec3::new(1.2, -0.4, 2.9));
+            let glam = joint.rest * Quat::from_euler(order, 1.2, -0.4, 2.9);
+            assert!(joint.rotation().dot(glam).abs() > 1.0 - 1e-6, "{order:?} differs from glam");
+        }
+    }
+
+    #[test]
+    fn rotation_and_axes_agree_with_rotation() {
+        let joint = Joint::new(Vec3::X, Dof::XYZ)
+            .with_rest(Quat::from_rotation_y(0.4))
+            .with_euler(EulerRot::ZXY)
+            .with_angles(Vec3::new(0.2, -0.5, 1.3));
+        let (q, axes) = joint.rotation_and_axes();
+        assert!(q.dot(joint.rotation()).abs() > 1.0 - 1e-6, "rotation differs");
+        for axis in axes {
+            assert!((axis.length() - 1.0).abs() < 1e-5, "axes must be unit vectors");
+        }
+    }
+
+    #[test]
+    fn rotated_unit_is_matrix_column() {
+        let q = Quat::from_euler(EulerRot::XYZ, 0.3, 0.9, -0.4);
+        let m = Mat3A::from_quat(q);
+        for axis in 0..3 {
+            assert!((rotated_unit(q, axis) - m.col(axis)).length() < 1e-6, "column {axis} differs");
+        }
+    }
+
+    #[test]
+    fn dof_bits() {
+        assert_eq!(Dof::X | Dof::Y, Dof::XY, "X | Y is XY");
+        assert_eq!(Dof::XYZ.count(), 3, "XYZ frees three angles");
+        assert!(Dof::XZ.has(2) && !Dof::XZ.has(1), "XZ frees x and z only");
+        assert_eq!(!Dof::X, Dof::YZ, "complement of X is YZ");
+        assert_eq!(Dof::from_flags(true, false, true), Dof::XZ, "flags build masks");
+    }
+}

@@ -1,0 +1,230 @@
+//! The 3×3 linear algebra behind every least-squares step.
+//!
+//! A position task has three rows, so `A = J·W·Jᵀ` is a symmetric positive semi-definite 3×3
+//! matrix whatever the number of joints. Its eigen-decomposition `A = U·diag(σ²)·Uᵀ` gives the
+//! singular values `σ` and left singular vectors `U` of `J·W^½`; the right singular vectors are
+//! never formed, they are `W^½·Jᵀ·uᵢ / σᵢ`. Everything here works in `f64`: it costs nothing
+//! next to the O(N) passes and keeps the small eigenvalues of badly conditioned chains.
+
+use glam::{DMat3, DVec3};
+
+/// Symmetric 3×3 matrix stored as its six distinct entries.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Sym3 {
+    /// Entry (0, 0).
+    pub xx: f64,
+    /// Entry (0, 1) = (1, 0).
+    pub xy: f64,
+    /// Entry (0, 2) = (2, 0).
+    pub xz: f64,
+    /// Entry (1, 1).
+    pub yy: f64,
+    /// Entry (1, 2) = (2, 1).
+    pub yz: f64,
+    /// Entry (2, 2).
+    pub zz: f64,
+}
+
+impl Sym3 {
+    /// The zero matrix.
+    pub const ZERO: Self = Self { xx: 0.0, xy: 0.0, xz: 0.0, yy: 0.0, yz: 0.0, zz: 0.0 };
+
+    /// Adds `w · c·cᵀ`.
+    #[inline]
+    pub fn add_outer(&mut self, c: [f32; 3], w: f32) {
+        let (x, y, z) = (c[0] * w, c[1] * w, c[2] * w);
+        self.xx += f64::from(x * c[0]);
+        self.xy += f64::from(x * c[1]);
+        self.xz += f64::from(x * c[2]);
+        self.yy += f64::from(y * c[1]);
+        self.yz += f64::from(y * c[2]);
+        self.zz += f64::from(z * c[2]);
+    }
+
+    /// From the three columns of a symmetric matrix accumulated in `f32` (only the upper
+    /// triangle is read).
+    #[must_use]
+    pub fn from_cols_f32(x: glam::Vec3A, y: glam::Vec3A, z: glam::Vec3A) -> Self {
+        Self {
+            xx: x.x.into(),
+            xy: y.x.into(),
+            xz: z.x.into(),
+            yy: y.y.into(),
+            yz: z.y.into(),
+            zz: z.z.into(),
+        }
+    }
+
+    /// As a full matrix.
+    #[must_use]
+    pub fn to_mat(self) -> DMat3 {
+        DMat3::from_cols(
+            DVec3::new(self.xx, self.xy, self.xz),
+            DVec3::new(self.xy, self.yy, self.yz),
+            DVec3::new(self.xz, self.yz, self.zz),
+        )
+    }
+
+    /// Matrix-vector product.
+    #[must_use]
+    pub fn mul_vec(self, v: DVec3) -> DVec3 {
+        DVec3::new(
+            self.xx * v.x + self.xy * v.y + self.xz * v.z,
+            self.xy * v.x + self.yy * v.y + self.yz * v.z,
+            self.xz * v.x + self.yz * v.y + self.zz * v.z,
+        )
+    }
+
+    /// Trace.
+    #[must_use]
+    pub fn trace(self) -> f64 {
+        self.xx + self.yy + self.zz
+    }
+
+    /// Solves `(self + damping·I)·y = r` by Cholesky factorisation.
+    ///
+    /// Returns `None` when the damped matrix is not positive definite (a zero matrix with no
+    /// damping, or non-finite input).
+    #[must_use]
+    pub fn solve_damped(self, damping: f64, r: DVec3) -> Option<DVec3> {
+        let a00 = self.xx + damping;
+        let a11 = self.yy + damping;
+        let a22 = self.zz + damping;
+        let l00 = a00.sqrt();
+        if !(l00 > 0.0) {
+            return None;
+        }
+        let l10 = self.xy / l00;
+        let l20 = self.xz / l00;
+        let d11 = a11 - l10 * l10;
+        if !(d11 > 0.0) {
+            return None;
+        }
+        let l11 = d11.sqrt();
+        let l21 = (self.yz - l20 * l10) / l11;
+        let d22 = a22 - l20 * l20 - l21 * l21;
+        if !(d22 > 0.0) {
+            return None;
+        }
+        let l22 = d22.sqrt();
+        // Forward then back substitution.
+        let z0 = r.x / l00;
+        let z1 = (r.y - l10 * z0) / l11;
+        let z2 = (r.z - l20 * z0 - l21 * z1) / l22;
+        let y2 = z2 / l22;
+        let y1 = (z1 - l21 * y2) / l11;
+        let y0 = (z0 - l10 * y1 - l20 * y2) / l00;
+        let y = DVec3::new(y0, y1, y2);
+        y.is_finite().then_some(y)
+    }
+
+    /// Symmetric eigen-decomposition by cyclic Jacobi rotations.
+    ///
+    /// Returns eigenvalues in decreasing order and the matching orthonormal eigenvectors.
+    /// Jacobi is slower than a closed form but exact to rounding even for repeated or tiny
+    /// eigenvalues, which is where a pseudo-inverse lives.
+    #[must_use]
+    #[expect(clippy::needless_range_loop, reason = "a Jacobi rotation updates two rows in step")]
+    pub fn eigen(self) -> ([f64; 3], [DVec3; 3]) {
+        let mut a = [[self.xx, self.xy, self.xz], [self.xy, self.yy, self.yz], [self.xz, self.yz, self.zz]];
+        let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let scale = a[0][0].abs() + a[1][1].abs() + a[2][2].abs();
+        for _sweep in 0..16 {
+            let off = a[0][1].abs() + a[0][2].abs() + a[1][2].abs();
+            if !(off > 1e-15 * scale) {
+                break;
+            }
+            for (p, q) in [(0, 1), (0, 2), (1, 2)] {
+                let apq = a[p][q];
+                if apq == 0.0 {
+                    continue;
+                }
+                let theta = (a[q][q] - a[p][p]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for row in &mut a {
+                    let (akp, akq) = (row[p], row[q]);
+                    row[p] = c * akp - s * akq;
+                    row[q] = s * akp + c * akq;
+                }
+                for k in 0..3 {
+                    let (apk, aqk) = (a[p][k], a[q][k]);
+                    a[p][k] = c * apk - s * aqk;
+                    a[q][k] = s * apk + c * aqk;
+                }
+                for row in &mut v {
+                    let (vkp, vkq) = (row[p], row[q]);
+                    row[p] = c * vkp - s * vkq;
+                    row[q] = s * vkp + c * vkq;
+                }
+            }
+        }
+        let mut order = [0, 1, 2];
+        order.sort_by(|&i, &j| a[j][j].total_cmp(&a[i][i]));
+        let values = order.map(|i| a[i][i]);
+        let vectors = order.map(|i| DVec3::new(v[0][i], v[1][i], v[2][i]));
+        (values, vectors)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn random_sym(seed: u64) -> Sym3 {
+        let mut s = seed;
+        let mut next = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 33) as f64 / (1u64 << 31) as f64) * 2.0 - 1.0
+        };
+        let mut m = Sym3::ZERO;
+        for _ in 0..4 {
+            let c = [next() as f32, next() as f32, next() as f32];
+            m.add_outer(c, 1.0);
+        }
+        m
+    }
+
+    #[test]
+    fn eigen_reconstructs_matrix() {
+        for seed in 0..200 {
+            let m = random_sym(seed);
+            let (vals, vecs) = m.eigen();
+            assert!(vals[0] >= vals[1] && vals[1] >= vals[2], "eigenvalues must be sorted");
+            let mut r = DMat3::ZERO;
+            for i in 0..3 {
+                let u = vecs[i];
+                r += DMat3::from_cols(u * u.x, u * u.y, u * u.z) * vals[i];
+                assert!((u.length() - 1.0).abs() < 1e-12, "eigenvector {i} not unit");
+            }
+            let diff = (r - m.to_mat()).abs().to_cols_array().into_iter().fold(0.0, f64::max);
+            assert!(diff < 1e-9 * m.trace().max(1.0), "reconstruction error {diff} at seed {seed}");
+        }
+    }
+
+    #[test]
+    fn eigen_of_rank_one_and_zero() {
+        let mut m = Sym3::ZERO;
+        let (vals, _) = m.eigen();
+        assert_eq!(vals, [0.0; 3], "zero matrix has zero eigenvalues");
+        m.add_outer([0.0, 3.0, 4.0], 1.0);
+        let (vals, vecs) = m.eigen();
+        assert!((vals[0] - 25.0).abs() < 1e-9, "rank-one eigenvalue is |c|^2");
+        assert!(vals[1].abs() < 1e-9 && vals[2].abs() < 1e-9, "other eigenvalues vanish");
+        assert!((vecs[0].dot(DVec3::new(0.0, 0.6, 0.8)).abs() - 1.0).abs() < 1e-9, "direction of c");
+    }
+
+    #[test]
+    fn cholesky_solves() {
+        for seed in 0..100 {
+            let m = random_sym(seed);
+            let r = DVec3::new(0.3, -1.0, 2.0);
+            let y = m.solve_damped(0.01, r).expect("damped SPD matrix is solvable");
+            let back = m.mul_vec(y) + y * 0.01;
+            assert!((back - r).length() < 1e-8, "residual too large at seed {seed}");
+        }
+        assert!(Sym3::ZERO.solve_damped(0.0, DVec3::X).is_none(), "singular matrix is reported");
+    }
+}

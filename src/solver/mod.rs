@@ -1,0 +1,89 @@
+//! The inverse-kinematics solver: plain Rust over glam, no ECS.
+//!
+//! Everything the Bevy plugin does rests on this module, and it can be used on its own (servers,
+//! tools, tests): build a [`Chain`] (or a whole [`Skeleton`]), call [`Solver::solve`], read the
+//! [`SolveReport`].
+//!
+//! ```
+//! use bevy_jacobian_ik::solver::{Chain, Dof, Joint, SolveSettings, Solver};
+//! use glam::{Affine3A, Vec3};
+//!
+//! // A three-bone arm along +X: shoulder (ball joint), elbow (hinge about its Z axis), hand.
+//! let mut chain = Chain::new(Affine3A::IDENTITY)
+//!     .with_joint(Joint::new(Vec3::ZERO, Dof::XYZ))
+//!     .with_joint(Joint::new(Vec3::X, Dof::Z).with_limits(Vec3::ZERO, Vec3::splat(2.5)))
+//!     .with_joint(Joint::fixed(Vec3::X));
+//! let target = Vec3::new(1.0, 1.0, 0.5);
+//! let report = Solver::new().solve(&mut chain, target, &SolveSettings::default())?;
+//! assert!(report.reached, "reachable target missed: {report:?}");
+//! assert!((chain.effector_position() - target).length() <= report.epsilon);
+//! # Ok::<(), bevy_jacobian_ik::solver::SolveError>(())
+//! ```
+//!
+//! # Conventions
+//! - Angles are radians, relative to each joint's rest rotation.
+//! - A joint's local rotation is `rest · Quat::from_euler(euler, a.x, a.y, a.z)` (glam's
+//!   convention; default [`EulerRot::XYZ`](glam::EulerRot::XYZ)): `a.x` is the *first* angle of the
+//!   order, and [`Dof`] bit `i` frees angle `i`.
+//! - Translations are in the parent's frame; every frame is a full affine transform, so scaled
+//!   ancestors (a glTF armature at ×0.01) are handled.
+//! - Distances (`error`, `epsilon`, reach) are world units. Defaults that need a length are
+//!   relative to the chain's *reach* (see [`Chain::reach`]) so that a chain scaled ×0.01 or ×100
+//!   converges in the same iterations.
+//!
+//! # Theory
+//! **Forward kinematics.** Frame 0 is the chain's base; frame `i+1 = frame i · Xᵢ` where `Xᵢ` is
+//! link `i`'s local transform (or its inverse for a reversed link). The effector `p` is a point
+//! fixed in the last frame.
+//!
+//! **The Jacobian column** of Euler angle `k` of a joint is `∂p/∂θₖ`. With the local rotation
+//! written as the product `rest · F₁(θ) · F₂(θ) · F₃(θ)`, the factor of angle `k` turns about the
+//! unit axis `aₖ = (rest · F₁ ⋯ Fₖ₋₁) · eₖ`, the rest frame turned by the factors to its left,
+//! so it depends on the Euler order; it is *not* `rotation · eₖ`. For a joint whose parent frame
+//! maps to world by the linear map `L` and whose pivot-to-effector vector in that frame is `d`,
+//!
+//! `∂p/∂θₖ = L · (aₖ × d)`,
+//!
+//! which for a rotation-and-uniform-scale `L` is the textbook `a_world × (p − p_joint)`. A
+//! reversed link (a joint between a pinned start and the common ancestor) contributes the same
+//! column negated: turning it by `+θ` while its child is held still turns the rest of the body
+//! by `−θ` about the same pivot. Columns are checked against central finite differences of
+//! forward kinematics for all 24 glam Euler orders.
+//!
+//! **The step.** Let `J` be 3×N, `W = diag(1/stiffness)`, `e = target − p`, and `A = J·W·Jᵀ`
+//! (3×3, symmetric). Every method computes a 3-vector `y` and sets `Δθ = W·Jᵀ·y`:
+//! - damped least squares: `y = (A + λ²I)⁻¹·e` (Cholesky);
+//! - pseudo-inverse: `y = A⁺·e` from the eigen-decomposition `A = U·Σ²·Uᵀ` (the SVD of
+//!   `J·W^½`), dropping `σᵢ < threshold·σ_max`;
+//! - selectively damped: per singular direction, clamped by how far it would turn the joints;
+//! - transpose: `y = α·e`, `α = (e·Ae)/‖Ae‖²`.
+//!
+//! The cost is O(N) per iteration with no N×N matrix and no allocation.
+//!
+//! **Limits.** After `θ += step·Δθ` every free angle is clamped to `[min, max]`. An angle that
+//! sits on a limit and that the gradient `cₖ·e` (or the previous step) pushes further out is
+//! left out of the next solve (its weight is zero), so the other joints take over instead of
+//! the chain stalling against the limit.
+//!
+//! **Natural pose.** With `rest_weight = β > 0` a pull `z = −β·θ` towards the rest pose is
+//! added through the null-space projector: `Δθ = z + W·Jᵀ·M·(e − J·z)`, where `M` is the same
+//! 3×3 inverse. To first order it does not move the effector. Per-angle stiffness scales `W`:
+//! a stiff spine moves less than a supple arm.
+//!
+//! **Stopping.** When the error is below epsilon, at `max_iterations`, or when the best error
+//! has not dropped by 1% for `stall_iterations`. The best pose seen is kept.
+
+mod chain;
+mod joint;
+pub mod linalg;
+mod skeleton;
+mod solve;
+
+pub use chain::{Chain, Link, LinkDirection};
+pub use glam::EulerRot;
+pub use joint::{Dof, EulerFactor, Joint, euler_factors};
+pub use skeleton::{JointPath, MAX_DEPTH, PathError, Skeleton, SkeletonChain, find_path};
+pub use solve::{Method, SolveError, SolveReport, SolveSettings, Solver, StopReason, Tolerance, solve};
+
+#[cfg(test)]
+mod tests;

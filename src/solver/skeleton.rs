@@ -1,0 +1,242 @@
+//! Skeletons as plain data, and the path between a start and an end bone.
+
+use core::fmt;
+
+use glam::{Affine3A, Vec3};
+
+use super::chain::{Chain, LinkDirection};
+use super::joint::Joint;
+
+/// Why no chain could be built between two joints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum PathError {
+    /// Start and end are the same joint: a chain needs at least one bone between them.
+    StartIsEnd,
+    /// Start and end are in different hierarchies (no common ancestor).
+    Disconnected,
+    /// Walking up the parents did not reach a top within the depth limit: the hierarchy has a
+    /// cycle or is deeper than [`MAX_DEPTH`].
+    TooDeep,
+    /// A joint index or entity does not exist.
+    UnknownJoint,
+}
+
+impl fmt::Display for PathError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::StartIsEnd => {
+                write!(f, "start and end are the same bone: start the chain at one of its ancestors")
+            }
+            Self::Disconnected => write!(f, "start and end bones are in different hierarchies"),
+            Self::TooDeep => write!(f, "the hierarchy is cyclic or deeper than {MAX_DEPTH} levels"),
+            Self::UnknownJoint => write!(f, "a bone of the chain does not exist"),
+        }
+    }
+}
+
+impl core::error::Error for PathError {}
+
+/// Deepest hierarchy walked before giving up with [`PathError::TooDeep`].
+pub const MAX_DEPTH: usize = 1024;
+
+/// The path from a start joint to an end joint through their lowest common ancestor.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct JointPath<N> {
+    /// From the start up to, not including, the common ancestor. Empty when the start is an
+    /// ancestor of the end (then the start is the common ancestor).
+    pub up: Vec<N>,
+    /// The lowest common ancestor.
+    pub common_ancestor: N,
+    /// From the common ancestor's child down to the end, in that order. Empty when the end is an
+    /// ancestor of the start.
+    pub down: Vec<N>,
+}
+
+impl<N: Copy + Eq> JointPath<N> {
+    /// Whether the start is not an ancestor of the end, so the chain is pinned at the start.
+    #[must_use]
+    pub fn is_pinned(&self) -> bool {
+        !self.up.is_empty()
+    }
+
+    /// The joints in link order with their directions: for an unpinned path the common ancestor
+    /// (the start) then `down`, all forward; for a pinned one `up` reversed, then `down` forward.
+    pub fn links(&self) -> impl Iterator<Item = (N, LinkDirection)> + '_ {
+        let head = (!self.is_pinned()).then_some((self.common_ancestor, LinkDirection::Forward));
+        head.into_iter()
+            .chain(self.up.iter().map(|&n| (n, LinkDirection::Reversed)))
+            .chain(self.down.iter().map(|&n| (n, LinkDirection::Forward)))
+    }
+}
+
+/// Finds the path from `start` to `end` in any hierarchy given by a `parent` function.
+///
+/// Never walks past a node without parent, and gives up after [`MAX_DEPTH`] steps, so a cyclic
+/// hierarchy is an error rather than a hang.
+pub fn find_path<N: Copy + Eq>(
+    start: N,
+    end: N,
+    mut parent: impl FnMut(N) -> Option<N>,
+) -> Result<JointPath<N>, PathError> {
+    if start == end {
+        return Err(PathError::StartIsEnd);
+    }
+    // Ancestors of end, end first.
+    let mut end_line = vec![end];
+    let mut node = end;
+    while let Some(p) = parent(node) {
+        if end_line.len() > MAX_DEPTH {
+            return Err(PathError::TooDeep);
+        }
+        end_line.push(p);
+        node = p;
+    }
+    let mut up = Vec::new();
+    let mut node = start;
+    loop {
+        if let Some(pos) = end_line.iter().position(|&n| n == node) {
+            end_line.truncate(pos);
+            end_line.reverse();
+            return Ok(JointPath { up, common_ancestor: node, down: end_line });
+        }
+        if up.len() > MAX_DEPTH {
+            return Err(PathError::TooDeep);
+        }
+        up.push(node);
+        match parent(node) {
+            Some(p) => node = p,
+            None => return Err(PathError::Disconnected),
+        }
+    }
+}
+
+/// A tree of joints with a world placement: the solver's view of a whole character, without ECS.
+///
+/// Joints are added parent first, so index order is a valid evaluation order.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Skeleton {
+    /// World transform of the frame the top joints are relative to (the character's root).
+    pub placement: Affine3A,
+    joints: Vec<Joint>,
+    parents: Vec<Option<usize>>,
+}
+
+/// A chain built from a [`Skeleton`], with the joint index of each link.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SkeletonChain {
+    /// The chain, ready for [`Solver::solve`](super::Solver::solve).
+    pub chain: Chain,
+    /// Skeleton joint index of each link.
+    pub joints: Vec<usize>,
+    /// The path it was built from.
+    pub path: JointPath<usize>,
+}
+
+impl Skeleton {
+    /// An empty skeleton placed at `placement`.
+    #[must_use]
+    pub fn new(placement: Affine3A) -> Self {
+        Self { placement, joints: Vec::new(), parents: Vec::new() }
+    }
+
+    /// Adds a joint under `parent` (`None` for a top joint) and returns its index.
+    pub fn add(&mut self, parent: Option<usize>, joint: Joint) -> Result<usize, PathError> {
+        if parent.is_some_and(|p| p >= self.joints.len()) {
+            return Err(PathError::UnknownJoint);
+        }
+        self.joints.push(joint);
+        self.parents.push(parent);
+        Ok(self.joints.len() - 1)
+    }
+
+    /// Number of joints.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.joints.len()
+    }
+
+    /// Whether there are no joints.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.joints.is_empty()
+    }
+
+    /// The joints, in index order.
+    #[must_use]
+    pub fn joints(&self) -> &[Joint] {
+        &self.joints
+    }
+
+    /// Mutable access to the joints.
+    pub fn joints_mut(&mut self) -> &mut [Joint] {
+        &mut self.joints
+    }
+
+    /// The parent of joint `i`.
+    #[must_use]
+    pub fn parent(&self, i: usize) -> Option<usize> {
+        self.parents.get(i).copied().flatten()
+    }
+
+    /// World transform of every joint.
+    #[must_use]
+    pub fn world_transforms(&self) -> Vec<Affine3A> {
+        let mut out: Vec<Affine3A> = Vec::with_capacity(self.joints.len());
+        for (joint, parent) in self.joints.iter().zip(&self.parents) {
+            let base = parent.map_or(self.placement, |p| out[p]);
+            out.push(base * joint.local_transform());
+        }
+        out
+    }
+
+    /// World transform of joint `i`'s parent frame.
+    fn parent_world(&self, worlds: &[Affine3A], i: usize) -> Affine3A {
+        self.parent(i).map_or(self.placement, |p| worlds[p])
+    }
+
+    /// The chain from `start` to `end` with the effector at `effector` in the end joint's frame.
+    ///
+    /// When `start` is an ancestor of `end` the chain is based on the start's parent. Otherwise
+    /// it is pinned: based on the start's world transform, reversed up to the lowest common
+    /// ancestor, forward down to the end; [`apply`](Self::apply) then moves the placement so that
+    /// the start keeps its world pose.
+    pub fn chain(&self, start: usize, end: usize, effector: Vec3) -> Result<SkeletonChain, PathError> {
+        if start >= self.len() || end >= self.len() {
+            return Err(PathError::UnknownJoint);
+        }
+        let path = find_path(start, end, |i| self.parent(i))?;
+        let worlds = self.world_transforms();
+        let base = if path.is_pinned() { worlds[start] } else { self.parent_world(&worlds, start) };
+        let mut chain = Chain::new(base).with_effector(effector);
+        let mut joints = Vec::new();
+        for (i, direction) in path.links() {
+            chain.push(self.joints[i], direction);
+            joints.push(i);
+        }
+        Ok(SkeletonChain { chain, joints, path })
+    }
+
+    /// Writes a solved chain's angles back and, for a pinned chain, re-places the skeleton so
+    /// the start joint keeps the world pose the chain was based on.
+    pub fn apply(&mut self, solved: &SkeletonChain) {
+        for (&i, link) in solved.joints.iter().zip(&solved.chain.links) {
+            self.joints[i].angles = link.joint.angles;
+        }
+        if !solved.path.is_pinned() {
+            return;
+        }
+        // The frame after the reversed links is the common ancestor's new world transform.
+        let mut world = solved.chain.base;
+        for link in &solved.chain.links[..solved.path.up.len()] {
+            world *= super::chain::link_transform(link);
+        }
+        // Walk from the common ancestor to the top, undoing each local transform exactly once.
+        let mut node = Some(solved.path.common_ancestor);
+        while let Some(i) = node {
+            world *= self.joints[i].local_transform().inverse();
+            node = self.parent(i);
+        }
+        self.placement = world;
+    }
+}

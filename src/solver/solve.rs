@@ -1,0 +1,854 @@
+//! The iterative solve: settings, the least-squares step, limits, stopping, the report.
+
+use core::fmt;
+
+use glam::{DVec3, Vec3, Vec3A};
+
+use super::chain::{Chain, Kinematics, pivot_frame};
+use super::linalg::Sym3;
+
+/// How each iteration turns the error into joint-angle changes.
+///
+/// All of them work on the 3×3 matrix `A = J·W·Jᵀ` (`W` = inverse stiffness, one entry per free
+/// angle), never on an N×N matrix: `Δθ = W·Jᵀ·y` with `y` from a 3×3 solve.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
+pub enum Method {
+    /// The classic pseudo-inverse `Δθ = J⁺·e` through the SVD of `J`; singular values below
+    /// `threshold · σ_max` are dropped. Fast near the target, jumpy near singular poses.
+    PseudoInverse {
+        /// Relative cut-off for small singular values (dimensionless, e.g. `1e-3`).
+        threshold: f32,
+    },
+    /// Damped least squares `Δθ = Jᵀ·(J·Jᵀ + λ²·I)⁻¹·e`: stable near singular poses.
+    #[doc(alias = "levenberg_marquardt")]
+    DampedLeastSquares {
+        /// The damping `λ` as a fraction of the chain's reach (dimensionless), so the same
+        /// value behaves the same on a chain of any size. `0.1` damps strongly, `0.01` lightly.
+        lambda: f32,
+    },
+    /// Selectively damped least squares (Buss & Kim 2005): each singular direction is damped by
+    /// how far a unit of effector motion along it would turn the joints, and no angle changes
+    /// by more than `gamma_max` per iteration.
+    SelectivelyDamped {
+        /// Largest joint-angle change per iteration, radians (Buss & Kim use π/4).
+        gamma_max: f32,
+    },
+    /// The Jacobian transpose `Δθ = α·Jᵀ·e` with the step `α` that minimises the linearised
+    /// error. Cheap per iteration but needs many iterations.
+    Transpose,
+}
+
+impl Method {
+    /// Default relative singular-value cut-off of [`Method::PseudoInverse`].
+    pub const DEFAULT_THRESHOLD: f32 = 1e-3;
+    /// Default relative damping of [`Method::DampedLeastSquares`].
+    pub const DEFAULT_LAMBDA: f32 = 0.05;
+    /// Default `gamma_max` of [`Method::SelectivelyDamped`], radians.
+    pub const DEFAULT_GAMMA_MAX: f32 = core::f32::consts::FRAC_PI_4;
+
+    /// The pseudo-inverse with its default threshold.
+    #[must_use]
+    pub const fn pseudo_inverse() -> Self {
+        Self::PseudoInverse { threshold: Self::DEFAULT_THRESHOLD }
+    }
+
+    /// Damped least squares with its default damping.
+    #[must_use]
+    pub const fn damped_least_squares() -> Self {
+        Self::DampedLeastSquares { lambda: Self::DEFAULT_LAMBDA }
+    }
+
+    /// Selectively damped least squares with its default `gamma_max`.
+    #[must_use]
+    pub const fn selectively_damped() -> Self {
+        Self::SelectivelyDamped { gamma_max: Self::DEFAULT_GAMMA_MAX }
+    }
+}
+
+impl Default for Method {
+    fn default() -> Self {
+        Self::damped_least_squares()
+    }
+}
+
+/// A distance tolerance, either in world units or as a fraction of the chain's reach.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Tolerance {
+    /// World units.
+    Absolute(f32),
+    /// Fraction of the chain's reach: scale-invariant.
+    Relative(f32),
+}
+
+impl Tolerance {
+    /// The tolerance in world units for a chain of the given reach.
+    #[must_use]
+    pub fn resolve(self, reach: f32) -> f32 {
+        match self {
+            Self::Absolute(d) => d,
+            Self::Relative(r) => r * reach,
+        }
+    }
+
+    fn is_valid(self) -> bool {
+        let v = match self {
+            Self::Absolute(d) | Self::Relative(d) => d,
+        };
+        v.is_finite() && v >= 0.0
+    }
+}
+
+impl Default for Tolerance {
+    fn default() -> Self {
+        Self::Relative(SolveSettings::DEFAULT_RELATIVE_EPSILON)
+    }
+}
+
+/// Everything that tunes a solve. The defaults are scale-invariant: they work unchanged on a
+/// chain a centimetre or a hundred metres long.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SolveSettings {
+    /// The least-squares method.
+    pub method: Method,
+    /// Fraction of each computed `Δθ` that is applied (`θ += step·Δθ`). `1.0` is the full
+    /// Newton-like step; smaller is slower but smoother; above about 2 it overshoots and diverges.
+    pub step: f32,
+    /// Stop when the effector is this close to the target.
+    pub epsilon: Tolerance,
+    /// Most iterations per solve.
+    pub max_iterations: u32,
+    /// Largest change of any one angle per iteration, radians. The whole step is scaled down to
+    /// respect it, so its direction is kept.
+    pub max_angle_step: f32,
+    /// Largest error the linearised step aims to remove per iteration, as a fraction of the
+    /// reach: the error vector is shortened to this length first (Buss' target clamping). Keeps
+    /// far targets from overshooting; `f32::INFINITY` disables it.
+    pub max_error_step: f32,
+    /// Gain of the null-space pull towards the rest pose (all angles zero), per iteration; `0`
+    /// disables it. It never fights the target: it acts only in the null space of the Jacobian.
+    pub rest_weight: f32,
+    /// Whether joint limits are enforced.
+    pub use_limits: bool,
+    /// Stop as stalled when the error has not improved by 0.1% over this many iterations.
+    pub stall_iterations: u32,
+    /// When a solve stalls away from the target (a local minimum, or limits in the way), start
+    /// again from up to this many deterministic pseudo-random poses within the limits, sharing
+    /// the `max_iterations` budget. The best pose over all attempts is kept. `0` disables it.
+    pub restarts: u32,
+    /// Whether to record the error before each iteration in [`SolveReport::errors`].
+    pub record_errors: bool,
+}
+
+impl SolveSettings {
+    /// Default [`epsilon`](Self::epsilon), relative to reach.
+    pub const DEFAULT_RELATIVE_EPSILON: f32 = 1e-3;
+    /// Default [`max_iterations`](Self::max_iterations).
+    pub const DEFAULT_MAX_ITERATIONS: u32 = 100;
+    /// Default [`max_angle_step`](Self::max_angle_step), radians.
+    pub const DEFAULT_MAX_ANGLE_STEP: f32 = 0.5;
+    /// Default [`max_error_step`](Self::max_error_step), fraction of reach.
+    pub const DEFAULT_MAX_ERROR_STEP: f32 = 0.3;
+    /// Default [`stall_iterations`](Self::stall_iterations).
+    pub const DEFAULT_STALL_ITERATIONS: u32 = 12;
+    /// Default [`restarts`](Self::restarts).
+    pub const DEFAULT_RESTARTS: u32 = 4;
+
+    /// Sets the method.
+    #[must_use]
+    pub const fn with_method(mut self, method: Method) -> Self {
+        self.method = method;
+        self
+    }
+
+    /// Sets the step.
+    #[must_use]
+    pub const fn with_step(mut self, step: f32) -> Self {
+        self.step = step;
+        self
+    }
+
+    /// Sets the tolerance.
+    #[must_use]
+    pub const fn with_epsilon(mut self, epsilon: Tolerance) -> Self {
+        self.epsilon = epsilon;
+        self
+    }
+
+    /// Sets the iteration cap.
+    #[must_use]
+    pub const fn with_max_iterations(mut self, max_iterations: u32) -> Self {
+        self.max_iterations = max_iterations;
+        self
+    }
+
+    /// Sets the rest-pose weight.
+    #[must_use]
+    pub const fn with_rest_weight(mut self, rest_weight: f32) -> Self {
+        self.rest_weight = rest_weight;
+        self
+    }
+
+    /// Enables or disables limits.
+    #[must_use]
+    pub const fn with_limits(mut self, use_limits: bool) -> Self {
+        self.use_limits = use_limits;
+        self
+    }
+
+    /// Sets the number of restarts.
+    #[must_use]
+    pub const fn with_restarts(mut self, restarts: u32) -> Self {
+        self.restarts = restarts;
+        self
+    }
+
+    /// Records the error of each iteration.
+    #[must_use]
+    pub const fn with_recorded_errors(mut self, record: bool) -> Self {
+        self.record_errors = record;
+        self
+    }
+
+    fn validate(&self) -> Result<(), SolveError> {
+        let bad = |what: &'static str| Err(SolveError::InvalidSettings(what));
+        if !(self.step.is_finite() && self.step > 0.0) {
+            return bad("step must be finite and positive");
+        }
+        if !self.epsilon.is_valid() {
+            return bad("epsilon must be finite and not negative");
+        }
+        if !(self.max_angle_step > 0.0) {
+            return bad("max_angle_step must be positive");
+        }
+        if !(self.max_error_step > 0.0) {
+            return bad("max_error_step must be positive");
+        }
+        if !(self.rest_weight.is_finite() && self.rest_weight >= 0.0) {
+            return bad("rest_weight must be finite and not negative");
+        }
+        match self.method {
+            Method::PseudoInverse { threshold } if !(threshold.is_finite() && threshold >= 0.0) => {
+                bad("pseudo-inverse threshold must be finite and not negative")
+            }
+            Method::DampedLeastSquares { lambda } if !(lambda.is_finite() && lambda >= 0.0) => {
+                bad("lambda must be finite and not negative")
+            }
+            Method::SelectivelyDamped { gamma_max } if !(gamma_max.is_finite() && gamma_max > 0.0) => {
+                bad("gamma_max must be finite and positive")
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+impl Default for SolveSettings {
+    fn default() -> Self {
+        Self {
+            method: Method::default(),
+            step: 1.0,
+            epsilon: Tolerance::default(),
+            max_iterations: Self::DEFAULT_MAX_ITERATIONS,
+            max_angle_step: Self::DEFAULT_MAX_ANGLE_STEP,
+            max_error_step: Self::DEFAULT_MAX_ERROR_STEP,
+            rest_weight: 0.0,
+            use_limits: true,
+            stall_iterations: Self::DEFAULT_STALL_ITERATIONS,
+            restarts: Self::DEFAULT_RESTARTS,
+            record_errors: false,
+        }
+    }
+}
+
+/// Why a solve stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum StopReason {
+    /// The error fell below epsilon.
+    Reached,
+    /// `max_iterations` ran out.
+    MaxIterations,
+    /// The error stopped improving (typically: the target is out of reach or blocked by limits).
+    Stalled,
+}
+
+/// The outcome of a solve that ran.
+#[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
+pub struct SolveReport {
+    /// Whether the final error is within epsilon.
+    pub reached: bool,
+    /// Final distance between effector and target, world units.
+    pub error: f32,
+    /// The tolerance that was applied, world units.
+    pub epsilon: f32,
+    /// Iterations performed (angle updates), over all attempts.
+    pub iterations: u32,
+    /// Restarts used (see [`SolveSettings::restarts`]).
+    pub restarts: u32,
+    /// Why it stopped.
+    pub stop: StopReason,
+    /// The chain's reach, world units.
+    pub reach: f32,
+    /// The error before each iteration and after the last (`iterations + 1` values) when
+    /// [`SolveSettings::record_errors`] is set, else empty.
+    pub errors: Vec<f32>,
+}
+
+/// Why a solve could not run. The chain's angles are left exactly as they were.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
+pub enum SolveError {
+    /// The chain has no links.
+    EmptyChain,
+    /// The target has a NaN or infinite coordinate.
+    NonFiniteTarget,
+    /// The base transform or the effector offset has a NaN or infinite value.
+    NonFiniteBase,
+    /// A joint's translation, rest rotation, scale or angles are not finite.
+    NonFiniteJoint {
+        /// Index of the link.
+        link: usize,
+    },
+    /// A reversed link has a zero scale, so its inverse does not exist.
+    SingularScale {
+        /// Index of the link.
+        link: usize,
+    },
+    /// A free angle has `min > max` or a NaN limit.
+    InvalidLimits {
+        /// Index of the link.
+        link: usize,
+        /// Which angle (0, 1, 2).
+        axis: usize,
+    },
+    /// A free angle has a stiffness that is NaN, zero or negative.
+    InvalidStiffness {
+        /// Index of the link.
+        link: usize,
+        /// Which angle (0, 1, 2).
+        axis: usize,
+    },
+    /// No joint on the chain has a free angle.
+    NoFreeDof,
+    /// A joint with free angles coincides with the effector (every bone between them has zero
+    /// length), so turning it cannot move the effector.
+    ZeroLengthBone {
+        /// Index of the link.
+        link: usize,
+    },
+    /// A setting is out of range.
+    InvalidSettings(&'static str),
+}
+
+impl fmt::Display for SolveError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::EmptyChain => write!(f, "the chain has no joints"),
+            Self::NonFiniteTarget => write!(f, "the target position is NaN or infinite"),
+            Self::NonFiniteBase => {
+                write!(f, "the chain's base transform or effector offset is NaN or infinite")
+            }
+            Self::NonFiniteJoint { link } => {
+                write!(f, "joint {link} has a NaN or infinite translation, rotation, scale or angle")
+            }
+            Self::SingularScale { link } => {
+                write!(f, "joint {link} has a zero scale and is walked in reverse, so it cannot be inverted")
+            }
+            Self::InvalidLimits { link, axis } => {
+                write!(f, "joint {link} angle {axis}: limits are NaN or min > max")
+            }
+            Self::InvalidStiffness { link, axis } => {
+                write!(f, "joint {link} angle {axis}: stiffness must be positive (infinity locks the angle)")
+            }
+            Self::NoFreeDof => write!(f, "no joint on the chain has a free angle: give at least one a Dof"),
+            Self::ZeroLengthBone { link } => write!(
+                f,
+                "joint {link} sits on the effector (zero-length bones), so it cannot move it; \
+                 end the chain further out or set an effector offset"
+            ),
+            Self::InvalidSettings(what) => write!(f, "invalid solver settings: {what}"),
+        }
+    }
+}
+
+impl core::error::Error for SolveError {}
+
+/// A free angle: which link, which of its angles, and its weight (inverse stiffness).
+#[derive(Clone, Copy, Debug, Default)]
+struct FreeDof {
+    link: u32,
+    axis: u8,
+    /// 1 if the last update clamped it at max, -1 at min, 0 otherwise.
+    clamped: i8,
+    weight: f32,
+}
+
+/// Reusable solver state. Keep one per thread and call [`Solver::solve`] as often as needed:
+/// after the first solve of a given chain size it allocates nothing.
+#[derive(Clone, Debug, Default)]
+pub struct Solver {
+    kin: Kinematics,
+    dofs: Vec<FreeDof>,
+    /// Jacobian columns of the current iteration, one per free angle.
+    cols: Vec<Vec3A>,
+    /// Weight applied this iteration (0 for an angle left out at a limit).
+    active: Vec<f32>,
+    /// Angle changes of the current iteration.
+    delta: Vec<f32>,
+    best: Vec<Vec3>,
+    /// Last accepted pose of the damped least-squares trust region.
+    accepted: Vec<Vec3>,
+    below: Vec<f32>,
+}
+
+/// An error that does not fall below this fraction of the best so far is no progress.
+const STALL_FACTOR: f32 = 0.999;
+/// With a rest-pose pull, a reached solve goes on while the pull still turns some angle by more
+/// than this many radians per iteration.
+const NULL_SPACE_SETTLED: f32 = 1e-3;
+/// Angles within this distance of a limit count as sitting on it, radians.
+const LIMIT_TOLERANCE: f32 = 1e-6;
+/// A joint whose pivot is closer to the effector than this fraction of the chain's length is
+/// on the effector.
+const ZERO_LENGTH: f32 = 1e-6;
+
+impl Solver {
+    /// A solver with empty buffers.
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Moves the chain's free angles so that its effector reaches `target` (world space).
+    ///
+    /// On `Err` nothing was changed. On `Ok` the angles are the best pose found (never worse
+    /// than the starting pose, always within limits when [`SolveSettings::use_limits`] is set).
+    pub fn solve(
+        &mut self,
+        chain: &mut Chain,
+        target: Vec3,
+        settings: &SolveSettings,
+    ) -> Result<SolveReport, SolveError> {
+        settings.validate()?;
+        self.prepare(chain, target, settings)?;
+        let target = Vec3A::from(target);
+        let (reach, pivot) = self.prepare_reach(chain)?;
+        let max_error = settings.max_error_step * reach;
+        // Beyond the reach sphere no pose does better than stretching out: restarts cannot help.
+        let restarts_allowed = if pivot.distance(target) > reach { 0 } else { settings.restarts };
+        let epsilon = settings.epsilon.resolve(reach);
+        let (lambda, adaptive) = match settings.method {
+            Method::DampedLeastSquares { lambda } => (f64::from(lambda * reach), true),
+            _ => (0.0, false),
+        };
+        // Levenberg-Marquardt style trust region for damped least squares: a step that makes
+        // the error grow is undone and the damping raised; accepted steps lower it again, never
+        // below `lambda`. Keeps small damping fast near the target and stable near singular
+        // (stretched-out) poses.
+        let max_boost = if lambda > 0.0 { f64::from(reach) * 2.0 / lambda } else { 1.0 };
+        let mut boost = 1.0f64;
+        let mut accepted_error = f32::INFINITY;
+        let mut errors = Vec::new();
+        if settings.record_errors {
+            errors.reserve(settings.max_iterations as usize + 1);
+        }
+
+        let mut iterations = 0;
+        let mut restarts = 0;
+        let mut best_error = f32::INFINITY;
+        // Largest null-space angle change of the last step (infinite until a step is taken).
+        let mut null_motion = if settings.rest_weight > 0.0 { f32::INFINITY } else { 0.0 };
+        let mut stall_reference = f32::INFINITY;
+        let mut stall_since = 0;
+        let stop = loop {
+            let mut e = target - self.kin.effector;
+            let mut error = e.length();
+            if adaptive && iterations > 0 {
+                if error > accepted_error && boost < max_boost {
+                    for (l, a) in chain.links.iter_mut().zip(&self.accepted) {
+                        l.joint.angles = *a;
+                    }
+                    self.kin.forward(chain);
+                    e = target - self.kin.effector;
+                    error = e.length();
+                    boost = (boost * 4.0).min(max_boost);
+                } else {
+                    boost = (boost * 0.5).max(1.0);
+                }
+            }
+            if adaptive && error <= accepted_error {
+                accepted_error = error;
+                for (a, l) in self.accepted.iter_mut().zip(&chain.links) {
+                    *a = l.joint.angles;
+                }
+            }
+            if settings.record_errors {
+                errors.push(error);
+            }
+            // The best pose is the one with least error, or the latest one within epsilon (with
+            // a rest-pose pull, later poses within epsilon are more natural).
+            if error < best_error || error <= epsilon {
+                best_error = error;
+                for (b, l) in self.best.iter_mut().zip(&chain.links) {
+                    *b = l.joint.angles;
+                }
+            }
+            if error <= epsilon
+                && (null_motion <= NULL_SPACE_SETTLED || iterations >= settings.max_iterations)
+            {
+                break StopReason::Reached;
+            }
+            if iterations >= settings.max_iterations {
+                break StopReason::MaxIterations;
+            }
+            let stalled = if error < stall_reference * STALL_FACTOR {
+                stall_reference = error;
+                stall_since = iterations;
+                false
+            } else {
+                iterations - stall_since >= settings.stall_iterations
+            };
+            let step = if stalled {
+                None
+            } else {
+                self.kin.backward(chain);
+                let e_step = if error > max_error { e * (max_error / error) } else { e };
+                self.step(chain, e_step, lambda * boost, settings)
+            };
+            if let Some(null) = step {
+                null_motion = null;
+            } else if error <= epsilon {
+                break StopReason::Reached;
+            } else {
+                if restarts >= restarts_allowed {
+                    break StopReason::Stalled;
+                }
+                restarts += 1;
+                random_pose(chain, &mut self.dofs, restarts);
+                accepted_error = f32::INFINITY;
+                boost = 1.0;
+                stall_reference = f32::INFINITY;
+                stall_since = iterations;
+            }
+            self.kin.forward(chain);
+            iterations += 1;
+        };
+
+        // Keep the best pose seen: a diverging step never leaves the chain worse than it started.
+        let final_error = (target - self.kin.effector).length();
+        let error = if final_error > best_error {
+            for (l, b) in chain.links.iter_mut().zip(&self.best) {
+                l.joint.angles = *b;
+            }
+            best_error
+        } else {
+            final_error
+        };
+        let reached = error <= epsilon;
+        Ok(SolveReport {
+            reached,
+            error,
+            epsilon,
+            iterations,
+            restarts,
+            stop: if reached { StopReason::Reached } else { stop },
+            reach,
+            errors,
+        })
+    }
+
+    /// Validates the input, lists the free angles and clamps the start pose into the limits.
+    fn prepare(
+        &mut self,
+        chain: &mut Chain,
+        target: Vec3,
+        settings: &SolveSettings,
+    ) -> Result<(), SolveError> {
+        if chain.links.is_empty() {
+            return Err(SolveError::EmptyChain);
+        }
+        if !target.is_finite() {
+            return Err(SolveError::NonFiniteTarget);
+        }
+        if !(chain.base.is_finite() && chain.effector.is_finite()) {
+            return Err(SolveError::NonFiniteBase);
+        }
+        self.dofs.clear();
+        for (i, link) in chain.links.iter().enumerate() {
+            let j = &link.joint;
+            if !j.is_finite() {
+                return Err(SolveError::NonFiniteJoint { link: i });
+            }
+            if link.direction == super::LinkDirection::Reversed && j.scale.cmpeq(Vec3::ZERO).any() {
+                return Err(SolveError::SingularScale { link: i });
+            }
+            for axis in 0..3 {
+                if !j.dof.has(axis) {
+                    continue;
+                }
+                let (lo, hi) = (j.min[axis], j.max[axis]);
+                if lo.is_nan() || hi.is_nan() || lo > hi {
+                    return Err(SolveError::InvalidLimits { link: i, axis });
+                }
+                let s = j.stiffness[axis];
+                if !(s > 0.0) {
+                    return Err(SolveError::InvalidStiffness { link: i, axis });
+                }
+                let weight = 1.0 / s;
+                if weight > 0.0 {
+                    self.dofs.push(FreeDof { link: i as u32, axis: axis as u8, clamped: 0, weight });
+                }
+            }
+        }
+        if self.dofs.is_empty() {
+            return Err(SolveError::NoFreeDof);
+        }
+        if settings.use_limits {
+            for link in &mut chain.links {
+                link.joint.clamp_to_limits();
+            }
+        }
+        let n = self.dofs.len();
+        self.cols.resize(n, Vec3A::ZERO);
+        self.active.resize(n, 0.0);
+        self.delta.resize(n, 0.0);
+        self.best.resize(chain.links.len(), Vec3::ZERO);
+        self.accepted.resize(chain.links.len(), Vec3::ZERO);
+        Ok(())
+    }
+
+    /// First forward pass, the zero-length check, the reach and the first free pivot (world).
+    fn prepare_reach(&mut self, chain: &Chain) -> Result<(f32, Vec3A), SolveError> {
+        self.kin.prepare(chain);
+        self.kin.forward(chain);
+        if !self.kin.effector.is_finite() {
+            return Err(SolveError::NonFiniteBase);
+        }
+        let (reach, first) = self.kin.reach(chain, &mut self.below);
+        let total = self.below[0];
+        let last = chain.links.len() - 1;
+        let mut any_useful = false;
+        for d in &self.dofs {
+            let i = d.link as usize;
+            let length = self.below[pivot_frame(&chain.links[i], i)];
+            if length > ZERO_LENGTH * total && length > 0.0 {
+                any_useful = true;
+            } else if !(i == last && pivot_frame(&chain.links[i], i) == last + 1) {
+                // The end bone's own angles cannot move a point at its origin: that is normal.
+                // Any other free joint on the effector is a modelling error.
+                return Err(SolveError::ZeroLengthBone { link: i });
+            }
+        }
+        if !any_useful {
+            // Only the end bone is free, and its angles cannot move its own origin.
+            return Err(SolveError::NoFreeDof);
+        }
+        let pivot = first.map_or(self.kin.effector, |i| self.kin.links[i].pivot);
+        Ok((reach, pivot))
+    }
+
+    /// One least-squares step. Returns `None` when no angle can move, else the largest angle
+    /// change due to the rest-pose pull alone (0 without one).
+    fn step(&mut self, chain: &mut Chain, e: Vec3A, lambda: f64, settings: &SolveSettings) -> Option<f32> {
+        let use_limits = settings.use_limits;
+        let beta = settings.rest_weight;
+        // A = J·W·Jᵀ, accumulated column by column in SIMD f32, solved in f64.
+        let (mut ax, mut ay, mut az) = (Vec3A::ZERO, Vec3A::ZERO, Vec3A::ZERO);
+        let mut jz = Vec3A::ZERO;
+        let mut any = false;
+        for ((d, col), active) in self.dofs.iter().zip(&mut self.cols).zip(&mut self.active) {
+            let link = d.link as usize;
+            let axis = d.axis as usize;
+            let c = self.kin.column(link, axis);
+            *col = c;
+            let j = &chain.links[link].joint;
+            let theta = j.angles[axis];
+            let mut w = d.weight;
+            if use_limits {
+                let g = c.dot(e);
+                let at_max = theta >= j.max[axis] - LIMIT_TOLERANCE;
+                let at_min = theta <= j.min[axis] + LIMIT_TOLERANCE;
+                if (at_max && (g > 0.0 || d.clamped > 0)) || (at_min && (g < 0.0 || d.clamped < 0)) {
+                    w = 0.0;
+                }
+            }
+            *active = w;
+            if w > 0.0 {
+                any = true;
+                let wc = c * w;
+                ax += wc * c.x;
+                ay += wc * c.y;
+                az += wc * c.z;
+                if beta > 0.0 {
+                    jz += c * (-beta * theta);
+                }
+            }
+        }
+        if !any {
+            return None;
+        }
+        let a = Sym3::from_cols_f32(ax, ay, az);
+        let e64 = DVec3::from(Vec3::from(e));
+        let jz64 = DVec3::from(Vec3::from(jz));
+        let null_space = beta > 0.0 && settings.method != Method::Transpose;
+        let mut cap = settings.max_angle_step;
+        // Task part: Δθ_task = W·Jᵀ·y.
+        let y = match settings.method {
+            Method::DampedLeastSquares { .. } => {
+                // A tiny floor keeps an undamped (lambda = 0) solve defined at singular poses.
+                let damping = (lambda * lambda).max(a.trace() * 1e-12);
+                a.solve_damped(damping, e64)?
+            }
+            Method::PseudoInverse { threshold } => pseudo_inverse(a, threshold, e64),
+            Method::SelectivelyDamped { gamma_max } => {
+                cap = cap.min(gamma_max);
+                self.sdls(a, e64, gamma_max)
+            }
+            Method::Transpose => {
+                let ae = a.mul_vec(e64);
+                let den = ae.length_squared();
+                if !(den > 0.0) {
+                    return None;
+                }
+                e64 * (e64.dot(ae) / den)
+            }
+        };
+        // Null-space part: Δθ_null = z − W·Jᵀ·A⁺·J·z, z = −β·θ. It goes through the undamped
+        // pseudo-inverse so that it is an exact projection and never drags the effector off.
+        let y_null = if null_space {
+            let threshold = match settings.method {
+                Method::PseudoInverse { threshold } => threshold,
+                _ => Method::DEFAULT_THRESHOLD,
+            };
+            pseudo_inverse(a, threshold, jz64)
+        } else {
+            DVec3::ZERO
+        };
+        if !(y.is_finite() && y_null.is_finite()) {
+            return None;
+        }
+        let y = Vec3A::from(y.as_vec3());
+        let y_null = Vec3A::from(y_null.as_vec3());
+        let mut largest = 0.0f32;
+        let mut null_largest = 0.0f32;
+        for (k, d) in self.dofs.iter().enumerate() {
+            let w = self.active[k];
+            let mut delta = w * self.cols[k].dot(y);
+            if null_space && w > 0.0 {
+                let theta = chain.links[d.link as usize].joint.angles[d.axis as usize];
+                let null = -beta * theta - w * self.cols[k].dot(y_null);
+                null_largest = null_largest.max(null.abs());
+                delta += null;
+            }
+            self.delta[k] = delta;
+            largest = largest.max(delta.abs());
+        }
+        if !(largest > 0.0) {
+            return None;
+        }
+        let scale = if largest * settings.step > cap { cap / largest } else { settings.step };
+        for (d, delta) in self.dofs.iter_mut().zip(&self.delta) {
+            let j = &mut chain.links[d.link as usize].joint;
+            let axis = d.axis as usize;
+            let mut theta = j.angles[axis] + scale * delta;
+            d.clamped = 0;
+            if use_limits {
+                if theta > j.max[axis] {
+                    theta = j.max[axis];
+                    d.clamped = 1;
+                } else if theta < j.min[axis] {
+                    theta = j.min[axis];
+                    d.clamped = -1;
+                }
+            }
+            j.angles[axis] = theta;
+        }
+        Some(null_largest * scale)
+    }
+
+    /// Selectively damped least squares (Buss & Kim 2005) in the form `Δθ = W·Jᵀ·y`.
+    ///
+    /// With `Ĵ = J·W^½ = U·Σ·Vᵀ`, each singular direction `i` contributes `φᵢ = (αᵢ/σᵢ)·vᵢ` with
+    /// `αᵢ = uᵢ·e`, clamped (max-abs) to `γᵢ = min(1, 1/Mᵢ)·γ_max` where
+    /// `Mᵢ = Σₖ |vₖᵢ|·‖ĉₖ‖ / σᵢ` is how far the joints turn per unit of effector motion along `uᵢ`.
+    /// Since `vᵢ = Ĵᵀ·uᵢ/σᵢ`, the sum is `Ĵᵀ·Σ sᵢ·uᵢ`: one 3-vector `y`, no N×3 matrix.
+    fn sdls(&self, a: Sym3, e: DVec3, gamma_max: f32) -> DVec3 {
+        let (vals, vecs) = a.eigen();
+        if !(vals[0] > 0.0) {
+            return DVec3::ZERO;
+        }
+        // Per direction: Σₖ |ĉₖ·uᵢ|·‖ĉₖ‖ and maxₖ |ĉₖ·uᵢ|.
+        let mut sum = [0.0f64; 3];
+        let mut max = [0.0f64; 3];
+        for (c, &w) in self.cols.iter().zip(&self.active) {
+            if w <= 0.0 {
+                continue;
+            }
+            let c = DVec3::from(Vec3::from(*c)) * f64::from(w).sqrt();
+            let norm = c.length();
+            for i in 0..3 {
+                let p = c.dot(vecs[i]).abs();
+                sum[i] += p * norm;
+                max[i] = max[i].max(p);
+            }
+        }
+        let gamma_max = f64::from(gamma_max);
+        let mut y = DVec3::ZERO;
+        for i in 0..3 {
+            let s2 = vals[i];
+            if !(s2 > vals[0] * 1e-12) {
+                continue;
+            }
+            let alpha = vecs[i].dot(e);
+            let m = sum[i] / s2;
+            let gamma = if m > 1.0 { gamma_max / m } else { gamma_max };
+            let mut s = alpha / s2;
+            let largest = (s * max[i]).abs();
+            if largest > gamma {
+                s *= gamma / largest;
+            }
+            y += vecs[i] * s;
+        }
+        y
+    }
+}
+
+/// `A⁺·r` from the eigen-decomposition of `A`, dropping singular values below
+/// `threshold · σ_max` (eigenvalues below `threshold² · λ_max`).
+fn pseudo_inverse(a: Sym3, threshold: f32, r: DVec3) -> DVec3 {
+    let (vals, vecs) = a.eigen();
+    let cut = vals[0] * f64::from(threshold) * f64::from(threshold);
+    let mut y = DVec3::ZERO;
+    for (s2, u) in vals.into_iter().zip(vecs) {
+        if s2 > cut && s2 > 0.0 {
+            y += u * (u.dot(r) / s2);
+        }
+    }
+    y
+}
+
+/// Sets every free angle to a deterministic pseudo-random value within its limits (and within
+/// ±π), for restart number `seed`.
+fn random_pose(chain: &mut Chain, dofs: &mut [FreeDof], seed: u32) {
+    let mut state = 0x9E37_79B9_7F4A_7C15_u64 ^ (u64::from(seed) << 32 | dofs.len() as u64);
+    for d in dofs {
+        d.clamped = 0;
+        // splitmix64
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        let u = (z >> 40) as f32 / (1u64 << 24) as f32;
+        let j = &mut chain.links[d.link as usize].joint;
+        let axis = d.axis as usize;
+        let lo = j.min[axis].max(-core::f32::consts::PI);
+        let hi = j.max[axis].min(core::f32::consts::PI);
+        j.angles[axis] = if lo <= hi { lo + (hi - lo) * u } else { j.min[axis] };
+    }
+}
+
+/// Solves with a temporary [`Solver`]. Prefer keeping a `Solver` to reuse its buffers.
+pub fn solve(chain: &mut Chain, target: Vec3, settings: &SolveSettings) -> Result<SolveReport, SolveError> {
+    Solver::new().solve(chain, target, settings)
+}

@@ -1,0 +1,732 @@
+//! Solver tests: Jacobian against finite differences, property tests over random chains, bad
+//! input, pinned chains, scale invariance and the step/epsilon study.
+
+use glam::{Affine3A, DAffine3, DQuat, DVec3, EulerRot, Quat, Vec3};
+use proptest::prelude::*;
+use proptest::strategy::ValueTree;
+use proptest::test_runner::{Config, TestRunner};
+
+use super::*;
+
+const ORDERS: [EulerRot; 24] = [
+    EulerRot::XYZ,
+    EulerRot::XZY,
+    EulerRot::YXZ,
+    EulerRot::YZX,
+    EulerRot::ZXY,
+    EulerRot::ZYX,
+    EulerRot::XYX,
+    EulerRot::XZX,
+    EulerRot::YXY,
+    EulerRot::YZY,
+    EulerRot::ZXZ,
+    EulerRot::ZYZ,
+    EulerRot::XYZEx,
+    EulerRot::XZYEx,
+    EulerRot::YXZEx,
+    EulerRot::YZXEx,
+    EulerRot::ZXYEx,
+    EulerRot::ZYXEx,
+    EulerRot::XYXEx,
+    EulerRot::XZXEx,
+    EulerRot::YXYEx,
+    EulerRot::YZYEx,
+    EulerRot::ZXZEx,
+    EulerRot::ZYZEx,
+];
+
+/// A random chain and a pose within its limits.
+#[derive(Clone, Debug)]
+struct Case {
+    chain: Chain,
+    /// Angles within limits, one per link; their FK is a reachable target.
+    pose: Vec<Vec3>,
+}
+
+impl Case {
+    fn target(&self) -> Vec3 {
+        let mut c = self.chain.clone();
+        c.set_angles(&self.pose);
+        c.effector_position()
+    }
+}
+
+fn finite_or(v: f32, fallback: f32) -> f32 {
+    if v.is_finite() { v } else { fallback }
+}
+
+/// One random joint and a random in-limit angle triple for it.
+fn joint_strategy(unlimited_ball: bool) -> impl Strategy<Value = (Joint, Vec3)> {
+    (
+        prop::array::uniform3(-1.0f32..1.0),
+        0.2f32..1.0,
+        prop::array::uniform3(-3.1f32..3.1),
+        0usize..24,
+        0u8..8,
+        prop::array::uniform3(0.05f32..3.0),
+        prop::array::uniform3(0.05f32..3.0),
+        prop::array::uniform3(0.0f32..1.0),
+        0u8..4,
+    )
+        .prop_map(move |(dir, len, rest, order, dof, lo, hi, u, kind)| {
+            let dir = Vec3::from(dir).try_normalize().unwrap_or(Vec3::Y);
+            let mut joint = Joint::new(dir * len, Dof::from_bits(dof))
+                .with_rest(Quat::from_euler(EulerRot::XYZ, rest[0], rest[1], rest[2]))
+                .with_euler(ORDERS[order]);
+            if unlimited_ball {
+                joint.dof = Dof::XYZ;
+            } else if kind > 0 {
+                // Three in four joints have limits around the rest pose.
+                joint.min = -Vec3::from(lo);
+                joint.max = Vec3::from(hi);
+            }
+            let u = Vec3::from(u);
+            let lo = Vec3::new(
+                finite_or(joint.min.x, -3.1),
+                finite_or(joint.min.y, -3.1),
+                finite_or(joint.min.z, -3.1),
+            );
+            let hi = Vec3::new(
+                finite_or(joint.max.x, 3.1),
+                finite_or(joint.max.y, 3.1),
+                finite_or(joint.max.z, 3.1),
+            );
+            let mut pose = lo + (hi - lo) * u;
+            for axis in 0..3 {
+                if !joint.dof.has(axis) {
+                    pose[axis] = 0.0;
+                }
+            }
+            (joint, pose)
+        })
+}
+
+fn case_strategy(
+    joints: core::ops::RangeInclusive<usize>,
+    unlimited_ball: bool,
+) -> impl Strategy<Value = Case> {
+    prop::collection::vec(joint_strategy(unlimited_ball), joints).prop_map(|mut joints| {
+        // The end bone's own angles cannot move its origin: some other joint must be free.
+        let last = joints.len() - 1;
+        if joints[..last].iter().all(|(j, _)| j.dof.is_none()) {
+            joints[0].0.dof = Dof::XYZ;
+        }
+        // The first joint sits at the base: its translation does not change the reach.
+        let mut chain = Chain::new(Affine3A::IDENTITY);
+        let mut pose = Vec::new();
+        for (joint, angles) in joints {
+            chain.push(joint, LinkDirection::Forward);
+            pose.push(angles);
+        }
+        Case { chain, pose }
+    })
+}
+
+fn sample<S: Strategy>(strategy: &S, runner: &mut TestRunner) -> S::Value {
+    strategy.new_tree(runner).expect("strategy generates values").current()
+}
+
+fn within_limits(chain: &Chain) -> bool {
+    chain.links.iter().all(|l| {
+        let j = &l.joint;
+        (0..3).all(|a| !j.dof.has(a) || (j.angles[a] >= j.min[a] && j.angles[a] <= j.max[a]))
+    })
+}
+
+fn all_finite(chain: &Chain) -> bool {
+    chain.links.iter().all(|l| l.joint.angles.is_finite())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Jacobian
+
+/// Forward kinematics in f64, written independently of the solver (DAffine3 products).
+fn fk_f64(chain: &Chain, angles: &[[f64; 3]]) -> DVec3 {
+    let b = chain.base;
+    let mut frame = DAffine3::from_mat3_translation(
+        glam::DMat3::from_cols(
+            Vec3::from(b.matrix3.x_axis).as_dvec3(),
+            Vec3::from(b.matrix3.y_axis).as_dvec3(),
+            Vec3::from(b.matrix3.z_axis).as_dvec3(),
+        ),
+        Vec3::from(b.translation).as_dvec3(),
+    );
+    for (link, a) in chain.links.iter().zip(angles) {
+        let j = &link.joint;
+        let rest = DQuat::from_xyzw(j.rest.x.into(), j.rest.y.into(), j.rest.z.into(), j.rest.w.into());
+        let rot = rest * DQuat::from_euler(j.euler, a[0], a[1], a[2]);
+        let local =
+            DAffine3::from_scale_rotation_translation(j.scale.as_dvec3(), rot, j.translation.as_dvec3());
+        frame = match link.direction {
+            LinkDirection::Forward => frame * local,
+            LinkDirection::Reversed => frame * local.inverse(),
+        };
+    }
+    frame.transform_point3(chain.effector.as_dvec3())
+}
+
+fn check_jacobian(chain: &Chain) {
+    let columns = chain.jacobian();
+    let angles: Vec<[f64; 3]> = chain.angles().map(|a| [a.x.into(), a.y.into(), a.z.into()]).collect();
+    let reach = f64::from(chain.link_lengths().iter().sum::<f32>());
+    let h = 1e-5;
+    let mut k = 0;
+    for (i, link) in chain.links.iter().enumerate() {
+        for axis in 0..3 {
+            if !link.joint.dof.has(axis) {
+                continue;
+            }
+            let mut plus = angles.clone();
+            let mut minus = angles.clone();
+            plus[i][axis] += h;
+            minus[i][axis] -= h;
+            let fd = (fk_f64(chain, &plus) - fk_f64(chain, &minus)) / (2.0 * h);
+            let col = columns[k].as_dvec3();
+            let err = (col - fd).length();
+            let scale = fd.length().max(0.01 * reach);
+            assert!(
+                err <= 1e-3 * scale,
+                "column of link {i} angle {axis} ({:?}, {:?}): analytic {col:?} vs finite difference {fd:?}",
+                link.joint.euler,
+                link.direction
+            );
+            k += 1;
+        }
+    }
+    assert_eq!(k, columns.len(), "one column per free angle");
+}
+
+#[test]
+fn jacobian_matches_finite_differences_for_all_orders() {
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(2..=12, false);
+    let angle = prop::array::uniform3(-2.0f32..2.0);
+    for order in ORDERS {
+        for _ in 0..20 {
+            let mut case = sample(&strategy, &mut runner);
+            for link in &mut case.chain.links {
+                link.joint.euler = order;
+                link.joint.dof = Dof::XYZ;
+                link.joint.angles = Vec3::from(sample(&angle, &mut runner));
+            }
+            check_jacobian(&case.chain);
+        }
+    }
+}
+
+#[test]
+fn jacobian_with_scales_reversed_links_and_offset() {
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(3..=10, false);
+    let scale = prop::array::uniform3(0.3f32..3.0);
+    for n in 0..100 {
+        let mut case = sample(&strategy, &mut runner);
+        case.chain.base = Affine3A::from_scale_rotation_translation(
+            Vec3::from(sample(&scale, &mut runner)),
+            Quat::from_rotation_y(0.7),
+            Vec3::new(1.0, 2.0, 3.0),
+        );
+        case.chain.effector = Vec3::new(0.1, -0.2, 0.3);
+        let reversed = n % 4;
+        for (i, link) in case.chain.links.iter_mut().enumerate() {
+            link.joint.dof = Dof::XYZ;
+            link.joint.angles = Vec3::new(0.3, -0.4, 0.5) * (i as f32 + 1.0).sin();
+            link.joint.scale = Vec3::from(sample(&scale, &mut runner));
+            if i < reversed {
+                link.direction = LinkDirection::Reversed;
+            }
+        }
+        check_jacobian(&case.chain);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Property tests
+
+/// Solve rate over seeded random reachable cases, cold start, default settings.
+#[test]
+fn reaches_at_least_99_percent_of_reachable_targets() {
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(2..=30, false);
+    let settings = SolveSettings::default();
+    let mut solver = Solver::new();
+    let cases = 1000;
+    let mut reached = 0;
+    let mut iterations = Vec::new();
+    for _ in 0..cases {
+        let case = sample(&strategy, &mut runner);
+        let target = case.target();
+        let mut chain = case.chain.clone();
+        let report = solver.solve(&mut chain, target, &settings).expect("valid chain");
+        assert!(within_limits(&chain), "limits exceeded");
+        assert!(all_finite(&chain), "non-finite angle");
+        let err = (chain.effector_position() - target).length();
+        assert!(
+            (err - report.error).abs() <= 1e-4 * report.reach,
+            "report error {} vs measured {err}",
+            report.error
+        );
+        if !report.reached {
+            println!(
+                "miss: {} joints, {:?} after {} iterations, error/epsilon {:.1}",
+                chain.links.len(),
+                report.stop,
+                report.iterations,
+                report.error / report.epsilon
+            );
+        }
+        if report.reached {
+            assert!(err <= 1e-3 * report.reach * 1.001, "reached but error {err} > 1e-3 reach");
+            reached += 1;
+            iterations.push(report.iterations);
+        }
+    }
+    iterations.sort_unstable();
+    let rate = reached as f64 / cases as f64;
+    println!(
+        "reached {reached}/{cases} ({:.1}%), median iterations {}, p95 {}",
+        rate * 100.0,
+        iterations[iterations.len() / 2],
+        iterations[iterations.len() * 95 / 100]
+    );
+    assert!(rate >= 0.99, "solve rate {rate} below 99%");
+}
+
+proptest! {
+    #![proptest_config(Config { cases: 256, ..Config::default() })]
+
+    /// Every solve keeps every angle within limits, never produces a NaN, and never ends worse
+    /// than it started, for every method.
+    #[test]
+    fn solves_stay_within_limits_and_finite(case in case_strategy(2..=30, false), method in 0usize..4, far in 0.0f32..3.0) {
+        let method = [Method::damped_least_squares(), Method::selectively_damped(), Method::pseudo_inverse(), Method::Transpose][method];
+        let settings = SolveSettings::default().with_method(method);
+        // Targets anywhere: reachable, near, or far out.
+        let target = case.target() * (1.0 + far);
+        let mut chain = case.chain.clone();
+        let start = chain.effector_position().distance(target);
+        let report = solve(&mut chain, target, &settings).expect("valid chain");
+        prop_assert!(within_limits(&chain), "limits exceeded");
+        prop_assert!(all_finite(&chain), "non-finite angle");
+        prop_assert!(report.error.is_finite(), "non-finite error");
+        prop_assert!(report.error <= start * (1.0 + 1e-5) + 1e-6, "ended worse than it started");
+    }
+
+    /// Targets beyond reach of an unlimited ball-jointed chain: the chain stretches towards the
+    /// target and stops at about (distance − reach).
+    #[test]
+    fn unreachable_targets_end_on_the_target_side(case in case_strategy(2..=12, true), dir in prop::array::uniform3(-1.0f32..1.0), beyond in 1.05f32..3.0) {
+        let mut chain = case.chain.clone();
+        let reach = chain.reach();
+        let root = chain.base.transform_point3(chain.links[0].joint.translation);
+        let dir = Vec3::from(dir).try_normalize().unwrap_or(Vec3::X);
+        let target = root + dir * reach * beyond;
+        let report = solve(&mut chain, target, &SolveSettings::default()).expect("valid chain");
+        let p = chain.effector_position();
+        prop_assert!(p.is_finite() && all_finite(&chain), "non-finite output");
+        prop_assert!(!report.reached, "an unreachable target cannot be reached");
+        prop_assert!((p - root).dot(target - root) > 0.0, "effector ended on the far side");
+        let bound = target.distance(root) - reach;
+        prop_assert!(report.error <= bound + 0.02 * reach, "error {} > (distance - reach) {} + 2% of reach", report.error, bound);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Bad input
+
+fn arm() -> Chain {
+    Chain::new(Affine3A::IDENTITY)
+        .with_joint(Joint::new(Vec3::ZERO, Dof::XYZ))
+        .with_joint(Joint::new(Vec3::X, Dof::Z))
+        .with_joint(Joint::fixed(Vec3::X))
+}
+
+fn expect_error(mut chain: Chain, target: Vec3, expected: SolveError) {
+    let before = chain.clone();
+    let result = solve(&mut chain, target, &SolveSettings::default());
+    assert_eq!(result, Err(expected), "wrong outcome");
+    // Debug text, since NaN != NaN.
+    assert_eq!(format!("{chain:?}"), format!("{before:?}"), "a failed solve must leave the chain untouched");
+    assert!(!expected.to_string().is_empty(), "errors explain themselves");
+}
+
+#[test]
+fn bad_targets_are_errors() {
+    for target in [Vec3::NAN, Vec3::new(f32::INFINITY, 0.0, 0.0), Vec3::new(0.0, f32::NEG_INFINITY, 1.0)] {
+        expect_error(arm(), target, SolveError::NonFiniteTarget);
+    }
+}
+
+#[test]
+fn zero_length_bones_are_errors() {
+    // The last bone has no length: the elbow sits on the hand.
+    let mut chain = arm();
+    chain.links[2].joint.translation = Vec3::ZERO;
+    expect_error(chain, Vec3::ONE, SolveError::ZeroLengthBone { link: 1 });
+    // Every bone has zero length.
+    let mut chain = arm();
+    chain.links[1].joint.translation = Vec3::ZERO;
+    chain.links[2].joint.translation = Vec3::ZERO;
+    expect_error(chain, Vec3::ONE, SolveError::ZeroLengthBone { link: 0 });
+}
+
+#[test]
+fn coincident_helper_joints_still_solve() {
+    // A zero-length bone between two joints that both still reach the effector is fine: it is
+    // how three-node shoulders are often rigged.
+    let mut chain = Chain::new(Affine3A::IDENTITY)
+        .with_joint(Joint::new(Vec3::ZERO, Dof::X))
+        .with_joint(Joint::new(Vec3::ZERO, Dof::Y))
+        .with_joint(Joint::new(Vec3::ZERO, Dof::Z))
+        .with_joint(Joint::new(Vec3::X, Dof::Z))
+        .with_joint(Joint::fixed(Vec3::X));
+    let report = solve(&mut chain, Vec3::new(0.5, 1.2, 0.7), &SolveSettings::default()).expect("valid chain");
+    assert!(report.reached, "coincident joints must still solve: {report:?}");
+}
+
+#[test]
+fn bad_limits_are_errors() {
+    let mut chain = arm();
+    chain.links[1].joint.min.z = 1.0;
+    chain.links[1].joint.max.z = -1.0;
+    expect_error(chain, Vec3::ONE, SolveError::InvalidLimits { link: 1, axis: 2 });
+    let mut chain = arm();
+    chain.links[0].joint.max.y = f32::NAN;
+    expect_error(chain, Vec3::ONE, SolveError::InvalidLimits { link: 0, axis: 1 });
+    // Limits of locked angles are not used and not checked.
+    let mut chain = arm();
+    chain.links[1].joint.min.x = 1.0;
+    chain.links[1].joint.max.x = -1.0;
+    assert!(solve(&mut chain, Vec3::ONE, &SolveSettings::default()).is_ok(), "locked angle limits ignored");
+}
+
+#[test]
+fn no_free_dof_is_an_error() {
+    let mut chain = arm();
+    for link in &mut chain.links {
+        link.joint.dof = Dof::NONE;
+    }
+    expect_error(chain, Vec3::ONE, SolveError::NoFreeDof);
+    expect_error(Chain::new(Affine3A::IDENTITY), Vec3::ONE, SolveError::EmptyChain);
+}
+
+#[test]
+fn non_finite_joints_and_settings_are_errors() {
+    let mut chain = arm();
+    chain.links[1].joint.translation.y = f32::NAN;
+    expect_error(chain, Vec3::ONE, SolveError::NonFiniteJoint { link: 1 });
+    let mut chain = arm();
+    chain.links[0].joint.rest = Quat::from_xyzw(f32::NAN, 0.0, 0.0, 1.0);
+    expect_error(chain, Vec3::ONE, SolveError::NonFiniteJoint { link: 0 });
+    let mut chain = arm();
+    chain.base.translation.x = f32::INFINITY;
+    expect_error(chain, Vec3::ONE, SolveError::NonFiniteBase);
+    let mut chain = arm();
+    chain.links[1].joint.stiffness.z = 0.0;
+    expect_error(chain, Vec3::ONE, SolveError::InvalidStiffness { link: 1, axis: 2 });
+    let mut chain = arm();
+    for settings in [
+        SolveSettings::default().with_step(f32::NAN),
+        SolveSettings::default().with_step(0.0),
+        SolveSettings::default().with_epsilon(Tolerance::Absolute(-1.0)),
+        SolveSettings::default().with_method(Method::DampedLeastSquares { lambda: f32::NAN }),
+    ] {
+        assert!(
+            matches!(solve(&mut chain, Vec3::ONE, &settings), Err(SolveError::InvalidSettings(_))),
+            "{settings:?} must be rejected"
+        );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Behaviour
+
+#[test]
+fn every_method_reaches_a_simple_target() {
+    for method in [
+        Method::damped_least_squares(),
+        Method::selectively_damped(),
+        Method::pseudo_inverse(),
+        Method::Transpose,
+    ] {
+        let mut chain = arm();
+        let settings = SolveSettings::default().with_method(method).with_max_iterations(1000);
+        let target = Vec3::new(0.8, 1.1, -0.6);
+        let report = solve(&mut chain, target, &settings).expect("valid chain");
+        assert!(report.reached, "{method:?} did not reach: {report:?}");
+    }
+}
+
+#[test]
+fn recorded_errors_describe_the_solve() {
+    let mut chain = arm();
+    let settings = SolveSettings::default().with_recorded_errors(true);
+    let report = solve(&mut chain, Vec3::new(0.5, 1.5, 0.2), &settings).expect("valid chain");
+    assert_eq!(
+        report.errors.len(),
+        report.iterations as usize + 1,
+        "one error per iteration plus the final one"
+    );
+    assert!(
+        (report.errors.last().copied().unwrap_or(f32::NAN) - report.error).abs() < 1e-6,
+        "last error is the final error"
+    );
+    assert!(report.errors[0] > report.error, "the solve made progress");
+}
+
+#[test]
+fn limits_block_only_what_they_must() {
+    // An elbow limited to [0, 2.5]: a target on the "wrong" side is reached by the shoulder
+    // turning over instead.
+    let mut chain = Chain::new(Affine3A::IDENTITY)
+        .with_joint(Joint::new(Vec3::ZERO, Dof::XYZ))
+        .with_joint(Joint::new(Vec3::X, Dof::Z).with_limits(Vec3::ZERO, Vec3::splat(2.5)))
+        .with_joint(Joint::fixed(Vec3::X));
+    let report =
+        solve(&mut chain, Vec3::new(1.2, -0.9, 0.0), &SolveSettings::default()).expect("valid chain");
+    assert!(report.reached, "target reachable within limits: {report:?}");
+    assert!(within_limits(&chain), "elbow limit respected");
+}
+
+#[test]
+fn rest_weight_pulls_towards_rest_without_losing_the_target() {
+    // A redundant 4-joint planar-ish arm: many poses reach the target.
+    let make = || {
+        Chain::new(Affine3A::IDENTITY)
+            .with_joint(Joint::new(Vec3::ZERO, Dof::XYZ))
+            .with_joint(Joint::new(Vec3::X, Dof::XYZ))
+            .with_joint(Joint::new(Vec3::X, Dof::XYZ))
+            .with_joint(Joint::fixed(Vec3::X))
+    };
+    let target = Vec3::new(1.5, 1.2, 0.3);
+    let mut plain = make();
+    for link in &mut plain.links {
+        link.joint.angles = Vec3::new(0.4, -0.3, 0.6);
+    }
+    let mut natural = plain.clone();
+    let settings = SolveSettings::default().with_max_iterations(300);
+    let a = solve(&mut plain, target, &settings).expect("valid chain");
+    let b = solve(&mut natural, target, &settings.with_rest_weight(0.1)).expect("valid chain");
+    assert!(a.reached && b.reached, "both reach: {a:?} {b:?}");
+    let norm = |c: &Chain| c.angles().map(|a| a.length_squared()).sum::<f32>();
+    assert!(
+        norm(&natural) < norm(&plain) * 0.9,
+        "rest weight must bring the pose closer to rest: {} vs {}",
+        norm(&natural),
+        norm(&plain)
+    );
+}
+
+#[test]
+fn stiffness_moves_stiff_joints_less() {
+    let target = Vec3::new(0.6, 0.9, 0.4);
+    let settings = SolveSettings::default().with_max_iterations(300);
+    let spine_motion = |stiffness: f32| {
+        let mut chain = Chain::new(Affine3A::IDENTITY)
+            .with_joint(Joint::new(Vec3::ZERO, Dof::XYZ).with_stiffness(Vec3::splat(stiffness)))
+            .with_joint(Joint::new(Vec3::Y * 0.5, Dof::XYZ))
+            .with_joint(Joint::new(Vec3::X * 0.5, Dof::XYZ))
+            .with_joint(Joint::fixed(Vec3::X * 0.5));
+        let report = solve(&mut chain, target, &settings).expect("valid chain");
+        assert!(report.reached, "stiffness {stiffness} still reaches: {report:?}");
+        chain.links[0].joint.angles.length()
+    };
+    let (soft, stiff, stiffer) = (spine_motion(1.0), spine_motion(10.0), spine_motion(100.0));
+    assert!(
+        soft > stiff && stiff > stiffer,
+        "spine motion must fall with stiffness: {soft} {stiff} {stiffer}"
+    );
+    assert!(stiffer < 0.7 * soft, "a 100× stiffer spine moves clearly less: {stiffer} vs {soft}");
+}
+
+#[test]
+fn scale_invariance() {
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(3..=20, false);
+    for _ in 0..50 {
+        let case = sample(&strategy, &mut runner);
+        let target = case.target();
+        let mut unit = case.chain.clone();
+        let reference = solve(&mut unit, target, &SolveSettings::default()).expect("valid");
+        for scale in [0.01f32, 100.0] {
+            // Scaled through the base (a scaled glTF armature node) ...
+            let mut scaled = case.chain.clone();
+            scaled.base = Affine3A::from_scale(Vec3::splat(scale));
+            let r = solve(&mut scaled, target * scale, &SolveSettings::default()).expect("valid");
+            assert_eq!(r.reached, reference.reached, "×{scale} changed the outcome");
+            assert!(
+                r.iterations.abs_diff(reference.iterations) <= 1,
+                "×{scale}: {} vs {} iterations",
+                r.iterations,
+                reference.iterations
+            );
+            // ... and through the bone lengths.
+            let mut scaled = case.chain.clone();
+            for link in &mut scaled.links {
+                link.joint.translation *= scale;
+            }
+            let r = solve(&mut scaled, target * scale, &SolveSettings::default()).expect("valid");
+            assert_eq!(r.reached, reference.reached, "×{scale} lengths changed the outcome");
+            assert!(
+                r.iterations.abs_diff(reference.iterations) <= 1,
+                "×{scale} lengths: {} vs {} iterations",
+                r.iterations,
+                reference.iterations
+            );
+        }
+    }
+}
+
+/// A small humanoid upper body: hips → spine → chest → {left, right} shoulder → elbow → hand.
+fn upper_body() -> (Skeleton, usize, usize, usize) {
+    let mut s = Skeleton::new(Affine3A::from_translation(Vec3::new(0.0, 1.0, 0.0)));
+    let ball = |t: Vec3| Joint::new(t, Dof::XYZ).with_limits(Vec3::splat(-1.5), Vec3::splat(1.5));
+    let hips = s.add(None, Joint::new(Vec3::ZERO, Dof::XYZ)).expect("valid parent");
+    let spine = s.add(Some(hips), ball(Vec3::Y * 0.2).with_stiffness(Vec3::splat(3.0))).expect("valid");
+    let chest = s.add(Some(spine), ball(Vec3::Y * 0.25).with_stiffness(Vec3::splat(3.0))).expect("valid");
+    let mut hands = [0; 2];
+    for (side, hand) in [-1.0f32, 1.0].into_iter().zip(&mut hands) {
+        let shoulder = s.add(Some(chest), ball(Vec3::new(side * 0.2, 0.1, 0.0))).expect("valid");
+        let elbow = s
+            .add(
+                Some(shoulder),
+                Joint::new(Vec3::X * side * 0.3, Dof::Y).with_limits(Vec3::splat(-2.5), Vec3::splat(2.5)),
+            )
+            .expect("valid");
+        *hand = s.add(Some(elbow), ball(Vec3::X * side * 0.28)).expect("valid");
+    }
+    (s, hips, hands[0], hands[1])
+}
+
+#[test]
+fn path_through_common_ancestor() {
+    let (s, hips, left, right) = upper_body();
+    let chain = s.chain(left, right, Vec3::ZERO).expect("connected");
+    assert!(chain.path.is_pinned(), "left hand is not an ancestor of the right hand");
+    assert_eq!(chain.path.common_ancestor, 2, "chest is the common ancestor");
+    assert_eq!(chain.path.up, vec![left, left - 1, left - 2], "hand, elbow, shoulder walked up");
+    assert!(!chain.joints.contains(&2), "the common ancestor's own rotation is not part of the chain");
+    let plain = s.chain(hips, right, Vec3::ZERO).expect("connected");
+    assert!(!plain.path.is_pinned(), "hips are an ancestor of the hand");
+    assert_eq!(plain.joints.first(), Some(&hips), "an unpinned chain starts at the start bone");
+    assert_eq!(s.chain(left, left, Vec3::ZERO).map(|_| ()), Err(PathError::StartIsEnd), "start == end");
+    // The end is an ancestor of the start: only reversed links.
+    let up = s.chain(right, hips, Vec3::ZERO).expect("connected");
+    assert!(up.chain.links.iter().all(|l| l.direction == LinkDirection::Reversed), "walked up only");
+    // Disconnected hierarchies and cycles.
+    let parent = |n: usize| match n {
+        0 => None,
+        1 => Some(0),
+        2 => None,
+        3 => Some(4),
+        4 => Some(3),
+        _ => None,
+    };
+    assert_eq!(find_path(1, 2, parent), Err(PathError::Disconnected), "no common ancestor");
+    assert_eq!(find_path(3, 1, parent), Err(PathError::TooDeep), "cycles do not hang");
+}
+
+#[test]
+fn pinned_start_keeps_its_world_pose() {
+    let (skeleton, _, left, right) = upper_body();
+    let mut solver = Solver::new();
+    let mut runner = TestRunner::deterministic();
+    let u = prop::array::uniform3(0.0f32..1.0);
+    let mut reached = 0;
+    for _ in 0..100 {
+        let mut s = skeleton.clone();
+        let before = s.world_transforms();
+        let mut sc = s.chain(left, right, Vec3::ZERO).expect("connected");
+        // A reachable target: FK of random in-limit angles of the pinned chain.
+        let mut posed = sc.chain.clone();
+        for link in &mut posed.links {
+            let j = &mut link.joint;
+            let r = Vec3::from(sample(&u, &mut runner));
+            j.angles = j.min.max(Vec3::splat(-1.5))
+                + (j.max.min(Vec3::splat(1.5)) - j.min.max(Vec3::splat(-1.5))) * r;
+        }
+        let target = posed.effector_position();
+        let report = solver.solve(&mut sc.chain, target, &SolveSettings::default()).expect("valid");
+        s.apply(&sc);
+        let after = s.world_transforms();
+        let reach = report.reach;
+        let moved = after[left].translation.distance(before[left].translation);
+        assert!(moved < 1e-5 * reach, "start moved {moved} (reach {reach})");
+        let turned = (0..3)
+            .map(|c| (after[left].matrix3.col(c) - before[left].matrix3.col(c)).length())
+            .fold(0.0, f32::max);
+        assert!(turned < 1e-5, "start turned: its axes moved by {turned}");
+        let end = Vec3::from(after[right].translation);
+        assert!(
+            (end.distance(target) - report.error).abs() < 1e-4 * reach,
+            "the skeleton's end matches the chain's"
+        );
+        if report.reached {
+            reached += 1;
+        }
+    }
+    assert!(reached >= 97, "pinned chains reached only {reached}/100");
+}
+
+/// The classic study of `step` and `epsilon` on a three-joint planar arm: prints the table that
+/// README shows, and checks what it teaches.
+#[test]
+fn step_and_epsilon_study() {
+    let steps = [0.1f32, 0.5, 1.0, 2.0, 2.5];
+    let epsilons = [1e-1f32, 1e-2, 1e-3];
+    let target = Vec3::new(1.2, 1.6, 0.0);
+    let mut table = Vec::new();
+    println!("| step | epsilon | iterations | final error | reached |");
+    println!("|---:|---:|---:|---:|:---:|");
+    for &step in &steps {
+        for &eps in &epsilons {
+            let mut chain = Chain::new(Affine3A::IDENTITY)
+                .with_joint(Joint::new(Vec3::ZERO, Dof::Z))
+                .with_joint(Joint::new(Vec3::X, Dof::Z))
+                .with_joint(Joint::new(Vec3::X, Dof::Z))
+                .with_joint(Joint::fixed(Vec3::X));
+            let settings = SolveSettings {
+                method: Method::pseudo_inverse(),
+                step,
+                epsilon: Tolerance::Absolute(eps),
+                max_iterations: 100,
+                max_angle_step: core::f32::consts::PI,
+                stall_iterations: 100,
+                ..SolveSettings::default()
+            };
+            let r = solve(&mut chain, target, &settings).expect("valid chain");
+            println!(
+                "| {step} | {eps:e} | {} | {:.2e} | {} |",
+                r.iterations,
+                r.error,
+                if r.reached { "yes" } else { "no" }
+            );
+            table.push((step, eps, r));
+        }
+    }
+    let get = |s: f32, e: f32| &table.iter().find(|(a, b, _)| *a == s && *b == e).expect("in table").2;
+    for &eps in &epsilons {
+        // Step 1 is the full Gauss-Newton step: fastest.
+        assert!(get(1.0, eps).reached, "step 1 reaches {eps}");
+        assert!(get(1.0, eps).iterations <= get(0.5, eps).iterations, "step 1 beats 0.5 at {eps}");
+        assert!(get(0.5, eps).iterations < get(0.1, eps).iterations, "step 0.5 beats 0.1 at {eps}");
+        // Beyond 2 the update overshoots by more than it corrects and never settles.
+        assert!(!get(2.5, eps).reached, "step 2.5 must not converge at {eps}");
+    }
+    for &step in &[0.5f32, 1.0] {
+        assert!(
+            get(step, 1e-1).iterations <= get(step, 1e-2).iterations
+                && get(step, 1e-2).iterations <= get(step, 1e-3).iterations,
+            "a tighter epsilon needs at least as many iterations (step {step})"
+        );
+    }
+}
+
+#[test]
+fn glam_vec3_is_bevy_vec3() {
+    use bevy::math::Vec3 as BevyVec3;
+    fn same(v: BevyVec3) -> Vec3 {
+        v
+    }
+    assert_eq!(same(Vec3::X), Vec3::X, "bevy and the solver share glam");
+}
