@@ -1,4 +1,7 @@
-//! Iterative Jacobian inverse kinematics for Bevy.
-#![doc = "See [`solver`]."]
+#![doc = include_str!("../README.md")]
+//!
+//! # Modules
+//! - [`solver`]: the inverse-kinematics math over glam, with no ECS: chains, skeletons, the
+//!   Jacobian, the least-squares methods, limits and the solve loop.
 
 pub mod solver;

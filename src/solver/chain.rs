@@ -184,6 +184,10 @@ pub(crate) fn link_transform(link: &Link) -> Affine3A {
 pub(crate) struct LinkState {
     /// The rest rotation as a matrix (set by [`Kinematics::prepare`]).
     pub rest: Mat3A,
+    /// Whether the rest rotation is the identity.
+    pub rest_identity: bool,
+    /// The Euler factors of the joint's order (set by [`Kinematics::prepare`]).
+    pub factors: [super::joint::EulerFactor; 3],
     /// General path: world linear map of the frame the joint's axes live in (its parent frame).
     pub axis_frame: Mat3A,
     /// The joint's Euler axes: in the axis frame (general path) or as world unit vectors
@@ -213,6 +217,8 @@ pub(crate) struct Kinematics {
     pub links: Vec<LinkState>,
     /// Whether the similarity path is used.
     pub similarity: bool,
+    /// Inverse of the base's uniform scale (similarity path).
+    base_inv_scale: f32,
     /// World transform of the last frame.
     pub end: Affine3A,
     /// World position of the effector.
@@ -222,8 +228,7 @@ pub(crate) struct Kinematics {
 /// Right-multiplies `m` by the rotation of `angle` about coordinate axis `axis`: only the two
 /// other columns change.
 #[inline]
-fn rotate_columns(m: &mut Mat3A, axis: usize, angle: f32) {
-    let (s, c) = super::joint::fast_sin_cos(angle);
+fn rotate_columns(m: &mut Mat3A, axis: usize, s: f32, c: f32) {
     let (u, v) = match axis {
         0 => (m.y_axis, m.z_axis),
         1 => (m.z_axis, m.x_axis),
@@ -258,9 +263,12 @@ impl Kinematics {
         self.links.resize(chain.links.len(), LinkState::default());
         for (state, link) in self.links.iter_mut().zip(&chain.links) {
             state.rest = Mat3A::from_quat(link.joint.rest);
+            state.rest_identity = link.joint.rest == glam::Quat::IDENTITY;
+            state.factors = super::joint::euler_factors(link.joint.euler);
         }
-        self.similarity = similarity_scale(chain.base.matrix3).is_some()
-            && chain.links.iter().all(|l| uniform_scale(l.joint.scale));
+        let base_scale = similarity_scale(chain.base.matrix3);
+        self.base_inv_scale = base_scale.map_or(1.0, f32::recip);
+        self.similarity = base_scale.is_some() && chain.links.iter().all(|l| uniform_scale(l.joint.scale));
     }
 
     /// Forward pass: frames, pivots, axes and the effector's world position.
@@ -275,22 +283,22 @@ impl Kinematics {
     fn forward_similarity(&mut self, chain: &Chain) {
         let mut m = chain.base.matrix3;
         let mut t = chain.base.translation;
-        let mut inv_s = similarity_scale(m).map_or(1.0, f32::recip);
+        let mut inv_s = self.base_inv_scale;
         for (state, link) in self.links.iter_mut().zip(&chain.links) {
             let j = &link.joint;
-            let factors = super::joint::euler_factors(j.euler);
+            let factors = state.factors;
             let s = j.scale.x;
             match link.direction {
                 LinkDirection::Forward => {
                     t += m * Vec3A::from(j.translation);
                     state.pivot = t;
                     state.sign = 1.0;
-                    let mut p = m * state.rest;
+                    let mut p = if state.rest_identity { m } else { m * state.rest };
+                    let (sin, cos) = super::joint::fast_sin_cos3(j.angles);
                     for f in factors {
                         state.axes[f.angle] = p.col(f.axis) * inv_s;
-                        let angle = j.angles[f.angle];
-                        if angle != 0.0 {
-                            rotate_columns(&mut p, f.axis, angle);
+                        if j.angles[f.angle] != 0.0 {
+                            rotate_columns(&mut p, f.axis, sin[f.angle], cos[f.angle]);
                         }
                     }
                     if s != 1.0 {
@@ -305,14 +313,17 @@ impl Kinematics {
                     state.sign = -1.0;
                     let mut p = if s != 1.0 { m * s.recip() } else { m };
                     inv_s *= s;
+                    let (sin, cos) = super::joint::fast_sin_cos3(j.angles);
                     for f in factors.into_iter().rev() {
-                        let angle = j.angles[f.angle];
-                        if angle != 0.0 {
-                            rotate_columns(&mut p, f.axis, -angle);
+                        if j.angles[f.angle] != 0.0 {
+                            // Rotation by −θ.
+                            rotate_columns(&mut p, f.axis, -sin[f.angle], cos[f.angle]);
                         }
                         state.axes[f.angle] = p.col(f.axis) * inv_s;
                     }
-                    p *= state.rest.transpose();
+                    if !state.rest_identity {
+                        p *= state.rest.transpose();
+                    }
                     t -= p * Vec3A::from(j.translation);
                     m = p;
                 }

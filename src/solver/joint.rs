@@ -96,7 +96,7 @@ impl Not for Dof {
 
 /// One factor of an Euler product: rotation about unit axis `axis` (0 = X, 1 = Y, 2 = Z) by
 /// angle number `angle` (an index into [`Joint::angles`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct EulerFactor {
     /// The coordinate axis the factor rotates about: 0 = X, 1 = Y, 2 = Z.
     pub axis: usize,
@@ -181,6 +181,38 @@ pub fn fast_sin_cos(x: f32) -> (f32, f32) {
         2 => (-s, -c),
         _ => (-c, s),
     }
+}
+
+/// [`fast_sin_cos`] of three angles at once: the reduction and both polynomials run as SIMD
+/// lanes; only the quadrant fix-up is per lane.
+#[inline]
+#[must_use]
+pub fn fast_sin_cos3(x: Vec3) -> (Vec3, Vec3) {
+    use glam::Vec4;
+    const PIO2_A: f32 = 1.570_312_5;
+    const PIO2_B: f32 = 4.837_513e-4;
+    const PIO2_C: f32 = 7.549_79e-8;
+    let v = Vec4::from((x, 0.0));
+    let half = Vec4::splat(0.5).copysign(v);
+    let scaled = v * core::f32::consts::FRAC_2_PI + half;
+    let qi = [scaled.x as i32, scaled.y as i32, scaled.z as i32];
+    let q = Vec4::new(qi[0] as f32, qi[1] as f32, qi[2] as f32, 0.0);
+    let r = ((v - q * PIO2_A) - q * PIO2_B) - q * PIO2_C;
+    let z = r * r;
+    let sp = ((z * -1.951_529_6e-4 + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
+    let cp = ((z * 2.443_315_7e-5 - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - z * 0.5 + 1.0;
+    let mut sin = Vec3::ZERO;
+    let mut cos = Vec3::ZERO;
+    for i in 0..3 {
+        let (s, c) = (sp[i], cp[i]);
+        (sin[i], cos[i]) = match qi[i] & 3 {
+            0 => (s, c),
+            1 => (c, -s),
+            2 => (-s, -c),
+            _ => (-c, s),
+        };
+    }
+    (sin, cos)
 }
 
 /// Rotation about coordinate axis `axis` by `angle` radians.
@@ -435,6 +467,14 @@ mod tests {
         assert!(worst < 2.5e-7, "fast_sin_cos error {worst} on [-20, 20]");
         let (s, c) = fast_sin_cos(f32::NAN);
         assert!(s.is_nan() && c.is_nan(), "NaN stays NaN");
+        for i in -2000..=2000 {
+            let x = Vec3::new(i as f32 * 1e-2, i as f32 * -7e-3, i as f32 * 3e-3);
+            let (s3, c3) = fast_sin_cos3(x);
+            for k in 0..3 {
+                let (s, c) = fast_sin_cos(x[k]);
+                assert!(s3[k] == s && c3[k] == c, "fast_sin_cos3 lane {k} differs at {x}");
+            }
+        }
     }
 
     #[test]

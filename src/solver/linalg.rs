@@ -118,17 +118,67 @@ impl Sym3 {
         y.is_finite().then_some(y)
     }
 
+    /// Solves `(self + damping·I)·y = r` by the adjugate: one division, no square root.
+    ///
+    /// Accurate in `f64` for the damped (well-conditioned) systems of damped least squares;
+    /// returns `None` when the determinant is not clearly positive.
+    #[must_use]
+    pub fn solve_damped_adjugate(self, damping: f64, r: DVec3) -> Option<DVec3> {
+        let (a, b, c) = (self.xx + damping, self.xy, self.xz);
+        let (d, e, f) = (self.yy + damping, self.yz, self.zz + damping);
+        // Cofactors of the symmetric matrix [[a b c] [b d e] [c e f]].
+        let c00 = d * f - e * e;
+        let c01 = c * e - b * f;
+        let c02 = b * e - c * d;
+        let c11 = a * f - c * c;
+        let c12 = b * c - a * e;
+        let c22 = a * d - b * b;
+        let det = a * c00 + b * c01 + c * c02;
+        let scale = a + d + f;
+        if !(det > 1e-13 * scale * scale * scale) {
+            return self.solve_damped(damping, r);
+        }
+        let inv = 1.0 / det;
+        let y = DVec3::new(
+            (c00 * r.x + c01 * r.y + c02 * r.z) * inv,
+            (c01 * r.x + c11 * r.y + c12 * r.z) * inv,
+            (c02 * r.x + c12 * r.y + c22 * r.z) * inv,
+        );
+        y.is_finite().then_some(y)
+    }
+
     /// Symmetric eigen-decomposition by cyclic Jacobi rotations.
     ///
     /// Returns eigenvalues in decreasing order and the matching orthonormal eigenvectors.
     /// Jacobi is slower than a closed form but exact to rounding even for repeated or tiny
     /// eigenvalues, which is where a pseudo-inverse lives.
     #[must_use]
-    #[expect(clippy::needless_range_loop, reason = "a Jacobi rotation updates two rows in step")]
     pub fn eigen(self) -> ([f64; 3], [DVec3; 3]) {
-        let mut a = [[self.xx, self.xy, self.xz], [self.xy, self.yy, self.yz], [self.xz, self.yz, self.zz]];
-        let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-        let scale = a[0][0].abs() + a[1][1].abs() + a[2][2].abs();
+        self.eigen_near([DVec3::X, DVec3::Y, DVec3::Z])
+    }
+
+    /// [`eigen`](Self::eigen) started from a guess of the eigenvectors (orthonormal columns),
+    /// typically the previous iteration's: the matrix is rotated into that basis first, where it
+    /// is nearly diagonal, so one Jacobi sweep usually finishes the job.
+    #[must_use]
+    #[expect(clippy::needless_range_loop, reason = "a Jacobi rotation updates two rows in step")]
+    pub fn eigen_near(self, guess: [DVec3; 3]) -> ([f64; 3], [DVec3; 3]) {
+        let m = self.to_mat();
+        let mut a = [[0.0; 3]; 3];
+        let mv = guess.map(|g| m * g);
+        for i in 0..3 {
+            for j in 0..3 {
+                a[i][j] = guess[i].dot(mv[j]);
+            }
+        }
+        // v[row][col]: column i is eigenvector i.
+        let mut v = [[0.0; 3]; 3];
+        for i in 0..3 {
+            for r in 0..3 {
+                v[r][i] = guess[i][r];
+            }
+        }
+        let scale = self.xx.abs() + self.yy.abs() + self.zz.abs();
         for _sweep in 0..16 {
             let off = a[0][1].abs() + a[0][2].abs() + a[1][2].abs();
             if !(off > 1e-15 * scale) {
@@ -205,6 +255,33 @@ mod tests {
     }
 
     #[test]
+    fn eigen_from_a_guess_agrees() {
+        for seed in 0..100 {
+            let m = random_sym(seed);
+            let (vals, vecs) = m.eigen();
+            let near = random_sym(seed + 1000);
+            let (_, guess) = near.eigen();
+            let (vals2, vecs2) = m.eigen_near(guess);
+            for i in 0..3 {
+                assert!((vals[i] - vals2[i]).abs() < 1e-9 * m.trace().max(1.0), "eigenvalue {i} differs");
+                if vals[0] - vals[2] > 1e-6 {
+                    // Distinct eigenvalues: the same vectors up to sign.
+                    let gap = (0..3)
+                        .filter(|&j| j != i)
+                        .map(|j| (vals[i] - vals[j]).abs())
+                        .fold(f64::MAX, f64::min);
+                    if gap > 1e-3 {
+                        assert!(
+                            vecs[i].dot(vecs2[i]).abs() > 1.0 - 1e-6,
+                            "eigenvector {i} differs at seed {seed}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn eigen_of_rank_one_and_zero() {
         let mut m = Sym3::ZERO;
         let (vals, _) = m.eigen();
@@ -224,6 +301,8 @@ mod tests {
             let y = m.solve_damped(0.01, r).expect("damped SPD matrix is solvable");
             let back = m.mul_vec(y) + y * 0.01;
             assert!((back - r).length() < 1e-8, "residual too large at seed {seed}");
+            let y2 = m.solve_damped_adjugate(0.01, r).expect("damped SPD matrix is solvable");
+            assert!((y2 - y).length() < 1e-8 * y.length().max(1.0), "adjugate and Cholesky agree");
         }
         assert!(Sym3::ZERO.solve_damped(0.0, DVec3::X).is_none(), "singular matrix is reported");
     }

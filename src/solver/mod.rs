@@ -23,7 +23,7 @@
 //! # Conventions
 //! - Angles are radians, relative to each joint's rest rotation.
 //! - A joint's local rotation is `rest · Quat::from_euler(euler, a.x, a.y, a.z)` (glam's
-//!   convention; default [`EulerRot::XYZ`](glam::EulerRot::XYZ)): `a.x` is the *first* angle of the
+//!   convention; default [`EulerRot::XYZ`]): `a.x` is the *first* angle of the
 //!   order, and [`Dof`] bit `i` frees angle `i`.
 //! - Translations are in the parent's frame; every frame is a full affine transform, so scaled
 //!   ancestors (a glTF armature at ×0.01) are handled.
@@ -81,7 +81,7 @@ mod solve;
 
 pub use chain::{Chain, Link, LinkDirection};
 pub use glam::EulerRot;
-pub use joint::{Dof, EulerFactor, Joint, euler_factors};
+pub use joint::{Dof, EulerFactor, Joint, euler_factors, fast_sin_cos, fast_sin_cos3};
 pub use skeleton::{JointPath, MAX_DEPTH, PathError, Skeleton, SkeletonChain, find_path};
 pub use solve::{Method, SolveError, SolveReport, SolveSettings, Solver, StopReason, Tolerance, solve};
 

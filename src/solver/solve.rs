@@ -396,6 +396,8 @@ pub struct Solver {
     /// Angle changes of the current iteration.
     delta: Vec<f32>,
     best: Vec<Vec3>,
+    /// The latest eigen-decomposition of `A`, the start of the next one.
+    last_eigen: ([f64; 3], [DVec3; 3]),
     /// Last accepted pose of the damped least-squares trust region.
     accepted: Vec<Vec3>,
     below: Vec<f32>,
@@ -613,6 +615,7 @@ impl Solver {
         self.active.resize(n, 0.0);
         self.delta.resize(n, 0.0);
         self.best.resize(chain.links.len(), Vec3::ZERO);
+        self.last_eigen = ([0.0; 3], [DVec3::X, DVec3::Y, DVec3::Z]);
         self.accepted.resize(chain.links.len(), Vec3::ZERO);
         Ok(())
     }
@@ -656,19 +659,34 @@ impl Solver {
         let (mut ax, mut ay, mut az) = (Vec3A::ZERO, Vec3A::ZERO, Vec3A::ZERO);
         let mut jz = Vec3A::ZERO;
         let mut any = false;
+        let similarity = self.kin.similarity;
+        let mut last_link = usize::MAX;
+        let mut lever = Vec3A::ZERO;
         for ((d, col), active) in self.dofs.iter().zip(&mut self.cols).zip(&mut self.active) {
             let link = d.link as usize;
             let axis = d.axis as usize;
-            let c = self.kin.column(link, axis);
+            let c = if similarity {
+                // `â × (p − pivot)`, with the lever arm shared by the link's angles.
+                let state = &self.kin.links[link];
+                if link != last_link {
+                    last_link = link;
+                    lever = (self.kin.effector - state.pivot) * state.sign;
+                }
+                state.axes[axis].cross(lever)
+            } else {
+                self.kin.column(link, axis)
+            };
             *col = c;
             let j = &chain.links[link].joint;
             let theta = j.angles[axis];
             let mut w = d.weight;
             if use_limits {
-                let g = c.dot(e);
                 let at_max = theta >= j.max[axis] - LIMIT_TOLERANCE;
                 let at_min = theta <= j.min[axis] + LIMIT_TOLERANCE;
-                if (at_max && (g > 0.0 || d.clamped > 0)) || (at_min && (g < 0.0 || d.clamped < 0)) {
+                // Only an angle on a limit needs the gradient test.
+                if (at_max && (d.clamped > 0 || c.dot(e) > 0.0))
+                    || (at_min && (d.clamped < 0 || c.dot(e) < 0.0))
+                {
                     w = 0.0;
                 }
             }
@@ -697,12 +715,13 @@ impl Solver {
             Method::DampedLeastSquares { .. } => {
                 // A tiny floor keeps an undamped (lambda = 0) solve defined at singular poses.
                 let damping = (lambda * lambda).max(a.trace() * 1e-12);
-                a.solve_damped(damping, e64)?
+                a.solve_damped_adjugate(damping, e64)?
             }
-            Method::PseudoInverse { threshold } => pseudo_inverse(a, threshold, e64),
+            Method::PseudoInverse { threshold } => pseudo_inverse(self.eigen(a), threshold, e64),
             Method::SelectivelyDamped { gamma_max } => {
                 cap = cap.min(gamma_max);
-                self.sdls(a, e64, gamma_max)
+                let eig = self.eigen(a);
+                self.sdls(eig, e64, gamma_max)
             }
             Method::Transpose => {
                 let ae = a.mul_vec(e64);
@@ -720,7 +739,11 @@ impl Solver {
                 Method::PseudoInverse { threshold } => threshold,
                 _ => Method::DEFAULT_THRESHOLD,
             };
-            pseudo_inverse(a, threshold, jz64)
+            let eig = match settings.method {
+                Method::PseudoInverse { .. } | Method::SelectivelyDamped { .. } => self.last_eigen,
+                _ => self.eigen(a),
+            };
+            pseudo_inverse(eig, threshold, jz64)
         } else {
             DVec3::ZERO
         };
@@ -766,14 +789,21 @@ impl Solver {
         Some(null_largest * scale)
     }
 
+    /// Eigen-decomposition of `A`, started from the previous iteration's eigenvectors (`A`
+    /// changes little between iterations, so one Jacobi sweep usually suffices).
+    fn eigen(&mut self, a: Sym3) -> ([f64; 3], [DVec3; 3]) {
+        let eig = a.eigen_near(self.last_eigen.1);
+        self.last_eigen = eig;
+        eig
+    }
+
     /// Selectively damped least squares (Buss & Kim 2005) in the form `Δθ = W·Jᵀ·y`.
     ///
     /// With `Ĵ = J·W^½ = U·Σ·Vᵀ`, each singular direction `i` contributes `φᵢ = (αᵢ/σᵢ)·vᵢ` with
     /// `αᵢ = uᵢ·e`, clamped (max-abs) to `γᵢ = min(1, 1/Mᵢ)·γ_max` where
     /// `Mᵢ = Σₖ |vₖᵢ|·‖ĉₖ‖ / σᵢ` is how far the joints turn per unit of effector motion along `uᵢ`.
     /// Since `vᵢ = Ĵᵀ·uᵢ/σᵢ`, the sum is `Ĵᵀ·Σ sᵢ·uᵢ`: one 3-vector `y`, no N×3 matrix.
-    fn sdls(&self, a: Sym3, e: DVec3, gamma_max: f32) -> DVec3 {
-        let (vals, vecs) = a.eigen();
+    fn sdls(&self, (vals, vecs): ([f64; 3], [DVec3; 3]), e: DVec3, gamma_max: f32) -> DVec3 {
         if !(vals[0] > 0.0) {
             return DVec3::ZERO;
         }
@@ -815,8 +845,7 @@ impl Solver {
 
 /// `A⁺·r` from the eigen-decomposition of `A`, dropping singular values below
 /// `threshold · σ_max` (eigenvalues below `threshold² · λ_max`).
-fn pseudo_inverse(a: Sym3, threshold: f32, r: DVec3) -> DVec3 {
-    let (vals, vecs) = a.eigen();
+fn pseudo_inverse((vals, vecs): ([f64; 3], [DVec3; 3]), threshold: f32, r: DVec3) -> DVec3 {
     let cut = vals[0] * f64::from(threshold) * f64::from(threshold);
     let mut y = DVec3::ZERO;
     for (s2, u) in vals.into_iter().zip(vecs) {

@@ -140,7 +140,7 @@ fn all_finite(chain: &Chain) -> bool {
 // ---------------------------------------------------------------------------------------------
 // Jacobian
 
-/// Forward kinematics in f64, written independently of the solver (DAffine3 products).
+/// Forward kinematics in f64, written independently of the solver (`DAffine3` products).
 fn fk_f64(chain: &Chain, angles: &[[f64; 3]]) -> DVec3 {
     let b = chain.base;
     let mut frame = DAffine3::from_mat3_translation(
