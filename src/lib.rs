@@ -3,5 +3,13 @@
 //! # Modules
 //! - [`solver`]: the inverse-kinematics math over glam, with no ECS: chains, skeletons, the
 //!   Jacobian, the least-squares methods, limits and the solve loop.
+//! - [`components`]: [`Bone`](components::Bone), [`IkChain`](components::IkChain),
+//!   [`IkTarget`](components::IkTarget), [`IkStatus`](components::IkStatus).
+//! - [`plugin`]: [`IkPlugin`](plugin::IkPlugin) and the [`IkSystems`](plugin::IkSystems) sets.
+//! - [`prelude`]: everything above a Bevy user needs.
 
+pub mod components;
+pub mod plugin;
+pub mod prelude;
 pub mod solver;
+mod systems;

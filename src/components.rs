@@ -1,0 +1,356 @@
+//! The components a user puts on entities: [`Bone`], [`IkChain`], [`IkTarget`], and the
+//! [`IkStatus`] the plugin writes back.
+
+use core::fmt;
+
+use bevy::prelude::*;
+
+use crate::solver::{Dof, Method};
+
+// The solver types are plain Rust (no bevy import in `solver`); give them reflection here.
+#[allow(unused_qualifications, reason = "the macro needs a path to register the solver's type path")]
+mod reflect_solver_types {
+    use bevy::prelude::ReflectDefault;
+
+    bevy::reflect::impl_reflect_opaque!(
+        (in bevy_jacobian_ik::solver) crate::solver::Dof(Clone, Debug, PartialEq, Hash, Default)
+    );
+    bevy::reflect::impl_reflect_opaque!(
+        (in bevy_jacobian_ik::solver) crate::solver::Method(Clone, Debug, PartialEq, Default)
+    );
+}
+
+/// The least-squares method of a chain: an alias of [`solver::Method`](crate::solver::Method).
+///
+/// `IkSolver::DampedLeastSquares { lambda: 0.1 }` damps by a tenth of the chain's reach.
+pub type IkSolver = Method;
+
+/// Makes a joint movable by IK.
+///
+/// A joint is any entity with a [`Transform`] in a [`ChildOf`] hierarchy; without `Bone` it is
+/// rigid but still part of the kinematics. With `Bone`, its local rotation is
+/// `rest · Quat::from_euler(euler, a.x, a.y, a.z)`, where `a` are its IK angles in the order of
+/// `euler` and `rest` its rest rotation; IK changes only the free angles (`dof`), within
+/// `min..=max`.
+///
+/// The angles are read back from the incoming `Transform` each frame (so an animation playing
+/// underneath is respected): `a = to_euler(rest⁻¹ · rotation)`. Angles that are not free keep
+/// whatever that gives (zero when nothing else turns the bone).
+#[derive(Component, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Component, Debug, PartialEq)]
+pub struct Bone {
+    /// Which Euler angles IK may change.
+    pub dof: Dof,
+    /// Lower bound per Euler angle, radians, relative to the rest rotation.
+    pub min: Vec3,
+    /// Upper bound per Euler angle, radians, relative to the rest rotation.
+    pub max: Vec3,
+    /// The Euler order; angle `i` of the limits is its `i`-th angle.
+    pub euler: EulerRot,
+    /// Resistance per angle (default 1): an angle of stiffness 10 moves a tenth as readily.
+    pub stiffness: Vec3,
+    /// The rest rotation (local). `None` until the plugin captures the `Transform`'s rotation
+    /// at the first frame it sees the bone.
+    pub rest: Option<Quat>,
+    /// The IK angles the plugin last read or wrote, radians. Written by the plugin; they keep
+    /// the Euler representation continuous from frame to frame (a rotation has several Euler
+    /// triples, and only one may be within the limits).
+    pub angles: Vec3,
+}
+
+impl Default for Bone {
+    fn default() -> Self {
+        Self::new(Dof::XYZ)
+    }
+}
+
+impl Bone {
+    /// A bone with the given free angles, no limits, unit stiffness, `EulerRot::XYZ`.
+    #[must_use]
+    pub const fn new(dof: Dof) -> Self {
+        Self {
+            dof,
+            min: Vec3::NEG_INFINITY,
+            max: Vec3::INFINITY,
+            euler: EulerRot::XYZ,
+            stiffness: Vec3::ONE,
+            rest: None,
+            angles: Vec3::ZERO,
+        }
+    }
+
+    /// Sets the limits: radians, bounds on the Euler angles `(a.x, a.y, a.z)`.
+    #[must_use]
+    pub const fn with_limits(mut self, min: Vec3, max: Vec3) -> Self {
+        self.min = min;
+        self.max = max;
+        self
+    }
+
+    /// Sets the Euler order.
+    #[must_use]
+    pub const fn with_euler(mut self, euler: EulerRot) -> Self {
+        self.euler = euler;
+        self
+    }
+
+    /// Sets the stiffness per angle.
+    #[must_use]
+    pub const fn with_stiffness(mut self, stiffness: Vec3) -> Self {
+        self.stiffness = stiffness;
+        self
+    }
+
+    /// Sets the rest rotation explicitly instead of capturing it from the `Transform`.
+    #[must_use]
+    pub const fn with_rest(mut self, rest: Quat) -> Self {
+        self.rest = Some(rest);
+        self
+    }
+}
+
+/// Marks an entity whose world position is an IK target. Any entity with a `Transform` can be a
+/// chain's target; the marker lets debug drawing and tools find targets.
+#[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
+#[reflect(Component, Debug, PartialEq, Default)]
+#[require(Transform)]
+pub struct IkTarget;
+
+/// A chain from `start` to `end` reaching for `target`.
+///
+/// The joints are the path from the end bone up to the start bone (through their lowest common
+/// ancestor when the start is not an ancestor of the end: then the start keeps its world pose and
+/// the rest of the body follows). Put it on any entity, typically its own.
+#[derive(Component, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Component, Debug, PartialEq)]
+#[require(IkStatus)]
+pub struct IkChain {
+    /// The first bone that may move.
+    pub start: Entity,
+    /// The bone that must touch the target.
+    pub end: Entity,
+    /// The entity whose world position is the target.
+    pub target: Entity,
+    /// Fraction of each computed angle change applied per iteration.
+    pub step: f32,
+    /// Tolerance in world units; `None` for 1e-3 of the chain's reach.
+    pub epsilon: Option<f32>,
+    /// Most iterations per frame.
+    pub max_iterations: u32,
+    /// The least-squares method.
+    pub solver: IkSolver,
+    /// The point that must touch the target, in the end bone's frame.
+    #[doc(alias = "effector")]
+    pub effector_offset: Vec3,
+    /// Blend with the incoming (animated) pose: 0 leaves it, 1 is full IK.
+    pub weight: f32,
+    /// Null-space pull towards the rest pose (0 disables it).
+    pub rest_weight: f32,
+    /// Whether bone limits are enforced.
+    pub use_limits: bool,
+    /// Chains on one skeleton are solved in increasing `order`, then by entity.
+    pub order: i32,
+    /// Whether to keep the error after each iteration in [`IkStatus::errors`].
+    pub record_errors: bool,
+}
+
+impl IkChain {
+    /// A chain with default settings.
+    #[must_use]
+    pub fn new(start: Entity, end: Entity, target: Entity) -> Self {
+        Self {
+            start,
+            end,
+            target,
+            step: 1.0,
+            epsilon: None,
+            max_iterations: crate::solver::SolveSettings::DEFAULT_MAX_ITERATIONS,
+            solver: IkSolver::default(),
+            effector_offset: Vec3::ZERO,
+            weight: 1.0,
+            rest_weight: 0.0,
+            use_limits: true,
+            order: 0,
+            record_errors: false,
+        }
+    }
+
+    /// Sets the step.
+    #[must_use]
+    pub const fn with_step(mut self, step: f32) -> Self {
+        self.step = step;
+        self
+    }
+
+    /// Sets the tolerance in world units.
+    #[must_use]
+    pub const fn with_epsilon(mut self, epsilon: f32) -> Self {
+        self.epsilon = Some(epsilon);
+        self
+    }
+
+    /// Sets the iteration cap per frame.
+    #[must_use]
+    pub const fn with_max_iterations(mut self, max_iterations: u32) -> Self {
+        self.max_iterations = max_iterations;
+        self
+    }
+
+    /// Sets the method.
+    #[must_use]
+    pub const fn with_solver(mut self, solver: IkSolver) -> Self {
+        self.solver = solver;
+        self
+    }
+
+    /// Sets the effector offset (end bone's frame).
+    #[must_use]
+    pub const fn with_effector_offset(mut self, offset: Vec3) -> Self {
+        self.effector_offset = offset;
+        self
+    }
+
+    /// Sets the blend weight, clamped to `0..=1` when used.
+    #[must_use]
+    pub const fn with_weight(mut self, weight: f32) -> Self {
+        self.weight = weight;
+        self
+    }
+
+    /// Sets the rest-pose pull.
+    #[must_use]
+    pub const fn with_rest_weight(mut self, rest_weight: f32) -> Self {
+        self.rest_weight = rest_weight;
+        self
+    }
+
+    /// Sets the order among chains of the same skeleton.
+    #[must_use]
+    pub const fn with_order(mut self, order: i32) -> Self {
+        self.order = order;
+        self
+    }
+
+    /// The solver settings this chain asks for.
+    #[must_use]
+    pub fn settings(&self) -> crate::solver::SolveSettings {
+        let mut s = crate::solver::SolveSettings::default()
+            .with_method(self.solver)
+            .with_step(self.step)
+            .with_max_iterations(self.max_iterations)
+            .with_rest_weight(self.rest_weight)
+            .with_limits(self.use_limits)
+            .with_recorded_errors(self.record_errors);
+        if let Some(e) = self.epsilon {
+            s = s.with_epsilon(crate::solver::Tolerance::Absolute(e));
+        }
+        s
+    }
+}
+
+/// What the last solve of a chain did. Written by the plugin every frame the chain is solved.
+#[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
+#[reflect(Component, Debug, PartialEq, Default)]
+pub struct IkStatus {
+    /// Whether the effector is within epsilon of the target.
+    pub reached: bool,
+    /// Distance from effector to target after the solve, world units.
+    pub error: f32,
+    /// Iterations this frame.
+    pub iterations: u32,
+    /// Why the chain could not be solved, if it could not. The pose is then left as it was.
+    pub problem: Option<IkProblem>,
+    /// The error before each iteration and after the last, when [`IkChain::record_errors`].
+    pub errors: Vec<f32>,
+}
+
+/// The role of an entity in a chain, for [`IkProblem::MissingEntity`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Reflect)]
+pub enum ChainRole {
+    /// [`IkChain::start`].
+    Start,
+    /// [`IkChain::end`].
+    End,
+    /// [`IkChain::target`].
+    Target,
+}
+
+/// Why a chain could not be solved this frame.
+#[derive(Clone, Copy, Debug, PartialEq, Reflect)]
+#[non_exhaustive]
+pub enum IkProblem {
+    /// The start, end or target entity does not exist or has no `Transform`.
+    MissingEntity {
+        /// The entity.
+        entity: Entity,
+        /// Its role in the chain.
+        role: ChainRole,
+    },
+    /// The target's world position is NaN or infinite.
+    NonFiniteTarget,
+    /// Start and end are in different hierarchies.
+    Disconnected,
+    /// Start and end are the same bone.
+    StartIsEnd,
+    /// The hierarchy is cyclic or deeper than the solver walks.
+    HierarchyTooDeep,
+    /// No bone on the path has a free angle that can move the end.
+    NoMovableJoint,
+    /// A movable bone coincides with the effector (zero-length bones).
+    ZeroLengthBone {
+        /// The bone.
+        bone: Entity,
+    },
+    /// A bone has `min > max` or NaN limits on a free angle.
+    InvalidLimits {
+        /// The bone.
+        bone: Entity,
+    },
+    /// A bone has a zero, negative or NaN stiffness on a free angle.
+    InvalidStiffness {
+        /// The bone.
+        bone: Entity,
+    },
+    /// A joint's `Transform` has a NaN or infinite value.
+    NonFiniteTransform {
+        /// The joint.
+        entity: Entity,
+    },
+    /// The chain's settings are out of range.
+    InvalidSettings(&'static str),
+}
+
+impl fmt::Display for IkProblem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::MissingEntity { entity, role } => {
+                write!(f, "the {role:?} entity {entity} does not exist or has no Transform")
+            }
+            Self::NonFiniteTarget => write!(f, "the target's position is NaN or infinite"),
+            Self::Disconnected => write!(f, "start and end bones are in different hierarchies"),
+            Self::StartIsEnd => write!(f, "start and end are the same bone: start at one of its ancestors"),
+            Self::HierarchyTooDeep => write!(f, "the hierarchy is cyclic or too deep"),
+            Self::NoMovableJoint => {
+                write!(f, "no bone between start and end has a free angle: add `Bone` components")
+            }
+            Self::ZeroLengthBone { bone } => {
+                write!(f, "bone {bone} sits on the effector (zero-length bones) and cannot move it")
+            }
+            Self::InvalidLimits { bone } => write!(f, "bone {bone} has min > max or NaN limits"),
+            Self::InvalidStiffness { bone } => write!(f, "bone {bone} has a non-positive or NaN stiffness"),
+            Self::NonFiniteTransform { entity } => {
+                write!(f, "entity {entity} has a NaN or infinite Transform")
+            }
+            Self::InvalidSettings(what) => write!(f, "invalid chain settings: {what}"),
+        }
+    }
+}
+
+/// Sent once each time a chain enters a problem state (not every frame it stays in it).
+#[derive(Message, Clone, Debug, PartialEq)]
+pub struct IkProblemReported {
+    /// The chain entity.
+    pub chain: Entity,
+    /// The problem.
+    pub problem: IkProblem,
+}

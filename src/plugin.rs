@@ -1,0 +1,74 @@
+//! [`IkPlugin`] and the [`IkSystems`] sets.
+
+use bevy::app::AnimationSystems;
+use bevy::prelude::*;
+use bevy::transform::TransformSystems;
+
+use crate::components::{Bone, ChainRole, IkChain, IkProblem, IkProblemReported, IkStatus, IkTarget};
+use crate::systems;
+
+/// Adds inverse kinematics to an app.
+///
+/// Works with `DefaultPlugins` or with `MinimalPlugins` + `TransformPlugin`. Every frame, in
+/// [`PostUpdate`], after [`AnimationSystems`] and before [`TransformSystems::Propagate`]:
+/// 1. [`IkSystems::Prepare`]: bones without a rest rotation take their `Transform`'s;
+/// 2. [`IkSystems::Solve`]: every [`IkChain`] is read into plain data, grouped by skeleton
+///    (hierarchy root), and solved: skeletons in parallel on the compute task pool, the chains of
+///    one skeleton one after the other in increasing [`IkChain::order`], then entity order;
+/// 3. [`IkSystems::Writeback`]: changed bone rotations, a pinned skeleton's root and every
+///    [`IkStatus`] are written.
+///
+/// So IK starts from this frame's animated pose and targets, and the skin draws its result in the
+/// same frame. Debug drawing is a separate plugin (`IkGizmosPlugin`, feature `gizmos`).
+#[derive(Debug, Clone)]
+pub struct IkPlugin {
+    /// Solve different skeletons in parallel on the compute task pool (default `true`; needs
+    /// the `multi_threaded` feature to use more than one thread).
+    pub parallel: bool,
+}
+
+impl Default for IkPlugin {
+    fn default() -> Self {
+        Self { parallel: true }
+    }
+}
+
+/// The phases of IK in [`PostUpdate`], chained in this order.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum IkSystems {
+    /// Capture rest rotations of new bones.
+    Prepare,
+    /// Gather chains and solve them.
+    Solve,
+    /// Write rotations and statuses back.
+    Writeback,
+}
+
+impl Plugin for IkPlugin {
+    fn build(&self, app: &mut App) {
+        app.register_type::<Bone>()
+            .register_type::<IkChain>()
+            .register_type::<IkTarget>()
+            .register_type::<IkStatus>()
+            .register_type::<IkProblem>()
+            .register_type::<ChainRole>()
+            .add_message::<IkProblemReported>()
+            .init_resource::<systems::IkFrame>()
+            .insert_resource(systems::IkConfig { parallel: self.parallel })
+            .configure_sets(
+                PostUpdate,
+                (IkSystems::Prepare, IkSystems::Solve, IkSystems::Writeback)
+                    .chain()
+                    .after(AnimationSystems)
+                    .before(TransformSystems::Propagate),
+            )
+            .add_systems(
+                PostUpdate,
+                (
+                    systems::capture_rest.in_set(IkSystems::Prepare),
+                    (systems::gather_chains, systems::solve_chains).chain().in_set(IkSystems::Solve),
+                    systems::write_back.in_set(IkSystems::Writeback),
+                ),
+            );
+    }
+}

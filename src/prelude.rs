@@ -1,0 +1,8 @@
+//! `use bevy_jacobian_ik::prelude::*;` brings the plugin, the components and the solver types a
+//! Bevy user needs.
+
+pub use crate::components::{
+    Bone, ChainRole, IkChain, IkProblem, IkProblemReported, IkSolver, IkStatus, IkTarget,
+};
+pub use crate::plugin::{IkPlugin, IkSystems};
+pub use crate::solver::Dof;

@@ -1,0 +1,120 @@
+//! Shared helpers for the headless App tests.
+
+#![allow(dead_code, reason = "each test file uses a different subset")]
+
+use bevy::math::Affine3A;
+use bevy::prelude::*;
+use bevy_jacobian_ik::prelude::*;
+
+/// A headless app: `MinimalPlugins`, `TransformPlugin` and `IkPlugin`.
+pub fn test_app() -> App {
+    let mut app = App::new();
+    app.add_plugins((MinimalPlugins, TransformPlugin, IkPlugin::default()));
+    app
+}
+
+/// A small deterministic random source (splitmix64), so tests need no extra crates.
+pub struct Rng(pub u64);
+
+impl Rng {
+    /// Uniform in `[0, 1)`.
+    pub fn unit(&mut self) -> f32 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    /// Uniform in `[lo, hi)`.
+    pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.unit()
+    }
+
+    /// A random unit vector.
+    pub fn direction(&mut self) -> Vec3 {
+        Vec3::new(self.range(-1.0, 1.0), self.range(-1.0, 1.0), self.range(-1.0, 1.0))
+            .try_normalize()
+            .unwrap_or(Vec3::Y)
+    }
+}
+
+/// The IK angles of a bone from its current local rotation.
+pub fn angles_of(bone: &Bone, transform: &Transform) -> Vec3 {
+    let rest = bone.rest.unwrap_or(transform.rotation);
+    let (a, b, c) = (rest.inverse() * transform.rotation).to_euler(bone.euler);
+    Vec3::new(a, b, c)
+}
+
+/// Whether every free angle of every bone is within its limits, and the bone's rotation is
+/// `rest · from_euler(euler, angles)`.
+pub fn bones_within_limits(world: &mut World) -> bool {
+    let mut q = world.query::<(&Bone, &Transform)>();
+    q.iter(world).all(|(bone, t)| {
+        let a = bone.angles;
+        let rest = bone.rest.unwrap_or(Quat::IDENTITY);
+        let expected = rest * Quat::from_euler(bone.euler, a.x, a.y, a.z);
+        let consistent = expected.dot(t.rotation).abs() > 1.0 - 1e-5;
+        consistent && (0..3).all(|i| !bone.dof.has(i) || (a[i] >= bone.min[i] && a[i] <= bone.max[i]))
+    })
+}
+
+/// Whether every `Transform` in the world is finite, except those of `made_bad` (which a test
+/// made non-finite on purpose).
+pub fn all_transforms_finite_except(world: &mut World, made_bad: &[Entity]) -> bool {
+    let mut q = world.query::<(Entity, &Transform)>();
+    q.iter(world).all(|(e, t)| {
+        made_bad.contains(&e) || (t.translation.is_finite() && t.rotation.is_finite() && t.scale.is_finite())
+    })
+}
+
+/// Whether every `Transform` in the world is finite.
+pub fn all_transforms_finite(world: &mut World) -> bool {
+    all_transforms_finite_except(world, &[])
+}
+
+/// A random chain of `n` bones under a root entity. Returns (root, bones, target world position
+/// made by forward kinematics of random in-limit angles, reach).
+pub fn spawn_random_chain(
+    world: &mut World,
+    rng: &mut Rng,
+    n: usize,
+    origin: Vec3,
+) -> (Entity, Vec<Entity>, Vec3, f32) {
+    let root = world.spawn(Transform::from_translation(origin)).id();
+    let mut parent = root;
+    let mut bones = Vec::new();
+    let mut world_pose = Affine3A::from_translation(origin);
+    let mut reach = 0.0;
+    let orders = [EulerRot::XYZ, EulerRot::ZYX, EulerRot::YXZ, EulerRot::XZY];
+    for i in 0..n {
+        let length = if i == 0 { 0.0 } else { rng.range(0.2, 1.0) };
+        reach += length;
+        let translation = rng.direction() * length;
+        let rest =
+            Quat::from_euler(EulerRot::XYZ, rng.range(-3.0, 3.0), rng.range(-3.0, 3.0), rng.range(-3.0, 3.0));
+        let mut dof = Dof::from_bits((rng.unit() * 8.0) as u8);
+        if i == 0 {
+            dof = Dof::XYZ;
+        }
+        let min = -Vec3::new(rng.range(0.1, 2.5), rng.range(0.1, 2.5), rng.range(0.1, 2.5));
+        let max = Vec3::new(rng.range(0.1, 2.5), rng.range(0.1, 2.5), rng.range(0.1, 2.5));
+        let euler = orders[(rng.unit() * 4.0) as usize % 4];
+        let mut pose = min + (max - min) * Vec3::new(rng.unit(), rng.unit(), rng.unit());
+        for axis in 0..3 {
+            if !dof.has(axis) {
+                pose[axis] = 0.0;
+            }
+        }
+        let posed = rest * Quat::from_euler(euler, pose.x, pose.y, pose.z);
+        world_pose *= Affine3A::from_rotation_translation(posed, translation);
+        let bone = Bone::new(dof).with_limits(min, max).with_euler(euler).with_rest(rest);
+        let e = world
+            .spawn((Transform::from_translation(translation).with_rotation(rest), bone, ChildOf(parent)))
+            .id();
+        bones.push(e);
+        parent = e;
+    }
+    (root, bones, Vec3::from(world_pose.translation), reach)
+}

@@ -1,0 +1,384 @@
+//! Headless App tests of `IkPlugin`: reaching, same-frame results, pinned chains, bad input,
+//! change detection and scheduling.
+
+mod common;
+
+use bevy::ecs::schedule::{LogLevel, ScheduleBuildSettings};
+use bevy::prelude::*;
+use bevy_jacobian_ik::prelude::*;
+use common::*;
+
+#[test]
+fn reaches_random_hierarchies() {
+    let mut app = test_app();
+    let mut rng = Rng(7);
+    let mut cases = Vec::new();
+    for k in 0..200 {
+        let n = 3 + (rng.unit() * 28.0) as usize % 28;
+        let origin = Vec3::new(k as f32 * 50.0, 0.0, 0.0);
+        let (_, bones, target, reach) = spawn_random_chain(app.world_mut(), &mut rng, n, origin);
+        let epsilon = 1e-3 * reach;
+        let t = app.world_mut().spawn((Transform::from_translation(target), IkTarget)).id();
+        let chain = app
+            .world_mut()
+            .spawn(IkChain::new(bones[0], *bones.last().expect("n >= 3"), t).with_epsilon(epsilon))
+            .id();
+        cases.push((chain, *bones.last().expect("n >= 3"), target, epsilon));
+    }
+    app.update();
+    let mut reached = 0;
+    for &(chain, end, target, epsilon) in &cases {
+        let status = app.world().get::<IkStatus>(chain).expect("IkStatus is required by IkChain");
+        assert!(status.problem.is_none(), "unexpected problem {:?}", status.problem);
+        let end_pos =
+            app.world().get::<GlobalTransform>(end).expect("bones have a GlobalTransform").translation();
+        if status.reached {
+            reached += 1;
+            assert!(
+                end_pos.distance(target) <= epsilon * 1.01,
+                "reported reached but GlobalTransform is {} from the target (epsilon {epsilon})",
+                end_pos.distance(target)
+            );
+        }
+    }
+    println!("reached {reached}/{}", cases.len());
+    assert!(reached * 100 >= cases.len() * 99, "only {reached}/{} reached", cases.len());
+    assert!(bones_within_limits(app.world_mut()), "limits exceeded");
+    assert!(all_transforms_finite(app.world_mut()), "non-finite transform");
+}
+
+/// Moves a target and the character root in `Update`.
+#[derive(Resource)]
+struct Moving {
+    root: Entity,
+    target: Entity,
+    frame: u32,
+}
+
+#[test]
+fn same_frame_as_the_movement() {
+    let mut app = test_app();
+    let root = app.world_mut().spawn(Transform::default()).id();
+    let shoulder =
+        app.world_mut().spawn((Transform::from_xyz(0.0, 1.5, 0.0), Bone::new(Dof::XYZ), ChildOf(root))).id();
+    let elbow = app
+        .world_mut()
+        .spawn((Transform::from_xyz(0.3, 0.0, 0.0), Bone::new(Dof::Z), ChildOf(shoulder)))
+        .id();
+    let hand = app.world_mut().spawn((Transform::from_xyz(0.3, 0.0, 0.0), ChildOf(elbow))).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.7, 0.2), IkTarget)).id();
+    app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4));
+    app.insert_resource(Moving { root, target, frame: 0 });
+    app.add_systems(Update, |mut moving: ResMut<Moving>, mut transforms: Query<&mut Transform>| {
+        moving.frame += 1;
+        let t = moving.frame as f32 * 0.1;
+        if let Ok(mut root) = transforms.get_mut(moving.root) {
+            root.translation = Vec3::new(t.sin(), 0.0, t * 0.5);
+        }
+        if let Ok(mut target) = transforms.get_mut(moving.target) {
+            target.translation = Vec3::new(t.sin() + 0.3 * t.cos(), 1.6 + 0.1 * t.sin(), t * 0.5 + 0.2);
+        }
+    });
+    for frame in 0..30 {
+        app.update();
+        let goal = app.world().get::<Transform>(target).expect("target").translation;
+        let end = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
+        assert!(
+            end.distance(goal) <= 1e-4 * 1.01,
+            "frame {frame}: hand {} from this frame's target",
+            end.distance(goal)
+        );
+    }
+}
+
+/// hips → spine → chest → {left, right} shoulder → elbow → hand.
+fn body(world: &mut World) -> (Entity, Entity, Entity) {
+    let hips = world.spawn((Transform::from_xyz(0.0, 1.0, 0.0), Bone::new(Dof::XYZ))).id();
+    let spine = world
+        .spawn((
+            Transform::from_xyz(0.0, 0.25, 0.0),
+            Bone::new(Dof::XYZ).with_stiffness(Vec3::splat(3.0)),
+            ChildOf(hips),
+        ))
+        .id();
+    let chest = world.spawn((Transform::from_xyz(0.0, 0.25, 0.0), Bone::new(Dof::XYZ), ChildOf(spine))).id();
+    let mut hands = [Entity::PLACEHOLDER; 2];
+    for (side, hand) in [-1.0f32, 1.0].into_iter().zip(&mut hands) {
+        let shoulder = world
+            .spawn((Transform::from_xyz(0.2 * side, 0.1, 0.0), Bone::new(Dof::XYZ), ChildOf(chest)))
+            .id();
+        let elbow = world
+            .spawn((
+                Transform::from_xyz(0.3 * side, 0.0, 0.0),
+                Bone::new(Dof::Y).with_limits(Vec3::splat(-2.5), Vec3::splat(2.5)),
+                ChildOf(shoulder),
+            ))
+            .id();
+        *hand = world
+            .spawn((Transform::from_xyz(0.28 * side, 0.0, 0.0), Bone::new(Dof::XYZ), ChildOf(elbow)))
+            .id();
+    }
+    (hips, hands[0], hands[1])
+}
+
+#[test]
+fn pinned_start_keeps_its_world_pose() {
+    let mut app = test_app();
+    let (_, left, right) = body(app.world_mut());
+    app.update();
+    let before = *app.world().get::<GlobalTransform>(left).expect("left hand");
+    let target = app.world_mut().spawn((Transform::from_xyz(0.25, 1.1, 0.35), IkTarget)).id();
+    let chain = app.world_mut().spawn(IkChain::new(left, right, target).with_epsilon(1e-4)).id();
+    for _ in 0..3 {
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        assert!(status.reached, "pinned chain reaches: {status:?}");
+        let after = app.world().get::<GlobalTransform>(left).expect("left hand");
+        assert!(after.translation().distance(before.translation()) < 1e-4, "left hand moved");
+        let axes_moved = (0..3)
+            .map(|c| (after.affine().matrix3.col(c) - before.affine().matrix3.col(c)).length())
+            .fold(0.0, f32::max);
+        assert!(axes_moved < 1e-4, "left hand turned: axes moved by {axes_moved}");
+        let end = app.world().get::<GlobalTransform>(right).expect("right hand").translation();
+        assert!(end.distance(Vec3::new(0.25, 1.1, 0.35)) <= 1.01e-4, "right hand at the target");
+    }
+}
+
+#[test]
+fn a_chain_at_its_target_does_not_touch_transforms() {
+    let mut app = test_app();
+    let (hips, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget)).id();
+    app.world_mut().spawn(IkChain::new(hips, right, target));
+    app.update();
+    app.update();
+    // Clear change ticks by running a frame with a system that records them.
+    #[derive(Resource, Default)]
+    struct ChangedBones(usize);
+    app.init_resource::<ChangedBones>();
+    app.add_systems(
+        Last,
+        |q: Query<(), (Changed<Transform>, With<Bone>)>, mut changed: ResMut<ChangedBones>| {
+            changed.0 = q.iter().count();
+        },
+    );
+    app.update();
+    app.update();
+    assert_eq!(app.world().resource::<ChangedBones>().0, 0, "a reached chain must not mark bones changed");
+}
+
+#[test]
+fn no_schedule_ambiguities() {
+    let mut app = test_app();
+    app.edit_schedule(PostUpdate, |schedule| {
+        schedule.set_build_settings(ScheduleBuildSettings {
+            ambiguity_detection: LogLevel::Error,
+            ..Default::default()
+        });
+    });
+    let (hips, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget)).id();
+    app.world_mut().spawn(IkChain::new(hips, right, target));
+    // Building the schedule with ambiguity detection set to error panics on any ambiguity.
+    app.update();
+}
+
+/// A good chain that must keep solving while another chain has a problem.
+fn good_chain(app: &mut App) -> (Entity, Entity) {
+    let (hips, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    (app.world_mut().spawn(IkChain::new(hips, right, target)).id(), target)
+}
+
+/// Runs a few frames and checks: the bad chain reports `expected`, exactly one problem message
+/// was sent for it, every Transform stays finite, and the good chain keeps solving.
+fn expect_problem(
+    mut app: App,
+    bad: Entity,
+    good: Entity,
+    good_target: Entity,
+    made_bad: &[Entity],
+    expected: impl Fn(&IkProblem) -> bool,
+) {
+    let mut reports = 0;
+    for frame in 0..4 {
+        // Move the good target so the good chain must solve every frame.
+        app.world_mut().get_mut::<Transform>(good_target).expect("target").translation.x =
+            0.3 + 0.05 * frame as f32;
+        app.update();
+        let messages = app.world().resource::<Messages<IkProblemReported>>();
+        let mut cursor = messages.get_cursor();
+        reports += cursor.read(messages).filter(|m| m.chain == bad).count();
+        // Each frame's messages are read once: clear them.
+        app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
+        let status = app.world().get::<IkStatus>(bad).expect("status");
+        let problem = status.problem.expect("the bad chain reports a problem");
+        assert!(expected(&problem), "unexpected problem {problem:?}");
+        assert!(!problem.to_string().is_empty(), "problems explain themselves");
+        let good_status = app.world().get::<IkStatus>(good).expect("status");
+        assert!(
+            good_status.reached && good_status.problem.is_none(),
+            "the good chain must keep solving: {good_status:?}"
+        );
+        assert!(
+            all_transforms_finite_except(app.world_mut(), made_bad),
+            "a non-finite value reached a Transform"
+        );
+    }
+    assert_eq!(reports, 1, "one report when the chain enters the problem state, not one per frame");
+}
+
+#[test]
+fn missing_or_despawned_target() {
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (hips, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
+    app.update();
+    app.world_mut().despawn(target);
+    expect_problem(app, bad, good, good_target, &[], |p| {
+        matches!(p, IkProblem::MissingEntity { role: ChainRole::Target, .. })
+    });
+}
+
+#[test]
+fn non_finite_target() {
+    for bad_value in [f32::NAN, f32::INFINITY] {
+        let mut app = test_app();
+        let (good, good_target) = good_chain(&mut app);
+        let (hips, _, right) = body(app.world_mut());
+        let target = app.world_mut().spawn((Transform::from_xyz(bad_value, 1.4, 0.3), IkTarget)).id();
+        let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
+        expect_problem(app, bad, good, good_target, &[target], |p| *p == IkProblem::NonFiniteTarget);
+    }
+}
+
+#[test]
+fn start_and_end_in_different_hierarchies() {
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (a, _, _) = body(app.world_mut());
+    let (_, _, b) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let bad = app.world_mut().spawn(IkChain::new(a, b, target)).id();
+    expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::Disconnected);
+}
+
+#[test]
+fn start_equals_end() {
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (_, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let bad = app.world_mut().spawn(IkChain::new(right, right, target)).id();
+    expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::StartIsEnd);
+}
+
+#[test]
+fn no_movable_joint_on_the_path() {
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let a = app.world_mut().spawn(Transform::default()).id();
+    let b = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(a))).id();
+    let c = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(b))).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let bad = app.world_mut().spawn(IkChain::new(a, c, target)).id();
+    expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::NoMovableJoint);
+}
+
+#[test]
+fn zero_length_bone() {
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let a = app.world_mut().spawn((Transform::default(), Bone::new(Dof::XYZ))).id();
+    let b = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), Bone::new(Dof::XYZ), ChildOf(a))).id();
+    // The end sits exactly on its parent.
+    let c = app.world_mut().spawn((Transform::default(), ChildOf(b))).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let bad = app.world_mut().spawn(IkChain::new(a, c, target)).id();
+    expect_problem(
+        app,
+        bad,
+        good,
+        good_target,
+        &[],
+        |p| matches!(p, IkProblem::ZeroLengthBone { bone } if *bone == b),
+    );
+}
+
+#[test]
+fn bad_limits() {
+    for (min, max) in [(Vec3::splat(1.0), Vec3::splat(-1.0)), (Vec3::splat(f32::NAN), Vec3::ONE)] {
+        let mut app = test_app();
+        let (good, good_target) = good_chain(&mut app);
+        let a = app.world_mut().spawn((Transform::default(), Bone::new(Dof::XYZ).with_limits(min, max))).id();
+        let b = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(a))).id();
+        let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+        let bad = app.world_mut().spawn(IkChain::new(a, b, target)).id();
+        expect_problem(app, bad, good, good_target, &[], |p| matches!(p, IkProblem::InvalidLimits { .. }));
+    }
+}
+
+#[test]
+fn nan_in_a_bone_transform() {
+    let mut app = test_app();
+    let (good, _) = good_chain(&mut app);
+    let a = app.world_mut().spawn((Transform::default(), Bone::new(Dof::XYZ))).id();
+    let b = app
+        .world_mut()
+        .spawn((Transform::from_xyz(0.0, f32::NAN, 0.0), Bone::new(Dof::XYZ), ChildOf(a)))
+        .id();
+    let c = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(b))).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let bad = app.world_mut().spawn(IkChain::new(a, c, target)).id();
+    // The NaN is the user's own; IK must not spread it, nor write any other non-finite value.
+    let mut reports = 0;
+    for _ in 0..3 {
+        app.update();
+        let messages = app.world().resource::<Messages<IkProblemReported>>();
+        reports += messages.get_cursor().read(messages).filter(|m| m.chain == bad).count();
+        app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
+        let problem = app.world().get::<IkStatus>(bad).expect("status").problem;
+        assert_eq!(problem, Some(IkProblem::NonFiniteTransform { entity: b }), "names the bad bone");
+        assert!(app.world().get::<IkStatus>(good).expect("status").reached, "the good chain keeps solving");
+        let a_rot = app.world().get::<Transform>(a).expect("a").rotation;
+        assert!(a_rot.is_finite(), "IK wrote a non-finite rotation");
+    }
+    assert_eq!(reports, 1, "reported once");
+}
+
+#[test]
+fn chain_or_bones_despawned() {
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (hips, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
+    let doomed = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
+    app.update();
+    // A whole chain entity goes away: nothing to report, nothing breaks.
+    app.world_mut().despawn(doomed);
+    // The end bone goes away.
+    app.world_mut().despawn(right);
+    expect_problem(app, bad, good, good_target, &[], |p| {
+        matches!(p, IkProblem::MissingEntity { role: ChainRole::End, .. })
+    });
+}
+
+#[test]
+fn weight_blends_with_the_incoming_pose() {
+    let mut app = test_app();
+    let (hips, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.6, 0.4), IkTarget)).id();
+    let chain = app.world_mut().spawn(IkChain::new(hips, right, target).with_weight(0.0)).id();
+    app.update();
+    let rest_hand = app.world().get::<GlobalTransform>(right).expect("hand").translation();
+    assert_eq!(rest_hand, Vec3::new(0.78, 1.6, 0.0), "weight 0 leaves the pose as it was");
+    app.world_mut().get_mut::<IkChain>(chain).expect("chain").weight = 0.5;
+    app.update();
+    let half = app.world().get::<GlobalTransform>(right).expect("hand").translation();
+    let goal = Vec3::new(0.3, 1.6, 0.4);
+    assert!(half.distance(goal) < rest_hand.distance(goal) * 0.9, "weight 0.5 moves towards the target");
+    assert!(half.distance(goal) > 1e-3, "weight 0.5 does not reach all the way");
+}
