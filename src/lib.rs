@@ -9,6 +9,10 @@
 //! - [`prelude`]: everything above a Bevy user needs.
 
 pub mod components;
+#[cfg(feature = "gizmos")]
+pub mod debug;
+#[cfg(feature = "gltf")]
+pub mod gltf;
 pub mod plugin;
 pub mod prelude;
 pub mod solver;

@@ -70,5 +70,7 @@ impl Plugin for IkPlugin {
                     systems::write_back.in_set(IkSystems::Writeback),
                 ),
             );
+        #[cfg(feature = "gltf")]
+        crate::gltf::plugin(app);
     }
 }

@@ -4,5 +4,9 @@
 pub use crate::components::{
     Bone, ChainRole, IkChain, IkProblem, IkProblemReported, IkSolver, IkStatus, IkTarget,
 };
+#[cfg(feature = "gizmos")]
+pub use crate::debug::{IkGizmos, IkGizmosPlugin};
+#[cfg(feature = "gltf")]
+pub use crate::gltf::{IkRig, IkRigReady};
 pub use crate::plugin::{IkPlugin, IkSystems};
 pub use crate::solver::Dof;

@@ -297,11 +297,16 @@ impl GroupJob {
         for job in &mut self.chains {
             let outcome = (|| {
                 let mut sc = self.skeleton.chain(job.start, job.end, job.effector).map_err(path_problem)?;
-                let incoming: Vec<Joint> = sc.chain.links.iter().map(|l| l.joint).collect();
+                let weight = job.weight.clamp(0.0, 1.0);
+                let incoming: Vec<Joint> =
+                    if weight < 1.0 { sc.chain.links.iter().map(|l| l.joint).collect() } else { Vec::new() };
                 let report = solver
                     .solve(&mut sc.chain, job.target, &job.settings)
                     .map_err(|e| problem_of(e, &sc, &self.entities))?;
-                let weight = job.weight.clamp(0.0, 1.0);
+                if weight <= 0.0 {
+                    // Weight 0: report, but leave the incoming pose exactly as it is.
+                    return Ok(report);
+                }
                 if weight < 1.0 {
                     // Blend each joint's rotation with the incoming pose, back into angles.
                     for (link, before) in sc.chain.links.iter_mut().zip(&incoming) {

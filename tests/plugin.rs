@@ -382,3 +382,42 @@ fn weight_blends_with_the_incoming_pose() {
     assert!(half.distance(goal) < rest_hand.distance(goal) * 0.9, "weight 0.5 moves towards the target");
     assert!(half.distance(goal) > 1e-3, "weight 0.5 does not reach all the way");
 }
+
+/// A Mixamo-style character: the armature node is scaled ×0.01 and the bones are in
+/// centimetres; and the opposite (×100 over bones in hundredths). Default settings reach on both.
+#[test]
+fn scaled_armatures_solve_with_defaults() {
+    for (armature_scale, unit) in [(0.01f32, 100.0f32), (100.0, 0.01), (1.0, 1.0)] {
+        let mut app = test_app();
+        let world = app.world_mut();
+        let character = world.spawn(Transform::from_xyz(2.0, 0.0, -1.0)).id();
+        let armature =
+            world.spawn((Transform::from_scale(Vec3::splat(armature_scale)), ChildOf(character))).id();
+        let hips = world.spawn((Transform::from_xyz(0.0, 1.0 * unit, 0.0), ChildOf(armature))).id();
+        let shoulder = world
+            .spawn((Transform::from_xyz(0.2 * unit, 0.45 * unit, 0.0), Bone::new(Dof::XYZ), ChildOf(hips)))
+            .id();
+        let elbow = world
+            .spawn((
+                Transform::from_xyz(0.3 * unit, 0.0, 0.0),
+                Bone::new(Dof::Y).with_limits(Vec3::splat(-2.6), Vec3::ZERO),
+                ChildOf(shoulder),
+            ))
+            .id();
+        let hand = world.spawn((Transform::from_xyz(0.27 * unit, 0.0, 0.0), ChildOf(elbow))).id();
+        // World position, in metres, whatever the armature's scale.
+        let goal = Vec3::new(2.45, 1.55, -0.75);
+        let target = world.spawn((Transform::from_translation(goal), IkTarget)).id();
+        let chain = world.spawn(IkChain::new(shoulder, hand, target)).id();
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        assert!(status.reached, "×{armature_scale} armature: {status:?}");
+        let end = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
+        assert!(
+            end.distance(goal) < 1e-3,
+            "×{armature_scale}: hand {} m from the target",
+            end.distance(goal)
+        );
+        assert!(bones_within_limits(app.world_mut()), "limits hold at ×{armature_scale}");
+    }
+}

@@ -190,9 +190,11 @@ impl Skeleton {
         out
     }
 
-    /// World transform of joint `i`'s parent frame.
-    fn parent_world(&self, worlds: &[Affine3A], i: usize) -> Affine3A {
-        self.parent(i).map_or(self.placement, |p| worlds[p])
+    /// World transform of joint `i`, walking up its ancestors only.
+    #[must_use]
+    pub fn world_transform(&self, i: usize) -> Affine3A {
+        let local = self.joints[i].local_transform();
+        self.parent(i).map_or(self.placement, |p| self.world_transform(p)) * local
     }
 
     /// The chain from `start` to `end` with the effector at `effector` in the end joint's frame.
@@ -206,8 +208,11 @@ impl Skeleton {
             return Err(PathError::UnknownJoint);
         }
         let path = find_path(start, end, |i| self.parent(i))?;
-        let worlds = self.world_transforms();
-        let base = if path.is_pinned() { worlds[start] } else { self.parent_world(&worlds, start) };
+        let base = if path.is_pinned() {
+            self.world_transform(start)
+        } else {
+            self.parent(start).map_or(self.placement, |p| self.world_transform(p))
+        };
         let mut chain = Chain::new(base).with_effector(effector);
         let mut joints = Vec::new();
         for (i, direction) in path.links() {

@@ -10,6 +10,8 @@ use bevy_jacobian_ik::prelude::*;
 pub fn test_app() -> App {
     let mut app = App::new();
     app.add_plugins((MinimalPlugins, TransformPlugin, IkPlugin::default()));
+    app.finish();
+    app.cleanup();
     app
 }
 

@@ -1,0 +1,129 @@
+//! Debug drawing of chains with gizmos (feature `gizmos`): add [`IkGizmosPlugin`].
+//!
+//! Draws, for every [`IkChain`], its bones (joint to joint along the chain's path), the target,
+//! the effector, the error segment between them and, optionally, an arc per limited hinge showing
+//! its range. Runs in [`PostUpdate`] after transform propagation, only while the [`IkGizmos`]
+//! group is enabled in the `GizmoConfigStore`.
+
+use bevy::color::palettes::css;
+use bevy::gizmos::config::{GizmoConfigGroup, GizmoConfigStore};
+use bevy::prelude::*;
+use bevy::transform::TransformSystems;
+
+use crate::components::{Bone, IkChain, IkStatus};
+use crate::solver::find_path;
+
+/// Gizmo config group of IK debug drawing; toggle it with
+/// `GizmoConfigStore::config_mut::<IkGizmos>().0.enabled`.
+#[derive(Clone, Debug, Reflect, GizmoConfigGroup)]
+#[reflect(Default)]
+pub struct IkGizmos {
+    /// Lines along each chain's bones.
+    pub bones: bool,
+    /// A sphere on each chain's target.
+    pub target: bool,
+    /// A cross on each chain's effector and the segment from it to the target.
+    pub effector: bool,
+    /// Arcs showing the range of each limited single-axis bone (hinge).
+    pub limits: bool,
+    /// Size of spheres, crosses and arcs, as a fraction of the chain's length.
+    pub scale: f32,
+}
+
+impl Default for IkGizmos {
+    fn default() -> Self {
+        Self { bones: true, target: true, effector: true, limits: false, scale: 0.04 }
+    }
+}
+
+/// Adds [`IkGizmos`] drawing. Needs `IkPlugin` and Bevy's gizmo plugin (part of
+/// `DefaultPlugins`).
+#[derive(Debug, Default, Clone)]
+pub struct IkGizmosPlugin;
+
+impl Plugin for IkGizmosPlugin {
+    fn build(&self, app: &mut App) {
+        app.init_gizmo_group::<IkGizmos>().add_systems(
+            PostUpdate,
+            draw_chains
+                .after(TransformSystems::Propagate)
+                .run_if(|store: Res<GizmoConfigStore>| store.config::<IkGizmos>().0.enabled),
+        );
+    }
+}
+
+fn draw_chains(
+    mut gizmos: Gizmos<IkGizmos>,
+    store: Res<GizmoConfigStore>,
+    chains: Query<(&IkChain, &IkStatus)>,
+    parents: Query<&ChildOf>,
+    globals: Query<&GlobalTransform>,
+    bones: Query<&Bone>,
+) {
+    let config = store.config::<IkGizmos>().1.clone();
+    for (chain, status) in &chains {
+        let Ok(path) = find_path(chain.start, chain.end, |e| parents.get(e).ok().map(ChildOf::parent)) else {
+            continue;
+        };
+        // Joint positions from start to end through the common ancestor.
+        let joints: Vec<Entity> =
+            path.up.iter().copied().chain([path.common_ancestor]).chain(path.down.iter().copied()).collect();
+        let points: Vec<Vec3> =
+            joints.iter().filter_map(|&e| globals.get(e).ok().map(GlobalTransform::translation)).collect();
+        let length: f32 = points.windows(2).map(|w| w[0].distance(w[1])).sum();
+        let size = (length * config.scale).max(1e-4);
+        let color = if status.problem.is_some() {
+            css::RED
+        } else if status.reached {
+            css::LIME
+        } else {
+            css::ORANGE
+        };
+        if config.bones {
+            gizmos.linestrip(points.iter().copied(), color);
+        }
+        let target = globals.get(chain.target).map(GlobalTransform::translation).ok();
+        let effector = globals.get(chain.end).map(|g| g.transform_point(chain.effector_offset)).ok();
+        if config.target
+            && let Some(t) = target
+        {
+            gizmos.sphere(Isometry3d::from_translation(t), size, css::DEEP_SKY_BLUE);
+        }
+        if config.effector
+            && let (Some(e), Some(t)) = (effector, target)
+        {
+            gizmos.cross(Isometry3d::from_translation(e), size, css::YELLOW);
+            gizmos.line(e, t, css::MAGENTA);
+        }
+        if config.limits {
+            for &joint in &joints {
+                let (Ok(bone), Ok(global)) = (bones.get(joint), globals.get(joint)) else { continue };
+                if bone.dof.count() != 1 {
+                    continue;
+                }
+                let axis = (0..3).find(|&a| bone.dof.has(a)).unwrap_or(0);
+                let (lo, hi) = (bone.min[axis], bone.max[axis]);
+                if !(lo.is_finite() && hi.is_finite()) {
+                    continue;
+                }
+                // The arc lies in the plane normal to the hinge's rest axis, through the joint.
+                let parent_rotation = parents
+                    .get(joint)
+                    .ok()
+                    .and_then(|p| globals.get(p.parent()).ok())
+                    .map_or(Quat::IDENTITY, |g| g.compute_transform().rotation);
+                let rest = parent_rotation * bone.rest.unwrap_or(Quat::IDENTITY);
+                let hinge = [Vec3::X, Vec3::Y, Vec3::Z][axis];
+                // Isometry whose local Y is the hinge axis and whose arc starts at angle `lo`.
+                let to_y = Quat::from_rotation_arc(Vec3::Y, hinge);
+                let rotation = rest * to_y * Quat::from_rotation_y(lo);
+                gizmos.arc_3d(
+                    hi - lo,
+                    size * 3.0,
+                    Isometry3d::new(global.translation(), rotation),
+                    css::WHITE,
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,266 @@
+//! IK on real glTF characters made by other people, loaded headless (no renderer, no GPU):
+//! the rig helper on the Fox and the Cesium Man, and a chain on the Fox while it plays its Walk clip.
+//!
+//! The models live in `../shared/assets` (with their licences), outside the repository; when that
+//! folder is absent each test prints why it is skipped and passes.
+
+#![cfg(feature = "gltf")]
+
+mod common;
+
+use std::path::PathBuf;
+
+use bevy::animation::graph::{AnimationGraph, AnimationGraphHandle};
+use bevy::animation::{AnimationPlayer, AnimationPlugin};
+use bevy::asset::{AssetPlugin, RenderAssetUsages};
+use bevy::gltf::{Gltf, GltfLoaderSettings, GltfPlugin};
+use bevy::image::ImagePlugin;
+use bevy::mesh::MeshPlugin;
+use bevy::platform::collections::HashMap;
+use bevy::prelude::*;
+use bevy::world_serialization::{WorldAssetRoot, WorldSerializationPlugin};
+use bevy_jacobian_ik::gltf::{IkRig, IkRigReady, find_named};
+use bevy_jacobian_ik::prelude::*;
+use common::bones_within_limits;
+
+/// `../shared/assets`, if present.
+fn shared_assets() -> Option<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/assets");
+    if dir.join("fox/Fox.glb").is_file() {
+        Some(dir.canonicalize().unwrap_or(dir))
+    } else {
+        println!("skipped: ../shared/assets/fox/Fox.glb not found (the shared models are optional)");
+        None
+    }
+}
+
+/// A headless app that loads glTF files from `assets` and plays animations.
+fn gltf_app(assets: PathBuf) -> App {
+    let mut app = App::new();
+    if std::env::var_os("IK_TEST_LOG").is_some() {
+        app.add_plugins(bevy::log::LogPlugin::default());
+    }
+    app.add_plugins((
+        MinimalPlugins,
+        TransformPlugin,
+        AssetPlugin { file_path: assets.to_string_lossy().into_owned(), ..default() },
+        ImagePlugin::default(),
+        MeshPlugin,
+        WorldSerializationPlugin,
+        GltfPlugin::default(),
+        AnimationPlugin,
+        IkPlugin::default(),
+    ));
+    // `App::run` would call these; tests drive `update` themselves. The glTF loader is only
+    // registered in `GltfPlugin::finish`.
+    app.finish();
+    app.cleanup();
+    app
+}
+
+/// Loader settings: no meshes or materials (only the node hierarchy and animations). Every
+/// load of one file must use the same settings, or the file is loaded again and its scene
+/// instances respawned.
+fn no_meshes(s: &mut GltfLoaderSettings) {
+    s.load_meshes = RenderAssetUsages::empty();
+    s.load_materials = RenderAssetUsages::empty();
+}
+
+/// The scenes of a loaded glTF file, and its animation clips by name.
+type LoadedGltf = (Vec<Handle<WorldAsset>>, HashMap<Box<str>, Handle<AnimationClip>>);
+
+/// Loads a glTF file with [`no_meshes`] and waits until it is loaded. Its scenes and clips are
+/// then taken from the `Gltf` asset, so the file is loaded exactly once.
+fn load_gltf(app: &mut App, path: &str) -> LoadedGltf {
+    let handle: Handle<Gltf> =
+        app.world().resource::<AssetServer>().load_builder().with_settings(no_meshes).load(path.to_owned());
+    for _ in 0..5000 {
+        app.update();
+        if let Some(gltf) = app.world().resource::<Assets<Gltf>>().get(&handle) {
+            return (gltf.scenes.clone(), gltf.named_animations.clone());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    panic!("{path} did not load");
+}
+
+/// Runs frames until `entity` has [`IkRigReady`].
+fn wait_ready(app: &mut App, entity: Entity) -> IkRigReady {
+    for _ in 0..2000 {
+        app.update();
+        if let Some(ready) = app.world().get::<IkRigReady>(entity) {
+            return ready.clone();
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    panic!("scene never became ready");
+}
+
+fn named(app: &mut App, root: Entity, name: &str) -> Entity {
+    let mut state = bevy::ecs::system::SystemState::<(Query<&Children>, Query<&Name>)>::new(app.world_mut());
+    let (children, names) = state.get(app.world()).expect("queries are valid");
+    find_named(root, name, &children, &names).unwrap_or_else(|| panic!("no node {name}"))
+}
+
+#[test]
+fn rig_helper_attaches_bones_on_fox_and_cesium_man() {
+    let Some(assets) = shared_assets() else { return };
+    let mut app = gltf_app(assets);
+    let fox_scene = load_gltf(&mut app, "fox/Fox.glb").0[0].clone();
+    let man_scene = load_gltf(&mut app, "cesium-man/CesiumMan.glb").0[0].clone();
+    let fox = app
+        .world_mut()
+        .spawn((
+            WorldAssetRoot(fox_scene),
+            IkRig::default()
+                .with_bone("b_RightUpperArm_06", Bone::new(Dof::XYZ))
+                .with_bone("b_RightForeArm_07", Bone::new(Dof::XYZ))
+                .with_bone("no_such_bone", Bone::new(Dof::X)),
+        ))
+        .id();
+    let man = app
+        .world_mut()
+        .spawn((
+            WorldAssetRoot(man_scene),
+            IkRig::default()
+                .with_bone("Skeleton_arm_joint_R", Bone::new(Dof::XYZ))
+                .with_bone("Skeleton_arm_joint_R__2_", Bone::new(Dof::XYZ)),
+        ))
+        .id();
+    let fox_ready = wait_ready(&mut app, fox);
+    assert_eq!(fox_ready.missing, vec!["no_such_bone".to_owned()], "a missing name is reported");
+    let man_ready = wait_ready(&mut app, man);
+    assert!(man_ready.missing.is_empty(), "all CesiumMan names found");
+    for (root, name) in [(fox, "b_RightUpperArm_06"), (man, "Skeleton_arm_joint_R__2_")] {
+        let bone = named(&mut app, root, name);
+        let b = app.world().get::<Bone>(bone).unwrap_or_else(|| panic!("{name} has a Bone"));
+        let t = app.world().get::<Transform>(bone).expect("transform");
+        assert_eq!(b.rest, Some(t.rotation), "rest taken from the spawned (bind) pose");
+    }
+    // A reachable target for each arm: forward kinematics of an in-limit pose, via the solver
+    // on the spawned hierarchy, then a chain to reach it.
+    for (root, start, end) in [
+        (fox, "b_RightUpperArm_06", "b_RightHand_08"),
+        (man, "Skeleton_arm_joint_R", "Skeleton_arm_joint_R__3_"),
+    ] {
+        let (start, end) = (named(&mut app, root, start), named(&mut app, root, end));
+        app.update();
+        let end_now = app.world().get::<GlobalTransform>(end).expect("end").translation();
+        let start_now = app.world().get::<GlobalTransform>(start).expect("start").translation();
+        // Fold the arm: aim at a point between the shoulder and the hand, off to the side.
+        let reach = end_now.distance(start_now);
+        let goal = start_now + (end_now - start_now) * 0.6 + Vec3::Y * reach * 0.2;
+        let target = app.world_mut().spawn((Transform::from_translation(goal), IkTarget)).id();
+        let chain = app.world_mut().spawn(IkChain::new(start, end, target)).id();
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        assert!(status.reached, "{root}: {status:?}");
+        let end_after = app.world().get::<GlobalTransform>(end).expect("end").translation();
+        assert!(
+            end_after.distance(goal) <= status.error * 1.01 + 1e-6,
+            "GlobalTransform agrees with the status"
+        );
+    }
+    assert!(bones_within_limits(app.world_mut()), "limits hold");
+}
+
+/// Walk clip on three foxes, side by side: no IK, IK at weight 0, IK at weight 0.5 and at 1.
+#[test]
+fn fox_walk_with_ik_on_top() {
+    let Some(assets) = shared_assets() else { return };
+    let mut app = gltf_app(assets);
+    let (scenes, clips) = load_gltf(&mut app, "fox/Fox.glb");
+    let scene = scenes[0].clone();
+    let clip = clips.get("Walk").expect("the Fox has a Walk clip").clone();
+    let (graph, node) = AnimationGraph::from_clip(clip);
+    let graph = app.world_mut().resource_mut::<Assets<AnimationGraph>>().add(graph);
+    let rig = || {
+        IkRig::default()
+            .with_bone("b_RightUpperArm_06", Bone::new(Dof::XYZ))
+            .with_bone("b_RightForeArm_07", Bone::new(Dof::XYZ))
+    };
+    let weights = [None, Some(0.0), Some(0.5), Some(1.0)];
+    let foxes: Vec<Entity> = (0..weights.len())
+        .map(|i| {
+            app.world_mut()
+                .spawn((
+                    WorldAssetRoot(scene.clone()),
+                    Transform::from_xyz(i as f32 * 300.0, 0.0, 0.0),
+                    rig(),
+                ))
+                .id()
+        })
+        .collect();
+    for &fox in &foxes {
+        wait_ready(&mut app, fox);
+    }
+    // Start every fox's Walk in the same frame.
+    let mut players = app.world_mut().query::<(Entity, &mut AnimationPlayer)>();
+    let player_entities: Vec<Entity> = players.iter(app.world()).map(|(e, _)| e).collect();
+    assert_eq!(player_entities.len(), foxes.len(), "one AnimationPlayer per fox");
+    for e in player_entities {
+        app.world_mut().entity_mut(e).insert(AnimationGraphHandle(graph.clone()));
+        app.world_mut().get_mut::<AnimationPlayer>(e).expect("player").play(node).repeat();
+    }
+    let paws: Vec<Entity> = foxes.iter().map(|&f| named(&mut app, f, "b_RightHand_08")).collect();
+    let shoulders: Vec<Entity> = foxes.iter().map(|&f| named(&mut app, f, "b_RightUpperArm_06")).collect();
+    let mut chains = Vec::new();
+    let mut targets = Vec::new();
+    for (i, weight) in weights.iter().enumerate() {
+        let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+        targets.push(target);
+        chains.push(
+            weight.map(|w| {
+                app.world_mut().spawn(IkChain::new(shoulders[i], paws[i], target).with_weight(w)).id()
+            }),
+        );
+    }
+    let mut frames_checked = 0;
+    app.update();
+    for frame in 0..90 {
+        // Each fox's target circles around a point a little inside where the plain animated
+        // fox's paw was last frame (pulled towards its shoulder, so it stays within reach).
+        let paw0 = app.world().get::<GlobalTransform>(paws[0]).expect("paw").translation();
+        let shoulder0 = app.world().get::<GlobalTransform>(shoulders[0]).expect("shoulder").translation();
+        let reference = paw0.lerp(shoulder0, 0.2);
+        let t = frame as f32 * 0.1;
+        let offset = Vec3::new(t.cos(), t.sin(), 0.0) * 3.0;
+        let goals: Vec<Vec3> =
+            (0..targets.len()).map(|i| reference + Vec3::X * (i as f32 * 300.0) + offset).collect();
+        for (&target, &goal) in targets.iter().zip(&goals) {
+            app.world_mut().get_mut::<Transform>(target).expect("target").translation = goal;
+        }
+        app.update();
+        let paw = |i: usize| {
+            app.world()
+                .get::<GlobalTransform>(paws[i])
+                .unwrap_or_else(|| {
+                    panic!(
+                        "paw {i} {:?} of {:?}",
+                        paws[i],
+                        app.world()
+                            .inspect_entity(paws[i])
+                            .map(|c| c.map(|c| c.name().to_string()).collect::<Vec<_>>())
+                    )
+                })
+                .translation()
+        };
+        // The plain animated paw this frame, moved over to fox `i`.
+        let animated = |i: usize| paw(0) + Vec3::X * (i as f32 * 300.0);
+        // Weight 0: exactly the animation.
+        assert!(paw(1).distance(animated(1)) < 1e-3, "frame {frame}: weight 0 follows the animation");
+        // Weight 1: on this frame's target.
+        let full = app.world().get::<IkStatus>(chains[3].expect("chain")).expect("status").clone();
+        assert!(full.reached, "frame {frame}: weight 1 reaches: {full:?}");
+        assert!(paw(3).distance(goals[3]) <= full.error * 1.01 + 1e-4, "frame {frame}: paw on its target");
+        // Weight 0.5: between the animation and the target.
+        let d_half = paw(2).distance(goals[2]);
+        assert!(
+            d_half < animated(2).distance(goals[2]),
+            "frame {frame}: weight 0.5 is nearer than the animation"
+        );
+        assert!(d_half > full.error, "frame {frame}: weight 0.5 does not reach all the way");
+        frames_checked += 1;
+    }
+    assert!(frames_checked > 40, "enough frames checked");
+}
