@@ -47,19 +47,26 @@ fn spawn_character(commands: &mut Commands, origin: Vec3, index: usize) {
             chest = spine;
         }
     }
+    let hips_at = origin + Vec3::Y;
+    let chest_at = hips_at + Vec3::Y * 0.12 * 4.0;
     let limbs = [
-        (chest, Vec3::new(-0.18, 0.0, 0.0), Vec3::new(-1.0, -0.3, 0.0)),
-        (chest, Vec3::new(0.18, 0.0, 0.0), Vec3::new(1.0, -0.3, 0.0)),
-        (hips, Vec3::new(-0.1, -0.05, 0.0), Vec3::new(0.0, -1.0, 0.1)),
-        (hips, Vec3::new(0.1, -0.05, 0.0), Vec3::new(0.0, -1.0, 0.1)),
+        (chest, chest_at, Vec3::new(-0.18, 0.0, 0.0), Vec3::new(-1.0, -0.3, 0.0)),
+        (chest, chest_at, Vec3::new(0.18, 0.0, 0.0), Vec3::new(1.0, -0.3, 0.0)),
+        (hips, hips_at, Vec3::new(-0.1, -0.05, 0.0), Vec3::new(0.0, -1.0, 0.1)),
+        (hips, hips_at, Vec3::new(0.1, -0.05, 0.0), Vec3::new(0.0, -1.0, 0.1)),
     ];
-    for (k, (parent, offset, direction)) in limbs.into_iter().enumerate() {
+    for (k, (parent, parent_at, offset, direction)) in limbs.into_iter().enumerate() {
         let mut joint =
             commands.spawn((Transform::from_translation(offset), Bone::new(Dof::XYZ), ChildOf(parent))).id();
         let first = joint;
-        let mut tip = origin + Vec3::Y + offset;
+        let root = parent_at + offset;
+        let mut tip = root;
+        // A gently curved limb (a straight one would start in a singular pose).
+        let bend = Quat::from_axis_angle(direction.cross(Vec3::Z).normalize(), 0.2);
+        let mut dir = direction.normalize();
         for _ in 0..5 {
-            let step = direction.normalize() * 0.15;
+            let step = dir * 0.15;
+            dir = bend * dir;
             tip += step;
             joint = commands
                 .spawn((
@@ -69,18 +76,18 @@ fn spawn_character(commands: &mut Commands, origin: Vec3, index: usize) {
                 ))
                 .id();
         }
+        // The target circles a point a little inside the rest tip: always within reach.
         let target = commands
             .spawn((
                 Transform::from_translation(tip),
                 IkTarget,
-                Orbit {
-                    centre: tip - direction.normalize() * 0.2,
-                    radius: 0.12,
-                    phase: index as f32 + k as f32,
-                },
+                Orbit { centre: tip.lerp(root, 0.15), radius: 0.06, phase: index as f32 + k as f32 },
             ))
             .id();
-        commands.spawn(IkChain::new(first, joint, target));
+        commands.spawn(IkChain {
+            record_errors: std::env::var_os("ECS_BENCH_DEBUG").is_some(),
+            ..IkChain::new(first, joint, target)
+        });
     }
 }
 
@@ -142,6 +149,22 @@ fn run(characters: usize, threads: usize, frames: usize) -> (f64, f64, f64) {
     app.world_mut().resource_mut::<Timing>().measuring = true;
     for _ in 0..frames {
         app.update();
+    }
+    if std::env::var_os("ECS_BENCH_DEBUG").is_some() {
+        let mut q = app.world_mut().query::<(Entity, &IkChain, &IkStatus)>();
+        let chains: Vec<(Entity, IkChain, IkStatus)> =
+            q.iter(app.world()).take(4).map(|(e, c, s)| (e, c.clone(), s.clone())).collect();
+        for (e, c, s) in chains {
+            let g = |x: Entity| app.world().get::<GlobalTransform>(x).map(|g| g.translation());
+            eprintln!(
+                "{e}: start {:?} end {:?} target {:?} reached {} err {}",
+                g(c.start),
+                g(c.end),
+                g(c.target),
+                s.reached,
+                s.error
+            );
+        }
     }
     let mut reached = 0usize;
     let mut total = 0usize;

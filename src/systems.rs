@@ -18,19 +18,20 @@ use crate::solver::{
 #[derive(Debug)]
 struct ChainJob {
     entity: Entity,
-    start: usize,
-    end: usize,
-    target: Vec3,
+    start: Entity,
+    end: Entity,
+    target: Entity,
     effector: Vec3,
     weight: f32,
     settings: SolveSettings,
     outcome: Option<Result<SolveReport, IkProblem>>,
 }
 
-/// All chains of one skeleton (one hierarchy root), gathered into plain data.
-#[derive(Debug)]
+/// All chains of one skeleton (one hierarchy root), gathered into plain data. Kept across
+/// frames so its buffers are reused.
+#[derive(Debug, Default)]
 struct GroupJob {
-    root: Entity,
+    root: Option<Entity>,
     skeleton: Skeleton,
     /// Entity of each skeleton joint.
     entities: Vec<Entity>,
@@ -40,12 +41,19 @@ struct GroupJob {
     gathered: Vec<Joint>,
     index: HashMap<Entity, usize>,
     chains: Vec<ChainJob>,
+    /// Scratch buffers.
+    line: Vec<Entity>,
+    scratch: SkeletonChain,
+    incoming: Vec<Joint>,
 }
 
-/// This frame's work, passed from gathering to solving to writing back.
+/// This frame's work, passed from gathering and solving to writing back.
 #[derive(Resource, Default)]
 pub(crate) struct IkFrame {
     groups: Vec<GroupJob>,
+    /// Groups in use this frame (the rest keep their buffers for later frames).
+    used: usize,
+    group_of: HashMap<Entity, usize>,
     /// Chains that could not be gathered.
     problems: Vec<(Entity, IkProblem)>,
     /// Solvers reused across frames, one per parallel task.
@@ -132,19 +140,24 @@ fn joint_of(transform: &Transform, bone: Option<&Bone>) -> Joint {
 type JointQuery<'w, 's> =
     Query<'w, 's, (&'static Transform, Option<&'static ChildOf>, Option<&'static Bone>)>;
 
-/// The ancestor line of `entity`, itself first, root last.
-fn ancestor_line(entity: Entity, joints: &JointQuery, role: ChainRole) -> Result<Vec<Entity>, IkProblem> {
-    let mut line = vec![entity];
+/// Writes the ancestor line of `entity` into `line`: itself first, root last.
+fn ancestor_line(
+    entity: Entity,
+    joints: &JointQuery,
+    role: ChainRole,
+    line: &mut Vec<Entity>,
+) -> Result<(), IkProblem> {
+    line.clear();
+    line.push(entity);
     let mut node = entity;
     loop {
         let Ok((transform, parent, _)) = joints.get(node) else {
-            return Err(if node == entity {
-                IkProblem::MissingEntity { entity, role }
-            } else {
-                // A parent without Transform ends the hierarchy the solver can see.
-                line.pop();
-                return Ok(line);
-            });
+            if node == entity {
+                return Err(IkProblem::MissingEntity { entity, role });
+            }
+            // A parent without Transform ends the hierarchy the solver can see.
+            line.pop();
+            return Ok(());
         };
         if !transform_is_finite(transform) {
             return Err(match role {
@@ -160,9 +173,30 @@ fn ancestor_line(entity: Entity, joints: &JointQuery, role: ChainRole) -> Result
                 node = p.parent();
                 line.push(node);
             }
-            None => return Ok(line),
+            None => return Ok(()),
         }
     }
+}
+
+/// The top of `entity`'s hierarchy (the last ancestor with a `Transform`), without allocating.
+fn root_of(entity: Entity, joints: &JointQuery, role: ChainRole) -> Result<Entity, IkProblem> {
+    let Ok((_, mut parent, _)) = joints.get(entity) else {
+        return Err(IkProblem::MissingEntity { entity, role });
+    };
+    let mut node = entity;
+    for _ in 0..=MAX_DEPTH {
+        match parent.map(ChildOf::parent) {
+            Some(p) => match joints.get(p) {
+                Ok((_, next, _)) => {
+                    node = p;
+                    parent = next;
+                }
+                Err(_) => return Ok(node),
+            },
+            None => return Ok(node),
+        }
+    }
+    Err(IkProblem::HierarchyTooDeep)
 }
 
 /// World transform of the entity at the head of `line` (root last), from current `Transform`s.
@@ -173,23 +207,21 @@ fn world_of(line: &[Entity], joints: &JointQuery) -> Affine3A {
 }
 
 impl GroupJob {
-    fn new(root: Entity) -> Self {
-        Self {
-            root,
-            skeleton: Skeleton::new(Affine3A::IDENTITY),
-            entities: Vec::new(),
-            movable: Vec::new(),
-            gathered: Vec::new(),
-            index: HashMap::default(),
-            chains: Vec::new(),
-        }
+    fn reset(&mut self, root: Entity) {
+        self.root = Some(root);
+        self.skeleton.clear(Affine3A::IDENTITY);
+        self.entities.clear();
+        self.movable.clear();
+        self.gathered.clear();
+        self.index.clear();
+        self.chains.clear();
     }
 
-    /// Adds the joints of an ancestor line (root last) that are not there yet; returns the
-    /// index of the line's head.
-    fn add_line(&mut self, line: &[Entity], joints: &JointQuery) -> usize {
+    /// Adds the joints of `self.line` (root last) that are not there yet; returns the index of
+    /// the line's head.
+    fn add_line(&mut self, joints: &JointQuery) -> usize {
         let mut parent = None;
-        for &entity in line.iter().rev() {
+        for &entity in self.line.iter().rev() {
             let index = match self.index.get(&entity) {
                 Some(&i) => i,
                 None => {
@@ -207,62 +239,84 @@ impl GroupJob {
         }
         parent.expect("a line has at least one entity")
     }
+
+    /// Reads the joints of one chain into the skeleton; returns (start, end, target position).
+    fn gather(&mut self, job: &ChainJob, joints: &JointQuery) -> Result<(usize, usize, Vec3), IkProblem> {
+        ancestor_line(job.target, joints, ChainRole::Target, &mut self.line)?;
+        let target = Vec3::from(world_of(&self.line, joints).translation);
+        if !target.is_finite() {
+            return Err(IkProblem::NonFiniteTarget);
+        }
+        // Check the end's line before adding the start's, so a bad chain adds nothing.
+        ancestor_line(job.end, joints, ChainRole::End, &mut self.line)?;
+        ancestor_line(job.start, joints, ChainRole::Start, &mut self.line)?;
+        let start = self.add_line(joints);
+        ancestor_line(job.end, joints, ChainRole::End, &mut self.line)?;
+        let end = self.add_line(joints);
+        Ok((start, end, target))
+    }
 }
 
-/// Reads every enabled chain and its bones into [`IkFrame`], grouped by skeleton.
+/// Sorts every chain into its skeleton's group (cheap checks only; the bones are read by
+/// [`solve_chains`], in parallel).
 pub(crate) fn gather_chains(
     chains: Query<(Entity, &IkChain)>,
     joints: JointQuery,
     mut frame: ResMut<IkFrame>,
 ) {
     let frame = &mut *frame;
-    frame.groups.clear();
+    frame.used = 0;
     frame.problems.clear();
-    let mut group_of: HashMap<Entity, usize> = HashMap::default();
-    let mut sorted: Vec<(Entity, &IkChain)> = chains.iter().collect();
-    sorted.sort_by_key(|(e, c)| (c.order, *e));
-    for (entity, chain) in sorted {
-        let gathered = (|| {
-            let start_line = ancestor_line(chain.start, &joints, ChainRole::Start)?;
-            let end_line = ancestor_line(chain.end, &joints, ChainRole::End)?;
-            let target_line = ancestor_line(chain.target, &joints, ChainRole::Target)?;
+    frame.group_of.clear();
+    for (entity, chain) in &chains {
+        let grouped = (|| {
+            let root = root_of(chain.start, &joints, ChainRole::Start)?;
+            let end_root = root_of(chain.end, &joints, ChainRole::End)?;
+            root_of(chain.target, &joints, ChainRole::Target)?;
             if chain.start == chain.end {
                 return Err(IkProblem::StartIsEnd);
             }
-            let root = *start_line.last().expect("non-empty");
-            if end_line.last() != Some(&root) {
+            if end_root != root {
                 return Err(IkProblem::Disconnected);
             }
-            let target = world_of(&target_line, &joints).translation;
-            if !target.is_finite() {
-                return Err(IkProblem::NonFiniteTarget);
-            }
-            Ok((root, start_line, end_line, Vec3::from(target)))
+            Ok(root)
         })();
-        let (root, start_line, end_line, target) = match gathered {
-            Ok(g) => g,
+        let root = match grouped {
+            Ok(root) => root,
             Err(problem) => {
                 frame.problems.push((entity, problem));
                 continue;
             }
         };
-        let g = *group_of.entry(root).or_insert_with(|| {
-            frame.groups.push(GroupJob::new(root));
-            frame.groups.len() - 1
-        });
-        let group = &mut frame.groups[g];
-        let start = group.add_line(&start_line, &joints);
-        let end = group.add_line(&end_line, &joints);
-        group.chains.push(ChainJob {
+        let g = match frame.group_of.get(&root) {
+            Some(&g) => g,
+            None => {
+                if frame.used == frame.groups.len() {
+                    frame.groups.push(GroupJob::default());
+                }
+                let g = frame.used;
+                frame.used += 1;
+                frame.groups[g].reset(root);
+                frame.group_of.insert(root, g);
+                g
+            }
+        };
+        frame.groups[g].chains.push(ChainJob {
             entity,
-            start,
-            end,
-            target,
+            start: chain.start,
+            end: chain.end,
+            target: chain.target,
             effector: chain.effector_offset,
             weight: chain.weight,
             settings: chain.settings(),
             outcome: None,
         });
+    }
+    // The documented order within a skeleton: `IkChain::order`, then entity.
+    for group in &mut frame.groups[..frame.used] {
+        if group.chains.len() > 1 {
+            group.chains.sort_by_key(|job| (chains.get(job.entity).map_or(0, |(_, c)| c.order), job.entity));
+        }
     }
 }
 
@@ -292,79 +346,87 @@ fn path_problem(error: PathError) -> IkProblem {
 }
 
 impl GroupJob {
-    /// Solves the group's chains in order on its skeleton.
-    fn solve(&mut self, solver: &mut Solver) {
-        for job in &mut self.chains {
-            let outcome = (|| {
-                let mut sc = self.skeleton.chain(job.start, job.end, job.effector).map_err(path_problem)?;
-                let weight = job.weight.clamp(0.0, 1.0);
-                let incoming: Vec<Joint> =
-                    if weight < 1.0 { sc.chain.links.iter().map(|l| l.joint).collect() } else { Vec::new() };
-                let report = solver
-                    .solve(&mut sc.chain, job.target, &job.settings)
-                    .map_err(|e| problem_of(e, &sc, &self.entities))?;
-                if weight <= 0.0 {
-                    // Weight 0: report, but leave the incoming pose exactly as it is.
-                    return Ok(report);
-                }
-                if weight < 1.0 {
-                    // Blend each joint's rotation with the incoming pose, back into angles.
-                    for (link, before) in sc.chain.links.iter_mut().zip(&incoming) {
-                        if link.joint.dof.is_none() {
-                            continue;
-                        }
-                        let q = before.rotation().slerp(link.joint.rotation(), weight);
-                        let blended = before.angles.lerp(link.joint.angles, weight);
-                        link.joint.angles =
-                            euler_near(link.joint.rest.inverse() * q, link.joint.euler, blended);
-                    }
-                }
-                self.skeleton.apply(&sc);
-                Ok(report)
-            })();
+    /// Reads the group's bones and solves its chains in order on its skeleton.
+    fn gather_and_solve(&mut self, solver: &mut Solver, joints: &JointQuery) {
+        let mut chains = core::mem::take(&mut self.chains);
+        for job in &mut chains {
+            let outcome = self
+                .gather(job, joints)
+                .and_then(|(start, end, target)| self.solve_one(solver, job, start, end, target));
             job.outcome = Some(outcome);
         }
+        self.chains = chains;
+    }
+
+    fn solve_one(
+        &mut self,
+        solver: &mut Solver,
+        job: &ChainJob,
+        start: usize,
+        end: usize,
+        target: Vec3,
+    ) -> Result<SolveReport, IkProblem> {
+        let sc = &mut self.scratch;
+        self.skeleton.chain_into(start, end, job.effector, sc).map_err(path_problem)?;
+        let weight = job.weight.clamp(0.0, 1.0);
+        self.incoming.clear();
+        if weight < 1.0 {
+            self.incoming.extend(sc.chain.links.iter().map(|l| l.joint));
+        }
+        let report = solver
+            .solve(&mut sc.chain, target, &job.settings)
+            .map_err(|e| problem_of(e, sc, &self.entities))?;
+        if weight <= 0.0 {
+            // Weight 0: report, but leave the incoming pose exactly as it is.
+            return Ok(report);
+        }
+        if weight < 1.0 {
+            // Blend each joint's rotation with the incoming pose, back into angles.
+            for (link, before) in sc.chain.links.iter_mut().zip(&self.incoming) {
+                if link.joint.dof.is_none() {
+                    continue;
+                }
+                let q = before.rotation().slerp(link.joint.rotation(), weight);
+                let blended = before.angles.lerp(link.joint.angles, weight);
+                link.joint.angles = euler_near(link.joint.rest.inverse() * q, link.joint.euler, blended);
+            }
+        }
+        self.skeleton.apply(sc);
+        Ok(report)
     }
 }
 
-/// Solves every gathered group: in parallel on the compute task pool when there are several.
-pub(crate) fn solve_chains(mut frame: ResMut<IkFrame>, config: Res<IkConfig>) {
+/// Reads and solves every gathered group: in parallel on the compute task pool when there are
+/// several (the bone queries are read-only and shared by the tasks).
+pub(crate) fn solve_chains(mut frame: ResMut<IkFrame>, joints: JointQuery, config: Res<IkConfig>) {
     let frame = &mut *frame;
+    let used = frame.used;
     let pool = ComputeTaskPool::get_or_init(TaskPool::default);
     let tasks = if config.parallel { pool.thread_num().max(1) } else { 1 };
-    if frame.groups.len() <= 1 || tasks == 1 {
+    if used <= 1 || tasks == 1 {
         if frame.solvers.is_empty() {
             frame.solvers.push(Solver::new());
         }
         let solver = &mut frame.solvers[0];
-        for group in &mut frame.groups {
-            group.solve(solver);
+        for group in &mut frame.groups[..used] {
+            group.gather_and_solve(solver, &joints);
         }
         return;
     }
-    // A few batches per thread balance uneven chains without a task per skeleton.
-    let batches = (tasks * 4).min(frame.groups.len());
+    // A few batches per thread balance uneven skeletons without a task per skeleton.
+    let batches = (tasks * 4).min(used);
     frame.solvers.resize_with(frame.solvers.len().max(batches), Solver::new);
-    let per_batch = frame.groups.len().div_ceil(batches);
-    let mut groups = core::mem::take(&mut frame.groups).into_iter();
-    let mut work = Vec::with_capacity(batches);
-    for solver in frame.solvers.drain(..batches) {
-        work.push((groups.by_ref().take(per_batch).collect::<Vec<_>>(), solver));
-    }
-    let done = pool.scope(|scope| {
-        for (mut batch, mut solver) in work {
+    let per_batch = used.div_ceil(batches);
+    let joints = &joints;
+    pool.scope(|scope| {
+        for (batch, solver) in frame.groups[..used].chunks_mut(per_batch).zip(&mut frame.solvers) {
             scope.spawn(async move {
-                for group in &mut batch {
-                    group.solve(&mut solver);
+                for group in batch {
+                    group.gather_and_solve(solver, joints);
                 }
-                (batch, solver)
             });
         }
     });
-    for (batch, solver) in done {
-        frame.groups.extend(batch);
-        frame.solvers.push(solver);
-    }
 }
 
 /// Writes changed bone rotations (and a pinned skeleton's root) and every chain's status.
@@ -405,7 +467,7 @@ pub(crate) fn write_back(
     for (entity, problem) in frame.problems.drain(..) {
         set_status(entity, Err(problem));
     }
-    for group in &mut frame.groups {
+    for group in &mut frame.groups[..frame.used] {
         let joints = group.skeleton.joints();
         for (i, joint) in joints.iter().enumerate() {
             if !group.movable[i] || joint.angles == group.gathered[i].angles {
@@ -423,10 +485,10 @@ pub(crate) fn write_back(
             }
         }
         // A pinned chain re-placed the skeleton: move its root so the start stays put.
-        if group.skeleton.placement != Affine3A::IDENTITY {
+        if group.skeleton.placement != Affine3A::IDENTITY && !joints.is_empty() {
             let root = group.skeleton.placement * joints[0].local_transform();
             let new = Transform::from_matrix(Mat4::from(root));
-            if let Ok(mut transform) = transforms.get_mut(group.root)
+            if let Some(Ok(mut transform)) = group.root.map(|r| transforms.get_mut(r))
                 && transform_is_finite(&new)
             {
                 transform.set_if_neq(new);

@@ -41,7 +41,7 @@ impl core::error::Error for PathError {}
 pub const MAX_DEPTH: usize = 1024;
 
 /// The path from a start joint to an end joint through their lowest common ancestor.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct JointPath<N> {
     /// From the start up to, not including, the common ancestor. Empty when the start is an
     /// ancestor of the end (then the start is the common ancestor).
@@ -77,13 +77,29 @@ impl<N: Copy + Eq> JointPath<N> {
 pub fn find_path<N: Copy + Eq>(
     start: N,
     end: N,
-    mut parent: impl FnMut(N) -> Option<N>,
+    parent: impl FnMut(N) -> Option<N>,
 ) -> Result<JointPath<N>, PathError> {
+    let mut path = JointPath { up: Vec::new(), common_ancestor: start, down: Vec::new() };
+    find_path_into(start, end, parent, &mut path)?;
+    Ok(path)
+}
+
+/// [`find_path`] into an existing [`JointPath`], reusing its buffers (no allocation once they
+/// are large enough).
+pub fn find_path_into<N: Copy + Eq>(
+    start: N,
+    end: N,
+    mut parent: impl FnMut(N) -> Option<N>,
+    path: &mut JointPath<N>,
+) -> Result<(), PathError> {
+    path.up.clear();
+    path.down.clear();
     if start == end {
         return Err(PathError::StartIsEnd);
     }
-    // Ancestors of end, end first.
-    let mut end_line = vec![end];
+    // Ancestors of end, end first (in `down`, reversed at the end).
+    let end_line = &mut path.down;
+    end_line.push(end);
     let mut node = end;
     while let Some(p) = parent(node) {
         if end_line.len() > MAX_DEPTH {
@@ -92,18 +108,18 @@ pub fn find_path<N: Copy + Eq>(
         end_line.push(p);
         node = p;
     }
-    let mut up = Vec::new();
     let mut node = start;
     loop {
-        if let Some(pos) = end_line.iter().position(|&n| n == node) {
-            end_line.truncate(pos);
-            end_line.reverse();
-            return Ok(JointPath { up, common_ancestor: node, down: end_line });
+        if let Some(pos) = path.down.iter().position(|&n| n == node) {
+            path.down.truncate(pos);
+            path.down.reverse();
+            path.common_ancestor = node;
+            return Ok(());
         }
-        if up.len() > MAX_DEPTH {
+        if path.up.len() > MAX_DEPTH {
             return Err(PathError::TooDeep);
         }
-        up.push(node);
+        path.up.push(node);
         match parent(node) {
             Some(p) => node = p,
             None => return Err(PathError::Disconnected),
@@ -123,7 +139,7 @@ pub struct Skeleton {
 }
 
 /// A chain built from a [`Skeleton`], with the joint index of each link.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct SkeletonChain {
     /// The chain, ready for [`Solver::solve`](super::Solver::solve).
     pub chain: Chain,
@@ -148,6 +164,13 @@ impl Skeleton {
         self.joints.push(joint);
         self.parents.push(parent);
         Ok(self.joints.len() - 1)
+    }
+
+    /// Removes every joint and sets the placement, keeping the buffers.
+    pub fn clear(&mut self, placement: Affine3A) {
+        self.placement = placement;
+        self.joints.clear();
+        self.parents.clear();
     }
 
     /// Number of joints.
@@ -204,22 +227,36 @@ impl Skeleton {
     /// ancestor, forward down to the end; [`apply`](Self::apply) then moves the placement so that
     /// the start keeps its world pose.
     pub fn chain(&self, start: usize, end: usize, effector: Vec3) -> Result<SkeletonChain, PathError> {
+        let mut out = SkeletonChain::default();
+        self.chain_into(start, end, effector, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`chain`](Self::chain) into an existing [`SkeletonChain`], reusing its buffers.
+    pub fn chain_into(
+        &self,
+        start: usize,
+        end: usize,
+        effector: Vec3,
+        out: &mut SkeletonChain,
+    ) -> Result<(), PathError> {
         if start >= self.len() || end >= self.len() {
             return Err(PathError::UnknownJoint);
         }
-        let path = find_path(start, end, |i| self.parent(i))?;
-        let base = if path.is_pinned() {
+        find_path_into(start, end, |i| self.parent(i), &mut out.path)?;
+        out.chain.base = if out.path.is_pinned() {
             self.world_transform(start)
         } else {
             self.parent(start).map_or(self.placement, |p| self.world_transform(p))
         };
-        let mut chain = Chain::new(base).with_effector(effector);
-        let mut joints = Vec::new();
-        for (i, direction) in path.links() {
-            chain.push(self.joints[i], direction);
-            joints.push(i);
+        out.chain.effector = effector;
+        out.chain.links.clear();
+        out.joints.clear();
+        for (i, direction) in out.path.links() {
+            out.chain.links.push(super::chain::Link { joint: self.joints[i], direction });
+            out.joints.push(i);
         }
-        Ok(SkeletonChain { chain, joints, path })
+        Ok(())
     }
 
     /// Writes a solved chain's angles back and, for a pinned chain, re-places the skeleton so
