@@ -56,6 +56,10 @@ pub struct Bone {
     /// the Euler representation continuous from frame to frame (a rotation has several Euler
     /// triples, and only one may be within the limits).
     pub angles: Vec3,
+    /// The rotation the plugin last wrote to the `Transform`: while the `Transform` still holds
+    /// it, `angles` are used as they are instead of being recovered from the rotation.
+    #[reflect(ignore)]
+    pub(crate) written: Option<Quat>,
 }
 
 impl Default for Bone {
@@ -76,6 +80,7 @@ impl Bone {
             stiffness: Vec3::ONE,
             rest: None,
             angles: Vec3::ZERO,
+            written: None,
         }
     }
 

@@ -114,16 +114,12 @@ fn joint_of(transform: &Transform, bone: Option<&Bone>) -> Joint {
     match bone {
         Some(bone) => {
             let rest = bone.rest.unwrap_or(transform.rotation);
-            let local = rest.inverse() * transform.rotation;
-            let angles =
-                if Quat::from_euler(bone.euler, bone.angles.x, bone.angles.y, bone.angles.z).dot(local).abs()
-                    > 1.0 - 1e-7
-                {
-                    // Unchanged since the plugin wrote it: keep the exact angles.
-                    bone.angles
-                } else {
-                    euler_near(local, bone.euler, bone.angles)
-                };
+            let angles = if bone.written == Some(transform.rotation) {
+                // Unchanged since the plugin wrote it: keep the exact angles.
+                bone.angles
+            } else {
+                euler_near(rest.inverse() * transform.rotation, bone.euler, bone.angles)
+            };
             joint.rest = rest;
             joint.euler = bone.euler;
             joint.dof = bone.dof;
@@ -247,12 +243,13 @@ impl GroupJob {
         if !target.is_finite() {
             return Err(IkProblem::NonFiniteTarget);
         }
-        // Check the end's line before adding the start's, so a bad chain adds nothing.
         ancestor_line(job.end, joints, ChainRole::End, &mut self.line)?;
+        if self.line.last() != self.root.as_ref() {
+            return Err(IkProblem::Disconnected);
+        }
+        let end = self.add_line(joints);
         ancestor_line(job.start, joints, ChainRole::Start, &mut self.line)?;
         let start = self.add_line(joints);
-        ancestor_line(job.end, joints, ChainRole::End, &mut self.line)?;
-        let end = self.add_line(joints);
         Ok((start, end, target))
     }
 }
@@ -269,15 +266,11 @@ pub(crate) fn gather_chains(
     frame.problems.clear();
     frame.group_of.clear();
     for (entity, chain) in &chains {
+        // The end's hierarchy and the target are checked when the bones are read.
         let grouped = (|| {
             let root = root_of(chain.start, &joints, ChainRole::Start)?;
-            let end_root = root_of(chain.end, &joints, ChainRole::End)?;
-            root_of(chain.target, &joints, ChainRole::Target)?;
             if chain.start == chain.end {
                 return Err(IkProblem::StartIsEnd);
-            }
-            if end_root != root {
-                return Err(IkProblem::Disconnected);
             }
             Ok(root)
         })();
@@ -482,6 +475,7 @@ pub(crate) fn write_back(
             }
             if let Ok(mut bone) = bones.get_mut(group.entities[i]) {
                 bone.angles = joint.angles;
+                bone.written = Some(rotation);
             }
         }
         // A pinned chain re-placed the skeleton: move its root so the start stays put.
