@@ -136,17 +136,22 @@ fn joint_of(transform: &Transform, bone: Option<&Bone>) -> Joint {
 type JointQuery<'w, 's> =
     Query<'w, 's, (&'static Transform, Option<&'static ChildOf>, Option<&'static Bone>)>;
 
-/// Writes the ancestor line of `entity` into `line`: itself first, root last.
+/// Writes the ancestor line of `entity` into `line`: itself first, root last, or up to the
+/// first entity of `known` (whose own ancestors have been read already).
 fn ancestor_line(
     entity: Entity,
     joints: &JointQuery,
     role: ChainRole,
     line: &mut Vec<Entity>,
+    known: Option<&HashMap<Entity, usize>>,
 ) -> Result<(), IkProblem> {
     line.clear();
     line.push(entity);
     let mut node = entity;
     loop {
+        if known.is_some_and(|k| k.contains_key(&node)) {
+            return Ok(());
+        }
         let Ok((transform, parent, _)) = joints.get(node) else {
             if node == entity {
                 return Err(IkProblem::MissingEntity { entity, role });
@@ -213,8 +218,8 @@ impl GroupJob {
         self.chains.clear();
     }
 
-    /// Adds the joints of `self.line` (root last) that are not there yet; returns the index of
-    /// the line's head.
+    /// Adds the joints of `self.line` (root, or an already known joint, last) that are not there
+    /// yet; returns the index of the line's head.
     fn add_line(&mut self, joints: &JointQuery) -> usize {
         let mut parent = None;
         for &entity in self.line.iter().rev() {
@@ -238,17 +243,19 @@ impl GroupJob {
 
     /// Reads the joints of one chain into the skeleton; returns (start, end, target position).
     fn gather(&mut self, job: &ChainJob, joints: &JointQuery) -> Result<(usize, usize, Vec3), IkProblem> {
-        ancestor_line(job.target, joints, ChainRole::Target, &mut self.line)?;
+        ancestor_line(job.target, joints, ChainRole::Target, &mut self.line, None)?;
         let target = Vec3::from(world_of(&self.line, joints).translation);
         if !target.is_finite() {
             return Err(IkProblem::NonFiniteTarget);
         }
-        ancestor_line(job.end, joints, ChainRole::End, &mut self.line)?;
-        if self.line.last() != self.root.as_ref() {
+        // Lines stop at joints already read for an earlier chain of this skeleton.
+        ancestor_line(job.end, joints, ChainRole::End, &mut self.line, Some(&self.index))?;
+        let top = *self.line.last().expect("a line has at least one entity");
+        if !self.index.contains_key(&top) && Some(top) != self.root {
             return Err(IkProblem::Disconnected);
         }
         let end = self.add_line(joints);
-        ancestor_line(job.start, joints, ChainRole::Start, &mut self.line)?;
+        ancestor_line(job.start, joints, ChainRole::Start, &mut self.line, Some(&self.index))?;
         let start = self.add_line(joints);
         Ok((start, end, target))
     }
