@@ -94,6 +94,35 @@ impl Not for Dof {
     }
 }
 
+/// All 24 of glam's Euler orders: the six Tait-Bryan and six proper orders, intrinsic then
+/// extrinsic.
+pub const ALL_EULER_ORDERS: [EulerRot; 24] = [
+    EulerRot::XYZ,
+    EulerRot::XZY,
+    EulerRot::YXZ,
+    EulerRot::YZX,
+    EulerRot::ZXY,
+    EulerRot::ZYX,
+    EulerRot::XYX,
+    EulerRot::XZX,
+    EulerRot::YXY,
+    EulerRot::YZY,
+    EulerRot::ZXZ,
+    EulerRot::ZYZ,
+    EulerRot::XYZEx,
+    EulerRot::XZYEx,
+    EulerRot::YXZEx,
+    EulerRot::YZXEx,
+    EulerRot::ZXYEx,
+    EulerRot::ZYXEx,
+    EulerRot::XYXEx,
+    EulerRot::XZXEx,
+    EulerRot::YXYEx,
+    EulerRot::YZYEx,
+    EulerRot::ZXZEx,
+    EulerRot::ZYZEx,
+];
+
 /// One factor of an Euler product: rotation about unit axis `axis` (0 = X, 1 = Y, 2 = Z) by
 /// angle number `angle` (an index into [`Joint::angles`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -412,37 +441,10 @@ impl Joint {
 mod tests {
     use super::*;
 
-    const ALL_ORDERS: [EulerRot; 24] = [
-        EulerRot::XYZ,
-        EulerRot::XZY,
-        EulerRot::YXZ,
-        EulerRot::YZX,
-        EulerRot::ZXY,
-        EulerRot::ZYX,
-        EulerRot::XYX,
-        EulerRot::XZX,
-        EulerRot::YXY,
-        EulerRot::YZY,
-        EulerRot::ZXZ,
-        EulerRot::ZYZ,
-        EulerRot::XYZEx,
-        EulerRot::XZYEx,
-        EulerRot::YXZEx,
-        EulerRot::YZXEx,
-        EulerRot::ZXYEx,
-        EulerRot::ZYXEx,
-        EulerRot::XYXEx,
-        EulerRot::XZXEx,
-        EulerRot::YXYEx,
-        EulerRot::YZYEx,
-        EulerRot::ZXZEx,
-        EulerRot::ZYZEx,
-    ];
-
     #[test]
     fn factor_table_matches_glam_for_all_orders() {
         let angles = [0.3_f32, -1.1, 0.7];
-        for order in ALL_ORDERS {
+        for order in ALL_EULER_ORDERS {
             let expected = Quat::from_euler(order, angles[0], angles[1], angles[2]);
             let mut q = Quat::IDENTITY;
             for f in euler_factors(order) {
@@ -479,7 +481,7 @@ mod tests {
 
     #[test]
     fn rotation_matches_glam_from_euler() {
-        for order in ALL_ORDERS {
+        for order in ALL_EULER_ORDERS {
             let joint = Joint::new(Vec3::ZERO, Dof::XYZ)
                 .with_rest(Quat::from_rotation_z(0.3))
                 .with_euler(order)

@@ -488,8 +488,10 @@ impl Solver {
                 errors.push(error);
             }
             // The best pose is the one with least error, or the latest one within epsilon (with
-            // a rest-pose pull, later poses within epsilon are more natural).
-            if error < best_error || error <= epsilon {
+            // a rest-pose pull, later poses within epsilon are more natural). With the trust
+            // region the accepted pose is the best of this attempt and is saved only when an
+            // attempt ends (a restart), not every iteration.
+            if !adaptive && (error < best_error || error <= epsilon) {
                 best_error = error;
                 for (b, l) in self.best.iter_mut().zip(&chain.links) {
                     *b = l.joint.angles;
@@ -526,6 +528,10 @@ impl Solver {
                     break StopReason::Stalled;
                 }
                 restarts += 1;
+                if adaptive && (accepted_error < best_error || accepted_error <= epsilon) {
+                    best_error = accepted_error;
+                    self.best.copy_from_slice(&self.accepted);
+                }
                 random_pose(chain, &mut self.dofs, restarts);
                 accepted_error = f32::INFINITY;
                 boost = 1.0;
@@ -537,15 +543,20 @@ impl Solver {
         };
 
         // Keep the best pose seen: a diverging step never leaves the chain worse than it started.
-        let final_error = (target - self.kin.effector).length();
-        let error = if final_error > best_error {
+        // A final pose within epsilon is kept as it is (it is the most natural one).
+        let mut error = (target - self.kin.effector).length();
+        if adaptive && accepted_error < error && !(error <= epsilon) {
+            for (l, a) in chain.links.iter_mut().zip(&self.accepted) {
+                l.joint.angles = *a;
+            }
+            error = accepted_error;
+        }
+        if best_error < error && !(error <= epsilon) {
             for (l, b) in chain.links.iter_mut().zip(&self.best) {
                 l.joint.angles = *b;
             }
-            best_error
-        } else {
-            final_error
-        };
+            error = best_error;
+        }
         let reached = error <= epsilon;
         Ok(SolveReport {
             reached,

@@ -8,32 +8,7 @@ use proptest::test_runner::{Config, TestRunner};
 
 use super::*;
 
-const ORDERS: [EulerRot; 24] = [
-    EulerRot::XYZ,
-    EulerRot::XZY,
-    EulerRot::YXZ,
-    EulerRot::YZX,
-    EulerRot::ZXY,
-    EulerRot::ZYX,
-    EulerRot::XYX,
-    EulerRot::XZX,
-    EulerRot::YXY,
-    EulerRot::YZY,
-    EulerRot::ZXZ,
-    EulerRot::ZYZ,
-    EulerRot::XYZEx,
-    EulerRot::XZYEx,
-    EulerRot::YXZEx,
-    EulerRot::YZXEx,
-    EulerRot::ZXYEx,
-    EulerRot::ZYXEx,
-    EulerRot::XYXEx,
-    EulerRot::XZXEx,
-    EulerRot::YXYEx,
-    EulerRot::YZYEx,
-    EulerRot::ZXZEx,
-    EulerRot::ZYZEx,
-];
+use super::joint::ALL_EULER_ORDERS as ORDERS;
 
 /// A random chain and a pose within its limits.
 #[derive(Clone, Debug)]
