@@ -18,6 +18,8 @@ use crate::solver::{
 #[derive(Debug)]
 struct ChainJob {
     entity: Entity,
+    /// `IkChain::order`.
+    order: i32,
     start: Entity,
     end: Entity,
     target: Entity,
@@ -303,6 +305,7 @@ pub(crate) fn gather_chains(
         };
         frame.groups[g].chains.push(ChainJob {
             entity,
+            order: chain.order,
             start: chain.start,
             end: chain.end,
             target: chain.target,
@@ -314,8 +317,8 @@ pub(crate) fn gather_chains(
     }
     // The documented order within a skeleton: `IkChain::order`, then entity.
     for group in &mut frame.groups[..frame.used] {
-        if group.chains.len() > 1 {
-            group.chains.sort_by_key(|job| (chains.get(job.entity).map_or(0, |(_, c)| c.order), job.entity));
+        if !group.chains.is_sorted_by_key(|job| (job.order, job.entity)) {
+            group.chains.sort_by_key(|job| (job.order, job.entity));
         }
     }
 }
