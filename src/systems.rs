@@ -43,6 +43,8 @@ struct GroupJob {
     gathered: Vec<Joint>,
     index: HashMap<Entity, usize>,
     chains: Vec<ChainJob>,
+    /// `(joint index, new rotation)` of every bone the solve changed, computed in the task.
+    changed: Vec<(usize, Quat)>,
     /// Scratch buffers.
     line: Vec<Entity>,
     scratch: SkeletonChain,
@@ -218,6 +220,7 @@ impl GroupJob {
         self.gathered.clear();
         self.index.clear();
         self.chains.clear();
+        self.changed.clear();
     }
 
     /// Adds the joints of `self.line` (root, or an already known joint, last) that are not there
@@ -359,6 +362,15 @@ impl GroupJob {
             job.outcome = Some(outcome);
         }
         self.chains = chains;
+        // The new rotations, here in the parallel task rather than in the sequential write-back.
+        for (i, joint) in self.skeleton.joints().iter().enumerate() {
+            if self.movable[i] && joint.angles != self.gathered[i].angles {
+                let rotation = joint.rotation();
+                if rotation.is_finite() && joint.angles.is_finite() {
+                    self.changed.push((i, rotation));
+                }
+            }
+        }
     }
 
     fn solve_one(
@@ -472,14 +484,8 @@ pub(crate) fn write_back(
     }
     for group in &mut frame.groups[..frame.used] {
         let joints = group.skeleton.joints();
-        for (i, joint) in joints.iter().enumerate() {
-            if !group.movable[i] || joint.angles == group.gathered[i].angles {
-                continue;
-            }
-            let rotation = joint.rotation();
-            if !(rotation.is_finite() && joint.angles.is_finite()) {
-                continue;
-            }
+        for &(i, rotation) in &group.changed {
+            let joint = &joints[i];
             if let Ok(mut transform) = transforms.get_mut(group.entities[i]) {
                 transform.rotation = rotation;
             }
