@@ -447,8 +447,7 @@ pub(crate) fn solve_chains(mut frame: ResMut<IkFrame>, joints: JointQuery, confi
 /// Writes changed bone rotations (and a pinned skeleton's root) and every chain's status.
 pub(crate) fn write_back(
     mut frame: ResMut<IkFrame>,
-    mut transforms: Query<&mut Transform>,
-    mut bones: Query<&mut Bone>,
+    mut transforms: Query<(&mut Transform, Option<&mut Bone>)>,
     mut statuses: Query<&mut IkStatus>,
     mut reported: MessageWriter<IkProblemReported>,
 ) {
@@ -486,19 +485,19 @@ pub(crate) fn write_back(
         let joints = group.skeleton.joints();
         for &(i, rotation) in &group.changed {
             let joint = &joints[i];
-            if let Ok(mut transform) = transforms.get_mut(group.entities[i]) {
+            if let Ok((mut transform, bone)) = transforms.get_mut(group.entities[i]) {
                 transform.rotation = rotation;
-            }
-            if let Ok(mut bone) = bones.get_mut(group.entities[i]) {
-                bone.angles = joint.angles;
-                bone.written = Some(rotation);
+                if let Some(mut bone) = bone {
+                    bone.angles = joint.angles;
+                    bone.written = Some(rotation);
+                }
             }
         }
         // A pinned chain re-placed the skeleton: move its root so the start stays put.
         if group.skeleton.placement != Affine3A::IDENTITY && !joints.is_empty() {
             let root = group.skeleton.placement * joints[0].local_transform();
             let new = Transform::from_matrix(Mat4::from(root));
-            if let Some(Ok(mut transform)) = group.root.map(|r| transforms.get_mut(r))
+            if let Some(Ok((mut transform, _))) = group.root.map(|r| transforms.get_mut(r))
                 && transform_is_finite(&new)
             {
                 transform.set_if_neq(new);
