@@ -190,6 +190,14 @@ fn good_chain(app: &mut App) -> (Entity, Entity) {
     (app.world_mut().spawn(IkChain::new(hips, right, target)).id(), target)
 }
 
+/// Counts this frame's problem reports for `chain`, then clears them so each is counted once.
+fn take_reports(app: &mut App, chain: Entity) -> usize {
+    let messages = app.world().resource::<Messages<IkProblemReported>>();
+    let count = messages.get_cursor().read(messages).filter(|m| m.chain == chain).count();
+    app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
+    count
+}
+
 /// Runs a few frames and checks: the bad chain reports `expected`, exactly one problem message
 /// was sent for it, every Transform stays finite, and the good chain keeps solving.
 fn expect_problem(
@@ -206,11 +214,7 @@ fn expect_problem(
         app.world_mut().get_mut::<Transform>(good_target).expect("target").translation.x =
             0.3 + 0.05 * frame as f32;
         app.update();
-        let messages = app.world().resource::<Messages<IkProblemReported>>();
-        let mut cursor = messages.get_cursor();
-        reports += cursor.read(messages).filter(|m| m.chain == bad).count();
-        // Each frame's messages are read once: clear them.
-        app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
+        reports += take_reports(&mut app, bad);
         let status = app.world().get::<IkStatus>(bad).expect("status");
         let problem = status.problem.expect("the bad chain reports a problem");
         assert!(expected(&problem), "unexpected problem {problem:?}");
@@ -336,9 +340,7 @@ fn nan_in_a_bone_transform() {
     let mut reports = 0;
     for _ in 0..3 {
         app.update();
-        let messages = app.world().resource::<Messages<IkProblemReported>>();
-        reports += messages.get_cursor().read(messages).filter(|m| m.chain == bad).count();
-        app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
+        reports += take_reports(&mut app, bad);
         let problem = app.world().get::<IkStatus>(bad).expect("status").problem;
         assert_eq!(problem, Some(IkProblem::NonFiniteTransform { entity: b }), "names the bad bone");
         assert!(app.world().get::<IkStatus>(good).expect("status").reached, "the good chain keeps solving");
