@@ -31,10 +31,11 @@ pub type IkSolver = Method;
 /// rigid but still part of the kinematics. With `Bone`, its local rotation is
 /// `rest · Quat::from_euler(euler, a.x, a.y, a.z)`, where `a` are its IK angles in the order of
 /// `euler` and `rest` its rest rotation; IK changes only the free angles (`dof`), within
-/// `min..=max`.
+/// `min..=max`. With an axis [`frame`](Self::frame) `F` it is `rest · F · from_euler(..) · F⁻¹`:
+/// the angles turn about `F`'s axes (in the rest frame) instead of the rest frame's own.
 ///
 /// The angles are read back from the incoming `Transform` each frame (so an animation playing
-/// underneath is respected): `a = to_euler(rest⁻¹ · rotation)`. Angles that are not free keep
+/// underneath is respected): `a = to_euler(F⁻¹ · rest⁻¹ · rotation · F)`. Angles that are not free keep
 /// whatever that gives (zero when nothing else turns the bone).
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq)]
@@ -52,6 +53,10 @@ pub struct Bone {
     /// The rest rotation (local). `None` until the plugin captures the `Transform`'s rotation
     /// at the first frame it sees the bone.
     pub rest: Option<Quat>,
+    /// Orientation of the frame whose X, Y and Z axes the Euler angles turn about, relative to
+    /// the rest frame (default identity). Rig presets set it so that a hinge's angle turns about
+    /// the limb's bend axis whatever the exporter's local axes are.
+    pub frame: Quat,
     /// The IK angles the plugin last read or wrote, radians. Written by the plugin; they keep
     /// the Euler representation continuous from frame to frame (a rotation has several Euler
     /// triples, and only one may be within the limits).
@@ -79,6 +84,7 @@ impl Bone {
             euler: EulerRot::XYZ,
             stiffness: Vec3::ONE,
             rest: None,
+            frame: Quat::IDENTITY,
             angles: Vec3::ZERO,
             written: None,
         }
@@ -110,6 +116,13 @@ impl Bone {
     #[must_use]
     pub const fn with_rest(mut self, rest: Quat) -> Self {
         self.rest = Some(rest);
+        self
+    }
+
+    /// Sets the axis frame the Euler angles turn about (see [`frame`](Self::frame)).
+    #[must_use]
+    pub const fn with_frame(mut self, frame: Quat) -> Self {
+        self.frame = frame;
         self
     }
 }
@@ -323,6 +336,11 @@ pub enum IkProblem {
     },
     /// The chain's settings are out of range.
     InvalidSettings(&'static str),
+    /// An [`IkChainByName`] names a bone that the character does not have (the warning names it).
+    UnknownBoneName {
+        /// Which of the two names.
+        role: ChainRole,
+    },
 }
 
 impl fmt::Display for IkProblem {
@@ -346,6 +364,9 @@ impl fmt::Display for IkProblem {
             Self::NonFiniteTransform { entity } => {
                 write!(f, "entity {entity} has a NaN or infinite Transform")
             }
+            Self::UnknownBoneName { role } => {
+                write!(f, "the character has no bone with the {role:?} name of the IkChainByName")
+            }
             Self::InvalidSettings(what) => write!(f, "invalid chain settings: {what}"),
         }
     }
@@ -358,4 +379,56 @@ pub struct IkProblemReported {
     pub chain: Entity,
     /// The problem.
     pub problem: IkProblem,
+}
+
+/// A chain given by bone names on a character, for skeletons spawned from files (glTF, ASF)
+/// whose entities are not known when the chain is made.
+///
+/// Put it on any entity; once the character's scene is ready (at once for a hierarchy that is
+/// not a glTF scene still loading) the plugin finds the two bones among the character's
+/// descendants by [`Name`] (exactly, or after a `namespace:` prefix, so `"RightHand"` finds
+/// `"mixamorig:RightHand"`) and inserts an [`IkChain`] with [`chain`](Self::chain)'s settings on
+/// the same entity. A name that no descendant has is reported on [`IkStatus::problem`]
+/// ([`IkProblem::UnknownBoneName`]) with one warning that names it. Changing the component
+/// resolves it again.
+#[derive(Component, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Component, Debug, PartialEq)]
+#[require(IkStatus)]
+pub struct IkChainByName {
+    /// The character: the root the names are looked up under.
+    pub character: Entity,
+    /// Name of the start bone.
+    pub start: String,
+    /// Name of the end bone.
+    pub end: String,
+    /// The target entity.
+    pub target: Entity,
+    /// Settings of the chain to make (its `start`, `end` and `target` are replaced).
+    pub chain: IkChain,
+    /// Whether the names were looked up (successfully or not) since the last change.
+    #[reflect(ignore)]
+    pub(crate) resolved: bool,
+}
+
+impl IkChainByName {
+    /// A chain from the bone named `start` to the bone named `end` of `character`, reaching for
+    /// `target`, with [`IkChain`]'s default settings.
+    #[must_use]
+    pub fn new(character: Entity, start: impl Into<String>, end: impl Into<String>, target: Entity) -> Self {
+        Self {
+            character,
+            start: start.into(),
+            end: end.into(),
+            target,
+            chain: IkChain::new(Entity::PLACEHOLDER, Entity::PLACEHOLDER, target),
+            resolved: false,
+        }
+    }
+
+    /// Sets the chain's settings through [`IkChain`]'s builders.
+    #[must_use]
+    pub fn with_chain(mut self, configure: impl FnOnce(IkChain) -> IkChain) -> Self {
+        self.chain = configure(self.chain);
+        self
+    }
 }

@@ -1,5 +1,11 @@
-//! Rig helpers for spawned scenes (feature `gltf`): find bones by [`Name`] once a glTF scene is
-//! ready and attach [`Bone`] components to them.
+//! glTF rigs (feature `gltf`): [`Bone`]s from node extras or from name presets, attached when a
+//! scene instance is ready.
+//!
+//! Every spawned glTF scene is read, with no user code: a node whose `extras` hold an `ik` object
+//! gets a [`Bone`] from it (the schema is in the crate's README, section "IK data in glTF
+//! extras"). Skeletons without extras can take the humanoid presets of [`crate::rig`]
+//! (Mixamo, VRM, Blender, CMU and the bundled model's names) or explicit bones by name through
+//! [`IkRig`] on the scene's root:
 //!
 //! ```no_run
 //! use bevy::prelude::*;
@@ -7,32 +13,50 @@
 //! use bevy_jacobian_ik::gltf::IkRig;
 //! use bevy_jacobian_ik::prelude::*;
 //!
-//! fn spawn_fox(mut commands: Commands, assets: Res<AssetServer>) {
-//!     commands.spawn((
-//!         WorldAssetRoot(assets.load("fox/Fox.glb#Scene0")),
-//!         IkRig::default()
-//!             .with_bone("b_RightUpperArm_06", Bone::new(Dof::XYZ))
-//!             .with_bone("b_RightForeArm_07", Bone::new(Dof::Z)),
-//!     ));
+//! fn spawn(mut commands: Commands, assets: Res<AssetServer>) {
+//!     let character = commands
+//!         .spawn((WorldAssetRoot(assets.load("character.glb#Scene0")), IkRig::humanoid()))
+//!         .id();
+//!     let target = commands.spawn((Transform::from_xyz(0.4, 1.3, 0.3), IkTarget)).id();
+//!     // Resolved once the scene is ready; a missing name is reported on `IkStatus`.
+//!     commands.spawn(IkChainByName::new(character, "RightShoulder", "RightHand", target));
 //! }
 //! ```
+//!
+//! Which bone wins when several sources name one node: [`IkRig::bones`], then the node's extras,
+//! then the preset. A node that already has a [`Bone`] keeps it.
 
+use bevy::ecs::entity::EntityHashMap;
+use bevy::gltf::GltfExtras;
+use bevy::math::Affine3A;
 use bevy::prelude::*;
 use bevy::world_serialization::WorldInstanceReady;
+use serde_json::Value;
 
 use crate::components::Bone;
+use crate::rig::{self, BodyPart, BoneGeometry, Side};
+use crate::solver::Dof;
 
-/// Bones to attach by name to the descendants of this entity once its scene instance is ready
-/// (on [`WorldInstanceReady`]). A bone without a rest rotation takes the node's rotation in the
-/// freshly spawned scene (its bind pose), not a later animated one.
+/// Bones to attach to the descendants of this entity once its scene instance is ready (on
+/// [`WorldInstanceReady`]). A bone without a rest rotation takes the node's rotation in the freshly
+/// spawned scene (its bind pose), not a later animated one.
 #[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkRig {
     /// `(node name, bone)` pairs.
     pub bones: Vec<(String, Bone)>,
+    /// Give every node whose name [`rig::classify`] recognises, and that has no other bone, the
+    /// humanoid preset's [`Bone`] ([`rig::preset_bone`]).
+    pub humanoid_preset: bool,
 }
 
 impl IkRig {
+    /// The humanoid presets for every recognised bone name.
+    #[must_use]
+    pub fn humanoid() -> Self {
+        Self { bones: Vec::new(), humanoid_preset: true }
+    }
+
     /// Adds a bone for the node named `name`.
     #[must_use]
     pub fn with_bone(mut self, name: impl Into<String>, bone: Bone) -> Self {
@@ -41,15 +65,23 @@ impl IkRig {
     }
 }
 
-/// Written on an [`IkRig`] entity when its scene is ready and the bones are attached.
+/// Written on the root of every spawned scene once its bones are attached.
 #[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkRigReady {
     /// Names of [`IkRig::bones`] that no descendant has (a warning is logged for each).
     pub missing: Vec<String>,
+    /// How many bones came from node extras.
+    pub from_extras: usize,
+    /// How many bones came from the humanoid preset.
+    pub from_preset: usize,
+    /// Nodes whose `extras.ik` could not be read, with the reason (a warning is logged for each).
+    pub invalid_extras: Vec<(String, String)>,
 }
 
-/// The first descendant of `root` (breadth first, `root` included) named `name`.
+/// The first descendant of `root` (breadth first, `root` included) named `name`, or else the
+/// first whose name after a `namespace:` prefix is `name` (so `"RightHand"` finds
+/// `"mixamorig:RightHand"`).
 #[must_use]
 pub fn find_named(
     root: Entity,
@@ -57,48 +89,263 @@ pub fn find_named(
     children: &Query<&Children>,
     names: &Query<&Name>,
 ) -> Option<Entity> {
-    let mut queue = std::collections::VecDeque::from([root]);
-    while let Some(e) = queue.pop_front() {
-        if names.get(e).is_ok_and(|n| n.as_str() == name) {
-            return Some(e);
-        }
-        if let Ok(c) = children.get(e) {
-            queue.extend(c.iter());
-        }
-    }
-    None
+    crate::systems::find_named(root, name, children, names)
 }
 
-fn attach_rig(
+/// Reads the `ik` object of a node's glTF extras (see the README for the schema) into a
+/// [`Bone`]. `Ok(None)` when the extras have no `ik` key.
+///
+/// # Errors
+/// A message naming the field when the JSON is malformed or a value is out of range.
+pub fn bone_from_extras(extras: &str) -> Result<Option<Bone>, String> {
+    let value: Value = serde_json::from_str(extras).map_err(|e| format!("extras are not JSON: {e}"))?;
+    let Some(ik) = value.get("ik") else { return Ok(None) };
+    let ik = ik.as_object().ok_or("`ik` must be an object")?;
+    let dof = match ik.get("dof") {
+        None => return Err("`ik.dof` is missing (a string such as \"xz\", or \"\" for rigid)".into()),
+        Some(Value::String(s)) => {
+            let mut dof = Dof::NONE;
+            for c in s.chars() {
+                dof |= match c.to_ascii_lowercase() {
+                    'x' => Dof::X,
+                    'y' => Dof::Y,
+                    'z' => Dof::Z,
+                    _ => return Err(format!("`ik.dof` {s:?}: only the letters x, y and z are allowed")),
+                };
+            }
+            dof
+        }
+        Some(_) => return Err("`ik.dof` must be a string such as \"xyz\"".into()),
+    };
+    // A JSON number as f32; one beyond f32's range is an error rather than an infinite limit.
+    let number = |key: &str, n: &serde_json::Number| -> Result<f32, String> {
+        let v = n.as_f64().map_or(f32::NAN, |v| v as f32);
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(format!("`ik.{key}` holds {n}, which is not a finite 32-bit number"))
+        }
+    };
+    let triple = |key: &str, default: f32| -> Result<Vec3, String> {
+        match ik.get(key) {
+            None => Ok(Vec3::splat(default)),
+            Some(Value::Number(n)) => number(key, n).map(Vec3::splat),
+            Some(Value::Array(a)) if a.len() == 3 => {
+                let mut out = [default; 3];
+                for (o, v) in out.iter_mut().zip(a) {
+                    match v {
+                        Value::Null => {}
+                        Value::Number(n) => *o = number(key, n)?,
+                        _ => return Err(format!("`ik.{key}` must hold numbers (or null for none)")),
+                    }
+                }
+                Ok(Vec3::from(out))
+            }
+            Some(_) => Err(format!("`ik.{key}` must be a number or an array of 3 numbers")),
+        }
+    };
+    let min = triple("min", f32::NEG_INFINITY)?;
+    let max = triple("max", f32::INFINITY)?;
+    let stiffness = triple("stiffness", 1.0)?;
+    for axis in 0..3 {
+        if dof.has(axis) && (min[axis].is_nan() || max[axis].is_nan() || min[axis] > max[axis]) {
+            return Err(format!("`ik.min` > `ik.max` on angle {axis} ({} > {})", min[axis], max[axis]));
+        }
+        if dof.has(axis) && !(stiffness[axis] > 0.0 && stiffness[axis].is_finite()) {
+            return Err(format!("`ik.stiffness` must be positive, got {}", stiffness[axis]));
+        }
+    }
+    let euler = match ik.get("euler") {
+        None => EulerRot::XYZ,
+        Some(Value::String(s)) => match s.to_ascii_uppercase().as_str() {
+            "XYZ" => EulerRot::XYZ,
+            "XZY" => EulerRot::XZY,
+            "YXZ" => EulerRot::YXZ,
+            "YZX" => EulerRot::YZX,
+            "ZXY" => EulerRot::ZXY,
+            "ZYX" => EulerRot::ZYX,
+            _ => return Err(format!("`ik.euler` {s:?}: expected one of XYZ, XZY, YXZ, YZX, ZXY, ZYX")),
+        },
+        Some(_) => return Err("`ik.euler` must be a string such as \"XYZ\"".into()),
+    };
+    let mut bone = Bone::new(dof)
+        .with_limits(min * core::f32::consts::PI / 180.0, max * core::f32::consts::PI / 180.0)
+        .with_stiffness(stiffness)
+        .with_euler(euler);
+    if let Some(frame) = ik.get("frame") {
+        let q = frame
+            .as_array()
+            .filter(|a| a.len() == 4)
+            .and_then(|a| a.iter().map(|v| v.as_f64().map(|x| x as f32)).collect::<Option<Vec<f32>>>())
+            .map(|v| Quat::from_xyzw(v[0], v[1], v[2], v[3]))
+            .filter(|q| q.is_finite() && q.length() > 1e-6)
+            .ok_or("`ik.frame` must be a quaternion [x, y, z, w]")?;
+        bone = bone.with_frame(q.normalize());
+    }
+    Ok(Some(bone))
+}
+
+/// Rest-pose world transforms of a scene's nodes, relative to its root.
+fn rest_world(
+    root: Entity,
+    children: &Query<&Children>,
+    transforms: &Query<&Transform>,
+) -> EntityHashMap<Affine3A> {
+    let mut world = EntityHashMap::default();
+    let mut stack = vec![(root, Affine3A::IDENTITY)];
+    while let Some((e, parent)) = stack.pop() {
+        let here = parent * transforms.get(e).map_or(Affine3A::IDENTITY, |t| t.compute_affine());
+        world.insert(e, here);
+        if let Ok(c) = children.get(e) {
+            stack.extend(c.iter().map(|child| (child, here)));
+        }
+    }
+    world
+}
+
+/// World rotation of an affine frame (scale removed).
+fn rotation_of(a: &Affine3A) -> Quat {
+    let (_, rotation, _) = a.to_scale_rotation_translation();
+    if rotation.is_finite() { rotation.normalize() } else { Quat::IDENTITY }
+}
+
+/// The queries the presets read.
+struct PresetInput<'a, 'w, 's> {
+    root: Entity,
+    children: &'a Query<'w, 's, &'static Children>,
+    names: &'a Query<'w, 's, &'static Name>,
+    transforms: &'a Query<'w, 's, &'static Transform>,
+    parents: &'a Query<'w, 's, &'static ChildOf>,
+}
+
+/// Preset bones for every recognised node under `root`.
+fn preset_bones(input: &PresetInput<'_, '_, '_>) -> Vec<(Entity, Bone)> {
+    let world = rest_world(input.root, input.children, input.transforms);
+    let classes: Vec<(Entity, rig::BoneClass)> = world
+        .keys()
+        .filter_map(|&e| input.names.get(e).ok().and_then(|n| rig::classify(n)).map(|c| (e, c)))
+        .collect();
+    let position = |e: Entity| world.get(&e).map_or(Vec3::ZERO, |a| Vec3::from(a.translation));
+    let find = |part: BodyPart, side: Side| {
+        classes.iter().find(|(_, c)| c.part == part && c.side == side).map(|p| p.0)
+    };
+    // The character's up and left from the skeleton itself; forward = left × up.
+    let hips = find(BodyPart::Hips, Side::Center).or_else(|| find(BodyPart::Spine, Side::Center));
+    let top = find(BodyPart::Head, Side::Center).or_else(|| find(BodyPart::Neck, Side::Center));
+    let up = match (hips, top) {
+        (Some(h), Some(t)) => (position(t) - position(h)).try_normalize(),
+        _ => None,
+    }
+    .unwrap_or(Vec3::Y);
+    let pair = |part| Some(position(find(part, Side::Left)?) - position(find(part, Side::Right)?));
+    let left = pair(BodyPart::Thigh)
+        .or_else(|| pair(BodyPart::UpperArm))
+        .and_then(|l| (l - up * l.dot(up)).try_normalize())
+        .unwrap_or_else(|| up.cross(Vec3::Z).cross(up).try_normalize().map_or(Vec3::X, |f| up.cross(f)));
+    let forward = left.cross(up).normalize();
+
+    let direction = |e: Entity| -> Option<Vec3> {
+        let here = position(e);
+        let kids = input.children.get(e).ok()?;
+        let (sum, n) = kids
+            .iter()
+            .filter_map(|c| world.get(&c))
+            .fold((Vec3::ZERO, 0), |(s, n), a| (s + Vec3::from(a.translation) - here, n + 1));
+        (n > 0).then_some(sum).and_then(Vec3::try_normalize)
+    };
+    let mut out = Vec::new();
+    for &(e, class) in &classes {
+        let parent = input.parents.get(e).ok().map(ChildOf::parent);
+        let parent_dir = parent.and_then(direction);
+        let Some(dir) = direction(e).or(parent_dir) else { continue };
+        // The frame the bone's axes live in: parent world rotation · rest rotation.
+        let parent_rot = parent.and_then(|p| world.get(&p)).map_or(Quat::IDENTITY, rotation_of);
+        let rest = input.transforms.get(e).map_or(Quat::IDENTITY, |t| t.rotation);
+        let to_local = (parent_rot * rest).inverse();
+        let geometry = BoneGeometry {
+            direction: (to_local * dir).normalize(),
+            parent_direction: parent_dir.map(|d| (to_local * d).normalize()),
+            forward: (to_local * forward).normalize(),
+        };
+        if let Some(bone) = rig::preset_bone(class, &geometry) {
+            out.push((e, bone));
+        }
+    }
+    out
+}
+
+#[expect(clippy::too_many_arguments, reason = "an observer's queries")]
+fn attach_bones(
     ready: On<WorldInstanceReady>,
     rigs: Query<&IkRig>,
-    children: Query<&Children>,
-    names: Query<&Name>,
-    transforms: Query<&Transform>,
+    children: Query<&'static Children>,
+    names: Query<&'static Name>,
+    transforms: Query<&'static Transform>,
+    parents: Query<&'static ChildOf>,
+    extras: Query<(Entity, &GltfExtras, Option<&Name>)>,
+    existing: Query<(), With<Bone>>,
     mut commands: Commands,
 ) {
     let root = ready.entity;
-    let Ok(rig) = rigs.get(root) else { return };
-    let mut missing = Vec::new();
-    for (name, bone) in &rig.bones {
-        match find_named(root, name, &children, &names) {
-            Some(entity) => {
-                let mut bone = bone.clone();
-                if bone.rest.is_none() {
-                    bone.rest = transforms.get(entity).ok().map(|t| t.rotation);
+    let rig = rigs.get(root).ok();
+    let mut chosen: EntityHashMap<Bone> = EntityHashMap::default();
+    let mut report = IkRigReady::default();
+    if let Some(rig) = rig {
+        for (name, bone) in &rig.bones {
+            match find_named(root, name, &children, &names) {
+                Some(entity) => {
+                    chosen.insert(entity, bone.clone());
                 }
-                commands.entity(entity).insert(bone);
-            }
-            None => {
-                warn!("IkRig on {root}: no node named {name:?} in the spawned scene");
-                missing.push(name.clone());
+                None => {
+                    warn!("IkRig on {root}: no node named {name:?} in the spawned scene");
+                    report.missing.push(name.clone());
+                }
             }
         }
     }
-    commands.entity(root).insert(IkRigReady { missing });
+    for entity in children.iter_descendants(root) {
+        let Ok((_, extra, name)) = extras.get(entity) else { continue };
+        match bone_from_extras(&extra.value) {
+            Ok(Some(bone)) => {
+                report.from_extras += 1;
+                chosen.entry(entity).or_insert(bone);
+            }
+            Ok(None) => {}
+            Err(reason) => {
+                let name = name.map_or_else(|| entity.to_string(), |n| n.to_string());
+                warn!("glTF node {name:?}: ignoring its IK extras: {reason}");
+                report.invalid_extras.push((name, reason));
+            }
+        }
+    }
+    if rig.is_some_and(|r| r.humanoid_preset) {
+        let input = PresetInput {
+            root,
+            children: &children,
+            names: &names,
+            transforms: &transforms,
+            parents: &parents,
+        };
+        for (entity, bone) in preset_bones(&input) {
+            if !chosen.contains_key(&entity) {
+                report.from_preset += 1;
+                chosen.insert(entity, bone);
+            }
+        }
+    }
+    for (entity, mut bone) in chosen {
+        if existing.contains(entity) {
+            continue;
+        }
+        if bone.rest.is_none() {
+            bone.rest = transforms.get(entity).ok().map(|t| t.rotation);
+        }
+        commands.entity(entity).insert(bone);
+    }
+    commands.entity(root).insert(report);
 }
 
 /// Registers the rig types and the observer.
 pub(crate) fn plugin(app: &mut App) {
-    app.register_type::<IkRig>().register_type::<IkRigReady>().add_observer(attach_rig);
+    app.register_type::<IkRig>().register_type::<IkRigReady>().add_observer(attach_bones);
 }

@@ -6,8 +6,15 @@
 //! - [`components`]: [`Bone`](components::Bone), [`IkChain`](components::IkChain),
 //!   [`IkTarget`](components::IkTarget), [`IkStatus`](components::IkStatus).
 //! - [`plugin`]: [`IkPlugin`](plugin::IkPlugin) and the [`IkSystems`](plugin::IkSystems) sets.
+//! - [`rig`]: humanoid presets: body part from a bone name, limits and hinge axes from the rest
+//!   pose.
+//! - `asf` (feature `asf`, default): Acclaim ASF skeletons and AMC motions.
+//! - `gltf` (feature `gltf`): bones from glTF node extras and presets when a scene spawns.
+//! - `ui` (feature `egui`): the live tuning panel, `IkEguiPlugin`.
 //! - [`prelude`]: everything above a Bevy user needs.
 
+#[cfg(feature = "asf")]
+pub mod asf;
 pub mod components;
 #[cfg(feature = "gizmos")]
 pub mod debug;
@@ -15,5 +22,8 @@ pub mod debug;
 pub mod gltf;
 pub mod plugin;
 pub mod prelude;
+pub mod rig;
 pub mod solver;
 mod systems;
+#[cfg(feature = "egui")]
+pub mod ui;

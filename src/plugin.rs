@@ -4,14 +4,17 @@ use bevy::app::AnimationSystems;
 use bevy::prelude::*;
 use bevy::transform::TransformSystems;
 
-use crate::components::{Bone, ChainRole, IkChain, IkProblem, IkProblemReported, IkStatus, IkTarget};
+use crate::components::{
+    Bone, ChainRole, IkChain, IkChainByName, IkProblem, IkProblemReported, IkStatus, IkTarget,
+};
 use crate::systems;
 
 /// Adds inverse kinematics to an app.
 ///
 /// Works with `DefaultPlugins` or with `MinimalPlugins` + `TransformPlugin`. Every frame, in
 /// [`PostUpdate`], after [`AnimationSystems`] and before [`TransformSystems::Propagate`]:
-/// 1. [`IkSystems::Prepare`]: bones without a rest rotation take their `Transform`'s;
+/// 1. [`IkSystems::Prepare`]: [`IkChainByName`]s whose bones exist become [`IkChain`]s, and
+///    bones without a rest rotation take their `Transform`'s;
 /// 2. [`IkSystems::Solve`]: every [`IkChain`] is read into plain data, grouped by skeleton
 ///    (hierarchy root), and solved: skeletons in parallel on the compute task pool, the chains of
 ///    one skeleton one after the other in increasing [`IkChain::order`], then entity order;
@@ -48,6 +51,7 @@ impl Plugin for IkPlugin {
     fn build(&self, app: &mut App) {
         app.register_type::<Bone>()
             .register_type::<IkChain>()
+            .register_type::<IkChainByName>()
             .register_type::<IkTarget>()
             .register_type::<IkStatus>()
             .register_type::<IkProblem>()
@@ -65,12 +69,16 @@ impl Plugin for IkPlugin {
             .add_systems(
                 PostUpdate,
                 (
-                    systems::capture_rest.in_set(IkSystems::Prepare),
+                    (systems::resolve_chains_by_name, systems::capture_rest)
+                        .chain()
+                        .in_set(IkSystems::Prepare),
                     (systems::gather_chains, systems::solve_chains).chain().in_set(IkSystems::Solve),
                     systems::write_back.in_set(IkSystems::Writeback),
                 ),
             );
         #[cfg(feature = "gltf")]
         crate::gltf::plugin(app);
+        #[cfg(feature = "asf")]
+        crate::asf::plugin(app);
     }
 }

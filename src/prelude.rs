@@ -2,7 +2,7 @@
 //! Bevy user needs.
 
 pub use crate::components::{
-    Bone, ChainRole, IkChain, IkProblem, IkProblemReported, IkSolver, IkStatus, IkTarget,
+    Bone, ChainRole, IkChain, IkChainByName, IkProblem, IkProblemReported, IkSolver, IkStatus, IkTarget,
 };
 #[cfg(feature = "gizmos")]
 pub use crate::debug::{IkGizmos, IkGizmosPlugin};
@@ -10,3 +10,5 @@ pub use crate::debug::{IkGizmos, IkGizmosPlugin};
 pub use crate::gltf::{IkRig, IkRigReady};
 pub use crate::plugin::{IkPlugin, IkSystems};
 pub use crate::solver::Dof;
+#[cfg(feature = "egui")]
+pub use crate::ui::IkEguiPlugin;

@@ -8,8 +8,10 @@ use bevy::math::Affine3A;
 use bevy::platform::collections::HashMap;
 use bevy::prelude::*;
 use bevy::tasks::{ComputeTaskPool, TaskPool};
+#[cfg(feature = "gltf")]
+use bevy::world_serialization::WorldAssetRoot;
 
-use crate::components::{Bone, ChainRole, IkChain, IkProblem, IkProblemReported, IkStatus};
+use crate::components::{Bone, ChainRole, IkChain, IkChainByName, IkProblem, IkProblemReported, IkStatus};
 use crate::solver::{
     Joint, MAX_DEPTH, PathError, Skeleton, SkeletonChain, SolveError, SolveReport, SolveSettings, Solver,
 };
@@ -45,6 +47,10 @@ struct GroupJob {
     chains: Vec<ChainJob>,
     /// `(joint index, new rotation)` of every bone the solve changed, computed in the task.
     changed: Vec<(usize, Quat)>,
+    /// Whether each joint's `Bone::angles` differed from the angles read from its `Transform`.
+    stale: Vec<bool>,
+    /// Bones the solve left alone whose `Bone::angles` are refreshed to what was read.
+    refreshed: Vec<usize>,
     /// Scratch buffers.
     line: Vec<Entity>,
     scratch: SkeletonChain,
@@ -68,6 +74,89 @@ pub(crate) struct IkFrame {
 #[derive(Resource, Debug, Clone)]
 pub(crate) struct IkConfig {
     pub parallel: bool,
+}
+
+/// The first descendant of `root` (breadth first, `root` included) named `name`, or else the
+/// first whose name after a `namespace:` prefix is `name`.
+pub(crate) fn find_named(
+    root: Entity,
+    name: &str,
+    children: &Query<&Children>,
+    names: &Query<&Name>,
+) -> Option<Entity> {
+    let mut queue = std::collections::VecDeque::from([root]);
+    let mut suffix_match = None;
+    while let Some(e) = queue.pop_front() {
+        if let Ok(n) = names.get(e) {
+            if n.as_str() == name {
+                return Some(e);
+            }
+            if suffix_match.is_none() && n.as_str().rsplit(':').next() == Some(name) {
+                suffix_match = Some(e);
+            }
+        }
+        if let Ok(c) = children.get(e) {
+            queue.extend(c.iter());
+        }
+    }
+    suffix_match
+}
+
+/// Whether the character's bones may not have been spawned yet (a glTF scene still loading).
+#[cfg(feature = "gltf")]
+type PendingScene = (With<WorldAssetRoot>, Without<crate::gltf::IkRigReady>);
+/// Whether the character's bones may not have been spawned yet.
+#[cfg(not(feature = "gltf"))]
+type PendingScene = (With<IkChainByName>, Without<IkChainByName>);
+
+/// Turns [`IkChainByName`]s into [`IkChain`]s once their character's bones exist.
+pub(crate) fn resolve_chains_by_name(
+    mut named: Query<(Entity, &mut IkChainByName, &mut IkStatus)>,
+    pending: Query<(), PendingScene>,
+    exists: Query<()>,
+    children: Query<&Children>,
+    names: Query<&Name>,
+    mut reported: MessageWriter<IkProblemReported>,
+    mut commands: Commands,
+) {
+    for (entity, mut by_name, mut status) in &mut named {
+        if by_name.resolved && !by_name.is_changed() {
+            continue;
+        }
+        if !exists.contains(by_name.character) {
+            let problem = IkProblem::MissingEntity { entity: by_name.character, role: ChainRole::Start };
+            if status.problem != Some(problem) {
+                warn!("IK chain {entity}: the character {} does not exist", by_name.character);
+                reported.write(IkProblemReported { chain: entity, problem });
+                status.problem = Some(problem);
+            }
+            by_name.bypass_change_detection().resolved = true;
+            continue;
+        }
+        let start = find_named(by_name.character, &by_name.start, &children, &names);
+        let end = find_named(by_name.character, &by_name.end, &children, &names);
+        match (start, end) {
+            (Some(start), Some(end)) => {
+                let chain = IkChain { start, end, target: by_name.target, ..by_name.chain.clone() };
+                commands.entity(entity).insert(chain);
+                status.problem = None;
+            }
+            _ if pending.contains(by_name.character) => continue,
+            (start, _) => {
+                let (role, name) = if start.is_none() {
+                    (ChainRole::Start, &by_name.start)
+                } else {
+                    (ChainRole::End, &by_name.end)
+                };
+                let problem = IkProblem::UnknownBoneName { role };
+                warn!("IK chain {entity}: character {} has no bone named {name:?}", by_name.character);
+                reported.write(IkProblemReported { chain: entity, problem });
+                status.problem = Some(problem);
+                commands.entity(entity).remove::<IkChain>();
+            }
+        }
+        by_name.bypass_change_detection().resolved = true;
+    }
 }
 
 /// Captures the rest rotation of bones that have none yet, from their current `Transform`.
@@ -117,14 +206,14 @@ fn joint_of(transform: &Transform, bone: Option<&Bone>) -> Joint {
     let mut joint = Joint::fixed(transform.translation).with_scale(transform.scale);
     match bone {
         Some(bone) => {
-            let rest = bone.rest.unwrap_or(transform.rotation);
+            joint.rest = bone.rest.unwrap_or(transform.rotation);
+            joint.frame = bone.frame;
             let angles = if bone.written == Some(transform.rotation) {
                 // Unchanged since the plugin wrote it: keep the exact angles.
                 bone.angles
             } else {
-                euler_near(rest.inverse() * transform.rotation, bone.euler, bone.angles)
+                euler_near(joint.euler_part(transform.rotation), bone.euler, bone.angles)
             };
-            joint.rest = rest;
             joint.euler = bone.euler;
             joint.dof = bone.dof;
             joint.min = bone.min;
@@ -221,6 +310,8 @@ impl GroupJob {
         self.index.clear();
         self.chains.clear();
         self.changed.clear();
+        self.stale.clear();
+        self.refreshed.clear();
     }
 
     /// Adds the joints of `self.line` (root, or an already known joint, last) that are not there
@@ -236,6 +327,7 @@ impl GroupJob {
                     let i = self.skeleton.add(parent, joint).expect("parents are added first");
                     self.entities.push(entity);
                     self.movable.push(bone.is_some());
+                    self.stale.push(bone.is_some_and(|b| b.angles != joint.angles));
                     self.gathered.push(joint);
                     self.index.insert(entity, i);
                     i
@@ -369,6 +461,10 @@ impl GroupJob {
                 if rotation.is_finite() && joint.angles.is_finite() {
                     self.changed.push((i, rotation));
                 }
+            } else if self.stale[i] && self.gathered[i].angles.is_finite() {
+                // Not moved by IK, but turned by something else (an animation, a user): keep
+                // `Bone::angles` what the `Transform` says.
+                self.refreshed.push(i);
             }
         }
     }
@@ -403,7 +499,7 @@ impl GroupJob {
                 }
                 let q = before.rotation().slerp(link.joint.rotation(), weight);
                 let blended = before.angles.lerp(link.joint.angles, weight);
-                link.joint.angles = euler_near(link.joint.rest.inverse() * q, link.joint.euler, blended);
+                link.joint.angles = euler_near(link.joint.euler_part(q), link.joint.euler, blended);
             }
         }
         self.skeleton.apply(sc);
@@ -491,6 +587,12 @@ pub(crate) fn write_back(
                     bone.angles = joint.angles;
                     bone.written = Some(rotation);
                 }
+            }
+        }
+        for &i in &group.refreshed {
+            if let Ok((transform, Some(mut bone))) = transforms.get_mut(group.entities[i]) {
+                bone.angles = group.gathered[i].angles;
+                bone.written = Some(transform.rotation);
             }
         }
         // A pinned chain re-placed the skeleton: move its root so the start stays put.

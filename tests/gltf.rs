@@ -19,9 +19,12 @@ use bevy::mesh::MeshPlugin;
 use bevy::platform::collections::HashMap;
 use bevy::prelude::*;
 use bevy::world_serialization::{WorldAssetRoot, WorldSerializationPlugin};
-use bevy_jacobian_ik::gltf::{IkRig, IkRigReady, find_named};
+use bevy_jacobian_ik::gltf::{IkRig, IkRigReady, bone_from_extras, find_named};
 use bevy_jacobian_ik::prelude::*;
-use common::bones_within_limits;
+use common::{bones_within_limits, reaches_fk_targets};
+
+#[path = "../examples/support/humanoid_glb.rs"]
+mod humanoid_glb;
 
 /// `../shared/assets`, if present.
 fn shared_assets() -> Option<PathBuf> {
@@ -35,6 +38,11 @@ fn shared_assets() -> Option<PathBuf> {
 }
 
 /// A headless app that loads glTF files from `assets` and plays animations.
+/// The repo's own `assets/` folder (the bundled humanoid).
+fn repo_assets() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets")
+}
+
 fn gltf_app(assets: PathBuf) -> App {
     let mut app = App::new();
     if std::env::var_os("IK_TEST_LOG").is_some() {
@@ -263,4 +271,171 @@ fn fox_walk_with_ik_on_top() {
         frames_checked += 1;
     }
     assert!(frames_checked > 40, "enough frames checked");
+}
+
+/// Spawns the bundled humanoid and waits for its rig.
+fn spawn_humanoid(app: &mut App) -> (Entity, IkRigReady) {
+    let (scenes, _) = load_gltf(app, "models/humanoid.glb");
+    let character = app.world_mut().spawn(WorldAssetRoot(scenes[0].clone())).id();
+    let ready = wait_ready(app, character);
+    (character, ready)
+}
+
+#[test]
+fn humanoid_extras_become_bones() {
+    let mut app = gltf_app(repo_assets());
+    let (character, ready) = spawn_humanoid(&mut app);
+    let joints = humanoid_glb::skeleton();
+    let with_ik = joints.iter().filter(|j| j.ik.is_some()).count();
+    assert_eq!(ready.from_extras, with_ik, "every joint with IK extras gets a Bone");
+    assert!(ready.invalid_extras.is_empty(), "the bundled extras are valid: {:?}", ready.invalid_extras);
+    for j in &joints {
+        let e = named(&mut app, character, j.name);
+        let bone = app.world().get::<Bone>(e);
+        let Some(spec) = j.ik else {
+            assert!(bone.is_none(), "{} has no IK extras and no Bone", j.name);
+            continue;
+        };
+        let bone = bone.unwrap_or_else(|| panic!("{} has a Bone", j.name));
+        for (axis, letter) in ['x', 'y', 'z'].into_iter().enumerate() {
+            assert_eq!(bone.dof.has(axis), spec.dof.contains(letter), "{} DOF {letter}", j.name);
+            if bone.dof.has(axis) {
+                assert!((bone.min[axis] - spec.min[axis].to_radians()).abs() < 1e-6, "{} min", j.name);
+                assert!((bone.max[axis] - spec.max[axis].to_radians()).abs() < 1e-6, "{} max", j.name);
+                assert_eq!(bone.stiffness[axis], spec.stiffness[axis], "{} stiffness", j.name);
+            }
+        }
+        assert_eq!(bone.rest, Some(j.rotation), "{}: the rest rotation is the bind pose", j.name);
+    }
+    // Hinges and balls as the README documents them.
+    for (name, dof) in
+        [("RightForearm", Dof::Y), ("LeftShin", Dof::X), ("RightUpperArm", Dof::XYZ), ("LeftThigh", Dof::XYZ)]
+    {
+        let e = named(&mut app, character, name);
+        assert_eq!(app.world().get::<Bone>(e).expect("bone").dof, dof, "{name}");
+    }
+}
+
+#[test]
+fn humanoid_hand_chain_reaches_fk_targets() {
+    let mut app = gltf_app(repo_assets());
+    let (character, _) = spawn_humanoid(&mut app);
+    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let offset = Vec3::new(-0.08, 0.0, 0.0);
+    let chain = app
+        .world_mut()
+        .spawn(
+            IkChainByName::new(character, "RightUpperArm", "RightHand", target)
+                .with_chain(|c| c.with_effector_offset(offset)),
+        )
+        .id();
+    app.update();
+    let rate = reaches_fk_targets(&mut app, chain, offset, 200, 11);
+    println!("bundled humanoid, right arm: {:.1}% of 200 FK targets reached", rate * 100.0);
+    assert!(rate >= 0.98, "reach rate {rate}");
+}
+
+#[test]
+fn chain_by_name_reports_a_missing_name_once() {
+    let mut app = gltf_app(repo_assets());
+    let (character, _) = spawn_humanoid(&mut app);
+    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let chain =
+        app.world_mut().spawn(IkChainByName::new(character, "RightUpperArm", "RightPaw", target)).id();
+    for _ in 0..5 {
+        app.update();
+    }
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert_eq!(
+        status.problem,
+        Some(IkProblem::UnknownBoneName { role: ChainRole::End }),
+        "missing end name reported"
+    );
+    assert!(app.world().get::<IkChain>(chain).is_none(), "no chain is made from a missing name");
+    let reports = app.world().resource::<Messages<IkProblemReported>>();
+    let mut cursor = reports.get_cursor();
+    assert_eq!(
+        cursor.read(reports).filter(|m| m.chain == chain).count(),
+        1,
+        "reported once, not every frame"
+    );
+    // Fixing the name resolves it.
+    app.world_mut().get_mut::<IkChainByName>(chain).expect("by name").end = "RightHand".into();
+    app.update();
+    assert!(app.world().get::<IkChain>(chain).is_some(), "the fixed name makes the chain");
+    // A namespace prefix is looked through: "Humanoid" is matched exactly; "mixamorig:X" by "X".
+}
+
+#[test]
+fn extras_errors_are_clear() {
+    assert_eq!(bone_from_extras(r#"{"other": 1}"#), Ok(None), "no ik key: no bone");
+    let cases = [
+        ("not json", "not JSON"),
+        (r#"{"ik": 3}"#, "must be an object"),
+        (r#"{"ik": {}}"#, "`ik.dof` is missing"),
+        (r#"{"ik": {"dof": "xw"}}"#, "only the letters x, y and z"),
+        (r#"{"ik": {"dof": "x", "min": [10, 0, 0], "max": [5, 0, 0]}}"#, "`ik.min` > `ik.max`"),
+        (r#"{"ik": {"dof": "x", "min": [1, 2]}}"#, "array of 3 numbers"),
+        (r#"{"ik": {"dof": "x", "min": ["a", 0, 0]}}"#, "must hold numbers"),
+        (r#"{"ik": {"dof": "x", "stiffness": 0}}"#, "must be positive"),
+        (r#"{"ik": {"dof": "x", "euler": "XYX"}}"#, "expected one of"),
+        (r#"{"ik": {"dof": "x", "frame": [0, 0, 0, 0]}}"#, "quaternion"),
+        (r#"{"ik": {"dof": "x", "min": [1e39, 0, 0]}}"#, "not a finite 32-bit number"),
+    ];
+    for (json, expected) in cases {
+        let err = bone_from_extras(json).expect_err(json);
+        assert!(err.contains(expected), "{json}: error {err:?} should mention {expected:?}");
+    }
+    let bone = bone_from_extras(
+        r#"{"ik": {"dof": "xz", "min": [-90, null, -10], "max": [45, 0, 10], "euler": "ZYX"}}"#,
+    )
+    .expect("valid")
+    .expect("a bone");
+    assert_eq!(bone.dof, Dof::XZ, "dof letters");
+    assert!((bone.min.x + core::f32::consts::FRAC_PI_2).abs() < 1e-6, "degrees to radians");
+    assert_eq!(bone.euler, EulerRot::ZYX, "euler order");
+}
+
+#[test]
+fn presets_and_fk_targets_on_fox_and_cesium_man() {
+    let Some(assets) = shared_assets() else { return };
+    // The Fox's names follow the humanoid conventions (b_RightUpperArm_06, b_RightForeArm_07):
+    // the preset rigs its foreleg with no extras and no per-bone code.
+    let mut app = gltf_app(assets.clone());
+    let (scenes, _) = load_gltf(&mut app, "fox/Fox.glb");
+    let fox = app.world_mut().spawn((WorldAssetRoot(scenes[0].clone()), IkRig::humanoid())).id();
+    let ready = wait_ready(&mut app, fox);
+    assert!(ready.from_preset >= 8, "preset bones on the fox: {}", ready.from_preset);
+    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let paw =
+        app.world_mut().spawn(IkChainByName::new(fox, "b_RightUpperArm_06", "b_RightHand_08", target)).id();
+    app.update();
+    let rate = reaches_fk_targets(&mut app, paw, Vec3::ZERO, 100, 5);
+    println!("Fox (preset), right foreleg: {:.1}% of 100 FK targets reached", rate * 100.0);
+    assert!(rate >= 0.97, "fox reach rate {rate}");
+
+    // CesiumMan's names are its own: an explicit rig.
+    let mut app = gltf_app(assets);
+    let (scenes, _) = load_gltf(&mut app, "cesium-man/CesiumMan.glb");
+    let limits = |d: f32| Bone::new(Dof::XYZ).with_limits(Vec3::splat(-d), Vec3::splat(d));
+    let man = app
+        .world_mut()
+        .spawn((
+            WorldAssetRoot(scenes[0].clone()),
+            IkRig::default()
+                .with_bone("Skeleton_arm_joint_R", limits(1.2))
+                .with_bone("Skeleton_arm_joint_R__2_", limits(1.2))
+                .with_bone("Skeleton_arm_joint_R__3_", limits(0.6)),
+        ))
+        .id();
+    wait_ready(&mut app, man);
+    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let hand = app
+        .world_mut()
+        .spawn(IkChainByName::new(man, "Skeleton_arm_joint_R", "Skeleton_arm_joint_R__3_", target))
+        .id();
+    app.update();
+    let rate = reaches_fk_targets(&mut app, hand, Vec3::ZERO, 100, 6);
+    println!("CesiumMan, right arm: {:.1}% of 100 FK targets reached", rate * 100.0);
+    assert!(rate >= 0.97, "CesiumMan reach rate {rate}");
 }

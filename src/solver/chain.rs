@@ -182,10 +182,12 @@ pub(crate) fn link_transform(link: &Link) -> Affine3A {
 /// Per-link kinematic state of one evaluation, reused across iterations.
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct LinkState {
-    /// The rest rotation as a matrix (set by [`Kinematics::prepare`]).
+    /// `rest · frame` as a matrix, where the Euler factors start (set by [`Kinematics::prepare`]).
     pub rest: Mat3A,
-    /// Whether the rest rotation is the identity.
+    /// Whether `rest · frame` is the identity.
     pub rest_identity: bool,
+    /// `frame⁻¹` as a matrix, applied after the Euler factors (`None`: identity frame).
+    pub post: Option<Mat3A>,
     /// The Euler factors of the joint's order (set by [`Kinematics::prepare`]).
     pub factors: [super::joint::EulerFactor; 3],
     /// General path: world linear map of the frame the joint's axes live in (its parent frame).
@@ -262,8 +264,11 @@ impl Kinematics {
     pub fn prepare(&mut self, chain: &Chain) {
         self.links.resize(chain.links.len(), LinkState::default());
         for (state, link) in self.links.iter_mut().zip(&chain.links) {
-            state.rest = Mat3A::from_quat(link.joint.rest);
-            state.rest_identity = link.joint.rest == glam::Quat::IDENTITY;
+            let j = &link.joint;
+            let identity_frame = j.frame == glam::Quat::IDENTITY;
+            state.rest = Mat3A::from_quat(j.rest * j.frame);
+            state.rest_identity = j.rest * j.frame == glam::Quat::IDENTITY;
+            state.post = (!identity_frame).then(|| Mat3A::from_quat(j.frame.conjugate()));
             state.factors = super::joint::euler_factors(link.joint.euler);
         }
         let base_scale = similarity_scale(chain.base.matrix3);
@@ -301,6 +306,9 @@ impl Kinematics {
                             rotate_columns(&mut p, f.axis, sin[f.angle], cos[f.angle]);
                         }
                     }
+                    if let Some(post) = state.post {
+                        p *= post;
+                    }
                     if s != 1.0 {
                         p *= s;
                         inv_s /= s;
@@ -308,11 +316,14 @@ impl Kinematics {
                     m = p;
                 }
                 LinkDirection::Reversed => {
-                    // frame' = frame · S⁻¹ · E₃ᵀ·E₂ᵀ·E₁ᵀ · restᵀ · T(−t)
+                    // frame' = frame · S⁻¹ · F · E₃ᵀ·E₂ᵀ·E₁ᵀ · (rest·F)ᵀ · T(−t)
                     state.pivot = t;
                     state.sign = -1.0;
                     let mut p = if s != 1.0 { m * s.recip() } else { m };
                     inv_s *= s;
+                    if let Some(post) = state.post {
+                        p *= post.transpose();
+                    }
                     let (sin, cos) = super::joint::fast_sin_cos3(j.angles);
                     for f in factors.into_iter().rev() {
                         if j.angles[f.angle] != 0.0 {

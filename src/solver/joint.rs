@@ -269,14 +269,23 @@ pub(crate) fn rotated_unit(q: Quat, axis: usize) -> Vec3A {
 /// A joint of a kinematic chain, with its place in the parent's frame and its IK state.
 ///
 /// Its local transform is, as for a Bevy `Transform`,
-/// `translate(translation) · rotate(rest · Quat::from_euler(euler, a.x, a.y, a.z)) · scale(scale)`
-/// where `a` = [`angles`](Self::angles). Angles are radians, relative to the rest rotation.
+/// `translate(translation) · rotate(rest · F · Quat::from_euler(euler, a.x, a.y, a.z) · F⁻¹) · scale(scale)`
+/// where `a` = [`angles`](Self::angles) and `F` = [`frame`](Self::frame) (the identity unless set).
+/// Angles are radians, relative to the rest rotation.
+///
+/// The axis frame `F` says which directions the Euler angles turn about without changing the rest
+/// pose: with `F` turning X onto a direction `h` (in the rest frame), angle `x` is a hinge about
+/// `h`. This is the Acclaim ASF `C · R · C⁻¹` convention, and what rig presets use to put an elbow's
+/// hinge on the limb's bend axis whatever the exporter's local axes are.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Joint {
     /// Position of the joint's pivot in its parent's frame (the parent's local units).
     pub translation: Vec3,
     /// Rotation when every angle is zero, in the parent's frame.
     pub rest: Quat,
+    /// Orientation of the frame the Euler angles turn about, relative to the rest frame
+    /// (identity: the rest frame's own X, Y and Z axes).
+    pub frame: Quat,
     /// Local scale, applied before the rotation (like `Transform::scale`).
     pub scale: Vec3,
     /// Order of the Euler product; angle `i` of [`angles`](Self::angles) is its `i`-th angle.
@@ -310,6 +319,7 @@ impl Joint {
         Self {
             translation,
             rest: Quat::IDENTITY,
+            frame: Quat::IDENTITY,
             scale: Vec3::ONE,
             euler: EulerRot::XYZ,
             dof,
@@ -341,6 +351,13 @@ impl Joint {
         self
     }
 
+    /// Sets the axis frame (see the type's docs).
+    #[must_use]
+    pub const fn with_frame(mut self, frame: Quat) -> Self {
+        self.frame = frame;
+        self
+    }
+
     /// Sets the local scale.
     #[must_use]
     pub const fn with_scale(mut self, scale: Vec3) -> Self {
@@ -369,20 +386,27 @@ impl Joint {
         self
     }
 
-    /// The local rotation `rest · Quat::from_euler(euler, angles.x, angles.y, angles.z)`.
+    /// The local rotation `rest · frame · Quat::from_euler(euler, angles.x, angles.y, angles.z) · frame⁻¹`.
     ///
     /// Computed as the product of the three factors with [`fast_sin_cos`], exactly as the
     /// solver does, so it agrees with glam's `from_euler` to about 1e-7.
     #[must_use]
     pub fn rotation(&self) -> Quat {
-        let mut q = self.rest;
+        let mut q = self.rest * self.frame;
         for f in euler_factors(self.euler) {
             let angle = self.angles[f.angle];
             if angle != 0.0 {
                 q *= axis_rotation(f.axis, angle);
             }
         }
-        q
+        q * self.frame.conjugate()
+    }
+
+    /// The Euler rotation `Quat::from_euler(euler, a.x, a.y, a.z)` that gives the local rotation
+    /// `local`: `frame⁻¹ · rest⁻¹ · local · frame`. Convert it to angles with `to_euler`.
+    #[must_use]
+    pub fn euler_part(&self, local: Quat) -> Quat {
+        self.frame.conjugate() * self.rest.conjugate() * local * self.frame
     }
 
     /// The local transform (parent frame ← joint frame).
@@ -396,6 +420,7 @@ impl Joint {
     pub fn is_finite(&self) -> bool {
         self.translation.is_finite()
             && self.rest.is_finite()
+            && self.frame.is_finite()
             && self.scale.is_finite()
             && self.angles.is_finite()
     }
@@ -417,7 +442,7 @@ impl Joint {
     #[inline]
     pub(crate) fn rotation_and_axes(&self) -> (Quat, [Vec3A; 3]) {
         let factors = euler_factors(self.euler);
-        let mut partial = self.rest;
+        let mut partial = self.rest * self.frame;
         let mut axes = [Vec3A::ZERO; 3];
         for f in factors {
             axes[f.angle] = rotated_unit(partial, f.axis);
@@ -426,7 +451,7 @@ impl Joint {
                 partial *= axis_rotation(f.axis, angle);
             }
         }
-        (partial, axes)
+        (partial * self.frame.conjugate(), axes)
     }
 
     /// The linear part of the local transform: rotation matrix times scale.

@@ -129,7 +129,9 @@ fn fk_f64(chain: &Chain, angles: &[[f64; 3]]) -> DVec3 {
     for (link, a) in chain.links.iter().zip(angles) {
         let j = &link.joint;
         let rest = DQuat::from_xyzw(j.rest.x.into(), j.rest.y.into(), j.rest.z.into(), j.rest.w.into());
-        let rot = rest * DQuat::from_euler(j.euler, a[0], a[1], a[2]);
+        let frame_q =
+            DQuat::from_xyzw(j.frame.x.into(), j.frame.y.into(), j.frame.z.into(), j.frame.w.into());
+        let rot = rest * frame_q * DQuat::from_euler(j.euler, a[0], a[1], a[2]) * frame_q.conjugate();
         let local =
             DAffine3::from_scale_rotation_translation(j.scale.as_dvec3(), rot, j.translation.as_dvec3());
         frame = match link.direction {
@@ -213,6 +215,43 @@ fn jacobian_with_scales_reversed_links_and_offset() {
         }
         check_jacobian(&case.chain);
     }
+}
+
+#[test]
+fn jacobian_with_axis_frames_on_both_paths() {
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(2..=10, false);
+    let angle = prop::array::uniform3(-2.0f32..2.0);
+    for n in 0..80 {
+        let mut case = sample(&strategy, &mut runner);
+        for (i, link) in case.chain.links.iter_mut().enumerate() {
+            let a = Vec3::from(sample(&angle, &mut runner));
+            link.joint.frame = Quat::from_euler(EulerRot::ZXY, a.x, a.y * 0.7, a.z * 1.3);
+            link.joint.dof = Dof::XYZ;
+            link.joint.angles = Vec3::from(sample(&angle, &mut runner));
+            if n % 2 == 1 {
+                // Non-uniform scale: the general (affine) path.
+                link.joint.scale = Vec3::new(1.0, 1.3, 0.8);
+            }
+            if n % 3 == 2 && i == 0 {
+                link.direction = LinkDirection::Reversed;
+            }
+        }
+        check_jacobian(&case.chain);
+    }
+}
+
+#[test]
+fn axis_frame_keeps_rest_pose_and_turns_about_its_axes() {
+    let frame = Quat::from_rotation_arc(Vec3::X, Vec3::new(0.0, 0.6, 0.8));
+    let rest = Quat::from_rotation_z(0.4);
+    let mut joint = Joint::new(Vec3::ZERO, Dof::X).with_rest(rest).with_frame(frame);
+    assert!(joint.rotation().angle_between(rest) < 1e-6, "zero angles must give the rest rotation");
+    joint.angles.x = 0.9;
+    let expected = rest * Quat::from_axis_angle(Vec3::new(0.0, 0.6, 0.8), 0.9);
+    assert!(joint.rotation().angle_between(expected) < 1e-5, "angle x must turn about the frame's X");
+    let (a, _, _) = joint.euler_part(joint.rotation()).to_euler(EulerRot::XYZ);
+    assert!((a - 0.9).abs() < 1e-5, "euler_part must recover the angle, got {a}");
 }
 
 // ---------------------------------------------------------------------------------------------

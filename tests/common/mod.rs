@@ -45,20 +45,30 @@ impl Rng {
 /// The IK angles of a bone from its current local rotation.
 pub fn angles_of(bone: &Bone, transform: &Transform) -> Vec3 {
     let rest = bone.rest.unwrap_or(transform.rotation);
-    let (a, b, c) = (rest.inverse() * transform.rotation).to_euler(bone.euler);
+    let euler = bone.frame.inverse() * rest.inverse() * transform.rotation * bone.frame;
+    let (a, b, c) = euler.to_euler(bone.euler);
     Vec3::new(a, b, c)
 }
 
 /// Whether every free angle of every bone is within its limits, and the bone's rotation is
 /// `rest · from_euler(euler, angles)`.
 pub fn bones_within_limits(world: &mut World) -> bool {
-    let mut q = world.query::<(&Bone, &Transform)>();
-    q.iter(world).all(|(bone, t)| {
+    let mut q = world.query::<(Entity, &Bone, &Transform, Option<&Name>)>();
+    q.iter(world).all(|(e, bone, t, name)| {
         let a = bone.angles;
         let rest = bone.rest.unwrap_or(Quat::IDENTITY);
-        let expected = rest * Quat::from_euler(bone.euler, a.x, a.y, a.z);
+        let expected = rest * bone.frame * Quat::from_euler(bone.euler, a.x, a.y, a.z) * bone.frame.inverse();
         let consistent = expected.dot(t.rotation).abs() > 1.0 - 1e-5;
-        consistent && (0..3).all(|i| !bone.dof.has(i) || (a[i] >= bone.min[i] && a[i] <= bone.max[i]))
+        let within = (0..3).all(|i| !bone.dof.has(i) || (a[i] >= bone.min[i] && a[i] <= bone.max[i]));
+        if !(consistent && within) {
+            println!(
+                "bone {e} {name:?}: angles {a} (min {}, max {}), rotation {}consistent with them",
+                bone.min,
+                bone.max,
+                if consistent { "" } else { "NOT " }
+            );
+        }
+        consistent && within
     })
 }
 
@@ -119,4 +129,77 @@ pub fn spawn_random_chain(
         parent = e;
     }
     (root, bones, Vec3::from(world_pose.translation), reach)
+}
+
+/// The IK bone of `entity`'s local rotation: `rest · F · E(a) · F⁻¹`.
+pub fn posed_rotation(bone: &Bone, a: Vec3) -> Quat {
+    bone.rest.unwrap_or(Quat::IDENTITY)
+        * bone.frame
+        * Quat::from_euler(bone.euler, a.x, a.y, a.z)
+        * bone.frame.inverse()
+}
+
+/// The joints from `end` up to `start` (both included).
+pub fn path_up(app: &App, start: Entity, end: Entity) -> Vec<Entity> {
+    let mut path = vec![end];
+    let mut e = end;
+    while e != start {
+        e = app.world().get::<ChildOf>(e).expect("start is an ancestor of end").parent();
+        path.push(e);
+    }
+    path
+}
+
+/// Targets made by FK of random in-limit poses of the chain's bones: every one is reached, within
+/// epsilon in the end bone's `GlobalTransform`, and every bone stays within its limits.
+/// Returns the reach rate.
+pub fn reaches_fk_targets(app: &mut App, chain: Entity, offset: Vec3, cases: usize, seed: u64) -> f64 {
+    let (start, end, target) = {
+        let c = app.world().get::<IkChain>(chain).expect("the chain is resolved");
+        (c.start, c.end, c.target)
+    };
+    let path = path_up(app, start, end);
+    let movable: Vec<(Entity, Bone)> =
+        path.iter().filter_map(|&e| app.world().get::<Bone>(e).map(|b| (e, b.clone()))).collect();
+    assert!(movable.len() >= 2, "the chain has at least two bones");
+    let mut rng = Rng(seed);
+    let mut reached = 0;
+    for case in 0..cases {
+        // Pose: random in-limit angles, IK off (weight 0 leaves the pose exactly as it is).
+        app.world_mut().get_mut::<IkChain>(chain).expect("chain").weight = 0.0;
+        for (e, bone) in &movable {
+            let mut a = Vec3::ZERO;
+            for axis in 0..3 {
+                if bone.dof.has(axis) {
+                    a[axis] = rng.range(bone.min[axis].max(-3.0), bone.max[axis].min(3.0));
+                }
+            }
+            app.world_mut().get_mut::<Transform>(*e).expect("bone").rotation = posed_rotation(bone, a);
+        }
+        app.update();
+        let goal = app.world().get::<GlobalTransform>(end).expect("end").transform_point(offset);
+        // Back to the rest pose, IK on, target at the posed effector.
+        for (e, bone) in &movable {
+            app.world_mut().get_mut::<Transform>(*e).expect("bone").rotation =
+                posed_rotation(bone, Vec3::ZERO);
+        }
+        app.world_mut().get_mut::<IkChain>(chain).expect("chain").weight = 1.0;
+        app.world_mut().get_mut::<Transform>(target).expect("target").translation = goal;
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        let effector = app.world().get::<GlobalTransform>(end).expect("end").transform_point(offset);
+        assert!(status.problem.is_none(), "case {case}: {:?}", status.problem);
+        assert!(bones_within_limits(app.world_mut()), "case {case}: limits exceeded");
+        if status.reached {
+            assert!(
+                effector.distance(goal) <= status.error + 1e-4 * (1.0 + goal.length()),
+                "case {case}: reported reached but the effector is {} from the target",
+                effector.distance(goal)
+            );
+            reached += 1;
+        } else {
+            println!("case {case}: not reached, error {}", status.error);
+        }
+    }
+    reached as f64 / cases as f64
 }

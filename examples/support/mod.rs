@@ -1,0 +1,202 @@
+//! Shared set-up of the windowed examples: the window and plugins, a lit stage (camera, sun,
+//! ground), the bundled humanoid, draggable target spheres and `--screenshot PATH`.
+
+#![allow(dead_code, reason = "each example uses a different subset")]
+
+use std::path::PathBuf;
+
+use bevy::animation::graph::{AnimationGraph, AnimationGraphHandle, AnimationNodeIndex};
+use bevy::gltf::GltfAssetLabel;
+use bevy::picking::mesh_picking::MeshPickingPlugin;
+use bevy::prelude::*;
+use bevy::render::view::screenshot::{Screenshot, save_to_disk};
+use bevy::world_serialization::{WorldAssetRoot, WorldInstanceReady};
+use bevy_jacobian_ik::prelude::*;
+
+/// Path of the bundled humanoid inside `assets/`.
+pub const HUMANOID: &str = "models/humanoid.glb";
+
+/// The value after `--name` on the command line.
+#[must_use]
+pub fn arg(name: &str) -> Option<String> {
+    let mut args = std::env::args();
+    while let Some(a) = args.next() {
+        if a == name {
+            return args.next();
+        }
+        if let Some(v) = a.strip_prefix(&format!("{name}=")) {
+            return Some(v.to_owned());
+        }
+    }
+    None
+}
+
+/// Window, renderer, picking, IK, gizmos and (optionally) the panel; the stage; and the
+/// screenshot mode.
+pub struct ExamplePlugin {
+    /// Window title.
+    pub title: &'static str,
+    /// Add the egui panel.
+    pub panel: bool,
+    /// Where the camera looks from and at.
+    pub camera: (Vec3, Vec3),
+}
+
+impl Default for ExamplePlugin {
+    fn default() -> Self {
+        Self {
+            title: "bevy_jacobian_ik",
+            panel: true,
+            camera: (Vec3::new(-1.0, 1.55, 2.4), Vec3::new(-0.15, 1.1, 0.0)),
+        }
+    }
+}
+
+/// Frames to render before a screenshot is taken (llvmpipe needs a few to compile pipelines).
+const SCREENSHOT_FRAME: u32 = 60;
+
+#[derive(Resource)]
+struct ScreenshotMode {
+    path: PathBuf,
+    frame: u32,
+    taken_at: Option<u32>,
+}
+
+#[derive(Resource, Clone, Copy)]
+struct CameraSpot(Vec3, Vec3);
+
+impl Plugin for ExamplePlugin {
+    fn build(&self, app: &mut App) {
+        app.add_plugins(DefaultPlugins.set(WindowPlugin {
+            primary_window: Some(Window {
+                title: self.title.into(),
+                resolution: (1280u32, 720u32).into(),
+                ..default()
+            }),
+            ..default()
+        }))
+        .add_plugins((MeshPickingPlugin, IkPlugin::default(), IkGizmosPlugin))
+        .insert_resource(CameraSpot(self.camera.0, self.camera.1))
+        .insert_resource(GlobalAmbientLight { brightness: 350.0, ..default() })
+        .add_systems(Startup, stage);
+        if self.panel {
+            app.add_plugins(IkEguiPlugin::default());
+        }
+        if let Some(path) = arg("--screenshot") {
+            app.insert_resource(ScreenshotMode { path: path.into(), frame: 0, taken_at: None })
+                .add_systems(Update, screenshot);
+        }
+    }
+}
+
+fn stage(
+    mut commands: Commands,
+    spot: Res<CameraSpot>,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut materials: ResMut<Assets<StandardMaterial>>,
+) {
+    commands.spawn((Camera3d::default(), Transform::from_translation(spot.0).looking_at(spot.1, Vec3::Y)));
+    commands.spawn((
+        DirectionalLight { illuminance: 9000.0, shadow_maps_enabled: true, ..default() },
+        Transform::from_xyz(2.0, 4.0, 3.0).looking_at(Vec3::ZERO, Vec3::Y),
+    ));
+    commands.spawn((
+        Mesh3d(meshes.add(Plane3d::default().mesh().size(12.0, 12.0))),
+        MeshMaterial3d(materials.add(StandardMaterial {
+            base_color: Color::srgb(0.42, 0.45, 0.40),
+            perceptual_roughness: 0.95,
+            ..default()
+        })),
+        Pickable::IGNORE,
+    ));
+}
+
+fn screenshot(mut commands: Commands, mut mode: ResMut<ScreenshotMode>, mut exit: MessageWriter<AppExit>) {
+    mode.frame += 1;
+    if mode.frame == SCREENSHOT_FRAME {
+        let path = mode.path.clone();
+        commands.spawn(Screenshot::primary_window()).observe(save_to_disk(path));
+        mode.taken_at = Some(mode.frame);
+    }
+    // Give the capture a few frames to come back and be written.
+    if mode.taken_at.is_some_and(|t| mode.frame > t + 20 && mode.path.is_file())
+        || mode.frame > SCREENSHOT_FRAME + 600
+    {
+        exit.write(AppExit::Success);
+    }
+}
+
+/// A draggable target sphere: drag it with the mouse in the plane facing the camera.
+pub fn spawn_target(
+    commands: &mut Commands,
+    meshes: &mut Assets<Mesh>,
+    materials: &mut Assets<StandardMaterial>,
+    position: Vec3,
+    color: Color,
+) -> Entity {
+    commands
+        .spawn((
+            Name::new("Target"),
+            Mesh3d(meshes.add(Sphere::new(0.035).mesh().uv(24, 16))),
+            MeshMaterial3d(materials.add(StandardMaterial {
+                base_color: color,
+                emissive: LinearRgba::from(color) * 0.6,
+                ..default()
+            })),
+            Transform::from_translation(position),
+            IkTarget,
+        ))
+        .observe(drag_target)
+        .id()
+}
+
+fn drag_target(
+    drag: On<Pointer<Drag>>,
+    mut transforms: Query<&mut Transform>,
+    cameras: Query<(&Camera, &GlobalTransform)>,
+) {
+    let Ok((camera, camera_transform)) = cameras.single() else { return };
+    let Ok(mut transform) = transforms.get_mut(drag.entity) else { return };
+    let Ok(ray) = camera.viewport_to_world(camera_transform, drag.pointer_location.position) else { return };
+    let plane = InfinitePlane3d::new(camera_transform.forward());
+    if let Some(distance) = ray.intersect_plane(transform.translation, plane) {
+        transform.translation = ray.get_point(distance);
+    }
+}
+
+/// Spawns the bundled humanoid. Its bones come from the IK extras in the file.
+pub fn spawn_humanoid(commands: &mut Commands, assets: &AssetServer, transform: Transform) -> Entity {
+    commands
+        .spawn((
+            Name::new("Humanoid"),
+            WorldAssetRoot(assets.load(GltfAssetLabel::Scene(0).from_asset(HUMANOID))),
+            transform,
+        ))
+        .id()
+}
+
+/// Plays clip `clip` of the bundled humanoid, looping, on every animation player of the scene
+/// rooted at the entity this observer is attached to.
+pub fn play_clip(
+    clip: usize,
+) -> impl FnMut(
+    On<WorldInstanceReady>,
+    Commands,
+    Res<AssetServer>,
+    ResMut<Assets<AnimationGraph>>,
+    Query<&Children>,
+    Query<(), With<AnimationPlayer>>,
+) {
+    move |ready, mut commands, assets, mut graphs, children, players| {
+        let (graph, node): (AnimationGraph, AnimationNodeIndex) =
+            AnimationGraph::from_clip(assets.load(GltfAssetLabel::Animation(clip).from_asset(HUMANOID)));
+        let graph = graphs.add(graph);
+        for e in children.iter_descendants(ready.entity) {
+            if players.contains(e) {
+                let mut player = AnimationPlayer::default();
+                player.play(node).repeat();
+                commands.entity(e).insert((player, AnimationGraphHandle(graph.clone())));
+            }
+        }
+    }
+}

@@ -1,0 +1,262 @@
+//! Spawning an ASF skeleton as entities with [`Bone`]s, and AMC playback under IK.
+
+use std::sync::Arc;
+
+use bevy::prelude::*;
+
+use super::parse::{AmcMotion, AsfSkeleton, channel_angles, channel_translation};
+use crate::components::Bone;
+use crate::rig;
+use crate::solver::Dof;
+
+/// How [`spawn_asf_skeleton`] builds the entities.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AsfSpawnSettings {
+    /// Metres per file length unit; `None`: the CMU convention, `0.0254 / units.length`
+    /// (lengths are inches times the `length` unit).
+    pub scale: Option<f32>,
+    /// Where the skeleton's root stands: the root's rest transform, and the frame AMC root
+    /// motion is applied in.
+    pub transform: Transform,
+    /// Give bones the stiffness of their body part (spine and chest stiffer than the limbs),
+    /// from [`rig::classify`] of their names; `false`: stiffness 1 everywhere.
+    pub stiffness_by_name: bool,
+}
+
+impl Default for AsfSpawnSettings {
+    fn default() -> Self {
+        Self { scale: None, transform: Transform::IDENTITY, stiffness_by_name: true }
+    }
+}
+
+/// On every entity [`spawn_asf_skeleton`] makes: which bone of the file it is and its segment.
+#[derive(Component, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Component, Debug, PartialEq)]
+pub struct AsfJoint {
+    /// Index into [`AsfSkeleton::bones`]; `None` for the root.
+    pub bone: Option<usize>,
+    /// Unit direction of the bone from this joint to its end, in the joint's own frame.
+    pub direction: Vec3,
+    /// Length of the bone in metres (zero for the root).
+    pub length: f32,
+}
+
+impl AsfJoint {
+    /// The bone's end in the joint's frame: a chain's effector offset to reach with the tip of a
+    /// bone rather than its joint.
+    #[must_use]
+    pub fn tip(&self) -> Vec3 {
+        self.direction * self.length
+    }
+}
+
+/// On the root entity of a spawned skeleton: what AMC playback needs to pose it.
+#[derive(Component, Clone, Debug)]
+pub struct AsfSkeletonRoot {
+    /// The parsed skeleton.
+    pub skeleton: Arc<AsfSkeleton>,
+    /// Metres per file length unit.
+    pub scale: f32,
+    /// The root's placement ([`AsfSpawnSettings::transform`]).
+    pub placement: Transform,
+    /// The entity of every bone, by index into [`AsfSkeleton::bones`].
+    pub joints: Vec<Entity>,
+}
+
+/// Plays an [`AmcMotion`] on the skeleton whose root entity carries this component (next to
+/// [`AsfSkeletonRoot`]).
+///
+/// Each frame, after Bevy's animation and before IK, the bones' local rotations and the root's
+/// translation and rotation are set from the motion at [`time`](Self::time), so IK chains on the
+/// skeleton work on top of it exactly as on a glTF clip. Frames are interpolated (spherically for
+/// rotations). Translation and length channels of bones (`tx ty tz l`) are parsed but not
+/// played: the CMU skeletons animate none.
+#[derive(Component, Clone, Debug)]
+pub struct AmcPlayback {
+    /// The motion.
+    pub motion: Arc<AmcMotion>,
+    /// Frames per second (CMU captures are 120).
+    pub frame_rate: f32,
+    /// Playback speed (1 = real time, 0 = paused).
+    pub speed: f32,
+    /// Start again after the last frame; otherwise hold it.
+    pub looping: bool,
+    /// Seconds since the first frame.
+    pub time: f32,
+}
+
+impl AmcPlayback {
+    /// Plays `motion` at 120 frames per second, looping.
+    #[must_use]
+    pub fn new(motion: impl Into<Arc<AmcMotion>>) -> Self {
+        Self { motion: motion.into(), frame_rate: 120.0, speed: 1.0, looping: true, time: 0.0 }
+    }
+
+    /// Sets the frame rate.
+    #[must_use]
+    pub const fn with_frame_rate(mut self, frame_rate: f32) -> Self {
+        self.frame_rate = frame_rate;
+        self
+    }
+
+    /// The fractional frame index at [`time`](Self::time): frames `floor` and `floor + 1`,
+    /// blended by the fraction.
+    #[must_use]
+    pub fn frame_position(&self) -> f32 {
+        let count = self.motion.frames().len();
+        if count < 2 || !(self.frame_rate > 0.0) || !self.time.is_finite() {
+            return 0.0;
+        }
+        let last = (count - 1) as f32;
+        let f = (self.time * self.frame_rate).max(0.0);
+        if self.looping { f % (last + 1.0) } else { f.min(last) }
+    }
+}
+
+/// Spawns one entity per bone of `skeleton` (a [`Name`] with the bone's name, a [`Transform`], an
+/// [`AsfJoint`], and a [`Bone`] with the file's DOF and limits when it has rotation channels),
+/// parented as `:hierarchy` says, under a root entity named `root`. Returns the root.
+///
+/// A bone's local rotation is `C · R(dof angles) · C⁻¹` with `C` from its `axis`: its `Bone` has
+/// that `C` as [`frame`](Bone::frame), identity rest, and the Euler order the `dof` line lists
+/// the rotations in (CMU's `rx ry rz`: `Rz · Ry · Rx`, glam's `EulerRot::XYZEx`), angle `i` being
+/// the `i`-th rotation of the line, so its limits are the file's. A bone's joint sits at the end of
+/// its parent: `direction · length` of the parent, in metres. Works without a renderer; add
+/// meshes to the entities to see them.
+pub fn spawn_asf_skeleton(
+    commands: &mut Commands,
+    skeleton: &AsfSkeleton,
+    settings: AsfSpawnSettings,
+) -> Entity {
+    let scale = settings.scale.unwrap_or_else(|| skeleton.meters_per_unit());
+    let root_order = skeleton.root.rotation_order();
+    let root_rotations: Vec<_> = skeleton.root.order.iter().filter_map(|c| c.rotation_axis()).collect();
+    let root_frame = skeleton.root.frame();
+    let mut root_bone = Bone::new(Dof::from_flags(
+        !root_rotations.is_empty(),
+        root_rotations.len() > 1,
+        root_rotations.len() > 2,
+    ))
+    .with_euler(root_order.euler())
+    .with_rest(settings.transform.rotation)
+    .with_frame(root_frame);
+    root_bone.stiffness = Vec3::splat(4.0);
+    let root_transform = Transform {
+        translation: settings.transform.translation
+            + settings.transform.rotation * (skeleton.root.position * scale),
+        ..settings.transform
+    };
+    let root = commands
+        .spawn((
+            Name::new("root"),
+            root_transform,
+            AsfJoint { bone: None, direction: Vec3::ZERO, length: 0.0 },
+            root_bone,
+        ))
+        .id();
+
+    let mut joints = vec![Entity::PLACEHOLDER; skeleton.bones().len()];
+    for index in skeleton.depth_first() {
+        let bone = &skeleton.bones()[index];
+        let parent = bone.parent.map_or(root, |p| joints[p]);
+        let mut entity = commands.spawn((
+            Name::new(bone.name.clone()),
+            Transform::from_translation(skeleton.offset(index) * scale),
+            AsfJoint { bone: Some(index), direction: bone.direction, length: bone.length * scale },
+            ChildOf(parent),
+        ));
+        let rotations: Vec<(usize, (f32, f32))> = bone.rotations().collect();
+        if !rotations.is_empty() {
+            let mut min = Vec3::ZERO;
+            let mut max = Vec3::ZERO;
+            for (slot, (_, (lo, hi))) in rotations.iter().enumerate() {
+                min[slot] = *lo;
+                max[slot] = *hi;
+            }
+            let stiffness = if settings.stiffness_by_name {
+                rig::classify(&bone.name).map_or(1.0, |class| rig::preset_stiffness(class.part))
+            } else {
+                1.0
+            };
+            let n = rotations.len();
+            entity.insert(
+                Bone::new(Dof::from_flags(true, n > 1, n > 2))
+                    .with_euler(bone.rotation_order().euler())
+                    .with_limits(min, max)
+                    .with_stiffness(Vec3::splat(stiffness))
+                    .with_rest(Quat::IDENTITY)
+                    .with_frame(bone.frame()),
+            );
+        }
+        joints[index] = entity.id();
+    }
+    commands.entity(root).insert(AsfSkeletonRoot {
+        skeleton: Arc::new(skeleton.clone()),
+        scale,
+        placement: settings.transform,
+        joints,
+    });
+    root
+}
+
+/// Advances every [`AmcPlayback`] and poses its skeleton.
+pub(crate) fn play_amc(
+    time: Res<Time>,
+    mut players: Query<(Entity, &mut AmcPlayback, &AsfSkeletonRoot)>,
+    mut transforms: Query<&mut Transform>,
+) {
+    for (root, mut playback, skeleton_root) in &mut players {
+        playback.time += time.delta_secs() * playback.speed;
+        let frames = playback.motion.frames();
+        if frames.is_empty() {
+            continue;
+        }
+        let position = playback.frame_position();
+        let i0 = (position.floor() as usize).min(frames.len() - 1);
+        let i1 = if i0 + 1 < frames.len() {
+            i0 + 1
+        } else if playback.looping {
+            0
+        } else {
+            i0
+        };
+        let s = position - position.floor();
+        let (a, b) = (&frames[i0], &frames[i1]);
+        let skeleton = &skeleton_root.skeleton;
+
+        // The root: translation channels in metres, rotation C · R · C⁻¹, in the placement's frame.
+        let order = &skeleton.root.order;
+        let root_frame = skeleton.root.frame();
+        let root_rotation = |values: &[f32]| {
+            root_frame
+                * skeleton.root.rotation_order().rotation(channel_angles(order, values))
+                * root_frame.conjugate()
+        };
+        let translation = channel_translation(order, &a.root).lerp(channel_translation(order, &b.root), s)
+            * skeleton_root.scale;
+        let rotation = root_rotation(&a.root).slerp(root_rotation(&b.root), s);
+        let placement = skeleton_root.placement;
+        if translation.is_finite()
+            && rotation.is_finite()
+            && let Ok(mut t) = transforms.get_mut(root)
+        {
+            t.translation = placement.translation + placement.rotation * translation;
+            t.rotation = placement.rotation * rotation;
+        }
+
+        for (index, bone) in skeleton.bones().iter().enumerate() {
+            let va = a.bones.get(index).map_or(&[][..], Vec::as_slice);
+            let vb = b.bones.get(index).map_or(&[][..], Vec::as_slice);
+            if bone.rotations().next().is_none() || (va.is_empty() && vb.is_empty()) {
+                continue;
+            }
+            let rotation = bone.rotation(va).slerp(bone.rotation(vb), s);
+            if rotation.is_finite()
+                && let Some(&entity) = skeleton_root.joints.get(index)
+                && let Ok(mut t) = transforms.get_mut(entity)
+            {
+                t.rotation = rotation;
+            }
+        }
+    }
+}

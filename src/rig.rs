@@ -1,0 +1,396 @@
+//! Rig presets: degrees of freedom, limits and stiffness by body part, for skeletons that carry
+//! no IK data of their own.
+//!
+//! [`classify`] reads a bone name in any of the common humanoid conventions and says which body
+//! part and side it is:
+//!
+//! | convention | examples |
+//! |---|---|
+//! | Mixamo | `mixamorig:LeftArm`, `mixamorig:LeftForeArm`, `mixamorig:RightUpLeg`, `mixamorig:Spine1` |
+//! | VRM humanoid | `leftUpperArm`, `leftLowerArm`, `rightUpperLeg`, `upperChest`, `leftThumbProximal` |
+//! | Blender (`.L`/`.R`) | `upper_arm.L`, `forearm.R`, `thigh.L`, `shin.R`, `spine.001`, `toe.L` |
+//! | CMU mocap (ASF) | `lhumerus`, `rradius`, `lwrist`, `rfemur`, `ltibia`, `lowerback`, `thorax` |
+//! | the bundled humanoid | `LeftUpperArm`, `LeftForearm`, `RightThigh`, `RightShin`, `Chest` |
+//!
+//! [`preset_bone`] turns a classified bone into a [`Bone`]. Local bone axes differ between
+//! exporters, so the limits are not written against the bone's own X, Y and Z: the bone's axis
+//! [`frame`](Bone::frame) is derived from the rest pose instead. With `d` the bone's direction
+//! (towards its children), `f` the character's forward and `u` its up (all in the bone's frame):
+//! - angle `x` turns about `e₁ = normalize(f × d)`: flexion and extension (forward and back);
+//! - angle `y` turns about `e₂ = d`: twist;
+//! - angle `z` turns about `e₃ = e₁ × d`: abduction and adduction (sideways).
+//!
+//! Hinges (elbow, knee, fingers, toes) have only `x`, about the limb's bend axis: the normal of
+//! the plane of the bone and its parent when the rest pose is bent, and otherwise the axis that
+//! takes an elbow's hand forwards or a knee's foot backwards, oriented so that positive `x` is
+//! flexion. Right-side limits are the left ones mirrored (`y` and `z` negated).
+
+use bevy::math::{EulerRot, Mat3, Quat, Vec3};
+
+use crate::components::Bone;
+use crate::solver::Dof;
+
+/// Which side of the body a bone is on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Side {
+    /// The character's left (+X for a glTF character facing +Z).
+    Left,
+    /// The character's right.
+    Right,
+    /// On the midline (spine, neck, head).
+    Center,
+}
+
+/// A body part, as far as IK limits go.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum BodyPart {
+    /// The root of the legs and spine (no preset angles: it moves the whole body).
+    Hips,
+    /// A lower or middle spine joint.
+    Spine,
+    /// The top of the spine.
+    Chest,
+    /// The neck.
+    Neck,
+    /// The head.
+    Head,
+    /// Clavicle (Mixamo and VRM call it the shoulder).
+    Clavicle,
+    /// Upper arm (the shoulder joint).
+    UpperArm,
+    /// Forearm (the elbow hinge).
+    Forearm,
+    /// Hand (the wrist).
+    Hand,
+    /// A thumb joint.
+    Thumb,
+    /// A joint of another finger.
+    Finger,
+    /// Thigh (the hip joint).
+    Thigh,
+    /// Shin (the knee hinge).
+    Shin,
+    /// Foot (the ankle).
+    Foot,
+    /// Toes.
+    Toes,
+}
+
+/// A body part and side read off a bone name by [`classify`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct BoneClass {
+    /// The body part.
+    pub part: BodyPart,
+    /// Its side.
+    pub side: Side,
+}
+
+/// CMU ASF limb names, which carry their side as a leading `l` or `r`.
+const CMU_LIMBS: [(&str, BodyPart); 11] = [
+    ("clavicle", BodyPart::Clavicle),
+    ("humerus", BodyPart::UpperArm),
+    ("radius", BodyPart::Forearm),
+    ("wrist", BodyPart::Hand),
+    ("hand", BodyPart::Hand),
+    ("fingers", BodyPart::Finger),
+    ("thumb", BodyPart::Thumb),
+    ("femur", BodyPart::Thigh),
+    ("tibia", BodyPart::Shin),
+    ("foot", BodyPart::Foot),
+    ("toes", BodyPart::Toes),
+];
+
+/// Reads a bone's body part and side from its name (see the module docs for the conventions).
+/// `None` for names that are not a humanoid joint (roots, end sites, twist helpers, tails).
+#[must_use]
+pub fn classify(name: &str) -> Option<BoneClass> {
+    // Namespaces (`mixamorig:`, `Armature|`), then exporter prefixes and numeric suffixes.
+    let name = name.rsplit([':', '|']).next().unwrap_or(name);
+    let mut lower = name.to_ascii_lowercase();
+    for prefix in ["b_", "def-", "def_", "bip01_", "bip01 ", "j_bip_"] {
+        if let Some(rest) = lower.strip_prefix(prefix) {
+            lower = rest.to_owned();
+        }
+    }
+    if lower.contains("twist") || lower.contains("end") || lower.contains("tail") || lower.contains("ik") {
+        return None;
+    }
+    // Blender's `.L` / `_R` suffixes and `L_` prefixes.
+    let mut side = Side::Center;
+    for (suffix, s) in [(".l", Side::Left), ("_l", Side::Left), (".r", Side::Right), ("_r", Side::Right)] {
+        if let Some(rest) = lower.strip_suffix(suffix) {
+            lower = rest.to_owned();
+            side = s;
+        } else if let Some(pos) = lower.find(&format!("{suffix}.")) {
+            // `upper_arm.L.001`
+            lower.replace_range(pos..pos + 2, "");
+            side = s;
+        }
+    }
+    if side == Side::Center {
+        for (prefix, s) in
+            [("left", Side::Left), ("right", Side::Right), ("l_", Side::Left), ("r_", Side::Right)]
+        {
+            if let Some(rest) = lower.strip_prefix(prefix) {
+                lower = rest.to_owned();
+                side = s;
+                break;
+            }
+        }
+    }
+    if side == Side::Center {
+        for (limb, part) in CMU_LIMBS {
+            for (prefix, s) in [('l', Side::Left), ('r', Side::Right)] {
+                if lower.strip_prefix(prefix) == Some(limb) {
+                    return Some(BoneClass { part, side: s });
+                }
+            }
+        }
+    }
+    let core: String = lower.chars().filter(|c| c.is_ascii_alphabetic()).collect();
+    let has = |words: &[&str]| words.iter().any(|w| core.contains(w));
+    let part = if has(&["thumb"]) {
+        BodyPart::Thumb
+    } else if has(&["index", "middle", "ring", "little", "pinky", "finger"]) {
+        BodyPart::Finger
+    } else if has(&["forearm", "lowerarm", "radius", "elbow"]) {
+        BodyPart::Forearm
+    } else if has(&["upperarm", "humerus"]) || core == "arm" {
+        BodyPart::UpperArm
+    } else if has(&["clavicle", "collar", "shoulder"]) {
+        BodyPart::Clavicle
+    } else if has(&["hand", "wrist"]) {
+        BodyPart::Hand
+    } else if has(&["upleg", "upperleg", "thigh", "femur"]) {
+        BodyPart::Thigh
+    } else if has(&["lowerleg", "shin", "calf", "tibia", "knee"]) || core == "leg" {
+        BodyPart::Shin
+    } else if has(&["toe"]) {
+        BodyPart::Toes
+    } else if has(&["foot", "ankle"]) {
+        BodyPart::Foot
+    } else if side != Side::Center {
+        return None;
+    } else if has(&["head"]) {
+        BodyPart::Head
+    } else if has(&["neck"]) {
+        BodyPart::Neck
+    } else if has(&["chest", "thorax", "upperback"]) {
+        BodyPart::Chest
+    } else if has(&["spine", "lowerback", "back", "torso", "abdomen"]) {
+        BodyPart::Spine
+    } else if has(&["hips", "pelvis"]) {
+        BodyPart::Hips
+    } else {
+        return None;
+    };
+    let side = match part {
+        BodyPart::Hips | BodyPart::Spine | BodyPart::Chest | BodyPart::Neck | BodyPart::Head => Side::Center,
+        _ if side == Side::Center => return None,
+        _ => side,
+    };
+    Some(BoneClass { part, side })
+}
+
+/// Rest-pose geometry of one bone, every vector in the bone's own frame (after its rest
+/// rotation), so the preset does not depend on the exporter's axes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BoneGeometry {
+    /// Direction from the bone's origin towards its children (unit).
+    pub direction: Vec3,
+    /// The parent bone's direction (unit), if there is a parent bone.
+    pub parent_direction: Option<Vec3>,
+    /// The character's forward (unit).
+    pub forward: Vec3,
+}
+
+/// Limits of a part, left side, degrees: `(dof, min, max, stiffness)`.
+fn table(part: BodyPart) -> Option<(Dof, [f32; 3], [f32; 3], f32)> {
+    use BodyPart as P;
+    Some(match part {
+        P::Hips => return None,
+        P::Spine => (Dof::XYZ, [-15.0, -15.0, -10.0], [15.0, 15.0, 10.0], 4.0),
+        P::Chest => (Dof::XYZ, [-10.0, -10.0, -8.0], [10.0, 10.0, 8.0], 4.0),
+        P::Neck => (Dof::XYZ, [-30.0, -40.0, -25.0], [30.0, 40.0, 25.0], 2.0),
+        P::Head => (Dof::XYZ, [-40.0, -60.0, -30.0], [40.0, 60.0, 30.0], 1.5),
+        P::Clavicle => (Dof::XZ, [-15.0, 0.0, -20.0], [15.0, 0.0, 10.0], 3.0),
+        P::UpperArm => (Dof::XYZ, [-120.0, -80.0, -150.0], [60.0, 80.0, 90.0], 1.0),
+        P::Forearm => (Dof::X, [0.0; 3], [150.0, 0.0, 0.0], 1.0),
+        P::Hand => (Dof::XYZ, [-70.0, -30.0, -30.0], [70.0, 30.0, 30.0], 1.0),
+        P::Thumb => (Dof::XZ, [-10.0, 0.0, -30.0], [60.0, 0.0, 30.0], 1.0),
+        P::Finger => (Dof::X, [-10.0, 0.0, 0.0], [90.0, 0.0, 0.0], 1.0),
+        P::Thigh => (Dof::XYZ, [-110.0, -40.0, -50.0], [30.0, 40.0, 25.0], 1.0),
+        P::Shin => (Dof::X, [0.0; 3], [150.0, 0.0, 0.0], 1.0),
+        P::Foot => (Dof::XYZ, [-30.0, -15.0, -20.0], [45.0, 15.0, 20.0], 1.0),
+        P::Toes => (Dof::X, [-50.0, 0.0, 0.0], [30.0, 0.0, 0.0], 1.0),
+    })
+}
+
+/// The preset stiffness of a body part: 4 for the spine and chest, 3 for clavicles, 2 for the
+/// neck, 1.5 for the head, 1 for the limbs (and for the hips, which get no preset bone).
+#[must_use]
+pub fn preset_stiffness(part: BodyPart) -> f32 {
+    table(part).map_or(1.0, |t| t.3)
+}
+
+/// Whether the part is a hinge whose flexion takes the child forwards (`true`: elbow) or
+/// backwards (`false`: knee, toes, fingers); `None` for ball joints.
+fn hinge_flexes_forward(part: BodyPart) -> Option<bool> {
+    match part {
+        BodyPart::Forearm => Some(true),
+        BodyPart::Shin | BodyPart::Toes | BodyPart::Finger => Some(false),
+        _ => None,
+    }
+}
+
+/// Unit vector perpendicular to `d`, preferring `a` projected off `d`, else `b`.
+fn perpendicular(d: Vec3, a: Vec3, b: Vec3) -> Vec3 {
+    (a - d * a.dot(d))
+        .try_normalize()
+        .or_else(|| (b - d * b.dot(d)).try_normalize())
+        .unwrap_or_else(|| d.any_orthonormal_vector())
+}
+
+/// The axis frame of a bone: columns `(e₁, e₂, e₃)` as in the module docs.
+#[must_use]
+pub fn preset_frame(part: BodyPart, geometry: &BoneGeometry) -> Quat {
+    let d = geometry.direction.try_normalize().unwrap_or(Vec3::Y);
+    let f = geometry.forward;
+    let e1 = match hinge_flexes_forward(part) {
+        Some(forward) => {
+            // A bent rest pose shows the bend plane; flexing goes on bending the same way.
+            let bent = geometry
+                .parent_direction
+                .map(|a| a.cross(d))
+                .filter(|n| n.length() > 0.1)
+                .map(Vec3::normalize);
+            // `f × d` turns `d` towards `−f`: backwards.
+            let straight = perpendicular(d, f.cross(d), Vec3::X) * if forward { -1.0 } else { 1.0 };
+            match bent {
+                // `a × d` turns `d` further from the parent: more of the bend the rest pose shows.
+                // Flip it only when that bend clearly goes against the anatomical way.
+                Some(n) if n.dot(straight) < -0.5 => -n,
+                Some(n) => n,
+                None => straight,
+            }
+        }
+        None => perpendicular(d, f.cross(d), Vec3::X),
+    };
+    let e2 = (d - e1 * d.dot(e1)).normalize();
+    let e3 = e1.cross(e2);
+    Quat::from_mat3(&Mat3::from_cols(e1, e2, e3)).normalize()
+}
+
+/// The preset [`Bone`] for a classified bone, or `None` for parts that get none (the hips).
+#[must_use]
+pub fn preset_bone(class: BoneClass, geometry: &BoneGeometry) -> Option<Bone> {
+    let (dof, mut min, mut max, stiffness) = table(class.part)?;
+    if class.side == Side::Right && hinge_flexes_forward(class.part).is_none() {
+        (min, max) = ([min[0], -max[1], -max[2]], [max[0], -min[1], -min[2]]);
+    }
+    let deg = |v: [f32; 3]| Vec3::from(v.map(f32::to_radians));
+    Some(
+        Bone::new(dof)
+            .with_limits(deg(min), deg(max))
+            .with_euler(EulerRot::XYZ)
+            .with_stiffness(Vec3::splat(stiffness))
+            .with_frame(preset_frame(class.part, geometry)),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn class(part: BodyPart, side: Side) -> Option<BoneClass> {
+        Some(BoneClass { part, side })
+    }
+
+    #[test]
+    fn names_of_every_convention() {
+        use BodyPart as P;
+        use Side::{Center as C, Left as L, Right as R};
+        let cases = [
+            ("mixamorig:LeftArm", class(P::UpperArm, L)),
+            ("mixamorig:LeftForeArm", class(P::Forearm, L)),
+            ("mixamorig:RightHand", class(P::Hand, R)),
+            ("mixamorig:RightShoulder", class(P::Clavicle, R)),
+            ("mixamorig:LeftUpLeg", class(P::Thigh, L)),
+            ("mixamorig:LeftLeg", class(P::Shin, L)),
+            ("mixamorig:RightToeBase", class(P::Toes, R)),
+            ("mixamorig:Spine1", class(P::Spine, C)),
+            ("mixamorig:Hips", class(P::Hips, C)),
+            ("mixamorig:LeftHandIndex2", class(P::Finger, L)),
+            ("mixamorig:HeadTop_End", None),
+            ("leftUpperArm", class(P::UpperArm, L)),
+            ("leftLowerArm", class(P::Forearm, L)),
+            ("rightUpperLeg", class(P::Thigh, R)),
+            ("rightLowerLeg", class(P::Shin, R)),
+            ("upperChest", class(P::Chest, C)),
+            ("leftThumbProximal", class(P::Thumb, L)),
+            ("J_Bip_L_UpperArm", class(P::UpperArm, L)),
+            ("upper_arm.L", class(P::UpperArm, L)),
+            ("forearm.R", class(P::Forearm, R)),
+            ("thigh.L", class(P::Thigh, L)),
+            ("shin.R", class(P::Shin, R)),
+            ("hand.L", class(P::Hand, L)),
+            ("toe.L", class(P::Toes, L)),
+            ("spine.001", class(P::Spine, C)),
+            ("DEF-upper_arm.L.001", class(P::UpperArm, L)),
+            ("lhumerus", class(P::UpperArm, L)),
+            ("rradius", class(P::Forearm, R)),
+            ("lwrist", class(P::Hand, L)),
+            ("rfemur", class(P::Thigh, R)),
+            ("ltibia", class(P::Shin, L)),
+            ("lclavicle", class(P::Clavicle, L)),
+            ("lowerback", class(P::Spine, C)),
+            ("thorax", class(P::Chest, C)),
+            ("upperneck", class(P::Neck, C)),
+            ("root", None),
+            ("LeftUpperArm", class(P::UpperArm, L)),
+            ("RightForearm", class(P::Forearm, R)),
+            ("RightShin", class(P::Shin, R)),
+            ("b_RightUpperArm_06", class(P::UpperArm, R)),
+            ("b_Tail01_012", None),
+        ];
+        for (name, expected) in cases {
+            assert_eq!(classify(name), expected, "classify({name:?})");
+        }
+    }
+
+    #[test]
+    fn hinge_frames_flex_the_anatomical_way_whatever_the_local_axes() {
+        // The same straight arm hanging down, described in three different local frames.
+        for local in
+            [Quat::IDENTITY, Quat::from_rotation_z(1.0), Quat::from_euler(EulerRot::YXZ, 0.4, 2.0, -1.0)]
+        {
+            let to_local = |v: Vec3| local.inverse() * v;
+            let geometry = BoneGeometry {
+                direction: to_local(Vec3::NEG_Y),
+                parent_direction: Some(to_local(Vec3::NEG_Y)),
+                forward: to_local(Vec3::Z),
+            };
+            let elbow = preset_frame(BodyPart::Forearm, &geometry);
+            let knee = preset_frame(BodyPart::Shin, &geometry);
+            // Positive x (about the frame's X axis) by 90°: the child's direction afterwards.
+            let bend =
+                |frame: Quat| local * (Quat::from_axis_angle(frame * Vec3::X, 1.5) * geometry.direction);
+            assert!(bend(elbow).dot(Vec3::Z) > 0.9, "elbow flexion must go forwards: {}", bend(elbow));
+            assert!(bend(knee).dot(Vec3::NEG_Z) > 0.9, "knee flexion must go backwards: {}", bend(knee));
+        }
+    }
+
+    #[test]
+    fn bent_rest_pose_gives_the_bend_plane() {
+        // An arm bent sideways at rest: the hinge follows that plane, not the forward hint.
+        let geometry = BoneGeometry {
+            direction: Vec3::new(0.5, -0.866, 0.0),
+            parent_direction: Some(Vec3::NEG_Y),
+            forward: Vec3::Z,
+        };
+        let frame = preset_frame(BodyPart::Forearm, &geometry);
+        let axis = frame * Vec3::X;
+        assert!(axis.dot(Vec3::Z).abs() > 0.99, "hinge axis {axis} must be normal to the bend plane");
+    }
+}

@@ -1,0 +1,348 @@
+//! The live tuning panel (feature `egui`): [`IkEguiPlugin`].
+//!
+//! One egui window lists the chains. For the selected chain it shows the start and end bones as
+//! combo boxes of the skeleton's bone names (changing one rebuilds the chain), the target's
+//! position, the solver and every setting, the live [`IkStatus`] and a convergence plot (error
+//! against iteration of the latest solve, log scale). A bone inspector edits the selected bone's
+//! degrees of freedom, limits (degrees) and stiffness, and "Reset pose" puts the skeleton's bones
+//! back at their rest rotations.
+//!
+//! ```no_run
+//! use bevy::prelude::*;
+//! use bevy_jacobian_ik::prelude::*;
+//! use bevy_jacobian_ik::ui::IkEguiPlugin;
+//!
+//! App::new().add_plugins((DefaultPlugins, IkPlugin::default(), IkEguiPlugin::default())).run();
+//! ```
+
+use bevy::prelude::*;
+use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
+use egui_plot::{Line, Plot, PlotPoints};
+
+use crate::components::{Bone, IkChain, IkChainByName, IkSolver, IkStatus};
+use crate::solver::Dof;
+
+/// Adds the tuning panel (and bevy_egui's `EguiPlugin` when the app has none).
+#[derive(Debug, Clone, Default)]
+pub struct IkEguiPlugin {
+    /// Start with the window collapsed.
+    pub collapsed: bool,
+}
+
+impl Plugin for IkEguiPlugin {
+    fn build(&self, app: &mut App) {
+        if !app.is_plugin_added::<EguiPlugin>() {
+            app.add_plugins(EguiPlugin::default());
+        }
+        app.insert_resource(IkPanel { collapsed: self.collapsed, ..IkPanel::default() })
+            .add_systems(EguiPrimaryContextPass, panel);
+    }
+}
+
+/// What the panel shows: the selected chain and bone. Set it to select from code.
+#[derive(Resource, Debug, Clone, Default)]
+pub struct IkPanel {
+    /// The chain being tuned (the first one when `None`).
+    pub chain: Option<Entity>,
+    /// The bone in the inspector (the chain's end when `None`).
+    pub bone: Option<Entity>,
+    /// Start with the window collapsed.
+    pub collapsed: bool,
+}
+
+/// Named joints of the hierarchy that holds `entity`, depth first from its root.
+fn skeleton_bones(
+    entity: Entity,
+    parents: &Query<&ChildOf>,
+    children: &Query<&Children>,
+    names: &Query<&Name>,
+) -> Vec<(Entity, String)> {
+    let mut root = entity;
+    while let Ok(p) = parents.get(root) {
+        root = p.parent();
+    }
+    let mut out = Vec::new();
+    let mut stack = vec![root];
+    while let Some(e) = stack.pop() {
+        if let Ok(name) = names.get(e) {
+            out.push((e, name.to_string()));
+        }
+        if let Ok(c) = children.get(e) {
+            stack.extend(c.iter().rev());
+        }
+    }
+    out
+}
+
+fn label_of(entity: Entity, bones: &[(Entity, String)]) -> String {
+    bones.iter().find(|(e, _)| *e == entity).map_or_else(|| entity.to_string(), |(_, n)| n.clone())
+}
+
+fn bone_combo(ui: &mut egui::Ui, id: &str, current: &mut Entity, bones: &[(Entity, String)]) -> bool {
+    let mut changed = false;
+    egui::ComboBox::from_id_salt(id).selected_text(label_of(*current, bones)).height(320.0).show_ui(
+        ui,
+        |ui| {
+            for (e, name) in bones {
+                changed |= ui.selectable_value(current, *e, name).changed();
+            }
+        },
+    );
+    changed
+}
+
+fn solver_name(s: &IkSolver) -> &'static str {
+    match s {
+        IkSolver::PseudoInverse { .. } => "Pseudo-inverse (SVD)",
+        IkSolver::DampedLeastSquares { .. } => "Damped least squares",
+        IkSolver::SelectivelyDamped { .. } => "Selectively damped",
+        IkSolver::Transpose => "Jacobian transpose",
+    }
+}
+
+#[expect(clippy::too_many_arguments, reason = "a UI system reads many queries")]
+fn panel(
+    mut contexts: EguiContexts,
+    mut state: ResMut<IkPanel>,
+    mut chains: Query<(Entity, &mut IkChain, &IkStatus, Option<&Name>, Option<&mut IkChainByName>)>,
+    mut bones: Query<&mut Bone>,
+    mut transforms: Query<&mut Transform>,
+    parents: Query<&ChildOf>,
+    children: Query<&Children>,
+    names: Query<&Name>,
+) -> Result {
+    let ctx = contexts.ctx_mut()?;
+    let mut chain_ids: Vec<(Entity, String)> = chains
+        .iter()
+        .map(|(e, c, _, name, _)| {
+            (
+                e,
+                name.map_or_else(|| format!("chain {e}"), |n| format!("{n}"))
+                    + &format!(" → {}", names.get(c.end).map_or("?", |n| n.as_str())),
+            )
+        })
+        .collect();
+    chain_ids.sort_by_key(|(e, _)| *e);
+    if state.chain.is_none_or(|c| !chain_ids.iter().any(|(e, _)| *e == c)) {
+        state.chain = chain_ids.first().map(|(e, _)| *e);
+    }
+    egui::Window::new("IK").default_open(!state.collapsed).default_width(330.0).show(ctx, |ui| {
+        let Some(selected) = state.chain else {
+            ui.label("No IkChain in the world.");
+            return;
+        };
+        egui::ComboBox::from_label("chain").selected_text(label_of(selected, &chain_ids)).show_ui(ui, |ui| {
+            for (e, label) in &chain_ids {
+                if ui.selectable_label(*e == selected, label).clicked() {
+                    state.chain = Some(*e);
+                    state.bone = None;
+                }
+            }
+        });
+        let Ok((_, mut chain, status, _, by_name)) = chains.get_mut(selected) else { return };
+        chain.record_errors = true;
+        let skeleton = skeleton_bones(chain.start, &parents, &children, &names);
+
+        egui::Grid::new("chain").num_columns(2).show(ui, |ui| {
+            ui.label("start bone");
+            let mut start = chain.start;
+            let start_changed = bone_combo(ui, "start", &mut start, &skeleton);
+            ui.end_row();
+            ui.label("end bone");
+            let mut end = chain.end;
+            let end_changed = bone_combo(ui, "end", &mut end, &skeleton);
+            ui.end_row();
+            if start_changed || end_changed {
+                chain.start = start;
+                chain.end = end;
+                state.bone = None;
+                if let Some(mut by_name) = by_name {
+                    by_name.start = label_of(start, &skeleton);
+                    by_name.end = label_of(end, &skeleton);
+                    by_name.chain = chain.clone();
+                }
+            }
+            ui.label("target");
+            if let Ok(mut t) = transforms.get_mut(chain.target) {
+                ui.horizontal(|ui| {
+                    let mut p = t.translation;
+                    for axis in 0..3 {
+                        ui.add(egui::DragValue::new(&mut p[axis]).speed(0.005).fixed_decimals(3));
+                    }
+                    if p != t.translation {
+                        t.translation = p;
+                    }
+                });
+            } else {
+                ui.label("(missing)");
+            }
+            ui.end_row();
+            ui.label("solver");
+            let mut solver = chain.solver;
+            egui::ComboBox::from_id_salt("solver").selected_text(solver_name(&solver)).show_ui(ui, |ui| {
+                for s in [
+                    IkSolver::damped_least_squares(),
+                    IkSolver::pseudo_inverse(),
+                    IkSolver::selectively_damped(),
+                    IkSolver::Transpose,
+                ] {
+                    let same = core::mem::discriminant(&s) == core::mem::discriminant(&solver);
+                    if ui.selectable_label(same, solver_name(&s)).clicked() && !same {
+                        solver = s;
+                    }
+                }
+            });
+            ui.end_row();
+            match &mut solver {
+                IkSolver::DampedLeastSquares { lambda } => {
+                    ui.label("damping λ (× reach)");
+                    ui.add(egui::Slider::new(lambda, 0.0..=1.0).logarithmic(true).smallest_positive(1e-4));
+                    ui.end_row();
+                }
+                IkSolver::PseudoInverse { threshold } => {
+                    ui.label("σ threshold (× σmax)");
+                    ui.add(egui::Slider::new(threshold, 1e-6..=0.1).logarithmic(true));
+                    ui.end_row();
+                }
+                IkSolver::SelectivelyDamped { gamma_max } => {
+                    ui.label("γmax (rad)");
+                    ui.add(egui::Slider::new(gamma_max, 0.01..=core::f32::consts::PI));
+                    ui.end_row();
+                }
+                IkSolver::Transpose => {}
+            }
+            if solver != chain.solver {
+                chain.solver = solver;
+            }
+            ui.label("step");
+            ui.add(egui::Slider::new(&mut chain.step, 0.05..=1.0));
+            ui.end_row();
+            ui.label("epsilon (m)");
+            ui.horizontal(|ui| {
+                let mut auto = chain.epsilon.is_none();
+                if ui.checkbox(&mut auto, "auto").changed() {
+                    chain.epsilon = if auto { None } else { Some(1e-3) };
+                }
+                if let Some(e) = &mut chain.epsilon {
+                    ui.add(egui::Slider::new(e, 1e-5..=0.05).logarithmic(true));
+                }
+            });
+            ui.end_row();
+            ui.label("max iterations");
+            ui.add(egui::Slider::new(&mut chain.max_iterations, 1..=500));
+            ui.end_row();
+            ui.label("joint limits");
+            ui.checkbox(&mut chain.use_limits, "on");
+            ui.end_row();
+            ui.label("rest-pose weight");
+            ui.add(egui::Slider::new(&mut chain.rest_weight, 0.0..=1.0));
+            ui.end_row();
+            ui.label("blend weight");
+            ui.add(egui::Slider::new(&mut chain.weight, 0.0..=1.0));
+            ui.end_row();
+        });
+
+        ui.separator();
+        let colour =
+            if status.reached { egui::Color32::LIGHT_GREEN } else { egui::Color32::from_rgb(255, 170, 90) };
+        ui.colored_label(
+            colour,
+            format!(
+                "{}  error {:.2e} m  {} iterations",
+                if status.reached { "reached" } else { "not reached" },
+                status.error,
+                status.iterations
+            ),
+        );
+        if let Some(problem) = status.problem {
+            ui.colored_label(egui::Color32::LIGHT_RED, problem.to_string());
+        }
+        let points: PlotPoints<'_> = status
+            .errors
+            .iter()
+            .enumerate()
+            .map(|(i, e)| [i as f64, f64::from(e.max(1e-9)).log10()])
+            .collect::<Vec<_>>()
+            .into();
+        Plot::new("convergence")
+            .height(120.0)
+            .allow_drag(false)
+            .allow_zoom(false)
+            .allow_scroll(false)
+            .x_axis_label("iteration")
+            .y_axis_label("error (m)")
+            .y_axis_formatter(|mark, _| format!("{:.0e}", 10f64.powf(mark.value)))
+            .show(ui, |plot| plot.line(Line::new("error", points)));
+
+        ui.separator();
+        // The bone inspector.
+        let movable: Vec<(Entity, String)> =
+            skeleton.iter().filter(|(e, _)| bones.contains(*e)).cloned().collect();
+        let mut bone = state.bone.filter(|b| bones.contains(*b)).unwrap_or(chain.end);
+        ui.horizontal(|ui| {
+            ui.label("bone");
+            if bone_combo(ui, "bone", &mut bone, &movable) {
+                state.bone = Some(bone);
+            }
+        });
+        if let Ok(mut b) = bones.get_mut(bone) {
+            let mut edited = b.clone();
+            ui.horizontal(|ui| {
+                ui.label("DOF");
+                for (axis, label) in ["x", "y", "z"].iter().enumerate() {
+                    let mut free = edited.dof.has(axis);
+                    if ui.checkbox(&mut free, *label).changed() {
+                        let bit = Dof::from_bits(1 << axis);
+                        edited.dof = if free {
+                            edited.dof | bit
+                        } else {
+                            Dof::from_bits(edited.dof.bits() & !bit.bits())
+                        };
+                    }
+                }
+            });
+            egui::Grid::new("limits").num_columns(3).show(ui, |ui| {
+                for (axis, label) in ["x", "y", "z"].iter().enumerate() {
+                    if !edited.dof.has(axis) {
+                        continue;
+                    }
+                    let mut lo =
+                        if edited.min[axis].is_finite() { edited.min[axis].to_degrees() } else { -180.0 };
+                    let mut hi =
+                        if edited.max[axis].is_finite() { edited.max[axis].to_degrees() } else { 180.0 };
+                    ui.label(format!("{label} min/max (°)"));
+                    let a = ui.add(egui::Slider::new(&mut lo, -180.0..=180.0).fixed_decimals(0)).changed();
+                    let b2 = ui.add(egui::Slider::new(&mut hi, -180.0..=180.0).fixed_decimals(0)).changed();
+                    if a || b2 {
+                        edited.min[axis] = lo.min(hi).to_radians();
+                        edited.max[axis] = hi.max(lo).to_radians();
+                    }
+                    ui.end_row();
+                }
+                ui.label("stiffness");
+                ui.horizontal(|ui| {
+                    for axis in 0..3 {
+                        ui.add(
+                            egui::DragValue::new(&mut edited.stiffness[axis]).speed(0.05).range(0.05..=100.0),
+                        );
+                    }
+                });
+                ui.end_row();
+            });
+            if edited != *b {
+                *b = edited;
+            }
+        }
+        if ui.button("Reset pose").clicked() {
+            for (e, _) in &movable {
+                if let (Ok(mut b), Ok(mut t)) = (bones.get_mut(*e), transforms.get_mut(*e)) {
+                    if let Some(rest) = b.rest {
+                        t.rotation = rest;
+                    }
+                    b.angles = Vec3::ZERO;
+                }
+            }
+        }
+    });
+    Ok(())
+}

@@ -1,0 +1,669 @@
+//! Acclaim ASF/AMC: parsing, error messages, spawning with the file's limits, forward
+//! kinematics against an independent computation, IK within the file's limits, AMC playback
+//! under IK, and fuzzing of the parsers with mutated real files.
+//!
+//! The repo's own sample pair (`assets/mocap/`) is always used; the CMU backflip files in
+//! `../shared/assets/cmu-asf-amc` are used when present.
+
+mod common;
+
+#[path = "../examples/support/mocap_sample.rs"]
+mod mocap_sample;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use bevy::math::Mat3;
+use bevy::prelude::*;
+use bevy_jacobian_ik::asf::{
+    AmcMotion, AmcPlayback, AsfError, AsfJoint, AsfSkeleton, AsfSpawnSettings, spawn_asf_skeleton,
+};
+use bevy_jacobian_ik::prelude::*;
+use common::{Rng, all_transforms_finite, reaches_fk_targets, test_app};
+use proptest::prelude::*;
+
+fn repo_file(name: &str) -> String {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/mocap").join(name);
+    std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The CMU backflip pair, if `../shared/assets` is present.
+fn cmu_files() -> Option<(String, String)> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/assets/cmu-asf-amc");
+    match (
+        std::fs::read_to_string(dir.join("backflip.asf")),
+        std::fs::read_to_string(dir.join("backflip.amc")),
+    ) {
+        (Ok(asf), Ok(amc)) => Some((asf, amc)),
+        _ => {
+            println!("skipped the CMU files: ../shared/assets/cmu-asf-amc/backflip.asf not found (optional)");
+            None
+        }
+    }
+}
+
+fn sample() -> (AsfSkeleton, AmcMotion) {
+    let skeleton = AsfSkeleton::parse(&repo_file("sample.asf")).expect("the sample skeleton parses");
+    let motion = AmcMotion::parse(&repo_file("wave.amc"), &skeleton).expect("the sample motion parses");
+    (skeleton, motion)
+}
+
+#[test]
+fn committed_sample_files_are_what_the_generator_writes() {
+    assert!(
+        repo_file("sample.asf") == mocap_sample::asf(),
+        "assets/mocap/sample.asf is stale: run `cargo run --example generate_mocap`"
+    );
+    assert!(
+        repo_file("wave.amc") == mocap_sample::amc(),
+        "assets/mocap/wave.amc is stale: run `cargo run --example generate_mocap`"
+    );
+}
+
+#[test]
+fn sample_skeleton_has_every_field() {
+    let (skeleton, motion) = sample();
+    assert_eq!(skeleton.version.as_deref(), Some("1.10"));
+    assert_eq!(skeleton.name.as_deref(), Some("bevy_jacobian_ik_sample"));
+    assert!((skeleton.units.length - 0.45).abs() < 1e-6);
+    assert!(skeleton.documentation.contains("A small humanoid"));
+    let expected = mocap_sample::bones();
+    assert_eq!(skeleton.bones().len(), expected.len());
+    for (bone, want) in skeleton.bones().iter().zip(&expected) {
+        assert_eq!(bone.name, want.name);
+        let parent = bone.parent.map_or("root", |p| skeleton.bones()[p].name.as_str());
+        assert_eq!(parent, want.parent, "parent of {}", bone.name);
+        assert!(bone.direction.distance(Vec3::from(want.direction).normalize()) < 1e-5, "{}", bone.name);
+        assert!((bone.length * skeleton.meters_per_unit() - want.length).abs() < 1e-5, "{}", bone.name);
+        assert_eq!(bone.dof.len(), want.dof.len(), "{}", bone.name);
+        for (k, (_, lo, hi)) in want.dof.iter().enumerate() {
+            assert!(
+                (bone.limits[k].0 - lo.to_radians()).abs() < 1e-6
+                    && (bone.limits[k].1 - hi.to_radians()).abs() < 1e-6
+            );
+        }
+    }
+    assert_eq!(motion.frames().len(), 240);
+    assert!(motion.fully_specified);
+    assert_eq!(motion.frames()[0].number, 1);
+    assert_eq!(motion.frames()[0].root.len(), 6);
+}
+
+#[test]
+fn cmu_backflip_parses() {
+    let Some((asf, amc)) = cmu_files() else { return };
+    let skeleton = AsfSkeleton::parse(&asf).expect("backflip.asf parses");
+    assert_eq!(skeleton.bones().len(), 30, "the CMU skeleton has 30 bones");
+    let lfemur = skeleton.bone("lfemur").expect("lfemur");
+    assert_eq!(lfemur.limits.len(), 3);
+    assert!((lfemur.limits[0].0 - (-160f32).to_radians()).abs() < 1e-6);
+    let motion = AmcMotion::parse(&amc, &skeleton).expect("backflip.amc parses");
+    assert!(motion.frames().len() > 100, "{} frames", motion.frames().len());
+    // Every bone with channels has values in every frame of a fully specified file.
+    for frame in motion.frames() {
+        for (i, bone) in skeleton.bones().iter().enumerate() {
+            assert_eq!(frame.bones[i].len(), bone.dof.len(), "frame {} bone {}", frame.number, bone.name);
+        }
+    }
+}
+
+/// An ASF with a body that a test fills in: one bone `b` with 3 rotation channels.
+fn asf_with(bonedata: &str, hierarchy: &str) -> String {
+    format!(
+        ":version 1.10\n:units\n  length 1\n  angle deg\n:root\n  order TX TY TZ RX RY RZ\n  axis XYZ\n  position 0 0 0\n  orientation 0 0 0\n:bonedata\n{bonedata}:hierarchy\n  begin\n{hierarchy}  end\n"
+    )
+}
+
+const BONE_B: &str = "  begin\n    id 1\n    name b\n    direction 1 0 0\n    length 2\n    axis 0 0 0 XYZ\n    dof rx ry rz\n    limits (-10 10)\n           (-20 20)\n           (-30 30)\n  end\n";
+
+#[test]
+fn errors_name_the_line_and_what_was_expected() {
+    let ok = asf_with(BONE_B, "    root b\n");
+    AsfSkeleton::parse(&ok).expect("the base case parses");
+    let cases: Vec<(String, &str)> = vec![
+        (ok.replace("           (-30 30)\n", ""), "line 18: expected 3 values after `limits`, found 2"),
+        (
+            ok.replace("direction 1 0 0", "direction 1 0"),
+            "line 14: expected 3 values after `direction`, found 2",
+        ),
+        (ok.replace("length 2", "length two"), "line 15: expected a number after `length`, found `two`"),
+        (ok.replace("length 2", "length 1e40"), "line 15: `1e40` after `length` is not a finite number"),
+        (ok.replace("(-20 20)", "(20 -20)"), "line 19: limit min 20 is greater than max -20"),
+        (
+            ok.replace("dof rx ry rz", "dof rx ry rw"),
+            "line 17: expected a channel (rx ry rz tx ty tz l) after `dof`, found `rw`",
+        ),
+        (ok.replace("    root b\n", "    root c\n"), "line 24: unknown bone `c` in `:hierarchy`"),
+        (
+            ok.replace("  end\n:hierarchy", ":hierarchy"),
+            "line 21: expected a bone field (id, name, direction, length, axis, dof, limits) or `end`, found `:hierarchy`",
+        ),
+        (ok[..ok.find(":hierarchy").expect("hierarchy")].to_owned(), "the file has no `:hierarchy` section"),
+        (
+            ok.replace("axis XYZ", "axis XYQ"),
+            "line 7: expected an axis order such as `XYZ` after `axis`, found `XYQ`",
+        ),
+    ];
+    for (text, expected) in cases {
+        let error: AsfError = AsfSkeleton::parse(&text).expect_err(expected);
+        assert_eq!(error.to_string(), expected);
+        let _: &dyn std::error::Error = &error;
+    }
+
+    // Two bones in a cycle: neither reaches the root.
+    let two = format!("{BONE_B}{}", BONE_B.replace("name b", "name c"));
+    let cyclic = asf_with(&two, "    root b\n    b c\n    c b\n");
+    let error = AsfSkeleton::parse(&cyclic).expect_err("a cycle");
+    assert!(error.to_string().contains("two parents"), "{error}");
+    let cyclic = asf_with(&two, "    b c\n    c b\n");
+    let error = AsfSkeleton::parse(&cyclic).expect_err("a cycle");
+    assert!(error.to_string().contains("cycle"), "{error}");
+
+    // AMC errors.
+    let skeleton = AsfSkeleton::parse(&ok).expect("parses");
+    for (text, expected) in [
+        ("1\nb 0 1\n", "line 2: expected 3 values after `b`, found 2"),
+        ("1\nq 0 1 2\n", "line 2: unknown bone `q` (not in the skeleton)"),
+        ("b 0 1 2\n", "line 1: expected a frame number before the values of `b`"),
+        (":FULLY-SPECIFIED\n1\nb 0 x 2\n", "line 3: expected a finite number for `b`, found `x`"),
+        ("1\nroot 0 0 0 0 0 1e39\n", "line 2: expected a finite number for `root`, found `1e39`"),
+        ("99999999999999999999999\n", "line 1: frame number `99999999999999999999999` is too large"),
+    ] {
+        let error = AmcMotion::parse(text, &skeleton).expect_err(expected);
+        assert_eq!(error.to_string(), expected);
+    }
+}
+
+/// The angle between two rotations, accurate for small angles (unlike `acos` of the dot product).
+fn small_angle(a: Quat, b: Quat) -> f32 {
+    2.0 * (a.inverse() * b).xyz().length()
+}
+
+fn asf_app() -> App {
+    test_app()
+}
+
+fn spawn(app: &mut App, skeleton: &AsfSkeleton) -> Entity {
+    let mut commands = app.world_mut().commands();
+    let root = spawn_asf_skeleton(&mut commands, skeleton, AsfSpawnSettings::default());
+    app.world_mut().flush();
+    app.update();
+    root
+}
+
+fn named(app: &mut App, name: &str) -> Entity {
+    let mut q = app.world_mut().query::<(Entity, &Name)>();
+    q.iter(app.world())
+        .find(|(_, n)| n.as_str() == name)
+        .map(|(e, _)| e)
+        .unwrap_or_else(|| panic!("no entity `{name}`"))
+}
+
+#[test]
+fn spawned_bones_carry_the_files_dof_and_limits() {
+    let (skeleton, _) = sample();
+    let mut app = asf_app();
+    let root = spawn(&mut app, &skeleton);
+    assert_eq!(app.world().get::<Name>(root).map(Name::as_str), Some("root"));
+    for (i, bone) in skeleton.bones().iter().enumerate() {
+        let e = named(&mut app, &bone.name);
+        let parent = app.world().get::<ChildOf>(e).expect("parented").parent();
+        let parent_name = app.world().get::<Name>(parent).expect("named").as_str().to_owned();
+        assert_eq!(parent_name, bone.parent.map_or("root", |p| skeleton.bones()[p].name.as_str()));
+        assert_eq!(app.world().get::<AsfJoint>(e).and_then(|j| j.bone), Some(i));
+        let rotations: Vec<_> = bone.rotations().collect();
+        match app.world().get::<Bone>(e) {
+            None => assert!(rotations.is_empty(), "{} has rotations but no Bone", bone.name),
+            Some(b) => {
+                assert_eq!(b.dof.count(), rotations.len(), "{}", bone.name);
+                for (slot, (_, (lo, hi))) in rotations.iter().enumerate() {
+                    assert!(b.dof.has(slot));
+                    assert_eq!((b.min[slot], b.max[slot]), (*lo, *hi), "{} slot {slot}", bone.name);
+                }
+                assert!(small_angle(b.frame, bone.frame()) < 1e-6, "{} frame", bone.name);
+            }
+        }
+    }
+    // The wrist lists `ry` alone: its one angle turns about the frame's Y axis.
+    let lhand = skeleton.bone("lhand").expect("lhand");
+    assert_eq!(lhand.rotation_order().euler(), EulerRot::ZXYEx, "`dof rz rx` applies Z first, then X");
+}
+
+/// Rotation about `axis` (0, 1, 2) by `degrees`, as a matrix.
+fn rot(axis: usize, degrees: f32) -> Mat3 {
+    let a = degrees.to_radians();
+    [Mat3::from_rotation_x(a), Mat3::from_rotation_y(a), Mat3::from_rotation_z(a)][axis]
+}
+
+fn axis_index(channel: &str) -> usize {
+    match channel {
+        "rx" => 0,
+        "ry" => 1,
+        _ => 2,
+    }
+}
+
+#[test]
+fn forward_kinematics_of_an_amc_frame_matches_an_independent_computation() {
+    let (skeleton, motion) = sample();
+    let mut app = asf_app();
+    let root = spawn(&mut app, &skeleton);
+    let frame_index = 37;
+    let mut playback = AmcPlayback::new(motion);
+    playback.speed = 0.0;
+    playback.time = frame_index as f32 / playback.frame_rate;
+    app.world_mut().entity_mut(root).insert(playback);
+    app.update();
+
+    // Independently: the generator's bones (metres, degrees) and values, with plain matrices.
+    // Local rotation C · R · C⁻¹, C = Rz·Ry·Rx of `axis`, R the dof rotations applied in the
+    // order listed; a child's joint at its parent's joint plus the parent's world rotation
+    // times its direction · length.
+    let t = frame_index as f32 / 120.0;
+    let w = core::f32::consts::TAU * t / 2.0;
+    let bones = mocap_sample::bones();
+    let root_rotation = rot(1, 3.0 * w.sin());
+    let root_position = Vec3::new(0.01 * w.sin(), 0.93, 0.0);
+    let mut world: Vec<(Vec3, Mat3)> = Vec::new();
+    for bone in &bones {
+        let (start, parent_rotation) = match bones.iter().position(|p| p.name == bone.parent) {
+            Some(p) => {
+                let (p_start, p_rot) = world[p];
+                let dir = Vec3::from(bones[p].direction).normalize();
+                (p_start + p_rot * (dir * bones[p].length), p_rot)
+            }
+            None => (root_position, root_rotation),
+        };
+        let c = rot(2, bone.axis[2]) * rot(1, bone.axis[1]) * rot(0, bone.axis[0]);
+        let mut r = Mat3::IDENTITY;
+        for (k, (channel, _, _)) in bone.dof.iter().enumerate() {
+            r = rot(axis_index(channel), mocap_sample::value(bone, k, t)) * r;
+        }
+        world.push((start, parent_rotation * c * r * c.transpose()));
+    }
+    let scale = 1.0 / mocap_sample::METERS_PER_UNIT * skeleton.meters_per_unit();
+    for (bone, (start, rotation)) in bones.iter().zip(&world) {
+        let e = named(&mut app, bone.name);
+        let g = app.world().get::<GlobalTransform>(e).expect("global").compute_transform();
+        // AMC values are written with 6 decimals: agree to 1e-4 m.
+        assert!(
+            g.translation.distance(*start * scale) < 1e-4,
+            "{}: {} vs {}",
+            bone.name,
+            g.translation,
+            start
+        );
+        let expected = Quat::from_mat3(rotation);
+        assert!(g.rotation.angle_between(expected) < 1e-3, "{} rotation", bone.name);
+    }
+}
+
+#[test]
+fn cmu_frame_forward_kinematics_matches_matrices() {
+    let Some((asf, amc)) = cmu_files() else { return };
+    let skeleton = AsfSkeleton::parse(&asf).expect("parses");
+    let motion = AmcMotion::parse(&amc, &skeleton).expect("parses");
+    let mut app = asf_app();
+    let root = spawn(&mut app, &skeleton);
+    let k = 100;
+    let mut playback = AmcPlayback::new(Arc::new(motion.clone()));
+    playback.speed = 0.0;
+    playback.time = k as f32 / 120.0;
+    app.world_mut().entity_mut(root).insert(playback);
+    app.update();
+    let frame = &motion.frames()[k];
+    let scale = skeleton.meters_per_unit();
+    let m = |v: Vec3| rot(2, v.z.to_degrees()) * rot(1, v.y.to_degrees()) * rot(0, v.x.to_degrees());
+    let root_rot = m(Vec3::new(frame.root[3], frame.root[4], frame.root[5]));
+    let root_pos = Vec3::new(frame.root[0], frame.root[1], frame.root[2]) * scale;
+    let mut world: Vec<Option<(Vec3, Mat3)>> = vec![None; skeleton.bones().len()];
+    for i in skeleton.depth_first() {
+        let bone = &skeleton.bones()[i];
+        let (start, parent_rot) = match bone.parent {
+            Some(p) => {
+                let (s, r) = world[p].expect("parents first");
+                (s + r * (skeleton.bones()[p].direction * skeleton.bones()[p].length * scale), r)
+            }
+            None => (root_pos, root_rot),
+        };
+        let c = m(bone.axis);
+        let mut r = Mat3::IDENTITY;
+        for (channel, value) in bone.dof.iter().zip(&frame.bones[i]) {
+            if let Some(axis) = channel.rotation_axis() {
+                r = rot(axis, value.to_degrees()) * r;
+            }
+        }
+        world[i] = Some((start, parent_rot * c * r * c.transpose()));
+        let e = named(&mut app, &bone.name);
+        let g = app.world().get::<GlobalTransform>(e).expect("global").translation();
+        assert!(g.distance(start) < 1e-4, "{}: {g} vs {start}", bone.name);
+    }
+}
+
+#[test]
+fn hand_chain_on_the_sample_skeleton_reaches_within_the_files_limits() {
+    let (skeleton, _) = sample();
+    let mut app = asf_app();
+    spawn(&mut app, &skeleton);
+    let start = named(&mut app, "rclavicle");
+    let end = named(&mut app, "rhand");
+    let tip = app.world().get::<AsfJoint>(end).expect("joint").tip();
+    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let chain = app.world_mut().spawn(IkChain::new(start, end, target).with_effector_offset(tip)).id();
+    app.update();
+    let rate = reaches_fk_targets(&mut app, chain, tip, 200, 77);
+    println!("sample skeleton, rclavicle → rhand: {:.1}% of 200 FK targets reached", rate * 100.0);
+    assert!(rate >= 0.98, "reach rate {rate}");
+    // And against the file itself: every angle of every chain bone within the ASF limits.
+    for name in ["rclavicle", "rhumerus", "rradius", "rwrist", "rhand"] {
+        let e = named(&mut app, name);
+        let bone = app.world().get::<Bone>(e).expect("bone").clone();
+        for (slot, (_, (lo, hi))) in skeleton.bone(name).expect("bone").rotations().enumerate() {
+            let a = bone.angles[slot];
+            assert!(a >= lo - 1e-5 && a <= hi + 1e-5, "{name} slot {slot}: {a} outside [{lo}, {hi}]");
+        }
+    }
+}
+
+#[test]
+fn cmu_hand_chain_reaches_within_the_files_limits() {
+    let Some((asf, _)) = cmu_files() else { return };
+    let skeleton = AsfSkeleton::parse(&asf).expect("parses");
+    let mut app = asf_app();
+    spawn(&mut app, &skeleton);
+    let start = named(&mut app, "lhumerus");
+    let end = named(&mut app, "lhand");
+    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let chain = app.world_mut().spawn(IkChain::new(start, end, target)).id();
+    app.update();
+    let rate = reaches_fk_targets(&mut app, chain, Vec3::ZERO, 200, 5);
+    println!("CMU backflip skeleton, lhumerus → lhand: {:.1}% of 200 FK targets reached", rate * 100.0);
+    // Every pose stays within the file's limits (checked in every case above); the reach rate
+    // is lower than on the sample (97.5% in the last run): a few targets need a path through
+    // the CMU shoulder's limits that a cold start from the T-pose does not find.
+    assert!(rate >= 0.95, "reach rate {rate}");
+}
+
+#[test]
+fn ik_runs_on_top_of_amc_playback() {
+    let (skeleton, motion) = sample();
+    let mut app = asf_app();
+    let root = spawn(&mut app, &skeleton);
+    app.world_mut().entity_mut(root).insert(AmcPlayback::new(motion.clone()));
+    let start = named(&mut app, "lhumerus");
+    let end = named(&mut app, "lhand");
+    let target = app.world_mut().spawn((Transform::from_xyz(0.45, 1.25, 0.25), IkTarget)).id();
+    let chain = app.world_mut().spawn(IkChain::new(start, end, target)).id();
+    let mut reached = 0;
+    let mut moved = 0;
+    let mut last_root = None;
+    for frame in 0..30 {
+        // Move the target a little each frame; the motion moves the body underneath.
+        let p = Vec3::new(0.45, 1.25 + 0.01 * frame as f32, 0.25);
+        app.world_mut().get_mut::<Transform>(target).expect("target").translation = p;
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        let hand = app.world().get::<GlobalTransform>(end).expect("hand").translation();
+        if status.reached && hand.distance(p) <= status.error + 1e-4 {
+            reached += 1;
+        } else {
+            println!("frame {frame}: {status:?}, hand {hand} target {p}");
+        }
+        let r = app.world().get::<Transform>(root).expect("root").rotation;
+        if last_root.is_some_and(|l: Quat| l.angle_between(r) > 1e-6) {
+            moved += 1;
+        }
+        last_root = Some(r);
+    }
+    assert!(moved > 20, "the motion plays ({moved} frames moved the root)");
+    assert!(reached >= 29, "the hand stays on the target ({reached} of 30 frames)");
+    assert!(all_transforms_finite(app.world_mut()));
+
+    // Weight 0: the pose is exactly the motion's.
+    app.world_mut().get_mut::<IkChain>(chain).expect("chain").weight = 0.0;
+    let mut playback = app.world_mut().get_mut::<AmcPlayback>(root).expect("playback");
+    playback.speed = 0.0;
+    playback.time = 0.5;
+    app.update();
+    let frame = &motion.frames()[60];
+    let index = skeleton.bone_index("lradius").expect("lradius");
+    let expected = skeleton.bones()[index].rotation(&frame.bones[index]);
+    let lradius = named(&mut app, "lradius");
+    let actual = app.world().get::<Transform>(lradius).expect("radius").rotation;
+    assert!(
+        small_angle(actual, expected) < 1e-5,
+        "weight 0 leaves the motion's pose: {actual} vs {expected}"
+    );
+}
+
+/// Mutations of a real file: the kinds of damage a bad export, a truncated download or a
+/// hand edit does.
+#[derive(Clone, Debug)]
+enum Mutation {
+    Truncate(usize),
+    DeleteLine(usize),
+    DuplicateLine(usize),
+    SwapLines(usize, usize),
+    ReplaceToken(usize, &'static str),
+    InsertLine(usize, &'static str),
+}
+
+const TOKENS: &[&str] = &[
+    "",
+    "0",
+    "-1",
+    "1e39",
+    "-1e39",
+    "1e30",
+    "nan",
+    "inf",
+    "-inf",
+    "x",
+    "(",
+    ")",
+    "((",
+    "begin",
+    "end",
+    ":hierarchy",
+    ":bonedata",
+    ":root",
+    ":units",
+    ":unknown",
+    "root",
+    "lhumerus",
+    "rhand",
+    "dof",
+    "limits",
+    "rx",
+    "tx",
+    "l",
+    "axis",
+    "XXX",
+    "ZYX",
+    "999999999999999999999",
+    "#",
+    "é",
+    "\t",
+    "1 2 3 4 5 6 7 8 9",
+];
+
+fn mutation() -> impl Strategy<Value = Mutation> {
+    prop_oneof![
+        any::<usize>().prop_map(Mutation::Truncate),
+        any::<usize>().prop_map(Mutation::DeleteLine),
+        any::<usize>().prop_map(Mutation::DuplicateLine),
+        (any::<usize>(), any::<usize>()).prop_map(|(a, b)| Mutation::SwapLines(a, b)),
+        (any::<usize>(), prop::sample::select(TOKENS)).prop_map(|(a, t)| Mutation::ReplaceToken(a, t)),
+        (any::<usize>(), prop::sample::select(TOKENS)).prop_map(|(a, t)| Mutation::InsertLine(a, t)),
+    ]
+}
+
+fn mutate(text: &str, mutations: &[Mutation]) -> String {
+    let mut text = text.to_owned();
+    for m in mutations {
+        let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
+        let n = lines.len().max(1);
+        match *m {
+            Mutation::Truncate(at) => {
+                let mut at = at % (text.len() + 1);
+                while !text.is_char_boundary(at) {
+                    at -= 1;
+                }
+                text.truncate(at);
+                continue;
+            }
+            Mutation::DeleteLine(i) if !lines.is_empty() => {
+                lines.remove(i % n);
+            }
+            Mutation::DuplicateLine(i) if !lines.is_empty() => {
+                let l = lines[i % n].clone();
+                lines.insert(i % n, l);
+            }
+            Mutation::SwapLines(a, b) if !lines.is_empty() => lines.swap(a % n, b % n),
+            Mutation::ReplaceToken(i, token) => {
+                let words: Vec<(usize, usize)> = text
+                    .char_indices()
+                    .filter(|&(k, c)| {
+                        !c.is_whitespace() && (k == 0 || text[..k].ends_with(char::is_whitespace))
+                    })
+                    .map(|(k, _)| (k, text[k..].find(char::is_whitespace).map_or(text.len(), |e| k + e)))
+                    .collect();
+                if let Some(&(s, e)) = words.get(i % words.len().max(1)) {
+                    text.replace_range(s..e, token);
+                }
+                continue;
+            }
+            Mutation::InsertLine(i, token) => lines.insert(i % (lines.len() + 1), token.to_owned()),
+            _ => {}
+        }
+        text = lines.join("\n");
+    }
+    text
+}
+
+/// What must hold for any input: no panic; an error has a line within the file (or 0) and a
+/// message; a skeleton that parses is usable: finite values, parents that exist and come
+/// first in `depth_first`, and it spawns into entities with finite transforms.
+fn check_asf(text: &str) -> Result<AsfSkeleton, AsfError> {
+    let result = AsfSkeleton::parse(text);
+    match &result {
+        Err(e) => {
+            assert!(e.line <= text.lines().count().max(1), "line {} past the end: {e}", e.line);
+            assert!(!e.message.is_empty());
+        }
+        Ok(s) => {
+            let order = s.depth_first();
+            assert_eq!(order.len(), s.bones().len(), "every bone reachable from the root");
+            for (i, b) in s.bones().iter().enumerate() {
+                assert!(b.direction.is_finite() && b.length.is_finite() && b.axis.is_finite(), "{b:?}");
+                assert_eq!(b.limits.len(), b.dof.len());
+                assert!(b.limits.iter().all(|(lo, hi)| lo <= hi));
+                if let Some(p) = b.parent {
+                    let pos = |k| order.iter().position(|&o| o == k);
+                    assert!(pos(p) < pos(i), "parent before child");
+                }
+                assert!(b.frame().is_finite());
+            }
+            let mut world = World::new();
+            let mut commands = world.commands();
+            spawn_asf_skeleton(&mut commands, s, AsfSpawnSettings::default());
+            world.flush();
+            let mut q = world.query::<&Transform>();
+            assert!(q.iter(&world).all(|t| t.translation.is_finite() && t.rotation.is_finite()));
+        }
+    }
+    result
+}
+
+fn check_amc(text: &str, skeleton: &AsfSkeleton) {
+    match AmcMotion::parse(text, skeleton) {
+        Err(e) => assert!(e.line <= text.lines().count().max(1), "line {} past the end: {e}", e.line),
+        Ok(m) => {
+            for f in m.frames() {
+                assert!(f.root.iter().chain(f.bones.iter().flatten()).all(|v| v.is_finite()));
+                assert_eq!(f.bones.len(), skeleton.bones().len());
+            }
+        }
+    }
+}
+
+/// 400 cases per run; set `ASF_FUZZ_CASES` to fuzz longer (inputs that fail go into
+/// `tests/asf_corpus/`).
+fn fuzz_cases() -> u32 {
+    std::env::var("ASF_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(400)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: fuzz_cases(), failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn mutated_asf_files_never_panic(mutations in prop::collection::vec(mutation(), 1..4)) {
+        let sample = repo_file("sample.asf");
+        check_asf(&mutate(&sample, &mutations)).ok();
+        if let Some((asf, _)) = cmu_files_quiet() {
+            check_asf(&mutate(&asf, &mutations)).ok();
+        }
+    }
+
+    #[test]
+    fn mutated_amc_files_never_panic(mutations in prop::collection::vec(mutation(), 1..4)) {
+        let (skeleton, _) = sample();
+        // The first 30 frames are enough to meet every kind of line.
+        let amc: String = repo_file("wave.amc").lines().take(30 * 25).collect::<Vec<_>>().join("\n");
+        check_amc(&mutate(&amc, &mutations), &skeleton);
+    }
+}
+
+fn cmu_files_quiet() -> Option<(String, String)> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/assets/cmu-asf-amc");
+    Some((std::fs::read_to_string(dir.join("backflip.asf")).ok()?, String::new()))
+}
+
+/// Inputs the fuzzer found problems with, kept as regression tests (`tests/asf_corpus/`): each
+/// must give an error or a usable skeleton, never a panic.
+#[test]
+fn fuzz_corpus_regressions() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/asf_corpus");
+    let mut count = 0;
+    let (skeleton, _) = sample();
+    for entry in std::fs::read_dir(&dir).expect("tests/asf_corpus exists") {
+        let path = entry.expect("entry").path();
+        let text = std::fs::read_to_string(&path).expect("readable");
+        match path.extension().and_then(|e| e.to_str()) {
+            Some("asf") => {
+                check_asf(&text).ok();
+            }
+            Some("amc") => check_amc(&text, &skeleton),
+            _ => continue,
+        }
+        count += 1;
+    }
+    assert!(count > 0, "the corpus has files");
+}
+
+#[test]
+fn a_random_pose_of_the_sample_is_within_limits_after_ik_with_playback_paused() {
+    // Many chains at once on one skeleton (both arms and both legs), all within the file's limits.
+    let (skeleton, _) = sample();
+    let mut app = asf_app();
+    spawn(&mut app, &skeleton);
+    let mut rng = Rng(3);
+    let mut chains = Vec::new();
+    for (start, end) in
+        [("lhumerus", "lhand"), ("rhumerus", "rhand"), ("lfemur", "lfoot"), ("rfemur", "rfoot")]
+    {
+        let (s, e) = (named(&mut app, start), named(&mut app, end));
+        let at = app.world().get::<GlobalTransform>(e).expect("end").translation() + rng.direction() * 0.1;
+        let target = app.world_mut().spawn((Transform::from_translation(at), IkTarget)).id();
+        chains.push(app.world_mut().spawn(IkChain::new(s, e, target)).id());
+    }
+    for _ in 0..3 {
+        app.update();
+    }
+    assert!(common::bones_within_limits(app.world_mut()));
+    for chain in chains {
+        let status = app.world().get::<IkStatus>(chain).expect("status");
+        assert!(status.problem.is_none(), "{:?}", status.problem);
+    }
+}
