@@ -34,7 +34,7 @@ fn setup(
 ) {
     let character = support::spawn_humanoid(&mut commands, &assets, Transform::default());
     // Clip 0 is "Idle" (clip 1 is "Wave").
-    commands.entity(character).observe(support::play_clip(0));
+    commands.entity(character).insert(support::PlayClip(0)).observe(support::play_clip);
     let centre = Vec3::new(0.32, 1.2, 0.38);
     let target = support::spawn_target(
         &mut commands,

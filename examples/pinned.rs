@@ -37,12 +37,13 @@ fn setup(
         &mut commands,
         &mut meshes,
         &mut materials,
-        Vec3::new(-0.55, 1.45, 0.35),
+        Vec3::new(-0.3, 1.15, 0.4),
         Color::srgb(0.9, 0.15, 0.1),
     );
     commands.spawn((
         Name::new("Hand to hand"),
-        IkChainByName::new(character, "LeftHand", "RightHand", target)
-            .with_chain(|chain| chain.with_effector_offset(Vec3::new(-0.08, 0.0, 0.0))),
+        IkChainByName::new(character, "LeftHand", "RightHand", target).with_chain(|chain| {
+            chain.with_effector_offset(Vec3::new(-0.08, 0.0, 0.0)).with_rest_weight(0.05)
+        }),
     ));
 }

@@ -20,9 +20,9 @@ use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
 use egui_plot::{Line, Plot, PlotPoints};
 
 use crate::components::{Bone, IkChain, IkChainByName, IkSolver, IkStatus};
-use crate::solver::Dof;
+use crate::solver::{Dof, euler_factors};
 
-/// Adds the tuning panel (and bevy_egui's `EguiPlugin` when the app has none).
+/// Adds the tuning panel (and `bevy_egui`'s `EguiPlugin` when the app has none).
 #[derive(Debug, Clone, Default)]
 pub struct IkEguiPlugin {
     /// Start with the window collapsed.
@@ -91,6 +91,16 @@ fn bone_combo(ui: &mut egui::Ui, id: &str, current: &mut Entity, bones: &[(Entit
     changed
 }
 
+/// The axis each angle of an Euler order turns about, as the inspector labels it: angle 0 of
+/// `ZXYEx` turns about Z, so its checkbox reads "z".
+fn angle_labels(order: EulerRot) -> [&'static str; 3] {
+    let mut labels = ["x", "y", "z"];
+    for factor in euler_factors(order) {
+        labels[factor.angle] = ["x", "y", "z"][factor.axis];
+    }
+    labels
+}
+
 fn solver_name(s: &IkSolver) -> &'static str {
     match s {
         IkSolver::PseudoInverse { .. } => "Pseudo-inverse (SVD)",
@@ -100,11 +110,20 @@ fn solver_name(s: &IkSolver) -> &'static str {
     }
 }
 
+/// What the panel reads of each chain.
+type ChainRow = (
+    Entity,
+    &'static mut IkChain,
+    &'static IkStatus,
+    Option<&'static Name>,
+    Option<&'static mut IkChainByName>,
+);
+
 #[expect(clippy::too_many_arguments, reason = "a UI system reads many queries")]
 fn panel(
     mut contexts: EguiContexts,
     mut state: ResMut<IkPanel>,
-    mut chains: Query<(Entity, &mut IkChain, &IkStatus, Option<&Name>, Option<&mut IkChainByName>)>,
+    mut chains: Query<ChainRow>,
     mut bones: Query<&mut Bone>,
     mut transforms: Query<&mut Transform>,
     parents: Query<&ChildOf>,
@@ -118,7 +137,7 @@ fn panel(
             (
                 e,
                 name.map_or_else(|| format!("chain {e}"), |n| format!("{n}"))
-                    + &format!(" → {}", names.get(c.end).map_or("?", |n| n.as_str())),
+                    + &format!(" ({})", names.get(c.end).map_or("?", |n| n.as_str())),
             )
         })
         .collect();
@@ -143,7 +162,7 @@ fn panel(
         chain.record_errors = true;
         let skeleton = skeleton_bones(chain.start, &parents, &children, &names);
 
-        egui::Grid::new("chain").num_columns(2).show(ui, |ui| {
+        egui::Grid::new("ik_chain_grid").num_columns(2).show(ui, |ui| {
             ui.label("start bone");
             let mut start = chain.start;
             let start_changed = bone_combo(ui, "start", &mut start, &skeleton);
@@ -287,9 +306,10 @@ fn panel(
         });
         if let Ok(mut b) = bones.get_mut(bone) {
             let mut edited = b.clone();
+            let labels = angle_labels(edited.euler);
             ui.horizontal(|ui| {
-                ui.label("DOF");
-                for (axis, label) in ["x", "y", "z"].iter().enumerate() {
+                ui.label(format!("DOF ({:?})", edited.euler));
+                for (axis, label) in labels.iter().enumerate() {
                     let mut free = edited.dof.has(axis);
                     if ui.checkbox(&mut free, *label).changed() {
                         let bit = Dof::from_bits(1 << axis);
@@ -301,8 +321,8 @@ fn panel(
                     }
                 }
             });
-            egui::Grid::new("limits").num_columns(3).show(ui, |ui| {
-                for (axis, label) in ["x", "y", "z"].iter().enumerate() {
+            egui::Grid::new("ik_limits_grid").num_columns(3).show(ui, |ui| {
+                for (axis, label) in labels.iter().enumerate() {
                     if !edited.dof.has(axis) {
                         continue;
                     }

@@ -488,7 +488,7 @@ pub fn posed(j: &JointSpec, degrees: [f32; 3]) -> Quat {
 
 /// Appends bytes to the binary chunk and returns a buffer view over them (4-byte aligned).
 fn push_view(bin: &mut Vec<u8>, views: &mut Vec<Value>, data: &[u8], target: Option<u32>) -> usize {
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let mut view = json!({ "buffer": 0, "byteOffset": bin.len(), "byteLength": data.len() });
@@ -644,7 +644,7 @@ pub fn glb() -> Vec<u8> {
         }
         animations.push(json!({ "name": clip.name, "channels": channels, "samplers": samplers }));
     }
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
 
@@ -667,7 +667,7 @@ pub fn glb() -> Vec<u8> {
         "accessors": accessors,
     });
     let mut text = serde_json::to_vec(&root).expect("JSON of plain values");
-    while text.len() % 4 != 0 {
+    while !text.len().is_multiple_of(4) {
         text.push(b' ');
     }
     let total = 12 + 8 + text.len() + 8 + bin.len();

@@ -101,7 +101,7 @@ fn stage(
         Transform::from_xyz(2.0, 4.0, 3.0).looking_at(Vec3::ZERO, Vec3::Y),
     ));
     commands.spawn((
-        Mesh3d(meshes.add(Plane3d::default().mesh().size(12.0, 12.0))),
+        Mesh3d(meshes.add(Plane3d::default().mesh().size(60.0, 60.0))),
         MeshMaterial3d(materials.add(StandardMaterial {
             base_color: Color::srgb(0.42, 0.45, 0.40),
             perceptual_roughness: 0.95,
@@ -175,28 +175,30 @@ pub fn spawn_humanoid(commands: &mut Commands, assets: &AssetServer, transform: 
         .id()
 }
 
-/// Plays clip `clip` of the bundled humanoid, looping, on every animation player of the scene
-/// rooted at the entity this observer is attached to.
+/// Which clip of the bundled humanoid to loop once its scene is ready (see [`play_clip`]).
+#[derive(Component, Clone, Copy)]
+pub struct PlayClip(pub usize);
+
+/// An observer for a humanoid entity with [`PlayClip`]: loops that clip on every animation
+/// player of its scene. Attach with `.observe(support::play_clip)`.
 pub fn play_clip(
-    clip: usize,
-) -> impl FnMut(
-    On<WorldInstanceReady>,
-    Commands,
-    Res<AssetServer>,
-    ResMut<Assets<AnimationGraph>>,
-    Query<&Children>,
-    Query<(), With<AnimationPlayer>>,
+    ready: On<WorldInstanceReady>,
+    clips: Query<&PlayClip>,
+    mut commands: Commands,
+    assets: Res<AssetServer>,
+    mut graphs: ResMut<Assets<AnimationGraph>>,
+    children: Query<&Children>,
+    players: Query<(), With<AnimationPlayer>>,
 ) {
-    move |ready, mut commands, assets, mut graphs, children, players| {
-        let (graph, node): (AnimationGraph, AnimationNodeIndex) =
-            AnimationGraph::from_clip(assets.load(GltfAssetLabel::Animation(clip).from_asset(HUMANOID)));
-        let graph = graphs.add(graph);
-        for e in children.iter_descendants(ready.entity) {
-            if players.contains(e) {
-                let mut player = AnimationPlayer::default();
-                player.play(node).repeat();
-                commands.entity(e).insert((player, AnimationGraphHandle(graph.clone())));
-            }
+    let Ok(&PlayClip(clip)) = clips.get(ready.entity) else { return };
+    let (graph, node): (AnimationGraph, AnimationNodeIndex) =
+        AnimationGraph::from_clip(assets.load(GltfAssetLabel::Animation(clip).from_asset(HUMANOID)));
+    let graph = graphs.add(graph);
+    for e in children.iter_descendants(ready.entity) {
+        if players.contains(e) {
+            let mut player = AnimationPlayer::default();
+            player.play(node).repeat();
+            commands.entity(e).insert((player, AnimationGraphHandle(graph.clone())));
         }
     }
 }

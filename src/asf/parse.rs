@@ -625,7 +625,7 @@ impl AsfSkeleton {
             ));
         }
         // Every chain of parents must end at the root.
-        for start in 0..skeleton.bones.len() {
+        for (start, line) in parent_line.iter().enumerate() {
             let mut at = start;
             let mut steps = 0;
             while let Some(p) = skeleton.bones[at].parent {
@@ -633,7 +633,7 @@ impl AsfSkeleton {
                 steps += 1;
                 if steps > skeleton.bones.len() {
                     return Err(AsfError::new(
-                        parent_line[start].unwrap_or(0),
+                        line.unwrap_or(0),
                         format!("`:hierarchy` has a cycle through bone `{}`", skeleton.bones[start].name),
                     ));
                 }
@@ -823,7 +823,7 @@ fn parse_bonedata(c: &mut Cursor<'_>, angle: AngleUnit) -> Result<Vec<AsfBone>, 
                         c.next();
                         let lo = c.number(t, 2, 0, true)?;
                         let hi = c.number(t, 2, 1, true)?;
-                        if !c.next().is_some_and(|v| v.text == ")") {
+                        if c.next().is_none_or(|v| v.text != ")") {
                             return Err(AsfError::new(line, "expected `)` after the 2 values of a limit"));
                         }
                         if lo > hi {
