@@ -620,6 +620,29 @@ fn cmu_files_quiet() -> Option<(String, String)> {
     Some((std::fs::read_to_string(dir.join("backflip.asf")).ok()?, String::new()))
 }
 
+#[test]
+fn truncated_files_and_unknown_sections() {
+    let (skeleton, _) = sample();
+    let asf = repo_file("sample.asf");
+    // Every cut of the file is an error or a usable skeleton, never a panic.
+    let mut errors = 0;
+    for cut in (0..asf.len()).step_by(41) {
+        if check_asf(&asf[..cut]).is_err() {
+            errors += 1;
+        }
+    }
+    assert!(errors > 0, "cut-off files are reported");
+    let amc = repo_file("wave.amc");
+    for cut in (0..4000).step_by(37) {
+        check_amc(&amc[..cut], &skeleton);
+    }
+    // A section the parser does not know is skipped and listed.
+    let extended = asf.replace(":root", ":vendor-extension\n   colour blue 3\n:root");
+    let parsed = AsfSkeleton::parse(&extended).expect("unknown sections are skipped");
+    assert_eq!(parsed.skipped_sections, vec![":vendor-extension".to_owned()]);
+    assert_eq!(parsed.bones().len(), skeleton.bones().len());
+}
+
 /// Inputs the fuzzer found problems with, kept as regression tests (`tests/asf_corpus/`): each
 /// must give an error or a usable skeleton, never a panic.
 #[test]
