@@ -341,6 +341,9 @@ pub enum IkProblem {
         /// Which of the two names.
         role: ChainRole,
     },
+    /// The glTF scene of an [`IkChainByName`]'s character failed to load (a missing or
+    /// malformed file; the warning gives the loader's error), so its bones never appear.
+    SceneFailedToLoad,
 }
 
 impl fmt::Display for IkProblem {
@@ -368,6 +371,7 @@ impl fmt::Display for IkProblem {
                 write!(f, "the character has no bone with the {role:?} name of the IkChainByName")
             }
             Self::InvalidSettings(what) => write!(f, "invalid chain settings: {what}"),
+            Self::SceneFailedToLoad => write!(f, "the character's glTF scene failed to load"),
         }
     }
 }

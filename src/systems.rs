@@ -4,6 +4,8 @@
 //! Only [`gather_chains`] and [`write_back`] touch the ECS; [`solve_chains`] runs the pure
 //! [`solver`](crate::solver) on owned data.
 
+#[cfg(feature = "gltf")]
+use bevy::asset::LoadState;
 use bevy::math::Affine3A;
 use bevy::platform::collections::HashMap;
 use bevy::prelude::*;
@@ -116,6 +118,8 @@ pub(crate) fn resolve_chains_by_name(
     exists: Query<()>,
     children: Query<&Children>,
     names: Query<&Name>,
+    #[cfg(feature = "gltf")] scenes: Query<&WorldAssetRoot>,
+    #[cfg(feature = "gltf")] server: Option<Res<AssetServer>>,
     mut reported: MessageWriter<IkProblemReported>,
     mut commands: Commands,
 ) {
@@ -141,7 +145,33 @@ pub(crate) fn resolve_chains_by_name(
                 commands.entity(entity).insert(chain);
                 status.problem = None;
             }
-            _ if pending.contains(by_name.character) => continue,
+            _ if pending.contains(by_name.character) => {
+                // Still loading, unless loading failed: then the bones never come.
+                #[cfg(feature = "gltf")]
+                if let (Ok(root), Some(server)) = (scenes.get(by_name.character), server.as_deref()) {
+                    let failed =
+                        match server.load_state(&root.0) {
+                            LoadState::Failed(error) => Some(error.to_string()),
+                            _ => root.0.path().and_then(|p| server.get_path_id(p.without_label())).and_then(
+                                |id| match server.load_state(id) {
+                                    LoadState::Failed(error) => Some(error.to_string()),
+                                    _ => None,
+                                },
+                            ),
+                        };
+                    if let Some(error) = failed {
+                        let problem = IkProblem::SceneFailedToLoad;
+                        warn!(
+                            "IK chain {entity}: the scene of character {} failed to load: {error}",
+                            by_name.character
+                        );
+                        reported.write(IkProblemReported { chain: entity, problem });
+                        status.problem = Some(problem);
+                        by_name.bypass_change_detection().resolved = true;
+                    }
+                }
+                continue;
+            }
             (start, _) => {
                 let (role, name) = if start.is_none() {
                     (ChainRole::Start, &by_name.start)

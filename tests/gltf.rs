@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use bevy::animation::graph::{AnimationGraph, AnimationGraphHandle};
 use bevy::animation::{AnimationPlayer, AnimationPlugin};
 use bevy::asset::{AssetPlugin, RenderAssetUsages};
-use bevy::gltf::{Gltf, GltfLoaderSettings, GltfPlugin};
+use bevy::gltf::{Gltf, GltfAssetLabel, GltfLoaderSettings, GltfPlugin};
 use bevy::image::ImagePlugin;
 use bevy::mesh::MeshPlugin;
 use bevy::platform::collections::HashMap;
@@ -333,6 +333,43 @@ fn humanoid_hand_chain_reaches_fk_targets() {
     let rate = reaches_fk_targets(&mut app, chain, offset, 200, 11);
     println!("bundled humanoid, right arm: {:.1}% of 200 FK targets reached", rate * 100.0);
     assert!(rate >= 0.98, "reach rate {rate}");
+}
+
+#[test]
+fn chain_by_name_on_a_scene_that_fails_to_load_is_reported_once() {
+    // A malformed file and a missing one, in a folder of their own.
+    let dir = std::env::temp_dir().join(format!("bevy_jacobian_ik_broken_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    std::fs::write(dir.join("broken.glb"), b"glTF\x02\x00\x00\x00 this is not a glb").expect("write");
+    let mut app = gltf_app(dir.clone());
+    let mut chains = Vec::new();
+    for file in ["broken.glb", "missing.glb"] {
+        let scene = app.world().resource::<AssetServer>().load(GltfAssetLabel::Scene(0).from_asset(file));
+        let character = app.world_mut().spawn(WorldAssetRoot(scene)).id();
+        let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+        chains.push(
+            app.world_mut().spawn(IkChainByName::new(character, "RightUpperArm", "RightHand", target)).id(),
+        );
+    }
+    for _ in 0..200 {
+        app.update();
+        if chains.iter().all(|&c| app.world().get::<IkStatus>(c).is_some_and(|s| s.problem.is_some())) {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    for _ in 0..5 {
+        app.update();
+    }
+    let reports = app.world().resource::<Messages<IkProblemReported>>();
+    let mut cursor = reports.get_cursor();
+    let messages: Vec<_> = cursor.read(reports).cloned().collect();
+    for chain in chains {
+        let status = app.world().get::<IkStatus>(chain).expect("status");
+        assert_eq!(status.problem, Some(IkProblem::SceneFailedToLoad), "chain {chain}");
+        assert_eq!(messages.iter().filter(|m| m.chain == chain).count(), 1, "reported once");
+    }
+    let _ = std::fs::remove_dir_all(dir);
 }
 
 #[test]
