@@ -112,6 +112,7 @@ type PendingScene = (With<WorldAssetRoot>, Without<crate::gltf::IkRigReady>);
 type PendingScene = (With<IkChainByName>, Without<IkChainByName>);
 
 /// Turns [`IkChainByName`]s into [`IkChain`]s once their character's bones exist.
+#[cfg_attr(feature = "gltf", expect(clippy::too_many_arguments, reason = "a system's queries"))]
 pub(crate) fn resolve_chains_by_name(
     mut named: Query<(Entity, &mut IkChainByName, &mut IkStatus)>,
     pending: Query<(), PendingScene>,
