@@ -159,7 +159,9 @@ fn panel(
             }
         });
         let Ok((_, mut chain, status, _, by_name)) = chains.get_mut(selected) else { return };
-        chain.record_errors = true;
+        if !chain.record_errors {
+            chain.record_errors = true;
+        }
         let skeleton = skeleton_bones(chain.start, &parents, &children, &names);
 
         egui::Grid::new("ik_chain_grid").num_columns(2).show(ui, |ui| {

@@ -495,8 +495,8 @@ fn is_keyword(text: &str) -> bool {
 }
 
 impl AsfSkeleton {
-    /// The bones of `:bonedata`, in file order, with their parents from `:hierarchy`. Parents
-    /// always come before their children's first use in [`Self::depth_first`].
+    /// The bones of `:bonedata`, in file order, with their parents from `:hierarchy`
+    /// ([`Self::depth_first`] orders them parents first).
     #[must_use]
     pub fn bones(&self) -> &[AsfBone] {
         &self.bones
@@ -534,8 +534,7 @@ impl AsfSkeleton {
     }
 
     /// The offset of `bone`'s joint from its parent's joint at rest (file units, world axes): the
-    /// parent's `direction · length`, or the root's position for children of the root... which
-    /// is zero: children of the root start at the root.
+    /// parent's `direction · length`; zero for children of the root, which start at the root.
     #[must_use]
     pub fn offset(&self, bone: usize) -> Vec3 {
         match self.bones[bone].parent {
