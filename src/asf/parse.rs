@@ -452,6 +452,29 @@ impl<'a> Cursor<'a> {
         Ok(value)
     }
 
+    /// The channels after `keyword` up to the next keyword, each at most once; `allowed` lists
+    /// them for the error message.
+    fn channels(&mut self, keyword: &str, allowed: &str) -> Result<Vec<AsfChannel>, AsfError> {
+        let mut channels = Vec::new();
+        while let Some(v) = self.peek().filter(|v| !is_keyword(v.text)) {
+            let channel = AsfChannel::parse(v.text).ok_or_else(|| {
+                AsfError::new(
+                    v.line,
+                    format!("expected a channel ({allowed}) after `{keyword}`, found `{}`", v.text),
+                )
+            })?;
+            if channels.contains(&channel) {
+                return Err(AsfError::new(
+                    v.line,
+                    format!("channel `{}` appears twice in `{keyword}`", v.text),
+                ));
+            }
+            channels.push(channel);
+            self.next();
+        }
+        Ok(channels)
+    }
+
     fn vec3(&mut self, keyword: Token<'_>) -> Result<Vec3, AsfError> {
         let mut v = Vec3::ZERO;
         for i in 0..3 {
@@ -682,26 +705,7 @@ fn parse_root(c: &mut Cursor<'_>, angle: AngleUnit) -> Result<AsfRoot, AsfError>
         c.next();
         match t.text.to_ascii_lowercase().as_str() {
             "order" => {
-                root.order.clear();
-                while let Some(v) = c.peek().filter(|v| !is_keyword(v.text)) {
-                    let channel = AsfChannel::parse(v.text).ok_or_else(|| {
-                        AsfError::new(
-                            v.line,
-                            format!(
-                                "expected a channel (TX TY TZ RX RY RZ) after `order`, found `{}`",
-                                v.text
-                            ),
-                        )
-                    })?;
-                    if root.order.contains(&channel) {
-                        return Err(AsfError::new(
-                            v.line,
-                            format!("channel `{}` appears twice in `order`", v.text),
-                        ));
-                    }
-                    root.order.push(channel);
-                    c.next();
-                }
+                root.order = c.channels("order", "TX TY TZ RX RY RZ")?;
             }
             "axis" => {
                 let v = c.word("axis")?;
@@ -783,26 +787,7 @@ fn parse_bonedata(c: &mut Cursor<'_>, angle: AngleUnit) -> Result<Vec<AsfBone>, 
                     })?;
                 }
                 "dof" => {
-                    bone.dof.clear();
-                    while let Some(v) = c.peek().filter(|v| !is_keyword(v.text)) {
-                        let channel = AsfChannel::parse(v.text).ok_or_else(|| {
-                            AsfError::new(
-                                v.line,
-                                format!(
-                                    "expected a channel (rx ry rz tx ty tz l) after `dof`, found `{}`",
-                                    v.text
-                                ),
-                            )
-                        })?;
-                        if bone.dof.contains(&channel) {
-                            return Err(AsfError::new(
-                                v.line,
-                                format!("channel `{}` appears twice in `dof`", v.text),
-                            ));
-                        }
-                        bone.dof.push(channel);
-                        c.next();
-                    }
+                    bone.dof = c.channels("dof", "rx ry rz tx ty tz l")?;
                 }
                 "limits" => {
                     let n = bone.dof.len();
