@@ -219,6 +219,54 @@ impl Sym3 {
     }
 }
 
+/// Cholesky factorisation `A = L·Lᵀ` of a symmetric positive definite `n×n` matrix stored row
+/// major in `a`, in place (the lower triangle receives `L`; the upper triangle is not read).
+///
+/// Returns `false` when `A` is not positive definite (or not finite). Used by the full-body
+/// solver for its `(3m×3m)` systems, `m` the number of goals: a few dozen rows at most.
+#[must_use]
+pub fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
+    debug_assert!(a.len() >= n * n, "matrix buffer too small");
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for k in 0..j {
+            d -= a[j * n + k] * a[j * n + k];
+        }
+        if !(d > 0.0) {
+            return false;
+        }
+        let l = d.sqrt();
+        a[j * n + j] = l;
+        let inv = 1.0 / l;
+        for i in j + 1..n {
+            let mut s = a[i * n + j];
+            for k in 0..j {
+                s -= a[i * n + k] * a[j * n + k];
+            }
+            a[i * n + j] = s * inv;
+        }
+    }
+    true
+}
+
+/// Solves `L·Lᵀ·x = b` in place (`b` becomes `x`) with the factor from [`cholesky_in_place`].
+pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= l[i * n + k] * b[k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in i + 1..n {
+            s -= l[k * n + i] * b[k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -305,5 +353,29 @@ mod tests {
             assert!((y2 - y).length() < 1e-8 * y.length().max(1.0), "adjugate and Cholesky agree");
         }
         assert!(Sym3::ZERO.solve_damped(0.0, DVec3::X).is_none(), "singular matrix is reported");
+    }
+
+    #[test]
+    fn dense_cholesky_solves() {
+        // A = M·Mᵀ + I for a fixed M, 5×5.
+        let n = 5;
+        let m: Vec<f64> = (0..n * n).map(|i| ((i * 7 + 3) % 11) as f64 / 11.0 - 0.4).collect();
+        let mut a = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                a[i * n + j] =
+                    (0..n).map(|k| m[i * n + k] * m[j * n + k]).sum::<f64>() + f64::from(u8::from(i == j));
+            }
+        }
+        let x: Vec<f64> = (0..n).map(|i| i as f64 - 1.5).collect();
+        let mut b: Vec<f64> = (0..n).map(|i| (0..n).map(|j| a[i * n + j] * x[j]).sum()).collect();
+        let mut l = a.clone();
+        assert!(cholesky_in_place(&mut l, n), "positive definite");
+        cholesky_solve(&l, n, &mut b);
+        for (got, want) in b.iter().zip(&x) {
+            assert!((got - want).abs() < 1e-12, "solution {got} vs {want}");
+        }
+        let mut singular = vec![0.0; 4];
+        assert!(!cholesky_in_place(&mut singular, 2), "zero matrix is rejected");
     }
 }

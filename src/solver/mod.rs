@@ -73,12 +73,16 @@
 //! **Stopping.** When the error is below epsilon, at `max_iterations`, or when the best error
 //! has not dropped by 1% for `stall_iterations`. The best pose seen is kept.
 
+pub mod body;
 mod chain;
 mod joint;
 pub mod linalg;
 mod skeleton;
 mod solve;
 
+pub use body::{
+    BodyError, BodyProblem, BodyReport, BodySettings, BodySolver, Goal, GoalReport, PoleHint, Priority,
+};
 pub use chain::{Chain, Link, LinkDirection};
 pub use glam::EulerRot;
 pub use joint::{ALL_EULER_ORDERS, Dof, EulerFactor, Joint, euler_factors, fast_sin_cos, fast_sin_cos3};

@@ -1,0 +1,1279 @@
+//! Full-body IK: several goals on one [`Skeleton`] solved as one problem.
+//!
+//! Solving two hands one after the other makes them fight over the spine they share: the second
+//! solve bends the spine and pulls the first hand off its target. Here every goal's rows are
+//! stacked into one Jacobian and each iteration takes one step for all of them.
+//!
+//! # The problem
+//! - **Movable joints**: the union of the chains' paths ([`BodyProblem::add_chain`]). Every goal
+//!   sees every movable joint above its end bone: when the spine turns for the left hand, the
+//!   right hand's rows know it.
+//! - **Goals** ([`Goal`]): a point of a bone reaching a position (3 rows), the bone's world
+//!   orientation (3 rows, scaled by a rotation weight), or an axis of the bone aiming at a point
+//!   (3 rows on a point along that axis at the target's distance).
+//! - **Priorities** ([`Priority`]): primary goals (planted feet, pins) are solved first;
+//!   secondary goals only in what the primary ones leave free (their null space); pole hints
+//!   ([`PoleHint`]) and the rest-pose pull only in what both leave free.
+//! - **Pins**: any bone can hold its world pose ([`Goal::pin`]), a primary position and
+//!   orientation goal. With a *floating root* ([`BodyProblem::floating_root`]) the skeleton's
+//!   placement gets six more unknowns (translation, rotation), so the body moves about its pins:
+//!   this is how a chain whose start is not an ancestor of its end is solved here.
+//!
+//! # The step
+//! With the rows of priority level `l` stacked in `Jₗ` (`rₗ` rows, N columns, N the free angles),
+//! `W` the inverse stiffnesses and `J₍<ₗ₎` the rows of all higher levels,
+//!
+//! - `Ĵₗ = Jₗ·P₍<ₗ₎` with the weighted null-space projector `P = I − W·Jᵀ·(J·W·Jᵀ)⁻¹·J` of the
+//!   higher levels, computed as `Jₗ − (Jₗ·W·J₍<ₗ₎ᵀ)·(J₍<ₗ₎·W·J₍<ₗ₎ᵀ)⁻¹·J₍<ₗ₎`: only products of
+//!   rows, never an N×N matrix;
+//! - `Δθ += W·Ĵₗᵀ·(Ĵₗ·W·Ĵₗᵀ + λ²·I)⁻¹·(eₗ − Jₗ·Δθ)`: damped least squares on the small
+//!   `(rₗ×rₗ)` system, correcting for what the higher levels' step already does to level `l`.
+//!
+//! Each level's system is at most `3m×3m` for `m` goals (6 rows for a goal with orientation),
+//! solved by Cholesky. The cost per iteration is O(N·R²) for R rows in all; the buffers are kept
+//! in the [`BodySolver`], so after the first solve of a problem size nothing is allocated.
+//! Limits work as in the single-chain solver: angles are clamped, and an angle on a limit that
+//! the error pushes further out is left out of the next step.
+
+use core::fmt;
+
+use glam::{Affine3A, Quat, Vec3, Vec3A};
+
+use super::linalg::{cholesky_in_place, cholesky_solve};
+use super::skeleton::{PathError, Skeleton, find_path};
+use super::solve::{StopReason, Tolerance};
+
+/// Which goals win when not all can be met.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Priority {
+    /// Solved first; secondary goals cannot pull it away (planted feet, pins).
+    Primary,
+    /// Solved in what the primary goals leave free (reaching hands, a look-at).
+    #[default]
+    Secondary,
+}
+
+/// One goal of a [`BodyProblem`]: what a bone should do, in world space.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Goal {
+    /// The skeleton joint (bone) the goal is about.
+    pub joint: usize,
+    /// The effector: a point in the bone's frame (its origin by default).
+    pub offset: Vec3,
+    /// Where the effector should be (world), or, with [`aim`](Self::aim), the point to look at.
+    pub position: Vec3,
+    /// Weight of the position rows (0: no position goal, for an orientation-only goal).
+    pub weight: f32,
+    /// The world rotation the bone should have, if any.
+    pub orientation: Option<Quat>,
+    /// Weight of the orientation rows: one radian of orientation error counts like
+    /// `rotation_weight × reach` of position error.
+    pub rotation_weight: f32,
+    /// Look-at: this axis of the bone (its own frame) should point at
+    /// [`position`](Self::position). Replaces the position goal; `offset` is not used.
+    pub aim: Option<Vec3>,
+    /// Primary or secondary.
+    pub priority: Priority,
+}
+
+impl Goal {
+    /// The effector at `joint`'s origin should reach `position`.
+    #[must_use]
+    pub const fn position(joint: usize, position: Vec3) -> Self {
+        Self {
+            joint,
+            offset: Vec3::ZERO,
+            position,
+            weight: 1.0,
+            orientation: None,
+            rotation_weight: 1.0,
+            aim: None,
+            priority: Priority::Secondary,
+        }
+    }
+
+    /// `joint`'s world rotation should be `orientation` (no position goal).
+    #[must_use]
+    pub const fn orientation(joint: usize, orientation: Quat) -> Self {
+        let mut goal = Self::position(joint, Vec3::ZERO);
+        goal.weight = 0.0;
+        goal.orientation = Some(orientation);
+        goal
+    }
+
+    /// `axis` of `joint` (in its own frame) should point at `point` (world).
+    #[must_use]
+    pub const fn look_at(joint: usize, axis: Vec3, point: Vec3) -> Self {
+        let mut goal = Self::position(joint, point);
+        goal.aim = Some(axis);
+        goal
+    }
+
+    /// Holds `joint` at its current world position and orientation: a primary goal.
+    #[must_use]
+    pub fn pin(skeleton: &Skeleton, joint: usize) -> Self {
+        let world = skeleton.world_transform(joint);
+        let (_, rotation, translation) = world.to_scale_rotation_translation();
+        Self::position(joint, translation).with_orientation(rotation, 1.0).with_priority(Priority::Primary)
+    }
+
+    /// Sets the effector offset (bone frame).
+    #[must_use]
+    pub const fn with_offset(mut self, offset: Vec3) -> Self {
+        self.offset = offset;
+        self
+    }
+
+    /// Adds an orientation goal with the given rotation weight.
+    #[must_use]
+    pub const fn with_orientation(mut self, orientation: Quat, rotation_weight: f32) -> Self {
+        self.orientation = Some(orientation);
+        self.rotation_weight = rotation_weight;
+        self
+    }
+
+    /// Sets the position weight.
+    #[must_use]
+    pub const fn with_weight(mut self, weight: f32) -> Self {
+        self.weight = weight;
+        self
+    }
+
+    /// Sets the priority.
+    #[must_use]
+    pub const fn with_priority(mut self, priority: Priority) -> Self {
+        self.priority = priority;
+        self
+    }
+
+    fn has_orientation(&self) -> bool {
+        self.orientation.is_some() && self.rotation_weight > 0.0
+    }
+}
+
+/// A pole hint: the bend plane of a limb, applied below every goal.
+///
+/// For the limb end `joint` (a hand), its parent (the elbow) and grandparent (the shoulder):
+/// the elbow swings about the shoulder–hand line towards `pole`. Reaching the goals comes
+/// first; the hint only uses the freedom they leave (the elbow's swivel).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoleHint {
+    /// The limb's end joint; its parent is the bending joint.
+    pub joint: usize,
+    /// World position the bending joint should point towards.
+    pub pole: Vec3,
+    /// Weight of the hint's rows.
+    pub weight: f32,
+}
+
+/// Everything one full-body solve is about.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct BodyProblem {
+    /// Which skeleton joints may turn (indexed like the skeleton's joints).
+    pub movable: Vec<bool>,
+    /// The goals.
+    pub goals: Vec<Goal>,
+    /// Pole hints.
+    pub poles: Vec<PoleHint>,
+    /// Whether the skeleton's placement (its root) may move and turn too: needed for pins to
+    /// move the body.
+    pub floating_root: bool,
+}
+
+impl BodyProblem {
+    /// A problem with nothing movable and no goals.
+    #[must_use]
+    pub fn new(skeleton: &Skeleton) -> Self {
+        Self { movable: vec![false; skeleton.len()], ..Self::default() }
+    }
+
+    /// Clears it for `skeleton`, keeping the buffers.
+    pub fn clear(&mut self, skeleton: &Skeleton) {
+        self.movable.clear();
+        self.movable.resize(skeleton.len(), false);
+        self.goals.clear();
+        self.poles.clear();
+        self.floating_root = false;
+    }
+
+    /// Makes the joints of the chain from `start` to `end` movable, as
+    /// [`Skeleton::chain`] would. When `start` is not an ancestor of `end` it is pinned
+    /// ([`Goal::pin`], once per bone) and the root floats, so the body pivots about it.
+    /// Returns whether the chain is pinned.
+    pub fn add_chain(&mut self, skeleton: &Skeleton, start: usize, end: usize) -> Result<bool, PathError> {
+        if start >= skeleton.len() || end >= skeleton.len() {
+            return Err(PathError::UnknownJoint);
+        }
+        self.movable.resize(skeleton.len(), false);
+        let path = find_path(start, end, |i| skeleton.parent(i))?;
+        for (joint, _) in path.links() {
+            self.movable[joint] = true;
+        }
+        let pinned = path.is_pinned();
+        if pinned {
+            self.floating_root = true;
+            if !self
+                .goals
+                .iter()
+                .any(|g| g.joint == start && g.priority == Priority::Primary && g.has_orientation())
+            {
+                self.goals.push(Goal::pin(skeleton, start));
+            }
+        }
+        Ok(pinned)
+    }
+
+    /// Adds a goal.
+    #[must_use]
+    pub fn with_goal(mut self, goal: Goal) -> Self {
+        self.goals.push(goal);
+        self
+    }
+
+    /// Adds a pole hint.
+    #[must_use]
+    pub fn with_pole(mut self, pole: PoleHint) -> Self {
+        self.poles.push(pole);
+        self
+    }
+}
+
+/// Settings of a full-body solve. Lengths are relative to the problem's reach (the longest
+/// goal chain), so the defaults work at any scale.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BodySettings {
+    /// Damping `λ` as a fraction of the reach.
+    pub lambda: f32,
+    /// Fraction of each step applied.
+    pub step: f32,
+    /// Position tolerance.
+    pub epsilon: Tolerance,
+    /// Orientation and aim tolerance, radians.
+    pub angle_epsilon: f32,
+    /// Position tolerance of primary goals (pins, planted feet): tighter, since nothing may
+    /// pull them away. Their angle tolerance is a tenth of [`angle_epsilon`](Self::angle_epsilon).
+    pub primary_epsilon: Tolerance,
+    /// Most iterations.
+    pub max_iterations: u32,
+    /// Largest change of one angle per iteration, radians.
+    pub max_angle_step: f32,
+    /// Largest position error one iteration aims to remove, fraction of the reach.
+    pub max_error_step: f32,
+    /// Gain of the pull towards the rest pose, in the null space of everything else.
+    pub rest_weight: f32,
+    /// Mobility of the floating root relative to a joint (its inverse stiffness).
+    pub root_weight: f32,
+    /// Whether joint limits are enforced.
+    pub use_limits: bool,
+    /// Stop as stalled when the weighted error has not improved by 0.1% over this many
+    /// iterations.
+    pub stall_iterations: u32,
+    /// When a solve stalls away from the goals (a local minimum, or limits in the way), start
+    /// again from up to this many deterministic pseudo-random poses within the limits, sharing
+    /// the `max_iterations` budget; the best pose over all attempts is kept.
+    pub restarts: u32,
+    /// Record the largest goal error (relative to its tolerance) before each iteration.
+    pub record_errors: bool,
+}
+
+impl BodySettings {
+    /// Default [`angle_epsilon`](Self::angle_epsilon): a quarter of a degree.
+    pub const DEFAULT_ANGLE_EPSILON: f32 = 0.25 * core::f32::consts::PI / 180.0;
+    /// Default [`lambda`](Self::lambda).
+    pub const DEFAULT_LAMBDA: f32 = 0.03;
+}
+
+impl Default for BodySettings {
+    fn default() -> Self {
+        Self {
+            lambda: Self::DEFAULT_LAMBDA,
+            step: 1.0,
+            epsilon: Tolerance::default(),
+            angle_epsilon: Self::DEFAULT_ANGLE_EPSILON,
+            primary_epsilon: Tolerance::Relative(5e-6),
+            max_iterations: 100,
+            max_angle_step: 0.5,
+            max_error_step: 0.3,
+            rest_weight: 0.0,
+            root_weight: 1.0,
+            use_limits: true,
+            stall_iterations: 12,
+            restarts: 4,
+            record_errors: false,
+        }
+    }
+}
+
+/// How one goal ended.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct GoalReport {
+    /// Position (and, where asked, orientation or aim) within tolerance.
+    pub reached: bool,
+    /// Distance of the effector from its target, world units (0 for an orientation-only goal;
+    /// for a look-at, the distance of the aimed ray's point at the target's range).
+    pub error: f32,
+    /// Orientation or aim error, radians (0 when the goal has neither).
+    pub angle_error: f32,
+}
+
+/// The outcome of a full-body solve.
+#[derive(Clone, Debug, Default, PartialEq)]
+#[non_exhaustive]
+pub struct BodyReport {
+    /// Whether every goal is within tolerance.
+    pub reached: bool,
+    /// Iterations performed.
+    pub iterations: u32,
+    /// Why it stopped.
+    pub stop: Option<StopReason>,
+    /// Position tolerance applied to secondary goals, world units.
+    pub epsilon: f32,
+    /// Position tolerance applied to primary goals, world units.
+    pub primary_epsilon: f32,
+    /// Restarts used (see [`BodySettings::restarts`]).
+    pub restarts: u32,
+    /// The reach the relative settings were scaled by, world units.
+    pub reach: f32,
+    /// One report per goal, in the problem's order.
+    pub goals: Vec<GoalReport>,
+    /// With [`BodySettings::record_errors`]: the largest goal error relative to its tolerance
+    /// before each iteration and after the last.
+    pub errors: Vec<f32>,
+}
+
+/// Why a full-body solve could not run. The skeleton is left exactly as it was.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
+pub enum BodyError {
+    /// The problem has no goal.
+    NoGoals,
+    /// A goal or pole names a joint the skeleton does not have (or a pole's joint has no
+    /// parent and grandparent).
+    UnknownJoint {
+        /// The joint index.
+        joint: usize,
+    },
+    /// A goal's or pole's target is NaN or infinite.
+    NonFiniteTarget {
+        /// Index of the goal (poles count after the goals).
+        goal: usize,
+    },
+    /// A joint's transform or angles are not finite.
+    NonFiniteJoint {
+        /// The joint index.
+        joint: usize,
+    },
+    /// The skeleton's placement is not finite.
+    NonFinitePlacement,
+    /// A free angle of a movable joint has `min > max` or a NaN limit.
+    InvalidLimits {
+        /// The joint index.
+        joint: usize,
+        /// The angle.
+        axis: usize,
+    },
+    /// A free angle of a movable joint has a non-positive or NaN stiffness.
+    InvalidStiffness {
+        /// The joint index.
+        joint: usize,
+        /// The angle.
+        axis: usize,
+    },
+    /// No movable joint has a free angle (and the root does not float).
+    NoFreeDof,
+    /// A setting is out of range.
+    InvalidSettings(&'static str),
+}
+
+impl fmt::Display for BodyError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::NoGoals => write!(f, "the full-body problem has no goal"),
+            Self::UnknownJoint { joint } => write!(f, "joint {joint} does not exist (or has no parent limb)"),
+            Self::NonFiniteTarget { goal } => write!(f, "the target of goal {goal} is NaN or infinite"),
+            Self::NonFiniteJoint { joint } => write!(f, "joint {joint} has a NaN or infinite transform"),
+            Self::NonFinitePlacement => write!(f, "the skeleton's placement is NaN or infinite"),
+            Self::InvalidLimits { joint, axis } => {
+                write!(f, "joint {joint} angle {axis} has min > max or NaN limits")
+            }
+            Self::InvalidStiffness { joint, axis } => {
+                write!(f, "joint {joint} angle {axis} has a non-positive or NaN stiffness")
+            }
+            Self::NoFreeDof => write!(f, "no movable joint has a free angle"),
+            Self::InvalidSettings(what) => write!(f, "invalid settings: {what}"),
+        }
+    }
+}
+
+impl core::error::Error for BodyError {}
+
+/// An unknown of the solve: an Euler angle of a joint, or one of the floating root's six.
+#[derive(Clone, Copy, Debug, Default)]
+struct Unknown {
+    joint: u32,
+    /// 0..3: angle of `joint`; 3..6: root translation along world X, Y, Z (in units of the
+    /// reach); 6..9: root rotation about world X, Y, Z.
+    axis: u8,
+    clamped: i8,
+    weight: f64,
+}
+
+/// What a block of rows is.
+#[derive(Clone, Copy, Debug)]
+enum BlockKind {
+    Position(usize),
+    Aim(usize),
+    Orientation(usize),
+    Pole(usize),
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Block {
+    kind: BlockKind,
+    /// The joint whose ancestors act on the rows.
+    joint: usize,
+    level: u8,
+    /// First row.
+    row: usize,
+}
+
+/// Reusable full-body solver state; keep one per thread.
+#[derive(Clone, Debug, Default)]
+pub struct BodySolver {
+    unknowns: Vec<Unknown>,
+    blocks: Vec<Block>,
+    /// `ancestors[b * len + j]`: joint `j` is block `b`'s joint or one of its ancestors.
+    ancestors: Vec<bool>,
+    /// Joints whose world transform is needed, parents first.
+    relevant: Vec<usize>,
+    world: Vec<Affine3A>,
+    /// World Euler axes of each relevant joint.
+    axes: Vec<[Vec3A; 3]>,
+    /// Row-major Jacobian, rows × unknowns.
+    jac: Vec<f64>,
+    err: Vec<f64>,
+    /// Active weight of each unknown this iteration.
+    active: Vec<f64>,
+    delta: Vec<f64>,
+    /// Scratch: effective rows of a level, small matrices, vectors.
+    jhat: Vec<f64>,
+    gram: Vec<f64>,
+    prev: Vec<f64>,
+    tmp: Vec<f64>,
+    before: Vec<f64>,
+    rhs: Vec<f64>,
+    best_angles: Vec<Vec3>,
+    accepted_angles: Vec<Vec3>,
+    goal_reports: Vec<GoalReport>,
+}
+
+const LIMIT_TOLERANCE: f32 = 1e-6;
+const STALL_FACTOR: f64 = 0.999;
+/// Largest angle change of the null-space levels (poles, rest pull) below which they count
+/// as settled, radians.
+const NULL_SETTLED: f64 = 1e-3;
+/// Largest orientation error one iteration aims to remove, radians.
+const MAX_ANGLE_ERROR_STEP: f32 = 0.5;
+
+impl BodySolver {
+    /// A solver with empty buffers.
+    #[must_use]
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Moves the problem's movable joints (and the placement, with a floating root) so that
+    /// the goals are met, primary ones first.
+    ///
+    /// On `Err` nothing was changed. On `Ok` the pose is the best one found (by primary error,
+    /// then secondary error), within limits when [`BodySettings::use_limits`] is set.
+    pub fn solve(
+        &mut self,
+        skeleton: &mut Skeleton,
+        problem: &BodyProblem,
+        settings: &BodySettings,
+    ) -> Result<BodyReport, BodyError> {
+        validate(settings)?;
+        self.prepare(skeleton, problem, settings)?;
+        let reach = self.reach(skeleton, problem);
+        let tolerances = Tolerances {
+            epsilon: settings.epsilon.resolve(reach),
+            angle: settings.angle_epsilon,
+            primary: settings.primary_epsilon.resolve(reach),
+            primary_angle: settings.angle_epsilon * 0.1,
+        };
+        let lambda = f64::from(settings.lambda * reach);
+        // Levenberg-Marquardt trust region as in the single-chain solver: a step that makes the
+        // weighted error grow is undone and the damping raised.
+        let max_boost = if lambda > 0.0 { f64::from(reach) * 2.0 / lambda } else { 1.0 };
+        let mut boost = 1.0f64;
+        let initial_placement = skeleton.placement;
+        let mut accepted_cost = f64::INFINITY;
+        let mut accepted_placement = skeleton.placement;
+        let mut errors = Vec::new();
+        let mut iterations = 0;
+        let mut restarts = 0;
+        let mut best_cost = f64::INFINITY;
+        let mut best_placement = skeleton.placement;
+        let mut stall_reference = f64::INFINITY;
+        let mut stall_since = 0;
+        let has_null = !problem.poles.is_empty() || settings.rest_weight > 0.0;
+        let mut null_motion = if has_null { f64::INFINITY } else { 0.0 };
+        let stop = loop {
+            self.forward(skeleton);
+            let (mut cost, mut worst, mut all) = self.rows(skeleton, problem, reach, &tolerances, settings);
+            if iterations > 0 && lambda > 0.0 {
+                if !all && cost > accepted_cost && boost < max_boost {
+                    skeleton.placement = accepted_placement;
+                    for (j, a) in skeleton.joints_mut().iter_mut().zip(&self.accepted_angles) {
+                        j.angles = *a;
+                    }
+                    self.forward(skeleton);
+                    (cost, worst, all) = self.rows(skeleton, problem, reach, &tolerances, settings);
+                    boost = (boost * 4.0).min(max_boost);
+                } else {
+                    boost = (boost * 0.5).max(1.0);
+                }
+            }
+            if cost <= accepted_cost || all {
+                accepted_cost = cost;
+                accepted_placement = skeleton.placement;
+                for (a, j) in self.accepted_angles.iter_mut().zip(skeleton.joints()) {
+                    *a = j.angles;
+                }
+            }
+            if settings.record_errors {
+                errors.push(worst as f32);
+            }
+            if cost < best_cost || (all && cost <= best_cost) {
+                best_cost = cost;
+                best_placement = skeleton.placement;
+                for (b, j) in self.best_angles.iter_mut().zip(skeleton.joints()) {
+                    *b = j.angles;
+                }
+            }
+            if all && null_motion <= NULL_SETTLED {
+                break StopReason::Reached;
+            }
+            if iterations >= settings.max_iterations {
+                break StopReason::MaxIterations;
+            }
+            let stalled = if cost < stall_reference * STALL_FACTOR {
+                stall_reference = cost;
+                stall_since = iterations;
+                false
+            } else {
+                iterations - stall_since >= settings.stall_iterations
+            };
+            let step = if stalled { None } else { self.step(skeleton, lambda * boost, settings) };
+            match step {
+                Some(null) => {
+                    null_motion = null;
+                    self.apply(skeleton, f64::from(reach), settings);
+                }
+                None if all => break StopReason::Reached,
+                None => {
+                    if restarts >= settings.restarts {
+                        break StopReason::Stalled;
+                    }
+                    restarts += 1;
+                    self.random_pose(skeleton, restarts);
+                    skeleton.placement = initial_placement;
+                    accepted_cost = f64::INFINITY;
+                    boost = 1.0;
+                    stall_reference = f64::INFINITY;
+                    stall_since = iterations;
+                    null_motion = if has_null { f64::INFINITY } else { 0.0 };
+                }
+            }
+            iterations += 1;
+        };
+        // Keep the best pose seen.
+        self.forward(skeleton);
+        let (cost, _, _) = self.rows(skeleton, problem, reach, &tolerances, settings);
+        if best_cost < cost {
+            skeleton.placement = best_placement;
+            for (j, b) in skeleton.joints_mut().iter_mut().zip(&self.best_angles) {
+                j.angles = *b;
+            }
+            self.forward(skeleton);
+            self.rows(skeleton, problem, reach, &tolerances, settings);
+        }
+        let reached = self.goal_reports.iter().all(|g| g.reached);
+        Ok(BodyReport {
+            reached,
+            iterations,
+            stop: Some(if reached { StopReason::Reached } else { stop }),
+            epsilon: tolerances.epsilon,
+            primary_epsilon: tolerances.primary,
+            restarts,
+            reach,
+            goals: self.goal_reports.clone(),
+            errors,
+        })
+    }
+
+    /// Every free angle of a movable joint to a deterministic pseudo-random value within its
+    /// limits (and ±π), for restart number `seed`.
+    fn random_pose(&mut self, skeleton: &mut Skeleton, seed: u32) {
+        let mut state = 0x9E37_79B9_7F4A_7C15_u64 ^ (u64::from(seed) << 32 | self.unknowns.len() as u64);
+        let joints = skeleton.joints_mut();
+        for u in &mut self.unknowns {
+            u.clamped = 0;
+            if u.axis >= 3 {
+                continue;
+            }
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            let t = (z >> 40) as f32 / (1u64 << 24) as f32;
+            let j = &mut joints[u.joint as usize];
+            let axis = u.axis as usize;
+            let lo = j.min[axis].max(-core::f32::consts::PI);
+            let hi = j.max[axis].min(core::f32::consts::PI);
+            j.angles[axis] = if lo <= hi { lo + (hi - lo) * t } else { j.min[axis] };
+        }
+    }
+
+    /// Validates the input, lists unknowns and row blocks, clamps the start pose.
+    fn prepare(
+        &mut self,
+        skeleton: &mut Skeleton,
+        problem: &BodyProblem,
+        settings: &BodySettings,
+    ) -> Result<(), BodyError> {
+        let len = skeleton.len();
+        if problem.goals.is_empty() {
+            return Err(BodyError::NoGoals);
+        }
+        if !skeleton.placement.is_finite() {
+            return Err(BodyError::NonFinitePlacement);
+        }
+        for (i, g) in problem.goals.iter().enumerate() {
+            if g.joint >= len {
+                return Err(BodyError::UnknownJoint { joint: g.joint });
+            }
+            let finite = g.position.is_finite()
+                && g.offset.is_finite()
+                && g.weight.is_finite()
+                && g.rotation_weight.is_finite()
+                && g.orientation.is_none_or(Quat::is_finite)
+                && g.aim.is_none_or(|a| a.is_finite() && a.length_squared() > 0.0);
+            if !finite {
+                return Err(BodyError::NonFiniteTarget { goal: i });
+            }
+        }
+        for (i, p) in problem.poles.iter().enumerate() {
+            let limb =
+                (p.joint < len).then(|| skeleton.parent(p.joint).and_then(|m| skeleton.parent(m))).flatten();
+            if limb.is_none() {
+                return Err(BodyError::UnknownJoint { joint: p.joint });
+            }
+            if !(p.pole.is_finite() && p.weight.is_finite()) {
+                return Err(BodyError::NonFiniteTarget { goal: problem.goals.len() + i });
+            }
+        }
+        for (i, j) in skeleton.joints().iter().enumerate() {
+            if !j.is_finite() {
+                return Err(BodyError::NonFiniteJoint { joint: i });
+            }
+        }
+        self.unknowns.clear();
+        for (i, joint) in skeleton.joints().iter().enumerate() {
+            if !problem.movable.get(i).copied().unwrap_or(false) {
+                continue;
+            }
+            for axis in 0..3 {
+                if !joint.dof.has(axis) {
+                    continue;
+                }
+                let (lo, hi) = (joint.min[axis], joint.max[axis]);
+                if lo.is_nan() || hi.is_nan() || lo > hi {
+                    return Err(BodyError::InvalidLimits { joint: i, axis });
+                }
+                let s = joint.stiffness[axis];
+                if !(s > 0.0) {
+                    return Err(BodyError::InvalidStiffness { joint: i, axis });
+                }
+                self.unknowns.push(Unknown {
+                    joint: i as u32,
+                    axis: axis as u8,
+                    clamped: 0,
+                    weight: 1.0 / f64::from(s),
+                });
+            }
+        }
+        if problem.floating_root && settings.root_weight > 0.0 {
+            for axis in 3..9 {
+                self.unknowns.push(Unknown {
+                    joint: 0,
+                    axis,
+                    clamped: 0,
+                    weight: f64::from(settings.root_weight),
+                });
+            }
+        }
+        if self.unknowns.is_empty() {
+            return Err(BodyError::NoFreeDof);
+        }
+        if settings.use_limits {
+            for (i, joint) in skeleton.joints_mut().iter_mut().enumerate() {
+                if problem.movable.get(i).copied().unwrap_or(false) {
+                    joint.clamp_to_limits();
+                }
+            }
+        }
+        // Row blocks, primary goals first, then secondary, then poles.
+        self.blocks.clear();
+        let mut row = 0;
+        for level in [Priority::Primary, Priority::Secondary] {
+            for (i, g) in problem.goals.iter().enumerate().filter(|(_, g)| g.priority == level) {
+                let level = level as u8;
+                if g.aim.is_some() {
+                    self.blocks.push(Block { kind: BlockKind::Aim(i), joint: g.joint, level, row });
+                    row += 3;
+                } else if g.weight > 0.0 {
+                    self.blocks.push(Block { kind: BlockKind::Position(i), joint: g.joint, level, row });
+                    row += 3;
+                }
+                if g.has_orientation() {
+                    self.blocks.push(Block { kind: BlockKind::Orientation(i), joint: g.joint, level, row });
+                    row += 3;
+                }
+            }
+        }
+        for (i, p) in problem.poles.iter().enumerate() {
+            let mid = skeleton.parent(p.joint).expect("checked above");
+            self.blocks.push(Block { kind: BlockKind::Pole(i), joint: p.joint.max(mid), level: 2, row });
+            row += 3;
+        }
+        // Ancestor tables and the joints forward kinematics needs.
+        self.ancestors.clear();
+        self.ancestors.resize(self.blocks.len() * len, false);
+        let mut needed = vec![false; len];
+        for (b, block) in self.blocks.iter().enumerate() {
+            let mut node = Some(block.joint);
+            let mut depth = 0;
+            while let Some(j) = node {
+                self.ancestors[b * len + j] = true;
+                needed[j] = true;
+                node = skeleton.parent(j);
+                depth += 1;
+                if depth > super::MAX_DEPTH {
+                    return Err(BodyError::UnknownJoint { joint: block.joint });
+                }
+            }
+        }
+        self.relevant.clear();
+        self.relevant.extend((0..len).filter(|&j| needed[j]));
+        let n = self.unknowns.len();
+        self.jac.clear();
+        self.jac.resize(row * n, 0.0);
+        self.err.clear();
+        self.err.resize(row, 0.0);
+        self.active.resize(n, 0.0);
+        self.delta.resize(n, 0.0);
+        self.world.resize(len, Affine3A::IDENTITY);
+        self.axes.resize(len, [Vec3A::ZERO; 3]);
+        self.best_angles.clear();
+        self.best_angles.extend(skeleton.joints().iter().map(|j| j.angles));
+        self.accepted_angles.clone_from(&self.best_angles);
+        self.goal_reports.clear();
+        self.goal_reports.resize(problem.goals.len(), GoalReport::default());
+        Ok(())
+    }
+
+    /// The length the relative settings scale by: the longest goal chain (sum of the world
+    /// lengths of the bones from its top movable joint to its effector), at least the
+    /// skeleton's size when nothing moves.
+    fn reach(&mut self, skeleton: &Skeleton, problem: &BodyProblem) -> f32 {
+        self.forward(skeleton);
+        let mut reach = 0.0f32;
+        for g in &problem.goals {
+            let mut length = self.world[g.joint].matrix3.mul_vec3a(Vec3A::from(g.offset)).length();
+            let mut node = g.joint;
+            let mut top_length = 0.0;
+            while let Some(p) = skeleton.parent(node) {
+                length += self.world[node].translation.distance(self.world[p].translation);
+                if problem.movable.get(p).copied().unwrap_or(false) {
+                    top_length = length;
+                }
+                node = p;
+            }
+            reach = reach.max(if problem.floating_root { length } else { top_length });
+        }
+        if reach > 0.0 && reach.is_finite() { reach } else { 1.0 }
+    }
+
+    /// World transforms and world Euler axes of the relevant joints.
+    fn forward(&mut self, skeleton: &Skeleton) {
+        let joints = skeleton.joints();
+        for &j in &self.relevant {
+            let joint = &joints[j];
+            let base = skeleton.parent(j).map_or(skeleton.placement, |p| self.world[p]);
+            let (rotation, axes) = joint.rotation_and_axes();
+            self.world[j] =
+                base * Affine3A::from_scale_rotation_translation(joint.scale, rotation, joint.translation);
+            let m = base.matrix3;
+            self.axes[j] = axes.map(|a| (m * a).normalize_or_zero());
+        }
+    }
+
+    /// Fills the Jacobian and error rows; returns (cost, worst relative error, all reached).
+    fn rows(
+        &mut self,
+        skeleton: &Skeleton,
+        problem: &BodyProblem,
+        reach: f32,
+        tolerances: &Tolerances,
+        settings: &BodySettings,
+    ) -> (f64, f64, bool) {
+        let len = skeleton.len();
+        let n = self.unknowns.len();
+        let max_error = settings.max_error_step * reach;
+        let root_pivot = self.world.first().map_or(Vec3A::ZERO, |w| w.translation);
+        for r in self.goal_reports.iter_mut() {
+            *r = GoalReport { reached: true, error: 0.0, angle_error: 0.0 };
+        }
+        let mut cost = 0.0f64;
+        let mut worst = 0.0f64;
+        for b in 0..self.blocks.len() {
+            let block = self.blocks[b];
+            let anc = &self.ancestors[b * len..(b + 1) * len];
+            let (epsilon, angle_epsilon) = if block.level == 0 {
+                (tolerances.primary, tolerances.primary_angle)
+            } else {
+                (tolerances.epsilon, tolerances.angle)
+            };
+            // The point the rows act on (for position-like rows), the row scale and the error.
+            let (point, scale, error, rotational) = match block.kind {
+                BlockKind::Position(g) => {
+                    let goal = &problem.goals[g];
+                    let p = self.world[goal.joint].transform_point3a(Vec3A::from(goal.offset));
+                    let e = Vec3A::from(goal.position) - p;
+                    let d = e.length();
+                    let report = &mut self.goal_reports[g];
+                    report.error = d;
+                    report.reached &= d <= epsilon;
+                    let relative = f64::from(d / epsilon.max(f32::MIN_POSITIVE));
+                    cost += level_factor(block.level) * relative * relative;
+                    worst = worst.max(relative);
+                    (p, goal.weight, if d > max_error { e * (max_error / d) } else { e }, false)
+                }
+                BlockKind::Aim(g) => {
+                    let goal = &problem.goals[g];
+                    let world = self.world[goal.joint];
+                    let origin = world.translation;
+                    let to_target = Vec3A::from(goal.position) - origin;
+                    let range = to_target.length().max(1e-3 * reach);
+                    let dir = (world.matrix3 * Vec3A::from(goal.aim.unwrap_or(Vec3::X))).normalize_or_zero();
+                    let p = origin + dir * range;
+                    let angle = dir.angle_between(to_target).min(core::f32::consts::PI);
+                    let report = &mut self.goal_reports[g];
+                    report.error = p.distance(Vec3A::from(goal.position));
+                    report.angle_error = angle;
+                    report.reached &= angle <= angle_epsilon;
+                    let relative = f64::from(angle / angle_epsilon.max(f32::MIN_POSITIVE));
+                    cost += level_factor(block.level) * relative * relative;
+                    worst = worst.max(relative);
+                    let e = Vec3A::from(goal.position) - p;
+                    let d = e.length();
+                    let s = goal.weight.max(0.0) * reach / range;
+                    (
+                        p,
+                        s,
+                        if d > max_error / s.max(1e-6) { e * (max_error / s.max(1e-6) / d) } else { e },
+                        false,
+                    )
+                }
+                BlockKind::Orientation(g) => {
+                    let goal = &problem.goals[g];
+                    let (_, current, _) = self.world[goal.joint].to_scale_rotation_translation();
+                    let target = goal.orientation.unwrap_or(Quat::IDENTITY);
+                    let mut q = target * current.conjugate();
+                    if q.w < 0.0 {
+                        q = -q;
+                    }
+                    let v = Vec3A::new(q.x, q.y, q.z);
+                    let sin_half = v.length();
+                    let angle = 2.0 * sin_half.atan2(q.w);
+                    let report = &mut self.goal_reports[g];
+                    report.angle_error = angle;
+                    report.reached &= angle <= angle_epsilon;
+                    let relative = f64::from(angle / angle_epsilon.max(f32::MIN_POSITIVE));
+                    cost += level_factor(block.level) * relative * relative;
+                    worst = worst.max(relative);
+                    let step_angle = angle.min(MAX_ANGLE_ERROR_STEP);
+                    let e = if sin_half > 0.0 { v * (step_angle / sin_half) } else { Vec3A::ZERO };
+                    let s = goal.rotation_weight * reach;
+                    (Vec3A::ZERO, s, e, true)
+                }
+                BlockKind::Pole(i) => {
+                    let pole = &problem.poles[i];
+                    let mid = skeleton.parent(pole.joint).expect("checked in prepare");
+                    let top = skeleton.parent(mid).expect("checked in prepare");
+                    let (a, m, e) = (
+                        self.world[top].translation,
+                        self.world[mid].translation,
+                        self.world[pole.joint].translation,
+                    );
+                    let axis = (e - a).normalize_or_zero();
+                    let centre = a + axis * (m - a).dot(axis);
+                    let radius = m.distance(centre);
+                    let towards = Vec3A::from(pole.pole) - centre;
+                    let towards = towards - axis * towards.dot(axis);
+                    let error = if radius > 0.0 && towards.length_squared() > 0.0 {
+                        centre + towards.normalize() * radius - m
+                    } else {
+                        Vec3A::ZERO
+                    };
+                    let d = error.length();
+                    (m, pole.weight, if d > max_error { error * (max_error / d) } else { error }, false)
+                }
+            };
+            let row = block.row;
+            for r in 0..3 {
+                self.err[row + r] = f64::from(error[r] * scale);
+            }
+            let rows = &mut self.jac[row * n..(row + 3) * n];
+            for (k, u) in self.unknowns.iter().enumerate() {
+                let c = match u.axis {
+                    0..3 => {
+                        let j = u.joint as usize;
+                        if !anc[j] {
+                            Vec3A::ZERO
+                        } else {
+                            let axis = self.axes[j][u.axis as usize];
+                            if rotational { axis } else { axis.cross(point - self.world[j].translation) }
+                        }
+                    }
+                    3..6 if rotational => Vec3A::ZERO,
+                    3..6 => Vec3A::AXES[(u.axis - 3) as usize] * reach,
+                    _ => {
+                        let axis = Vec3A::AXES[(u.axis - 6) as usize];
+                        if rotational { axis } else { axis.cross(point - root_pivot) }
+                    }
+                };
+                for r in 0..3 {
+                    rows[r * n + k] = f64::from(c[r] * scale);
+                }
+            }
+        }
+        let all = self.goal_reports.iter().all(|g| g.reached);
+        (cost, worst, all)
+    }
+
+    /// One task-priority damped least-squares step into `delta`. Returns the largest angle
+    /// change due to the null-space levels (poles, rest pull), or `None` if nothing can move.
+    fn step(&mut self, skeleton: &Skeleton, lambda: f64, settings: &BodySettings) -> Option<f64> {
+        let n = self.unknowns.len();
+        let rows = self.err.len();
+        let joints = skeleton.joints();
+        // Active set: an angle on a limit that the error (or the last step) pushes further out
+        // sits this step out.
+        let mut any = false;
+        for (k, u) in self.unknowns.iter().enumerate() {
+            let mut w = u.weight;
+            if settings.use_limits && u.axis < 3 {
+                let j = &joints[u.joint as usize];
+                let axis = u.axis as usize;
+                let theta = j.angles[axis];
+                let at_max = theta >= j.max[axis] - LIMIT_TOLERANCE;
+                let at_min = theta <= j.min[axis] + LIMIT_TOLERANCE;
+                if at_max || at_min {
+                    let gradient: f64 = (0..rows).map(|r| self.jac[r * n + k] * self.err[r]).sum();
+                    if (at_max && (u.clamped > 0 || gradient > 0.0))
+                        || (at_min && (u.clamped < 0 || gradient < 0.0))
+                    {
+                        w = 0.0;
+                    }
+                }
+            }
+            self.active[k] = w;
+            any |= w > 0.0;
+        }
+        if !any {
+            return None;
+        }
+        self.delta.iter_mut().for_each(|d| *d = 0.0);
+        // Level boundaries (rows are sorted by level).
+        let mut bounds = [rows; 4];
+        bounds[0] = 0;
+        for level in 1..3u8 {
+            bounds[level as usize] = self.blocks.iter().find(|b| b.level >= level).map_or(rows, |b| b.row);
+        }
+        let lambda2 = lambda * lambda;
+        let mut null_largest = 0.0f64;
+        for level in 0..3 {
+            let (a, b) = (bounds[level], bounds[level + 1]);
+            if a == b {
+                continue;
+            }
+            if level == 2 {
+                self.before.clone_from(&self.delta);
+            }
+            self.level_step(a, b, lambda2)?;
+            if level == 2 {
+                null_largest =
+                    self.delta.iter().zip(&self.before).fold(0.0, |m, (d, b)| m.max((d - b).abs()));
+            }
+        }
+        if settings.rest_weight > 0.0 {
+            // z = −β·θ projected onto the null space of every row: z − W·Jᵀ·(J·W·Jᵀ)⁻¹·J·z.
+            let beta = f64::from(settings.rest_weight);
+            self.tmp.clear();
+            for (k, u) in self.unknowns.iter().enumerate() {
+                let z = if u.axis < 3 && self.active[k] > 0.0 {
+                    -beta * f64::from(joints[u.joint as usize].angles[u.axis as usize])
+                } else {
+                    0.0
+                };
+                self.tmp.push(z);
+            }
+            self.project_tmp(rows);
+            for (d, p) in self.delta.iter_mut().zip(&self.tmp) {
+                *d += p;
+                null_largest = null_largest.max(p.abs());
+            }
+        }
+        let mut largest = 0.0f64;
+        for (k, u) in self.unknowns.iter().enumerate() {
+            let d = self.delta[k];
+            if !d.is_finite() {
+                return None;
+            }
+            if u.axis < 3 || u.axis >= 6 {
+                largest = largest.max(d.abs());
+            }
+        }
+        if !(largest > 0.0) {
+            return None;
+        }
+        let step = f64::from(settings.step);
+        let cap = f64::from(settings.max_angle_step);
+        let scale = if largest * step > cap { cap / largest } else { step };
+        for d in &mut self.delta {
+            *d *= scale;
+        }
+        Some(null_largest * scale)
+    }
+
+    /// Damped least squares for rows `a..b` in the null space of rows `0..a`, added to `delta`.
+    fn level_step(&mut self, a: usize, b: usize, lambda2: f64) -> Option<()> {
+        let n = self.unknowns.len();
+        let r = b - a;
+        // Effective rows Ĵ = J_l − X·J_prev with X = (J_l·W·J_prevᵀ)·(J_prev·W·J_prevᵀ)⁻¹.
+        self.jhat.clear();
+        self.jhat.extend_from_slice(&self.jac[a * n..b * n]);
+        if a > 0 {
+            self.gram_of_rows(0, a);
+            let mu = regulariser(&self.gram, a);
+            for i in 0..a {
+                self.gram[i * a + i] += mu;
+            }
+            if !cholesky_in_place(&mut self.gram, a) {
+                return None;
+            }
+            for i in 0..r {
+                // c = J_prev·W·J_iᵀ.
+                self.rhs.clear();
+                for p in 0..a {
+                    let mut s = 0.0;
+                    for k in 0..n {
+                        s += self.jac[p * n + k] * self.active[k] * self.jac[(a + i) * n + k];
+                    }
+                    self.rhs.push(s);
+                }
+                cholesky_solve(&self.gram, a, &mut self.rhs);
+                for p in 0..a {
+                    let x = self.rhs[p];
+                    if x != 0.0 {
+                        for k in 0..n {
+                            self.jhat[i * n + k] -= x * self.jac[p * n + k];
+                        }
+                    }
+                }
+            }
+        }
+        // G = Ĵ·W·Ĵᵀ + λ²·I and the residual eₗ − Jₗ·Δθ.
+        self.gram.clear();
+        self.gram.resize(r * r, 0.0);
+        for i in 0..r {
+            for j in 0..=i {
+                let mut s = 0.0;
+                for k in 0..n {
+                    s += self.jhat[i * n + k] * self.active[k] * self.jhat[j * n + k];
+                }
+                self.gram[i * r + j] = s;
+                self.gram[j * r + i] = s;
+            }
+        }
+        let floor = regulariser(&self.gram, r);
+        for i in 0..r {
+            self.gram[i * r + i] += lambda2 + floor;
+        }
+        if !cholesky_in_place(&mut self.gram, r) {
+            return None;
+        }
+        self.rhs.clear();
+        for i in 0..r {
+            let mut s = self.err[a + i];
+            for k in 0..n {
+                s -= self.jac[(a + i) * n + k] * self.delta[k];
+            }
+            self.rhs.push(s);
+        }
+        cholesky_solve(&self.gram, r, &mut self.rhs);
+        for i in 0..r {
+            let y = self.rhs[i];
+            for k in 0..n {
+                self.delta[k] += self.active[k] * self.jhat[i * n + k] * y;
+            }
+        }
+        Some(())
+    }
+
+    /// `J_rows·W·J_rowsᵀ` of rows `a..b` into `gram` (`(b−a)²`, row major).
+    fn gram_of_rows(&mut self, a: usize, b: usize) {
+        let n = self.unknowns.len();
+        let r = b - a;
+        self.gram.clear();
+        self.gram.resize(r * r, 0.0);
+        for i in 0..r {
+            for j in 0..=i {
+                let mut s = 0.0;
+                for k in 0..n {
+                    s += self.jac[(a + i) * n + k] * self.active[k] * self.jac[(a + j) * n + k];
+                }
+                self.gram[i * r + j] = s;
+                self.gram[j * r + i] = s;
+            }
+        }
+    }
+
+    /// Projects `tmp` (a joint-space motion `z`) in place onto the null space of rows
+    /// `0..rows`: `z − W·Jᵀ·(J·W·Jᵀ)⁻¹·J·z`. Returns `false` (and zeroes `tmp`) if the system is
+    /// singular.
+    fn project_tmp(&mut self, rows: usize) -> bool {
+        let n = self.unknowns.len();
+        if rows == 0 {
+            return true;
+        }
+        self.gram_of_rows(0, rows);
+        let mu = regulariser(&self.gram, rows);
+        for i in 0..rows {
+            self.gram[i * rows + i] += mu;
+        }
+        if !cholesky_in_place(&mut self.gram, rows) {
+            self.tmp.iter_mut().for_each(|z| *z = 0.0);
+            return false;
+        }
+        self.prev.clear();
+        for r in 0..rows {
+            let row = &self.jac[r * n..(r + 1) * n];
+            self.prev.push(row.iter().zip(&self.tmp).map(|(j, z)| j * z).sum());
+        }
+        cholesky_solve(&self.gram, rows, &mut self.prev);
+        for r in 0..rows {
+            let y = self.prev[r];
+            let row = &self.jac[r * n..(r + 1) * n];
+            for ((z, j), w) in self.tmp.iter_mut().zip(row).zip(&self.active) {
+                *z -= w * j * y;
+            }
+        }
+        true
+    }
+
+    /// Adds `delta` to the angles (clamped) and to the floating root.
+    fn apply(&mut self, skeleton: &mut Skeleton, reach: f64, settings: &BodySettings) {
+        let root_pivot = Vec3::from(self.world.first().map_or(Vec3A::ZERO, |w| w.translation));
+        let mut translation = Vec3::ZERO;
+        let mut rotation = Vec3::ZERO;
+        let joints = skeleton.joints_mut();
+        for (u, &d) in self.unknowns.iter_mut().zip(&self.delta) {
+            match u.axis {
+                0..3 => {
+                    let j = &mut joints[u.joint as usize];
+                    let axis = u.axis as usize;
+                    let mut theta = j.angles[axis] + d as f32;
+                    u.clamped = 0;
+                    if settings.use_limits {
+                        if theta > j.max[axis] {
+                            theta = j.max[axis];
+                            u.clamped = 1;
+                        } else if theta < j.min[axis] {
+                            theta = j.min[axis];
+                            u.clamped = -1;
+                        }
+                    }
+                    j.angles[axis] = theta;
+                }
+                3..6 => translation[(u.axis - 3) as usize] = (d * reach) as f32,
+                _ => rotation[(u.axis - 6) as usize] = d as f32,
+            }
+        }
+        if translation != Vec3::ZERO || rotation != Vec3::ZERO {
+            let turn = Affine3A::from_rotation_translation(Quat::from_scaled_axis(rotation), Vec3::ZERO);
+            let about = Affine3A::from_translation(root_pivot + translation)
+                * turn
+                * Affine3A::from_translation(-root_pivot);
+            let placed = about * skeleton.placement;
+            if placed.is_finite() {
+                skeleton.placement = placed;
+            }
+        }
+    }
+}
+
+/// Tolerances in force, world units and radians.
+struct Tolerances {
+    epsilon: f32,
+    angle: f32,
+    primary: f32,
+    primary_angle: f32,
+}
+
+/// Primary goals weigh far more in the cost that picks the best pose.
+fn level_factor(level: u8) -> f64 {
+    if level == 0 { 1e4 } else { 1.0 }
+}
+
+/// A tiny diagonal term that keeps a rank-deficient system (a goal no movable joint can
+/// affect) defined without changing a well-posed one.
+fn regulariser(gram: &[f64], n: usize) -> f64 {
+    let trace: f64 = (0..n).map(|i| gram[i * n + i]).sum();
+    1e-9 * trace / n.max(1) as f64 + 1e-30
+}
+
+fn validate(settings: &BodySettings) -> Result<(), BodyError> {
+    let bad = |what| Err(BodyError::InvalidSettings(what));
+    if !(settings.lambda.is_finite() && settings.lambda >= 0.0) {
+        return bad("lambda must be finite and not negative");
+    }
+    if !(settings.step.is_finite() && settings.step > 0.0) {
+        return bad("step must be finite and positive");
+    }
+    if !matches!(settings.epsilon, Tolerance::Absolute(e) | Tolerance::Relative(e) if e.is_finite() && e >= 0.0)
+    {
+        return bad("epsilon must be finite and not negative");
+    }
+    if !matches!(settings.primary_epsilon, Tolerance::Absolute(e) | Tolerance::Relative(e) if e.is_finite() && e >= 0.0)
+    {
+        return bad("primary_epsilon must be finite and not negative");
+    }
+    if !(settings.angle_epsilon.is_finite() && settings.angle_epsilon >= 0.0) {
+        return bad("angle_epsilon must be finite and not negative");
+    }
+    if !(settings.max_angle_step > 0.0 && settings.max_error_step > 0.0) {
+        return bad("max_angle_step and max_error_step must be positive");
+    }
+    if !(settings.rest_weight.is_finite() && settings.rest_weight >= 0.0) {
+        return bad("rest_weight must be finite and not negative");
+    }
+    if !(settings.root_weight.is_finite() && settings.root_weight >= 0.0) {
+        return bad("root_weight must be finite and not negative");
+    }
+    Ok(())
+}

@@ -1,0 +1,359 @@
+//! Full-body IK on the bundled humanoid's skeleton, through the public solver API: two hands
+//! sharing a spine, a planted foot, orientation goals, pole hints and pins.
+//!
+//! The skeleton (34 joints, limits, stiffness) comes from the generator of
+//! `assets/models/humanoid.glb`, so these are the joints the examples move. Rates are printed
+//! (`cargo test --test full_body -- --nocapture`).
+
+#[path = "../examples/support/humanoid_glb.rs"]
+mod humanoid_glb;
+
+use bevy_jacobian_ik::solver::{
+    BodyError, BodyProblem, BodySettings, BodySolver, Dof, Goal, Joint, PoleHint, Priority, Skeleton,
+    SolveSettings, Solver,
+};
+use glam::{Affine3A, Quat, Vec3};
+
+/// The humanoid's skeleton as solver joints, and a name lookup.
+fn humanoid() -> (Skeleton, impl Fn(&str) -> usize) {
+    let specs = humanoid_glb::skeleton();
+    let mut skeleton = Skeleton::new(Affine3A::IDENTITY);
+    for spec in &specs {
+        let mut joint = Joint::fixed(spec.translation).with_rest(spec.rotation);
+        if let Some(ik) = spec.ik {
+            joint.dof = Dof::from_flags(ik.dof.contains('x'), ik.dof.contains('y'), ik.dof.contains('z'));
+            joint.min = Vec3::from(ik.min.map(f32::to_radians));
+            joint.max = Vec3::from(ik.max.map(f32::to_radians));
+            joint.stiffness = Vec3::from(ik.stiffness);
+        }
+        skeleton.add(spec.parent, joint).expect("parents come first");
+    }
+    let names: Vec<&'static str> = specs.iter().map(|s| s.name).collect();
+    (skeleton, move |name: &str| {
+        names.iter().position(|n| *n == name).unwrap_or_else(|| panic!("no joint {name}"))
+    })
+}
+
+/// Deterministic uniform numbers in [0, 1).
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> f32 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+/// Random angles within the limits for the movable joints, zero elsewhere.
+fn random_pose(skeleton: &mut Skeleton, movable: &[bool], rng: &mut Rng) {
+    for (joint, &m) in skeleton.joints_mut().iter_mut().zip(movable) {
+        joint.angles = Vec3::ZERO;
+        if !m {
+            continue;
+        }
+        for axis in 0..3 {
+            if joint.dof.has(axis) {
+                joint.angles[axis] = joint.min[axis] + (joint.max[axis] - joint.min[axis]) * rng.next();
+            }
+        }
+    }
+}
+
+fn rest_pose(skeleton: &mut Skeleton) {
+    for joint in skeleton.joints_mut() {
+        joint.angles = Vec3::ZERO;
+    }
+}
+
+fn within_limits(skeleton: &Skeleton) -> bool {
+    skeleton.joints().iter().all(|j| {
+        (0..3).all(|a| !j.dof.has(a) || (j.angles[a] >= j.min[a] - 1e-5 && j.angles[a] <= j.max[a] + 1e-5))
+    })
+}
+
+fn position(skeleton: &Skeleton, joint: usize) -> Vec3 {
+    Vec3::from(skeleton.world_transform(joint).translation)
+}
+
+fn rotation(skeleton: &Skeleton, joint: usize) -> Quat {
+    skeleton.world_transform(joint).to_scale_rotation_translation().1
+}
+
+#[test]
+fn two_hands_with_a_shared_spine_beat_sequential_chains() {
+    let (mut skeleton, index) = humanoid();
+    let (spine, left, right) = (index("Spine"), index("LeftHand"), index("RightHand"));
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, spine, left).expect("connected");
+    problem.add_chain(&skeleton, spine, right).expect("connected");
+    let movable = problem.movable.clone();
+    let settings = BodySettings::default();
+    let mut body = BodySolver::new();
+    let mut single = Solver::new();
+    let mut rng = Rng(7);
+    let cases = 1000;
+    let (mut joint_ok, mut sequential_ok, mut iterations) = (0, 0, Vec::new());
+    for _ in 0..cases {
+        random_pose(&mut skeleton, &movable, &mut rng);
+        let targets = [position(&skeleton, left), position(&skeleton, right)];
+
+        // Jointly.
+        rest_pose(&mut skeleton);
+        problem.goals.clear();
+        problem.goals.push(Goal::position(left, targets[0]));
+        problem.goals.push(Goal::position(right, targets[1]));
+        let report = body.solve(&mut skeleton, &problem, &settings).expect("valid problem");
+        assert!(within_limits(&skeleton), "limits hold");
+        let eps = report.epsilon * 1.001;
+        let both = position(&skeleton, left).distance(targets[0]) <= eps
+            && position(&skeleton, right).distance(targets[1]) <= eps;
+        assert_eq!(both, report.reached, "the report tells the truth: {report:?}");
+        joint_ok += usize::from(both);
+        iterations.push(report.iterations);
+
+        // One chain after the other, same tolerance.
+        rest_pose(&mut skeleton);
+        for (end, target) in [(left, targets[0]), (right, targets[1])] {
+            let mut chain = skeleton.chain(spine, end, Vec3::ZERO).expect("connected");
+            let s = SolveSettings::default()
+                .with_epsilon(bevy_jacobian_ik::solver::Tolerance::Absolute(report.epsilon));
+            single.solve(&mut chain.chain, target, &s).expect("valid chain");
+            skeleton.apply(&chain);
+        }
+        let both = position(&skeleton, left).distance(targets[0]) <= eps
+            && position(&skeleton, right).distance(targets[1]) <= eps;
+        sequential_ok += usize::from(both);
+    }
+    iterations.sort_unstable();
+    let rate = |n: usize| 100.0 * n as f64 / cases as f64;
+    println!(
+        "two hands, shared spine, {cases} FK cases: joint solve {:.1}% (median {} iterations, p95 {}), \
+         sequential chains {:.1}%",
+        rate(joint_ok),
+        iterations[cases / 2],
+        iterations[cases * 95 / 100],
+        rate(sequential_ok)
+    );
+    assert!(rate(joint_ok) >= 97.0, "joint solve reached {:.1}% < 97%", rate(joint_ok));
+    assert!(joint_ok > sequential_ok, "joint solve must beat sequential chains");
+}
+
+/// Both feet planted (primary position + orientation), the root free to move, the right hand
+/// reaching a target it can only get to by bending the whole body.
+fn planted_feet_case(priority: Priority) -> (f32, f32, bool) {
+    let (mut skeleton, index) = humanoid();
+    let (spine, hand) = (index("Spine"), index("RightHand"));
+    let feet = [index("LeftFoot"), index("RightFoot")];
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, spine, hand).expect("connected");
+    for (foot, thigh) in feet.iter().zip(["LeftThigh", "RightThigh"]) {
+        problem.add_chain(&skeleton, index(thigh), *foot).expect("connected");
+    }
+    problem.floating_root = true;
+    let planted: Vec<(Vec3, Quat)> =
+        feet.iter().map(|&f| (position(&skeleton, f), rotation(&skeleton, f))).collect();
+    for (&foot, &(p, q)) in feet.iter().zip(&planted) {
+        problem.goals.push(Goal::position(foot, p).with_orientation(q, 1.0).with_priority(priority));
+    }
+    // Low and to the front right: the arm alone cannot get there, the feet are no help, the
+    // spine and a lowered, turned pelvis are.
+    let target = Vec3::new(-0.55, 0.65, 0.45);
+    problem.goals.push(Goal::position(hand, target));
+    let report = BodySolver::new().solve(&mut skeleton, &problem, &BodySettings::default()).expect("valid");
+    let moved = feet
+        .iter()
+        .zip(&planted)
+        .map(|(&f, &(p, _))| position(&skeleton, f).distance(p))
+        .fold(0.0f32, f32::max);
+    let turned = feet
+        .iter()
+        .zip(&planted)
+        .map(|(&f, &(_, q))| rotation(&skeleton, f).angle_between(q))
+        .fold(0.0f32, f32::max);
+    let hand_error = position(&skeleton, hand).distance(target);
+    assert!(within_limits(&skeleton), "limits hold");
+    (moved, turned, report.goals[2].reached || hand_error <= report.epsilon)
+}
+
+#[test]
+fn planted_feet_hold_while_a_hand_reaches() {
+    let height = 1.75;
+    let (moved, turned, hand_reached) = planted_feet_case(Priority::Primary);
+    let (moved_secondary, _, _) = planted_feet_case(Priority::Secondary);
+    println!(
+        "planted feet (primary): moved {moved:.2e} m, turned {:.3}°, hand reached: {hand_reached}; \
+         same goals as secondary: feet moved {moved_secondary:.2e} m",
+        turned.to_degrees()
+    );
+    assert!(moved < 1e-4 * height, "a primary foot moved {moved} m");
+    assert!(turned.to_degrees() < 0.5, "a primary foot turned {}°", turned.to_degrees());
+    assert!(hand_reached, "the hand reaches by moving the body");
+}
+
+#[test]
+fn orientation_goals_converge() {
+    let (mut skeleton, index) = humanoid();
+    let (upper, hand) = (index("RightUpperArm"), index("RightHand"));
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, upper, hand).expect("connected");
+    let movable = problem.movable.clone();
+    let mut solver = BodySolver::new();
+    let mut rng = Rng(11);
+    let cases = 300;
+    // Six rows on a seven-angle arm with tight wrist limits, from a cold rest pose, through a
+    // shoulder whose range crosses the Euler singularity: it takes more restarts than a
+    // position goal (with the defaults, 100 iterations and 4 restarts, 94% of these converge;
+    // a warm start from the last frame's pose is the usual case in a game).
+    let settings = BodySettings { max_iterations: 300, restarts: 8, ..BodySettings::default() };
+    let (mut ok, mut worst) = (0, 0.0f32);
+    for _ in 0..cases {
+        random_pose(&mut skeleton, &movable, &mut rng);
+        // The hand's palm point, so the orientation matters for the position too.
+        let offset = Vec3::new(-0.08, 0.0, 0.0);
+        let target = skeleton.world_transform(hand).transform_point3(offset);
+        let q = rotation(&skeleton, hand);
+        rest_pose(&mut skeleton);
+        problem.goals.clear();
+        problem.goals.push(Goal::position(hand, target).with_offset(offset).with_orientation(q, 1.0));
+        let report = solver.solve(&mut skeleton, &problem, &settings).expect("valid");
+        let angle = rotation(&skeleton, hand).angle_between(q).to_degrees();
+        let distance = skeleton.world_transform(hand).transform_point3(offset).distance(target);
+        if angle <= 0.5 && distance <= report.epsilon * 1.001 {
+            ok += 1;
+            worst = worst.max(angle);
+        }
+    }
+    let rate = 100.0 * f64::from(ok) / f64::from(cases);
+    println!(
+        "hand position + orientation, {cases} FK cases: {rate:.1}% within 0.5° (worst of those {worst:.3}°)"
+    );
+    assert!(rate >= 97.0, "orientation goals reached in {rate:.1}% of cases");
+}
+
+/// Angle between the elbow's offset from the shoulder–hand line and the pole's, degrees.
+fn bend_angle(skeleton: &Skeleton, hand: usize, pole: Vec3) -> f32 {
+    let elbow = skeleton.parent(hand).expect("hand has an elbow");
+    let shoulder = skeleton.parent(elbow).expect("elbow has a shoulder");
+    let (s, e, h) = (position(skeleton, shoulder), position(skeleton, elbow), position(skeleton, hand));
+    let axis = (h - s).normalize();
+    let off = |p: Vec3| (p - s) - axis * (p - s).dot(axis);
+    off(e).angle_between(off(pole)).to_degrees()
+}
+
+#[test]
+fn pole_hints_set_the_bend_plane() {
+    let (mut skeleton, index) = humanoid();
+    let (upper, hand) = (index("RightUpperArm"), index("RightHand"));
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, upper, hand).expect("connected");
+    let mut solver = BodySolver::new();
+    let shoulder = position(&skeleton, upper);
+    let targets = [Vec3::new(-0.35, 1.15, 0.35), Vec3::new(-0.45, 1.3, 0.25), Vec3::new(-0.3, 1.05, 0.3)];
+    // Elbow down and out, or elbow up and out (a "chicken wing").
+    let poles = [shoulder + Vec3::new(-0.3, -0.6, -0.1), shoulder + Vec3::new(-0.5, 0.3, -0.2)];
+    for target in targets {
+        let mut bends = Vec::new();
+        for pole in [None, Some(poles[0]), Some(poles[1])] {
+            rest_pose(&mut skeleton);
+            problem.goals.clear();
+            problem.goals.push(Goal::position(hand, target));
+            problem.poles.clear();
+            problem.poles.extend(pole.map(|pole| PoleHint { joint: hand, pole, weight: 1.0 }));
+            let report = solver.solve(&mut skeleton, &problem, &BodySettings::default()).expect("valid");
+            assert!(report.reached, "target {target} reached with pole {pole:?}: {report:?}");
+            assert!(within_limits(&skeleton), "limits hold");
+            bends.push((
+                pole,
+                pole.map(|p| bend_angle(&skeleton, hand, p)),
+                position(&skeleton, index("RightForearm")),
+            ));
+        }
+        let (_, down, elbow_down) = bends[1];
+        let (_, up, elbow_up) = bends[2];
+        let (down, up) = (down.expect("pole"), up.expect("pole"));
+        println!(
+            "target {target}: elbow {down:.1}° from the low pole, {up:.1}° from the high pole; elbows {:.3} m apart",
+            elbow_down.distance(elbow_up)
+        );
+        assert!(down < 20.0 && up < 20.0, "the elbow points at its pole ({down:.1}°, {up:.1}°)");
+        assert!(elbow_down.distance(elbow_up) > 0.05, "different poles, different bend planes");
+    }
+}
+
+#[test]
+fn a_pinned_hand_stays_while_the_other_reaches() {
+    let (mut skeleton, index) = humanoid();
+    let (left, right) = (index("LeftHand"), index("RightHand"));
+    let before = skeleton.world_transform(left);
+    let mut problem = BodyProblem::new(&skeleton);
+    let pinned = problem.add_chain(&skeleton, left, right).expect("connected");
+    assert!(pinned && problem.floating_root, "left hand is not an ancestor of the right: pinned");
+    let target = Vec3::new(-0.3, 1.0, 0.45);
+    problem.goals.push(Goal::position(right, target));
+    let report = BodySolver::new().solve(&mut skeleton, &problem, &BodySettings::default()).expect("valid");
+    assert!(report.reached, "right hand reached: {report:?}");
+    let after = skeleton.world_transform(left);
+    let moved = after.translation.distance(before.translation);
+    assert!(moved < 1e-5 * report.reach, "left hand moved {moved}");
+    assert!(skeleton.placement != Affine3A::IDENTITY, "the body moved about the pinned hand");
+}
+
+#[test]
+fn bad_input_is_an_error_value() {
+    let (mut skeleton, index) = humanoid();
+    let hand = index("RightHand");
+    let settings = BodySettings::default();
+    let mut solver = BodySolver::new();
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, index("RightUpperArm"), hand).expect("connected");
+    let untouched = skeleton.clone();
+    assert_eq!(solver.solve(&mut skeleton, &problem, &settings).err(), Some(BodyError::NoGoals), "no goals");
+    let mut p = problem.clone().with_goal(Goal::position(hand, Vec3::NAN));
+    assert_eq!(
+        solver.solve(&mut skeleton, &p, &settings).err(),
+        Some(BodyError::NonFiniteTarget { goal: 0 }),
+        "NaN"
+    );
+    p.goals[0] = Goal::position(999, Vec3::ONE);
+    assert_eq!(
+        solver.solve(&mut skeleton, &p, &settings).err(),
+        Some(BodyError::UnknownJoint { joint: 999 }),
+        "joint"
+    );
+    p.goals[0] = Goal::position(hand, Vec3::ONE);
+    let mut bad = skeleton.clone();
+    bad.joints_mut()[hand - 1].min.y = 1.0;
+    bad.joints_mut()[hand - 1].max.y = -1.0;
+    assert!(
+        matches!(solver.solve(&mut bad, &p, &settings), Err(BodyError::InvalidLimits { .. })),
+        "min > max"
+    );
+    let mut bad = skeleton.clone();
+    bad.joints_mut()[hand].translation.x = f32::INFINITY;
+    assert!(matches!(solver.solve(&mut bad, &p, &settings), Err(BodyError::NonFiniteJoint { .. })), "inf");
+    let nothing = BodyProblem::new(&skeleton).with_goal(Goal::position(hand, Vec3::ONE));
+    assert_eq!(
+        solver.solve(&mut skeleton, &nothing, &settings).err(),
+        Some(BodyError::NoFreeDof),
+        "nothing moves"
+    );
+    let p = p.with_pole(PoleHint { joint: 0, pole: Vec3::ONE, weight: 1.0 });
+    assert!(
+        matches!(solver.solve(&mut skeleton, &p, &settings), Err(BodyError::UnknownJoint { joint: 0 })),
+        "pole"
+    );
+    assert_eq!(skeleton, untouched, "errors change nothing");
+    // Far out of reach: finite, within limits, as close as it gets.
+    let far = problem.with_goal(Goal::position(hand, Vec3::new(-5.0, 1.0, 0.0)));
+    let report = solver.solve(&mut skeleton, &far, &settings).expect("valid");
+    assert!(!report.reached && report.goals[0].error.is_finite(), "unreachable reported: {report:?}");
+    assert!(
+        skeleton.joints().iter().all(|j| j.angles.is_finite()) && within_limits(&skeleton),
+        "finite pose"
+    );
+    assert!(BodyError::NoGoals.to_string().contains("no goal"), "errors explain themselves");
+}
