@@ -80,7 +80,7 @@ fn spawn_character(commands: &mut Commands, origin: Vec3, index: usize) {
         let target = commands
             .spawn((
                 Transform::from_translation(tip),
-                IkTarget,
+                IkTarget::default(),
                 Orbit { centre: tip.lerp(root, 0.15), radius: 0.06, phase: index as f32 + k as f32 },
             ))
             .id();

@@ -127,12 +127,58 @@ impl Bone {
     }
 }
 
-/// Marks an entity whose world position is an IK target. Any entity with a `Transform` can be a
-/// chain's target; the marker lets debug drawing and tools find targets.
+/// An entity whose world position is an IK target. Any entity with a `Transform` can be a
+/// chain's target; this component lets debug drawing and tools find targets, and asks for the
+/// end bone's orientation too.
+///
+/// With [`rotation_weight`](Self::rotation_weight) above 0 the chain's end bone should also take
+/// the target's world rotation (a foot flat on sloped ground, a hand on a handle): three more
+/// rows in the solve, so the chain is solved by the full-body solver.
 #[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 #[require(Transform)]
-pub struct IkTarget;
+pub struct IkTarget {
+    /// Weight of the orientation goal: one radian of rotation error counts like this many
+    /// reaches of position error. 0 (the default): position only.
+    pub rotation_weight: f32,
+}
+
+impl IkTarget {
+    /// A position-only target.
+    pub const POSITION: Self = Self { rotation_weight: 0.0 };
+
+    /// A target whose world rotation the end bone should match too, with weight 1.
+    pub const WITH_ROTATION: Self = Self { rotation_weight: 1.0 };
+
+    /// A target whose rotation the end bone should match with the given weight.
+    #[must_use]
+    pub const fn with_rotation(rotation_weight: f32) -> Self {
+        Self { rotation_weight }
+    }
+}
+
+/// Priority of a chain's goal when several chains of one skeleton are solved together.
+pub use crate::solver::Priority as IkPriority;
+
+/// On a skeleton's root (the top entity of its hierarchy): the full-body solve may move and
+/// turn the whole skeleton, not only bend its bones.
+///
+/// With it, primary chains keep the feet planted while the hips drop and turn so the hands reach
+/// further. All chains of the skeleton are then solved as one problem. The root's `Transform` is
+/// written back (blended by the largest chain weight).
+#[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
+#[reflect(Component, Debug, PartialEq, Default)]
+pub struct IkRootMotion;
+
+/// Holds a bone at the world pose it has when IK starts this frame (after animation): the rest
+/// of the body moves about it.
+///
+/// A pin is a primary goal (position and orientation) of the skeleton's full-body solve, and the
+/// skeleton's root may move and turn to keep it: a hand on a wall, a foot on a ledge. It acts
+/// only on skeletons that have at least one [`IkChain`]; it implies [`IkRootMotion`].
+#[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
+#[reflect(Component, Debug, PartialEq, Default)]
+pub struct IkPin;
 
 /// A chain from `start` to `end` reaching for `target`.
 ///
@@ -170,6 +216,16 @@ pub struct IkChain {
     pub order: i32,
     /// Whether to keep the error after each iteration in [`IkStatus::errors`].
     pub record_errors: bool,
+    /// Primary goals (planted feet) are met first; secondary ones (reaching hands) only in the
+    /// freedom they leave. Matters when chains of one skeleton are solved together.
+    #[reflect(ignore)]
+    pub priority: IkPriority,
+    /// An entity whose position sets the bend plane of the limb that ends at `end`: the end
+    /// bone's parent (elbow, knee) points towards it. Applied below every goal.
+    pub pole: Option<Entity>,
+    /// Look-at: instead of touching the target, this axis of the end bone (in its own frame)
+    /// points at it, e.g. a head's forward axis.
+    pub aim: Option<Vec3>,
 }
 
 impl IkChain {
@@ -190,6 +246,9 @@ impl IkChain {
             use_limits: true,
             order: 0,
             record_errors: false,
+            priority: IkPriority::Secondary,
+            pole: None,
+            aim: None,
         }
     }
 
@@ -249,6 +308,32 @@ impl IkChain {
         self
     }
 
+    /// Sets the priority ([`IkPriority::Primary`] for planted feet).
+    #[must_use]
+    pub const fn with_priority(mut self, priority: IkPriority) -> Self {
+        self.priority = priority;
+        self
+    }
+
+    /// Sets the pole entity: the end bone's parent (elbow, knee) bends towards it.
+    #[must_use]
+    pub const fn with_pole(mut self, pole: Entity) -> Self {
+        self.pole = Some(pole);
+        self
+    }
+
+    /// Makes the chain a look-at: `axis` of the end bone (its own frame) points at the target.
+    #[must_use]
+    pub const fn with_look_at(mut self, axis: Vec3) -> Self {
+        self.aim = Some(axis);
+        self
+    }
+
+    /// Whether the chain needs the full-body solver even when it is alone on its skeleton.
+    pub(crate) fn needs_body_solver(&self) -> bool {
+        self.pole.is_some() || self.aim.is_some()
+    }
+
     /// The solver settings this chain asks for.
     #[must_use]
     pub fn settings(&self) -> crate::solver::SolveSettings {
@@ -291,6 +376,8 @@ pub enum ChainRole {
     End,
     /// [`IkChain::target`].
     Target,
+    /// [`IkChain::pole`].
+    Pole,
 }
 
 /// Why a chain could not be solved this frame.

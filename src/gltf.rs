@@ -17,7 +17,7 @@
 //!     let character = commands
 //!         .spawn((WorldAssetRoot(assets.load("character.glb#Scene0")), IkRig::humanoid()))
 //!         .id();
-//!     let target = commands.spawn((Transform::from_xyz(0.4, 1.3, 0.3), IkTarget)).id();
+//!     let target = commands.spawn((Transform::from_xyz(0.4, 1.3, 0.3), IkTarget::default())).id();
 //!     // Resolved once the scene is ready; a missing name is reported on `IkStatus`.
 //!     commands.spawn(IkChainByName::new(character, "RightShoulder", "RightHand", target));
 //! }

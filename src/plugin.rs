@@ -5,7 +5,8 @@ use bevy::prelude::*;
 use bevy::transform::TransformSystems;
 
 use crate::components::{
-    Bone, ChainRole, IkChain, IkChainByName, IkProblem, IkProblemReported, IkStatus, IkTarget,
+    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkProblem, IkProblemReported, IkRootMotion, IkStatus,
+    IkTarget,
 };
 use crate::systems;
 
@@ -53,6 +54,8 @@ impl Plugin for IkPlugin {
             .register_type::<IkChain>()
             .register_type::<IkChainByName>()
             .register_type::<IkTarget>()
+            .register_type::<IkPin>()
+            .register_type::<IkRootMotion>()
             .register_type::<IkStatus>()
             .register_type::<IkProblem>()
             .register_type::<ChainRole>()

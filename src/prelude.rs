@@ -2,7 +2,8 @@
 //! Bevy user needs.
 
 pub use crate::components::{
-    Bone, ChainRole, IkChain, IkChainByName, IkProblem, IkProblemReported, IkSolver, IkStatus, IkTarget,
+    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPriority, IkProblem, IkProblemReported, IkRootMotion,
+    IkSolver, IkStatus, IkTarget,
 };
 #[cfg(feature = "gizmos")]
 pub use crate::debug::{IkGizmos, IkGizmosPlugin};

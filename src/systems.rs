@@ -13,9 +13,14 @@ use bevy::tasks::{ComputeTaskPool, TaskPool};
 #[cfg(feature = "gltf")]
 use bevy::world_serialization::WorldAssetRoot;
 
-use crate::components::{Bone, ChainRole, IkChain, IkChainByName, IkProblem, IkProblemReported, IkStatus};
+use crate::components::{
+    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPriority, IkProblem, IkProblemReported, IkRootMotion,
+    IkStatus, IkTarget,
+};
 use crate::solver::{
-    Joint, MAX_DEPTH, PathError, Skeleton, SkeletonChain, SolveError, SolveReport, SolveSettings, Solver,
+    BodyError, BodyProblem, BodySettings, BodySolver, Goal, Joint, MAX_DEPTH, Method, PathError, PoleHint,
+    Priority, Skeleton, SkeletonChain, SolveError, SolveReport, SolveSettings, Solver, StopReason,
+    find_path_into,
 };
 
 /// One chain to solve this frame.
@@ -30,7 +35,35 @@ struct ChainJob {
     effector: Vec3,
     weight: f32,
     settings: SolveSettings,
+    priority: IkPriority,
+    pole: Option<Entity>,
+    aim: Option<Vec3>,
+    /// `IkTarget::rotation_weight` of the target (0: position only).
+    rotation_weight: f32,
+    /// Whether it needs the full-body solver even alone (orientation, look-at, pole).
+    needs_body: bool,
+    /// The chain read into the group's skeleton.
+    gathered: Option<Gathered>,
     outcome: Option<Result<SolveReport, IkProblem>>,
+}
+
+/// A chain read into its group's skeleton.
+#[derive(Clone, Copy, Debug)]
+struct Gathered {
+    start: usize,
+    end: usize,
+    target: Vec3,
+    /// World rotation of the target (used with a rotation weight).
+    rotation: Quat,
+    /// World position of the pole entity.
+    pole: Option<Vec3>,
+}
+
+/// The solvers of one parallel task.
+#[derive(Debug, Default)]
+pub(crate) struct Solvers {
+    chain: Solver,
+    body: BodySolver,
 }
 
 /// All chains of one skeleton (one hierarchy root), gathered into plain data. Kept across
@@ -53,6 +86,20 @@ struct GroupJob {
     stale: Vec<bool>,
     /// Bones the solve left alone whose `Bone::angles` are refreshed to what was read.
     refreshed: Vec<usize>,
+    /// Pinned bones (`IkPin`) of this skeleton, and their joint indices once read.
+    pins: Vec<Entity>,
+    pin_joints: Vec<usize>,
+    /// Whether the root has `IkRootMotion`.
+    floating_root: bool,
+    /// Per chain: the first chain of the set it is solved with (chains sharing movable joints).
+    component: Vec<usize>,
+    /// Per joint: the first chain whose path moves it.
+    owner: Vec<usize>,
+    /// The full-body problem being built, per joint blend weights, per chain goal index.
+    body: BodyProblem,
+    weights: Vec<f32>,
+    goal_of: Vec<usize>,
+    was_movable: Vec<bool>,
     /// Scratch buffers.
     line: Vec<Entity>,
     scratch: SkeletonChain,
@@ -69,7 +116,7 @@ pub(crate) struct IkFrame {
     /// Chains that could not be gathered.
     problems: Vec<(Entity, IkProblem)>,
     /// Solvers reused across frames, one per parallel task.
-    solvers: Vec<Solver>,
+    solvers: Vec<Solvers>,
 }
 
 /// Plugin-wide options.
@@ -343,6 +390,7 @@ impl GroupJob {
         self.changed.clear();
         self.stale.clear();
         self.refreshed.clear();
+        self.pins.clear();
     }
 
     /// Adds the joints of `self.line` (root, or an already known joint, last) that are not there
@@ -369,13 +417,34 @@ impl GroupJob {
         parent.expect("a line has at least one entity")
     }
 
-    /// Reads the joints of one chain into the skeleton; returns (start, end, target position).
-    fn gather(&mut self, job: &ChainJob, joints: &JointQuery) -> Result<(usize, usize, Vec3), IkProblem> {
+    /// Reads the joints of one chain into the skeleton, with its target (and pole).
+    fn gather(&mut self, job: &ChainJob, joints: &JointQuery) -> Result<Gathered, IkProblem> {
         ancestor_line(job.target, joints, ChainRole::Target, &mut self.line, None)?;
-        let target = Vec3::from(world_of(&self.line, joints).translation);
+        let target_world = world_of(&self.line, joints);
+        let target = Vec3::from(target_world.translation);
         if !target.is_finite() {
             return Err(IkProblem::NonFiniteTarget);
         }
+        let rotation = if job.rotation_weight > 0.0 {
+            let (_, rotation, _) = target_world.to_scale_rotation_translation();
+            if !rotation.is_finite() {
+                return Err(IkProblem::NonFiniteTarget);
+            }
+            rotation.normalize()
+        } else {
+            Quat::IDENTITY
+        };
+        let pole = match job.pole {
+            Some(pole) => {
+                ancestor_line(pole, joints, ChainRole::Pole, &mut self.line, None)?;
+                let at = Vec3::from(world_of(&self.line, joints).translation);
+                if !at.is_finite() {
+                    return Err(IkProblem::NonFiniteTransform { entity: pole });
+                }
+                Some(at)
+            }
+            None => None,
+        };
         // Lines stop at joints already read for an earlier chain of this skeleton.
         ancestor_line(job.end, joints, ChainRole::End, &mut self.line, Some(&self.index))?;
         let top = *self.line.last().expect("a line has at least one entity");
@@ -385,7 +454,7 @@ impl GroupJob {
         let end = self.add_line(joints);
         ancestor_line(job.start, joints, ChainRole::Start, &mut self.line, Some(&self.index))?;
         let start = self.add_line(joints);
-        Ok((start, end, target))
+        Ok(Gathered { start, end, target, rotation, pole })
     }
 }
 
@@ -393,6 +462,9 @@ impl GroupJob {
 /// [`solve_chains`], in parallel).
 pub(crate) fn gather_chains(
     chains: Query<(Entity, &IkChain)>,
+    targets: Query<&IkTarget>,
+    pins: Query<Entity, With<IkPin>>,
+    root_motion: Query<(), With<IkRootMotion>>,
     joints: JointQuery,
     mut frame: ResMut<IkFrame>,
 ) {
@@ -425,10 +497,13 @@ pub(crate) fn gather_chains(
                 let g = frame.used;
                 frame.used += 1;
                 frame.groups[g].reset(root);
+                frame.groups[g].floating_root = root_motion.contains(root);
                 frame.group_of.insert(root, g);
                 g
             }
         };
+        let rotation_weight = targets.get(chain.target).map_or(0.0, |t| t.rotation_weight);
+        let rotation_weight = if rotation_weight.is_finite() { rotation_weight.max(0.0) } else { 0.0 };
         frame.groups[g].chains.push(ChainJob {
             entity,
             order: chain.order,
@@ -438,8 +513,22 @@ pub(crate) fn gather_chains(
             effector: chain.effector_offset,
             weight: chain.weight,
             settings: chain.settings(),
+            priority: chain.priority,
+            pole: chain.pole,
+            aim: chain.aim,
+            rotation_weight,
+            needs_body: chain.needs_body_solver() || rotation_weight > 0.0,
+            gathered: None,
             outcome: None,
         });
+    }
+    // Pins act on skeletons that have chains.
+    for pin in &pins {
+        if let Ok(root) = root_of(pin, &joints, ChainRole::Start)
+            && let Some(&g) = frame.group_of.get(&root)
+        {
+            frame.groups[g].pins.push(pin);
+        }
     }
     // The documented order within a skeleton: `IkChain::order`, then entity.
     for group in &mut frame.groups[..frame.used] {
@@ -466,6 +555,60 @@ fn problem_of(error: SolveError, sc: &SkeletonChain, entities: &[Entity]) -> IkP
     }
 }
 
+/// Union-find: the representative of `k`, compressing the path.
+fn find(parent: &mut [usize], mut k: usize) -> usize {
+    while parent[k] != k {
+        parent[k] = parent[parent[k]];
+        k = parent[k];
+    }
+    k
+}
+
+/// Union-find: joins the sets of `a` and `b`, keeping the smaller index as representative.
+fn union(parent: &mut [usize], a: usize, b: usize) {
+    let (ra, rb) = (find(parent, a), find(parent, b));
+    if ra != rb {
+        parent[ra.max(rb)] = ra.min(rb);
+    }
+}
+
+/// The full-body settings matching a chain's settings (its damping if it uses damped least
+/// squares; the full-body solve always damps).
+fn body_settings(s: &SolveSettings) -> BodySettings {
+    let lambda = match s.method {
+        Method::DampedLeastSquares { lambda } => lambda,
+        _ => BodySettings::DEFAULT_LAMBDA,
+    };
+    BodySettings {
+        lambda,
+        step: s.step,
+        epsilon: s.epsilon,
+        max_iterations: s.max_iterations,
+        max_angle_step: s.max_angle_step,
+        max_error_step: s.max_error_step,
+        rest_weight: s.rest_weight,
+        use_limits: s.use_limits,
+        stall_iterations: s.stall_iterations,
+        restarts: s.restarts,
+        record_errors: s.record_errors,
+        ..BodySettings::default()
+    }
+}
+
+/// Maps a full-body solver error to a problem naming the entity.
+fn body_problem(error: BodyError, entities: &[Entity]) -> IkProblem {
+    let entity = |joint: usize| entities.get(joint).copied().unwrap_or(Entity::PLACEHOLDER);
+    match error {
+        BodyError::NonFiniteTarget { .. } => IkProblem::NonFiniteTarget,
+        BodyError::NonFiniteJoint { joint } => IkProblem::NonFiniteTransform { entity: entity(joint) },
+        BodyError::NonFinitePlacement => IkProblem::NonFiniteTransform { entity: entity(0) },
+        BodyError::InvalidLimits { joint, .. } => IkProblem::InvalidLimits { bone: entity(joint) },
+        BodyError::InvalidStiffness { joint, .. } => IkProblem::InvalidStiffness { bone: entity(joint) },
+        BodyError::InvalidSettings(what) => IkProblem::InvalidSettings(what),
+        _ => IkProblem::NoMovableJoint,
+    }
+}
+
 fn path_problem(error: PathError) -> IkProblem {
     match error {
         PathError::StartIsEnd => IkProblem::StartIsEnd,
@@ -475,14 +618,38 @@ fn path_problem(error: PathError) -> IkProblem {
 }
 
 impl GroupJob {
-    /// Reads the group's bones and solves its chains in order on its skeleton.
-    fn gather_and_solve(&mut self, solver: &mut Solver, joints: &JointQuery) {
+    /// Reads the group's bones and solves its chains: chains that share movable joints (or a
+    /// skeleton with pins) as one full-body problem, the others one by one, in chain order.
+    fn gather_and_solve(&mut self, solvers: &mut Solvers, joints: &JointQuery) {
         let mut chains = core::mem::take(&mut self.chains);
         for job in &mut chains {
-            let outcome = self
-                .gather(job, joints)
-                .and_then(|(start, end, target)| self.solve_one(solver, job, start, end, target));
-            job.outcome = Some(outcome);
+            match self.gather(job, joints) {
+                Ok(gathered) => job.gathered = Some(gathered),
+                Err(problem) => job.outcome = Some(Err(problem)),
+            }
+        }
+        self.pin_joints.clear();
+        for k in 0..self.pins.len() {
+            if ancestor_line(self.pins[k], joints, ChainRole::Start, &mut self.line, Some(&self.index))
+                .is_ok()
+            {
+                let joint = self.add_line(joints);
+                self.pin_joints.push(joint);
+            }
+        }
+        self.components(&chains);
+        for c in 0..chains.len() {
+            if chains[c].gathered.is_none() || self.component[c] != c {
+                continue;
+            }
+            let alone = (c + 1..chains.len()).all(|k| self.component[k] != c);
+            if alone && !self.floating_root && self.pin_joints.is_empty() && !chains[c].needs_body {
+                let g = chains[c].gathered.expect("checked above");
+                let outcome = self.solve_one(&mut solvers.chain, &chains[c], g.start, g.end, g.target);
+                chains[c].outcome = Some(outcome);
+            } else {
+                self.solve_body(&mut solvers.body, &mut chains, c);
+            }
         }
         self.chains = chains;
         // The new rotations, here in the parallel task rather than in the sequential write-back.
@@ -496,6 +663,180 @@ impl GroupJob {
                 // Not moved by IK, but turned by something else (an animation, a user): keep
                 // `Bone::angles` what the `Transform` says.
                 self.refreshed.push(i);
+            }
+        }
+    }
+
+    /// Sorts the chains into sets solved together: chains whose paths share a movable joint
+    /// (union-find, each set named by its first chain), or all of them when the skeleton has
+    /// pins (the floating root moves every chain).
+    fn components(&mut self, chains: &[ChainJob]) {
+        let n = chains.len();
+        self.component.clear();
+        self.component.extend(0..n);
+        if self.floating_root || !self.pin_joints.is_empty() {
+            let first = chains.iter().position(|c| c.gathered.is_some()).unwrap_or(0);
+            self.component.iter_mut().for_each(|c| *c = first);
+            return;
+        }
+        if n < 2 {
+            return;
+        }
+        self.owner.clear();
+        self.owner.resize(self.skeleton.len(), usize::MAX);
+        for (k, job) in chains.iter().enumerate() {
+            let Some(g) = job.gathered else { continue };
+            if find_path_into(g.start, g.end, |i| self.skeleton.parent(i), &mut self.scratch.path).is_err() {
+                continue;
+            }
+            for (j, _) in self.scratch.path.links() {
+                if !self.movable[j] || self.skeleton.joints()[j].dof.is_none() {
+                    continue;
+                }
+                match self.owner[j] {
+                    usize::MAX => self.owner[j] = k,
+                    other => union(&mut self.component, other, k),
+                }
+            }
+        }
+        for k in 0..n {
+            self.component[k] = find(&mut self.component, k);
+        }
+    }
+
+    /// Solves the chains of set `c` (and the skeleton's pins) as one full-body problem.
+    fn solve_body(&mut self, solver: &mut BodySolver, chains: &mut [ChainJob], c: usize) {
+        self.body.clear(&self.skeleton);
+        self.goal_of.clear();
+        self.goal_of.resize(chains.len(), usize::MAX);
+        self.weights.clear();
+        self.weights.resize(self.skeleton.len(), 0.0);
+        let mut settings = None;
+        let mut root_weight = 0.0f32;
+        for (k, job) in chains.iter_mut().enumerate().skip(c) {
+            let Some(g) = job.gathered.filter(|_| self.component[k] == c) else { continue };
+            let weight = job.weight.clamp(0.0, 1.0);
+            match self.body.add_chain(&self.skeleton, g.start, g.end) {
+                Ok(pinned) => {
+                    if pinned {
+                        root_weight = root_weight.max(weight);
+                    }
+                }
+                Err(error) => {
+                    job.outcome = Some(Err(path_problem(error)));
+                    continue;
+                }
+            }
+            if find_path_into(g.start, g.end, |i| self.skeleton.parent(i), &mut self.scratch.path).is_ok() {
+                for (j, _) in self.scratch.path.links() {
+                    self.weights[j] = self.weights[j].max(weight);
+                }
+            }
+            let goal = match job.aim {
+                Some(axis) => Goal::look_at(g.end, axis, g.target),
+                None => Goal::position(g.end, g.target).with_offset(job.effector),
+            };
+            let mut goal = goal.with_priority(job.priority);
+            if job.rotation_weight > 0.0 {
+                goal = goal.with_orientation(g.rotation, job.rotation_weight);
+            }
+            self.goal_of[k] = self.body.goals.len();
+            self.body.goals.push(goal);
+            if let Some(pole) = g.pole
+                && self.skeleton.parent(g.end).and_then(|m| self.skeleton.parent(m)).is_some()
+            {
+                self.body.poles.push(PoleHint { joint: g.end, pole, weight: 1.0 });
+            }
+            settings.get_or_insert_with(|| body_settings(&job.settings));
+        }
+        let Some(settings) = settings else { return };
+        if self.floating_root {
+            self.body.floating_root = true;
+            root_weight = self.weights.iter().copied().fold(root_weight, f32::max);
+        }
+        if !self.pin_joints.is_empty() {
+            // The joints a pin makes movable blend like the strongest chain.
+            self.was_movable.clone_from(&self.body.movable);
+            for &p in &self.pin_joints {
+                // Only an unknown joint fails, and pins were read into the skeleton.
+                let _ = self.body.add_pin(&self.skeleton, p);
+            }
+            let strongest = self.weights.iter().copied().fold(root_weight, f32::max);
+            root_weight = strongest;
+            for ((w, &now), &before) in self.weights.iter_mut().zip(&self.body.movable).zip(&self.was_movable)
+            {
+                if now && !before {
+                    *w = strongest;
+                }
+            }
+        }
+        self.incoming.clear();
+        self.incoming.extend_from_slice(self.skeleton.joints());
+        let placement = self.skeleton.placement;
+        let end = chains.len();
+        match solver.solve(&mut self.skeleton, &self.body, &settings) {
+            Ok(report) => {
+                self.blend(placement, root_weight);
+                for k in (c..end).filter(|&k| self.goal_of[k] != usize::MAX) {
+                    let goal = report.goals[self.goal_of[k]];
+                    let epsilon = if chains[k].priority == Priority::Primary {
+                        report.primary_epsilon
+                    } else {
+                        report.epsilon
+                    };
+                    chains[k].outcome = Some(Ok(SolveReport {
+                        reached: goal.reached,
+                        error: goal.error,
+                        epsilon,
+                        iterations: report.iterations,
+                        restarts: report.restarts,
+                        stop: if goal.reached {
+                            StopReason::Reached
+                        } else {
+                            report.stop.unwrap_or(StopReason::Stalled)
+                        },
+                        reach: report.reach,
+                        errors: report.errors.clone(),
+                    }));
+                }
+            }
+            Err(error) => {
+                let problem = body_problem(error, &self.entities);
+                for k in (c..end).filter(|&k| self.goal_of[k] != usize::MAX) {
+                    chains[k].outcome = Some(Err(problem));
+                }
+            }
+        }
+    }
+
+    /// Blends the solved pose with the incoming one by each joint's chain weight (and the
+    /// placement by the root's).
+    fn blend(&mut self, placement: Affine3A, root_weight: f32) {
+        for (j, joint) in self.skeleton.joints_mut().iter_mut().enumerate() {
+            let w = self.weights[j];
+            if w >= 1.0 || joint.dof.is_none() {
+                continue;
+            }
+            let before = &self.incoming[j];
+            if w <= 0.0 {
+                joint.angles = before.angles;
+                continue;
+            }
+            let q = before.rotation().slerp(joint.rotation(), w);
+            let blended = before.angles.lerp(joint.angles, w);
+            joint.angles = euler_near(joint.euler_part(q), joint.euler, blended);
+        }
+        if root_weight < 1.0 {
+            if root_weight <= 0.0 {
+                self.skeleton.placement = placement;
+            } else {
+                let (s0, r0, t0) = placement.to_scale_rotation_translation();
+                let (s1, r1, t1) = self.skeleton.placement.to_scale_rotation_translation();
+                self.skeleton.placement = Affine3A::from_scale_rotation_translation(
+                    s0.lerp(s1, root_weight),
+                    r0.slerp(r1, root_weight),
+                    t0.lerp(t1, root_weight),
+                );
             }
         }
     }
@@ -547,7 +888,7 @@ pub(crate) fn solve_chains(mut frame: ResMut<IkFrame>, joints: JointQuery, confi
     let tasks = if config.parallel { pool.thread_num().max(1) } else { 1 };
     if used <= 1 || tasks == 1 {
         if frame.solvers.is_empty() {
-            frame.solvers.push(Solver::new());
+            frame.solvers.push(Solvers::default());
         }
         let solver = &mut frame.solvers[0];
         for group in &mut frame.groups[..used] {
@@ -557,7 +898,7 @@ pub(crate) fn solve_chains(mut frame: ResMut<IkFrame>, joints: JointQuery, confi
     }
     // A few batches per thread balance uneven skeletons without a task per skeleton.
     let batches = (tasks * 4).min(used);
-    frame.solvers.resize_with(frame.solvers.len().max(batches), Solver::new);
+    frame.solvers.resize_with(frame.solvers.len().max(batches), Solvers::default);
     let per_batch = used.div_ceil(batches);
     let joints = &joints;
     pool.scope(|scope| {

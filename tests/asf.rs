@@ -348,7 +348,7 @@ fn hand_chain_on_the_sample_skeleton_reaches_within_the_files_limits() {
     let start = named(&mut app, "rclavicle");
     let end = named(&mut app, "rhand");
     let tip = app.world().get::<AsfJoint>(end).expect("joint").tip();
-    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::default(), IkTarget::default())).id();
     let chain = app.world_mut().spawn(IkChain::new(start, end, target).with_effector_offset(tip)).id();
     app.update();
     let rate = reaches_fk_targets(&mut app, chain, tip, 200, 77);
@@ -373,7 +373,7 @@ fn cmu_hand_chain_reaches_within_the_files_limits() {
     spawn(&mut app, &skeleton);
     let start = named(&mut app, "lhumerus");
     let end = named(&mut app, "lhand");
-    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::default(), IkTarget::default())).id();
     let chain = app.world_mut().spawn(IkChain::new(start, end, target)).id();
     app.update();
     let rate = reaches_fk_targets(&mut app, chain, Vec3::ZERO, 200, 5);
@@ -392,7 +392,7 @@ fn ik_runs_on_top_of_amc_playback() {
     app.world_mut().entity_mut(root).insert(AmcPlayback::new(motion.clone()));
     let start = named(&mut app, "lhumerus");
     let end = named(&mut app, "lhand");
-    let target = app.world_mut().spawn((Transform::from_xyz(0.45, 1.25, 0.25), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.45, 1.25, 0.25), IkTarget::default())).id();
     let chain = app.world_mut().spawn(IkChain::new(start, end, target)).id();
     let mut reached = 0;
     let mut moved = 0;
@@ -678,7 +678,7 @@ fn a_random_pose_of_the_sample_is_within_limits_after_ik_with_playback_paused() 
     {
         let (s, e) = (named(&mut app, start), named(&mut app, end));
         let at = app.world().get::<GlobalTransform>(e).expect("end").translation() + rng.direction() * 0.1;
-        let target = app.world_mut().spawn((Transform::from_translation(at), IkTarget)).id();
+        let target = app.world_mut().spawn((Transform::from_translation(at), IkTarget::default())).id();
         chains.push(app.world_mut().spawn(IkChain::new(s, e, target)).id());
     }
     for _ in 0..3 {

@@ -158,7 +158,7 @@ fn rig_helper_attaches_bones_on_fox_and_cesium_man() {
         // Fold the arm: aim at a point between the shoulder and the hand, off to the side.
         let reach = end_now.distance(start_now);
         let goal = start_now + (end_now - start_now) * 0.6 + Vec3::Y * reach * 0.2;
-        let target = app.world_mut().spawn((Transform::from_translation(goal), IkTarget)).id();
+        let target = app.world_mut().spawn((Transform::from_translation(goal), IkTarget::default())).id();
         let chain = app.world_mut().spawn(IkChain::new(start, end, target)).id();
         app.update();
         let status = app.world().get::<IkStatus>(chain).expect("status").clone();
@@ -215,7 +215,7 @@ fn fox_walk_with_ik_on_top() {
     let mut chains = Vec::new();
     let mut targets = Vec::new();
     for (i, weight) in weights.iter().enumerate() {
-        let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+        let target = app.world_mut().spawn((Transform::default(), IkTarget::default())).id();
         targets.push(target);
         chains.push(
             weight.map(|w| {
@@ -320,7 +320,7 @@ fn humanoid_extras_become_bones() {
 fn humanoid_hand_chain_reaches_fk_targets() {
     let mut app = gltf_app(repo_assets());
     let (character, _) = spawn_humanoid(&mut app);
-    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::default(), IkTarget::default())).id();
     let offset = Vec3::new(-0.08, 0.0, 0.0);
     let chain = app
         .world_mut()
@@ -346,7 +346,7 @@ fn chain_by_name_on_a_scene_that_fails_to_load_is_reported_once() {
     for file in ["broken.glb", "missing.glb"] {
         let scene = app.world().resource::<AssetServer>().load(GltfAssetLabel::Scene(0).from_asset(file));
         let character = app.world_mut().spawn(WorldAssetRoot(scene)).id();
-        let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+        let target = app.world_mut().spawn((Transform::default(), IkTarget::default())).id();
         chains.push(
             app.world_mut().spawn(IkChainByName::new(character, "RightUpperArm", "RightHand", target)).id(),
         );
@@ -376,7 +376,7 @@ fn chain_by_name_on_a_scene_that_fails_to_load_is_reported_once() {
 fn chain_by_name_reports_a_missing_name_once() {
     let mut app = gltf_app(repo_assets());
     let (character, _) = spawn_humanoid(&mut app);
-    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::default(), IkTarget::default())).id();
     let chain =
         app.world_mut().spawn(IkChainByName::new(character, "RightUpperArm", "RightPaw", target)).id();
     for _ in 0..5 {
@@ -443,7 +443,7 @@ fn presets_and_fk_targets_on_fox_and_cesium_man() {
     let fox = app.world_mut().spawn((WorldAssetRoot(scenes[0].clone()), IkRig::humanoid())).id();
     let ready = wait_ready(&mut app, fox);
     assert!(ready.from_preset >= 8, "preset bones on the fox: {}", ready.from_preset);
-    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::default(), IkTarget::default())).id();
     let paw =
         app.world_mut().spawn(IkChainByName::new(fox, "b_RightUpperArm_06", "b_RightHand_08", target)).id();
     app.update();
@@ -466,7 +466,7 @@ fn presets_and_fk_targets_on_fox_and_cesium_man() {
         ))
         .id();
     wait_ready(&mut app, man);
-    let target = app.world_mut().spawn((Transform::default(), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::default(), IkTarget::default())).id();
     let hand = app
         .world_mut()
         .spawn(IkChainByName::new(man, "Skeleton_arm_joint_R", "Skeleton_arm_joint_R__3_", target))

@@ -18,7 +18,7 @@ fn reaches_random_hierarchies() {
         let origin = Vec3::new(k as f32 * 50.0, 0.0, 0.0);
         let (_, bones, target, reach) = spawn_random_chain(app.world_mut(), &mut rng, n, origin);
         let epsilon = 1e-3 * reach;
-        let t = app.world_mut().spawn((Transform::from_translation(target), IkTarget)).id();
+        let t = app.world_mut().spawn((Transform::from_translation(target), IkTarget::default())).id();
         let chain = app
             .world_mut()
             .spawn(IkChain::new(bones[0], *bones.last().expect("n >= 3"), t).with_epsilon(epsilon))
@@ -66,7 +66,7 @@ fn same_frame_as_the_movement() {
         .spawn((Transform::from_xyz(0.3, 0.0, 0.0), Bone::new(Dof::Z), ChildOf(shoulder)))
         .id();
     let hand = app.world_mut().spawn((Transform::from_xyz(0.3, 0.0, 0.0), ChildOf(elbow))).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.7, 0.2), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.7, 0.2), IkTarget::default())).id();
     app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4));
     app.insert_resource(Moving { root, target, frame: 0 });
     app.add_systems(Update, |mut moving: ResMut<Moving>, mut transforms: Query<&mut Transform>| {
@@ -127,7 +127,7 @@ fn pinned_start_keeps_its_world_pose() {
     let (_, left, right) = body(app.world_mut());
     app.update();
     let before = *app.world().get::<GlobalTransform>(left).expect("left hand");
-    let target = app.world_mut().spawn((Transform::from_xyz(0.25, 1.1, 0.35), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.25, 1.1, 0.35), IkTarget::default())).id();
     let chain = app.world_mut().spawn(IkChain::new(left, right, target).with_epsilon(1e-4)).id();
     for _ in 0..3 {
         app.update();
@@ -148,7 +148,7 @@ fn pinned_start_keeps_its_world_pose() {
 fn a_chain_at_its_target_does_not_touch_transforms() {
     let mut app = test_app();
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget::default())).id();
     app.world_mut().spawn(IkChain::new(hips, right, target));
     app.update();
     app.update();
@@ -177,7 +177,7 @@ fn no_schedule_ambiguities() {
         });
     });
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget::default())).id();
     app.world_mut().spawn(IkChain::new(hips, right, target));
     // Building the schedule with ambiguity detection set to error panics on any ambiguity.
     app.update();
@@ -186,7 +186,7 @@ fn no_schedule_ambiguities() {
 /// A good chain that must keep solving while another chain has a problem.
 fn good_chain(app: &mut App) -> (Entity, Entity) {
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
     (app.world_mut().spawn(IkChain::new(hips, right, target)).id(), target)
 }
 
@@ -237,7 +237,7 @@ fn missing_or_despawned_target() {
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
     let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     app.update();
     app.world_mut().despawn(target);
@@ -252,7 +252,8 @@ fn non_finite_target() {
         let mut app = test_app();
         let (good, good_target) = good_chain(&mut app);
         let (hips, _, right) = body(app.world_mut());
-        let target = app.world_mut().spawn((Transform::from_xyz(bad_value, 1.4, 0.3), IkTarget)).id();
+        let target =
+            app.world_mut().spawn((Transform::from_xyz(bad_value, 1.4, 0.3), IkTarget::default())).id();
         let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
         expect_problem(app, bad, good, good_target, &[target], |p| *p == IkProblem::NonFiniteTarget);
     }
@@ -264,7 +265,7 @@ fn start_and_end_in_different_hierarchies() {
     let (good, good_target) = good_chain(&mut app);
     let (a, _, _) = body(app.world_mut());
     let (_, _, b) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
     let bad = app.world_mut().spawn(IkChain::new(a, b, target)).id();
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::Disconnected);
 }
@@ -274,7 +275,7 @@ fn start_equals_end() {
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);
     let (_, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
     let bad = app.world_mut().spawn(IkChain::new(right, right, target)).id();
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::StartIsEnd);
 }
@@ -286,7 +287,7 @@ fn no_movable_joint_on_the_path() {
     let a = app.world_mut().spawn(Transform::default()).id();
     let b = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(a))).id();
     let c = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(b))).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
     let bad = app.world_mut().spawn(IkChain::new(a, c, target)).id();
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::NoMovableJoint);
 }
@@ -299,7 +300,7 @@ fn zero_length_bone() {
     let b = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), Bone::new(Dof::XYZ), ChildOf(a))).id();
     // The end sits exactly on its parent.
     let c = app.world_mut().spawn((Transform::default(), ChildOf(b))).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
     let bad = app.world_mut().spawn(IkChain::new(a, c, target)).id();
     expect_problem(
         app,
@@ -318,7 +319,7 @@ fn bad_limits() {
         let (good, good_target) = good_chain(&mut app);
         let a = app.world_mut().spawn((Transform::default(), Bone::new(Dof::XYZ).with_limits(min, max))).id();
         let b = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(a))).id();
-        let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+        let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
         let bad = app.world_mut().spawn(IkChain::new(a, b, target)).id();
         expect_problem(app, bad, good, good_target, &[], |p| matches!(p, IkProblem::InvalidLimits { .. }));
     }
@@ -334,7 +335,7 @@ fn nan_in_a_bone_transform() {
         .spawn((Transform::from_xyz(0.0, f32::NAN, 0.0), Bone::new(Dof::XYZ), ChildOf(a)))
         .id();
     let c = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(b))).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
     let bad = app.world_mut().spawn(IkChain::new(a, c, target)).id();
     // The NaN is the user's own; IK must not spread it, nor write any other non-finite value.
     let mut reports = 0;
@@ -355,7 +356,7 @@ fn chain_or_bones_despawned() {
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
     let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     let doomed = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     app.update();
@@ -372,7 +373,7 @@ fn chain_or_bones_despawned() {
 fn weight_blends_with_the_incoming_pose() {
     let mut app = test_app();
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.6, 0.4), IkTarget)).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.6, 0.4), IkTarget::default())).id();
     let chain = app.world_mut().spawn(IkChain::new(hips, right, target).with_weight(0.0)).id();
     app.update();
     let rest_hand = app.world().get::<GlobalTransform>(right).expect("hand").translation();
@@ -409,7 +410,7 @@ fn scaled_armatures_solve_with_defaults() {
         let hand = world.spawn((Transform::from_xyz(0.27 * unit, 0.0, 0.0), ChildOf(elbow))).id();
         // World position, in metres, whatever the armature's scale.
         let goal = Vec3::new(2.45, 1.55, -0.75);
-        let target = world.spawn((Transform::from_translation(goal), IkTarget)).id();
+        let target = world.spawn((Transform::from_translation(goal), IkTarget::default())).id();
         let chain = world.spawn(IkChain::new(shoulder, hand, target)).id();
         app.update();
         let status = app.world().get::<IkStatus>(chain).expect("status").clone();

@@ -144,7 +144,7 @@ pub fn spawn_target(
                 ..default()
             })),
             Transform::from_translation(position),
-            IkTarget,
+            IkTarget::default(),
         ))
         .observe(drag_target)
         .id()

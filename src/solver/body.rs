@@ -223,6 +223,39 @@ impl BodyProblem {
         Ok(pinned)
     }
 
+    /// Pins `joint` at its current world pose ([`Goal::pin`]) and floats the root. The joints
+    /// from the pin up to the first already movable joint (or to the top) become movable, so
+    /// the body can move about the pin: a hand pinned on a wall bends its arm while the other
+    /// hand's chain turns the spine. Add the chains first.
+    pub fn add_pin(&mut self, skeleton: &Skeleton, joint: usize) -> Result<(), PathError> {
+        if joint >= skeleton.len() {
+            return Err(PathError::UnknownJoint);
+        }
+        self.movable.resize(skeleton.len(), false);
+        let mut node = Some(joint);
+        let mut depth = 0;
+        while let Some(j) = node {
+            if self.movable[j] && j != joint {
+                break;
+            }
+            self.movable[j] = true;
+            node = skeleton.parent(j);
+            depth += 1;
+            if depth > super::MAX_DEPTH {
+                return Err(PathError::TooDeep);
+            }
+        }
+        self.floating_root = true;
+        if !self
+            .goals
+            .iter()
+            .any(|g| g.joint == joint && g.priority == Priority::Primary && g.has_orientation())
+        {
+            self.goals.push(Goal::pin(skeleton, joint));
+        }
+        Ok(())
+    }
+
     /// Adds a goal.
     #[must_use]
     pub fn with_goal(mut self, goal: Goal) -> Self {
@@ -514,6 +547,7 @@ impl BodySolver {
         let mut iterations = 0;
         let mut restarts = 0;
         let mut best_cost = f64::INFINITY;
+        let mut best_all = false;
         let mut best_placement = skeleton.placement;
         let mut stall_reference = f64::INFINITY;
         let mut stall_since = 0;
@@ -545,7 +579,10 @@ impl BodySolver {
             if settings.record_errors {
                 errors.push(worst as f32);
             }
-            if cost < best_cost || (all && cost <= best_cost) {
+            // The latest pose that meets every goal is the best (with null-space tasks it is the
+            // most settled); otherwise the one of least weighted error.
+            if all || (!best_all && cost < best_cost) {
+                best_all = all;
                 best_cost = cost;
                 best_placement = skeleton.placement;
                 for (b, j) in self.best_angles.iter_mut().zip(skeleton.joints()) {
@@ -590,8 +627,8 @@ impl BodySolver {
         };
         // Keep the best pose seen.
         self.forward(skeleton);
-        let (cost, _, _) = self.rows(skeleton, problem, reach, &tolerances, settings);
-        if best_cost < cost {
+        let (cost, _, all) = self.rows(skeleton, problem, reach, &tolerances, settings);
+        if !all && (best_all || best_cost < cost) {
             skeleton.placement = best_placement;
             for (j, b) in skeleton.joints_mut().iter_mut().zip(&self.best_angles) {
                 j.angles = *b;
@@ -858,7 +895,7 @@ impl BodySolver {
                     report.error = d;
                     report.reached &= d <= epsilon;
                     let relative = f64::from(d / epsilon.max(f32::MIN_POSITIVE));
-                    cost += level_factor(block.level) * relative * relative;
+                    cost += goal_cost(block.level, relative);
                     worst = worst.max(relative);
                     (p, goal.weight, if d > max_error { e * (max_error / d) } else { e }, false)
                 }
@@ -876,7 +913,7 @@ impl BodySolver {
                     report.angle_error = angle;
                     report.reached &= angle <= angle_epsilon;
                     let relative = f64::from(angle / angle_epsilon.max(f32::MIN_POSITIVE));
-                    cost += level_factor(block.level) * relative * relative;
+                    cost += goal_cost(block.level, relative);
                     worst = worst.max(relative);
                     let e = Vec3A::from(goal.position) - p;
                     let d = e.length();
@@ -903,7 +940,7 @@ impl BodySolver {
                     report.angle_error = angle;
                     report.reached &= angle <= angle_epsilon;
                     let relative = f64::from(angle / angle_epsilon.max(f32::MIN_POSITIVE));
-                    cost += level_factor(block.level) * relative * relative;
+                    cost += goal_cost(block.level, relative);
                     worst = worst.max(relative);
                     let step_angle = angle.min(MAX_ANGLE_ERROR_STEP);
                     let e = if sin_half > 0.0 { v * (step_angle / sin_half) } else { Vec3A::ZERO };
@@ -1235,9 +1272,18 @@ struct Tolerances {
     primary_angle: f32,
 }
 
-/// Primary goals weigh far more in the cost that picks the best pose.
-fn level_factor(level: u8) -> f64 {
-    if level == 0 { 1e4 } else { 1.0 }
+/// A goal's share of the weighted error that picks the best pose and drives the trust region,
+/// from its error relative to its tolerance: a secondary goal counts its squared relative error;
+/// a primary goal counts nothing within its tolerance and far more beyond it, so a pose that
+/// lets a planted foot slip is never preferred, while the second-order wobble of a foot that
+/// stays within its (tight) tolerance does not block the other goals.
+fn goal_cost(level: u8, relative: f64) -> f64 {
+    if level == 0 {
+        let excess = (relative - 1.0).max(0.0);
+        1e4 * excess * excess
+    } else {
+        relative * relative
+    }
 }
 
 /// A tiny diagonal term that keeps a rank-deficient system (a goal no movable joint can

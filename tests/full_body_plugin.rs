@@ -1,0 +1,321 @@
+//! Full-body IK through `IkPlugin`, headless, on the bundled humanoid's skeleton spawned as
+//! entities: chains that share the spine, planted feet with root motion, pins, orientation
+//! targets, look-at, pole entities, and their problems.
+
+mod common;
+
+#[path = "../examples/support/humanoid_glb.rs"]
+mod humanoid_glb;
+
+use bevy::platform::collections::HashMap;
+use bevy::prelude::*;
+use bevy_jacobian_ik::prelude::*;
+use common::*;
+
+/// The humanoid under a `Character` root at `at`: entities by joint name, and the root.
+fn spawn_humanoid(world: &mut World, at: Vec3) -> (Entity, HashMap<&'static str, Entity>) {
+    let root = world.spawn((Name::new("Character"), Transform::from_translation(at))).id();
+    let mut by_name = HashMap::default();
+    let mut entities: Vec<Entity> = Vec::new();
+    for spec in humanoid_glb::skeleton() {
+        let transform = Transform::from_translation(spec.translation).with_rotation(spec.rotation);
+        let parent = spec.parent.map_or(root, |p| entities[p]);
+        let mut entity = world.spawn((Name::new(spec.name), transform, ChildOf(parent)));
+        if let Some(ik) = spec.ik {
+            let dof = Dof::from_flags(ik.dof.contains('x'), ik.dof.contains('y'), ik.dof.contains('z'));
+            entity.insert(
+                Bone::new(dof)
+                    .with_limits(
+                        Vec3::from(ik.min.map(f32::to_radians)),
+                        Vec3::from(ik.max.map(f32::to_radians)),
+                    )
+                    .with_stiffness(Vec3::from(ik.stiffness)),
+            );
+        }
+        entities.push(entity.id());
+        by_name.insert(spec.name, entity.id());
+    }
+    (root, by_name)
+}
+
+fn global(app: &App, e: Entity) -> GlobalTransform {
+    *app.world().get::<GlobalTransform>(e).expect("entity has a GlobalTransform")
+}
+
+fn status(app: &App, chain: Entity) -> IkStatus {
+    app.world().get::<IkStatus>(chain).expect("IkChain requires IkStatus").clone()
+}
+
+fn target(app: &mut App, transform: Transform, target: IkTarget) -> Entity {
+    app.world_mut().spawn((transform, target)).id()
+}
+
+/// Random in-limit angles for the bones from `start` down to `end`'s ancestors.
+fn pose_path(app: &mut App, start: Entity, end: Entity, rng: &mut Rng) {
+    for e in path_up(app, start, end) {
+        let Some(bone) = app.world().get::<Bone>(e).cloned() else { continue };
+        let mut a = Vec3::ZERO;
+        for axis in 0..3 {
+            if bone.dof.has(axis) {
+                a[axis] = rng.range(bone.min[axis], bone.max[axis]);
+            }
+        }
+        app.world_mut().get_mut::<Transform>(e).expect("bone").rotation = posed_rotation(&bone, a);
+    }
+}
+
+#[test]
+fn chains_sharing_the_spine_are_solved_together() {
+    let mut app = test_app();
+    let mut rng = Rng(3);
+    let cases = 40;
+    let mut characters = Vec::new();
+    for k in 0..cases {
+        let (_, bones) = spawn_humanoid(app.world_mut(), Vec3::new(k as f32 * 3.0, 0.0, 0.0));
+        characters.push(bones);
+    }
+    // Targets: both hands of a random in-limit upper-body pose.
+    app.update();
+    let mut goals = Vec::new();
+    for bones in &characters {
+        pose_path(&mut app, bones["Spine"], bones["LeftHand"], &mut rng);
+        pose_path(&mut app, bones["RightClavicle"], bones["RightHand"], &mut rng);
+    }
+    app.update();
+    for bones in &characters {
+        goals.push([
+            global(&app, bones["LeftHand"]).translation(),
+            global(&app, bones["RightHand"]).translation(),
+        ]);
+    }
+    // Back to rest; one chain per hand from the spine.
+    let mut chains = Vec::new();
+    for (bones, goal) in characters.iter().zip(&goals) {
+        for (&hand, &at) in ["LeftHand", "RightHand"].iter().zip(goal) {
+            for e in path_up(&app, bones["Spine"], bones[hand]) {
+                if let Some(bone) = app.world().get::<Bone>(e).cloned() {
+                    app.world_mut().get_mut::<Transform>(e).expect("bone").rotation =
+                        posed_rotation(&bone, Vec3::ZERO);
+                }
+            }
+            let t = target(&mut app, Transform::from_translation(at), IkTarget::POSITION);
+            let chain = app.world_mut().spawn(IkChain::new(bones["Spine"], bones[hand], t)).id();
+            chains.push((chain, bones[hand], at));
+        }
+    }
+    app.update();
+    let mut both = 0;
+    for pair in chains.chunks(2) {
+        let mut ok = true;
+        for &(chain, hand, at) in pair {
+            let s = status(&app, chain);
+            assert!(s.problem.is_none(), "no problem: {:?}", s.problem);
+            let distance = global(&app, hand).translation().distance(at);
+            if s.reached {
+                assert!(distance <= s.error + 1e-4, "reported reached, but {distance} from the target");
+            }
+            ok &= s.reached;
+        }
+        both += usize::from(ok);
+    }
+    assert!(bones_within_limits(app.world_mut()), "limits hold");
+    println!("plugin: both hands reached in {both} of {cases} characters, in one frame");
+    assert!(both as f64 >= 0.95 * cases as f64, "both hands reached in only {both} of {cases}");
+}
+
+#[test]
+fn planted_feet_stay_while_the_root_moves_for_a_hand() {
+    let mut app = test_app();
+    let (root, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+    app.world_mut().entity_mut(root).insert(IkRootMotion);
+    app.update();
+    let mut feet = Vec::new();
+    for (thigh, foot) in [("LeftThigh", "LeftFoot"), ("RightThigh", "RightFoot")] {
+        let planted = global(&app, bones[foot]);
+        let t = target(&mut app, planted.compute_transform(), IkTarget::WITH_ROTATION);
+        app.world_mut().spawn(IkChain::new(bones[thigh], bones[foot], t).with_priority(IkPriority::Primary));
+        feet.push((bones[foot], planted));
+    }
+    // Low, forward and to the right: only a lowered, turned body gets the hand there.
+    let goal = Vec3::new(-0.55, 0.65, 0.45);
+    let t = target(&mut app, Transform::from_translation(goal), IkTarget::POSITION);
+    let hand = app.world_mut().spawn(IkChain::new(bones["Spine"], bones["RightHand"], t)).id();
+    app.update();
+    let s = status(&app, hand);
+    assert!(s.reached, "the hand reaches by moving the body: {s:?}");
+    assert!(
+        global(&app, bones["RightHand"]).translation().distance(goal) <= s.error + 1e-4,
+        "hand at the target"
+    );
+    for (foot, planted) in feet {
+        let now = global(&app, foot);
+        let moved = now.translation().distance(planted.translation());
+        let turned = now.rotation().angle_between(planted.rotation()).to_degrees();
+        println!("plugin: planted foot moved {moved:.2e} m, turned {turned:.4}°");
+        assert!(moved < 1e-4 * 1.75, "a planted foot moved {moved} m");
+        assert!(turned < 0.5, "a planted foot turned {turned}°");
+    }
+    let root_now = *app.world().get::<Transform>(root).expect("root");
+    assert!(root_now.translation.distance(Vec3::ZERO) > 0.01, "the root moved: {root_now:?}");
+    assert!(bones_within_limits(app.world_mut()), "limits hold");
+    assert!(all_transforms_finite(app.world_mut()), "finite");
+}
+
+#[test]
+fn a_pinned_bone_keeps_its_world_pose() {
+    let mut app = test_app();
+    let (root, bones) = spawn_humanoid(app.world_mut(), Vec3::new(0.0, 0.0, 1.0));
+    app.world_mut().entity_mut(bones["LeftHand"]).insert(IkPin);
+    app.update();
+    let before = global(&app, bones["LeftHand"]);
+    let goal = Vec3::new(-0.3, 1.1, 1.4);
+    let t = target(&mut app, Transform::from_translation(goal), IkTarget::POSITION);
+    let chain = app.world_mut().spawn(IkChain::new(bones["Spine"], bones["RightHand"], t)).id();
+    for frame in 0..3 {
+        app.world_mut().get_mut::<Transform>(t).expect("target").translation.y = 1.1 + 0.02 * frame as f32;
+        app.update();
+        let s = status(&app, chain);
+        assert!(s.reached, "frame {frame}: the right hand reaches: {s:?}");
+        let now = global(&app, bones["LeftHand"]);
+        let moved = now.translation().distance(before.translation());
+        assert!(moved < 1e-4, "frame {frame}: pinned hand moved {moved} m");
+        assert!(now.rotation().angle_between(before.rotation()).to_degrees() < 0.1, "pinned hand turned");
+    }
+    assert!(
+        app.world().get::<Transform>(root).expect("root").translation != Vec3::new(0.0, 0.0, 1.0),
+        "root moved"
+    );
+}
+
+#[test]
+fn orientation_targets_turn_the_end_bone() {
+    let mut app = test_app();
+    let mut rng = Rng(5);
+    let (_, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+    let (start, end) = (bones["RightUpperArm"], bones["RightHand"]);
+    let t = target(&mut app, Transform::default(), IkTarget::WITH_ROTATION);
+    let chain = app.world_mut().spawn(IkChain::new(start, end, t).with_max_iterations(300)).id();
+    let cases = 30;
+    let mut ok = 0;
+    for _ in 0..cases {
+        app.world_mut().get_mut::<IkChain>(chain).expect("chain").weight = 0.0;
+        pose_path(&mut app, start, end, &mut rng);
+        app.update();
+        let goal = global(&app, end).compute_transform();
+        for e in path_up(&app, start, end) {
+            if let Some(bone) = app.world().get::<Bone>(e).cloned() {
+                app.world_mut().get_mut::<Transform>(e).expect("bone").rotation =
+                    posed_rotation(&bone, Vec3::ZERO);
+            }
+        }
+        *app.world_mut().get_mut::<Transform>(t).expect("target") = goal;
+        app.world_mut().get_mut::<IkChain>(chain).expect("chain").weight = 1.0;
+        app.update();
+        let now = global(&app, end);
+        let angle = now.rotation().angle_between(goal.rotation).to_degrees();
+        let s = status(&app, chain);
+        if s.reached {
+            assert!(angle <= 0.5, "reported reached but {angle}° off");
+            assert!(now.translation().distance(goal.translation) <= s.error + 1e-4, "and at the position");
+            ok += 1;
+        }
+    }
+    println!("plugin: hand position + orientation reached in {ok} of {cases}");
+    assert!(ok as f64 >= 0.9 * cases as f64, "orientation targets reached in {ok} of {cases}");
+}
+
+#[test]
+fn look_at_aims_the_head() {
+    let mut app = test_app();
+    let (_, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+    let point = Vec3::new(0.8, 1.9, 1.5);
+    let t = target(&mut app, Transform::from_translation(point), IkTarget::POSITION);
+    let chain =
+        app.world_mut().spawn(IkChain::new(bones["Neck"], bones["Head"], t).with_look_at(Vec3::Z)).id();
+    app.update();
+    let s = status(&app, chain);
+    assert!(s.reached, "the head turns to the point: {s:?}");
+    let head = global(&app, bones["Head"]);
+    let angle = (head.rotation() * Vec3::Z).angle_between(point - head.translation()).to_degrees();
+    assert!(angle < 0.5, "the head's forward axis is {angle}° off the point");
+}
+
+#[test]
+fn pole_entities_choose_the_bend_plane() {
+    let mut app = test_app();
+    let mut elbows = Vec::new();
+    for (k, pole_offset) in [Vec3::new(-0.3, -0.6, -0.1), Vec3::new(-0.5, 0.3, -0.2)].into_iter().enumerate()
+    {
+        let at = Vec3::new(k as f32 * 3.0, 0.0, 0.0);
+        let (_, bones) = spawn_humanoid(app.world_mut(), at);
+        app.update();
+        let shoulder = global(&app, bones["RightUpperArm"]).translation();
+        let pole = app.world_mut().spawn(Transform::from_translation(shoulder + pole_offset)).id();
+        let t = target(
+            &mut app,
+            Transform::from_translation(at + Vec3::new(-0.35, 1.15, 0.35)),
+            IkTarget::POSITION,
+        );
+        let chain = app
+            .world_mut()
+            .spawn(IkChain::new(bones["RightUpperArm"], bones["RightHand"], t).with_pole(pole))
+            .id();
+        elbows.push((chain, bones["RightForearm"], at));
+    }
+    app.update();
+    let mut positions = Vec::new();
+    for &(chain, elbow, at) in &elbows {
+        let s = status(&app, chain);
+        assert!(s.reached && s.problem.is_none(), "reached with a pole: {s:?}");
+        positions.push(global(&app, elbow).translation() - at);
+    }
+    println!("plugin: elbows {:?}, {:.3} m apart", positions, positions[0].distance(positions[1]));
+    assert!(positions[0].y < positions[1].y - 0.05, "the low pole's elbow is lower than the high pole's");
+}
+
+#[test]
+fn a_missing_pole_is_one_problem() {
+    let mut app = test_app();
+    let (_, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+    let pole = app.world_mut().spawn(Transform::default()).id();
+    app.world_mut().despawn(pole);
+    let t = target(&mut app, Transform::from_xyz(-0.35, 1.15, 0.35), IkTarget::POSITION);
+    let chain = app
+        .world_mut()
+        .spawn(IkChain::new(bones["RightUpperArm"], bones["RightHand"], t).with_pole(pole))
+        .id();
+    let other_t = target(&mut app, Transform::from_xyz(0.35, 1.15, 0.35), IkTarget::POSITION);
+    let other = app.world_mut().spawn(IkChain::new(bones["LeftUpperArm"], bones["LeftHand"], other_t)).id();
+    let mut reports = 0;
+    for _ in 0..3 {
+        app.update();
+        let messages = app.world().resource::<Messages<IkProblemReported>>();
+        reports += messages.get_cursor().read(messages).filter(|m| m.chain == chain).count();
+        app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
+    }
+    let s = status(&app, chain);
+    assert_eq!(s.problem, Some(IkProblem::MissingEntity { entity: pole, role: ChainRole::Pole }), "named");
+    assert_eq!(reports, 1, "reported once");
+    assert!(status(&app, other).reached, "the other chain keeps solving");
+    assert!(all_transforms_finite(app.world_mut()), "finite");
+}
+
+#[test]
+fn joint_solve_with_weight_zero_leaves_the_pose() {
+    let mut app = test_app();
+    let (root, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+    app.world_mut().entity_mut(root).insert(IkRootMotion);
+    app.update();
+    let before: Vec<(Entity, Transform)> =
+        bones.values().map(|&e| (e, *app.world().get::<Transform>(e).expect("bone"))).collect();
+    for hand in ["LeftHand", "RightHand"] {
+        let t = target(&mut app, Transform::from_xyz(0.0, 1.2, 0.5), IkTarget::POSITION);
+        app.world_mut().spawn(IkChain::new(bones["Spine"], bones[hand], t).with_weight(0.0));
+    }
+    app.update();
+    for (e, t) in before {
+        let now = *app.world().get::<Transform>(e).expect("bone");
+        assert!(now.rotation.angle_between(t.rotation) < 1e-5, "weight 0 leaves {e} as it was");
+    }
+    assert_eq!(*app.world().get::<Transform>(root).expect("root"), Transform::IDENTITY, "root unmoved");
+}
