@@ -25,7 +25,7 @@ export WGPU_BACKEND=vulkan
 export VK_ICD_FILENAMES
 VK_ICD_FILENAMES="$(ls /usr/share/vulkan/icd.d/lvp_icd*.json | head -1)"
 
-examples=(reach minimal animated pinned "crowd --count 36" asf)
+examples=(reach minimal animated pinned full_body "crowd --count 36" asf)
 cargo build "${profile[@]}" --examples
 status=0
 for spec in "${examples[@]}"; do

@@ -164,11 +164,36 @@ pub use crate::solver::Priority as IkPriority;
 /// turn the whole skeleton, not only bend its bones.
 ///
 /// With it, primary chains keep the feet planted while the hips drop and turn so the hands reach
-/// further. All chains of the skeleton are then solved as one problem. The root's `Transform` is
-/// written back (blended by the largest chain weight).
-#[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
+/// further. All chains of the skeleton are then solved as one problem, and the root's
+/// `Transform` is written back (blended by the largest chain weight). The root is pulled back
+/// towards where the game last put it (its *home*: the `Transform` it had before IK first moved
+/// it, or whatever the game or an animation sets later), in the freedom the goals leave.
+#[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
-pub struct IkRootMotion;
+pub struct IkRootMotion {
+    /// Gain of the pull back home per iteration (0: the root stays wherever IK moved it).
+    pub return_weight: f32,
+    /// The game's placement of the root.
+    #[reflect(ignore)]
+    pub(crate) home: Option<Transform>,
+    /// What IK last wrote to the root's `Transform`.
+    #[reflect(ignore)]
+    pub(crate) written: Option<Transform>,
+}
+
+impl Default for IkRootMotion {
+    fn default() -> Self {
+        Self { return_weight: 0.1, home: None, written: None }
+    }
+}
+
+impl IkRootMotion {
+    /// Root motion with the given return gain.
+    #[must_use]
+    pub const fn with_return_weight(return_weight: f32) -> Self {
+        Self { return_weight, home: None, written: None }
+    }
+}
 
 /// Holds a bone at the world pose it has when IK starts this frame (after animation): the rest
 /// of the body moves about it.
@@ -212,7 +237,9 @@ pub struct IkChain {
     pub rest_weight: f32,
     /// Whether bone limits are enforced.
     pub use_limits: bool,
-    /// Chains on one skeleton are solved in increasing `order`, then by entity.
+    /// Chains on one skeleton that are solved separately (they share no movable bone) are
+    /// solved in increasing `order`, then by entity; a set solved together comes at the place of
+    /// its first chain.
     pub order: i32,
     /// Whether to keep the error after each iteration in [`IkStatus::errors`].
     pub record_errors: bool,

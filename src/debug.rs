@@ -92,8 +92,19 @@ fn draw_chains(
         if config.effector
             && let (Some(e), Some(t)) = (effector, target)
         {
-            gizmos.cross(Isometry3d::from_translation(e), size, css::YELLOW);
-            gizmos.line(e, t, css::MAGENTA);
+            match (chain.aim, globals.get(chain.end)) {
+                // A look-at: the aimed ray, as long as the distance to the target.
+                (Some(axis), Ok(end)) => {
+                    let from = end.translation();
+                    let ray = (end.rotation() * axis).normalize_or_zero() * from.distance(t);
+                    gizmos.line(from, from + ray, css::YELLOW);
+                    gizmos.line(from + ray, t, css::MAGENTA);
+                }
+                _ => {
+                    gizmos.cross(Isometry3d::from_translation(e), size, css::YELLOW);
+                    gizmos.line(e, t, css::MAGENTA);
+                }
+            }
         }
         if config.limits {
             for &joint in &joints {

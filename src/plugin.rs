@@ -17,8 +17,11 @@ use crate::systems;
 /// 1. [`IkSystems::Prepare`]: [`IkChainByName`]s whose bones exist become [`IkChain`]s, and
 ///    bones without a rest rotation take their `Transform`'s;
 /// 2. [`IkSystems::Solve`]: every [`IkChain`] is read into plain data, grouped by skeleton
-///    (hierarchy root), and solved: skeletons in parallel on the compute task pool, the chains of
-///    one skeleton one after the other in increasing [`IkChain::order`], then entity order;
+///    (hierarchy root), and solved: skeletons in parallel on the compute task pool. On one
+///    skeleton, chains whose paths share a movable bone (two hands from the spine), and all
+///    chains of a skeleton with [`IkPin`]s or [`IkRootMotion`], are solved together as one
+///    full-body problem ([`solver::body`](crate::solver::body)); the other chains one after the
+///    other in increasing [`IkChain::order`], then entity order;
 /// 3. [`IkSystems::Writeback`]: changed bone rotations, a pinned skeleton's root and every
 ///    [`IkStatus`] are written.
 ///

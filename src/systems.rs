@@ -82,15 +82,18 @@ struct GroupJob {
     chains: Vec<ChainJob>,
     /// `(joint index, new rotation)` of every bone the solve changed, computed in the task.
     changed: Vec<(usize, Quat)>,
-    /// Whether each joint's `Bone::angles` differed from the angles read from its `Transform`.
+    /// Whether each joint's `Bone` (angles, or the rotation they were recovered from) differed
+    /// from what was read from its `Transform`.
     stale: Vec<bool>,
     /// Bones the solve left alone whose `Bone::angles` are refreshed to what was read.
     refreshed: Vec<usize>,
     /// Pinned bones (`IkPin`) of this skeleton, and their joint indices once read.
     pins: Vec<Entity>,
     pin_joints: Vec<usize>,
-    /// Whether the root has `IkRootMotion`.
+    /// Whether the root has `IkRootMotion`, its home (world transform of the root) and gain.
     floating_root: bool,
+    root_home: Option<Transform>,
+    root_return: f32,
     /// Per chain: the first chain of the set it is solved with (chains sharing movable joints).
     component: Vec<usize>,
     /// Per joint: the first chain whose path moves it.
@@ -406,7 +409,13 @@ impl GroupJob {
                     let i = self.skeleton.add(parent, joint).expect("parents are added first");
                     self.entities.push(entity);
                     self.movable.push(bone.is_some());
-                    self.stale.push(bone.is_some_and(|b| b.angles != joint.angles));
+                    // Angles recovered from the rotation (not the ones IK wrote): store them
+                    // and the rotation once, so later frames skip the Euler recovery.
+                    self.stale.push(
+                        bone.is_some_and(|b| {
+                            b.angles != joint.angles || b.written != Some(transform.rotation)
+                        }),
+                    );
                     self.gathered.push(joint);
                     self.index.insert(entity, i);
                     i
@@ -464,7 +473,7 @@ pub(crate) fn gather_chains(
     chains: Query<(Entity, &IkChain)>,
     targets: Query<&IkTarget>,
     pins: Query<Entity, With<IkPin>>,
-    root_motion: Query<(), With<IkRootMotion>>,
+    root_motion: Query<(&IkRootMotion, &Transform)>,
     joints: JointQuery,
     mut frame: ResMut<IkFrame>,
 ) {
@@ -497,7 +506,20 @@ pub(crate) fn gather_chains(
                 let g = frame.used;
                 frame.used += 1;
                 frame.groups[g].reset(root);
-                frame.groups[g].floating_root = root_motion.contains(root);
+                let group = &mut frame.groups[g];
+                group.floating_root = false;
+                group.root_home = None;
+                if let Ok((motion, transform)) = root_motion.get(root) {
+                    // Home is where the game put the root: unchanged since IK wrote it, the
+                    // stored home; otherwise the game moved it, and that is home now.
+                    let home = match motion.home {
+                        Some(home) if motion.written == Some(*transform) => home,
+                        _ => *transform,
+                    };
+                    group.floating_root = true;
+                    group.root_home = Some(home);
+                    group.root_return = motion.return_weight;
+                }
                 frame.group_of.insert(root, g);
                 g
             }
@@ -750,9 +772,15 @@ impl GroupJob {
             settings.get_or_insert_with(|| body_settings(&job.settings));
         }
         let Some(settings) = settings else { return };
+        let mut settings = settings;
         if self.floating_root {
             self.body.floating_root = true;
             root_weight = self.weights.iter().copied().fold(root_weight, f32::max);
+            if let (Some(home), Some(root)) = (self.root_home, self.skeleton.joints().first()) {
+                // The placement that puts the root at home: home · local⁻¹.
+                self.body.root_home = Some(home.compute_affine() * root.local_transform().inverse());
+                settings.root_return = self.root_return.max(0.0);
+            }
         }
         if !self.pin_joints.is_empty() {
             // The joints a pin makes movable blend like the strongest chain.
@@ -917,6 +945,7 @@ pub(crate) fn write_back(
     mut frame: ResMut<IkFrame>,
     mut transforms: Query<(&mut Transform, Option<&mut Bone>)>,
     mut statuses: Query<&mut IkStatus>,
+    mut root_motion: Query<&mut IkRootMotion>,
     mut reported: MessageWriter<IkProblemReported>,
 ) {
     let frame = &mut *frame;
@@ -967,7 +996,7 @@ pub(crate) fn write_back(
                 bone.written = Some(transform.rotation);
             }
         }
-        // A pinned chain re-placed the skeleton: move its root so the start stays put.
+        // A pinned chain or root motion re-placed the skeleton: move its root.
         if group.skeleton.placement != Affine3A::IDENTITY && !joints.is_empty() {
             let root = group.skeleton.placement * joints[0].local_transform();
             let new = Transform::from_matrix(Mat4::from(root));
@@ -975,6 +1004,16 @@ pub(crate) fn write_back(
                 && transform_is_finite(&new)
             {
                 transform.set_if_neq(new);
+            }
+        }
+        if let (Some(root), Some(home)) = (group.root, group.root_home)
+            && let Ok(mut motion) = root_motion.get_mut(root)
+            && let Ok((transform, _)) = transforms.get(root)
+        {
+            let written = Some(*transform);
+            if motion.home != Some(home) || motion.written != written {
+                motion.home = Some(home);
+                motion.written = written;
             }
         }
         for job in &mut group.chains {

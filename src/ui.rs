@@ -19,7 +19,7 @@ use bevy::prelude::*;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
 use egui_plot::{Line, Plot, PlotPoints};
 
-use crate::components::{Bone, IkChain, IkChainByName, IkSolver, IkStatus};
+use crate::components::{Bone, IkChain, IkChainByName, IkPriority, IkSolver, IkStatus, IkTarget};
 use crate::solver::{Dof, euler_factors};
 
 /// Adds the tuning panel (and `bevy_egui`'s `EguiPlugin` when the app has none).
@@ -126,6 +126,7 @@ fn panel(
     mut chains: Query<ChainRow>,
     mut bones: Query<&mut Bone>,
     mut transforms: Query<&mut Transform>,
+    mut targets: Query<&mut IkTarget>,
     parents: Query<&ChildOf>,
     children: Query<&Children>,
     names: Query<&Name>,
@@ -198,6 +199,36 @@ fn panel(
                 ui.label("(missing)");
             }
             ui.end_row();
+            if let Ok(mut target) = targets.get_mut(chain.target) {
+                ui.label("target rotation weight");
+                let mut w = target.rotation_weight;
+                ui.add(egui::Slider::new(&mut w, 0.0..=4.0))
+                    .on_hover_text("0: position only; above 0 the end bone also takes the target's rotation");
+                if w != target.rotation_weight {
+                    target.rotation_weight = w;
+                }
+                ui.end_row();
+            }
+            ui.label("priority");
+            let mut priority = chain.priority;
+            ui.horizontal(|ui| {
+                ui.selectable_value(&mut priority, IkPriority::Primary, "primary");
+                ui.selectable_value(&mut priority, IkPriority::Secondary, "secondary");
+            });
+            if priority != chain.priority {
+                chain.priority = priority;
+            }
+            ui.end_row();
+            if let Some(pole) = chain.pole {
+                ui.label("pole");
+                ui.label(names.get(pole).map_or_else(|_| format!("{pole}"), |n| n.to_string()));
+                ui.end_row();
+            }
+            if let Some(axis) = chain.aim {
+                ui.label("look-at axis");
+                ui.label(format!("{axis}"));
+                ui.end_row();
+            }
             ui.label("solver");
             let mut solver = chain.solver;
             egui::ComboBox::from_id_salt("solver").selected_text(solver_name(&solver)).show_ui(ui, |ui| {

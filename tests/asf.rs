@@ -388,6 +388,10 @@ fn cmu_hand_chain_reaches_within_the_files_limits() {
 fn ik_runs_on_top_of_amc_playback() {
     let (skeleton, motion) = sample();
     let mut app = asf_app();
+    // A fixed 1/60 s per update, so the motion advances every frame however fast the machine is.
+    app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_secs_f32(
+        1.0 / 60.0,
+    )));
     let root = spawn(&mut app, &skeleton);
     app.world_mut().entity_mut(root).insert(AmcPlayback::new(motion.clone()));
     let start = named(&mut app, "lhumerus");
@@ -401,7 +405,6 @@ fn ik_runs_on_top_of_amc_playback() {
         // Move the target a little each frame; the motion moves the body underneath.
         let p = Vec3::new(0.45, 1.25 + 0.01 * frame as f32, 0.25);
         app.world_mut().get_mut::<Transform>(target).expect("target").translation = p;
-        std::thread::sleep(std::time::Duration::from_millis(5));
         app.update();
         let status = app.world().get::<IkStatus>(chain).expect("status").clone();
         let hand = app.world().get::<GlobalTransform>(end).expect("hand").translation();

@@ -127,7 +127,7 @@ fn chains_sharing_the_spine_are_solved_together() {
 fn planted_feet_stay_while_the_root_moves_for_a_hand() {
     let mut app = test_app();
     let (root, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
-    app.world_mut().entity_mut(root).insert(IkRootMotion);
+    app.world_mut().entity_mut(root).insert(IkRootMotion::default());
     app.update();
     let mut feet = Vec::new();
     for (thigh, foot) in [("LeftThigh", "LeftFoot"), ("RightThigh", "RightFoot")] {
@@ -304,7 +304,7 @@ fn a_missing_pole_is_one_problem() {
 fn joint_solve_with_weight_zero_leaves_the_pose() {
     let mut app = test_app();
     let (root, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
-    app.world_mut().entity_mut(root).insert(IkRootMotion);
+    app.world_mut().entity_mut(root).insert(IkRootMotion::default());
     app.update();
     let before: Vec<(Entity, Transform)> =
         bones.values().map(|&e| (e, *app.world().get::<Transform>(e).expect("bone"))).collect();
@@ -318,4 +318,67 @@ fn joint_solve_with_weight_zero_leaves_the_pose() {
         assert!(now.rotation.angle_between(t.rotation) < 1e-5, "weight 0 leaves {e} as it was");
     }
     assert_eq!(*app.world().get::<Transform>(root).expect("root"), Transform::IDENTITY, "root unmoved");
+}
+
+/// The `full_body` example's scene: feet planted on a step and the ground (primary, with
+/// orientation and knee poles), both hands and a look-at, root motion. Every goal is met every
+/// frame while the targets move, and a warm frame takes few iterations.
+#[test]
+fn the_full_body_scene_holds_every_goal() {
+    let mut app = test_app();
+    let (root, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+    app.world_mut().entity_mut(root).insert(IkRootMotion::default());
+    let step = 0.18;
+    let mut chains = Vec::new();
+    for (thigh, foot, at, x) in [
+        ("LeftThigh", "LeftFoot", Vec3::new(0.10, step + 0.08, 0.12), 0.10),
+        ("RightThigh", "RightFoot", Vec3::new(-0.10, 0.08, -0.02), -0.10),
+    ] {
+        let t = target(&mut app, Transform::from_translation(at), IkTarget::WITH_ROTATION);
+        let pole = app.world_mut().spawn(Transform::from_xyz(x, 0.5, 1.5)).id();
+        let chain = IkChain::new(bones[thigh], bones[foot], t)
+            .with_priority(IkPriority::Primary)
+            .with_pole(pole)
+            .with_rest_weight(0.05);
+        chains.push((app.world_mut().spawn(chain).id(), t, "foot"));
+    }
+    for (hand, at, palm) in [
+        ("LeftHand", Vec3::new(0.32, 1.05, 0.42), Vec3::new(0.08, 0.0, 0.0)),
+        ("RightHand", Vec3::new(-0.36, 0.8, 0.45), Vec3::new(-0.08, 0.0, 0.0)),
+    ] {
+        let t = target(&mut app, Transform::from_translation(at), IkTarget::POSITION);
+        let chain =
+            IkChain::new(bones["Spine"], bones[hand], t).with_effector_offset(palm).with_rest_weight(0.05);
+        chains.push((app.world_mut().spawn(chain).id(), t, "hand"));
+    }
+    let t = target(&mut app, Transform::from_xyz(-0.6, 1.3, 1.4), IkTarget::POSITION);
+    let chain = IkChain::new(bones["Neck"], bones["Head"], t).with_look_at(Vec3::Z);
+    chains.push((app.world_mut().spawn(chain).id(), t, "look"));
+    let mut warm_iterations = Vec::new();
+    for frame in 0..60 {
+        // The hand and look targets drift a little each frame.
+        for &(_, t, kind) in &chains {
+            if kind != "foot" {
+                let mut tr = app.world_mut().get_mut::<Transform>(t).expect("target");
+                tr.translation += Vec3::new(0.002, -0.001, 0.001) * (frame as f32 * 0.3).sin();
+            }
+        }
+        app.update();
+        for &(chain, _, kind) in &chains {
+            let s = status(&app, chain);
+            assert!(s.problem.is_none(), "frame {frame}: {kind}: {:?}", s.problem);
+            assert!(s.reached, "frame {frame}: {kind} not reached: {s:?}");
+            if frame > 5 {
+                warm_iterations.push(s.iterations);
+            }
+        }
+    }
+    warm_iterations.sort_unstable();
+    let median = warm_iterations[warm_iterations.len() / 2];
+    println!(
+        "plugin: full-body scene, warm frames: median {median} iterations, max {:?}",
+        warm_iterations.last()
+    );
+    assert!(median <= 10, "warm frames take {median} iterations");
+    assert!(bones_within_limits(app.world_mut()), "limits hold");
 }

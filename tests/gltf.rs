@@ -59,11 +59,26 @@ fn gltf_app(assets: PathBuf) -> App {
         AnimationPlugin,
         IkPlugin::default(),
     ));
+    // Every problem report, collected as it is sent: `Messages` keeps a message for two
+    // message updates only, and when those happen depends on the wall clock.
+    app.init_resource::<Reports>();
+    app.add_systems(Last, |mut reader: MessageReader<IkProblemReported>, mut reports: ResMut<Reports>| {
+        reports.0.extend(reader.read().cloned());
+    });
     // `App::run` would call these; tests drive `update` themselves. The glTF loader is only
     // registered in `GltfPlugin::finish`.
     app.finish();
     app.cleanup();
     app
+}
+
+/// Every [`IkProblemReported`] sent so far.
+#[derive(Resource, Default)]
+struct Reports(Vec<IkProblemReported>);
+
+/// How many problem reports were sent for `chain`.
+fn reports_for(app: &App, chain: Entity) -> usize {
+    app.world().resource::<Reports>().0.iter().filter(|m| m.chain == chain).count()
 }
 
 /// Loader settings: no meshes or materials (only the node hierarchy and animations). Every
@@ -361,13 +376,10 @@ fn chain_by_name_on_a_scene_that_fails_to_load_is_reported_once() {
     for _ in 0..5 {
         app.update();
     }
-    let reports = app.world().resource::<Messages<IkProblemReported>>();
-    let mut cursor = reports.get_cursor();
-    let messages: Vec<_> = cursor.read(reports).cloned().collect();
     for chain in chains {
         let status = app.world().get::<IkStatus>(chain).expect("status");
         assert_eq!(status.problem, Some(IkProblem::SceneFailedToLoad), "chain {chain}");
-        assert_eq!(messages.iter().filter(|m| m.chain == chain).count(), 1, "reported once");
+        assert_eq!(reports_for(&app, chain), 1, "reported once");
     }
     let _ = std::fs::remove_dir_all(dir);
 }
@@ -389,13 +401,7 @@ fn chain_by_name_reports_a_missing_name_once() {
         "missing end name reported"
     );
     assert!(app.world().get::<IkChain>(chain).is_none(), "no chain is made from a missing name");
-    let reports = app.world().resource::<Messages<IkProblemReported>>();
-    let mut cursor = reports.get_cursor();
-    assert_eq!(
-        cursor.read(reports).filter(|m| m.chain == chain).count(),
-        1,
-        "reported once, not every frame"
-    );
+    assert_eq!(reports_for(&app, chain), 1, "reported once, not every frame");
     // Fixing the name resolves it.
     app.world_mut().get_mut::<IkChainByName>(chain).expect("by name").end = "RightHand".into();
     app.update();

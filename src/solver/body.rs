@@ -178,6 +178,10 @@ pub struct BodyProblem {
     /// Whether the skeleton's placement (its root) may move and turn too: needed for pins to
     /// move the body.
     pub floating_root: bool,
+    /// Where a floating root would rather be (a placement): with
+    /// [`BodySettings::root_return`] the placement is pulled back towards it in the null space
+    /// of every goal, so the hips do not wander off when the goals leave them free.
+    pub root_home: Option<Affine3A>,
 }
 
 impl BodyProblem {
@@ -194,6 +198,7 @@ impl BodyProblem {
         self.goals.clear();
         self.poles.clear();
         self.floating_root = false;
+        self.root_home = None;
     }
 
     /// Makes the joints of the chain from `start` to `end` movable, as
@@ -296,6 +301,9 @@ pub struct BodySettings {
     pub rest_weight: f32,
     /// Mobility of the floating root relative to a joint (its inverse stiffness).
     pub root_weight: f32,
+    /// Gain of the pull of a floating root back to [`BodyProblem::root_home`], per iteration,
+    /// in the null space of every goal (like [`rest_weight`](Self::rest_weight) for angles).
+    pub root_return: f32,
     /// Whether joint limits are enforced.
     pub use_limits: bool,
     /// Stop as stalled when the weighted error has not improved by 0.1% over this many
@@ -305,7 +313,7 @@ pub struct BodySettings {
     /// again from up to this many deterministic pseudo-random poses within the limits, sharing
     /// the `max_iterations` budget; the best pose over all attempts is kept.
     pub restarts: u32,
-    /// Record the largest goal error (relative to its tolerance) before each iteration.
+    /// Record the largest position error of the goals (world units) before each iteration.
     pub record_errors: bool,
 }
 
@@ -323,12 +331,13 @@ impl Default for BodySettings {
             step: 1.0,
             epsilon: Tolerance::default(),
             angle_epsilon: Self::DEFAULT_ANGLE_EPSILON,
-            primary_epsilon: Tolerance::Relative(5e-6),
+            primary_epsilon: Tolerance::Relative(2e-5),
             max_iterations: 100,
             max_angle_step: 0.5,
             max_error_step: 0.3,
             rest_weight: 0.0,
             root_weight: 1.0,
+            root_return: 0.1,
             use_limits: true,
             stall_iterations: 12,
             restarts: 4,
@@ -369,8 +378,8 @@ pub struct BodyReport {
     pub reach: f32,
     /// One report per goal, in the problem's order.
     pub goals: Vec<GoalReport>,
-    /// With [`BodySettings::record_errors`]: the largest goal error relative to its tolerance
-    /// before each iteration and after the last.
+    /// With [`BodySettings::record_errors`]: the largest position error of the position and
+    /// look-at goals (world units) before each iteration and after the last.
     pub errors: Vec<f32>,
 }
 
@@ -488,12 +497,17 @@ pub struct BodySolver {
     /// Active weight of each unknown this iteration.
     active: Vec<f64>,
     delta: Vec<f64>,
-    /// Scratch: effective rows of a level, small matrices, vectors.
-    jhat: Vec<f64>,
+    /// Scratch: small matrices and vectors.
     gram: Vec<f64>,
     prev: Vec<f64>,
     tmp: Vec<f64>,
     before: Vec<f64>,
+    /// Row-space step coefficients (Δθ = W·Jᵀ·z), the Gram matrix K = J·W·Jᵀ, W·J, X, a column.
+    z: Vec<f64>,
+    k: Vec<f64>,
+    wjac: Vec<f64>,
+    x: Vec<f64>,
+    col: Vec<f64>,
     rhs: Vec<f64>,
     best_angles: Vec<Vec3>,
     accepted_angles: Vec<Vec3>,
@@ -541,7 +555,7 @@ impl BodySolver {
         let max_boost = if lambda > 0.0 { f64::from(reach) * 2.0 / lambda } else { 1.0 };
         let mut boost = 1.0f64;
         let initial_placement = skeleton.placement;
-        let mut accepted_cost = f64::INFINITY;
+        let mut accepted_merit = f64::INFINITY;
         let mut accepted_placement = skeleton.placement;
         let mut errors = Vec::new();
         let mut iterations = 0;
@@ -551,26 +565,34 @@ impl BodySolver {
         let mut best_placement = skeleton.placement;
         let mut stall_reference = f64::INFINITY;
         let mut stall_since = 0;
-        let has_null = !problem.poles.is_empty() || settings.rest_weight > 0.0;
+        let home = problem
+            .root_home
+            .filter(|h| problem.floating_root && settings.root_return > 0.0 && h.is_finite());
+        let has_null = !problem.poles.is_empty() || settings.rest_weight > 0.0 || home.is_some();
         let mut null_motion = if has_null { f64::INFINITY } else { 0.0 };
+        let mut last;
         let stop = loop {
             self.forward(skeleton);
-            let (mut cost, mut worst, mut all) = self.rows(skeleton, problem, reach, &tolerances, settings);
+            let mut eval = self.rows(skeleton, problem, reach, &tolerances, settings);
             if iterations > 0 && lambda > 0.0 {
-                if !all && cost > accepted_cost && boost < max_boost {
+                // A step is undone only when it clearly made things worse: the null-space pulls
+                // may cost a fraction of a tolerance, which the next step gives back.
+                if !eval.all && eval.merit > accepted_merit * 1.01 + 0.5 && boost < max_boost {
                     skeleton.placement = accepted_placement;
                     for (j, a) in skeleton.joints_mut().iter_mut().zip(&self.accepted_angles) {
                         j.angles = *a;
                     }
                     self.forward(skeleton);
-                    (cost, worst, all) = self.rows(skeleton, problem, reach, &tolerances, settings);
+                    eval = self.rows(skeleton, problem, reach, &tolerances, settings);
                     boost = (boost * 4.0).min(max_boost);
                 } else {
                     boost = (boost * 0.5).max(1.0);
                 }
             }
-            if cost <= accepted_cost || all {
-                accepted_cost = cost;
+            let Evaluation { cost, merit, worst, all, secondary_met } = eval;
+            last = (cost, all);
+            if merit <= accepted_merit || all {
+                accepted_merit = merit;
                 accepted_placement = skeleton.placement;
                 for (a, j) in self.accepted_angles.iter_mut().zip(skeleton.joints()) {
                     *a = j.angles;
@@ -595,17 +617,27 @@ impl BodySolver {
             if iterations >= settings.max_iterations {
                 break StopReason::MaxIterations;
             }
-            let stalled = if cost < stall_reference * STALL_FACTOR {
-                stall_reference = cost;
+            let stalled = if merit < stall_reference * STALL_FACTOR {
+                stall_reference = merit;
                 stall_since = iterations;
                 false
             } else {
                 iterations - stall_since >= settings.stall_iterations
             };
-            let step = if stalled { None } else { self.step(skeleton, lambda * boost, settings) };
+            // The null-space pulls (poles, rest pose, root home) move the goals only to second
+            // order, but a primary goal's tolerance is tight: when only primary goals are off,
+            // the next step is the goals' alone, which puts them back.
+            let pulls = has_null && (all || !secondary_met);
+            let step = if stalled {
+                None
+            } else {
+                self.step(skeleton, lambda * boost, settings, home, reach, pulls)
+            };
             match step {
                 Some(null) => {
-                    null_motion = null;
+                    if pulls {
+                        null_motion = null;
+                    }
                     self.apply(skeleton, f64::from(reach), settings);
                 }
                 None if all => break StopReason::Reached,
@@ -616,7 +648,7 @@ impl BodySolver {
                     restarts += 1;
                     self.random_pose(skeleton, restarts);
                     skeleton.placement = initial_placement;
-                    accepted_cost = f64::INFINITY;
+                    accepted_merit = f64::INFINITY;
                     boost = 1.0;
                     stall_reference = f64::INFINITY;
                     stall_since = iterations;
@@ -625,9 +657,9 @@ impl BodySolver {
             }
             iterations += 1;
         };
-        // Keep the best pose seen.
-        self.forward(skeleton);
-        let (cost, _, all) = self.rows(skeleton, problem, reach, &tolerances, settings);
+        // Keep the best pose seen (the goal reports are those of the current pose: every exit
+        // of the loop comes right after `rows`).
+        let (cost, all) = last;
         if !all && (best_all || best_cost < cost) {
             skeleton.placement = best_placement;
             for (j, b) in skeleton.joints_mut().iter_mut().zip(&self.best_angles) {
@@ -858,7 +890,7 @@ impl BodySolver {
         }
     }
 
-    /// Fills the Jacobian and error rows; returns (cost, worst relative error, all reached).
+    /// Fills the Jacobian and error rows and measures the pose.
     fn rows(
         &mut self,
         skeleton: &Skeleton,
@@ -866,7 +898,7 @@ impl BodySolver {
         reach: f32,
         tolerances: &Tolerances,
         settings: &BodySettings,
-    ) -> (f64, f64, bool) {
+    ) -> Evaluation {
         let len = skeleton.len();
         let n = self.unknowns.len();
         let max_error = settings.max_error_step * reach;
@@ -875,6 +907,7 @@ impl BodySolver {
             *r = GoalReport { reached: true, error: 0.0, angle_error: 0.0 };
         }
         let mut cost = 0.0f64;
+        let mut merit = 0.0f64;
         let mut worst = 0.0f64;
         for b in 0..self.blocks.len() {
             let block = self.blocks[b];
@@ -896,7 +929,8 @@ impl BodySolver {
                     report.reached &= d <= epsilon;
                     let relative = f64::from(d / epsilon.max(f32::MIN_POSITIVE));
                     cost += goal_cost(block.level, relative);
-                    worst = worst.max(relative);
+                    merit += merit_of(block.level, d / tolerances.epsilon);
+                    worst = worst.max(f64::from(d));
                     (p, goal.weight, if d > max_error { e * (max_error / d) } else { e }, false)
                 }
                 BlockKind::Aim(g) => {
@@ -914,7 +948,8 @@ impl BodySolver {
                     report.reached &= angle <= angle_epsilon;
                     let relative = f64::from(angle / angle_epsilon.max(f32::MIN_POSITIVE));
                     cost += goal_cost(block.level, relative);
-                    worst = worst.max(relative);
+                    merit += merit_of(block.level, angle / tolerances.angle);
+                    worst = worst.max(f64::from(report.error));
                     let e = Vec3A::from(goal.position) - p;
                     let d = e.length();
                     let s = goal.weight.max(0.0) * reach / range;
@@ -941,7 +976,7 @@ impl BodySolver {
                     report.reached &= angle <= angle_epsilon;
                     let relative = f64::from(angle / angle_epsilon.max(f32::MIN_POSITIVE));
                     cost += goal_cost(block.level, relative);
-                    worst = worst.max(relative);
+                    merit += merit_of(block.level, angle / tolerances.angle);
                     let step_angle = angle.min(MAX_ANGLE_ERROR_STEP);
                     let e = if sin_half > 0.0 { v * (step_angle / sin_half) } else { Vec3A::ZERO };
                     let s = goal.rotation_weight * reach;
@@ -999,12 +1034,25 @@ impl BodySolver {
             }
         }
         let all = self.goal_reports.iter().all(|g| g.reached);
-        (cost, worst, all)
+        let secondary_met = problem
+            .goals
+            .iter()
+            .zip(&self.goal_reports)
+            .all(|(g, r)| r.reached || g.priority == Priority::Primary);
+        Evaluation { cost, merit, worst, all, secondary_met }
     }
 
     /// One task-priority damped least-squares step into `delta`. Returns the largest angle
     /// change due to the null-space levels (poles, rest pull), or `None` if nothing can move.
-    fn step(&mut self, skeleton: &Skeleton, lambda: f64, settings: &BodySettings) -> Option<f64> {
+    fn step(
+        &mut self,
+        skeleton: &Skeleton,
+        lambda: f64,
+        settings: &BodySettings,
+        home: Option<Affine3A>,
+        reach: f32,
+        pulls: bool,
+    ) -> Option<f64> {
         let n = self.unknowns.len();
         let rows = self.err.len();
         let joints = skeleton.joints();
@@ -1034,38 +1082,83 @@ impl BodySolver {
         if !any {
             return None;
         }
-        self.delta.iter_mut().for_each(|d| *d = 0.0);
         // Level boundaries (rows are sorted by level).
         let mut bounds = [rows; 4];
         bounds[0] = 0;
         for level in 1..3u8 {
             bounds[level as usize] = self.blocks.iter().find(|b| b.level >= level).map_or(rows, |b| b.row);
         }
+        // Every level's step lies in the row space: Δθ = W·Jᵀ·z for a vector `z` of one entry
+        // per row, so the whole task-priority solve runs on the R×R Gram matrix K = J·W·Jᵀ.
+        self.gram_all(rows);
+        self.z.clear();
+        self.z.resize(rows, 0.0);
         let lambda2 = lambda * lambda;
-        let mut null_largest = 0.0f64;
-        for level in 0..3 {
+        let levels = if pulls { 3 } else { 2 };
+        for level in 0..levels {
             let (a, b) = (bounds[level], bounds[level + 1]);
             if a == b {
                 continue;
             }
             if level == 2 {
-                self.before.clone_from(&self.delta);
+                self.before.clone_from(&self.z);
             }
-            self.level_step(a, b, lambda2)?;
-            if level == 2 {
-                null_largest =
-                    self.delta.iter().zip(&self.before).fold(0.0, |m, (d, b)| m.max((d - b).abs()));
+            self.level_step(a, b, rows, lambda2)?;
+        }
+        // Δθ = W·Jᵀ·z.
+        self.delta.iter_mut().for_each(|d| *d = 0.0);
+        for (r, &zr) in self.z.iter().enumerate() {
+            if zr != 0.0 {
+                for (d, j) in self.delta.iter_mut().zip(&self.jac[r * n..(r + 1) * n]) {
+                    *d += j * zr;
+                }
             }
         }
-        if settings.rest_weight > 0.0 {
-            // z = −β·θ projected onto the null space of every row: z − W·Jᵀ·(J·W·Jᵀ)⁻¹·J·z.
+        for (d, w) in self.delta.iter_mut().zip(&self.active) {
+            *d *= w;
+        }
+        let mut null_largest = 0.0f64;
+        if pulls && bounds[2] < rows {
+            // The pole level's own share of Δθ: W·Jᵀ·(z − z_before).
+            self.tmp.clear();
+            self.tmp.resize(n, 0.0);
+            for r in 0..rows {
+                let dz = self.z[r] - self.before[r];
+                if dz != 0.0 {
+                    for (t, j) in self.tmp.iter_mut().zip(&self.jac[r * n..(r + 1) * n]) {
+                        *t += j * dz;
+                    }
+                }
+            }
+            null_largest = self.tmp.iter().zip(&self.active).fold(0.0, |m, (t, w)| m.max((t * w).abs()));
+        }
+        if pulls && (settings.rest_weight > 0.0 || home.is_some()) {
+            // z = −β·θ (and the root's way home) projected onto the null space of every row:
+            // z − W·Jᵀ·(J·W·Jᵀ)⁻¹·J·z.
             let beta = f64::from(settings.rest_weight);
+            // The root's way home: translation in units of the reach, rotation as a vector
+            // about the root pivot, both scaled by the return gain.
+            let (home_t, home_r) = home.map_or((Vec3::ZERO, Vec3::ZERO), |h| {
+                let gain = settings.root_return;
+                let current = skeleton.placement;
+                let pivot = self.world.first().map_or(Vec3A::ZERO, |w| w.translation);
+                // Where the pivot would be at home, and the turn from now to home.
+                let home_pivot = (h * current.inverse()).transform_point3a(pivot);
+                let (_, q_now, _) = current.to_scale_rotation_translation();
+                let (_, q_home, _) = h.to_scale_rotation_translation();
+                let mut turn = q_home * q_now.conjugate();
+                if turn.w < 0.0 {
+                    turn = -turn;
+                }
+                (Vec3::from(home_pivot - pivot) * (gain / reach), turn.to_scaled_axis() * gain)
+            });
             self.tmp.clear();
             for (k, u) in self.unknowns.iter().enumerate() {
-                let z = if u.axis < 3 && self.active[k] > 0.0 {
-                    -beta * f64::from(joints[u.joint as usize].angles[u.axis as usize])
-                } else {
-                    0.0
+                let z = match u.axis {
+                    _ if self.active[k] <= 0.0 => 0.0,
+                    0..3 => -beta * f64::from(joints[u.joint as usize].angles[u.axis as usize]),
+                    3..6 => f64::from(home_t[(u.axis - 3) as usize]),
+                    _ => f64::from(home_r[(u.axis - 6) as usize]),
                 };
                 self.tmp.push(z);
             }
@@ -1097,54 +1190,74 @@ impl BodySolver {
         Some(null_largest * scale)
     }
 
-    /// Damped least squares for rows `a..b` in the null space of rows `0..a`, added to `delta`.
-    fn level_step(&mut self, a: usize, b: usize, lambda2: f64) -> Option<()> {
+    /// The Gram matrix `K = J·W·Jᵀ` of all rows into `k` (`rows²`, row major).
+    fn gram_all(&mut self, rows: usize) {
         let n = self.unknowns.len();
-        let r = b - a;
-        // Effective rows Ĵ = J_l − X·J_prev with X = (J_l·W·J_prevᵀ)·(J_prev·W·J_prevᵀ)⁻¹.
-        self.jhat.clear();
-        self.jhat.extend_from_slice(&self.jac[a * n..b * n]);
-        if a > 0 {
-            self.gram_of_rows(0, a);
-            let mu = regulariser(&self.gram, a);
-            for i in 0..a {
-                self.gram[i * a + i] += mu;
-            }
-            if !cholesky_in_place(&mut self.gram, a) {
-                return None;
-            }
-            for i in 0..r {
-                // c = J_prev·W·J_iᵀ.
-                self.rhs.clear();
-                for p in 0..a {
-                    let mut s = 0.0;
-                    for k in 0..n {
-                        s += self.jac[p * n + k] * self.active[k] * self.jac[(a + i) * n + k];
-                    }
-                    self.rhs.push(s);
-                }
-                cholesky_solve(&self.gram, a, &mut self.rhs);
-                for p in 0..a {
-                    let x = self.rhs[p];
-                    if x != 0.0 {
-                        for k in 0..n {
-                            self.jhat[i * n + k] -= x * self.jac[p * n + k];
-                        }
-                    }
-                }
+        // W·J, so that each entry of K is a plain dot product (vectorises).
+        self.wjac.clear();
+        for r in 0..rows {
+            let row = &self.jac[r * n..(r + 1) * n];
+            self.wjac.extend(row.iter().zip(&self.active).map(|(j, w)| j * w));
+        }
+        self.k.clear();
+        self.k.resize(rows * rows, 0.0);
+        for i in 0..rows {
+            let wi = &self.wjac[i * n..(i + 1) * n];
+            for j in 0..=i {
+                let rj = &self.jac[j * n..(j + 1) * n];
+                let s = dot(wi, rj);
+                self.k[i * rows + j] = s;
+                self.k[j * rows + i] = s;
             }
         }
-        // G = Ĵ·W·Ĵᵀ + λ²·I and the residual eₗ − Jₗ·Δθ.
+    }
+
+    /// Damped least squares for rows `a..b` in the null space of rows `0..a`, in row space:
+    /// with `A = K[0..a, 0..a]`, `C = K[a..b, 0..a]` and `X = A⁻¹·Cᵀ`, the projected rows are
+    /// `Ĵ = Jₗ − Xᵀ·J₍<ₗ₎`, `Ĵ·W·Ĵᵀ = K[a..b, a..b] − C·X`, and the step `W·Ĵᵀ·y` adds `y` to
+    /// `z[a..b]` and `−X·y` to `z[0..a]`.
+    fn level_step(&mut self, a: usize, b: usize, rows: usize, lambda2: f64) -> Option<()> {
+        let r = b - a;
+        // Residual eₗ − Jₗ·Δθ = eₗ − K[a..b, :]·z.
+        self.rhs.clear();
+        for i in a..b {
+            let krow = &self.k[i * rows..(i + 1) * rows];
+            self.rhs.push(self.err[i] - dot(krow, &self.z));
+        }
+        // G = K[a..b, a..b] (− C·X).
         self.gram.clear();
-        self.gram.resize(r * r, 0.0);
-        for i in 0..r {
-            for j in 0..=i {
-                let mut s = 0.0;
-                for k in 0..n {
-                    s += self.jhat[i * n + k] * self.active[k] * self.jhat[j * n + k];
+        for i in a..b {
+            self.gram.extend_from_slice(&self.k[i * rows + a..i * rows + b]);
+        }
+        if a > 0 {
+            self.prev.clear();
+            for i in 0..a {
+                self.prev.extend_from_slice(&self.k[i * rows..i * rows + a]);
+            }
+            let mu = regulariser(&self.prev, a);
+            for i in 0..a {
+                self.prev[i * a + i] += mu;
+            }
+            if !cholesky_in_place(&mut self.prev, a) {
+                return None;
+            }
+            // X, column by column (column i = A⁻¹ · C[i, :]ᵀ), stored row major a×r in `x`.
+            self.x.clear();
+            self.x.resize(a * r, 0.0);
+            for i in 0..r {
+                self.col.clear();
+                self.col.extend_from_slice(&self.k[(a + i) * rows..(a + i) * rows + a]);
+                cholesky_solve(&self.prev, a, &mut self.col);
+                for (p, &v) in self.col.iter().enumerate() {
+                    self.x[p * r + i] = v;
                 }
-                self.gram[i * r + j] = s;
-                self.gram[j * r + i] = s;
+            }
+            for i in 0..r {
+                let c = &self.k[(a + i) * rows..(a + i) * rows + a];
+                for j in 0..r {
+                    let cx: f64 = c.iter().enumerate().map(|(p, cp)| cp * self.x[p * r + j]).sum();
+                    self.gram[i * r + j] -= cx;
+                }
             }
         }
         let floor = regulariser(&self.gram, r);
@@ -1154,70 +1267,46 @@ impl BodySolver {
         if !cholesky_in_place(&mut self.gram, r) {
             return None;
         }
-        self.rhs.clear();
-        for i in 0..r {
-            let mut s = self.err[a + i];
-            for k in 0..n {
-                s -= self.jac[(a + i) * n + k] * self.delta[k];
-            }
-            self.rhs.push(s);
-        }
         cholesky_solve(&self.gram, r, &mut self.rhs);
-        for i in 0..r {
-            let y = self.rhs[i];
-            for k in 0..n {
-                self.delta[k] += self.active[k] * self.jhat[i * n + k] * y;
+        for (i, y) in self.rhs.iter().enumerate() {
+            self.z[a + i] += y;
+        }
+        if a > 0 {
+            for p in 0..a {
+                let xy: f64 = (0..r).map(|i| self.x[p * r + i] * self.rhs[i]).sum();
+                self.z[p] -= xy;
             }
         }
         Some(())
     }
 
-    /// `J_rows·W·J_rowsᵀ` of rows `a..b` into `gram` (`(b−a)²`, row major).
-    fn gram_of_rows(&mut self, a: usize, b: usize) {
-        let n = self.unknowns.len();
-        let r = b - a;
-        self.gram.clear();
-        self.gram.resize(r * r, 0.0);
-        for i in 0..r {
-            for j in 0..=i {
-                let mut s = 0.0;
-                for k in 0..n {
-                    s += self.jac[(a + i) * n + k] * self.active[k] * self.jac[(a + j) * n + k];
-                }
-                self.gram[i * r + j] = s;
-                self.gram[j * r + i] = s;
-            }
-        }
-    }
-
     /// Projects `tmp` (a joint-space motion `z`) in place onto the null space of rows
-    /// `0..rows`: `z − W·Jᵀ·(J·W·Jᵀ)⁻¹·J·z`. Returns `false` (and zeroes `tmp`) if the system is
-    /// singular.
+    /// `0..rows`: `z − W·Jᵀ·(J·W·Jᵀ)⁻¹·J·z`, with `K` from [`gram_all`](Self::gram_all).
+    /// Returns `false` (and zeroes `tmp`) if the system is singular.
     fn project_tmp(&mut self, rows: usize) -> bool {
         let n = self.unknowns.len();
         if rows == 0 {
             return true;
         }
-        self.gram_of_rows(0, rows);
-        let mu = regulariser(&self.gram, rows);
+        self.prev.clear();
+        self.prev.extend_from_slice(&self.k[..rows * rows]);
+        let mu = regulariser(&self.prev, rows);
         for i in 0..rows {
-            self.gram[i * rows + i] += mu;
+            self.prev[i * rows + i] += mu;
         }
-        if !cholesky_in_place(&mut self.gram, rows) {
+        if !cholesky_in_place(&mut self.prev, rows) {
             self.tmp.iter_mut().for_each(|z| *z = 0.0);
             return false;
         }
-        self.prev.clear();
+        self.col.clear();
         for r in 0..rows {
-            let row = &self.jac[r * n..(r + 1) * n];
-            self.prev.push(row.iter().zip(&self.tmp).map(|(j, z)| j * z).sum());
+            self.col.push(dot(&self.jac[r * n..(r + 1) * n], &self.tmp));
         }
-        cholesky_solve(&self.gram, rows, &mut self.prev);
+        cholesky_solve(&self.prev, rows, &mut self.col);
         for r in 0..rows {
-            let y = self.prev[r];
-            let row = &self.jac[r * n..(r + 1) * n];
-            for ((z, j), w) in self.tmp.iter_mut().zip(row).zip(&self.active) {
-                *z -= w * j * y;
+            let y = self.col[r];
+            for (z, wj) in self.tmp.iter_mut().zip(&self.wjac[r * n..(r + 1) * n]) {
+                *z -= wj * y;
             }
         }
         true
@@ -1264,6 +1353,29 @@ impl BodySolver {
     }
 }
 
+/// How good a pose is.
+struct Evaluation {
+    /// Picks the best pose: primary goals beyond their tolerance weigh far more.
+    cost: f64,
+    /// Drives the trust region and the stall test: every goal's error relative to the
+    /// secondary tolerance, primary ones ×10. A planted foot's second-order slip of a few
+    /// tenths of a millimetre (corrected by the next step) does not reject a step that brings
+    /// a hand centimetres closer.
+    merit: f64,
+    /// Largest position error of the position and look-at goals, world units.
+    worst: f64,
+    /// Whether every goal is within tolerance.
+    all: bool,
+    /// Whether every secondary goal is within tolerance.
+    secondary_met: bool,
+}
+
+/// A goal's share of the merit, from its error relative to the secondary tolerance.
+fn merit_of(level: u8, relative: f32) -> f64 {
+    let r = f64::from(relative);
+    if level == 0 { 10.0 * r * r } else { r * r }
+}
+
 /// Tolerances in force, world units and radians.
 struct Tolerances {
     epsilon: f32,
@@ -1284,6 +1396,20 @@ fn goal_cost(level: u8, relative: f64) -> f64 {
     } else {
         relative * relative
     }
+}
+
+/// Dot product of two equally long slices, in four independent sums (so it vectorises).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (ca, ra) = a.as_chunks::<4>();
+    let (cb, rb) = b.as_chunks::<4>();
+    for (x, y) in ca.iter().zip(cb) {
+        for i in 0..4 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 /// A tiny diagonal term that keeps a rank-deficient system (a goal no movable joint can
@@ -1317,6 +1443,9 @@ fn validate(settings: &BodySettings) -> Result<(), BodyError> {
     }
     if !(settings.rest_weight.is_finite() && settings.rest_weight >= 0.0) {
         return bad("rest_weight must be finite and not negative");
+    }
+    if !(settings.root_return.is_finite() && settings.root_return >= 0.0) {
+        return bad("root_return must be finite and not negative");
     }
     if !(settings.root_weight.is_finite() && settings.root_weight >= 0.0) {
         return bad("root_weight must be finite and not negative");
