@@ -6,8 +6,8 @@
 
 #[cfg(feature = "gltf")]
 use bevy::asset::LoadState;
+use bevy::ecs::entity::EntityHashMap;
 use bevy::math::Affine3A;
-use bevy::platform::collections::HashMap;
 use bevy::prelude::*;
 use bevy::tasks::{ComputeTaskPool, TaskPool};
 #[cfg(feature = "gltf")]
@@ -59,6 +59,16 @@ struct Gathered {
     pole: Option<Vec3>,
 }
 
+/// A joint read on an ancestor walk, before it is added to the skeleton.
+#[derive(Clone, Copy, Debug)]
+struct LineJoint {
+    joint: Joint,
+    /// Whether it has a `Bone`.
+    movable: bool,
+    /// Whether its `Bone` must be refreshed from its `Transform` (see `GroupJob::stale`).
+    stale: bool,
+}
+
 /// The solvers of one parallel task.
 #[derive(Debug, Default)]
 pub(crate) struct Solvers {
@@ -76,9 +86,9 @@ struct GroupJob {
     entities: Vec<Entity>,
     /// Whether each joint has a `Bone` (only those are written back).
     movable: Vec<bool>,
-    /// Joints as gathered, to write back only what changed.
-    gathered: Vec<Joint>,
-    index: HashMap<Entity, usize>,
+    /// Each joint's angles as gathered, to write back only what changed.
+    gathered: Vec<Vec3>,
+    index: EntityHashMap<usize>,
     chains: Vec<ChainJob>,
     /// `(joint index, new rotation)` of every bone the solve changed, computed in the task.
     changed: Vec<(usize, Quat)>,
@@ -105,6 +115,7 @@ struct GroupJob {
     was_movable: Vec<bool>,
     /// Scratch buffers.
     line: Vec<Entity>,
+    line_joints: Vec<LineJoint>,
     scratch: SkeletonChain,
     incoming: Vec<Joint>,
 }
@@ -115,7 +126,7 @@ pub(crate) struct IkFrame {
     groups: Vec<GroupJob>,
     /// Groups in use this frame (the rest keep their buffers for later frames).
     used: usize,
-    group_of: HashMap<Entity, usize>,
+    group_of: EntityHashMap<usize>,
     /// Chains that could not be gathered.
     problems: Vec<(Entity, IkProblem)>,
     /// Solvers reused across frames, one per parallel task.
@@ -310,22 +321,17 @@ fn joint_of(transform: &Transform, bone: Option<&Bone>) -> Joint {
 type JointQuery<'w, 's> =
     Query<'w, 's, (&'static Transform, Option<&'static ChildOf>, Option<&'static Bone>)>;
 
-/// Writes the ancestor line of `entity` into `line`: itself first, root last, or up to the
-/// first entity of `known` (whose own ancestors have been read already).
+/// Writes the ancestor line of `entity` into `line`: itself first, root last.
 fn ancestor_line(
     entity: Entity,
     joints: &JointQuery,
     role: ChainRole,
     line: &mut Vec<Entity>,
-    known: Option<&HashMap<Entity, usize>>,
 ) -> Result<(), IkProblem> {
     line.clear();
     line.push(entity);
     let mut node = entity;
     loop {
-        if known.is_some_and(|k| k.contains_key(&node)) {
-            return Ok(());
-        }
         let Ok((transform, parent, _)) = joints.get(node) else {
             if node == entity {
                 return Err(IkProblem::MissingEntity { entity, role });
@@ -396,39 +402,76 @@ impl GroupJob {
         self.pins.clear();
     }
 
-    /// Adds the joints of `self.line` (root, or an already known joint, last) that are not there
-    /// yet; returns the index of the line's head.
-    fn add_line(&mut self, joints: &JointQuery) -> usize {
-        let mut parent = None;
-        for &entity in self.line.iter().rev() {
-            let index = match self.index.get(&entity) {
-                Some(&i) => i,
-                None => {
-                    let (transform, _, bone) = joints.get(entity).expect("checked while walking the line");
-                    let joint = joint_of(transform, bone);
-                    let i = self.skeleton.add(parent, joint).expect("parents are added first");
-                    self.entities.push(entity);
-                    self.movable.push(bone.is_some());
-                    // Angles recovered from the rotation (not the ones IK wrote): store them
-                    // and the rotation once, so later frames skip the Euler recovery.
-                    self.stale.push(
-                        bone.is_some_and(|b| {
-                            b.angles != joint.angles || b.written != Some(transform.rotation)
-                        }),
-                    );
-                    self.gathered.push(joint);
-                    self.index.insert(entity, i);
-                    i
+    /// Walks up from `entity` like [`ancestor_line`], but stops at the first joint already in
+    /// the skeleton (returning its index) and reads each new joint on the way into
+    /// `self.line_joints` (so [`add_line`](Self::add_line) needs no second lookup).
+    fn walk_line(
+        &mut self,
+        entity: Entity,
+        joints: &JointQuery,
+        role: ChainRole,
+    ) -> Result<Option<usize>, IkProblem> {
+        self.line.clear();
+        self.line_joints.clear();
+        self.line.push(entity);
+        let mut node = entity;
+        loop {
+            if let Some(&known) = self.index.get(&node) {
+                return Ok(Some(known));
+            }
+            let Ok((transform, parent, bone)) = joints.get(node) else {
+                if node == entity {
+                    return Err(IkProblem::MissingEntity { entity, role });
                 }
+                // A parent without Transform ends the hierarchy the solver can see.
+                self.line.pop();
+                return Ok(None);
             };
-            parent = Some(index);
+            if !transform_is_finite(transform) {
+                return Err(IkProblem::NonFiniteTransform { entity: node });
+            }
+            let joint = joint_of(transform, bone);
+            self.line_joints.push(LineJoint {
+                joint,
+                movable: bone.is_some(),
+                // Angles recovered from the rotation (not the ones IK wrote): store them and
+                // the rotation once, so later frames skip the Euler recovery.
+                stale: bone
+                    .is_some_and(|b| b.angles != joint.angles || b.written != Some(transform.rotation)),
+            });
+            match parent {
+                Some(p) => {
+                    if self.line.len() > MAX_DEPTH {
+                        return Err(IkProblem::HierarchyTooDeep);
+                    }
+                    node = p.parent();
+                    self.line.push(node);
+                }
+                None => return Ok(None),
+            }
+        }
+    }
+
+    /// Adds the joints read by the last [`walk_line`](Self::walk_line) below `known` (the
+    /// joint it stopped at, `None` at the root); returns the index of the line's head.
+    fn add_line(&mut self, known: Option<usize>) -> usize {
+        let mut parent = known;
+        for (k, read) in self.line_joints.iter().enumerate().rev() {
+            let i = self.skeleton.add(parent, read.joint).expect("parents are added first");
+            let entity = self.line[k];
+            self.entities.push(entity);
+            self.movable.push(read.movable);
+            self.stale.push(read.stale);
+            self.gathered.push(read.joint.angles);
+            self.index.insert(entity, i);
+            parent = Some(i);
         }
         parent.expect("a line has at least one entity")
     }
 
     /// Reads the joints of one chain into the skeleton, with its target (and pole).
     fn gather(&mut self, job: &ChainJob, joints: &JointQuery) -> Result<Gathered, IkProblem> {
-        ancestor_line(job.target, joints, ChainRole::Target, &mut self.line, None)?;
+        ancestor_line(job.target, joints, ChainRole::Target, &mut self.line)?;
         let target_world = world_of(&self.line, joints);
         let target = Vec3::from(target_world.translation);
         if !target.is_finite() {
@@ -445,7 +488,7 @@ impl GroupJob {
         };
         let pole = match job.pole {
             Some(pole) => {
-                ancestor_line(pole, joints, ChainRole::Pole, &mut self.line, None)?;
+                ancestor_line(pole, joints, ChainRole::Pole, &mut self.line)?;
                 let at = Vec3::from(world_of(&self.line, joints).translation);
                 if !at.is_finite() {
                     return Err(IkProblem::NonFiniteTransform { entity: pole });
@@ -455,14 +498,14 @@ impl GroupJob {
             None => None,
         };
         // Lines stop at joints already read for an earlier chain of this skeleton.
-        ancestor_line(job.end, joints, ChainRole::End, &mut self.line, Some(&self.index))?;
+        let known = self.walk_line(job.end, joints, ChainRole::End)?;
         let top = *self.line.last().expect("a line has at least one entity");
-        if !self.index.contains_key(&top) && Some(top) != self.root {
+        if known.is_none() && Some(top) != self.root {
             return Err(IkProblem::Disconnected);
         }
-        let end = self.add_line(joints);
-        ancestor_line(job.start, joints, ChainRole::Start, &mut self.line, Some(&self.index))?;
-        let start = self.add_line(joints);
+        let end = self.add_line(known);
+        let known = self.walk_line(job.start, joints, ChainRole::Start)?;
+        let start = self.add_line(known);
         Ok(Gathered { start, end, target, rotation, pole })
     }
 }
@@ -652,10 +695,8 @@ impl GroupJob {
         }
         self.pin_joints.clear();
         for k in 0..self.pins.len() {
-            if ancestor_line(self.pins[k], joints, ChainRole::Start, &mut self.line, Some(&self.index))
-                .is_ok()
-            {
-                let joint = self.add_line(joints);
+            if let Ok(known) = self.walk_line(self.pins[k], joints, ChainRole::Start) {
+                let joint = self.add_line(known);
                 self.pin_joints.push(joint);
             }
         }
@@ -676,12 +717,12 @@ impl GroupJob {
         self.chains = chains;
         // The new rotations, here in the parallel task rather than in the sequential write-back.
         for (i, joint) in self.skeleton.joints().iter().enumerate() {
-            if self.movable[i] && joint.angles != self.gathered[i].angles {
+            if self.movable[i] && joint.angles != self.gathered[i] {
                 let rotation = joint.rotation();
                 if rotation.is_finite() && joint.angles.is_finite() {
                     self.changed.push((i, rotation));
                 }
-            } else if self.stale[i] && self.gathered[i].angles.is_finite() {
+            } else if self.stale[i] && self.gathered[i].is_finite() {
                 // Not moved by IK, but turned by something else (an animation, a user): keep
                 // `Bone::angles` what the `Transform` says.
                 self.refreshed.push(i);
@@ -992,7 +1033,7 @@ pub(crate) fn write_back(
         }
         for &i in &group.refreshed {
             if let Ok((transform, Some(mut bone))) = transforms.get_mut(group.entities[i]) {
-                bone.angles = group.gathered[i].angles;
+                bone.angles = group.gathered[i];
                 bone.written = Some(transform.rotation);
             }
         }

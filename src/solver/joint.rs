@@ -392,14 +392,21 @@ impl Joint {
     /// solver does, so it agrees with glam's `from_euler` to about 1e-7.
     #[must_use]
     pub fn rotation(&self) -> Quat {
-        let mut q = self.rest * self.frame;
+        let identity_frame = self.frame == Quat::IDENTITY;
+        let mut q = if identity_frame { self.rest } else { self.rest * self.frame };
+        // Half angles, all three in one SIMD pass (lane for lane equal to `fast_sin_cos`).
+        let (sin, cos) = fast_sin_cos3(self.angles * 0.5);
         for f in euler_factors(self.euler) {
-            let angle = self.angles[f.angle];
-            if angle != 0.0 {
-                q *= axis_rotation(f.axis, angle);
+            if self.angles[f.angle] != 0.0 {
+                let (s, c) = (sin[f.angle], cos[f.angle]);
+                q *= match f.axis {
+                    0 => Quat::from_xyzw(s, 0.0, 0.0, c),
+                    1 => Quat::from_xyzw(0.0, s, 0.0, c),
+                    _ => Quat::from_xyzw(0.0, 0.0, s, c),
+                };
             }
         }
-        q * self.frame.conjugate()
+        if identity_frame { q } else { q * self.frame.conjugate() }
     }
 
     /// The Euler rotation `Quat::from_euler(euler, a.x, a.y, a.z)` that gives the local rotation
