@@ -381,6 +381,9 @@ struct FreeDof {
     /// 1 if the last update clamped it at max, -1 at min, 0 otherwise.
     clamped: i8,
     weight: f32,
+    /// The angle's limits (copied from the joint: read in every step's inner loops).
+    min: f32,
+    max: f32,
 }
 
 /// Reusable solver state. Keep one per thread and call [`Solver::solve`] as often as needed:
@@ -609,7 +612,14 @@ impl Solver {
                 }
                 let weight = 1.0 / s;
                 if weight > 0.0 {
-                    self.dofs.push(FreeDof { link: i as u32, axis: axis as u8, clamped: 0, weight });
+                    self.dofs.push(FreeDof {
+                        link: i as u32,
+                        axis: axis as u8,
+                        clamped: 0,
+                        weight,
+                        min: lo,
+                        max: hi,
+                    });
                 }
             }
         }
@@ -688,12 +698,11 @@ impl Solver {
                 self.kin.column(link, axis)
             };
             *col = c;
-            let j = &chain.links[link].joint;
-            let theta = j.angles[axis];
+            let theta = chain.links[link].joint.angles.as_ref()[axis];
             let mut w = d.weight;
             if use_limits {
-                let at_max = theta >= j.max[axis] - LIMIT_TOLERANCE;
-                let at_min = theta <= j.min[axis] + LIMIT_TOLERANCE;
+                let at_max = theta >= d.max - LIMIT_TOLERANCE;
+                let at_min = theta <= d.min + LIMIT_TOLERANCE;
                 // Only an angle on a limit needs the gradient test.
                 if (at_max && (d.clamped > 0 || c.dot(e) > 0.0))
                     || (at_min && (d.clamped < 0 || c.dot(e) < 0.0))
@@ -769,33 +778,36 @@ impl Solver {
             let w = self.active[k];
             let mut delta = w * self.cols[k].dot(y);
             if null_space && w > 0.0 {
-                let theta = chain.links[d.link as usize].joint.angles[d.axis as usize];
+                let theta = chain.links[d.link as usize].joint.angles.as_ref()[d.axis as usize];
                 let null = -beta * theta - w * self.cols[k].dot(y_null);
                 null_largest = null_largest.max(null.abs());
                 delta += null;
             }
             self.delta[k] = delta;
-            largest = largest.max(delta.abs());
+            // Finite here (y is checked above): a plain compare, no NaN handling needed.
+            let size = delta.abs();
+            if size > largest {
+                largest = size;
+            }
         }
         if !(largest > 0.0) {
             return None;
         }
         let scale = if largest * settings.step > cap { cap / largest } else { settings.step };
         for (d, delta) in self.dofs.iter_mut().zip(&self.delta) {
-            let j = &mut chain.links[d.link as usize].joint;
-            let axis = d.axis as usize;
-            let mut theta = j.angles[axis] + scale * delta;
+            let angle = &mut chain.links[d.link as usize].joint.angles.as_mut()[d.axis as usize];
+            let mut theta = *angle + scale * delta;
             d.clamped = 0;
             if use_limits {
-                if theta > j.max[axis] {
-                    theta = j.max[axis];
+                if theta > d.max {
+                    theta = d.max;
                     d.clamped = 1;
-                } else if theta < j.min[axis] {
-                    theta = j.min[axis];
+                } else if theta < d.min {
+                    theta = d.min;
                     d.clamped = -1;
                 }
             }
-            j.angles[axis] = theta;
+            *angle = theta;
         }
         Some(null_largest * scale)
     }
