@@ -10,20 +10,18 @@
 //! then runs the criterion measurement of the warm solve. `FULL_BODY_FRAMES=N` changes the
 //! number of measured ECS frames.
 
+#[path = "support/ecs_harness.rs"]
+mod ecs_harness;
 #[path = "../examples/support/humanoid_glb.rs"]
 mod humanoid_glb;
 
 use std::hint::black_box;
-use std::process::Command;
 use std::time::{Duration, Instant};
 
-use bevy::app::TaskPoolThreadAssignmentPolicy;
-use bevy::math::Affine3A;
 use bevy::platform::collections::HashMap;
 use bevy::prelude::*;
-use bevy::tasks::available_parallelism;
 use bevy_jacobian_ik::prelude::*;
-use bevy_jacobian_ik::solver::{BodyProblem, BodySettings, BodySolver, Goal, Joint, Priority, Skeleton};
+use bevy_jacobian_ik::solver::{BodyProblem, BodySettings, BodySolver, Goal, Priority, Skeleton};
 use criterion::Criterion;
 
 /// The hand targets circle these points (character frame), the head's target moves in front.
@@ -43,19 +41,7 @@ fn motion(t: f32, phase: f32) -> [Vec3; 3] {
 
 fn skeleton() -> (Skeleton, impl Fn(&str) -> usize) {
     let specs = humanoid_glb::skeleton();
-    let mut skeleton = Skeleton::new(Affine3A::IDENTITY);
-    for spec in &specs {
-        let mut joint = Joint::fixed(spec.translation).with_rest(spec.rotation);
-        if let Some(ik) = spec.ik {
-            joint.dof = Dof::from_flags(ik.dof.contains('x'), ik.dof.contains('y'), ik.dof.contains('z'));
-            joint.min = Vec3::from(ik.min.map(f32::to_radians));
-            joint.max = Vec3::from(ik.max.map(f32::to_radians));
-            joint.stiffness = Vec3::from(ik.stiffness);
-        }
-        skeleton.add(spec.parent, joint).expect("parents first");
-    }
-    let names: Vec<&'static str> = specs.iter().map(|s| s.name).collect();
-    (skeleton, move |n: &str| names.iter().position(|x| *x == n).expect("joint"))
+    (humanoid_glb::solver_skeleton(), move |name: &str| humanoid_glb::index(&specs, name))
 }
 
 /// The five-goal problem; returns it with the indices of the goals to move each frame.
@@ -129,13 +115,6 @@ fn solver_table() -> (Skeleton, BodyProblem) {
     (skeleton, p)
 }
 
-#[derive(Resource, Default)]
-struct Timing {
-    start: Option<Instant>,
-    frames: Vec<Duration>,
-    measuring: bool,
-}
-
 #[derive(Component)]
 struct Moving {
     goal: usize,
@@ -154,15 +133,7 @@ fn spawn_character(world: &mut World, origin: Vec3, phase: f32) {
             ChildOf(parent),
         ));
         if let Some(ik) = spec.ik {
-            let dof = Dof::from_flags(ik.dof.contains('x'), ik.dof.contains('y'), ik.dof.contains('z'));
-            e.insert(
-                Bone::new(dof)
-                    .with_limits(
-                        Vec3::from(ik.min.map(f32::to_radians)),
-                        Vec3::from(ik.max.map(f32::to_radians)),
-                    )
-                    .with_stiffness(Vec3::from(ik.stiffness)),
-            );
+            e.insert(ik.bone());
         }
         entities.push(e.id());
         by_name.insert(spec.name, e.id());
@@ -194,28 +165,7 @@ fn spawn_character(world: &mut World, origin: Vec3, phase: f32) {
 }
 
 fn run_ecs(characters: usize, threads: usize, frames: usize) -> (f64, f64, f64) {
-    let mut app = App::new();
-    let policy = |n: usize| TaskPoolThreadAssignmentPolicy {
-        min_threads: n,
-        max_threads: n,
-        percent: 1.0,
-        on_thread_spawn: None,
-        on_thread_destroy: None,
-    };
-    app.add_plugins((
-        MinimalPlugins.set(TaskPoolPlugin {
-            task_pool_options: TaskPoolOptions {
-                min_total_threads: threads + 2,
-                max_total_threads: threads + 2,
-                io: policy(1),
-                async_compute: policy(1),
-                compute: policy(threads),
-            },
-        }),
-        TransformPlugin,
-        IkPlugin { parallel: threads > 1 },
-    ));
-    app.init_resource::<Timing>();
+    let mut app = ecs_harness::app(threads);
     for i in 0..characters {
         spawn_character(
             app.world_mut(),
@@ -230,77 +180,17 @@ fn run_ecs(characters: usize, threads: usize, frames: usize) -> (f64, f64, f64) 
             transform.translation = m.origin + motion(t, m.phase)[m.goal];
         }
     });
-    app.add_systems(
-        PostUpdate,
-        (
-            (|mut timing: ResMut<Timing>| timing.start = Some(Instant::now())).before(IkSystems::Prepare),
-            (|mut timing: ResMut<Timing>| {
-                if let Some(start) = timing.start.take()
-                    && timing.measuring
-                {
-                    timing.frames.push(start.elapsed());
-                }
-            })
-            .after(IkSystems::Writeback),
-        ),
-    );
-    for _ in 0..20 {
-        app.update();
-    }
-    app.world_mut().resource_mut::<Timing>().measuring = true;
-    for _ in 0..frames {
-        app.update();
-    }
-    let mut q = app.world_mut().query::<&IkStatus>();
-    let (mut reached, mut total) = (0usize, 0usize);
-    for s in q.iter(app.world()) {
-        total += 1;
-        reached += usize::from(s.reached);
-    }
-    let timing = app.world().resource::<Timing>();
-    let mut ms: Vec<f64> = timing.frames.iter().map(|d| d.as_secs_f64() * 1e3).collect();
-    ms.sort_by(f64::total_cmp);
-    let mean = ms.iter().sum::<f64>() / ms.len() as f64;
-    (ms[ms.len() / 2], mean, reached as f64 / total as f64)
+    ecs_harness::measure(&mut app, frames)
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
     let frames: usize = std::env::var("FULL_BODY_FRAMES").ok().and_then(|s| s.parse().ok()).unwrap_or(60);
-    if let Some(pos) = args.iter().position(|a| a == "--child") {
-        let characters: usize = args[pos + 1].parse().expect("characters");
-        let threads: usize = args[pos + 2].parse().expect("threads");
-        let (median, mean, rate) = run_ecs(characters, threads, frames);
-        println!("RESULT {median} {mean} {rate}");
+    if ecs_harness::child(frames, run_ecs) {
         return;
     }
     let (skeleton, problem) = solver_table();
-
-    let exe = std::env::current_exe().expect("current exe");
-    println!(
-        "\nFull body through the plugin (5 chains per character, IkRootMotion); available parallelism: {}",
-        available_parallelism()
-    );
-    println!("\n| characters | threads | median ms/frame | mean ms/frame | chains reached |");
-    println!("|---:|---:|---:|---:|---:|");
-    for characters in [100usize, 1000] {
-        let mut medians = Vec::new();
-        for threads in [1usize, 2] {
-            let out = Command::new(&exe)
-                .args(["--child", &characters.to_string(), &threads.to_string()])
-                .output()
-                .expect("run child");
-            let text = String::from_utf8_lossy(&out.stdout);
-            let line = text
-                .lines()
-                .find(|l| l.starts_with("RESULT"))
-                .unwrap_or_else(|| panic!("child failed: {text}"));
-            let v: Vec<f64> = line.split_whitespace().skip(1).map(|x| x.parse().expect("number")).collect();
-            println!("| {characters} | {threads} | {:.2} | {:.2} | {:.1}% |", v[0], v[1], v[2] * 100.0);
-            medians.push(v[0]);
-        }
-        println!("|  | 1 → 2 speed-up | {:.2}× |  |  |", medians[0] / medians[1]);
-    }
+    println!("\nFull body through the plugin (5 chains per character, IkRootMotion)");
+    ecs_harness::table(5);
     println!();
 
     let mut c = Criterion::default().configure_from_args();

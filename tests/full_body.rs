@@ -9,29 +9,15 @@
 mod humanoid_glb;
 
 use bevy_jacobian_ik::solver::{
-    BodyError, BodyProblem, BodySettings, BodySolver, Dof, Goal, Joint, PoleHint, Priority, Skeleton,
-    SolveSettings, Solver,
+    BodyError, BodyProblem, BodySettings, BodySolver, Goal, PoleHint, Priority, Skeleton, SolveSettings,
+    Solver,
 };
 use glam::{Affine3A, Quat, Vec3};
 
 /// The humanoid's skeleton as solver joints, and a name lookup.
 fn humanoid() -> (Skeleton, impl Fn(&str) -> usize) {
     let specs = humanoid_glb::skeleton();
-    let mut skeleton = Skeleton::new(Affine3A::IDENTITY);
-    for spec in &specs {
-        let mut joint = Joint::fixed(spec.translation).with_rest(spec.rotation);
-        if let Some(ik) = spec.ik {
-            joint.dof = Dof::from_flags(ik.dof.contains('x'), ik.dof.contains('y'), ik.dof.contains('z'));
-            joint.min = Vec3::from(ik.min.map(f32::to_radians));
-            joint.max = Vec3::from(ik.max.map(f32::to_radians));
-            joint.stiffness = Vec3::from(ik.stiffness);
-        }
-        skeleton.add(spec.parent, joint).expect("parents come first");
-    }
-    let names: Vec<&'static str> = specs.iter().map(|s| s.name).collect();
-    (skeleton, move |name: &str| {
-        names.iter().position(|n| *n == name).unwrap_or_else(|| panic!("no joint {name}"))
-    })
+    (humanoid_glb::solver_skeleton(), move |name: &str| humanoid_glb::index(&specs, name))
 }
 
 /// Deterministic uniform numbers in [0, 1).

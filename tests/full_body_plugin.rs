@@ -22,15 +22,7 @@ fn spawn_humanoid(world: &mut World, at: Vec3) -> (Entity, HashMap<&'static str,
         let parent = spec.parent.map_or(root, |p| entities[p]);
         let mut entity = world.spawn((Name::new(spec.name), transform, ChildOf(parent)));
         if let Some(ik) = spec.ik {
-            let dof = Dof::from_flags(ik.dof.contains('x'), ik.dof.contains('y'), ik.dof.contains('z'));
-            entity.insert(
-                Bone::new(dof)
-                    .with_limits(
-                        Vec3::from(ik.min.map(f32::to_radians)),
-                        Vec3::from(ik.max.map(f32::to_radians)),
-                    )
-                    .with_stiffness(Vec3::from(ik.stiffness)),
-            );
+            entity.insert(ik.bone());
         }
         entities.push(entity.id());
         by_name.insert(spec.name, entity.id());

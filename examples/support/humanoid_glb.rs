@@ -10,6 +10,8 @@
 
 #![allow(dead_code, reason = "shared by the generator example and the tests, each using a part")]
 
+use bevy_jacobian_ik::prelude::{Bone, Dof};
+use bevy_jacobian_ik::solver::{Joint, Skeleton};
 use glam::{EulerRot, Mat4, Quat, Vec3};
 use serde_json::{Value, json};
 
@@ -24,6 +26,37 @@ pub struct IkSpec {
     pub max: [f32; 3],
     /// Stiffness per angle.
     pub stiffness: [f32; 3],
+}
+
+impl IkSpec {
+    /// The free angles as a [`Dof`] mask.
+    pub fn dof_mask(&self) -> Dof {
+        Dof::from_flags(self.dof.contains('x'), self.dof.contains('y'), self.dof.contains('z'))
+    }
+
+    /// The `Bone` these settings describe (limits in radians), as the glTF rig reads it.
+    pub fn bone(&self) -> Bone {
+        Bone::new(self.dof_mask())
+            .with_limits(Vec3::from(self.min.map(f32::to_radians)), Vec3::from(self.max.map(f32::to_radians)))
+            .with_stiffness(Vec3::from(self.stiffness))
+    }
+}
+
+/// The skeleton as solver joints (in [`skeleton`] order, parents first), with the rig's DOF,
+/// limits and stiffness: the bundled humanoid for the solver's tests and benchmarks.
+pub fn solver_skeleton() -> Skeleton {
+    let mut solver = Skeleton::new(glam::Affine3A::IDENTITY);
+    for spec in skeleton() {
+        let mut joint = Joint::fixed(spec.translation).with_rest(spec.rotation);
+        if let Some(ik) = spec.ik {
+            joint.dof = ik.dof_mask();
+            joint.min = Vec3::from(ik.min.map(f32::to_radians));
+            joint.max = Vec3::from(ik.max.map(f32::to_radians));
+            joint.stiffness = Vec3::from(ik.stiffness);
+        }
+        solver.add(spec.parent, joint).expect("parents come first");
+    }
+    solver
 }
 
 /// One joint of the skeleton.
