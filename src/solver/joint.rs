@@ -248,10 +248,16 @@ pub fn fast_sin_cos3(x: Vec3) -> (Vec3, Vec3) {
 #[inline]
 pub(crate) fn axis_rotation(axis: usize, angle: f32) -> Quat {
     let (s, c) = fast_sin_cos(angle * 0.5);
+    half_angle_rotation(axis, s, c)
+}
+
+/// Rotation about coordinate axis `axis` from the sine and cosine of half its angle.
+#[inline]
+fn half_angle_rotation(axis: usize, sin_half: f32, cos_half: f32) -> Quat {
     match axis {
-        0 => Quat::from_xyzw(s, 0.0, 0.0, c),
-        1 => Quat::from_xyzw(0.0, s, 0.0, c),
-        _ => Quat::from_xyzw(0.0, 0.0, s, c),
+        0 => Quat::from_xyzw(sin_half, 0.0, 0.0, cos_half),
+        1 => Quat::from_xyzw(0.0, sin_half, 0.0, cos_half),
+        _ => Quat::from_xyzw(0.0, 0.0, sin_half, cos_half),
     }
 }
 
@@ -398,12 +404,7 @@ impl Joint {
         let (sin, cos) = fast_sin_cos3(self.angles * 0.5);
         for f in euler_factors(self.euler) {
             if self.angles[f.angle] != 0.0 {
-                let (s, c) = (sin[f.angle], cos[f.angle]);
-                q *= match f.axis {
-                    0 => Quat::from_xyzw(s, 0.0, 0.0, c),
-                    1 => Quat::from_xyzw(0.0, s, 0.0, c),
-                    _ => Quat::from_xyzw(0.0, 0.0, s, c),
-                };
+                q *= half_angle_rotation(f.axis, sin[f.angle], cos[f.angle]);
             }
         }
         if identity_frame { q } else { q * self.frame.conjugate() }
