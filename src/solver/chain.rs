@@ -2,7 +2,7 @@
 
 use glam::{Affine3A, Mat3A, Vec3, Vec3A};
 
-use super::joint::Joint;
+use super::joint::{Dof, Joint};
 
 /// How a link is walked.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
@@ -128,19 +128,8 @@ impl Chain {
     /// radian). Allocates; the solver uses the same code on its own buffers.
     #[must_use]
     pub fn jacobian(&self) -> Vec<Vec3> {
-        let mut kin = Kinematics::default();
-        kin.prepare(self);
-        kin.forward(self);
-        kin.backward(self);
-        let mut out = Vec::with_capacity(self.dof_count());
-        for (i, link) in self.links.iter().enumerate() {
-            for axis in 0..3 {
-                if link.joint.dof.has(axis) {
-                    out.push(Vec3::from(kin.column(i, axis)));
-                }
-            }
-        }
-        out
+        let kin = self.kinematics();
+        (0..kin.dof_count()).map(|k| Vec3::from(kin.column(k))).collect()
     }
 
     /// World length of each link and of the effector offset, in the current pose.
@@ -149,11 +138,9 @@ impl Chain {
     /// is the effector's distance from the last frame's origin.
     #[must_use]
     pub fn link_lengths(&self) -> Vec<f32> {
-        let mut kin = Kinematics::default();
-        kin.prepare(self);
-        kin.forward(self);
-        let mut out: Vec<f32> = (0..self.links.len()).map(|i| kin.link_length(self, i)).collect();
-        out.push(kin.effector_offset_length(self));
+        let kin = self.kinematics();
+        let mut out: Vec<f32> = (0..self.links.len()).map(|i| kin.link_length(i)).collect();
+        out.push(kin.effector_offset_length());
         out
     }
 
@@ -162,10 +149,16 @@ impl Chain {
     /// offset). Zero when no joint is free.
     #[must_use]
     pub fn reach(&self) -> f32 {
+        self.kinematics().reach(self, &mut Vec::new()).0
+    }
+
+    /// Kinematics of the current pose, with every free angle as an unknown.
+    fn kinematics(&self) -> Kinematics {
         let mut kin = Kinematics::default();
-        kin.prepare(self);
-        kin.forward(self);
-        kin.reach(self, &mut Vec::new()).0
+        let all_free = |_, link: &Link| Ok::<_, core::convert::Infallible>(link.joint.dof);
+        let Ok(()) = kin.prepare(self, false, all_free);
+        kin.forward();
+        kin
     }
 }
 
@@ -179,35 +172,67 @@ pub(crate) fn link_transform(link: &Link) -> Affine3A {
     }
 }
 
-/// Per-link kinematic state of one evaluation, reused across iterations.
+/// One factor of a prepared link's Euler product.
 #[derive(Clone, Copy, Debug, Default)]
-pub(crate) struct LinkState {
-    /// `rest · frame` as a matrix, where the Euler factors start (set by [`Kinematics::prepare`]).
-    pub rest: Mat3A,
-    /// Whether `rest · frame` is the identity.
-    pub rest_identity: bool,
-    /// `frame⁻¹` as a matrix, applied after the Euler factors (`None`: identity frame).
-    pub post: Option<Mat3A>,
-    /// The Euler factors of the joint's order (set by [`Kinematics::prepare`]).
-    pub factors: [super::joint::EulerFactor; 3],
-    /// General path: world linear map of the frame the joint's axes live in (its parent frame).
-    pub axis_frame: Mat3A,
-    /// The joint's Euler axes: in the axis frame (general path) or as world unit vectors
-    /// (similarity path).
-    pub axes: [Vec3A; 3],
-    /// General path: linear part of the link transform.
-    pub lin: Mat3A,
-    /// General path: vector from the joint's pivot to the effector, in the axis frame.
-    pub to_effector: Vec3A,
-    /// World position of the joint's pivot.
-    pub pivot: Vec3A,
-    /// World position of the origin of the frame after this link.
-    pub origin: Vec3A,
-    /// +1 for a forward link, -1 for a reversed one (the body turns the other way about it).
-    pub sign: f32,
+struct Factor {
+    /// The coordinate axis it turns about: 0 = X, 1 = Y, 2 = Z.
+    axis: u8,
+    /// Which of the joint's three angles drives it.
+    angle: u8,
+    /// Whether that angle is an unknown; `slot` is then its index in [`Kinematics::theta`].
+    free: bool,
+    /// Index into the sine and cosine tables.
+    slot: u32,
 }
 
-/// Forward and backward kinematics of a chain into reusable buffers.
+/// Per-link data of a prepared chain: what the forward pass needs, copied out of the joint once
+/// per solve.
+#[derive(Clone, Copy, Debug, Default)]
+struct LinkState {
+    /// The joint's translation.
+    translation: Vec3A,
+    /// `rest · frame` as a matrix, where the Euler factors start.
+    rest: Mat3A,
+    /// `frame⁻¹`, applied after the Euler factors.
+    post: Mat3A,
+    /// The joint's uniform scale (similarity path).
+    scale: f32,
+    /// Whether `rest · frame` is the identity.
+    rest_identity: bool,
+    /// Whether `frame` is not the identity.
+    has_post: bool,
+    /// Whether the link is walked in reverse.
+    reversed: bool,
+    /// Number of factors in use: locked angles at zero are left out.
+    factor_count: u8,
+    /// The Euler factors, in product order.
+    factors: [Factor; 3],
+}
+
+/// Per-link state of the general path (any scale, mirroring).
+#[derive(Clone, Copy, Debug, Default)]
+struct GeneralLink {
+    /// The joint; its free angles are filled in from `theta` on each forward pass.
+    joint: Joint,
+    /// World linear map of the frame the joint's axes live in (its parent frame).
+    axis_frame: Mat3A,
+    /// The joint's Euler axes in the axis frame.
+    axes: [Vec3A; 3],
+    /// Linear part of the link transform.
+    lin: Mat3A,
+    /// Vector from the joint's pivot to the effector, in the axis frame.
+    to_effector: Vec3A,
+    /// +1 for a forward link, -1 for a reversed one (the body turns the other way about it).
+    sign: f32,
+}
+
+/// Forward kinematics and the Jacobian of a chain, over a flat vector of unknown angles.
+///
+/// [`prepare`](Self::prepare) copies what the passes need out of the chain once per solve: the
+/// unknown angles go to [`theta`](Self::theta), every other angle becomes a constant (left out when
+/// it is zero). Each forward pass then evaluates all sines and cosines in one SIMD sweep over
+/// `theta` and walks the links without touching the chain; [`write_angles`](Self::write_angles)
+/// puts the result back.
 ///
 /// Two paths compute the same Jacobian. When every frame is a similarity (rotation and positive
 /// uniform scale, the usual case even for a glTF armature scaled ×0.01) the columns are the
@@ -216,9 +241,33 @@ pub(crate) struct LinkState {
 /// `L·(a × d)` form with a backward pass is used.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Kinematics {
-    pub links: Vec<LinkState>,
+    /// The unknown angles, in link order then angle order, then zeros up to a multiple of 4.
+    pub theta: Vec<f32>,
+    /// Link of each unknown.
+    dof_link: Vec<u32>,
+    /// Angle index (0, 1, 2) of each unknown.
+    dof_angle: Vec<u8>,
+    /// Angles that are not unknowns and not zero (their factors are constant).
+    constants: Vec<f32>,
+    /// Whether `prepare` clamped a free angle that is not an unknown (locked by an infinite
+    /// stiffness) into its limits: the chain's copy of it is then out of its limits.
+    pub constants_clamped: bool,
+    /// Sines and cosines: of `theta` (padded to a multiple of 4), then of `constants`.
+    sin: Vec<f32>,
+    cos: Vec<f32>,
+    /// Similarity path: world axis of each unknown, times the link's sign, over the world scale.
+    axes: Vec<Vec3A>,
+    links: Vec<LinkState>,
+    general: Vec<GeneralLink>,
+    /// World position of each link's pivot.
+    pivots: Vec<Vec3A>,
+    /// World position of the origin of the frame after each link.
+    origins: Vec<Vec3A>,
     /// Whether the similarity path is used.
     pub similarity: bool,
+    /// The chain's base frame and effector offset.
+    base: Affine3A,
+    effector_local: Vec3A,
     /// Inverse of the base's uniform scale (similarity path).
     base_inv_scale: f32,
     /// World transform of the last frame.
@@ -230,7 +279,7 @@ pub(crate) struct Kinematics {
 /// Right-multiplies `m` by the rotation of `angle` about coordinate axis `axis`: only the two
 /// other columns change.
 #[inline]
-fn rotate_columns(m: &mut Mat3A, axis: usize, s: f32, c: f32) {
+fn rotate_columns(m: &mut Mat3A, axis: u8, s: f32, c: f32) {
     let (u, v) = match axis {
         0 => (m.y_axis, m.z_axis),
         1 => (m.z_axis, m.x_axis),
@@ -259,173 +308,291 @@ fn uniform_scale(s: Vec3) -> bool {
 }
 
 impl Kinematics {
-    /// Sizes the buffers, converts rest rotations and picks the path. Call once per solve,
-    /// before [`forward`](Self::forward).
-    pub fn prepare(&mut self, chain: &Chain) {
-        self.links.resize(chain.links.len(), LinkState::default());
-        for (state, link) in self.links.iter_mut().zip(&chain.links) {
-            let j = &link.joint;
-            let identity_frame = j.frame == glam::Quat::IDENTITY;
-            state.rest = Mat3A::from_quat(j.rest * j.frame);
-            state.rest_identity = j.rest * j.frame == glam::Quat::IDENTITY;
-            state.post = (!identity_frame).then(|| Mat3A::from_quat(j.frame.conjugate()));
-            state.factors = super::joint::euler_factors(link.joint.euler);
-        }
+    /// Copies the chain in, once per solve. `unknowns(index, link)` says which of the link's
+    /// angles are unknowns (in [`theta`](Self::theta), link order then angle order), or stops
+    /// with an error; all other angles are constants. With `clamp`, free angles (unknown or not)
+    /// start clamped to their limits.
+    pub fn prepare<E>(
+        &mut self,
+        chain: &Chain,
+        clamp: bool,
+        mut unknowns: impl FnMut(usize, &Link) -> Result<Dof, E>,
+    ) -> Result<(), E> {
         let base_scale = similarity_scale(chain.base.matrix3);
+        self.base = chain.base;
+        self.effector_local = Vec3A::from(chain.effector);
         self.base_inv_scale = base_scale.map_or(1.0, f32::recip);
         self.similarity = base_scale.is_some() && chain.links.iter().all(|l| uniform_scale(l.joint.scale));
+        self.theta.clear();
+        self.dof_link.clear();
+        self.dof_angle.clear();
+        self.links.resize(chain.links.len(), LinkState::default());
+        self.general.clear();
+        self.constants.clear();
+        self.constants_clamped = false;
+        for (i, link) in chain.links.iter().enumerate() {
+            let unknown = unknowns(i, link)?;
+            let j = &link.joint;
+            let mut angles = j.angles;
+            if clamp {
+                for axis in 0..3 {
+                    if j.dof.has(axis) {
+                        let clamped = angles[axis].clamp(j.min[axis], j.max[axis]);
+                        self.constants_clamped |= !unknown.has(axis) && clamped != angles[axis];
+                        angles[axis] = clamped;
+                    }
+                }
+            }
+            let identity_frame = j.frame == glam::Quat::IDENTITY;
+            let rest = if identity_frame { j.rest } else { j.rest * j.frame };
+            let rest_identity = rest == glam::Quat::IDENTITY;
+            // Filled in place (the state is large: building it on the stack costs a copy).
+            let state = &mut self.links[i];
+            state.translation = Vec3A::from(j.translation);
+            if !rest_identity {
+                state.rest = Mat3A::from_quat(rest);
+            }
+            if !identity_frame {
+                state.post = Mat3A::from_quat(j.frame.conjugate());
+            }
+            state.scale = j.scale.x;
+            state.rest_identity = rest_identity;
+            state.has_post = !identity_frame;
+            state.reversed = link.direction == LinkDirection::Reversed;
+            state.factor_count = 0;
+            // Unknowns in angle order (the solver's order), whatever the factor order.
+            let mut slots = [None; 3];
+            for (angle, slot) in slots.iter_mut().enumerate() {
+                if unknown.has(angle) {
+                    *slot = Some(self.theta.len() as u32);
+                    self.theta.push(angles[angle]);
+                    self.dof_link.push(i as u32);
+                    self.dof_angle.push(angle as u8);
+                }
+            }
+            for f in super::joint::euler_factors(j.euler) {
+                let (free, slot) = match slots[f.angle] {
+                    Some(slot) => (true, slot),
+                    // A constant angle: its slot is fixed up below, once the unknowns are counted.
+                    None if angles[f.angle] != 0.0 => {
+                        self.constants.push(angles[f.angle]);
+                        (false, self.constants.len() as u32 - 1)
+                    }
+                    None => continue,
+                };
+                state.factors[usize::from(state.factor_count)] =
+                    Factor { axis: f.axis as u8, angle: f.angle as u8, free, slot };
+                state.factor_count += 1;
+            }
+            if !self.similarity {
+                let mut joint = *j;
+                joint.angles = angles;
+                self.general.push(GeneralLink { joint, ..GeneralLink::default() });
+            }
+        }
+        let n = self.theta.len();
+        let padded = n.div_ceil(4) * 4;
+        // Zeros up to a multiple of 4: the sine and cosine sweep runs on whole SIMD lanes.
+        self.theta.resize(padded, 0.0);
+        let constants = self.constants.len();
+        self.sin.clear();
+        self.sin.resize(padded + constants, 0.0);
+        self.cos.clear();
+        self.cos.resize(padded + constants, 1.0);
+        for (c, &angle) in self.constants.iter().enumerate() {
+            (self.sin[padded + c], self.cos[padded + c]) = super::joint::fast_sin_cos(angle);
+        }
+        if constants > 0 {
+            for state in &mut self.links {
+                for f in &mut state.factors[..usize::from(state.factor_count)] {
+                    if !f.free {
+                        f.slot += padded as u32;
+                    }
+                }
+            }
+        }
+        self.axes.resize(n, Vec3A::ZERO);
+        self.pivots.resize(chain.links.len(), Vec3A::ZERO);
+        self.origins.resize(chain.links.len(), Vec3A::ZERO);
+        Ok(())
     }
 
-    /// Forward pass: frames, pivots, axes and the effector's world position.
-    pub fn forward(&mut self, chain: &Chain) {
-        if self.similarity {
-            self.forward_similarity(chain);
-        } else {
-            self.forward_general(chain);
+    /// Number of unknowns (`theta` is longer: padded with zeros to a multiple of 4).
+    pub fn dof_count(&self) -> usize {
+        self.dof_link.len()
+    }
+
+    /// Writes the unknowns back into the chain's joints.
+    pub fn write_angles(&self, chain: &mut Chain) {
+        for ((&link, &angle), &theta) in self.dof_link.iter().zip(&self.dof_angle).zip(&self.theta) {
+            chain.links[link as usize].joint.angles[usize::from(angle)] = theta;
         }
     }
 
-    fn forward_similarity(&mut self, chain: &Chain) {
-        let mut m = chain.base.matrix3;
-        let mut t = chain.base.translation;
+    /// Forward pass from `theta`: frames, pivots, axes and the effector's world position.
+    pub fn forward(&mut self) {
+        if self.similarity {
+            self.forward_similarity();
+        } else {
+            self.forward_general();
+        }
+    }
+
+    fn forward_similarity(&mut self) {
+        super::joint::sin_cos_slices(&self.theta, &mut self.sin, &mut self.cos);
+        let (sin, cos) = (&self.sin, &self.cos);
+        let mut m = self.base.matrix3;
+        let mut t = self.base.translation;
         let mut inv_s = self.base_inv_scale;
-        for (state, link) in self.links.iter_mut().zip(&chain.links) {
-            let j = &link.joint;
-            let factors = state.factors;
-            let s = j.scale.x;
-            match link.direction {
-                LinkDirection::Forward => {
-                    t += m * Vec3A::from(j.translation);
-                    state.pivot = t;
-                    state.sign = 1.0;
-                    let mut p = if state.rest_identity { m } else { m * state.rest };
-                    let (sin, cos) = super::joint::fast_sin_cos3(j.angles);
-                    for f in factors {
-                        state.axes[f.angle] = p.col(f.axis) * inv_s;
-                        if j.angles[f.angle] != 0.0 {
-                            rotate_columns(&mut p, f.axis, sin[f.angle], cos[f.angle]);
-                        }
-                    }
-                    if let Some(post) = state.post {
-                        p *= post;
-                    }
-                    if s != 1.0 {
-                        p *= s;
-                        inv_s /= s;
-                    }
-                    m = p;
+        for ((state, pivot), origin) in self.links.iter().zip(&mut self.pivots).zip(&mut self.origins) {
+            let factors = &state.factors[..usize::from(state.factor_count)];
+            if state.reversed {
+                // frame' = frame · S⁻¹ · F · E₃ᵀ·E₂ᵀ·E₁ᵀ · (rest·F)ᵀ · T(−t)
+                *pivot = t;
+                let mut p = if state.scale != 1.0 { m * state.scale.recip() } else { m };
+                inv_s *= state.scale;
+                if state.has_post {
+                    p *= state.post.transpose();
                 }
-                LinkDirection::Reversed => {
-                    // frame' = frame · S⁻¹ · F · E₃ᵀ·E₂ᵀ·E₁ᵀ · (rest·F)ᵀ · T(−t)
-                    state.pivot = t;
-                    state.sign = -1.0;
-                    let mut p = if s != 1.0 { m * s.recip() } else { m };
-                    inv_s *= s;
-                    if let Some(post) = state.post {
-                        p *= post.transpose();
+                for f in factors.iter().rev() {
+                    let slot = f.slot as usize;
+                    // Rotation by −θ.
+                    rotate_columns(&mut p, f.axis, -sin[slot], cos[slot]);
+                    if f.free {
+                        self.axes[slot] = p.col(usize::from(f.axis)) * -inv_s;
                     }
-                    let (sin, cos) = super::joint::fast_sin_cos3(j.angles);
-                    for f in factors.into_iter().rev() {
-                        if j.angles[f.angle] != 0.0 {
-                            // Rotation by −θ.
-                            rotate_columns(&mut p, f.axis, -sin[f.angle], cos[f.angle]);
-                        }
-                        state.axes[f.angle] = p.col(f.axis) * inv_s;
-                    }
-                    if !state.rest_identity {
-                        p *= state.rest.transpose();
-                    }
-                    t -= p * Vec3A::from(j.translation);
-                    m = p;
                 }
+                if !state.rest_identity {
+                    p *= state.rest.transpose();
+                }
+                t -= p * state.translation;
+                m = p;
+            } else {
+                t += m * state.translation;
+                *pivot = t;
+                let mut p = if state.rest_identity { m } else { m * state.rest };
+                for f in factors {
+                    let slot = f.slot as usize;
+                    if f.free {
+                        self.axes[slot] = p.col(usize::from(f.axis)) * inv_s;
+                    }
+                    rotate_columns(&mut p, f.axis, sin[slot], cos[slot]);
+                }
+                if state.has_post {
+                    p *= state.post;
+                }
+                if state.scale != 1.0 {
+                    p *= state.scale;
+                    inv_s /= state.scale;
+                }
+                m = p;
             }
-            state.origin = t;
+            *origin = t;
         }
         self.end = Affine3A { matrix3: m, translation: t };
-        self.effector = self.end.transform_point3a(Vec3A::from(chain.effector));
+        self.effector = self.end.transform_point3a(self.effector_local);
     }
 
-    fn forward_general(&mut self, chain: &Chain) {
-        let mut frame = chain.base;
-        for (state, link) in self.links.iter_mut().zip(&chain.links) {
-            let joint = &link.joint;
-            let (rotation, axes) = joint.rotation_and_axes();
-            state.axes = axes;
-            let t = Vec3A::from(joint.translation);
-            match link.direction {
-                LinkDirection::Forward => {
-                    let lin = Joint::linear(rotation, joint.scale);
-                    state.axis_frame = frame.matrix3;
-                    state.lin = lin;
-                    frame.translation += frame.matrix3 * t;
-                    frame.matrix3 *= lin;
-                    state.pivot = frame.translation;
-                    state.sign = 1.0;
-                }
-                LinkDirection::Reversed => {
-                    // (T·R·S)⁻¹ = S⁻¹·Rᵀ·T(-t)
-                    let rt = Mat3A::from_quat(rotation.conjugate());
-                    let inv_s = Vec3A::from(joint.scale).recip();
-                    let lin = Mat3A::from_cols(rt.x_axis * inv_s, rt.y_axis * inv_s, rt.z_axis * inv_s);
-                    state.pivot = frame.translation;
-                    state.lin = lin;
-                    frame.translation -= frame.matrix3 * (lin * t);
-                    frame.matrix3 *= lin;
-                    state.axis_frame = frame.matrix3;
-                    state.sign = -1.0;
+    fn forward_general(&mut self) {
+        let mut frame = self.base;
+        for (((state, g), pivot), origin) in
+            self.links.iter().zip(&mut self.general).zip(&mut self.pivots).zip(&mut self.origins)
+        {
+            for f in &state.factors[..usize::from(state.factor_count)] {
+                if f.free {
+                    g.joint.angles[usize::from(f.angle)] = self.theta[f.slot as usize];
                 }
             }
-            state.origin = frame.translation;
+            let joint = &g.joint;
+            let (rotation, axes) = joint.rotation_and_axes();
+            g.axes = axes;
+            let t = state.translation;
+            if state.reversed {
+                // (T·R·S)⁻¹ = S⁻¹·Rᵀ·T(-t)
+                let rt = Mat3A::from_quat(rotation.conjugate());
+                let inv_s = Vec3A::from(joint.scale).recip();
+                let lin = Mat3A::from_cols(rt.x_axis * inv_s, rt.y_axis * inv_s, rt.z_axis * inv_s);
+                *pivot = frame.translation;
+                g.lin = lin;
+                frame.translation -= frame.matrix3 * (lin * t);
+                frame.matrix3 *= lin;
+                g.axis_frame = frame.matrix3;
+                g.sign = -1.0;
+            } else {
+                let lin = Joint::linear(rotation, joint.scale);
+                g.axis_frame = frame.matrix3;
+                g.lin = lin;
+                frame.translation += frame.matrix3 * t;
+                frame.matrix3 *= lin;
+                *pivot = frame.translation;
+                g.sign = 1.0;
+            }
+            *origin = frame.translation;
         }
         self.end = frame;
-        self.effector = frame.transform_point3a(Vec3A::from(chain.effector));
-    }
-
-    /// Backward pass (general path only): the vector from each joint's pivot to the effector,
-    /// in the joint's axis frame.
-    pub fn backward(&mut self, chain: &Chain) {
-        if self.similarity {
-            return;
-        }
-        let mut e = Vec3A::from(chain.effector);
-        for (state, link) in self.links.iter_mut().zip(&chain.links).rev() {
-            let t = Vec3A::from(link.joint.translation);
-            match link.direction {
-                LinkDirection::Forward => {
-                    let u = state.lin * e;
-                    state.to_effector = u;
-                    e = t + u;
-                }
-                LinkDirection::Reversed => {
-                    let d = e - t;
-                    state.to_effector = d;
-                    e = state.lin * d;
-                }
+        self.effector = frame.transform_point3a(self.effector_local);
+        // The vector from each joint's pivot to the effector, in the joint's axis frame.
+        let mut e = self.effector_local;
+        for (state, g) in self.links.iter().zip(&mut self.general).rev() {
+            let t = state.translation;
+            if state.reversed {
+                let d = e - t;
+                g.to_effector = d;
+                e = g.lin * d;
+            } else {
+                let u = g.lin * e;
+                g.to_effector = u;
+                e = t + u;
             }
         }
     }
 
-    /// Jacobian column of angle `axis` of link `i` (after [`forward`](Self::forward) and
-    /// [`backward`](Self::backward)).
-    #[inline]
-    pub fn column(&self, i: usize, axis: usize) -> Vec3A {
-        let s = &self.links[i];
+    /// The Jacobian after [`forward`](Self::forward): column `k` is the derivative of the
+    /// effector's world position with respect to `theta[k]`.
+    pub fn columns(&self, out: &mut [Vec3A]) {
         if self.similarity {
-            s.axes[axis].cross(self.effector - s.pivot) * s.sign
+            // `â × (p − pivot)`, with the lever arm shared by the link's angles.
+            let mut last_link = u32::MAX;
+            let mut lever = Vec3A::ZERO;
+            for ((col, axis), &link) in out.iter_mut().zip(&self.axes).zip(&self.dof_link) {
+                if link != last_link {
+                    last_link = link;
+                    lever = self.effector - self.pivots[link as usize];
+                }
+                *col = axis.cross(lever);
+            }
         } else {
-            s.axis_frame * (s.axes[axis].cross(s.to_effector) * s.sign)
+            for (k, col) in out.iter_mut().enumerate() {
+                *col = self.column(k);
+            }
         }
+    }
+
+    /// Jacobian column of unknown `k` (after [`forward`](Self::forward)).
+    pub fn column(&self, k: usize) -> Vec3A {
+        let link = self.dof_link[k] as usize;
+        if self.similarity {
+            self.axes[k].cross(self.effector - self.pivots[link])
+        } else {
+            let g = &self.general[link];
+            g.axis_frame * (g.axes[usize::from(self.dof_angle[k])].cross(g.to_effector) * g.sign)
+        }
+    }
+
+    /// World position of link `i`'s pivot.
+    pub fn pivot(&self, i: usize) -> Vec3A {
+        self.pivots[i]
     }
 
     /// World length of link `i`: the distance between the origins of frames `i` and `i + 1`.
-    pub fn link_length(&self, chain: &Chain, i: usize) -> f32 {
-        let before = if i == 0 { chain.base.translation } else { self.links[i - 1].origin };
-        self.links[i].origin.distance(before)
+    pub fn link_length(&self, i: usize) -> f32 {
+        let before = if i == 0 { self.base.translation } else { self.origins[i - 1] };
+        self.origins[i].distance(before)
     }
 
     /// World length of the effector offset.
-    pub fn effector_offset_length(&self, chain: &Chain) -> f32 {
-        (self.end.matrix3 * Vec3A::from(chain.effector)).length()
+    pub fn effector_offset_length(&self) -> f32 {
+        (self.end.matrix3 * self.effector_local).length()
     }
 
     /// Reach: the length of the chain between the first free joint's pivot and the effector.
@@ -437,10 +604,10 @@ impl Kinematics {
         let n = chain.links.len();
         below.clear();
         below.resize(n + 1, 0.0);
-        let mut acc = self.effector_offset_length(chain);
+        let mut acc = self.effector_offset_length();
         below[n] = acc;
         for i in (0..n).rev() {
-            acc += self.link_length(chain, i);
+            acc += self.link_length(i);
             below[i] = acc;
         }
         let first = chain.links.iter().position(|l| !l.joint.dof.is_none());

@@ -244,6 +244,66 @@ pub fn fast_sin_cos3(x: Vec3) -> (Vec3, Vec3) {
     (sin, cos)
 }
 
+/// [`fast_sin_cos`] of four angles, entirely in SIMD lanes: the rounding and the quadrant
+/// fix-up are done with float arithmetic and selects instead of a conversion and a branch per
+/// lane (random angles make those branches unpredictable).
+///
+/// Rounds the quadrant to nearest even where [`fast_sin_cos`] rounds half away from zero, so
+/// the two can differ by rounding at exact multiples of π/4; both are within 2.5e-7 for
+/// |x| < 1e5. NaN and infinities give NaN.
+#[inline]
+#[must_use]
+pub fn fast_sin_cos4(x: glam::Vec4) -> (glam::Vec4, glam::Vec4) {
+    use glam::Vec4;
+    const PIO2_A: f32 = 1.570_312_5;
+    const PIO2_B: f32 = 4.837_513e-4;
+    const PIO2_C: f32 = 7.549_79e-8;
+    // Adding and subtracting 1.5·2²³ rounds to a whole number (to nearest, for |v| < 2²²).
+    const ROUND: f32 = 12_582_912.0;
+    let q = (x * core::f32::consts::FRAC_2_PI + ROUND) - ROUND;
+    let r = ((x - q * PIO2_A) - q * PIO2_B) - q * PIO2_C;
+    let z = r * r;
+    let sp = ((z * -1.951_529_6e-4 + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
+    let cp = ((z * 2.443_315_7e-5 - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - z * 0.5 + 1.0;
+    // The quadrant q mod 4 from f = q/4 − round(q/4): 0, 0.25, ±0.5, −0.25 for q ≡ 0, 1, 2, 3.
+    let quarter = q * 0.25;
+    let f = quarter - ((quarter + ROUND) - ROUND);
+    let a = f.abs();
+    let odd = a.cmpgt(Vec4::splat(0.125)) & a.cmplt(Vec4::splat(0.375));
+    let (s, c) = (Vec4::select(odd, cp, sp), Vec4::select(odd, sp, cp));
+    let sin = Vec4::select(f.cmplt(Vec4::splat(-0.125)) | f.cmpgt(Vec4::splat(0.375)), -s, s);
+    let cos = Vec4::select(f.cmpgt(Vec4::splat(0.125)) | f.cmplt(Vec4::splat(-0.375)), -c, c);
+    (sin, cos)
+}
+
+/// [`fast_sin_cos4`] over a slice, four angles at a time: `sin[i], cos[i]` of `x[i]`.
+///
+/// # Panics
+/// If `sin` or `cos` is shorter than `x`.
+#[inline]
+pub fn sin_cos_slices(x: &[f32], sin: &mut [f32], cos: &mut [f32]) {
+    use glam::Vec4;
+    let n = x.len();
+    let (sin, cos) = (&mut sin[..n], &mut cos[..n]);
+    let mut xs = x.chunks_exact(4);
+    let mut ss = sin.chunks_exact_mut(4);
+    let mut cs = cos.chunks_exact_mut(4);
+    for ((x, s), c) in (&mut xs).zip(&mut ss).zip(&mut cs) {
+        let (sv, cv) = fast_sin_cos4(Vec4::from_slice(x));
+        sv.write_to_slice(s);
+        cv.write_to_slice(c);
+    }
+    let rest = xs.remainder();
+    if !rest.is_empty() {
+        let k = rest.len();
+        let mut buf = [0.0; 4];
+        buf[..k].copy_from_slice(rest);
+        let (sv, cv) = fast_sin_cos4(Vec4::from_array(buf));
+        ss.into_remainder().copy_from_slice(&sv.to_array()[..k]);
+        cs.into_remainder().copy_from_slice(&cv.to_array()[..k]);
+    }
+}
+
 /// Rotation about coordinate axis `axis` by `angle` radians.
 #[inline]
 pub(crate) fn axis_rotation(axis: usize, angle: f32) -> Quat {
@@ -510,6 +570,23 @@ mod tests {
                 assert!(s3[k] == s && c3[k] == c, "fast_sin_cos3 lane {k} differs at {x}");
             }
         }
+    }
+
+    #[test]
+    fn sin_cos_slices_match_fast_sin_cos() {
+        let x: Vec<f32> = (0..=4003).map(|i| -20.0 + i as f32 * 0.01).chain([0.0, -0.0, 1e-30]).collect();
+        let mut sin = vec![0.0; x.len()];
+        let mut cos = vec![0.0; x.len()];
+        sin_cos_slices(&x, &mut sin, &mut cos);
+        let mut worst = 0.0f32;
+        for ((&x, &s), &c) in x.iter().zip(&sin).zip(&cos) {
+            worst = worst.max((s - x.sin()).abs()).max((c - x.cos()).abs());
+            let (s1, c1) = fast_sin_cos(x);
+            worst = worst.max((s - s1).abs()).max((c - c1).abs());
+        }
+        assert!(worst < 2.5e-7, "sin_cos_slices error {worst} on [-20, 20]");
+        let (s, c) = fast_sin_cos4(glam::Vec4::splat(f32::NAN));
+        assert!(s.is_nan_mask().all() && c.is_nan_mask().all(), "NaN in, NaN out");
     }
 
     #[test]

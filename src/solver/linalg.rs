@@ -3,10 +3,34 @@
 //! A position task has three rows, so `A = J·W·Jᵀ` is a symmetric positive semi-definite 3×3
 //! matrix whatever the number of joints. Its eigen-decomposition `A = U·diag(σ²)·Uᵀ` gives the
 //! singular values `σ` and left singular vectors `U` of `J·W^½`; the right singular vectors are
-//! never formed, they are `W^½·Jᵀ·uᵢ / σᵢ`. Everything here works in `f64`: it costs nothing
-//! next to the O(N) passes and keeps the small eigenvalues of badly conditioned chains.
+//! never formed, they are `W^½·Jᵀ·uᵢ / σᵢ`. Everything here works in `f64`, which keeps the
+//! small eigenvalues of badly conditioned chains, except [`solve_damped_f32`]: the damped solve of
+//! a well-conditioned system, on the path of every damped least-squares iteration, where the
+//! conversions and the wider arithmetic were a tenth of the iteration on a short chain.
 
-use glam::{DMat3, DVec3};
+use glam::{DMat3, DVec3, Vec3A};
+
+/// Solves `(A + damping·I)·y = r` in `f32` SIMD lanes, for a symmetric `A` given by its columns,
+/// through the adjugate (the inverse's rows are cross products of the columns).
+///
+/// Only for well-conditioned systems: the caller keeps `damping` at least 1e-4 of `A`'s trace
+/// (the condition number is then below 10⁴, and `f32` loses at most about 1e-3 of `y`), and uses
+/// [`Sym3`] in `f64` otherwise. Returns `None` when the determinant is not positive or `y` is not
+/// finite.
+#[must_use]
+#[inline]
+pub fn solve_damped_f32(cols: [Vec3A; 3], damping: f32, r: Vec3A) -> Option<Vec3A> {
+    let c0 = cols[0] + Vec3A::X * damping;
+    let c1 = cols[1] + Vec3A::Y * damping;
+    let c2 = cols[2] + Vec3A::Z * damping;
+    let (r0, r1, r2) = (c1.cross(c2), c2.cross(c0), c0.cross(c1));
+    let det = c0.dot(r0);
+    if !(det > 0.0) {
+        return None;
+    }
+    let y = Vec3A::new(r0.dot(r), r1.dot(r), r2.dot(r)) / det;
+    y.is_finite().then_some(y)
+}
 
 /// Symmetric 3×3 matrix stored as its six distinct entries.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -44,7 +68,7 @@ impl Sym3 {
     /// From the three columns of a symmetric matrix accumulated in `f32` (only the upper
     /// triangle is read).
     #[must_use]
-    pub fn from_cols_f32(x: glam::Vec3A, y: glam::Vec3A, z: glam::Vec3A) -> Self {
+    pub fn from_cols_f32(x: Vec3A, y: Vec3A, z: Vec3A) -> Self {
         Self {
             xx: x.x.into(),
             xy: y.x.into(),
@@ -353,6 +377,21 @@ mod tests {
             assert!((y2 - y).length() < 1e-8 * y.length().max(1.0), "adjugate and Cholesky agree");
         }
         assert!(Sym3::ZERO.solve_damped(0.0, DVec3::X).is_none(), "singular matrix is reported");
+    }
+
+    #[test]
+    fn f32_adjugate_agrees_with_f64() {
+        let cols = [Vec3A::new(0.5, 0.1, -0.2), Vec3A::new(0.1, 0.3, 0.05), Vec3A::new(-0.2, 0.05, 0.4)];
+        let a = Sym3::from_cols_f32(cols[0], cols[1], cols[2]);
+        let r = Vec3A::new(0.3, -0.7, 0.2);
+        for damping in [1e-4f32, 1e-2, 1.0] {
+            let y = solve_damped_f32(cols, damping, r).expect("damped SPD matrix is solvable");
+            let y64 = a.solve_damped(f64::from(damping), DVec3::from(glam::Vec3::from(r))).expect("solvable");
+            let diff = (DVec3::from(glam::Vec3::from(y)) - y64).length();
+            assert!(diff < 1e-5 * y64.length(), "f32 and f64 differ by {diff} at damping {damping}");
+        }
+        assert!(solve_damped_f32([Vec3A::ZERO; 3], 0.0, r).is_none(), "singular matrix is reported");
+        assert!(solve_damped_f32(cols, f32::NAN, r).is_none(), "NaN is reported");
     }
 
     #[test]

@@ -85,7 +85,10 @@ pub use body::{
 };
 pub use chain::{Chain, Link, LinkDirection};
 pub use glam::EulerRot;
-pub use joint::{ALL_EULER_ORDERS, Dof, EulerFactor, Joint, euler_factors, fast_sin_cos, fast_sin_cos3};
+pub use joint::{
+    ALL_EULER_ORDERS, Dof, EulerFactor, Joint, euler_factors, fast_sin_cos, fast_sin_cos3, fast_sin_cos4,
+    sin_cos_slices,
+};
 pub use skeleton::{JointPath, MAX_DEPTH, PathError, Skeleton, SkeletonChain, find_path, find_path_into};
 pub use solve::{Method, SolveError, SolveReport, SolveSettings, Solver, StopReason, Tolerance, solve};
 

@@ -5,7 +5,8 @@ use core::fmt;
 use glam::{DVec3, Vec3, Vec3A};
 
 use super::chain::{Chain, Kinematics, pivot_frame};
-use super::linalg::Sym3;
+use super::joint::Dof;
+use super::linalg::{Sym3, solve_damped_f32};
 
 /// How each iteration turns the error into joint-angle changes.
 ///
@@ -373,11 +374,11 @@ impl fmt::Display for SolveError {
 
 impl core::error::Error for SolveError {}
 
-/// A free angle: which link, which of its angles, and its weight (inverse stiffness).
+/// A free angle (an unknown of the solve, in the same order as the kinematics' `theta`): its
+/// link, its weight (inverse stiffness) and its limits.
 #[derive(Clone, Copy, Debug, Default)]
 struct FreeDof {
     link: u32,
-    axis: u8,
     /// 1 if the last update clamped it at max, -1 at min, 0 otherwise.
     clamped: i8,
     weight: f32,
@@ -398,11 +399,13 @@ pub struct Solver {
     active: Vec<f32>,
     /// Angle changes of the current iteration.
     delta: Vec<f32>,
-    best: Vec<Vec3>,
+    /// The unknowns of the best pose so far.
+    best: Vec<f32>,
     /// The latest eigen-decomposition of `A`, the start of the next one.
     last_eigen: ([f64; 3], [DVec3; 3]),
-    /// Last accepted pose of the damped least-squares trust region.
-    accepted: Vec<Vec3>,
+    /// The pose to keep while the current one is tried: the last accepted pose of the damped
+    /// least-squares trust region, or the best pose so far for the other methods.
+    saved: Vec<f32>,
     below: Vec<f32>,
 }
 
@@ -465,15 +468,19 @@ impl Solver {
         let mut null_motion = if settings.rest_weight > 0.0 { f32::INFINITY } else { 0.0 };
         let mut stall_reference = f32::INFINITY;
         let mut stall_since = 0;
+        // Whether the current pose is the one to keep (the accepted pose of the trust region, or
+        // the best pose without one). A step then writes the new pose into the spare buffer and
+        // swaps, so the kept pose moves to `saved` without a copy; otherwise it stays in `saved`.
+        let mut current_is_saved = false;
         let stop = loop {
             let mut e = target - self.kin.effector;
             let mut error = e.length();
             if adaptive && iterations > 0 {
                 if error > accepted_error && boost < max_boost {
-                    for (l, a) in chain.links.iter_mut().zip(&self.accepted) {
-                        l.joint.angles = *a;
-                    }
-                    self.kin.forward(chain);
+                    // Back to the accepted pose, kept in `saved` since the step.
+                    core::mem::swap(&mut self.kin.theta, &mut self.saved);
+                    current_is_saved = true;
+                    self.kin.forward();
                     e = target - self.kin.effector;
                     error = e.length();
                     boost = (boost * 4.0).min(max_boost);
@@ -483,9 +490,7 @@ impl Solver {
             }
             if adaptive && error <= accepted_error {
                 accepted_error = error;
-                for (a, l) in self.accepted.iter_mut().zip(&chain.links) {
-                    *a = l.joint.angles;
-                }
+                current_is_saved = true;
             }
             if settings.record_errors {
                 errors.push(error);
@@ -496,9 +501,7 @@ impl Solver {
             // attempt ends (a restart), not every iteration.
             if !adaptive && (error < best_error || error <= epsilon) {
                 best_error = error;
-                for (b, l) in self.best.iter_mut().zip(&chain.links) {
-                    *b = l.joint.angles;
-                }
+                current_is_saved = true;
             }
             if error <= epsilon
                 && (null_motion <= NULL_SPACE_SETTLED || iterations >= settings.max_iterations)
@@ -518,12 +521,12 @@ impl Solver {
             let step = if stalled {
                 None
             } else {
-                self.kin.backward(chain);
                 let e_step = if error > max_error { e * (max_error / error) } else { e };
-                self.step(chain, e_step, lambda * boost, settings)
+                self.step(e_step, lambda * boost, settings, current_is_saved)
             };
             if let Some(null) = step {
                 null_motion = null;
+                current_is_saved = false;
             } else if error <= epsilon {
                 break StopReason::Reached;
             } else {
@@ -533,33 +536,49 @@ impl Solver {
                 restarts += 1;
                 if adaptive && (accepted_error < best_error || accepted_error <= epsilon) {
                     best_error = accepted_error;
-                    self.best.copy_from_slice(&self.accepted);
+                    let accepted = if current_is_saved { &self.kin.theta } else { &self.saved };
+                    self.best.copy_from_slice(accepted);
                 }
-                random_pose(chain, &mut self.dofs, restarts);
+                if current_is_saved {
+                    // Keep the saved pose (the best so far without the trust region).
+                    core::mem::swap(&mut self.kin.theta, &mut self.saved);
+                    current_is_saved = false;
+                }
+                random_pose(&mut self.kin.theta, &mut self.dofs, restarts);
                 accepted_error = f32::INFINITY;
                 boost = 1.0;
                 stall_reference = f32::INFINITY;
                 stall_since = iterations;
             }
-            self.kin.forward(chain);
+            self.kin.forward();
             iterations += 1;
         };
 
         // Keep the best pose seen: a diverging step never leaves the chain worse than it started.
         // A final pose within epsilon is kept as it is (it is the most natural one).
         let mut error = (target - self.kin.effector).length();
+        // (When the current pose is the saved one its error is the saved error, so the saved
+        // buffer is only read when it holds the saved pose.)
         if adaptive && accepted_error < error && !(error <= epsilon) {
-            for (l, a) in chain.links.iter_mut().zip(&self.accepted) {
-                l.joint.angles = *a;
-            }
+            core::mem::swap(&mut self.kin.theta, &mut self.saved);
             error = accepted_error;
         }
         if best_error < error && !(error <= epsilon) {
-            for (l, b) in chain.links.iter_mut().zip(&self.best) {
-                l.joint.angles = *b;
+            if adaptive {
+                self.kin.theta.copy_from_slice(&self.best);
+            } else {
+                core::mem::swap(&mut self.kin.theta, &mut self.saved);
             }
             error = best_error;
         }
+        // The only write to the chain: the result, and a locked angle that started out of its
+        // limits clamped into them.
+        if settings.use_limits && self.kin.constants_clamped {
+            for link in &mut chain.links {
+                link.joint.clamp_to_limits();
+            }
+        }
+        self.kin.write_angles(chain);
         let reached = error <= epsilon;
         Ok(SolveReport {
             reached,
@@ -573,13 +592,9 @@ impl Solver {
         })
     }
 
-    /// Validates the input, lists the free angles and clamps the start pose into the limits.
-    fn prepare(
-        &mut self,
-        chain: &mut Chain,
-        target: Vec3,
-        settings: &SolveSettings,
-    ) -> Result<(), SolveError> {
+    /// Validates the input, lists the free angles and copies the chain (its start pose clamped
+    /// into the limits) into the kinematics. The chain itself is not changed.
+    fn prepare(&mut self, chain: &Chain, target: Vec3, settings: &SolveSettings) -> Result<(), SolveError> {
         if chain.links.is_empty() {
             return Err(SolveError::EmptyChain);
         }
@@ -589,8 +604,11 @@ impl Solver {
         if !(chain.base.is_finite() && chain.effector.is_finite()) {
             return Err(SolveError::NonFiniteBase);
         }
+        // One pass: each joint is validated, its free angles listed in `dofs` and copied into
+        // the kinematics as unknowns, in the same order (link, then angle).
         self.dofs.clear();
-        for (i, link) in chain.links.iter().enumerate() {
+        let dofs = &mut self.dofs;
+        self.kin.prepare(chain, settings.use_limits, |i, link| {
             let j = &link.joint;
             if !j.is_finite() {
                 return Err(SolveError::NonFiniteJoint { link: i });
@@ -598,6 +616,7 @@ impl Solver {
             if link.direction == super::LinkDirection::Reversed && j.scale.cmpeq(Vec3::ZERO).any() {
                 return Err(SolveError::SingularScale { link: i });
             }
+            let mut unknowns = Dof::NONE;
             for axis in 0..3 {
                 if !j.dof.has(axis) {
                     continue;
@@ -610,41 +629,35 @@ impl Solver {
                 if !(s > 0.0) {
                     return Err(SolveError::InvalidStiffness { link: i, axis });
                 }
+                // An infinite stiffness locks the angle.
                 let weight = 1.0 / s;
                 if weight > 0.0 {
-                    self.dofs.push(FreeDof {
-                        link: i as u32,
-                        axis: axis as u8,
-                        clamped: 0,
-                        weight,
-                        min: lo,
-                        max: hi,
-                    });
+                    dofs.push(FreeDof { link: i as u32, clamped: 0, weight, min: lo, max: hi });
+                    unknowns |= Dof::from_bits(1 << axis);
                 }
             }
-        }
+            Ok(unknowns)
+        })?;
         if self.dofs.is_empty() {
             return Err(SolveError::NoFreeDof);
-        }
-        if settings.use_limits {
-            for link in &mut chain.links {
-                link.joint.clamp_to_limits();
-            }
         }
         let n = self.dofs.len();
         self.cols.resize(n, Vec3A::ZERO);
         self.active.resize(n, 0.0);
         self.delta.resize(n, 0.0);
-        self.best.resize(chain.links.len(), Vec3::ZERO);
+        // Poses are stored as `theta`, padded like it.
+        let padded = self.kin.theta.len();
+        self.best.clear();
+        self.best.resize(padded, 0.0);
         self.last_eigen = ([0.0; 3], [DVec3::X, DVec3::Y, DVec3::Z]);
-        self.accepted.resize(chain.links.len(), Vec3::ZERO);
+        self.saved.clear();
+        self.saved.resize(padded, 0.0);
         Ok(())
     }
 
     /// First forward pass, the zero-length check, the reach and the first free pivot (world).
     fn prepare_reach(&mut self, chain: &Chain) -> Result<(f32, Vec3A), SolveError> {
-        self.kin.prepare(chain);
-        self.kin.forward(chain);
+        self.kin.forward();
         if !self.kin.effector.is_finite() {
             return Err(SolveError::NonFiniteBase);
         }
@@ -667,38 +680,27 @@ impl Solver {
             // Only the end bone is free, and its angles cannot move its own origin.
             return Err(SolveError::NoFreeDof);
         }
-        let pivot = first.map_or(self.kin.effector, |i| self.kin.links[i].pivot);
+        let pivot = first.map_or(self.kin.effector, |i| self.kin.pivot(i));
         Ok((reach, pivot))
     }
 
     /// One least-squares step. Returns `None` when no angle can move, else the largest angle
     /// change due to the rest-pose pull alone (0 without one).
-    fn step(&mut self, chain: &mut Chain, e: Vec3A, lambda: f64, settings: &SolveSettings) -> Option<f32> {
+    ///
+    /// With `keep_current` the current pose is moved to `saved` and the new one written in its
+    /// place; otherwise the angles are updated in place.
+    fn step(&mut self, e: Vec3A, lambda: f64, settings: &SolveSettings, keep_current: bool) -> Option<f32> {
         let use_limits = settings.use_limits;
         let beta = settings.rest_weight;
-        // A = J·W·Jᵀ, accumulated column by column in SIMD f32, solved in f64.
+        self.kin.columns(&mut self.cols);
+        // A = J·W·Jᵀ, accumulated column by column in SIMD f32; solved in f32 when damping keeps
+        // it well conditioned, else in f64.
         let (mut ax, mut ay, mut az) = (Vec3A::ZERO, Vec3A::ZERO, Vec3A::ZERO);
         let mut jz = Vec3A::ZERO;
         let mut any = false;
-        let similarity = self.kin.similarity;
-        let mut last_link = usize::MAX;
-        let mut lever = Vec3A::ZERO;
-        for ((d, col), active) in self.dofs.iter().zip(&mut self.cols).zip(&mut self.active) {
-            let link = d.link as usize;
-            let axis = d.axis as usize;
-            let c = if similarity {
-                // `â × (p − pivot)`, with the lever arm shared by the link's angles.
-                let state = &self.kin.links[link];
-                if link != last_link {
-                    last_link = link;
-                    lever = (self.kin.effector - state.pivot) * state.sign;
-                }
-                state.axes[axis].cross(lever)
-            } else {
-                self.kin.column(link, axis)
-            };
-            *col = c;
-            let theta = chain.links[link].joint.angles.as_ref()[axis];
+        for (((d, &c), active), &theta) in
+            self.dofs.iter().zip(&self.cols).zip(&mut self.active).zip(&self.kin.theta)
+        {
             let mut w = d.weight;
             if use_limits {
                 let at_max = theta >= d.max - LIMIT_TOLERANCE;
@@ -711,15 +713,14 @@ impl Solver {
                 }
             }
             *active = w;
-            if w > 0.0 {
-                any = true;
-                let wc = c * w;
-                ax += wc * c.x;
-                ay += wc * c.y;
-                az += wc * c.z;
-                if beta > 0.0 {
-                    jz += c * (-beta * theta);
-                }
+            // Branch-free: an angle left out has w = 0 and adds nothing.
+            any |= w > 0.0;
+            let wc = c * w;
+            ax += wc * c.x;
+            ay += wc * c.y;
+            az += wc * c.z;
+            if beta > 0.0 && w > 0.0 {
+                jz += c * (-beta * theta);
             }
         }
         if !any {
@@ -730,18 +731,24 @@ impl Solver {
         let jz64 = DVec3::from(Vec3::from(jz));
         let null_space = beta > 0.0 && settings.method != Method::Transpose;
         let mut cap = settings.max_angle_step;
+        let to_f32 = |v: DVec3| Vec3A::from(v.as_vec3());
         // Task part: Δθ_task = W·Jᵀ·y.
         let y = match settings.method {
             Method::DampedLeastSquares { .. } => {
                 // A tiny floor keeps an undamped (lambda = 0) solve defined at singular poses.
                 let damping = (lambda * lambda).max(a.trace() * 1e-12);
-                a.solve_damped_adjugate(damping, e64)?
+                if damping >= 1e-4 * a.trace() {
+                    // Well conditioned (the usual case with the default damping): f32 suffices.
+                    solve_damped_f32([ax, ay, az], damping as f32, e)?
+                } else {
+                    to_f32(a.solve_damped_adjugate(damping, e64)?)
+                }
             }
-            Method::PseudoInverse { threshold } => pseudo_inverse(self.eigen(a), threshold, e64),
+            Method::PseudoInverse { threshold } => to_f32(pseudo_inverse(self.eigen(a), threshold, e64)),
             Method::SelectivelyDamped { gamma_max } => {
                 cap = cap.min(gamma_max);
                 let eig = self.eigen(a);
-                self.sdls(eig, e64, gamma_max)
+                to_f32(self.sdls(eig, e64, gamma_max))
             }
             Method::Transpose => {
                 let ae = a.mul_vec(e64);
@@ -749,7 +756,7 @@ impl Solver {
                 if !(den > 0.0) {
                     return None;
                 }
-                e64 * (e64.dot(ae) / den)
+                to_f32(e64 * (e64.dot(ae) / den))
             }
         };
         // Null-space part: Δθ_null = z − W·Jᵀ·A⁺·J·z, z = −β·θ. It goes through the undamped
@@ -763,27 +770,25 @@ impl Solver {
                 Method::PseudoInverse { .. } | Method::SelectivelyDamped { .. } => self.last_eigen,
                 _ => self.eigen(a),
             };
-            pseudo_inverse(eig, threshold, jz64)
+            to_f32(pseudo_inverse(eig, threshold, jz64))
         } else {
-            DVec3::ZERO
+            Vec3A::ZERO
         };
         if !(y.is_finite() && y_null.is_finite()) {
             return None;
         }
-        let y = Vec3A::from(y.as_vec3());
-        let y_null = Vec3A::from(y_null.as_vec3());
         let mut largest = 0.0f32;
         let mut null_largest = 0.0f32;
-        for (k, d) in self.dofs.iter().enumerate() {
-            let w = self.active[k];
-            let mut delta = w * self.cols[k].dot(y);
+        for (((&w, c), &theta), out) in
+            self.active.iter().zip(&self.cols).zip(&self.kin.theta).zip(&mut self.delta)
+        {
+            let mut delta = w * c.dot(y);
             if null_space && w > 0.0 {
-                let theta = chain.links[d.link as usize].joint.angles.as_ref()[d.axis as usize];
-                let null = -beta * theta - w * self.cols[k].dot(y_null);
+                let null = -beta * theta - w * c.dot(y_null);
                 null_largest = null_largest.max(null.abs());
                 delta += null;
             }
-            self.delta[k] = delta;
+            *out = delta;
             // Finite here (y is checked above): a plain compare, no NaN handling needed.
             let size = delta.abs();
             if size > largest {
@@ -794,9 +799,8 @@ impl Solver {
             return None;
         }
         let scale = if largest * settings.step > cap { cap / largest } else { settings.step };
-        for (d, delta) in self.dofs.iter_mut().zip(&self.delta) {
-            let angle = &mut chain.links[d.link as usize].joint.angles.as_mut()[d.axis as usize];
-            let mut theta = *angle + scale * delta;
+        let update = |d: &mut FreeDof, old: f32, delta: f32| {
+            let mut theta = old + scale * delta;
             d.clamped = 0;
             if use_limits {
                 if theta > d.max {
@@ -807,7 +811,18 @@ impl Solver {
                     d.clamped = -1;
                 }
             }
-            *angle = theta;
+            theta
+        };
+        let dofs = self.dofs.iter_mut().zip(&self.delta);
+        if keep_current {
+            core::mem::swap(&mut self.kin.theta, &mut self.saved);
+            for ((d, &delta), (new, &old)) in dofs.zip(self.kin.theta.iter_mut().zip(&self.saved)) {
+                *new = update(d, old, delta);
+            }
+        } else {
+            for ((d, &delta), angle) in dofs.zip(&mut self.kin.theta) {
+                *angle = update(d, *angle, delta);
+            }
         }
         Some(null_largest * scale)
     }
@@ -881,9 +896,9 @@ fn pseudo_inverse((vals, vecs): ([f64; 3], [DVec3; 3]), threshold: f32, r: DVec3
 
 /// Sets every free angle to a deterministic pseudo-random value within its limits (and within
 /// ±π), for restart number `seed`.
-fn random_pose(chain: &mut Chain, dofs: &mut [FreeDof], seed: u32) {
+fn random_pose(theta: &mut [f32], dofs: &mut [FreeDof], seed: u32) {
     let mut state = 0x9E37_79B9_7F4A_7C15_u64 ^ (u64::from(seed) << 32 | dofs.len() as u64);
-    for d in dofs {
+    for (d, theta) in dofs.iter_mut().zip(theta) {
         d.clamped = 0;
         // splitmix64
         state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -892,11 +907,9 @@ fn random_pose(chain: &mut Chain, dofs: &mut [FreeDof], seed: u32) {
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^= z >> 31;
         let u = (z >> 40) as f32 / (1u64 << 24) as f32;
-        let j = &mut chain.links[d.link as usize].joint;
-        let axis = d.axis as usize;
-        let lo = j.min[axis].max(-core::f32::consts::PI);
-        let hi = j.max[axis].min(core::f32::consts::PI);
-        j.angles[axis] = if lo <= hi { lo + (hi - lo) * u } else { j.min[axis] };
+        let lo = d.min.max(-core::f32::consts::PI);
+        let hi = d.max.min(core::f32::consts::PI);
+        *theta = if lo <= hi { lo + (hi - lo) * u } else { d.min };
     }
 }
 
