@@ -327,7 +327,10 @@ fn print_table(benches: &[Bench]) {
     println!("|---|---|---:|---:|---:|---:|---:|---:|");
     for bench in benches {
         check_same_kinematics(bench);
-        let floor = floor_ns_per_iteration(bench.chain.dof_count());
+        // The floor is measured before and after each contender and the least time kept, so a
+        // noisy moment on a shared machine does not skew the ratios.
+        let dofs = bench.chain.dof_count();
+        let mut floor = floor_ns_per_iteration(dofs);
         let mut k_tuned_us = 0.0;
         let mut rows = Vec::new();
         let skip_k = std::env::var_os("BENCH_SKIP_K").is_some();
@@ -336,6 +339,7 @@ fn print_table(benches: &[Bench]) {
                 continue;
             }
             let row = measure(bench, contender);
+            floor = floor.min(floor_ns_per_iteration(dofs));
             if matches!(contender, Contender::KTuned) {
                 k_tuned_us = row.median_us;
             }

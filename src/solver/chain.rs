@@ -205,6 +205,9 @@ struct LinkState {
     reversed: bool,
     /// Number of factors in use: locked angles at zero are left out.
     factor_count: u8,
+    /// Whether the factors are three unknowns about X, Y then Z in consecutive slots (a ball
+    /// joint in the default order): the forward pass unrolls them.
+    ball_xyz: bool,
     /// The Euler factors, in product order.
     factors: [Factor; 3],
 }
@@ -384,6 +387,12 @@ impl Kinematics {
                     Factor { axis: f.axis as u8, angle: f.angle as u8, free, slot };
                 state.factor_count += 1;
             }
+            let fs = &state.factors;
+            state.ball_xyz = state.factor_count == 3
+                && fs
+                    .iter()
+                    .enumerate()
+                    .all(|(a, f)| f.free && usize::from(f.axis) == a && f.slot == fs[0].slot + a as u32);
             if !self.similarity {
                 let mut joint = *j;
                 joint.angles = angles;
@@ -471,12 +480,24 @@ impl Kinematics {
                 t += m * state.translation;
                 *pivot = t;
                 let mut p = if state.rest_identity { m } else { m * state.rest };
-                for f in factors {
-                    let slot = f.slot as usize;
-                    if f.free {
-                        self.axes[slot] = p.col(usize::from(f.axis)) * inv_s;
+                if state.ball_xyz {
+                    // The common ball joint, unrolled: three free angles about X, Y, Z in turn.
+                    let k = factors[0].slot as usize;
+                    let (s, c, axes) = (&sin[k..k + 3], &cos[k..k + 3], &mut self.axes[k..k + 3]);
+                    axes[0] = p.x_axis * inv_s;
+                    rotate_columns(&mut p, 0, s[0], c[0]);
+                    axes[1] = p.y_axis * inv_s;
+                    rotate_columns(&mut p, 1, s[1], c[1]);
+                    axes[2] = p.z_axis * inv_s;
+                    rotate_columns(&mut p, 2, s[2], c[2]);
+                } else {
+                    for f in factors {
+                        let slot = f.slot as usize;
+                        if f.free {
+                            self.axes[slot] = p.col(usize::from(f.axis)) * inv_s;
+                        }
+                        rotate_columns(&mut p, f.axis, sin[slot], cos[slot]);
                     }
-                    rotate_columns(&mut p, f.axis, sin[slot], cos[slot]);
                 }
                 if state.has_post {
                     p *= state.post;

@@ -486,11 +486,15 @@ impl Joint {
     /// Whether every field is finite.
     #[must_use]
     pub fn is_finite(&self) -> bool {
-        self.translation.is_finite()
-            && self.rest.is_finite()
-            && self.frame.is_finite()
-            && self.scale.is_finite()
-            && self.angles.is_finite()
+        use glam::Vec4;
+        // `x · 0` is 0 for a finite x and NaN otherwise: one SIMD test for all 16 values.
+        let zero = |v: Vec4| v * 0.0;
+        let sum = zero(Vec4::from((self.translation, 0.0)))
+            + zero(Vec4::from(self.rest))
+            + zero(Vec4::from(self.frame))
+            + zero(Vec4::from((self.scale, 0.0)))
+            + zero(Vec4::from((self.angles, 0.0)));
+        sum.cmpeq(Vec4::ZERO).all()
     }
 
     /// Clamps `angles` to the limits on free angles; locked angles are left as they are.

@@ -751,3 +751,77 @@ fn glam_vec3_is_bevy_vec3() {
     }
     assert_eq!(same(Vec3::X), Vec3::X, "bevy and the solver share glam");
 }
+
+#[test]
+fn locked_angles_keep_their_values_and_turn_the_chain() {
+    // Angles that are not free, or free but locked by an infinite stiffness, keep their non-zero
+    // values and still turn the chain: the solver's kinematics must agree with the chain's.
+    let mut chain = Chain::new(Affine3A::IDENTITY)
+        .with_joint(
+            Joint::new(Vec3::ZERO, Dof::XZ).with_euler(EulerRot::YXZ).with_angles(Vec3::new(0.3, 0.7, -0.2)),
+        )
+        .with_joint(Joint::new(Vec3::X * 0.5, Dof::XYZ).with_angles(Vec3::new(0.0, 0.4, 0.0)))
+        .with_joint(Joint::new(Vec3::X * 0.4, Dof::Y).with_angles(Vec3::new(0.5, 0.0, 0.9)))
+        .with_effector(Vec3::X * 0.2);
+    // Locked by stiffness, and out of its limits: the solve clamps it and keeps it there.
+    chain.links[1].joint.stiffness.y = f32::INFINITY;
+    chain.links[1].joint.min.y = -0.2;
+    chain.links[1].joint.max.y = 0.2;
+
+    // The Jacobian (every free angle, the stiff one included) against finite differences.
+    let columns = chain.jacobian();
+    let mut k = 0;
+    for i in 0..chain.links.len() {
+        for axis in 0..3 {
+            if !chain.links[i].joint.dof.has(axis) {
+                continue;
+            }
+            let h = 1e-3;
+            let mut plus = chain.clone();
+            plus.links[i].joint.angles[axis] += h;
+            let mut minus = chain.clone();
+            minus.links[i].joint.angles[axis] -= h;
+            let fd = (plus.effector_position() - minus.effector_position()) / (2.0 * h);
+            assert!(
+                (columns[k] - fd).length() < 1e-3 * fd.length().max(0.1),
+                "column {k}: {:?} vs {fd:?}",
+                columns[k]
+            );
+            k += 1;
+        }
+    }
+
+    let mut posed = chain.clone();
+    posed.links[0].joint.angles.x = -0.4;
+    posed.links[0].joint.angles.z = 0.6;
+    posed.links[1].joint.angles.y = 0.2;
+    posed.links[1].joint.angles.z = -0.5;
+    posed.links[2].joint.angles.y = 0.8;
+    let target = posed.effector_position();
+    let report = solve(&mut chain, target, &SolveSettings::default()).expect("valid chain");
+    assert!(report.reached, "{report:?}");
+    let error = chain.effector_position().distance(target);
+    assert!(
+        error <= report.epsilon * 1.01,
+        "the chain's own kinematics give {error}, the report {}",
+        report.error
+    );
+    assert_eq!(chain.links[0].joint.angles.y, 0.7, "locked angle kept");
+    assert_eq!(chain.links[1].joint.angles.y, 0.2, "stiff angle clamped into its limits and kept");
+    assert_eq!(
+        (chain.links[2].joint.angles.x, chain.links[2].joint.angles.z),
+        (0.5, 0.9),
+        "locked angles kept"
+    );
+}
+
+#[test]
+fn an_error_found_after_the_first_pass_leaves_the_chain_untouched() {
+    // The start pose is out of its limits (a solve would clamp it) and the elbow sits on the
+    // hand, which only the first forward pass finds out.
+    let mut chain = arm();
+    chain.links[2].joint.translation = Vec3::ZERO;
+    chain.links[0].joint.max = Vec3::splat(0.5);
+    chain.links[0].joint.angles = Vec3::new(1.0, -0.3, 2.0);
+    expect_error(chain, Vec3::ONE, SolveError::ZeroLengthBone { link: 1 });
+}
