@@ -249,8 +249,8 @@ pub fn fast_sin_cos3(x: Vec3) -> (Vec3, Vec3) {
 /// lane (random angles make those branches unpredictable).
 ///
 /// Rounds the quadrant to nearest even where [`fast_sin_cos`] rounds half away from zero, so
-/// the two can differ by rounding at exact multiples of π/4; both are within 2.5e-7 for
-/// |x| < 1e5. NaN and infinities give NaN.
+/// the two can differ by rounding at exact multiples of π/4; both are within 2.5e-7 of the exact
+/// values (tested on [-1000, 1000]). NaN and infinities give NaN.
 #[inline]
 #[must_use]
 pub fn fast_sin_cos4(x: glam::Vec4) -> (glam::Vec4, glam::Vec4) {
@@ -578,7 +578,11 @@ mod tests {
 
     #[test]
     fn sin_cos_slices_match_fast_sin_cos() {
-        let x: Vec<f32> = (0..=4003).map(|i| -20.0 + i as f32 * 0.01).chain([0.0, -0.0, 1e-30]).collect();
+        let x: Vec<f32> = (0..=4003)
+            .map(|i| -20.0 + i as f32 * 0.01)
+            .chain((0..=2001).map(|i| -1000.0 + i as f32 * 0.999_7))
+            .chain([0.0, -0.0, 1e-30])
+            .collect();
         let mut sin = vec![0.0; x.len()];
         let mut cos = vec![0.0; x.len()];
         sin_cos_slices(&x, &mut sin, &mut cos);
@@ -588,7 +592,7 @@ mod tests {
             let (s1, c1) = fast_sin_cos(x);
             worst = worst.max((s - s1).abs()).max((c - c1).abs());
         }
-        assert!(worst < 2.5e-7, "sin_cos_slices error {worst} on [-20, 20]");
+        assert!(worst < 2.5e-7, "sin_cos_slices error {worst} on [-1000, 1000]");
         let (s, c) = fast_sin_cos4(glam::Vec4::splat(f32::NAN));
         assert!(s.is_nan_mask().all() && c.is_nan_mask().all(), "NaN in, NaN out");
     }
