@@ -218,18 +218,12 @@ pub fn fast_sin_cos(x: f32) -> (f32, f32) {
 #[must_use]
 pub fn fast_sin_cos3(x: Vec3) -> (Vec3, Vec3) {
     use glam::Vec4;
-    const PIO2_A: f32 = 1.570_312_5;
-    const PIO2_B: f32 = 4.837_513e-4;
-    const PIO2_C: f32 = 7.549_79e-8;
     let v = Vec4::from((x, 0.0));
     let half = Vec4::splat(0.5).copysign(v);
     let scaled = v * core::f32::consts::FRAC_2_PI + half;
     let qi = [scaled.x as i32, scaled.y as i32, scaled.z as i32];
     let q = Vec4::new(qi[0] as f32, qi[1] as f32, qi[2] as f32, 0.0);
-    let r = ((v - q * PIO2_A) - q * PIO2_B) - q * PIO2_C;
-    let z = r * r;
-    let sp = ((z * -1.951_529_6e-4 + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
-    let cp = ((z * 2.443_315_7e-5 - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - z * 0.5 + 1.0;
+    let (sp, cp) = sin_cos_reduced4(v, q);
     let mut sin = Vec3::ZERO;
     let mut cos = Vec3::ZERO;
     for i in 0..3 {
@@ -244,6 +238,22 @@ pub fn fast_sin_cos3(x: Vec3) -> (Vec3, Vec3) {
     (sin, cos)
 }
 
+/// The SIMD core shared by [`fast_sin_cos3`] and [`fast_sin_cos4`]: with `q` the nearest whole
+/// number of quarter turns in `x`, the Cody-Waite reduction `r = x − q·π/2` and the Cephes
+/// polynomials `(sin r, cos r)` (the quadrant fix-up is the caller's).
+#[inline]
+fn sin_cos_reduced4(x: glam::Vec4, q: glam::Vec4) -> (glam::Vec4, glam::Vec4) {
+    // π/2 split into parts with trailing zero bits, as in `fast_sin_cos`.
+    const PIO2_A: f32 = 1.570_312_5;
+    const PIO2_B: f32 = 4.837_513e-4;
+    const PIO2_C: f32 = 7.549_79e-8;
+    let r = ((x - q * PIO2_A) - q * PIO2_B) - q * PIO2_C;
+    let z = r * r;
+    let sp = ((z * -1.951_529_6e-4 + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
+    let cp = ((z * 2.443_315_7e-5 - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - z * 0.5 + 1.0;
+    (sp, cp)
+}
+
 /// [`fast_sin_cos`] of four angles, entirely in SIMD lanes: the rounding and the quadrant
 /// fix-up are done with float arithmetic and selects instead of a conversion and a branch per
 /// lane (random angles make those branches unpredictable).
@@ -255,16 +265,10 @@ pub fn fast_sin_cos3(x: Vec3) -> (Vec3, Vec3) {
 #[must_use]
 pub fn fast_sin_cos4(x: glam::Vec4) -> (glam::Vec4, glam::Vec4) {
     use glam::Vec4;
-    const PIO2_A: f32 = 1.570_312_5;
-    const PIO2_B: f32 = 4.837_513e-4;
-    const PIO2_C: f32 = 7.549_79e-8;
     // Adding and subtracting 1.5·2²³ rounds to a whole number (to nearest, for |v| < 2²²).
     const ROUND: f32 = 12_582_912.0;
     let q = (x * core::f32::consts::FRAC_2_PI + ROUND) - ROUND;
-    let r = ((x - q * PIO2_A) - q * PIO2_B) - q * PIO2_C;
-    let z = r * r;
-    let sp = ((z * -1.951_529_6e-4 + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
-    let cp = ((z * 2.443_315_7e-5 - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - z * 0.5 + 1.0;
+    let (sp, cp) = sin_cos_reduced4(x, q);
     // The quadrant q mod 4 from f = q/4 − round(q/4): 0, 0.25, ±0.5, −0.25 for q ≡ 0, 1, 2, 3.
     let quarter = q * 0.25;
     let f = quarter - ((quarter + ROUND) - ROUND);
