@@ -1,6 +1,6 @@
 //! Chains: the joints on the path from a base frame to the end bone, and their kinematics.
 
-use glam::{Affine3A, Mat3A, Vec3, Vec3A};
+use glam::{Affine3A, BVec3A, Mat3A, Vec3, Vec3A};
 
 use super::joint::{Dof, Joint};
 
@@ -326,9 +326,14 @@ impl Kinematics {
         self.effector_local = Vec3A::from(chain.effector);
         self.base_inv_scale = base_scale.map_or(1.0, f32::recip);
         self.similarity = base_scale.is_some() && chain.links.iter().all(|l| uniform_scale(l.joint.scale));
+        // Sized for the most unknowns there can be and written by index (cheaper than pushes);
+        // cut to length below. `theta` past the last unknown stays zero.
+        let most = 3 * chain.links.len() + 4;
         self.theta.clear();
-        self.dof_link.clear();
-        self.dof_angle.clear();
+        self.theta.resize(most, 0.0);
+        self.dof_link.resize(most, 0);
+        self.dof_angle.resize(most, 0);
+        let mut n = 0;
         self.links.resize(chain.links.len(), LinkState::default());
         self.general.clear();
         self.constants.clear();
@@ -337,14 +342,12 @@ impl Kinematics {
             let unknown = unknowns(i, link)?;
             let j = &link.joint;
             let mut angles = j.angles;
-            if clamp {
-                for axis in 0..3 {
-                    if j.dof.has(axis) {
-                        let clamped = angles[axis].clamp(j.min[axis], j.max[axis]);
-                        self.constants_clamped |= !unknown.has(axis) && clamped != angles[axis];
-                        angles[axis] = clamped;
-                    }
-                }
+            if clamp && !j.dof.is_none() {
+                let free = BVec3A::new(j.dof.has(0), j.dof.has(1), j.dof.has(2));
+                let a = Vec3A::from(angles);
+                let clamped = Vec3A::select(free, a.max(Vec3A::from(j.min)).min(Vec3A::from(j.max)), a);
+                self.constants_clamped |= clamped.cmpne(a).bitmask() & !u32::from(unknown.bits()) != 0;
+                angles = clamped.into();
             }
             let identity_frame = j.frame == glam::Quat::IDENTITY;
             let rest = if identity_frame { j.rest } else { j.rest * j.frame };
@@ -367,10 +370,11 @@ impl Kinematics {
             let mut slots = [None; 3];
             for (angle, slot) in slots.iter_mut().enumerate() {
                 if unknown.has(angle) {
-                    *slot = Some(self.theta.len() as u32);
-                    self.theta.push(angles[angle]);
-                    self.dof_link.push(i as u32);
-                    self.dof_angle.push(angle as u8);
+                    *slot = Some(n as u32);
+                    self.theta[n] = angles[angle];
+                    self.dof_link[n] = i as u32;
+                    self.dof_angle[n] = angle as u8;
+                    n += 1;
                 }
             }
             for f in super::joint::euler_factors(j.euler) {
@@ -387,22 +391,19 @@ impl Kinematics {
                     Factor { axis: f.axis as u8, angle: f.angle as u8, free, slot };
                 state.factor_count += 1;
             }
-            let fs = &state.factors;
-            state.ball_xyz = state.factor_count == 3
-                && fs
-                    .iter()
-                    .enumerate()
-                    .all(|(a, f)| f.free && usize::from(f.axis) == a && f.slot == fs[0].slot + a as u32);
+            // Three unknowns about X, Y, Z in turn, in consecutive slots.
+            state.ball_xyz = j.euler == glam::EulerRot::XYZ && unknown == Dof::XYZ;
             if !self.similarity {
                 let mut joint = *j;
                 joint.angles = angles;
                 self.general.push(GeneralLink { joint, ..GeneralLink::default() });
             }
         }
-        let n = self.theta.len();
         let padded = n.div_ceil(4) * 4;
         // Zeros up to a multiple of 4: the sine and cosine sweep runs on whole SIMD lanes.
-        self.theta.resize(padded, 0.0);
+        self.theta.truncate(padded);
+        self.dof_link.truncate(n);
+        self.dof_angle.truncate(n);
         let constants = self.constants.len();
         self.sin.clear();
         self.sin.resize(padded + constants, 0.0);

@@ -2,7 +2,7 @@
 
 use core::fmt;
 
-use glam::{DVec3, Vec3, Vec3A};
+use glam::{DVec3, Vec3, Vec3A, Vec3Swizzles};
 
 use super::chain::{Chain, Kinematics, pivot_frame};
 use super::joint::Dof;
@@ -606,8 +606,10 @@ impl Solver {
         }
         // One pass: each joint is validated, its free angles listed in `dofs` and copied into
         // the kinematics as unknowns, in the same order (link, then angle).
-        self.dofs.clear();
+        // Sized for the most free angles there can be and written by index; cut to length below.
+        self.dofs.resize(3 * chain.links.len(), FreeDof::default());
         let dofs = &mut self.dofs;
+        let mut count = 0;
         self.kin.prepare(chain, settings.use_limits, |i, link| {
             let j = &link.joint;
             if !j.is_finite() {
@@ -616,28 +618,43 @@ impl Solver {
             if link.direction == super::LinkDirection::Reversed && j.scale.cmpeq(Vec3::ZERO).any() {
                 return Err(SolveError::SingularScale { link: i });
             }
-            let mut unknowns = Dof::NONE;
+            let free = u32::from(j.dof.bits());
+            if free == 0 {
+                return Ok(Dof::NONE);
+            }
+            // All three axes at once; the first axis with a problem is reported, limits first.
+            // `min <= max` is false for NaN limits too.
+            let (min, max) = (Vec3A::from(j.min), Vec3A::from(j.max));
+            let stiffness = Vec3A::from(j.stiffness);
+            let bad_limits = free & !min.cmple(max).bitmask();
+            let bad_stiffness = free & !stiffness.cmpgt(Vec3A::ZERO).bitmask();
+            if bad_limits | bad_stiffness != 0 {
+                let axis = (bad_limits | bad_stiffness).trailing_zeros() as usize;
+                return Err(if bad_limits & 1 << axis != 0 {
+                    SolveError::InvalidLimits { link: i, axis }
+                } else {
+                    SolveError::InvalidStiffness { link: i, axis }
+                });
+            }
+            // An infinite stiffness locks the angle.
+            let weight = stiffness.recip();
+            let unknown = free & weight.cmpgt(Vec3A::ZERO).bitmask();
             for axis in 0..3 {
-                if !j.dof.has(axis) {
-                    continue;
-                }
-                let (lo, hi) = (j.min[axis], j.max[axis]);
-                if lo.is_nan() || hi.is_nan() || lo > hi {
-                    return Err(SolveError::InvalidLimits { link: i, axis });
-                }
-                let s = j.stiffness[axis];
-                if !(s > 0.0) {
-                    return Err(SolveError::InvalidStiffness { link: i, axis });
-                }
-                // An infinite stiffness locks the angle.
-                let weight = 1.0 / s;
-                if weight > 0.0 {
-                    dofs.push(FreeDof { link: i as u32, clamped: 0, weight, min: lo, max: hi });
-                    unknowns |= Dof::from_bits(1 << axis);
+                if unknown & 1 << axis != 0 {
+                    dofs[count] = FreeDof {
+                        link: i as u32,
+                        clamped: 0,
+                        weight: weight[axis],
+                        min: min[axis],
+                        max: max[axis],
+                    };
+                    count += 1;
                 }
             }
+            let unknowns = Dof::from_bits(unknown as u8);
             Ok(unknowns)
         })?;
+        self.dofs.truncate(count);
         if self.dofs.is_empty() {
             return Err(SolveError::NoFreeDof);
         }
@@ -695,7 +712,7 @@ impl Solver {
         self.kin.columns(&mut self.cols);
         // A = J·W·Jᵀ, accumulated column by column in SIMD f32; solved in f32 when damping keeps
         // it well conditioned, else in f64.
-        let (mut ax, mut ay, mut az) = (Vec3A::ZERO, Vec3A::ZERO, Vec3A::ZERO);
+        let (mut diag, mut off) = (Vec3A::ZERO, Vec3A::ZERO);
         let mut jz = Vec3A::ZERO;
         let mut any = false;
         for (((d, &c), active), &theta) in
@@ -715,17 +732,25 @@ impl Solver {
             *active = w;
             // Branch-free: an angle left out has w = 0 and adds nothing.
             any |= w > 0.0;
+            // The six entries of w·c·cᵀ as two vectors: the diagonal and (xy, yz, zx).
             let wc = c * w;
-            ax += wc * c.x;
-            ay += wc * c.y;
-            az += wc * c.z;
-            if beta > 0.0 && w > 0.0 {
-                jz += c * (-beta * theta);
+            diag += wc * c;
+            off += wc * c.yzx();
+        }
+        if beta > 0.0 {
+            // J·z with z = −β·θ over the angles that take part.
+            for ((&w, &c), &theta) in self.active.iter().zip(&self.cols).zip(&self.kin.theta) {
+                if w > 0.0 {
+                    jz += c * (-beta * theta);
+                }
             }
         }
         if !any {
             return None;
         }
+        let ax = Vec3A::new(diag.x, off.x, off.z);
+        let ay = Vec3A::new(off.x, diag.y, off.y);
+        let az = Vec3A::new(off.z, off.y, diag.z);
         let a = Sym3::from_cols_f32(ax, ay, az);
         let e64 = DVec3::from(Vec3::from(e));
         let jz64 = DVec3::from(Vec3::from(jz));
@@ -779,20 +804,24 @@ impl Solver {
         }
         let mut largest = 0.0f32;
         let mut null_largest = 0.0f32;
-        for (((&w, c), &theta), out) in
-            self.active.iter().zip(&self.cols).zip(&self.kin.theta).zip(&mut self.delta)
-        {
-            let mut delta = w * c.dot(y);
-            if null_space && w > 0.0 {
-                let null = -beta * theta - w * c.dot(y_null);
-                null_largest = null_largest.max(null.abs());
-                delta += null;
+        let deltas = self.active.iter().zip(&self.cols).zip(&mut self.delta);
+        if null_space {
+            for (((&w, c), out), &theta) in deltas.zip(&self.kin.theta) {
+                let mut delta = w * c.dot(y);
+                if w > 0.0 {
+                    let null = -beta * theta - w * c.dot(y_null);
+                    null_largest = null_largest.max(null.abs());
+                    delta += null;
+                }
+                *out = delta;
+                largest = largest.max(delta.abs());
             }
-            *out = delta;
-            // Finite here (y is checked above): a plain compare, no NaN handling needed.
-            let size = delta.abs();
-            if size > largest {
-                largest = size;
+        } else {
+            for ((&w, c), out) in deltas {
+                let delta = w * c.dot(y);
+                *out = delta;
+                // Finite here (y is checked above): a plain max, no NaN handling needed.
+                largest = largest.max(delta.abs());
             }
         }
         if !(largest > 0.0) {
@@ -800,18 +829,21 @@ impl Solver {
         }
         let scale = if largest * settings.step > cap { cap / largest } else { settings.step };
         let update = |d: &mut FreeDof, old: f32, delta: f32| {
-            let mut theta = old + scale * delta;
-            d.clamped = 0;
-            if use_limits {
-                if theta > d.max {
-                    theta = d.max;
-                    d.clamped = 1;
-                } else if theta < d.min {
-                    theta = d.min;
-                    d.clamped = -1;
-                }
+            let theta = old + scale * delta;
+            if !use_limits {
+                d.clamped = 0;
+                return theta;
             }
-            theta
+            d.clamped = 0;
+            if theta > d.max {
+                d.clamped = 1;
+                d.max
+            } else if theta < d.min {
+                d.clamped = -1;
+                d.min
+            } else {
+                theta
+            }
         };
         let dofs = self.dofs.iter_mut().zip(&self.delta);
         if keep_current {

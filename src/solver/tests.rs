@@ -422,6 +422,31 @@ fn bad_limits_are_errors() {
 }
 
 #[test]
+fn the_first_bad_axis_is_reported_limits_before_stiffness() {
+    // All three angles of a joint are checked at once; the report names the first axis with a
+    // problem, and on that axis bad limits come before a bad stiffness.
+    let ball = |chain: &mut Chain| chain.links[1].joint.dof = Dof::XYZ;
+    let mut chain = arm();
+    ball(&mut chain);
+    chain.links[1].joint.stiffness.x = -1.0;
+    chain.links[1].joint.min.y = f32::NAN;
+    expect_error(chain, Vec3::ONE, SolveError::InvalidStiffness { link: 1, axis: 0 });
+    let mut chain = arm();
+    ball(&mut chain);
+    chain.links[1].joint.stiffness.z = f32::NAN;
+    chain.links[1].joint.min.z = 2.0;
+    chain.links[1].joint.max.z = 1.0;
+    expect_error(chain, Vec3::ONE, SolveError::InvalidLimits { link: 1, axis: 2 });
+    // An earlier link is reported before a later one.
+    let mut chain = arm();
+    ball(&mut chain);
+    chain.links[1].joint.stiffness.x = 0.0;
+    chain.links[0].joint.max = Vec3::NAN;
+    chain.links[0].joint.dof = Dof::Z;
+    expect_error(chain, Vec3::ONE, SolveError::InvalidLimits { link: 0, axis: 2 });
+}
+
+#[test]
 fn no_free_dof_is_an_error() {
     let mut chain = arm();
     for link in &mut chain.links {
