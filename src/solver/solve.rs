@@ -760,14 +760,13 @@ impl Solver {
         // Task part: Δθ_task = W·Jᵀ·y.
         let y = match settings.method {
             Method::DampedLeastSquares { .. } => {
-                let (damping, trace) = (lambda * lambda, a.trace());
-                if damping >= 1e-4 * trace {
+                // A tiny floor keeps an undamped (lambda = 0) solve defined at singular poses.
+                let damping = (lambda * lambda).max(a.trace() * 1e-12);
+                if damping >= 1e-4 * a.trace() {
                     // Well conditioned (the usual case with the default damping): f32 suffices.
-                    // The damping does not wait for `A` here: only the (predicted) test does.
                     solve_damped_f32([ax, ay, az], damping as f32, e)?
                 } else {
-                    // A tiny floor keeps an undamped (lambda = 0) solve defined at singular poses.
-                    to_f32(a.solve_damped_adjugate(damping.max(trace * 1e-12), e64)?)
+                    to_f32(a.solve_damped_adjugate(damping, e64)?)
                 }
             }
             Method::PseudoInverse { threshold } => to_f32(pseudo_inverse(self.eigen(a), threshold, e64)),
@@ -829,13 +828,6 @@ impl Solver {
             return None;
         }
         let scale = if largest * settings.step > cap { cap / largest } else { settings.step };
-        self.update(scale, use_limits, keep_current);
-        Some(null_largest * scale)
-    }
-
-    /// `θ += scale·Δθ`, clamped into the limits with `use_limits`. With `keep_current` the
-    /// current pose moves to `saved` and the new one is written in its place.
-    fn update(&mut self, scale: f32, use_limits: bool, keep_current: bool) {
         let update = |d: &mut FreeDof, old: f32, delta: f32| {
             let theta = old + scale * delta;
             if !use_limits {
@@ -864,6 +856,7 @@ impl Solver {
                 *angle = update(d, *angle, delta);
             }
         }
+        Some(null_largest * scale)
     }
 
     /// Eigen-decomposition of `A`, started from the previous iteration's eigenvectors (`A`
