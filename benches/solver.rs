@@ -3,7 +3,9 @@
 //!
 //! `cargo bench --bench solver` first prints a table (solve rate at 1e-3·reach, median and p95
 //! iterations, median µs per solve, ns per iteration, and the ratio to a measured arithmetic
-//! floor), then runs criterion on each chain and solver. `BENCH_TARGETS=N` uses fewer targets.
+//! floor), then runs criterion on each chain and solver. Each row is the least-total-time pass of
+//! `BENCH_PASSES` (3) over the targets, and the floor the least of its measurements around the
+//! contenders. `BENCH_TARGETS=N` uses fewer targets; `BENCH_SKIP_K=1` leaves `k` out.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -147,6 +149,8 @@ struct Row {
     p95_iterations: Option<u32>,
     median_us: f64,
     ns_per_iteration: f64,
+    /// Total time of the timed solves, seconds.
+    total_s: f64,
 }
 
 fn percentile<T: Copy + Ord>(v: &mut [T], p: usize) -> T {
@@ -235,9 +239,21 @@ fn measure(bench: &Bench, contender: Contender) -> Row {
         rate: reached as f64 / n as f64,
         median_iterations: Some(percentile(&mut iterations.clone(), 50)),
         p95_iterations: Some(percentile(&mut iterations, 95)),
+        total_s: times.iter().sum(),
         median_us: median_f64(&mut times) * 1e6,
         ns_per_iteration: total_time * 1e9 / total_iterations.max(1) as f64,
     }
+}
+
+/// [`measure`] repeated `BENCH_PASSES` times (3 by default), keeping the pass with the least
+/// total time: the estimator the floor uses, so that a noisy moment on this shared machine
+/// skews neither side of a ratio.
+fn measure_least(bench: &Bench, contender: Contender) -> Row {
+    let passes: usize = std::env::var("BENCH_PASSES").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
+    (0..passes.max(1))
+        .map(|_| measure(bench, contender))
+        .min_by(|a, b| a.total_s.total_cmp(&b.total_s))
+        .expect("at least one pass")
 }
 
 /// The arithmetic floor of one iteration: per free angle, the column `L·(a × d)` (24 flops),
@@ -338,7 +354,7 @@ fn print_table(benches: &[Bench]) {
             if skip_k && !matches!(contender, Contender::Ours(..)) {
                 continue;
             }
-            let row = measure(bench, contender);
+            let row = measure_least(bench, contender);
             floor = floor.min(floor_ns_per_iteration(dofs));
             if matches!(contender, Contender::KTuned) {
                 k_tuned_us = row.median_us;
