@@ -810,18 +810,27 @@ impl Solver {
                 let mut delta = w * c.dot(y);
                 if w > 0.0 {
                     let null = -beta * theta - w * c.dot(y_null);
-                    null_largest = null_largest.max(null.abs());
+                    // Finite here: plain compares (`f32::max` would add NaN handling to a loop
+                    // carried dependency).
+                    if null.abs() > null_largest {
+                        null_largest = null.abs();
+                    }
                     delta += null;
                 }
                 *out = delta;
-                largest = largest.max(delta.abs());
+                if delta.abs() > largest {
+                    largest = delta.abs();
+                }
             }
         } else {
             for ((&w, c), out) in deltas {
                 let delta = w * c.dot(y);
                 *out = delta;
-                // Finite here (y is checked above): a plain max, no NaN handling needed.
-                largest = largest.max(delta.abs());
+                // Finite here (y is checked above): a plain compare. `f32::max` would add NaN
+                // handling to this loop-carried dependency (measured 4-8% of a solve).
+                if delta.abs() > largest {
+                    largest = delta.abs();
+                }
             }
         }
         if !(largest > 0.0) {
