@@ -839,11 +839,10 @@ impl Solver {
         let scale = if largest * settings.step > cap { cap / largest } else { settings.step };
         let update = |d: &mut FreeDof, old: f32, delta: f32| {
             let theta = old + scale * delta;
+            d.clamped = 0;
             if !use_limits {
-                d.clamped = 0;
                 return theta;
             }
-            d.clamped = 0;
             if theta > d.max {
                 d.clamped = 1;
                 d.max
