@@ -185,6 +185,19 @@ pub const fn euler_factors(order: EulerRot) -> [EulerFactor; 3] {
     }
 }
 
+/// π/2 split into parts with trailing zero bits, so `q·PIO2_A` is exact (Cephes' DP1..DP3).
+const PIO2_A: f32 = 1.570_312_5;
+const PIO2_B: f32 = 4.837_513e-4;
+const PIO2_C: f32 = 7.549_79e-8;
+/// Cephes' minimax coefficients of `sin r = r + r·z·(S0 + z·(S1 + z·S2))` and
+/// `cos r = 1 − z/2 + z²·(C0 + z·(C1 + z·C2))`, `z = r²`, on [-π/4, π/4].
+const S0: f32 = -1.666_665_5e-1;
+const S1: f32 = 8.332_161e-3;
+const S2: f32 = -1.951_529_6e-4;
+const C0: f32 = 4.166_664_6e-2;
+const C1: f32 = -1.388_731_6e-3;
+const C2: f32 = 2.443_315_7e-5;
+
 /// `(sin x, cos x)` to within 2.5e-7, several times faster than the libm calls.
 ///
 /// Cody-Waite reduction by multiples of π/2, then the Cephes minimax polynomials on
@@ -194,16 +207,12 @@ pub const fn euler_factors(order: EulerRot) -> [EulerFactor; 3] {
 #[must_use]
 pub fn fast_sin_cos(x: f32) -> (f32, f32) {
     const FRAC_2_PI: f32 = core::f32::consts::FRAC_2_PI;
-    // π/2 split into parts with trailing zero bits, so `q·PIO2_A` is exact (Cephes' DP1..DP3).
-    const PIO2_A: f32 = 1.570_312_5;
-    const PIO2_B: f32 = 4.837_513e-4;
-    const PIO2_C: f32 = 7.549_79e-8;
     // Round to nearest without `f32::round` (a libm call on baseline x86-64).
     let q = (x * FRAC_2_PI + 0.5f32.copysign(x)) as i32 as f32;
     let r = ((x - q * PIO2_A) - q * PIO2_B) - q * PIO2_C;
     let z = r * r;
-    let s = ((-1.951_529_6e-4 * z + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
-    let c = ((2.443_315_7e-5 * z - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - 0.5 * z + 1.0;
+    let s = ((S2 * z + S1) * z + S0) * z * r + r;
+    let c = ((C2 * z + C1) * z + C0) * z * z - 0.5 * z + 1.0;
     match (q as i32) & 3 {
         0 => (s, c),
         1 => (c, -s),
@@ -243,14 +252,11 @@ pub fn fast_sin_cos3(x: Vec3) -> (Vec3, Vec3) {
 /// polynomials `(sin r, cos r)` (the quadrant fix-up is the caller's).
 #[inline]
 fn sin_cos_reduced4(x: glam::Vec4, q: glam::Vec4) -> (glam::Vec4, glam::Vec4) {
-    // π/2 split into parts with trailing zero bits, as in `fast_sin_cos`.
-    const PIO2_A: f32 = 1.570_312_5;
-    const PIO2_B: f32 = 4.837_513e-4;
-    const PIO2_C: f32 = 7.549_79e-8;
+    // The same reduction and polynomials as `fast_sin_cos`, four lanes at a time.
     let r = ((x - q * PIO2_A) - q * PIO2_B) - q * PIO2_C;
     let z = r * r;
-    let sp = ((z * -1.951_529_6e-4 + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
-    let cp = ((z * 2.443_315_7e-5 - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - z * 0.5 + 1.0;
+    let sp = ((z * S2 + S1) * z + S0) * z * r + r;
+    let cp = ((z * C2 + C1) * z + C0) * z * z - z * 0.5 + 1.0;
     (sp, cp)
 }
 
