@@ -114,6 +114,8 @@ fn k_position_only() -> k::Constraints {
 #[derive(Clone, Copy)]
 enum Contender {
     Ours(&'static str, Method),
+    /// Damped least squares through `Solver::solve_batch`: four solves in SIMD lanes.
+    OursBatch,
     KDefault,
     KTuned,
 }
@@ -122,14 +124,16 @@ impl Contender {
     fn name(self) -> &'static str {
         match self {
             Self::Ours(name, _) => name,
+            Self::OursBatch => "ours DLS, 4 lanes (`solve_batch`)",
             Self::KDefault => "k (defaults)",
             Self::KTuned => "k (tuned: ×1.0, 100 tries)",
         }
     }
 }
 
-const CONTENDERS: [Contender; 5] = [
+const CONTENDERS: [Contender; 6] = [
     Contender::Ours("ours DLS", Method::damped_least_squares()),
+    Contender::OursBatch,
     Contender::Ours("ours SDLS", Method::selectively_damped()),
     Contender::Ours("ours pseudo-inverse", Method::pseudo_inverse()),
     Contender::KDefault,
@@ -191,6 +195,26 @@ fn measure(bench: &Bench, contender: Contender) -> Row {
                 }
             }
         }
+        Contender::OursBatch => {
+            // All targets in one batch (the chains are copied outside the timing). A batch has
+            // no time per solve: the "median" column shows the mean.
+            let settings = SolveSettings::default();
+            let mut solver = Solver::new();
+            let mut chains = vec![bench.chain.clone(); bench.targets.len()];
+            let mut reports = Vec::with_capacity(chains.len());
+            let start = Instant::now();
+            solver.solve_batch(chains.iter_mut().zip(bench.targets.iter().copied()), &settings, &mut reports);
+            total_time = start.elapsed().as_secs_f64();
+            times.push(total_time / bench.targets.len() as f64);
+            for ((report, chain), &target) in reports.iter().zip(&chains).zip(&bench.targets) {
+                let report = report.as_ref().expect("valid chain");
+                total_iterations += u64::from(report.iterations);
+                iterations.push(report.iterations);
+                if chain.effector_position().distance(target) <= tolerance {
+                    reached += 1;
+                }
+            }
+        }
         Contender::KDefault | Contender::KTuned => {
             let arm = k_chain(&bench.chain);
             let zeros = vec![0.0; arm.dof()];
@@ -239,7 +263,7 @@ fn measure(bench: &Bench, contender: Contender) -> Row {
         rate: reached as f64 / n as f64,
         median_iterations: Some(percentile(&mut iterations.clone(), 50)),
         p95_iterations: Some(percentile(&mut iterations, 95)),
-        total_s: times.iter().sum(),
+        total_s: if matches!(contender, Contender::OursBatch) { total_time } else { times.iter().sum() },
         median_us: median_f64(&mut times) * 1e6,
         ns_per_iteration: total_time * 1e9 / total_iterations.max(1) as f64,
     }
@@ -351,7 +375,7 @@ fn print_table(benches: &[Bench]) {
         let mut rows = Vec::new();
         let skip_k = std::env::var_os("BENCH_SKIP_K").is_some();
         for contender in CONTENDERS {
-            if skip_k && !matches!(contender, Contender::Ours(..)) {
+            if skip_k && !matches!(contender, Contender::Ours(..) | Contender::OursBatch) {
                 continue;
             }
             let row = measure_least(bench, contender);
@@ -374,7 +398,7 @@ fn print_table(benches: &[Bench]) {
                 row.ns_per_iteration,
                 row.ns_per_iteration / floor
             );
-            if let Contender::Ours(..) = contender {
+            if let Contender::Ours(..) | Contender::OursBatch = contender {
                 println!(
                     "|  | ↳ {:.0}× faster per solve than tuned k |  |  |  |  |  |  |",
                     k_tuned_us / row.median_us
@@ -403,6 +427,25 @@ fn criterion_benches(c: &mut Criterion, benches: &[Bench]) {
                             chain.clone_from(&bench.chain);
                             i = (i + 1) % bench.targets.len();
                             black_box(solver.solve(&mut chain, bench.targets[i], &settings).ok())
+                        });
+                    });
+                }
+                Contender::OursBatch => {
+                    // One iteration: a batch of 64 solves.
+                    let settings = SolveSettings::default();
+                    let mut solver = Solver::new();
+                    let mut chains = vec![bench.chain.clone(); 64];
+                    let mut reports = Vec::with_capacity(64);
+                    let mut i = 0;
+                    group.bench_function("ours DLS, 4 lanes, 64 solves", |b| {
+                        b.iter(|| {
+                            for chain in &mut chains {
+                                chain.clone_from(&bench.chain);
+                            }
+                            i = (i + 64) % (bench.targets.len() - 64);
+                            let targets = bench.targets[i..i + 64].iter().copied();
+                            solver.solve_batch(chains.iter_mut().zip(targets), &settings, &mut reports);
+                            black_box(reports.len())
                         });
                     });
                 }

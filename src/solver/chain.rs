@@ -1,7 +1,8 @@
 //! Chains: the joints on the path from a base frame to the end bone, and their kinematics.
 
-use glam::{Affine3A, BVec3A, Mat3A, Vec3, Vec3A};
+use glam::{Affine3A, BVec3A, Mat3A, Vec3, Vec3A, Vec4};
 
+use super::batch::{LaneKinematics, M3x4, V3x4};
 use super::joint::{Dof, Joint};
 
 /// How a link is walked.
@@ -427,14 +428,126 @@ impl Kinematics {
         Ok(())
     }
 
+    /// Number of links.
+    pub fn links_len(&self) -> usize {
+        self.links.len()
+    }
+
+    /// Angle index (0, 1, 2) of unknown `k` in its joint.
+    pub fn dof_angle(&self, k: usize) -> usize {
+        usize::from(self.dof_angle[k])
+    }
+
+    /// Fills the lanes' sine and cosine tables with the constants (the same in every lane).
+    pub fn lane_tables(&self, lanes: &mut LaneKinematics) {
+        lanes.sin.clear();
+        lanes.sin.extend(self.sin.iter().map(|&s| Vec4::splat(s)));
+        lanes.cos.clear();
+        lanes.cos.extend(self.cos.iter().map(|&c| Vec4::splat(c)));
+    }
+
+    /// [`forward_similarity`](Self::forward_similarity) in four lanes, one solve each: the same
+    /// operations in the same order, from the lanes' `theta`, to the lanes' axes, pivots and
+    /// effector. Only for the similarity path.
+    pub fn forward_lanes(&self, lanes: &mut LaneKinematics) {
+        for ((&t, s), c) in lanes.theta.iter().zip(&mut lanes.sin).zip(&mut lanes.cos) {
+            (*s, *c) = super::joint::fast_sin_cos4(t);
+        }
+        let (sin, cos) = (&lanes.sin, &lanes.cos);
+        let mut m = M3x4::splat(self.base.matrix3);
+        let mut t = V3x4::splat(self.base.translation);
+        let mut inv_s = self.base_inv_scale;
+        for (state, pivot) in self.links.iter().zip(&mut lanes.pivots) {
+            let factors = &state.factors[..usize::from(state.factor_count)];
+            if state.reversed {
+                *pivot = t;
+                // The running frame is turned in place (it is large: copies cost).
+                let p = &mut m;
+                if state.scale != 1.0 {
+                    *p = p.scale(state.scale.recip());
+                }
+                inv_s *= state.scale;
+                if state.has_post {
+                    *p = p.mul_mat(state.post.transpose());
+                }
+                for f in factors.iter().rev() {
+                    let slot = f.slot as usize;
+                    p.rotate_columns(f.axis, -sin[slot], cos[slot]);
+                    if f.free {
+                        lanes.axes[slot] = p.cols[usize::from(f.axis)].scale(Vec4::splat(-inv_s));
+                    }
+                }
+                if !state.rest_identity {
+                    *p = p.mul_mat(state.rest.transpose());
+                }
+                t = t.sub(p.mul_vec(state.translation));
+            } else {
+                t = t.add(m.mul_vec(state.translation));
+                *pivot = t;
+                let p = &mut m;
+                if !state.rest_identity {
+                    *p = p.mul_mat(state.rest);
+                }
+                let inv = Vec4::splat(inv_s);
+                if state.ball_xyz {
+                    // The common ball joint, unrolled as in the single pass.
+                    let k = factors[0].slot as usize;
+                    let (s, c, axes) = (&sin[k..k + 3], &cos[k..k + 3], &mut lanes.axes[k..k + 3]);
+                    axes[0] = p.cols[0].scale(inv);
+                    p.rotate_columns(0, s[0], c[0]);
+                    axes[1] = p.cols[1].scale(inv);
+                    p.rotate_columns(1, s[1], c[1]);
+                    axes[2] = p.cols[2].scale(inv);
+                    p.rotate_columns(2, s[2], c[2]);
+                } else {
+                    for f in factors {
+                        let slot = f.slot as usize;
+                        if f.free {
+                            lanes.axes[slot] = p.cols[usize::from(f.axis)].scale(inv);
+                        }
+                        p.rotate_columns(f.axis, sin[slot], cos[slot]);
+                    }
+                }
+                if state.has_post {
+                    *p = p.mul_mat(state.post);
+                }
+                if state.scale != 1.0 {
+                    *p = p.scale(state.scale);
+                    inv_s /= state.scale;
+                }
+            }
+        }
+        lanes.effector = m.mul_vec(self.effector_local).add(t);
+    }
+
+    /// [`columns`](Self::columns) in four lanes, after [`forward_lanes`](Self::forward_lanes).
+    pub fn columns_lanes(&self, lanes: &LaneKinematics, out: &mut [V3x4]) {
+        let mut last_link = u32::MAX;
+        let mut lever = V3x4::ZERO;
+        for ((col, axis), &link) in out.iter_mut().zip(&lanes.axes).zip(&self.dof_link) {
+            if link != last_link {
+                last_link = link;
+                lever = lanes.effector.sub(lanes.pivots[link as usize]);
+            }
+            *col = axis.cross(lever);
+        }
+    }
+
     /// Number of unknowns (`theta` is longer: padded with zeros to a multiple of 4).
     pub fn dof_count(&self) -> usize {
         self.dof_link.len()
     }
 
-    /// Writes the unknowns back into the chain's joints.
-    pub fn write_angles(&self, chain: &mut Chain) {
-        for ((&link, &angle), &theta) in self.dof_link.iter().zip(&self.dof_angle).zip(&self.theta) {
+    /// Writes unknowns laid out like [`theta`](Self::theta) into the chain's joints. With
+    /// `clamp` and a locked angle that `prepare` found out of its limits, every joint's free
+    /// angles are first clamped into their limits (as the solve saw them).
+    pub fn write_angles(&self, theta: &[f32], chain: &mut Chain, clamp: bool) {
+        if clamp && self.constants_clamped {
+            for link in &mut chain.links {
+                link.joint.clamp_to_limits();
+            }
+        }
+        for ((&link, &angle), &theta) in self.dof_link.iter().zip(&self.dof_angle).zip(theta) {
             chain.links[link as usize].joint.angles[usize::from(angle)] = theta;
         }
     }

@@ -73,6 +73,7 @@
 //! **Stopping.** When the error is below epsilon, at `max_iterations`, or when the best error
 //! has not dropped by 1% for `stall_iterations`. The best pose seen is kept.
 
+mod batch;
 pub mod body;
 mod chain;
 mod joint;

@@ -211,7 +211,7 @@ impl SolveSettings {
         self
     }
 
-    fn validate(&self) -> Result<(), SolveError> {
+    pub(super) fn validate(&self) -> Result<(), SolveError> {
         let bad = |what: &'static str| Err(SolveError::InvalidSettings(what));
         if !(self.step.is_finite() && self.step > 0.0) {
             return bad("step must be finite and positive");
@@ -377,22 +377,22 @@ impl core::error::Error for SolveError {}
 /// A free angle (an unknown of the solve, in the same order as the kinematics' `theta`): its
 /// link, its weight (inverse stiffness) and its limits.
 #[derive(Clone, Copy, Debug, Default)]
-struct FreeDof {
-    link: u32,
+pub(crate) struct FreeDof {
+    pub link: u32,
     /// 1 if the last update clamped it at max, -1 at min, 0 otherwise.
-    clamped: i8,
-    weight: f32,
+    pub clamped: i8,
+    pub weight: f32,
     /// The angle's limits (copied from the joint: read in every step's inner loops).
-    min: f32,
-    max: f32,
+    pub min: f32,
+    pub max: f32,
 }
 
 /// Reusable solver state. Keep one per thread and call [`Solver::solve`] as often as needed:
 /// after the first solve of a given chain size it allocates nothing.
 #[derive(Clone, Debug, Default)]
 pub struct Solver {
-    kin: Kinematics,
-    dofs: Vec<FreeDof>,
+    pub(super) kin: Kinematics,
+    pub(super) dofs: Vec<FreeDof>,
     /// Jacobian columns of the current iteration, one per free angle.
     cols: Vec<Vec3A>,
     /// Weight applied this iteration (0 for an angle left out at a limit).
@@ -407,6 +407,256 @@ pub struct Solver {
     /// least-squares trust region, or the best pose so far for the other methods.
     saved: Vec<f32>,
     below: Vec<f32>,
+    /// The lanes of [`Solver::solve_batch`].
+    pub(super) batch: super::batch::Batch,
+}
+
+/// What one iteration of a solve does next, decided by [`Control::decide`].
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Decision {
+    /// Take a least-squares step towards error vector `e` with damping `lambda`; with
+    /// `keep_current` the current pose is to be kept (moved to the saved buffer).
+    Step { e: Vec3A, lambda: f64, keep_current: bool },
+    /// Progress stalled: no step (the caller goes on to [`Control::after_step`] with `None`).
+    Skip,
+    /// Stop the solve.
+    Stop(StopReason),
+}
+
+/// The pose buffers of one solve, as the control needs them: the current pose, the saved pose
+/// (see [`Solver::saved`]) and the best pose of earlier attempts.
+pub(crate) trait Poses {
+    /// Exchanges the current and the saved pose.
+    fn swap_saved(&mut self);
+    /// Copies the current pose (or, without `from_current`, the saved one) to the best pose.
+    fn save_best(&mut self, from_current: bool);
+    /// Copies the best pose to the current one.
+    fn restore_best(&mut self);
+    /// Sets the current pose to restart number `seed`'s pseudo-random pose.
+    fn randomize(&mut self, seed: u32);
+}
+
+/// Everything of one solve except its arithmetic: the stopping rules, the trust region of the
+/// damped least squares, stall detection, restarts and the choice of the pose to keep. One per
+/// solve, shared by [`Solver::solve`] and each lane of [`Solver::solve_batch`], so both take the
+/// same decisions from the same errors.
+#[derive(Clone, Debug)]
+pub(crate) struct Control {
+    epsilon: f32,
+    /// Largest error vector a step aims at (`max_error_step · reach`).
+    max_error: f32,
+    /// Base damping (damped least squares), 0 otherwise.
+    lambda: f64,
+    /// Whether the trust region runs (damped least squares).
+    adaptive: bool,
+    max_boost: f64,
+    /// Levenberg-Marquardt style trust region for damped least squares: a step that makes
+    /// the error grow is undone and the damping raised; accepted steps lower it again, never
+    /// below `lambda`. Keeps small damping fast near the target and stable near singular
+    /// (stretched-out) poses.
+    boost: f64,
+    accepted_error: f32,
+    restarts_allowed: u32,
+    /// Iterations (angle updates) so far.
+    pub iterations: u32,
+    restarts: u32,
+    best_error: f32,
+    /// Largest null-space angle change of the last step (infinite until a step is taken).
+    null_motion: f32,
+    stall_reference: f32,
+    stall_since: u32,
+    /// Whether the current pose is the one to keep (the accepted pose of the trust region, or
+    /// the best pose without one). A step then writes the new pose into the spare buffer and
+    /// swaps, so the kept pose moves to `saved` without a copy; otherwise it stays in `saved`.
+    current_is_saved: bool,
+    errors: Vec<f32>,
+    max_iterations: u32,
+    stall_iterations: u32,
+    record_errors: bool,
+}
+
+impl Control {
+    /// The control of a solve of a chain with the given reach, whose first free pivot is
+    /// `pivot_distance` from the target.
+    pub fn new(settings: &SolveSettings, reach: f32, pivot_distance: f32) -> Self {
+        let (lambda, adaptive) = match settings.method {
+            Method::DampedLeastSquares { lambda } => (f64::from(lambda * reach), true),
+            _ => (0.0, false),
+        };
+        let mut errors = Vec::new();
+        if settings.record_errors {
+            errors.reserve(settings.max_iterations as usize + 1);
+        }
+        Self {
+            epsilon: settings.epsilon.resolve(reach),
+            max_error: settings.max_error_step * reach,
+            lambda,
+            adaptive,
+            max_boost: if lambda > 0.0 { f64::from(reach) * 2.0 / lambda } else { 1.0 },
+            boost: 1.0,
+            accepted_error: f32::INFINITY,
+            // Beyond the reach sphere no pose does better than stretching out: restarts cannot
+            // help.
+            restarts_allowed: if pivot_distance > reach { 0 } else { settings.restarts },
+            iterations: 0,
+            restarts: 0,
+            best_error: f32::INFINITY,
+            null_motion: if settings.rest_weight > 0.0 { f32::INFINITY } else { 0.0 },
+            stall_reference: f32::INFINITY,
+            stall_since: 0,
+            current_is_saved: false,
+            errors,
+            max_iterations: settings.max_iterations,
+            stall_iterations: settings.stall_iterations,
+            record_errors: settings.record_errors,
+        }
+    }
+
+    /// Trust region: whether the last step made the error grow and is to be undone. The caller
+    /// then swaps the saved pose back in and re-runs the forward pass.
+    #[inline]
+    pub fn undo_step(&mut self, error: f32) -> bool {
+        if self.adaptive && self.iterations > 0 {
+            if error > self.accepted_error && self.boost < self.max_boost {
+                self.current_is_saved = true;
+                self.boost = (self.boost * 4.0).min(self.max_boost);
+                return true;
+            }
+            self.boost = (self.boost * 0.5).max(1.0);
+        }
+        false
+    }
+
+    /// What to do with the current pose, whose error vector is `e` (length `error`).
+    #[inline]
+    pub fn decide(&mut self, e: Vec3A, error: f32) -> Decision {
+        if self.adaptive && error <= self.accepted_error {
+            self.accepted_error = error;
+            self.current_is_saved = true;
+        }
+        if self.record_errors {
+            self.errors.push(error);
+        }
+        // The best pose is the one with least error, or the latest one within epsilon (with
+        // a rest-pose pull, later poses within epsilon are more natural). With the trust
+        // region the accepted pose is the best of this attempt and is saved only when an
+        // attempt ends (a restart), not every iteration.
+        if !self.adaptive && (error < self.best_error || error <= self.epsilon) {
+            self.best_error = error;
+            self.current_is_saved = true;
+        }
+        if error <= self.epsilon
+            && (self.null_motion <= NULL_SPACE_SETTLED || self.iterations >= self.max_iterations)
+        {
+            return Decision::Stop(StopReason::Reached);
+        }
+        if self.iterations >= self.max_iterations {
+            return Decision::Stop(StopReason::MaxIterations);
+        }
+        if error < self.stall_reference * STALL_FACTOR {
+            self.stall_reference = error;
+            self.stall_since = self.iterations;
+        } else if self.iterations - self.stall_since >= self.stall_iterations {
+            return Decision::Skip;
+        }
+        let e = if error > self.max_error { e * (self.max_error / error) } else { e };
+        Decision::Step { e, lambda: self.lambda * self.boost, keep_current: self.current_is_saved }
+    }
+
+    /// After the step (`None`: no step could be taken, else the largest null-space angle
+    /// change): stops, restarts from a new pose, or goes on. On `None` the caller runs the
+    /// forward pass for the next iteration.
+    #[inline]
+    pub fn after_step(
+        &mut self,
+        step: Option<f32>,
+        error: f32,
+        poses: &mut impl Poses,
+    ) -> Option<StopReason> {
+        if let Some(null) = step {
+            self.null_motion = null;
+            self.current_is_saved = false;
+        } else if error <= self.epsilon {
+            return Some(StopReason::Reached);
+        } else {
+            if self.restarts >= self.restarts_allowed {
+                return Some(StopReason::Stalled);
+            }
+            self.restarts += 1;
+            if self.adaptive && (self.accepted_error < self.best_error || self.accepted_error <= self.epsilon)
+            {
+                self.best_error = self.accepted_error;
+                poses.save_best(self.current_is_saved);
+            }
+            if self.current_is_saved {
+                // Keep the saved pose (the best so far without the trust region).
+                poses.swap_saved();
+                self.current_is_saved = false;
+            }
+            poses.randomize(self.restarts);
+            self.accepted_error = f32::INFINITY;
+            self.boost = 1.0;
+            self.stall_reference = f32::INFINITY;
+            self.stall_since = self.iterations;
+        }
+        self.iterations += 1;
+        None
+    }
+
+    /// Ends the solve, whose current pose has error `error`: puts the pose to keep in the
+    /// current buffer (the best pose seen: a diverging step never leaves the chain worse than
+    /// it started; a final pose within epsilon is kept as it is, being the most natural one)
+    /// and reports.
+    pub fn finish(self, mut error: f32, stop: StopReason, reach: f32, poses: &mut impl Poses) -> SolveReport {
+        let epsilon = self.epsilon;
+        // (When the current pose is the saved one its error is the saved error, so the saved
+        // buffer is only read when it holds the saved pose.)
+        if self.adaptive && self.accepted_error < error && !(error <= epsilon) {
+            poses.swap_saved();
+            error = self.accepted_error;
+        }
+        if self.best_error < error && !(error <= epsilon) {
+            if self.adaptive {
+                poses.restore_best();
+            } else {
+                poses.swap_saved();
+            }
+            error = self.best_error;
+        }
+        let reached = error <= epsilon;
+        SolveReport {
+            reached,
+            error,
+            epsilon,
+            iterations: self.iterations,
+            restarts: self.restarts,
+            stop: if reached { StopReason::Reached } else { stop },
+            reach,
+            errors: self.errors,
+        }
+    }
+}
+
+impl Poses for Solver {
+    fn swap_saved(&mut self) {
+        core::mem::swap(&mut self.kin.theta, &mut self.saved);
+    }
+
+    fn save_best(&mut self, from_current: bool) {
+        let from = if from_current { &self.kin.theta } else { &self.saved };
+        self.best.copy_from_slice(from);
+    }
+
+    fn restore_best(&mut self) {
+        self.kin.theta.copy_from_slice(&self.best);
+    }
+
+    fn randomize(&mut self, seed: u32) {
+        random_pose(&self.dofs, seed, |k, angle| self.kin.theta[k] = angle);
+        for d in &mut self.dofs {
+            d.clamped = 0;
+        }
+    }
 }
 
 /// An error that does not fall below this fraction of the best so far is no progress.
@@ -415,7 +665,7 @@ const STALL_FACTOR: f32 = 0.999;
 /// than this many radians per iteration.
 const NULL_SPACE_SETTLED: f32 = 1e-3;
 /// Angles within this distance of a limit count as sitting on it, radians.
-const LIMIT_TOLERANCE: f32 = 1e-6;
+pub(crate) const LIMIT_TOLERANCE: f32 = 1e-6;
 /// A joint whose pivot is closer to the effector than this fraction of the chain's length is
 /// on the effector.
 const ZERO_LENGTH: f32 = 1e-6;
@@ -441,160 +691,42 @@ impl Solver {
         self.prepare(chain, target, settings)?;
         let target = Vec3A::from(target);
         let (reach, pivot) = self.prepare_reach(chain)?;
-        let max_error = settings.max_error_step * reach;
-        // Beyond the reach sphere no pose does better than stretching out: restarts cannot help.
-        let restarts_allowed = if pivot.distance(target) > reach { 0 } else { settings.restarts };
-        let epsilon = settings.epsilon.resolve(reach);
-        let (lambda, adaptive) = match settings.method {
-            Method::DampedLeastSquares { lambda } => (f64::from(lambda * reach), true),
-            _ => (0.0, false),
-        };
-        // Levenberg-Marquardt style trust region for damped least squares: a step that makes
-        // the error grow is undone and the damping raised; accepted steps lower it again, never
-        // below `lambda`. Keeps small damping fast near the target and stable near singular
-        // (stretched-out) poses.
-        let max_boost = if lambda > 0.0 { f64::from(reach) * 2.0 / lambda } else { 1.0 };
-        let mut boost = 1.0f64;
-        let mut accepted_error = f32::INFINITY;
-        let mut errors = Vec::new();
-        if settings.record_errors {
-            errors.reserve(settings.max_iterations as usize + 1);
-        }
-
-        let mut iterations = 0;
-        let mut restarts = 0;
-        let mut best_error = f32::INFINITY;
-        // Largest null-space angle change of the last step (infinite until a step is taken).
-        let mut null_motion = if settings.rest_weight > 0.0 { f32::INFINITY } else { 0.0 };
-        let mut stall_reference = f32::INFINITY;
-        let mut stall_since = 0;
-        // Whether the current pose is the one to keep (the accepted pose of the trust region, or
-        // the best pose without one). A step then writes the new pose into the spare buffer and
-        // swaps, so the kept pose moves to `saved` without a copy; otherwise it stays in `saved`.
-        let mut current_is_saved = false;
+        let mut control = Control::new(settings, reach, pivot.distance(target));
         let stop = loop {
             let mut e = target - self.kin.effector;
             let mut error = e.length();
-            if adaptive && iterations > 0 {
-                if error > accepted_error && boost < max_boost {
-                    // Back to the accepted pose, kept in `saved` since the step.
-                    core::mem::swap(&mut self.kin.theta, &mut self.saved);
-                    current_is_saved = true;
-                    self.kin.forward();
-                    e = target - self.kin.effector;
-                    error = e.length();
-                    boost = (boost * 4.0).min(max_boost);
-                } else {
-                    boost = (boost * 0.5).max(1.0);
-                }
+            if control.undo_step(error) {
+                // Back to the accepted pose, kept in `saved` since the step.
+                self.swap_saved();
+                self.kin.forward();
+                e = target - self.kin.effector;
+                error = e.length();
             }
-            if adaptive && error <= accepted_error {
-                accepted_error = error;
-                current_is_saved = true;
-            }
-            if settings.record_errors {
-                errors.push(error);
-            }
-            // The best pose is the one with least error, or the latest one within epsilon (with
-            // a rest-pose pull, later poses within epsilon are more natural). With the trust
-            // region the accepted pose is the best of this attempt and is saved only when an
-            // attempt ends (a restart), not every iteration.
-            if !adaptive && (error < best_error || error <= epsilon) {
-                best_error = error;
-                current_is_saved = true;
-            }
-            if error <= epsilon
-                && (null_motion <= NULL_SPACE_SETTLED || iterations >= settings.max_iterations)
-            {
-                break StopReason::Reached;
-            }
-            if iterations >= settings.max_iterations {
-                break StopReason::MaxIterations;
-            }
-            let stalled = if error < stall_reference * STALL_FACTOR {
-                stall_reference = error;
-                stall_since = iterations;
-                false
-            } else {
-                iterations - stall_since >= settings.stall_iterations
+            let step = match control.decide(e, error) {
+                Decision::Stop(reason) => break reason,
+                Decision::Skip => None,
+                Decision::Step { e, lambda, keep_current } => self.step(e, lambda, settings, keep_current),
             };
-            let step = if stalled {
-                None
-            } else {
-                let e_step = if error > max_error { e * (max_error / error) } else { e };
-                self.step(e_step, lambda * boost, settings, current_is_saved)
-            };
-            if let Some(null) = step {
-                null_motion = null;
-                current_is_saved = false;
-            } else if error <= epsilon {
-                break StopReason::Reached;
-            } else {
-                if restarts >= restarts_allowed {
-                    break StopReason::Stalled;
-                }
-                restarts += 1;
-                if adaptive && (accepted_error < best_error || accepted_error <= epsilon) {
-                    best_error = accepted_error;
-                    let accepted = if current_is_saved { &self.kin.theta } else { &self.saved };
-                    self.best.copy_from_slice(accepted);
-                }
-                if current_is_saved {
-                    // Keep the saved pose (the best so far without the trust region).
-                    core::mem::swap(&mut self.kin.theta, &mut self.saved);
-                    current_is_saved = false;
-                }
-                random_pose(&mut self.kin.theta, &mut self.dofs, restarts);
-                accepted_error = f32::INFINITY;
-                boost = 1.0;
-                stall_reference = f32::INFINITY;
-                stall_since = iterations;
+            if let Some(reason) = control.after_step(step, error, self) {
+                break reason;
             }
             self.kin.forward();
-            iterations += 1;
         };
-
-        // Keep the best pose seen: a diverging step never leaves the chain worse than it started.
-        // A final pose within epsilon is kept as it is (it is the most natural one).
-        let mut error = (target - self.kin.effector).length();
-        // (When the current pose is the saved one its error is the saved error, so the saved
-        // buffer is only read when it holds the saved pose.)
-        if adaptive && accepted_error < error && !(error <= epsilon) {
-            core::mem::swap(&mut self.kin.theta, &mut self.saved);
-            error = accepted_error;
-        }
-        if best_error < error && !(error <= epsilon) {
-            if adaptive {
-                self.kin.theta.copy_from_slice(&self.best);
-            } else {
-                core::mem::swap(&mut self.kin.theta, &mut self.saved);
-            }
-            error = best_error;
-        }
+        let report = control.finish((target - self.kin.effector).length(), stop, reach, self);
         // The only write to the chain: the result, and a locked angle that started out of its
         // limits clamped into them.
-        if settings.use_limits && self.kin.constants_clamped {
-            for link in &mut chain.links {
-                link.joint.clamp_to_limits();
-            }
-        }
-        self.kin.write_angles(chain);
-        let reached = error <= epsilon;
-        Ok(SolveReport {
-            reached,
-            error,
-            epsilon,
-            iterations,
-            restarts,
-            stop: if reached { StopReason::Reached } else { stop },
-            reach,
-            errors,
-        })
+        self.kin.write_angles(&self.kin.theta, chain, settings.use_limits);
+        Ok(report)
     }
 
     /// Validates the input, lists the free angles and copies the chain (its start pose clamped
     /// into the limits) into the kinematics. The chain itself is not changed.
-    fn prepare(&mut self, chain: &Chain, target: Vec3, settings: &SolveSettings) -> Result<(), SolveError> {
+    pub(super) fn prepare(
+        &mut self,
+        chain: &Chain,
+        target: Vec3,
+        settings: &SolveSettings,
+    ) -> Result<(), SolveError> {
         if chain.links.is_empty() {
             return Err(SolveError::EmptyChain);
         }
@@ -673,7 +805,7 @@ impl Solver {
     }
 
     /// First forward pass, the zero-length check, the reach and the first free pivot (world).
-    fn prepare_reach(&mut self, chain: &Chain) -> Result<(f32, Vec3A), SolveError> {
+    pub(super) fn prepare_reach(&mut self, chain: &Chain) -> Result<(f32, Vec3A), SolveError> {
         self.kin.forward();
         if !self.kin.effector.is_finite() {
             return Err(SolveError::NonFiniteBase);
@@ -759,16 +891,7 @@ impl Solver {
         let to_f32 = |v: DVec3| Vec3A::from(v.as_vec3());
         // Task part: Δθ_task = W·Jᵀ·y.
         let y = match settings.method {
-            Method::DampedLeastSquares { .. } => {
-                // A tiny floor keeps an undamped (lambda = 0) solve defined at singular poses.
-                let damping = (lambda * lambda).max(a.trace() * 1e-12);
-                if damping >= 1e-4 * a.trace() {
-                    // Well conditioned (the usual case with the default damping): f32 suffices.
-                    solve_damped_f32([ax, ay, az], damping as f32, e)?
-                } else {
-                    to_f32(a.solve_damped_adjugate(damping, e64)?)
-                }
-            }
+            Method::DampedLeastSquares { .. } => damped_solve(diag, off, lambda, e)?,
             Method::PseudoInverse { threshold } => to_f32(pseudo_inverse(self.eigen(a), threshold, e64)),
             Method::SelectivelyDamped { gamma_max } => {
                 cap = cap.min(gamma_max);
@@ -934,12 +1057,30 @@ fn pseudo_inverse((vals, vecs): ([f64; 3], [DVec3; 3]), threshold: f32, r: DVec3
     y
 }
 
-/// Sets every free angle to a deterministic pseudo-random value within its limits (and within
-/// ±π), for restart number `seed`.
-fn random_pose(theta: &mut [f32], dofs: &mut [FreeDof], seed: u32) {
+/// The damped least-squares solve of one step: `y` with `(A + λ²·I)·y = e`, `A = J·W·Jᵀ` given
+/// by its diagonal and its (xy, yz, zx) entries. In f32 when the damping keeps `A` well
+/// conditioned (the usual case with the default damping), else in f64. `None` when singular.
+#[inline]
+pub(crate) fn damped_solve(diag: Vec3A, off: Vec3A, lambda: f64, e: Vec3A) -> Option<Vec3A> {
+    let ax = Vec3A::new(diag.x, off.x, off.z);
+    let ay = Vec3A::new(off.x, diag.y, off.y);
+    let az = Vec3A::new(off.z, off.y, diag.z);
+    let a = Sym3::from_cols_f32(ax, ay, az);
+    // A tiny floor keeps an undamped (lambda = 0) solve defined at singular poses.
+    let damping = (lambda * lambda).max(a.trace() * 1e-12);
+    if damping >= 1e-4 * a.trace() {
+        solve_damped_f32([ax, ay, az], damping as f32, e)
+    } else {
+        let y = a.solve_damped_adjugate(damping, DVec3::from(Vec3::from(e)))?;
+        Some(Vec3A::from(y.as_vec3()))
+    }
+}
+
+/// A deterministic pseudo-random value for every free angle (`set(index, angle)`), within its
+/// limits and within ±π, for restart number `seed`.
+pub(crate) fn random_pose(dofs: &[FreeDof], seed: u32, mut set: impl FnMut(usize, f32)) {
     let mut state = 0x9E37_79B9_7F4A_7C15_u64 ^ (u64::from(seed) << 32 | dofs.len() as u64);
-    for (d, theta) in dofs.iter_mut().zip(theta) {
-        d.clamped = 0;
+    for (k, d) in dofs.iter().enumerate() {
         // splitmix64
         state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = state;
@@ -949,7 +1090,7 @@ fn random_pose(theta: &mut [f32], dofs: &mut [FreeDof], seed: u32) {
         let u = (z >> 40) as f32 / (1u64 << 24) as f32;
         let lo = d.min.max(-core::f32::consts::PI);
         let hi = d.max.min(core::f32::consts::PI);
-        *theta = if lo <= hi { lo + (hi - lo) * u } else { d.min };
+        set(k, if lo <= hi { lo + (hi - lo) * u } else { d.min });
     }
 }
 

@@ -850,3 +850,163 @@ fn an_error_found_after_the_first_pass_leaves_the_chain_untouched() {
     chain.links[0].joint.angles = Vec3::new(1.0, -0.3, 2.0);
     expect_error(chain, Vec3::ONE, SolveError::ZeroLengthBone { link: 1 });
 }
+
+// ---------------------------------------------------------------------------------------------
+// Batches
+
+/// Runs `solve_batch` on copies of the chains, then `Solver::solve` on each chain alone.
+/// Returns (batch chains, batch reports, single chains, single reports).
+#[expect(clippy::type_complexity, reason = "a test helper returning both runs")]
+fn batch_and_single(
+    jobs: &[(Chain, Vec3)],
+    settings: &SolveSettings,
+) -> (Vec<Chain>, Vec<Result<SolveReport, SolveError>>, Vec<Chain>, Vec<Result<SolveReport, SolveError>>) {
+    let mut batched: Vec<Chain> = jobs.iter().map(|(c, _)| c.clone()).collect();
+    let mut reports = Vec::new();
+    Solver::new().solve_batch(batched.iter_mut().zip(jobs.iter().map(|j| j.1)), settings, &mut reports);
+    assert_eq!(reports.len(), jobs.len(), "one report per chain");
+    let mut single = Solver::new();
+    let mut alone: Vec<Chain> = jobs.iter().map(|(c, _)| c.clone()).collect();
+    let expected = alone.iter_mut().zip(jobs).map(|(c, (_, t))| single.solve(c, *t, settings)).collect();
+    (batched, reports, alone, expected)
+}
+
+#[test]
+fn batches_give_bit_for_bit_the_single_solves() {
+    // Random rigs (2-12 joints, random DOF masks, limits, Euler orders, rest rotations), each
+    // with 23 reachable targets and 3 beyond reach, the same start pose: one batch per rig.
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(2..=12, false);
+    let mut lanes_used = 0;
+    for rig in 0..40 {
+        let case = sample(&strategy, &mut runner);
+        let mut jobs = Vec::new();
+        for k in 0..26 {
+            let mut other = sample(&strategy, &mut runner);
+            other.chain = case.chain.clone();
+            other.pose.resize(case.pose.len(), Vec3::ZERO);
+            let mut target = other.target();
+            if k >= 23 {
+                target *= 3.0 * case.chain.reach() / target.length().max(1e-3);
+            }
+            jobs.push((case.chain.clone(), target));
+        }
+        let settings = if rig % 2 == 0 {
+            SolveSettings::default()
+        } else {
+            SolveSettings::default().with_recorded_errors(true)
+        };
+        let (batched, reports, alone, expected) = batch_and_single(&jobs, &settings);
+        for k in 0..jobs.len() {
+            assert_eq!(reports[k], expected[k], "rig {rig}, job {k}: report");
+            assert_eq!(batched[k], alone[k], "rig {rig}, job {k}: angles");
+        }
+        lanes_used += reports.iter().filter(|r| r.is_ok()).count();
+    }
+    assert!(lanes_used > 900, "the batches ran ({lanes_used} solves)");
+}
+
+#[test]
+fn batches_of_one_rig_posed_anywhere_reach_like_single_solves() {
+    // One rig, many characters: random start poses, bases turned and moved (as characters in a
+    // crowd), targets reachable from each.
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(3..=10, false);
+    let case = sample(&strategy, &mut runner);
+    let turn = prop::array::uniform3(-3.0f32..3.0);
+    let mut jobs = Vec::new();
+    for _ in 0..300 {
+        let mut chain = case.chain.clone();
+        let t = sample(&turn, &mut runner);
+        chain.base = Affine3A::from_rotation_translation(
+            Quat::from_euler(EulerRot::XYZ, t[0], t[1], t[2]),
+            Vec3::from(t) * 2.0,
+        );
+        let start = sample(&strategy, &mut runner);
+        let mut pose = start.pose;
+        pose.resize(chain.links.len(), Vec3::ZERO);
+        // Start angles within limits on the free axes, zero on the others.
+        for (link, angles) in chain.links.iter_mut().zip(&pose) {
+            for axis in 0..3 {
+                if link.joint.dof.has(axis) {
+                    link.joint.angles[axis] = angles[axis].clamp(link.joint.min[axis], link.joint.max[axis]);
+                }
+            }
+        }
+        let mut goal = case.clone();
+        goal.chain.base = chain.base;
+        jobs.push((chain, goal.target()));
+    }
+    let settings = SolveSettings::default();
+    let (batched, reports, _, expected) = batch_and_single(&jobs, &settings);
+    let (mut reached, mut reached_alone) = (0, 0);
+    for ((chain, report), ((_, target), alone)) in
+        batched.iter().zip(&reports).zip(jobs.iter().zip(&expected))
+    {
+        let report = report.as_ref().expect("valid chain");
+        assert!(within_limits(chain) && all_finite(chain), "angles within limits and finite");
+        let err = chain.effector_position().distance(*target);
+        assert!((err - report.error).abs() <= 1e-4 * report.reach, "report error {} vs {err}", report.error);
+        assert!(
+            (report.reach - alone.as_ref().expect("valid").reach).abs() <= 1e-5 * report.reach,
+            "same reach"
+        );
+        reached += usize::from(report.reached);
+        reached_alone += usize::from(alone.as_ref().is_ok_and(|r| r.reached));
+    }
+    assert!(reached >= 297, "batch reached {reached}/300");
+    assert!(reached + 3 >= reached_alone, "batch {reached} vs single {reached_alone}");
+}
+
+#[test]
+fn batches_report_bad_input_like_single_solves() {
+    let good = arm();
+    let target = Vec3::new(0.3, 0.4, 0.1);
+    let mut bad_limits = arm();
+    bad_limits.links[1].joint.min.z = 1.0;
+    bad_limits.links[1].joint.max.z = -1.0;
+    let mut nan_angle = arm();
+    nan_angle.links[0].joint.angles.x = f32::NAN;
+    let mut other_rig = arm();
+    other_rig.links[1].joint.translation.x *= 1.5;
+    let mut sheared = arm();
+    sheared.base = Affine3A::from_scale(Vec3::new(1.0, 2.0, 1.0));
+    let mut scaled = arm();
+    scaled.base = Affine3A::from_scale(Vec3::splat(2.0));
+    let jobs = vec![
+        (bad_limits.clone(), target),
+        (Chain::new(Affine3A::IDENTITY), target),
+        (good.clone(), target),
+        (good.clone(), Vec3::NAN),
+        (nan_angle, target),
+        (other_rig, target),
+        (sheared, target),
+        (scaled, target),
+        (bad_limits, target),
+        (good.clone(), target * 10.0),
+        (good, -target),
+    ];
+    for settings in [
+        SolveSettings::default(),
+        SolveSettings::default().with_method(Method::pseudo_inverse()),
+        SolveSettings::default().with_rest_weight(0.1),
+        SolveSettings::default().with_max_iterations(0),
+        SolveSettings::default().with_step(-1.0),
+    ] {
+        let (batched, reports, alone, expected) = batch_and_single(&jobs, &settings);
+        for k in 0..jobs.len() {
+            assert_eq!(reports[k], expected[k], "job {k}, {settings:?}");
+            // (Compared as text: a NaN angle left as it was is not equal to itself.)
+            assert_eq!(
+                format!("{:?}", batched[k]),
+                format!("{:?}", alone[k]),
+                "job {k}, {settings:?}: angles"
+            );
+        }
+    }
+    let mut reports = vec![Ok::<SolveReport, SolveError>(
+        solve(&mut arm(), target, &SolveSettings::default()).expect("valid"),
+    )];
+    Solver::new().solve_batch(core::iter::empty(), &SolveSettings::default(), &mut reports);
+    assert!(reports.is_empty(), "an empty batch clears the reports");
+}

@@ -1,0 +1,612 @@
+//! Many solves of one rig at a time: [`Solver::solve_batch`].
+//!
+//! A single solve of a short chain is bound by the latency of its dependency chain (angles →
+//! sines → frames → effector → Jacobian → 3×3 solve → angles), not by arithmetic: most of the
+//! machine idles. Four solves of chains with the same joints (the same rig, posed anywhere in
+//! the world) run here in the four lanes of SIMD registers, in lock step: the forward pass, the
+//! Jacobian, the limit test, the accumulation of `J·W·Jᵀ` and the update work on all four at
+//! once, while each lane keeps its own [`Control`] (trust region, stall detection, restarts,
+//! stopping) and its own 3×3 solve. A lane that finishes takes the next chain at once.
+//!
+//! Every lane does exactly the arithmetic of [`Solver::solve`], in the same order: a chain whose
+//! base is the batch's first chain's base gets bit for bit the angles and report that
+//! `Solver::solve` gives it.
+
+use glam::{Affine3A, BVec4A, Mat3A, Vec3, Vec3A, Vec4};
+
+use super::chain::Chain;
+use super::solve::{
+    Control, Decision, FreeDof, LIMIT_TOLERANCE, Method, Poses, SolveError, SolveReport, SolveSettings,
+    Solver, damped_solve, random_pose,
+};
+
+/// Solves in flight at once (the lanes of a 128-bit register).
+pub(crate) const LANES: usize = 4;
+
+/// Three coordinates of four lanes.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct V3x4 {
+    pub x: Vec4,
+    pub y: Vec4,
+    pub z: Vec4,
+}
+
+impl V3x4 {
+    pub const ZERO: Self = Self { x: Vec4::ZERO, y: Vec4::ZERO, z: Vec4::ZERO };
+
+    /// The same vector in every lane.
+    #[inline]
+    pub fn splat(v: Vec3A) -> Self {
+        Self { x: Vec4::splat(v.x), y: Vec4::splat(v.y), z: Vec4::splat(v.z) }
+    }
+
+    /// Lane `i` as a vector.
+    #[inline]
+    pub fn lane(&self, i: usize) -> Vec3A {
+        Vec3A::new(self.x.as_ref()[i], self.y.as_ref()[i], self.z.as_ref()[i])
+    }
+
+    /// Sets lane `i`.
+    #[inline]
+    pub fn set_lane(&mut self, i: usize, v: Vec3A) {
+        (self.x.as_mut()[i], self.y.as_mut()[i], self.z.as_mut()[i]) = (v.x, v.y, v.z);
+    }
+
+    #[inline]
+    pub fn add(self, o: Self) -> Self {
+        Self { x: self.x + o.x, y: self.y + o.y, z: self.z + o.z }
+    }
+
+    #[inline]
+    pub fn sub(self, o: Self) -> Self {
+        Self { x: self.x - o.x, y: self.y - o.y, z: self.z - o.z }
+    }
+
+    #[inline]
+    pub fn scale(self, s: Vec4) -> Self {
+        Self { x: self.x * s, y: self.y * s, z: self.z * s }
+    }
+
+    /// Component-wise product.
+    #[inline]
+    pub fn mul(self, o: Self) -> Self {
+        Self { x: self.x * o.x, y: self.y * o.y, z: self.z * o.z }
+    }
+
+    /// `(y, z, x)`.
+    #[inline]
+    pub fn yzx(self) -> Self {
+        Self { x: self.y, y: self.z, z: self.x }
+    }
+
+    /// The cross product, with glam's operation order (`a.y·b.z − b.y·a.z`, ...).
+    #[inline]
+    pub fn cross(self, b: Self) -> Self {
+        Self {
+            x: self.y * b.z - b.y * self.z,
+            y: self.z * b.x - b.z * self.x,
+            z: self.x * b.y - b.x * self.y,
+        }
+    }
+
+    /// The dot product, with glam's operation order (`(x + y) + z`).
+    #[inline]
+    pub fn dot(self, b: Self) -> Vec4 {
+        self.x * b.x + self.y * b.y + self.z * b.z
+    }
+}
+
+/// A 3×3 matrix (by columns) per lane.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct M3x4 {
+    pub cols: [V3x4; 3],
+}
+
+impl M3x4 {
+    /// The same matrix in every lane.
+    #[inline]
+    pub fn splat(m: Mat3A) -> Self {
+        Self { cols: [V3x4::splat(m.x_axis), V3x4::splat(m.y_axis), V3x4::splat(m.z_axis)] }
+    }
+
+    /// `self · v` for a vector shared by the lanes, with glam's order (`(x·vx + y·vy) + z·vz`).
+    #[inline]
+    pub fn mul_vec(&self, v: Vec3A) -> V3x4 {
+        let [a, b, c] = self.cols;
+        a.scale(Vec4::splat(v.x)).add(b.scale(Vec4::splat(v.y))).add(c.scale(Vec4::splat(v.z)))
+    }
+
+    /// `self · m` for a matrix shared by the lanes.
+    #[inline]
+    pub fn mul_mat(&self, m: Mat3A) -> Self {
+        Self { cols: [self.mul_vec(m.x_axis), self.mul_vec(m.y_axis), self.mul_vec(m.z_axis)] }
+    }
+
+    /// Every entry times `s`.
+    #[inline]
+    pub fn scale(&self, s: f32) -> Self {
+        let s = Vec4::splat(s);
+        Self { cols: self.cols.map(|c| c.scale(s)) }
+    }
+
+    /// Right-multiplies by the rotation of `angle` about coordinate axis `axis` (sine `s`,
+    /// cosine `c` per lane): only the two other columns change.
+    #[inline]
+    pub fn rotate_columns(&mut self, axis: u8, s: Vec4, c: Vec4) {
+        let (i, j) = match axis {
+            0 => (1, 2),
+            1 => (2, 0),
+            _ => (0, 1),
+        };
+        let (u, v) = (self.cols[i], self.cols[j]);
+        self.cols[i] = u.scale(c).add(v.scale(s));
+        self.cols[j] = v.scale(c).sub(u.scale(s));
+    }
+}
+
+/// The forward kinematics of four lanes: what [`Kinematics`](super::chain::Kinematics) keeps
+/// for one chain, one lane per solve.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct LaneKinematics {
+    /// The unknown angles, one entry per unknown.
+    pub theta: Vec<Vec4>,
+    /// Sines and cosines, indexed like the kinematics' tables (constants splatted).
+    pub sin: Vec<Vec4>,
+    pub cos: Vec<Vec4>,
+    /// World axis of each unknown (times the link's sign, over the world scale).
+    pub axes: Vec<V3x4>,
+    /// World pivot of each link.
+    pub pivots: Vec<V3x4>,
+    /// World position of the effector.
+    pub effector: V3x4,
+}
+
+/// The lanes' requests for a step (see [`Decision::Step`]).
+#[derive(Clone, Copy, Debug, Default)]
+struct StepLanes {
+    /// Bitmask of the lanes that take a step.
+    stepping: u32,
+    /// Bitmask of the lanes whose current pose is to be kept.
+    keep: u32,
+    /// The error vector of each lane.
+    e: V3x4,
+    /// The damping of each lane.
+    lambda: [f64; LANES],
+}
+
+/// The lanes of bitmask `bits` as a mask.
+#[inline]
+fn lane_mask(bits: u32) -> BVec4A {
+    BVec4A::new(bits & 1 != 0, bits & 2 != 0, bits & 4 != 0, bits & 8 != 0)
+}
+
+/// One solve in flight.
+#[derive(Clone, Debug)]
+struct Lane {
+    /// Position of its chain in the batch.
+    index: usize,
+    /// The target, in the frame of the batch's first chain.
+    target: Vec3A,
+    control: Control,
+}
+
+/// The lanes of [`Solver::solve_batch`] and their buffers (per unknown, one lane per solve).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Batch {
+    kin: LaneKinematics,
+    /// The saved pose and the best pose (see [`Poses`]).
+    saved: Vec<Vec4>,
+    best: Vec<Vec4>,
+    /// +1 where the last update clamped the angle at max, −1 at min, else 0.
+    clamped: Vec<Vec4>,
+    cols: Vec<V3x4>,
+    active: Vec<Vec4>,
+    delta: Vec<Vec4>,
+    /// Bitmask of each link's unknowns.
+    unknown: Vec<u32>,
+    /// One lane's pose, laid out like `Kinematics::theta`.
+    pose: Vec<f32>,
+    /// The first chain, whose prepared kinematics every lane shares.
+    template: Chain,
+    /// For chains that cannot share the lanes.
+    single: Option<Box<Solver>>,
+}
+
+/// The pose buffers of one lane.
+struct LanePoses<'a> {
+    batch: &'a mut Batch,
+    dofs: &'a [FreeDof],
+    lane: usize,
+}
+
+impl Poses for LanePoses<'_> {
+    fn swap_saved(&mut self) {
+        let i = self.lane;
+        for (t, s) in self.batch.kin.theta.iter_mut().zip(&mut self.batch.saved) {
+            core::mem::swap(&mut t.as_mut()[i], &mut s.as_mut()[i]);
+        }
+    }
+
+    fn save_best(&mut self, from_current: bool) {
+        let i = self.lane;
+        let from = if from_current { &self.batch.kin.theta } else { &self.batch.saved };
+        for (b, f) in self.batch.best.iter_mut().zip(from) {
+            b.as_mut()[i] = f.as_ref()[i];
+        }
+    }
+
+    fn restore_best(&mut self) {
+        let i = self.lane;
+        for (t, b) in self.batch.kin.theta.iter_mut().zip(&self.batch.best) {
+            t.as_mut()[i] = b.as_ref()[i];
+        }
+    }
+
+    fn randomize(&mut self, seed: u32) {
+        let (i, batch) = (self.lane, &mut *self.batch);
+        random_pose(self.dofs, seed, |k, angle| batch.kin.theta[k].as_mut()[i] = angle);
+        for c in &mut batch.clamped {
+            c.as_mut()[i] = 0.0;
+        }
+    }
+}
+
+/// The rigid motion that takes the template's base to `base`, as its inverse applied to a
+/// target: `Some(None)` when the bases are equal, `Some(Some(m))` when they differ by a rotation
+/// and a translation, `None` otherwise (different scale, shear, non-finite).
+fn template_frame(template: &Affine3A, base: &Affine3A) -> Option<Option<Affine3A>> {
+    if base == template {
+        return Some(None);
+    }
+    // base = R·template, so a target t maps to template · base⁻¹ · t.
+    let to_template = *template * base.inverse();
+    let r = to_template.matrix3;
+    let tol = 1e-5;
+    let orthonormal = (r.transpose() * r - Mat3A::IDENTITY).to_cols_array().iter().all(|v| v.abs() <= tol);
+    (to_template.is_finite() && orthonormal && r.determinant() > 0.0).then_some(Some(to_template))
+}
+
+impl Solver {
+    /// Solves each chain for its target, exactly as [`Solver::solve`] would one at a time, and
+    /// pushes one result per chain, in order, to `reports` (cleared first).
+    ///
+    /// Chains with the same joints as the first valid one (the same rig: translations, rest
+    /// rotations, limits, stiffness, Euler orders and locked angles; any start angles; a base
+    /// that differs from the first chain's by a rotation and a translation at most) are solved
+    /// four at a time in SIMD lanes, which for short chains does several times the work per
+    /// second of one solve at a time (see the README's benchmark). Any other chain, and every
+    /// chain when the method is not [`Method::DampedLeastSquares`] or a rest-pose pull is set, is
+    /// solved on its own. A chain whose base equals the first chain's gets bit for bit the
+    /// result of `Solver::solve`; one posed elsewhere, the same up to rounding.
+    ///
+    /// On `Err` the chain was not changed.
+    pub fn solve_batch<'a>(
+        &mut self,
+        jobs: impl IntoIterator<Item = (&'a mut Chain, Vec3)>,
+        settings: &SolveSettings,
+        reports: &mut Vec<Result<SolveReport, SolveError>>,
+    ) {
+        reports.clear();
+        let mut jobs = jobs.into_iter();
+        let lanes_apply = matches!(settings.method, Method::DampedLeastSquares { .. })
+            && settings.rest_weight == 0.0
+            && settings.validate().is_ok();
+        if !lanes_apply {
+            reports.extend(jobs.map(|(chain, target)| self.solve(chain, target, settings)));
+            return;
+        }
+        // The first chain that prepares without error (and takes the similarity path) is the
+        // template: its prepared kinematics serve every lane.
+        let mut batch = core::mem::take(&mut self.batch);
+        let mut chains: [Option<&'a mut Chain>; LANES] = Default::default();
+        let mut lanes: [Option<Lane>; LANES] = Default::default();
+        let (reach, pivot) = loop {
+            let Some((chain, target)) = jobs.next() else {
+                self.batch = batch;
+                return;
+            };
+            match self.prepare(chain, target, settings).and_then(|()| self.prepare_reach(chain)) {
+                Ok(prepared) if self.kin.similarity => {
+                    batch.template.clone_from(chain);
+                    batch.start(self);
+                    let target = Vec3A::from(target);
+                    let control = Control::new(settings, prepared.0, prepared.1.distance(target));
+                    lanes[0] = Some(Lane { index: reports.len(), target, control });
+                    chains[0] = Some(chain);
+                    reports.push(Err(SolveError::EmptyChain));
+                    break prepared;
+                }
+                Ok(_) => reports.push(self.solve(chain, target, settings)),
+                Err(e) => reports.push(Err(e)),
+            }
+        };
+        // Fills a free lane with the next chain that fits, solving the others on their own.
+        let mut next = |batch: &mut Batch, reports: &mut Vec<_>, slot: usize| loop {
+            let (chain, target) = jobs.next()?;
+            let frame = template_frame(&batch.template.base, &chain.base);
+            match frame {
+                Some(frame) if target.is_finite() && batch.admit(chain, slot, settings) => {
+                    let target = frame.map_or(Vec3A::from(target), |f| f.transform_point3a(target.into()));
+                    let control = Control::new(settings, reach, pivot.distance(target));
+                    let lane = Lane { index: reports.len(), target, control };
+                    reports.push(Err(SolveError::EmptyChain));
+                    return Some((chain, lane));
+                }
+                _ => {
+                    let single = batch.single.get_or_insert_with(Box::default);
+                    reports.push(single.solve(chain, target, settings));
+                }
+            }
+        };
+        for slot in 1..LANES {
+            if let Some((chain, lane)) = next(&mut batch, reports, slot) {
+                (chains[slot], lanes[slot]) = (Some(chain), Some(lane));
+            }
+        }
+        while lanes.iter().any(Option::is_some) {
+            self.kin.forward_lanes(&mut batch.kin);
+            // The control of each lane, as in `Solver::solve`.
+            let mut errors = [(Vec3A::ZERO, 0.0f32); LANES];
+            let mut undo = false;
+            for (i, lane) in lanes.iter_mut().enumerate() {
+                if let Some(lane) = lane {
+                    let e = lane.target - batch.kin.effector.lane(i);
+                    let error = e.length();
+                    errors[i] = (e, error);
+                    if lane.control.undo_step(error) {
+                        LanePoses { batch: &mut batch, dofs: &self.dofs, lane: i }.swap_saved();
+                        undo = true;
+                    }
+                }
+            }
+            if undo {
+                // Back to the accepted pose in the lanes that undid their step (the others
+                // compute the same pose again).
+                self.kin.forward_lanes(&mut batch.kin);
+                for (i, lane) in lanes.iter().enumerate() {
+                    if let Some(lane) = lane {
+                        let e = lane.target - batch.kin.effector.lane(i);
+                        errors[i] = (e, e.length());
+                    }
+                }
+            }
+            let mut stop = [None; LANES];
+            let mut request = StepLanes::default();
+            for (i, lane) in lanes.iter_mut().enumerate() {
+                if let Some(lane) = lane {
+                    let (e, error) = errors[i];
+                    match lane.control.decide(e, error) {
+                        Decision::Stop(reason) => stop[i] = Some(reason),
+                        Decision::Skip => {}
+                        Decision::Step { e, lambda, keep_current } => {
+                            request.stepping |= 1 << i;
+                            request.keep |= u32::from(keep_current) << i;
+                            request.e.set_lane(i, e);
+                            request.lambda[i] = lambda;
+                        }
+                    }
+                }
+            }
+            let taken = if request.stepping != 0 { batch.step(self, &request, settings) } else { 0 };
+            for (i, slot) in lanes.iter_mut().enumerate() {
+                let Some(lane) = slot else { continue };
+                let error = errors[i].1;
+                if stop[i].is_none() {
+                    let poses = &mut LanePoses { batch: &mut batch, dofs: &self.dofs, lane: i };
+                    let step = (taken & 1 << i != 0).then_some(0.0);
+                    stop[i] = lane.control.after_step(step, error, poses);
+                }
+                let Some(reason) = stop[i] else { continue };
+                let Some(done) = slot.take() else { continue };
+                let poses = &mut LanePoses { batch: &mut batch, dofs: &self.dofs, lane: i };
+                let report = done.control.finish(error, reason, reach, poses);
+                if let Some(chain) = chains[i].take() {
+                    batch.write_lane(self, i, chain, settings.use_limits);
+                }
+                reports[done.index] = Ok(report);
+                if let Some((chain, lane)) = next(&mut batch, reports, i) {
+                    (chains[i], *slot) = (Some(chain), Some(lane));
+                }
+            }
+        }
+        self.batch = batch;
+    }
+}
+
+impl Batch {
+    /// Sizes the lane buffers for the solver's prepared (template) chain and puts its start pose
+    /// in lane 0.
+    fn start(&mut self, solver: &Solver) {
+        let n = solver.kin.dof_count();
+        for buffer in
+            [&mut self.kin.theta, &mut self.saved, &mut self.best, &mut self.clamped, &mut self.active]
+        {
+            buffer.clear();
+            buffer.resize(n, Vec4::ZERO);
+        }
+        self.delta.resize(n, Vec4::ZERO);
+        self.cols.resize(n, V3x4::ZERO);
+        self.kin.axes.resize(n, V3x4::ZERO);
+        self.kin.pivots.resize(solver.kin.links_len(), V3x4::ZERO);
+        solver.kin.lane_tables(&mut self.kin);
+        for (t, &theta) in self.kin.theta.iter_mut().zip(&solver.kin.theta) {
+            t.as_mut()[0] = theta;
+        }
+        self.pose.resize(solver.kin.theta.len(), 0.0);
+        self.unknown.clear();
+        self.unknown.resize(solver.kin.links_len(), 0);
+        for (k, d) in solver.dofs.iter().enumerate() {
+            self.unknown[d.link as usize] |= 1 << solver.kin.dof_angle(k);
+        }
+    }
+
+    /// Puts `chain`'s start pose in lane `lane` if it has the template's joints (any finite
+    /// angles of the unknowns); else `false`.
+    fn admit(&mut self, chain: &Chain, lane: usize, settings: &SolveSettings) -> bool {
+        let template = &self.template;
+        if chain.links.len() != template.links.len() || chain.effector != template.effector {
+            return false;
+        }
+        let mut k = 0;
+        for ((a, b), &unknown) in chain.links.iter().zip(&template.links).zip(&self.unknown) {
+            let (ja, jb) = (&a.joint, &b.joint);
+            let angles = Vec3A::from(ja.angles);
+            // The angles that are not unknowns are part of the rig; the unknowns must be finite.
+            let same_angles = angles.cmpeq(Vec3A::from(jb.angles)).bitmask() | unknown == 0b111;
+            let finite = angles.is_finite_mask().bitmask() & unknown == unknown;
+            let v = |x: Vec3| Vec3A::from(x);
+            let q = |x: glam::Quat| Vec4::from(x);
+            let same = v(ja.translation).cmpeq(v(jb.translation))
+                & v(ja.scale).cmpeq(v(jb.scale))
+                & v(ja.min).cmpeq(v(jb.min))
+                & v(ja.max).cmpeq(v(jb.max))
+                & v(ja.stiffness).cmpeq(v(jb.stiffness));
+            let same_rotations = q(ja.rest).cmpeq(q(jb.rest)) & q(ja.frame).cmpeq(q(jb.frame));
+            if !(same_angles
+                && finite
+                && same.all()
+                && same_rotations.all()
+                && a.direction == b.direction
+                && ja.euler == jb.euler
+                && ja.dof == jb.dof)
+            {
+                return false;
+            }
+            if unknown != 0 {
+                // As `Kinematics::prepare` clamps the start pose.
+                let start = if settings.use_limits {
+                    angles.max(Vec3A::from(ja.min)).min(Vec3A::from(ja.max))
+                } else {
+                    angles
+                };
+                for axis in (0..3).filter(|&axis| unknown & 1 << axis != 0) {
+                    self.kin.theta[k].as_mut()[lane] = start[axis];
+                    self.saved[k].as_mut()[lane] = 0.0;
+                    self.best[k].as_mut()[lane] = 0.0;
+                    self.clamped[k].as_mut()[lane] = 0.0;
+                    k += 1;
+                }
+            }
+        }
+        true
+    }
+
+    /// Writes lane `lane`'s pose into its chain.
+    fn write_lane(&mut self, solver: &Solver, lane: usize, chain: &mut Chain, clamp: bool) {
+        for (p, t) in self.pose.iter_mut().zip(&self.kin.theta) {
+            *p = t.as_ref()[lane];
+        }
+        solver.kin.write_angles(&self.pose, chain, clamp);
+    }
+
+    /// One least-squares step in the lanes of `lanes.stepping`, as `Solver::step` takes it for
+    /// damped least squares without a rest-pose pull. Returns the bitmask of the lanes that
+    /// moved (the others could not).
+    fn step(&mut self, solver: &Solver, lanes: &StepLanes, settings: &SolveSettings) -> u32 {
+        let use_limits = settings.use_limits;
+        solver.kin.columns_lanes(&self.kin, &mut self.cols);
+        let e = lanes.e;
+        let (mut diag, mut off) = (V3x4::ZERO, V3x4::ZERO);
+        let mut any = BVec4A::FALSE;
+        let n = solver.dofs.len();
+        let (cols, active, theta, clamped) =
+            (&self.cols[..n], &mut self.active[..n], &self.kin.theta[..n], &self.clamped[..n]);
+        for (k, d) in solver.dofs.iter().enumerate() {
+            let (c, theta, clamped) = (&cols[k], theta[k], clamped[k]);
+            let mut w = Vec4::splat(d.weight);
+            if use_limits {
+                let at_max = theta.cmpge(Vec4::splat(d.max - LIMIT_TOLERANCE));
+                let at_min = theta.cmple(Vec4::splat(d.min + LIMIT_TOLERANCE));
+                // Only an angle on a limit needs the gradient test.
+                if (at_max | at_min).any() {
+                    let g = c.dot(e);
+                    let out_max = at_max & (clamped.cmpgt(Vec4::ZERO) | g.cmpgt(Vec4::ZERO));
+                    let out_min = at_min & (clamped.cmplt(Vec4::ZERO) | g.cmplt(Vec4::ZERO));
+                    w = Vec4::select(out_max | out_min, Vec4::ZERO, w);
+                }
+            }
+            active[k] = w;
+            any |= w.cmpgt(Vec4::ZERO);
+            let wc = c.scale(w);
+            diag = diag.add(wc.mul(*c));
+            off = off.add(wc.mul(c.yzx()));
+        }
+        // The damping of each lane as `damped_solve` picks it; lanes whose `A` it would solve in
+        // f64 are solved one by one below.
+        let stepping = lanes.stepping & any.bitmask();
+        let (dx, dy, dz) = (diag.x.to_array(), diag.y.to_array(), diag.z.to_array());
+        let mut damping = [0.0f32; LANES];
+        let mut wide = 0;
+        for i in (0..LANES).filter(|&i| stepping & 1 << i != 0) {
+            let trace = f64::from(dx[i]) + f64::from(dy[i]) + f64::from(dz[i]);
+            let lambda = lanes.lambda[i];
+            let d = (lambda * lambda).max(trace * 1e-12);
+            if d >= 1e-4 * trace {
+                damping[i] = d as f32;
+            } else {
+                wide |= 1 << i;
+            }
+        }
+        // `solve_damped_f32` in four lanes. (The off-diagonal sums are never −0, so leaving out
+        // glam's `+ 0` there changes no bit.)
+        let damping = Vec4::from_array(damping);
+        let c0 = V3x4 { x: diag.x + damping, y: off.x, z: off.z };
+        let c1 = V3x4 { x: off.x, y: diag.y + damping, z: off.y };
+        let c2 = V3x4 { x: off.z, y: off.y, z: diag.z + damping };
+        let (r0, r1, r2) = (c1.cross(c2), c2.cross(c0), c0.cross(c1));
+        let det = c0.dot(r0);
+        let mut y = V3x4 { x: r0.dot(e) / det, y: r1.dot(e) / det, z: r2.dot(e) / det };
+        let finite = y.x.is_finite_mask() & y.y.is_finite_mask() & y.z.is_finite_mask();
+        let mut ok = stepping & !wide & (det.cmpgt(Vec4::ZERO) & finite).bitmask();
+        for i in (0..LANES).filter(|&i| wide & 1 << i != 0) {
+            if let Some(v) = damped_solve(diag.lane(i), off.lane(i), lanes.lambda[i], e.lane(i))
+                && v.is_finite()
+            {
+                y.set_lane(i, v);
+                ok |= 1 << i;
+            }
+        }
+        let mut largest = Vec4::ZERO;
+        for ((&w, c), out) in self.active.iter().zip(&self.cols).zip(&mut self.delta) {
+            let delta = w * c.dot(y);
+            *out = delta;
+            let size = delta.abs();
+            largest = Vec4::select(size.cmpgt(largest), size, largest);
+        }
+        let (cap, step) = (Vec4::splat(settings.max_angle_step), Vec4::splat(settings.step));
+        let scale = Vec4::select((largest * step).cmpgt(cap), cap / largest, step);
+        let taken = ok & largest.cmpgt(Vec4::ZERO).bitmask();
+        let update = lane_mask(taken);
+        let keep = lane_mask(taken & lanes.keep);
+        // Usually every lane moves: then the selects on `update` fall away.
+        let all = taken == (1 << LANES) - 1;
+        let any_keep = taken & lanes.keep != 0;
+        let n = solver.dofs.len();
+        let (delta, theta) = (&self.delta[..n], &mut self.kin.theta[..n]);
+        let (saved, clamped) = (&mut self.saved[..n], &mut self.clamped[..n]);
+        for (k, d) in solver.dofs.iter().enumerate() {
+            let old = theta[k];
+            let mut new = old + scale * delta[k];
+            let mut flag = Vec4::ZERO;
+            if use_limits {
+                let (min, max) = (Vec4::splat(d.min), Vec4::splat(d.max));
+                let above = new.cmpgt(max);
+                let below = !above & new.cmplt(min);
+                if (above | below).any() {
+                    flag = Vec4::select(above, Vec4::ONE, Vec4::select(below, Vec4::NEG_ONE, Vec4::ZERO));
+                    new = Vec4::select(above, max, Vec4::select(below, min, new));
+                }
+            }
+            if any_keep {
+                saved[k] = Vec4::select(keep, old, saved[k]);
+            }
+            if all {
+                (theta[k], clamped[k]) = (new, flag);
+            } else {
+                theta[k] = Vec4::select(update, new, old);
+                clamped[k] = Vec4::select(update, flag, clamped[k]);
+            }
+        }
+        taken
+    }
+}
