@@ -276,8 +276,9 @@ impl Solver {
     /// four at a time in SIMD lanes, which for short chains does several times the work per
     /// second of one solve at a time (see the README's benchmark). Any other chain, and every
     /// chain when the method is not [`Method::DampedLeastSquares`] or a rest-pose pull is set, is
-    /// solved on its own. A chain whose base equals the first chain's gets bit for bit the
-    /// result of `Solver::solve`; one posed elsewhere, the same up to rounding.
+    /// solved on its own. A chain whose base and start pose equal the first chain's gets bit for
+    /// bit the result of `Solver::solve`; any other, the same up to rounding (its target is moved
+    /// into the first chain's frame, and the reach, a length, is the first chain's).
     ///
     /// On `Err` the chain was not changed.
     pub fn solve_batch<'a>(
@@ -313,6 +314,7 @@ impl Solver {
                     let control = Control::new(settings, prepared.0, prepared.1.distance(target));
                     lanes[0] = Some(Lane { index: reports.len(), target, control });
                     chains[0] = Some(chain);
+                    // A place holder, overwritten when the lane finishes (every lane does).
                     reports.push(Err(SolveError::EmptyChain));
                     break prepared;
                 }
@@ -329,6 +331,7 @@ impl Solver {
                     let target = frame.map_or(Vec3A::from(target), |f| f.transform_point3a(target.into()));
                     let control = Control::new(settings, reach, pivot.distance(target));
                     let lane = Lane { index: reports.len(), target, control };
+                    // A place holder, overwritten when the lane finishes.
                     reports.push(Err(SolveError::EmptyChain));
                     return Some((chain, lane));
                 }
