@@ -133,14 +133,16 @@ impl M3x4 {
     /// cosine `c` per lane): only the two other columns change.
     #[inline]
     pub fn rotate_columns(&mut self, axis: u8, s: Vec4, c: Vec4) {
-        let (i, j) = match axis {
-            0 => (1, 2),
-            1 => (2, 0),
-            _ => (0, 1),
+        // One arm per axis, so that the columns are fixed fields (no indexing through memory).
+        let turn = |u: &mut V3x4, v: &mut V3x4| {
+            (*u, *v) = (u.scale(c).add(v.scale(s)), v.scale(c).sub(u.scale(s)));
         };
-        let (u, v) = (self.cols[i], self.cols[j]);
-        self.cols[i] = u.scale(c).add(v.scale(s));
-        self.cols[j] = v.scale(c).sub(u.scale(s));
+        let [x, y, z] = &mut self.cols;
+        match axis {
+            0 => turn(y, z),
+            1 => turn(z, x),
+            _ => turn(x, y),
+        }
     }
 }
 
@@ -185,8 +187,6 @@ fn lane_mask(bits: u32) -> BVec4A {
 struct Lane {
     /// Position of its chain in the batch.
     index: usize,
-    /// The target, in the frame of the batch's first chain.
-    target: Vec3A,
     control: Control,
 }
 
@@ -204,8 +204,8 @@ pub(crate) struct Batch {
     delta: Vec<Vec4>,
     /// Bitmask of each link's unknowns.
     unknown: Vec<u32>,
-    /// One lane's pose, laid out like `Kinematics::theta`.
-    pose: Vec<f32>,
+    /// Each lane's target, in the frame of the first chain.
+    targets: V3x4,
     /// The first chain, whose prepared kinematics every lane shares.
     template: Chain,
     /// For chains that cannot share the lanes.
@@ -312,7 +312,8 @@ impl Solver {
                     batch.start(self);
                     let target = Vec3A::from(target);
                     let control = Control::new(settings, prepared.0, prepared.1.distance(target));
-                    lanes[0] = Some(Lane { index: reports.len(), target, control });
+                    batch.targets.set_lane(0, target);
+                    lanes[0] = Some(Lane { index: reports.len(), control });
                     chains[0] = Some(chain);
                     // A place holder, overwritten when the lane finishes (every lane does).
                     reports.push(Err(SolveError::EmptyChain));
@@ -330,7 +331,8 @@ impl Solver {
                 Some(frame) if target.is_finite() && batch.admit(chain, slot, settings) => {
                     let target = frame.map_or(Vec3A::from(target), |f| f.transform_point3a(target.into()));
                     let control = Control::new(settings, reach, pivot.distance(target));
-                    let lane = Lane { index: reports.len(), target, control };
+                    batch.targets.set_lane(slot, target);
+                    let lane = Lane { index: reports.len(), control };
                     // A place holder, overwritten when the lane finishes.
                     reports.push(Err(SolveError::EmptyChain));
                     return Some((chain, lane));
@@ -348,52 +350,48 @@ impl Solver {
         }
         while lanes.iter().any(Option::is_some) {
             self.kin.forward_lanes(&mut batch.kin);
+            // The error of each lane, as `Solver::solve` computes it (empty lanes: garbage).
+            let mut e = batch.targets.sub(batch.kin.effector);
+            let mut error = e.dot(e).sqrt().to_array();
             // The control of each lane, as in `Solver::solve`.
-            let mut errors = [(Vec3A::ZERO, 0.0f32); LANES];
             let mut undo = false;
             for (i, lane) in lanes.iter_mut().enumerate() {
-                if let Some(lane) = lane {
-                    let e = lane.target - batch.kin.effector.lane(i);
-                    let error = e.length();
-                    errors[i] = (e, error);
-                    if lane.control.undo_step(error) {
-                        LanePoses { batch: &mut batch, dofs: &self.dofs, lane: i }.swap_saved();
-                        undo = true;
-                    }
+                if let Some(lane) = lane
+                    && lane.control.undo_step(error[i])
+                {
+                    LanePoses { batch: &mut batch, dofs: &self.dofs, lane: i }.swap_saved();
+                    undo = true;
                 }
             }
             if undo {
                 // Back to the accepted pose in the lanes that undid their step (the others
                 // compute the same pose again).
                 self.kin.forward_lanes(&mut batch.kin);
-                for (i, lane) in lanes.iter().enumerate() {
-                    if let Some(lane) = lane {
-                        let e = lane.target - batch.kin.effector.lane(i);
-                        errors[i] = (e, e.length());
-                    }
-                }
+                e = batch.targets.sub(batch.kin.effector);
+                error = e.dot(e).sqrt().to_array();
             }
             let mut stop = [None; LANES];
             let mut request = StepLanes::default();
+            let mut scale = [1.0f32; LANES];
             for (i, lane) in lanes.iter_mut().enumerate() {
                 if let Some(lane) = lane {
-                    let (e, error) = errors[i];
-                    match lane.control.decide(e, error) {
+                    match lane.control.decide(error[i]) {
                         Decision::Stop(reason) => stop[i] = Some(reason),
                         Decision::Skip => {}
-                        Decision::Step { e, lambda, keep_current } => {
+                        Decision::Step { scale: s, lambda, keep_current } => {
                             request.stepping |= 1 << i;
                             request.keep |= u32::from(keep_current) << i;
-                            request.e.set_lane(i, e);
+                            scale[i] = s;
                             request.lambda[i] = lambda;
                         }
                     }
                 }
             }
+            request.e = e.scale(Vec4::from_array(scale));
             let taken = if request.stepping != 0 { batch.step(self, &request, settings) } else { 0 };
             for (i, slot) in lanes.iter_mut().enumerate() {
                 let Some(lane) = slot else { continue };
-                let error = errors[i].1;
+                let error = error[i];
                 if stop[i].is_none() {
                     let poses = &mut LanePoses { batch: &mut batch, dofs: &self.dofs, lane: i };
                     let step = (taken & 1 << i != 0).then_some(0.0);
@@ -435,7 +433,6 @@ impl Batch {
         for (t, &theta) in self.kin.theta.iter_mut().zip(&solver.kin.theta) {
             t.as_mut()[0] = theta;
         }
-        self.pose.resize(solver.kin.theta.len(), 0.0);
         self.unknown.clear();
         self.unknown.resize(solver.kin.links_len(), 0);
         for (k, d) in solver.dofs.iter().enumerate() {
@@ -495,11 +492,8 @@ impl Batch {
     }
 
     /// Writes lane `lane`'s pose into its chain.
-    fn write_lane(&mut self, solver: &Solver, lane: usize, chain: &mut Chain, clamp: bool) {
-        for (p, t) in self.pose.iter_mut().zip(&self.kin.theta) {
-            *p = t.as_ref()[lane];
-        }
-        solver.kin.write_angles(&self.pose, chain, clamp);
+    fn write_lane(&self, solver: &Solver, lane: usize, chain: &mut Chain, clamp: bool) {
+        solver.kin.write_angles(self.kin.theta.iter().map(|t| t.as_ref()[lane]), chain, clamp);
     }
 
     /// One least-squares step in the lanes of `lanes.stepping`, as `Solver::step` takes it for

@@ -541,13 +541,13 @@ impl Kinematics {
     /// Writes unknowns laid out like [`theta`](Self::theta) into the chain's joints. With
     /// `clamp` and a locked angle that `prepare` found out of its limits, every joint's free
     /// angles are first clamped into their limits (as the solve saw them).
-    pub fn write_angles(&self, theta: &[f32], chain: &mut Chain, clamp: bool) {
+    pub fn write_angles(&self, theta: impl IntoIterator<Item = f32>, chain: &mut Chain, clamp: bool) {
         if clamp && self.constants_clamped {
             for link in &mut chain.links {
                 link.joint.clamp_to_limits();
             }
         }
-        for ((&link, &angle), &theta) in self.dof_link.iter().zip(&self.dof_angle).zip(theta) {
+        for ((&link, &angle), theta) in self.dof_link.iter().zip(&self.dof_angle).zip(theta) {
             chain.links[link as usize].joint.angles[usize::from(angle)] = theta;
         }
     }

@@ -279,7 +279,8 @@ pub fn fast_sin_cos4(x: glam::Vec4) -> (glam::Vec4, glam::Vec4) {
     let quarter = q * 0.25;
     let f = quarter - ((quarter + ROUND) - ROUND);
     let a = f.abs();
-    let odd = a.cmpgt(Vec4::splat(0.125)) & a.cmplt(Vec4::splat(0.375));
+    // f is exactly 0, ±0.25 or ±0.5 (NaN for a non-finite x).
+    let odd = a.cmpeq(Vec4::splat(0.25));
     let (s, c) = (Vec4::select(odd, cp, sp), Vec4::select(odd, sp, cp));
     let sin = Vec4::select(f.cmplt(Vec4::splat(-0.125)) | f.cmpgt(Vec4::splat(0.375)), -s, s);
     let cos = Vec4::select(f.cmpgt(Vec4::splat(0.125)) | f.cmplt(Vec4::splat(-0.375)), -c, c);

@@ -414,9 +414,10 @@ pub struct Solver {
 /// What one iteration of a solve does next, decided by [`Control::decide`].
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum Decision {
-    /// Take a least-squares step towards error vector `e` with damping `lambda`; with
-    /// `keep_current` the current pose is to be kept (moved to the saved buffer).
-    Step { e: Vec3A, lambda: f64, keep_current: bool },
+    /// Take a least-squares step towards the error vector times `scale` (1, or less to cap the
+    /// step's aim at `max_error_step · reach`) with damping `lambda`; with `keep_current` the
+    /// current pose is to be kept (moved to the saved buffer).
+    Step { scale: f32, lambda: f64, keep_current: bool },
     /// Progress stalled: no step (the caller goes on to [`Control::after_step`] with `None`).
     Skip,
     /// Stop the solve.
@@ -527,9 +528,9 @@ impl Control {
         false
     }
 
-    /// What to do with the current pose, whose error vector is `e` (length `error`).
+    /// What to do with the current pose, whose error (distance to the target) is `error`.
     #[inline]
-    pub fn decide(&mut self, e: Vec3A, error: f32) -> Decision {
+    pub fn decide(&mut self, error: f32) -> Decision {
         if self.adaptive && error <= self.accepted_error {
             self.accepted_error = error;
             self.current_is_saved = true;
@@ -559,8 +560,9 @@ impl Control {
         } else if self.iterations - self.stall_since >= self.stall_iterations {
             return Decision::Skip;
         }
-        let e = if error > self.max_error { e * (self.max_error / error) } else { e };
-        Decision::Step { e, lambda: self.lambda * self.boost, keep_current: self.current_is_saved }
+        // (Times 1 changes no bit: the step aims at the error vector itself.)
+        let scale = if error > self.max_error { self.max_error / error } else { 1.0 };
+        Decision::Step { scale, lambda: self.lambda * self.boost, keep_current: self.current_is_saved }
     }
 
     /// After the step (`None`: no step could be taken, else the largest null-space angle
@@ -702,10 +704,12 @@ impl Solver {
                 e = target - self.kin.effector;
                 error = e.length();
             }
-            let step = match control.decide(e, error) {
+            let step = match control.decide(error) {
                 Decision::Stop(reason) => break reason,
                 Decision::Skip => None,
-                Decision::Step { e, lambda, keep_current } => self.step(e, lambda, settings, keep_current),
+                Decision::Step { scale, lambda, keep_current } => {
+                    self.step(e * scale, lambda, settings, keep_current)
+                }
             };
             if let Some(reason) = control.after_step(step, error, self) {
                 break reason;
@@ -715,7 +719,7 @@ impl Solver {
         let report = control.finish((target - self.kin.effector).length(), stop, reach, self);
         // The only write to the chain: the result, and a locked angle that started out of its
         // limits clamped into them.
-        self.kin.write_angles(&self.kin.theta, chain, settings.use_limits);
+        self.kin.write_angles(self.kin.theta.iter().copied(), chain, settings.use_limits);
         Ok(report)
     }
 
