@@ -18,8 +18,8 @@ use crate::components::{
     IkStatus, IkTarget,
 };
 use crate::solver::{
-    BodyError, BodyProblem, BodySettings, BodySolver, Goal, Joint, MAX_DEPTH, Method, PathError, PoleHint,
-    Priority, Skeleton, SkeletonChain, SolveError, SolveReport, SolveSettings, Solver, StopReason,
+    BodyError, BodyProblem, BodySettings, BodySolver, Chain, Goal, Joint, MAX_DEPTH, Method, PathError,
+    PoleHint, Priority, Skeleton, SkeletonChain, SolveError, SolveReport, SolveSettings, Solver, StopReason,
     find_path_into,
 };
 
@@ -74,6 +74,8 @@ struct LineJoint {
 pub(crate) struct Solvers {
     chain: Solver,
     body: BodySolver,
+    /// The reports of a batch.
+    reports: Vec<Result<SolveReport, SolveError>>,
 }
 
 /// All chains of one skeleton (one hierarchy root), gathered into plain data. Kept across
@@ -113,6 +115,11 @@ struct GroupJob {
     weights: Vec<f32>,
     goal_of: Vec<usize>,
     was_movable: Vec<bool>,
+    /// The next chain to solve, and the chain built into `scratch` awaiting its solve.
+    next: usize,
+    pending: Option<usize>,
+    /// Whether the pending chain is in the batch being solved.
+    selected: bool,
     /// Scratch buffers.
     line: Vec<Entity>,
     line_joints: Vec<LineJoint>,
@@ -683,9 +690,9 @@ fn path_problem(error: PathError) -> IkProblem {
 }
 
 impl GroupJob {
-    /// Reads the group's bones and solves its chains: chains that share movable joints (or a
-    /// skeleton with pins) as one full-body problem, the others one by one, in chain order.
-    fn gather_and_solve(&mut self, solvers: &mut Solvers, joints: &JointQuery) {
+    /// Reads the group's bones and sorts its chains into sets solved together; the solving is
+    /// then done by [`advance`](Self::advance), one chain or full-body set at a time.
+    fn begin(&mut self, joints: &JointQuery) {
         let mut chains = core::mem::take(&mut self.chains);
         for job in &mut chains {
             match self.gather(job, joints) {
@@ -701,21 +708,67 @@ impl GroupJob {
             }
         }
         self.components(&chains);
-        for c in 0..chains.len() {
+        self.chains = chains;
+        self.next = 0;
+        self.pending = None;
+    }
+
+    /// Solves the chains in chain order, chains that share movable joints (or a skeleton with
+    /// pins) as one full-body problem, up to the next chain that is solved alone: that one is
+    /// built into `scratch` and left pending (returns `true`) for [`finish`](Self::finish), so
+    /// that the pending chains of many skeletons are solved together. Chain order is kept: a
+    /// chain is built only once every chain before it has been solved.
+    fn advance(&mut self, solver: &mut BodySolver) -> bool {
+        let mut chains = core::mem::take(&mut self.chains);
+        let mut pending = false;
+        while self.next < chains.len() {
+            let c = self.next;
+            self.next += 1;
             if chains[c].gathered.is_none() || self.component[c] != c {
                 continue;
             }
             let alone = (c + 1..chains.len()).all(|k| self.component[k] != c);
             if alone && !self.floating_root && self.pin_joints.is_empty() && !chains[c].needs_body {
-                let g = chains[c].gathered.expect("checked above");
-                let outcome = self.solve_one(&mut solvers.chain, &chains[c], g.start, g.end, g.target);
-                chains[c].outcome = Some(outcome);
+                match self.build_one(&chains[c]) {
+                    Ok(()) => {
+                        self.pending = Some(c);
+                        pending = true;
+                        break;
+                    }
+                    Err(problem) => chains[c].outcome = Some(Err(problem)),
+                }
             } else {
-                self.solve_body(&mut solvers.body, &mut chains, c);
+                self.solve_body(solver, &mut chains, c);
             }
         }
         self.chains = chains;
-        // The new rotations, here in the parallel task rather than in the sequential write-back.
+        pending
+    }
+
+    /// The pending chain and its target.
+    fn pending_chain(&mut self) -> (&mut Chain, Vec3) {
+        let c = self.pending.expect("a pending chain");
+        let target = self.chains[c].gathered.as_ref().expect("pending chains are gathered").target;
+        (&mut self.scratch.chain, target)
+    }
+
+    /// The settings of the pending chain.
+    fn pending_settings(&self) -> Option<SolveSettings> {
+        self.pending.map(|c| self.chains[c].settings)
+    }
+
+    /// After the pending chain was solved (or failed): blends and applies it, and records its
+    /// outcome.
+    fn finish(&mut self, result: Result<SolveReport, SolveError>) {
+        let Some(c) = self.pending.take() else { return };
+        let weight = self.chains[c].weight;
+        let outcome = self.apply_one(weight, result);
+        self.chains[c].outcome = Some(outcome);
+    }
+
+    /// The new rotations of the bones the solve changed, here in the parallel task rather than
+    /// in the sequential write-back.
+    fn end(&mut self) {
         for (i, joint) in self.skeleton.joints().iter().enumerate() {
             if self.movable[i] && joint.angles != self.gathered[i] {
                 let rotation = joint.rotation();
@@ -910,24 +963,29 @@ impl GroupJob {
         }
     }
 
-    fn solve_one(
-        &mut self,
-        solver: &mut Solver,
-        job: &ChainJob,
-        start: usize,
-        end: usize,
-        target: Vec3,
-    ) -> Result<SolveReport, IkProblem> {
+    /// Builds chain `job` from the skeleton into `scratch` (and keeps the incoming pose for
+    /// blending).
+    fn build_one(&mut self, job: &ChainJob) -> Result<(), IkProblem> {
+        let g = job.gathered.as_ref().expect("only gathered chains are built");
         let sc = &mut self.scratch;
-        self.skeleton.chain_into(start, end, job.effector, sc).map_err(path_problem)?;
-        let weight = job.weight.clamp(0.0, 1.0);
+        self.skeleton.chain_into(g.start, g.end, job.effector, sc).map_err(path_problem)?;
         self.incoming.clear();
-        if weight < 1.0 {
+        if job.weight.clamp(0.0, 1.0) < 1.0 {
             self.incoming.extend(sc.chain.links.iter().map(|l| l.joint));
         }
-        let report = solver
-            .solve(&mut sc.chain, target, &job.settings)
-            .map_err(|e| problem_of(e, sc, &self.entities))?;
+        Ok(())
+    }
+
+    /// After the chain in `scratch` was solved: blends it with the incoming pose by the chain's
+    /// weight and applies it to the skeleton.
+    fn apply_one(
+        &mut self,
+        weight: f32,
+        result: Result<SolveReport, SolveError>,
+    ) -> Result<SolveReport, IkProblem> {
+        let sc = &mut self.scratch;
+        let report = result.map_err(|e| problem_of(e, sc, &self.entities))?;
+        let weight = weight.clamp(0.0, 1.0);
         if weight <= 0.0 {
             // Weight 0: report, but leave the incoming pose exactly as it is.
             return Ok(report);
@@ -948,6 +1006,70 @@ impl GroupJob {
     }
 }
 
+/// Solves a task's groups: each group's chains in chain order, and the chains solved alone of
+/// all groups together, one wave at a time (the first such chain of every group, then the
+/// second, ...). A wave's chains with equal settings go through [`Solver::solve_batch`], which
+/// solves chains of one rig (the same limb of many characters) four at a time.
+fn solve_groups(groups: &mut [GroupJob], solvers: &mut Solvers, joints: &JointQuery) {
+    // A few dozen skeletons at a time: enough chains per wave to fill the lanes, few enough that
+    // their data stays in cache between the waves (all of a thousand skeletons per wave: 15%
+    // slower).
+    for block in groups.chunks_mut(BLOCK) {
+        solve_block(block, solvers, joints);
+    }
+}
+
+/// Skeletons solved together by [`solve_groups`].
+const BLOCK: usize = 32;
+
+fn solve_block(groups: &mut [GroupJob], solvers: &mut Solvers, joints: &JointQuery) {
+    for group in groups.iter_mut() {
+        group.begin(joints);
+    }
+    loop {
+        let mut pending = 0;
+        for group in groups.iter_mut() {
+            pending += usize::from(group.advance(&mut solvers.body));
+        }
+        if pending == 0 {
+            break;
+        }
+        // The pending chains with the first one's settings, then the next settings, ...
+        while let Some(first) = groups.iter().position(|g| g.pending.is_some()) {
+            let settings = groups[first].pending_settings().expect("pending");
+            let mut count = 0;
+            for (i, group) in groups.iter_mut().enumerate() {
+                // (The first always: settings with a NaN are not equal to themselves.)
+                group.selected =
+                    group.pending.is_some() && (i == first || group.pending_settings() == Some(settings));
+                count += usize::from(group.selected);
+            }
+            let reports = &mut solvers.reports;
+            reports.clear();
+            let jobs = groups.iter_mut().filter(|g| g.selected).map(GroupJob::pending_chain);
+            if count < BATCH_MIN {
+                // Too few to fill the lanes: one by one.
+                reports.extend(jobs.map(|(chain, target)| solvers.chain.solve(chain, target, &settings)));
+            } else {
+                solvers.chain.solve_batch(jobs, &settings, reports);
+            }
+            let mut results = reports.drain(..);
+            for group in groups.iter_mut().filter(|g| g.selected) {
+                group.selected = false;
+                // (One result per chain: `solve_batch` and the loop above both give that.)
+                let Some(result) = results.next() else { break };
+                group.finish(result);
+            }
+        }
+    }
+    for group in groups.iter_mut() {
+        group.end();
+    }
+}
+
+/// Fewer chains of one wave than this are solved one by one rather than in SIMD lanes.
+const BATCH_MIN: usize = 3;
+
 /// Reads and solves every gathered group: in parallel on the compute task pool when there are
 /// several (the bone queries are read-only and shared by the tasks).
 pub(crate) fn solve_chains(mut frame: ResMut<IkFrame>, joints: JointQuery, config: Res<IkConfig>) {
@@ -959,10 +1081,7 @@ pub(crate) fn solve_chains(mut frame: ResMut<IkFrame>, joints: JointQuery, confi
         if frame.solvers.is_empty() {
             frame.solvers.push(Solvers::default());
         }
-        let solver = &mut frame.solvers[0];
-        for group in &mut frame.groups[..used] {
-            group.gather_and_solve(solver, &joints);
-        }
+        solve_groups(&mut frame.groups[..used], &mut frame.solvers[0], &joints);
         return;
     }
     // A few batches per thread balance uneven skeletons without a task per skeleton.
@@ -972,11 +1091,7 @@ pub(crate) fn solve_chains(mut frame: ResMut<IkFrame>, joints: JointQuery, confi
     let joints = &joints;
     pool.scope(|scope| {
         for (batch, solver) in frame.groups[..used].chunks_mut(per_batch).zip(&mut frame.solvers) {
-            scope.spawn(async move {
-                for group in batch {
-                    group.gather_and_solve(solver, joints);
-                }
-            });
+            scope.spawn(async move { solve_groups(batch, solver, joints) });
         }
     });
 }

@@ -424,3 +424,58 @@ fn scaled_armatures_solve_with_defaults() {
         assert!(bones_within_limits(app.world_mut()), "limits hold at ×{armature_scale}");
     }
 }
+
+/// Spawns the random limb of seed `seed` under a root at `origin` turned by `turn` about Y, with
+/// its target: forward kinematics of random in-limit angles, turned and moved with the root.
+/// Returns (root, end bone, target entity, target position, reach).
+fn spawn_limb(world: &mut World, seed: u64, origin: Vec3, turn: f32) -> (Entity, Entity, Entity, Vec3, f32) {
+    let mut rng = Rng(seed);
+    let (root, bones, target, reach) = spawn_random_chain(world, &mut rng, 7, origin);
+    let rotation = Quat::from_rotation_y(turn);
+    world.get_mut::<Transform>(root).expect("root").rotation = rotation;
+    let target = origin + rotation * (target - origin);
+    let t = world.spawn((Transform::from_translation(target), IkTarget::default())).id();
+    world.spawn(IkChain::new(bones[0], *bones.last().expect("7 bones"), t));
+    (root, *bones.last().expect("7 bones"), t, target, reach)
+}
+
+#[test]
+fn a_crowd_of_one_rig_solves_like_one_character() {
+    // 60 characters of one rig, turned and moved: the plugin solves the chains of such a crowd
+    // together, four at a time in SIMD lanes (`Solver::solve_batch`). Each must end where the
+    // same character alone ends (up to rounding), and a bad target among them must stay its own
+    // problem.
+    let mut alone = test_app();
+    let (root, end, _, _, reach) = spawn_limb(alone.world_mut(), 11, Vec3::ZERO, 0.0);
+    alone.update();
+    let lone = alone.world().get::<GlobalTransform>(end).expect("end").translation()
+        - alone.world().get::<GlobalTransform>(root).expect("root").translation();
+
+    let mut app = test_app();
+    let mut crowd = Vec::new();
+    for k in 0..60 {
+        let origin = Vec3::new((k % 10) as f32 * 20.0, 0.0, (k / 10) as f32 * 20.0);
+        let turn = k as f32 * 0.37;
+        crowd.push((spawn_limb(app.world_mut(), 11, origin, turn), origin, turn));
+    }
+    let ((_, _, bad_target, _, _), _, _) = crowd[17];
+    app.world_mut().get_mut::<Transform>(bad_target).expect("target").translation.x = f32::NAN;
+    app.update();
+    let statuses: Vec<IkStatus> = {
+        let mut q = app.world_mut().query::<&IkStatus>();
+        q.iter(app.world()).cloned().collect()
+    };
+    assert_eq!(statuses.iter().filter(|s| s.problem == Some(IkProblem::NonFiniteTarget)).count(), 1);
+    assert_eq!(statuses.iter().filter(|s| s.reached).count(), 59, "every other character reaches");
+    for (k, ((_, end, _, target, _), origin, turn)) in crowd.iter().enumerate() {
+        if k == 17 {
+            continue;
+        }
+        let at = app.world().get::<GlobalTransform>(*end).expect("end").translation();
+        assert!(at.distance(*target) <= 1e-3 * reach * 1.01, "character {k} reaches its target");
+        let local = Quat::from_rotation_y(*turn).inverse() * (at - *origin);
+        assert!(local.distance(lone) <= 2e-3 * reach, "character {k} ends where the lone one does");
+    }
+    assert!(bones_within_limits(app.world_mut()), "limits kept");
+    assert!(all_transforms_finite_except(app.world_mut(), &[bad_target]), "no NaN spread");
+}

@@ -1,20 +1,20 @@
 //! Many solves of one rig at a time: [`Solver::solve_batch`].
 //!
-//! A single solve of a short chain is bound by the latency of its dependency chain (angles →
-//! sines → frames → effector → Jacobian → 3×3 solve → angles), not by arithmetic: most of the
-//! machine idles. Four solves of chains with the same joints (the same rig, posed anywhere in
+//! A single solve of a short chain waits on its dependency chain (angles → sines → frames →
+//! effector → Jacobian → 3×3 solve → angles) much of the time. Four solves of chains with the same joints (the same rig, posed anywhere in
 //! the world) run here in the four lanes of SIMD registers, in lock step: the forward pass, the
 //! Jacobian, the limit test, the accumulation of `J·W·Jᵀ` and the update work on all four at
 //! once, while each lane keeps its own [`Control`] (trust region, stall detection, restarts,
 //! stopping) and its own 3×3 solve. A lane that finishes takes the next chain at once.
 //!
-//! Every lane does exactly the arithmetic of [`Solver::solve`], in the same order: a chain whose
-//! base is the batch's first chain's base gets bit for bit the angles and report that
-//! `Solver::solve` gives it.
+//! Every lane does exactly the arithmetic of [`Solver::solve`], in the same order, from its own
+//! chain's base: only the reach (a length) is taken from the batch's first chain, so a chain
+//! whose reach comes out the same gets bit for bit the angles and report that `Solver::solve`
+//! gives it.
 
 use glam::{Affine3A, BVec4A, Mat3A, Vec3, Vec3A, Vec4};
 
-use super::chain::Chain;
+use super::chain::{Chain, similarity_scale};
 use super::solve::{
     Control, Decision, FreeDof, LIMIT_TOLERANCE, Method, Poses, SolveError, SolveReport, SolveSettings,
     Solver, damped_solve, random_pose,
@@ -22,6 +22,15 @@ use super::solve::{
 
 /// Solves in flight at once (the lanes of a 128-bit register).
 pub(crate) const LANES: usize = 4;
+
+/// Sets lane `i` of `v` to `x` by rewriting the whole register: a vector load that follows a
+/// one-lane store is not forwarded from it and waits for the store to reach the cache (measured:
+/// writing the lanes of a new chain one float at a time made `solve_batch` 10% slower).
+#[inline]
+fn put(v: &mut Vec4, i: usize, x: f32) {
+    let lane = BVec4A::new(i == 0, i == 1, i == 2, i == 3);
+    *v = Vec4::select(lane, Vec4::splat(x), *v);
+}
 
 /// Three coordinates of four lanes.
 #[derive(Clone, Copy, Debug, Default)]
@@ -46,10 +55,12 @@ impl V3x4 {
         Vec3A::new(self.x.as_ref()[i], self.y.as_ref()[i], self.z.as_ref()[i])
     }
 
-    /// Sets lane `i`.
+    /// Sets lane `i` (with whole-register writes: see [`put`]).
     #[inline]
     pub fn set_lane(&mut self, i: usize, v: Vec3A) {
-        (self.x.as_mut()[i], self.y.as_mut()[i], self.z.as_mut()[i]) = (v.x, v.y, v.z);
+        put(&mut self.x, i, v.x);
+        put(&mut self.y, i, v.y);
+        put(&mut self.z, i, v.z);
     }
 
     #[inline]
@@ -161,6 +172,23 @@ pub(crate) struct LaneKinematics {
     pub pivots: Vec<V3x4>,
     /// World position of the effector.
     pub effector: V3x4,
+    /// Each lane's base frame, and the inverse of its uniform scale.
+    pub base: M3x4,
+    pub base_translation: V3x4,
+    pub base_inv_scale: Vec4,
+}
+
+impl LaneKinematics {
+    /// Sets lane `i`'s base frame (a similarity of scale `1 / inv_scale`).
+    pub fn set_base(&mut self, i: usize, base: &Affine3A, inv_scale: f32) {
+        for (col, axis) in
+            self.base.cols.iter_mut().zip([base.matrix3.x_axis, base.matrix3.y_axis, base.matrix3.z_axis])
+        {
+            col.set_lane(i, axis);
+        }
+        self.base_translation.set_lane(i, base.translation);
+        put(&mut self.base_inv_scale, i, inv_scale);
+    }
 }
 
 /// The lanes' requests for a step (see [`Decision::Step`]).
@@ -182,14 +210,6 @@ fn lane_mask(bits: u32) -> BVec4A {
     BVec4A::new(bits & 1 != 0, bits & 2 != 0, bits & 4 != 0, bits & 8 != 0)
 }
 
-/// One solve in flight.
-#[derive(Clone, Debug)]
-struct Lane {
-    /// Position of its chain in the batch.
-    index: usize,
-    control: Control,
-}
-
 /// The lanes of [`Solver::solve_batch`] and their buffers (per unknown, one lane per solve).
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Batch {
@@ -204,6 +224,8 @@ pub(crate) struct Batch {
     delta: Vec<Vec4>,
     /// Bitmask of each link's unknowns.
     unknown: Vec<u32>,
+    /// The template's base scale.
+    scale: f32,
     /// Each lane's target, in the frame of the first chain.
     targets: V3x4,
     /// The first chain, whose prepared kinematics every lane shares.
@@ -251,34 +273,20 @@ impl Poses for LanePoses<'_> {
     }
 }
 
-/// The rigid motion that takes the template's base to `base`, as its inverse applied to a
-/// target: `Some(None)` when the bases are equal, `Some(Some(m))` when they differ by a rotation
-/// and a translation, `None` otherwise (different scale, shear, non-finite).
-fn template_frame(template: &Affine3A, base: &Affine3A) -> Option<Option<Affine3A>> {
-    if base == template {
-        return Some(None);
-    }
-    // base = R·template, so a target t maps to template · base⁻¹ · t.
-    let to_template = *template * base.inverse();
-    let r = to_template.matrix3;
-    let tol = 1e-5;
-    let orthonormal = (r.transpose() * r - Mat3A::IDENTITY).to_cols_array().iter().all(|v| v.abs() <= tol);
-    (to_template.is_finite() && orthonormal && r.determinant() > 0.0).then_some(Some(to_template))
-}
-
 impl Solver {
     /// Solves each chain for its target, exactly as [`Solver::solve`] would one at a time, and
     /// pushes one result per chain, in order, to `reports` (cleared first).
     ///
     /// Chains with the same joints as the first valid one (the same rig: translations, rest
-    /// rotations, limits, stiffness, Euler orders and locked angles; any start angles; a base
-    /// that differs from the first chain's by a rotation and a translation at most) are solved
-    /// four at a time in SIMD lanes, which for short chains does several times the work per
-    /// second of one solve at a time (see the README's benchmark). Any other chain, and every
-    /// chain when the method is not [`Method::DampedLeastSquares`] or a rest-pose pull is set, is
-    /// solved on its own. A chain whose base and start pose equal the first chain's gets bit for
-    /// bit the result of `Solver::solve`; any other, the same up to rounding (its target is moved
-    /// into the first chain's frame, and the reach, a length, is the first chain's).
+    /// rotations, limits, stiffness, Euler orders and locked angles; any start angles; any base
+    /// of the first chain's uniform scale: turned and moved anywhere) are solved four at a time
+    /// in SIMD lanes, which for short chains does about twice the work per second of one solve
+    /// at a time (see the README's benchmark). Any other chain, and every chain when the method
+    /// is not [`Method::DampedLeastSquares`] or a rest-pose pull is set, is solved on its own.
+    /// Each lane runs its own chain's forward kinematics from its own base, with the operations
+    /// of `Solver::solve` in the same order: a chain whose start pose and base give the reach
+    /// the first chain gives gets bit for bit the result of `Solver::solve`; any other, the same
+    /// up to the rounding of the reach (a length, here the first chain's).
     ///
     /// On `Err` the chain was not changed.
     pub fn solve_batch<'a>(
@@ -297,10 +305,12 @@ impl Solver {
             return;
         }
         // The first chain that prepares without error (and takes the similarity path) is the
-        // template: its prepared kinematics serve every lane.
+        // template: its prepared kinematics serve every lane. Each lane's control stays in place
+        // (a `Control` is large: moving one costs a `memcpy`).
         let mut batch = core::mem::take(&mut self.batch);
         let mut chains: [Option<&'a mut Chain>; LANES] = Default::default();
-        let mut lanes: [Option<Lane>; LANES] = Default::default();
+        let mut controls: [Control; LANES] = Default::default();
+        let mut index = [0usize; LANES];
         let (reach, pivot) = loop {
             let Some((chain, target)) = jobs.next() else {
                 self.batch = batch;
@@ -311,9 +321,9 @@ impl Solver {
                     batch.template.clone_from(chain);
                     batch.start(self);
                     let target = Vec3A::from(target);
-                    let control = Control::new(settings, prepared.0, prepared.1.distance(target));
+                    controls[0].reset(settings, prepared.0, prepared.1.distance(target));
                     batch.targets.set_lane(0, target);
-                    lanes[0] = Some(Lane { index: reports.len(), control });
+                    index[0] = reports.len();
                     chains[0] = Some(chain);
                     // A place holder, overwritten when the lane finishes (every lane does).
                     reports.push(Err(SolveError::EmptyChain));
@@ -323,42 +333,38 @@ impl Solver {
                 Err(e) => reports.push(Err(e)),
             }
         };
-        // Fills a free lane with the next chain that fits, solving the others on their own.
-        let mut next = |batch: &mut Batch, reports: &mut Vec<_>, slot: usize| loop {
+        // Fills lane `slot` with the next chain that fits, solving the others on their own.
+        let to_template = batch.template.base.inverse();
+        let mut next = |batch: &mut Batch, reports: &mut Vec<_>, slot: usize, control: &mut Control| loop {
             let (chain, target) = jobs.next()?;
-            let frame = template_frame(&batch.template.base, &chain.base);
-            match frame {
-                Some(frame) if target.is_finite() && batch.admit(chain, slot, settings) => {
-                    let target = frame.map_or(Vec3A::from(target), |f| f.transform_point3a(target.into()));
-                    let control = Control::new(settings, reach, pivot.distance(target));
-                    batch.targets.set_lane(slot, target);
-                    let lane = Lane { index: reports.len(), control };
-                    // A place holder, overwritten when the lane finishes.
-                    reports.push(Err(SolveError::EmptyChain));
-                    return Some((chain, lane));
-                }
-                _ => {
-                    let single = batch.single.get_or_insert_with(Box::default);
-                    reports.push(single.solve(chain, target, settings));
-                }
+            if target.is_finite() && batch.admit(chain, slot, settings) {
+                let target = Vec3A::from(target);
+                // The first free pivot (for the reach test of the restarts), moved with the base.
+                let pivot = chain.base.transform_point3a(to_template.transform_point3a(pivot));
+                control.reset(settings, reach, pivot.distance(target));
+                batch.targets.set_lane(slot, target);
+                // A place holder, overwritten when the lane finishes.
+                reports.push(Err(SolveError::EmptyChain));
+                return Some((chain, reports.len() - 1));
             }
+            let single = batch.single.get_or_insert_with(Box::default);
+            reports.push(single.solve(chain, target, settings));
         };
         for slot in 1..LANES {
-            if let Some((chain, lane)) = next(&mut batch, reports, slot) {
-                (chains[slot], lanes[slot]) = (Some(chain), Some(lane));
+            if let Some((chain, k)) = next(&mut batch, reports, slot, &mut controls[slot]) {
+                (chains[slot], index[slot]) = (Some(chain), k);
             }
         }
-        while lanes.iter().any(Option::is_some) {
+        while chains.iter().any(Option::is_some) {
             self.kin.forward_lanes(&mut batch.kin);
             // The error of each lane, as `Solver::solve` computes it (empty lanes: garbage).
             let mut e = batch.targets.sub(batch.kin.effector);
             let mut error = e.dot(e).sqrt().to_array();
+            let live: [bool; LANES] = core::array::from_fn(|i| chains[i].is_some());
             // The control of each lane, as in `Solver::solve`.
             let mut undo = false;
-            for (i, lane) in lanes.iter_mut().enumerate() {
-                if let Some(lane) = lane
-                    && lane.control.undo_step(error[i])
-                {
+            for (i, control) in controls.iter_mut().enumerate() {
+                if live[i] && control.undo_step(error[i]) {
                     LanePoses { batch: &mut batch, dofs: &self.dofs, lane: i }.swap_saved();
                     undo = true;
                 }
@@ -373,40 +379,42 @@ impl Solver {
             let mut stop = [None; LANES];
             let mut request = StepLanes::default();
             let mut scale = [1.0f32; LANES];
-            for (i, lane) in lanes.iter_mut().enumerate() {
-                if let Some(lane) = lane {
-                    match lane.control.decide(error[i]) {
-                        Decision::Stop(reason) => stop[i] = Some(reason),
-                        Decision::Skip => {}
-                        Decision::Step { scale: s, lambda, keep_current } => {
-                            request.stepping |= 1 << i;
-                            request.keep |= u32::from(keep_current) << i;
-                            scale[i] = s;
-                            request.lambda[i] = lambda;
-                        }
+            for (i, control) in controls.iter_mut().enumerate() {
+                if !live[i] {
+                    continue;
+                }
+                match control.decide(error[i]) {
+                    Decision::Stop(reason) => stop[i] = Some(reason),
+                    Decision::Skip => {}
+                    Decision::Step { scale: s, lambda, keep_current } => {
+                        request.stepping |= 1 << i;
+                        request.keep |= u32::from(keep_current) << i;
+                        scale[i] = s;
+                        request.lambda[i] = lambda;
                     }
                 }
             }
             request.e = e.scale(Vec4::from_array(scale));
             let taken = if request.stepping != 0 { batch.step(self, &request, settings) } else { 0 };
-            for (i, slot) in lanes.iter_mut().enumerate() {
-                let Some(lane) = slot else { continue };
+            for (i, control) in controls.iter_mut().enumerate() {
+                if !live[i] {
+                    continue;
+                }
                 let error = error[i];
                 if stop[i].is_none() {
                     let poses = &mut LanePoses { batch: &mut batch, dofs: &self.dofs, lane: i };
                     let step = (taken & 1 << i != 0).then_some(0.0);
-                    stop[i] = lane.control.after_step(step, error, poses);
+                    stop[i] = control.after_step(step, error, poses);
                 }
                 let Some(reason) = stop[i] else { continue };
-                let Some(done) = slot.take() else { continue };
                 let poses = &mut LanePoses { batch: &mut batch, dofs: &self.dofs, lane: i };
-                let report = done.control.finish(error, reason, reach, poses);
+                let report = control.finish(error, reason, reach, poses);
                 if let Some(chain) = chains[i].take() {
                     batch.write_lane(self, i, chain, settings.use_limits);
                 }
-                reports[done.index] = Ok(report);
-                if let Some((chain, lane)) = next(&mut batch, reports, i) {
-                    (chains[i], *slot) = (Some(chain), Some(lane));
+                reports[index[i]] = Ok(report);
+                if let Some((chain, k)) = next(&mut batch, reports, i, control) {
+                    (chains[i], index[i]) = (Some(chain), k);
                 }
             }
         }
@@ -430,6 +438,7 @@ impl Batch {
         self.kin.axes.resize(n, V3x4::ZERO);
         self.kin.pivots.resize(solver.kin.links_len(), V3x4::ZERO);
         solver.kin.lane_tables(&mut self.kin);
+        self.scale = similarity_scale(self.template.base.matrix3).unwrap_or(1.0);
         for (t, &theta) in self.kin.theta.iter_mut().zip(&solver.kin.theta) {
             t.as_mut()[0] = theta;
         }
@@ -445,6 +454,12 @@ impl Batch {
     fn admit(&mut self, chain: &Chain, lane: usize, settings: &SolveSettings) -> bool {
         let template = &self.template;
         if chain.links.len() != template.links.len() || chain.effector != template.effector {
+            return false;
+        }
+        // Any base that is a rotation and the template's uniform scale (the reach, a length, is
+        // the template's): the lane's forward pass starts from it.
+        let Some(scale) = similarity_scale(chain.base.matrix3) else { return false };
+        if !(chain.base.translation.is_finite() && (scale - self.scale).abs() <= 1e-6 * self.scale) {
             return false;
         }
         let mut k = 0;
@@ -480,14 +495,15 @@ impl Batch {
                     angles
                 };
                 for axis in (0..3).filter(|&axis| unknown & 1 << axis != 0) {
-                    self.kin.theta[k].as_mut()[lane] = start[axis];
-                    self.saved[k].as_mut()[lane] = 0.0;
-                    self.best[k].as_mut()[lane] = 0.0;
-                    self.clamped[k].as_mut()[lane] = 0.0;
+                    put(&mut self.kin.theta[k], lane, start[axis]);
+                    put(&mut self.saved[k], lane, 0.0);
+                    put(&mut self.best[k], lane, 0.0);
+                    put(&mut self.clamped[k], lane, 0.0);
                     k += 1;
                 }
             }
         }
+        self.kin.set_base(lane, &chain.base, scale.recip());
         true
     }
 

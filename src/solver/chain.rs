@@ -298,7 +298,7 @@ fn rotate_columns(m: &mut Mat3A, axis: u8, s: f32, c: f32) {
 }
 
 /// Whether `m` is a rotation times a positive uniform scale; returns that scale.
-fn similarity_scale(m: Mat3A) -> Option<f32> {
+pub(crate) fn similarity_scale(m: Mat3A) -> Option<f32> {
     let (x, y, z) = (m.x_axis, m.y_axis, m.z_axis);
     let s2 = x.length_squared();
     let tol = 1e-5 * s2;
@@ -444,6 +444,9 @@ impl Kinematics {
         lanes.sin.extend(self.sin.iter().map(|&s| Vec4::splat(s)));
         lanes.cos.clear();
         lanes.cos.extend(self.cos.iter().map(|&c| Vec4::splat(c)));
+        lanes.base = M3x4::splat(self.base.matrix3);
+        lanes.base_translation = V3x4::splat(self.base.translation);
+        lanes.base_inv_scale = Vec4::splat(self.base_inv_scale);
     }
 
     /// [`forward_similarity`](Self::forward_similarity) in four lanes, one solve each: the same
@@ -454,9 +457,17 @@ impl Kinematics {
             (*s, *c) = super::joint::fast_sin_cos4(t);
         }
         let (sin, cos) = (&lanes.sin, &lanes.cos);
-        let mut m = M3x4::splat(self.base.matrix3);
-        let mut t = V3x4::splat(self.base.translation);
-        let mut inv_s = self.base_inv_scale;
+        // Column by column: a copy of the whole matrix (144 bytes) becomes a call to `memcpy`.
+        let [x, y, z] = &lanes.base.cols;
+        let mut m = M3x4 {
+            cols: [
+                V3x4 { x: x.x, y: x.y, z: x.z },
+                V3x4 { x: y.x, y: y.y, z: y.z },
+                V3x4 { x: z.x, y: z.y, z: z.z },
+            ],
+        };
+        let mut t = lanes.base_translation;
+        let mut inv_s = lanes.base_inv_scale;
         for (state, pivot) in self.links.iter().zip(&mut lanes.pivots) {
             let factors = &state.factors[..usize::from(state.factor_count)];
             if state.reversed {
@@ -474,7 +485,7 @@ impl Kinematics {
                     let slot = f.slot as usize;
                     p.rotate_columns(f.axis, -sin[slot], cos[slot]);
                     if f.free {
-                        lanes.axes[slot] = p.cols[usize::from(f.axis)].scale(Vec4::splat(-inv_s));
+                        lanes.axes[slot] = p.cols[usize::from(f.axis)].scale(-inv_s);
                     }
                 }
                 if !state.rest_identity {
@@ -488,7 +499,7 @@ impl Kinematics {
                 if !state.rest_identity {
                     *p = p.mul_mat(state.rest);
                 }
-                let inv = Vec4::splat(inv_s);
+                let inv = inv_s;
                 if state.ball_xyz {
                     // The common ball joint, unrolled as in the single pass.
                     let k = factors[0].slot as usize;

@@ -441,7 +441,7 @@ pub(crate) trait Poses {
 /// damped least squares, stall detection, restarts and the choice of the pose to keep. One per
 /// solve, shared by [`Solver::solve`] and each lane of [`Solver::solve_batch`], so both take the
 /// same decisions from the same errors.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub(crate) struct Control {
     epsilon: f32,
     /// Largest error vector a step aims at (`max_error_step · reach`).
@@ -480,37 +480,40 @@ impl Control {
     /// The control of a solve of a chain with the given reach, whose first free pivot is
     /// `pivot_distance` from the target.
     pub fn new(settings: &SolveSettings, reach: f32, pivot_distance: f32) -> Self {
+        let mut control = Self::default();
+        control.reset(settings, reach, pivot_distance);
+        control
+    }
+
+    /// [`new`](Self::new) in place (keeping the buffer of recorded errors).
+    pub fn reset(&mut self, settings: &SolveSettings, reach: f32, pivot_distance: f32) {
         let (lambda, adaptive) = match settings.method {
             Method::DampedLeastSquares { lambda } => (f64::from(lambda * reach), true),
             _ => (0.0, false),
         };
-        let mut errors = Vec::new();
+        self.errors.clear();
         if settings.record_errors {
-            errors.reserve(settings.max_iterations as usize + 1);
+            self.errors.reserve(settings.max_iterations as usize + 1);
         }
-        Self {
-            epsilon: settings.epsilon.resolve(reach),
-            max_error: settings.max_error_step * reach,
-            lambda,
-            adaptive,
-            max_boost: if lambda > 0.0 { f64::from(reach) * 2.0 / lambda } else { 1.0 },
-            boost: 1.0,
-            accepted_error: f32::INFINITY,
-            // Beyond the reach sphere no pose does better than stretching out: restarts cannot
-            // help.
-            restarts_allowed: if pivot_distance > reach { 0 } else { settings.restarts },
-            iterations: 0,
-            restarts: 0,
-            best_error: f32::INFINITY,
-            null_motion: if settings.rest_weight > 0.0 { f32::INFINITY } else { 0.0 },
-            stall_reference: f32::INFINITY,
-            stall_since: 0,
-            current_is_saved: false,
-            errors,
-            max_iterations: settings.max_iterations,
-            stall_iterations: settings.stall_iterations,
-            record_errors: settings.record_errors,
-        }
+        self.epsilon = settings.epsilon.resolve(reach);
+        self.max_error = settings.max_error_step * reach;
+        self.lambda = lambda;
+        self.adaptive = adaptive;
+        self.max_boost = if lambda > 0.0 { f64::from(reach) * 2.0 / lambda } else { 1.0 };
+        self.boost = 1.0;
+        self.accepted_error = f32::INFINITY;
+        // Beyond the reach sphere no pose does better than stretching out: restarts cannot help.
+        self.restarts_allowed = if pivot_distance > reach { 0 } else { settings.restarts };
+        self.iterations = 0;
+        self.restarts = 0;
+        self.best_error = f32::INFINITY;
+        self.null_motion = if settings.rest_weight > 0.0 { f32::INFINITY } else { 0.0 };
+        self.stall_reference = f32::INFINITY;
+        self.stall_since = 0;
+        self.current_is_saved = false;
+        self.max_iterations = settings.max_iterations;
+        self.stall_iterations = settings.stall_iterations;
+        self.record_errors = settings.record_errors;
     }
 
     /// Trust region: whether the last step made the error grow and is to be undone. The caller
@@ -609,7 +612,13 @@ impl Control {
     /// current buffer (the best pose seen: a diverging step never leaves the chain worse than
     /// it started; a final pose within epsilon is kept as it is, being the most natural one)
     /// and reports.
-    pub fn finish(self, mut error: f32, stop: StopReason, reach: f32, poses: &mut impl Poses) -> SolveReport {
+    pub fn finish(
+        &mut self,
+        mut error: f32,
+        stop: StopReason,
+        reach: f32,
+        poses: &mut impl Poses,
+    ) -> SolveReport {
         let epsilon = self.epsilon;
         // (When the current pose is the saved one its error is the saved error, so the saved
         // buffer is only read when it holds the saved pose.)
@@ -634,7 +643,7 @@ impl Control {
             restarts: self.restarts,
             stop: if reached { StopReason::Reached } else { stop },
             reach,
-            errors: self.errors,
+            errors: core::mem::take(&mut self.errors),
         }
     }
 }
