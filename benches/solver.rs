@@ -4,8 +4,9 @@
 //! `cargo bench --bench solver` first prints a table (solve rate at 1e-3·reach, median and p95
 //! iterations, median µs per solve, ns per iteration, and the ratio to a measured arithmetic
 //! floor), then runs criterion on each chain and solver. Each row is the least-total-time pass of
-//! `BENCH_PASSES` (3) over the targets, and the floor the least of its measurements around the
-//! contenders. `BENCH_TARGETS=N` uses fewer targets; `BENCH_SKIP_K=1` leaves `k` out.
+//! `BENCH_PASSES` (5) over the targets, the passes of all contenders and the floor taken round
+//! robin, and the floor the least of its measurements. `BENCH_TARGETS=N` uses fewer targets;
+//! `BENCH_SKIP_K=1` leaves `k` out.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -269,17 +270,6 @@ fn measure(bench: &Bench, contender: Contender) -> Row {
     }
 }
 
-/// [`measure`] repeated `BENCH_PASSES` times (3 by default), keeping the pass with the least
-/// total time: the estimator the floor uses, so that a noisy moment on this shared machine
-/// skews neither side of a ratio.
-fn measure_least(bench: &Bench, contender: Contender) -> Row {
-    let passes: usize = std::env::var("BENCH_PASSES").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
-    (0..passes.max(1))
-        .map(|_| measure(bench, contender))
-        .min_by(|a, b| a.total_s.total_cmp(&b.total_s))
-        .expect("at least one pass")
-}
-
 /// The arithmetic floor of one iteration: per free angle, the column `L·(a × d)` (24 flops),
 /// the gradient `c·e` for the limit test (5), the 3×3 accumulation `A += c·cᵀ` (12), the step
 /// `c·y` (5) and the update with clamping (~4): about 50-56 flops per DOF, on the same data
@@ -367,24 +357,33 @@ fn print_table(benches: &[Bench]) {
     println!("|---|---|---:|---:|---:|---:|---:|---:|");
     for bench in benches {
         check_same_kinematics(bench);
-        // The floor is measured before and after each contender and the least time kept, so a
-        // noisy moment on a shared machine does not skew the ratios.
+        // `BENCH_PASSES` rounds (5 by default), each measuring the floor and then one pass of
+        // every contender, round robin; each keeps its least total time. A noisy stretch of this
+        // shared machine then falls on all of them alike instead of on whichever was running.
+        let passes: usize = std::env::var("BENCH_PASSES").ok().and_then(|s| s.parse().ok()).unwrap_or(5);
         let dofs = bench.chain.dof_count();
-        let mut floor = floor_ns_per_iteration(dofs);
-        let mut k_tuned_us = 0.0;
-        let mut rows = Vec::new();
         let skip_k = std::env::var_os("BENCH_SKIP_K").is_some();
-        for contender in CONTENDERS {
-            if skip_k && !matches!(contender, Contender::Ours(..) | Contender::OursBatch) {
-                continue;
-            }
-            let row = measure_least(bench, contender);
+        let contenders: Vec<Contender> = CONTENDERS
+            .into_iter()
+            .filter(|c| !skip_k || matches!(c, Contender::Ours(..) | Contender::OursBatch))
+            .collect();
+        let mut floor = f64::INFINITY;
+        let mut best: Vec<Option<Row>> = contenders.iter().map(|_| None).collect();
+        for _ in 0..passes.max(1) {
             floor = floor.min(floor_ns_per_iteration(dofs));
-            if matches!(contender, Contender::KTuned) {
-                k_tuned_us = row.median_us;
+            for (&contender, best) in contenders.iter().zip(&mut best) {
+                let row = measure(bench, contender);
+                if best.as_ref().is_none_or(|b| row.total_s < b.total_s) {
+                    *best = Some(row);
+                }
             }
-            rows.push((contender, row));
         }
+        let rows: Vec<(Contender, Row)> =
+            contenders.into_iter().zip(best).map(|(c, row)| (c, row.expect("at least one pass"))).collect();
+        let k_tuned_us = rows
+            .iter()
+            .find(|(c, _)| matches!(c, Contender::KTuned))
+            .map_or(f64::NAN, |(_, row)| row.median_us);
         for (contender, row) in rows {
             let it = |v: Option<u32>| v.map_or("–".to_owned(), |v| v.to_string());
             println!(

@@ -28,9 +28,16 @@ pub(crate) const LANES: usize = 4;
 /// writing the lanes of a new chain one float at a time made `solve_batch` 10% slower).
 #[inline]
 fn put(v: &mut Vec4, i: usize, x: f32) {
-    let lane = BVec4A::new(i == 0, i == 1, i == 2, i == 3);
-    *v = Vec4::select(lane, Vec4::splat(x), *v);
+    *v = Vec4::select(LANE[i], Vec4::splat(x), *v);
 }
+
+/// The mask of each single lane.
+const LANE: [BVec4A; LANES] = [
+    BVec4A::new(true, false, false, false),
+    BVec4A::new(false, true, false, false),
+    BVec4A::new(false, false, true, false),
+    BVec4A::new(false, false, false, true),
+];
 
 /// Three coordinates of four lanes.
 #[derive(Clone, Copy, Debug, Default)]
@@ -340,7 +347,11 @@ impl Solver {
             if target.is_finite() && batch.admit(chain, slot, settings) {
                 let target = Vec3A::from(target);
                 // The first free pivot (for the reach test of the restarts), moved with the base.
-                let pivot = chain.base.transform_point3a(to_template.transform_point3a(pivot));
+                let pivot = if chain.base == batch.template.base {
+                    pivot
+                } else {
+                    chain.base.transform_point3a(to_template.transform_point3a(pivot))
+                };
                 control.reset(settings, reach, pivot.distance(target));
                 batch.targets.set_lane(slot, target);
                 // A place holder, overwritten when the lane finishes.
@@ -458,7 +469,12 @@ impl Batch {
         }
         // Any base that is a rotation and the template's uniform scale (the reach, a length, is
         // the template's): the lane's forward pass starts from it.
-        let Some(scale) = similarity_scale(chain.base.matrix3) else { return false };
+        let scale = if chain.base.matrix3 == template.base.matrix3 {
+            self.scale
+        } else {
+            let Some(scale) = similarity_scale(chain.base.matrix3) else { return false };
+            scale
+        };
         if !(chain.base.translation.is_finite() && (scale - self.scale).abs() <= 1e-6 * self.scale) {
             return false;
         }
@@ -496,9 +512,9 @@ impl Batch {
                 };
                 for axis in (0..3).filter(|&axis| unknown & 1 << axis != 0) {
                     put(&mut self.kin.theta[k], lane, start[axis]);
-                    put(&mut self.saved[k], lane, 0.0);
-                    put(&mut self.best[k], lane, 0.0);
-                    put(&mut self.clamped[k], lane, 0.0);
+                    self.saved[k].as_mut()[lane] = 0.0;
+                    self.best[k].as_mut()[lane] = 0.0;
+                    self.clamped[k].as_mut()[lane] = 0.0;
                     k += 1;
                 }
             }
