@@ -429,7 +429,7 @@ fn criterion_benches(c: &mut Criterion, benches: &[Bench]) {
                         });
                     });
                 }
-                Contender::OursBatch => {
+                Contender::OursBatch if bench.targets.len() > 64 => {
                     // One iteration: a batch of 64 solves.
                     let settings = SolveSettings::default();
                     let mut solver = Solver::new();
@@ -448,6 +448,7 @@ fn criterion_benches(c: &mut Criterion, benches: &[Bench]) {
                         });
                     });
                 }
+                Contender::OursBatch => {}
                 Contender::KDefault | Contender::KTuned => {
                     let arm = k_chain(&bench.chain);
                     let zeros = vec![0.0; arm.dof()];

@@ -715,7 +715,7 @@ impl GroupJob {
 
     /// Solves the chains in chain order, chains that share movable joints (or a skeleton with
     /// pins) as one full-body problem, up to the next chain that is solved alone: that one is
-    /// built into `scratch` and left pending (returns `true`) for [`finish`](Self::finish), so
+    /// built into `scratch` and left pending (returns `true`) for [`apply_pending`](Self::apply_pending), so
     /// that the pending chains of many skeletons are solved together. Chain order is kept: a
     /// chain is built only once every chain before it has been solved.
     fn advance(&mut self, solver: &mut BodySolver) -> bool {
@@ -759,7 +759,7 @@ impl GroupJob {
 
     /// After the pending chain was solved (or failed): blends and applies it, and records its
     /// outcome.
-    fn finish(&mut self, result: Result<SolveReport, SolveError>) {
+    fn apply_pending(&mut self, result: Result<SolveReport, SolveError>) {
         let Some(c) = self.pending.take() else { return };
         let weight = self.chains[c].weight;
         let outcome = self.apply_one(weight, result);
@@ -768,7 +768,7 @@ impl GroupJob {
 
     /// The new rotations of the bones the solve changed, here in the parallel task rather than
     /// in the sequential write-back.
-    fn end(&mut self) {
+    fn collect_changes(&mut self) {
         for (i, joint) in self.skeleton.joints().iter().enumerate() {
             if self.movable[i] && joint.angles != self.gathered[i] {
                 let rotation = joint.rotation();
@@ -1009,7 +1009,8 @@ impl GroupJob {
 /// Solves a task's groups: each group's chains in chain order, and the chains solved alone of
 /// all groups together, one wave at a time (the first such chain of every group, then the
 /// second, ...). A wave's chains with equal settings go through [`Solver::solve_batch`], which
-/// solves chains of one rig (the same limb of many characters) four at a time.
+/// solves chains of one rig (the same limb of many characters) four at a time; fewer than
+/// [`BATCH_MIN`] are solved one by one.
 fn solve_groups(groups: &mut [GroupJob], solvers: &mut Solvers, joints: &JointQuery) {
     // A few dozen skeletons at a time: enough chains per wave to fill the lanes, few enough that
     // their data stays in cache between the waves (all of a thousand skeletons per wave: 15%
@@ -1053,17 +1054,18 @@ fn solve_block(groups: &mut [GroupJob], solvers: &mut Solvers, joints: &JointQue
             } else {
                 solvers.chain.solve_batch(jobs, &settings, reports);
             }
+            debug_assert_eq!(reports.len(), count, "one result per pending chain");
             let mut results = reports.drain(..);
             for group in groups.iter_mut().filter(|g| g.selected) {
                 group.selected = false;
                 // (One result per chain: `solve_batch` and the loop above both give that.)
                 let Some(result) = results.next() else { break };
-                group.finish(result);
+                group.apply_pending(result);
             }
         }
     }
     for group in groups.iter_mut() {
-        group.end();
+        group.collect_changes();
     }
 }
 

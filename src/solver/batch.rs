@@ -8,16 +8,16 @@
 //! stopping) and its own 3×3 solve. A lane that finishes takes the next chain at once.
 //!
 //! Every lane does exactly the arithmetic of [`Solver::solve`], in the same order, from its own
-//! chain's base: only the reach (a length) is taken from the batch's first chain, so a chain
-//! whose reach comes out the same gets bit for bit the angles and report that `Solver::solve`
-//! gives it.
+//! chain's base (its first pass checks the effector and the first free pivot as `solve` does):
+//! only the reach (a length) is taken from the batch's first chain, so a chain whose reach comes
+//! out the same gets bit for bit the angles and report that `Solver::solve` gives it.
 
 use glam::{Affine3A, BVec4A, Mat3A, Vec3, Vec3A, Vec4};
 
 use super::chain::{Chain, similarity_scale};
 use super::solve::{
     Control, Decision, FreeDof, LIMIT_TOLERANCE, Method, Poses, SolveError, SolveReport, SolveSettings,
-    Solver, damped_solve, random_pose,
+    Solver, damped_solve, f32_damping, random_pose,
 };
 
 /// Solves in flight at once (the lanes of a 128-bit register).
@@ -232,8 +232,10 @@ pub(crate) struct Batch {
     /// Bitmask of each link's unknowns.
     unknown: Vec<u32>,
     /// The template's base scale.
-    scale: f32,
-    /// Each lane's target, in the frame of the first chain.
+    base_scale: f32,
+    /// The first link with a free angle (its pivot decides whether restarts can help).
+    first_free: Option<usize>,
+    /// Each lane's target (world space).
     targets: V3x4,
     /// The first chain, whose prepared kinematics every lane shares.
     template: Chain,
@@ -318,7 +320,7 @@ impl Solver {
         let mut chains: [Option<&'a mut Chain>; LANES] = Default::default();
         let mut controls: [Control; LANES] = Default::default();
         let mut index = [0usize; LANES];
-        let (reach, pivot) = loop {
+        let reach = loop {
             let Some((chain, target)) = jobs.next() else {
                 self.batch = batch;
                 return;
@@ -334,25 +336,19 @@ impl Solver {
                     chains[0] = Some(chain);
                     // A place holder, overwritten when the lane finishes (every lane does).
                     reports.push(Err(SolveError::EmptyChain));
-                    break prepared;
+                    break prepared.0;
                 }
                 Ok(_) => reports.push(self.solve(chain, target, settings)),
                 Err(e) => reports.push(Err(e)),
             }
         };
-        // Fills lane `slot` with the next chain that fits, solving the others on their own.
-        let to_template = batch.template.base.inverse();
+        // Fills lane `slot` with the next chain that fits, solving the others on their own. (The
+        // restart test needs the lane's first free pivot: set after its first forward pass.)
         let mut next = |batch: &mut Batch, reports: &mut Vec<_>, slot: usize, control: &mut Control| loop {
             let (chain, target) = jobs.next()?;
             if target.is_finite() && batch.admit(chain, slot, settings) {
                 let target = Vec3A::from(target);
-                // The first free pivot (for the reach test of the restarts), moved with the base.
-                let pivot = if chain.base == batch.template.base {
-                    pivot
-                } else {
-                    chain.base.transform_point3a(to_template.transform_point3a(pivot))
-                };
-                control.reset(settings, reach, pivot.distance(target));
+                control.reset(settings, reach, 0.0);
                 batch.targets.set_lane(slot, target);
                 // A place holder, overwritten when the lane finishes.
                 reports.push(Err(SolveError::EmptyChain));
@@ -361,9 +357,11 @@ impl Solver {
             let single = batch.single.get_or_insert_with(Box::default);
             reports.push(single.solve(chain, target, settings));
         };
+        // Whether a lane's chain has yet to see its first forward pass.
+        let mut fresh = [false; LANES];
         for slot in 1..LANES {
             if let Some((chain, k)) = next(&mut batch, reports, slot, &mut controls[slot]) {
-                (chains[slot], index[slot]) = (Some(chain), k);
+                (chains[slot], index[slot], fresh[slot]) = (Some(chain), k, true);
             }
         }
         while chains.iter().any(Option::is_some) {
@@ -371,7 +369,29 @@ impl Solver {
             // The error of each lane, as `Solver::solve` computes it (empty lanes: garbage).
             let mut e = batch.targets.sub(batch.kin.effector);
             let mut error = e.dot(e).sqrt().to_array();
-            let live: [bool; LANES] = core::array::from_fn(|i| chains[i].is_some());
+            let mut live: [bool; LANES] = core::array::from_fn(|i| chains[i].is_some());
+            for i in 0..LANES {
+                if !fresh[i] {
+                    continue;
+                }
+                // A lane's first pass, as `prepare_reach` checks it: the effector must be finite
+                // (a finite but huge base can overflow), and restarts only help a target within
+                // the reach sphere about the first free pivot.
+                fresh[i] = false;
+                let effector = batch.kin.effector.lane(i);
+                if effector.is_finite() {
+                    let pivot = batch.first_free.map_or(effector, |f| batch.kin.pivots[f].lane(i));
+                    controls[i].allow_restarts(settings, reach, pivot.distance(batch.targets.lane(i)));
+                    continue;
+                }
+                // The chain is left as it was; the lane takes the next one (first pass next time).
+                reports[index[i]] = Err(SolveError::NonFiniteBase);
+                live[i] = false;
+                chains[i] = None;
+                if let Some((chain, k)) = next(&mut batch, reports, i, &mut controls[i]) {
+                    (chains[i], index[i], fresh[i]) = (Some(chain), k, true);
+                }
+            }
             // The control of each lane, as in `Solver::solve`.
             let mut undo = false;
             for (i, control) in controls.iter_mut().enumerate() {
@@ -425,7 +445,7 @@ impl Solver {
                 }
                 reports[index[i]] = Ok(report);
                 if let Some((chain, k)) = next(&mut batch, reports, i, control) {
-                    (chains[i], index[i]) = (Some(chain), k);
+                    (chains[i], index[i], fresh[i]) = (Some(chain), k, true);
                 }
             }
         }
@@ -449,7 +469,8 @@ impl Batch {
         self.kin.axes.resize(n, V3x4::ZERO);
         self.kin.pivots.resize(solver.kin.links_len(), V3x4::ZERO);
         solver.kin.lane_tables(&mut self.kin);
-        self.scale = similarity_scale(self.template.base.matrix3).unwrap_or(1.0);
+        self.base_scale = similarity_scale(self.template.base.matrix3).unwrap_or(1.0);
+        self.first_free = self.template.links.iter().position(|l| !l.joint.dof.is_none());
         for (t, &theta) in self.kin.theta.iter_mut().zip(&solver.kin.theta) {
             t.as_mut()[0] = theta;
         }
@@ -470,12 +491,13 @@ impl Batch {
         // Any base that is a rotation and the template's uniform scale (the reach, a length, is
         // the template's): the lane's forward pass starts from it.
         let scale = if chain.base.matrix3 == template.base.matrix3 {
-            self.scale
+            self.base_scale
         } else {
             let Some(scale) = similarity_scale(chain.base.matrix3) else { return false };
             scale
         };
-        if !(chain.base.translation.is_finite() && (scale - self.scale).abs() <= 1e-6 * self.scale) {
+        if !(chain.base.translation.is_finite() && (scale - self.base_scale).abs() <= 1e-6 * self.base_scale)
+        {
             return false;
         }
         let mut k = 0;
@@ -567,13 +589,11 @@ impl Batch {
         let mut damping = [0.0f32; LANES];
         let mut wide = 0;
         for i in (0..LANES).filter(|&i| stepping & 1 << i != 0) {
+            // `Sym3::trace` of the lane's `A`.
             let trace = f64::from(dx[i]) + f64::from(dy[i]) + f64::from(dz[i]);
-            let lambda = lanes.lambda[i];
-            let d = (lambda * lambda).max(trace * 1e-12);
-            if d >= 1e-4 * trace {
-                damping[i] = d as f32;
-            } else {
-                wide |= 1 << i;
+            match f32_damping(trace, lanes.lambda[i]) {
+                Some(d) => damping[i] = d,
+                None => wide |= 1 << i,
             }
         }
         // `solve_damped_f32` in four lanes. (The off-diagonal sums are never −0, so leaving out

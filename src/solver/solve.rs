@@ -459,7 +459,7 @@ pub(crate) struct Control {
     accepted_error: f32,
     restarts_allowed: u32,
     /// Iterations (angle updates) so far.
-    pub iterations: u32,
+    iterations: u32,
     restarts: u32,
     best_error: f32,
     /// Largest null-space angle change of the last step (infinite until a step is taken).
@@ -485,7 +485,7 @@ impl Control {
         control
     }
 
-    /// [`new`](Self::new) in place (keeping the buffer of recorded errors).
+    /// [`new`](Self::new) in place.
     pub fn reset(&mut self, settings: &SolveSettings, reach: f32, pivot_distance: f32) {
         let (lambda, adaptive) = match settings.method {
             Method::DampedLeastSquares { lambda } => (f64::from(lambda * reach), true),
@@ -502,8 +502,7 @@ impl Control {
         self.max_boost = if lambda > 0.0 { f64::from(reach) * 2.0 / lambda } else { 1.0 };
         self.boost = 1.0;
         self.accepted_error = f32::INFINITY;
-        // Beyond the reach sphere no pose does better than stretching out: restarts cannot help.
-        self.restarts_allowed = if pivot_distance > reach { 0 } else { settings.restarts };
+        self.allow_restarts(settings, reach, pivot_distance);
         self.iterations = 0;
         self.restarts = 0;
         self.best_error = f32::INFINITY;
@@ -514,6 +513,13 @@ impl Control {
         self.max_iterations = settings.max_iterations;
         self.stall_iterations = settings.stall_iterations;
         self.record_errors = settings.record_errors;
+    }
+
+    /// Sets whether restarts may be used, from the distance between the first free pivot and
+    /// the target (as [`new`](Self::new) does).
+    pub fn allow_restarts(&mut self, settings: &SolveSettings, reach: f32, pivot_distance: f32) {
+        // Beyond the reach sphere no pose does better than stretching out: restarts cannot help.
+        self.restarts_allowed = if pivot_distance > reach { 0 } else { settings.restarts };
     }
 
     /// Trust region: whether the last step made the error grow and is to be undone. The caller
@@ -1079,14 +1085,23 @@ pub(crate) fn damped_solve(diag: Vec3A, off: Vec3A, lambda: f64, e: Vec3A) -> Op
     let ay = Vec3A::new(off.x, diag.y, off.y);
     let az = Vec3A::new(off.z, off.y, diag.z);
     let a = Sym3::from_cols_f32(ax, ay, az);
-    // A tiny floor keeps an undamped (lambda = 0) solve defined at singular poses.
-    let damping = (lambda * lambda).max(a.trace() * 1e-12);
-    if damping >= 1e-4 * a.trace() {
-        solve_damped_f32([ax, ay, az], damping as f32, e)
+    if let Some(damping) = f32_damping(a.trace(), lambda) {
+        solve_damped_f32([ax, ay, az], damping, e)
     } else {
+        // A tiny floor keeps an undamped (lambda = 0) solve defined at singular poses.
+        let damping = (lambda * lambda).max(a.trace() * 1e-12);
         let y = a.solve_damped_adjugate(damping, DVec3::from(Vec3::from(e)))?;
         Some(Vec3A::from(y.as_vec3()))
     }
+}
+
+/// The damping `λ²` (floored at `trace·1e-12`, which keeps an undamped solve defined at singular
+/// poses) when it keeps `A` (of the given trace) well conditioned enough for an f32 solve, the
+/// usual case with the default damping; `None` when the solve needs f64.
+#[inline]
+pub(crate) fn f32_damping(trace: f64, lambda: f64) -> Option<f32> {
+    let damping = (lambda * lambda).max(trace * 1e-12);
+    (damping >= 1e-4 * trace).then_some(damping as f32)
 }
 
 /// A deterministic pseudo-random value for every free angle (`set(index, angle)`), within its

@@ -1004,6 +1004,20 @@ fn batches_report_bad_input_like_single_solves() {
             );
         }
     }
+    // Lanes whose first forward pass overflows (a finite but huge base): as single solves, an
+    // error and the chain left alone, and the lane goes on with the next chain.
+    let mut big = arm();
+    big.base = Affine3A::from_scale(Vec3::splat(1e37));
+    let mut huge = big.clone();
+    huge.base.translation = glam::Vec3A::splat(3.39e38);
+    let jobs =
+        vec![(big.clone(), target * 1e37), (huge.clone(), target), (huge, target), (big, -target * 1e37)];
+    let (batched, reports, alone, expected) = batch_and_single(&jobs, &SolveSettings::default());
+    assert_eq!(reports[1], Err(SolveError::NonFiniteBase), "overflowing base");
+    for k in 0..jobs.len() {
+        assert_eq!(reports[k], expected[k], "huge bases, job {k}");
+        assert_eq!(format!("{:?}", batched[k]), format!("{:?}", alone[k]), "huge bases, job {k}: angles");
+    }
     let mut reports = vec![Ok::<SolveReport, SolveError>(
         solve(&mut arm(), target, &SolveSettings::default()).expect("valid"),
     )];
