@@ -176,25 +176,32 @@ fn measure(bench: &Bench, contender: Contender) -> Row {
     let mut iterations = Vec::with_capacity(bench.targets.len());
     let mut reached = 0usize;
     let mut total_iterations = 0u64;
-    let mut total_time = 0.0f64;
+    let total_time;
     match contender {
         Contender::Ours(_, method) => {
             let settings = SolveSettings::default().with_method(method);
             let mut solver = Solver::new();
             let mut chain = bench.chain.clone();
+            // Each solve timed on its own, for the median.
             for &target in &bench.targets {
                 chain.clone_from(&bench.chain);
                 let start = Instant::now();
                 let report = solver.solve(&mut chain, target, &settings).expect("valid chain");
-                let t = start.elapsed().as_secs_f64();
-                times.push(t);
-                total_time += t;
+                times.push(start.elapsed().as_secs_f64());
                 total_iterations += u64::from(report.iterations);
                 iterations.push(report.iterations);
                 if chain.effector_position().distance(target) <= tolerance {
                     reached += 1;
                 }
             }
+            // The total again without a pair of clock reads per solve (as the batch row is timed):
+            // the chains copied first, all solves timed at once.
+            let mut chains = vec![bench.chain.clone(); bench.targets.len()];
+            let start = Instant::now();
+            for (chain, &target) in chains.iter_mut().zip(&bench.targets) {
+                black_box(solver.solve(chain, target, &settings).ok());
+            }
+            total_time = start.elapsed().as_secs_f64();
         }
         Contender::OursBatch => {
             // All targets in one batch (the chains are copied outside the timing). A batch has
@@ -264,7 +271,11 @@ fn measure(bench: &Bench, contender: Contender) -> Row {
         rate: reached as f64 / n as f64,
         median_iterations: Some(percentile(&mut iterations.clone(), 50)),
         p95_iterations: Some(percentile(&mut iterations, 95)),
-        total_s: if matches!(contender, Contender::OursBatch) { total_time } else { times.iter().sum() },
+        total_s: if matches!(contender, Contender::Ours(..) | Contender::OursBatch) {
+            total_time
+        } else {
+            times.iter().sum()
+        },
         median_us: median_f64(&mut times) * 1e6,
         ns_per_iteration: total_time * 1e9 / total_iterations.max(1) as f64,
     }
