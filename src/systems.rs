@@ -1009,8 +1009,7 @@ impl GroupJob {
 /// Solves a task's groups: each group's chains in chain order, and the chains solved alone of
 /// all groups together, one wave at a time (the first such chain of every group, then the
 /// second, ...). A wave's chains with equal settings go through [`Solver::solve_batch`], which
-/// solves chains of one rig (the same limb of many characters) four at a time; fewer than
-/// [`BATCH_MIN`] are solved one by one.
+/// solves chains of one rig (the same limb of many characters) four at a time.
 fn solve_groups(groups: &mut [GroupJob], solvers: &mut Solvers, joints: &JointQuery) {
     // A few dozen skeletons at a time: enough chains per wave to fill the lanes, few enough that
     // their data stays in cache between the waves (all of a thousand skeletons per wave: 15%
@@ -1048,12 +1047,7 @@ fn solve_block(groups: &mut [GroupJob], solvers: &mut Solvers, joints: &JointQue
             let reports = &mut solvers.reports;
             reports.clear();
             let jobs = groups.iter_mut().filter(|g| g.selected).map(GroupJob::pending_chain);
-            if count < BATCH_MIN {
-                // Too few to fill the lanes: one by one.
-                reports.extend(jobs.map(|(chain, target)| solvers.chain.solve(chain, target, &settings)));
-            } else {
-                solvers.chain.solve_batch(jobs, &settings, reports);
-            }
+            solvers.chain.solve_batch(jobs, &settings, reports);
             debug_assert_eq!(reports.len(), count, "one result per pending chain");
             let mut results = reports.drain(..);
             for group in groups.iter_mut().filter(|g| g.selected) {
@@ -1068,9 +1062,6 @@ fn solve_block(groups: &mut [GroupJob], solvers: &mut Solvers, joints: &JointQue
         group.collect_changes();
     }
 }
-
-/// Fewer chains of one wave than this are solved one by one rather than in SIMD lanes.
-const BATCH_MIN: usize = 3;
 
 /// Reads and solves every gathered group: in parallel on the compute task pool when there are
 /// several (the bone queries are read-only and shared by the tasks).

@@ -23,6 +23,9 @@ use super::solve::{
 /// Solves in flight at once (the lanes of a 128-bit register).
 pub(crate) const LANES: usize = 4;
 
+/// Fewer chains than this in a batch are solved one by one.
+const BATCH_MIN: usize = 3;
+
 /// Sets lane `i` of `v` to `x` by rewriting the whole register: a vector load that follows a
 /// one-lane store is not forwarded from it and waits for the store to reach the cache (measured:
 /// writing the lanes of a new chain one float at a time made `solve_batch` 10% slower).
@@ -290,8 +293,9 @@ impl Solver {
     /// rotations, limits, stiffness, Euler orders and locked angles; any start angles; any base
     /// of the first chain's uniform scale: turned and moved anywhere) are solved four at a time
     /// in SIMD lanes, which for short chains does about twice the work per second of one solve
-    /// at a time (see the README's benchmark). Any other chain, and every chain when the method
-    /// is not [`Method::DampedLeastSquares`] or a rest-pose pull is set, is solved on its own.
+    /// at a time (see the README's benchmark). Any other chain, every chain when the method is
+    /// not [`Method::DampedLeastSquares`] or a rest-pose pull is set, and a batch of fewer than
+    /// three chains are solved one by one.
     /// Each lane runs its own chain's forward kinematics from its own base, with the operations
     /// of `Solver::solve` in the same order: a chain whose start pose and base give the reach
     /// the first chain gives gets bit for bit the result of `Solver::solve`; any other, the same
@@ -362,6 +366,15 @@ impl Solver {
         for slot in 1..LANES {
             if let Some((chain, k)) = next(&mut batch, reports, slot, &mut controls[slot]) {
                 (chains[slot], index[slot], fresh[slot]) = (Some(chain), k, true);
+            }
+        }
+        if chains.iter().filter(|c| c.is_some()).count() < BATCH_MIN {
+            // The jobs ran out before the lanes filled: one or two chains go faster one by one
+            // (the lanes would do the work of four). Nothing was written to them yet.
+            for (i, chain) in chains.iter_mut().enumerate() {
+                if let Some(chain) = chain.take() {
+                    reports[index[i]] = self.solve(chain, Vec3::from(batch.targets.lane(i)), settings);
+                }
             }
         }
         while chains.iter().any(Option::is_some) {
