@@ -899,9 +899,7 @@ impl Solver {
         if !any {
             return None;
         }
-        let ax = Vec3A::new(diag.x, off.x, off.z);
-        let ay = Vec3A::new(off.x, diag.y, off.y);
-        let az = Vec3A::new(off.z, off.y, diag.z);
+        let [ax, ay, az] = sym_columns(diag, off);
         let a = Sym3::from_cols_f32(ax, ay, az);
         let e64 = DVec3::from(Vec3::from(e));
         let jz64 = DVec3::from(Vec3::from(jz));
@@ -1081,9 +1079,7 @@ fn pseudo_inverse((vals, vecs): ([f64; 3], [DVec3; 3]), threshold: f32, r: DVec3
 /// conditioned (the usual case with the default damping), else in f64. `None` when singular.
 #[inline]
 pub(crate) fn damped_solve(diag: Vec3A, off: Vec3A, lambda: f64, e: Vec3A) -> Option<Vec3A> {
-    let ax = Vec3A::new(diag.x, off.x, off.z);
-    let ay = Vec3A::new(off.x, diag.y, off.y);
-    let az = Vec3A::new(off.z, off.y, diag.z);
+    let [ax, ay, az] = sym_columns(diag, off);
     let a = Sym3::from_cols_f32(ax, ay, az);
     if let Some(damping) = f32_damping(a.trace(), lambda) {
         solve_damped_f32([ax, ay, az], damping, e)
@@ -1093,6 +1089,12 @@ pub(crate) fn damped_solve(diag: Vec3A, off: Vec3A, lambda: f64, e: Vec3A) -> Op
         let y = a.solve_damped_adjugate(damping, DVec3::from(Vec3::from(e)))?;
         Some(Vec3A::from(y.as_vec3()))
     }
+}
+
+/// The columns of the symmetric `A` given by its diagonal and its (xy, yz, zx) entries.
+#[inline]
+fn sym_columns(diag: Vec3A, off: Vec3A) -> [Vec3A; 3] {
+    [Vec3A::new(diag.x, off.x, off.z), Vec3A::new(off.x, diag.y, off.y), Vec3A::new(off.z, off.y, diag.z)]
 }
 
 /// The damping `λ²` (floored at `trace·1e-12`, which keeps an undamped solve defined at singular
