@@ -12,7 +12,7 @@
 //! only the reach (a length) is taken from the batch's first chain, so a chain whose reach comes
 //! out the same gets bit for bit the angles and report that `Solver::solve` gives it.
 
-use glam::{Affine3A, BVec4A, Mat3A, Vec3, Vec3A, Vec4};
+use glam::{Affine3A, BVec4A, Mat3A, Mat4, Vec3, Vec3A, Vec4};
 
 use super::chain::{Chain, similarity_scale};
 use super::solve::{
@@ -57,6 +57,20 @@ impl V3x4 {
     #[inline]
     pub fn splat(v: Vec3A) -> Self {
         Self { x: Vec4::splat(v.x), y: Vec4::splat(v.y), z: Vec4::splat(v.z) }
+    }
+
+    /// Four vectors, one per lane (a 4×4 transpose).
+    #[inline]
+    pub fn from_lanes([a, b, c, d]: [Vec3A; LANES]) -> Self {
+        let m = Mat4::from_cols(a.extend(0.0), b.extend(0.0), c.extend(0.0), d.extend(0.0)).transpose();
+        Self { x: m.x_axis, y: m.y_axis, z: m.z_axis }
+    }
+
+    /// The four lanes as vectors (a 4×4 transpose).
+    #[inline]
+    pub fn to_lanes(self) -> [Vec3A; LANES] {
+        let m = Mat4::from_cols(self.x, self.y, self.z, Vec4::ZERO).transpose();
+        [m.x_axis, m.y_axis, m.z_axis, m.w_axis].map(Vec3A::from_vec4)
     }
 
     /// Lane `i` as a vector.

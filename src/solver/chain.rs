@@ -251,6 +251,8 @@ pub(crate) struct Kinematics {
     dof_link: Vec<u32>,
     /// Angle index (0, 1, 2) of each unknown.
     dof_angle: Vec<u8>,
+    /// `dof_link` padded with zeros like `theta`.
+    pivot_of: Vec<u32>,
     /// Angles that are not unknowns and not zero (their factors are constant).
     constants: Vec<f32>,
     /// Whether `prepare` clamped a free angle that is not an unknown (locked by an infinite
@@ -422,7 +424,12 @@ impl Kinematics {
                 }
             }
         }
-        self.axes.resize(n, Vec3A::ZERO);
+        // Padded like `theta` for `columns_by_four`: zero axes, pivots of link 0.
+        self.axes.clear();
+        self.axes.resize(padded, Vec3A::ZERO);
+        self.pivot_of.clear();
+        self.pivot_of.extend_from_slice(&self.dof_link);
+        self.pivot_of.resize(padded, 0);
         self.pivots.resize(chain.links.len(), Vec3A::ZERO);
         self.origins.resize(chain.links.len(), Vec3A::ZERO);
         Ok(())
@@ -693,24 +700,25 @@ impl Kinematics {
         }
     }
 
-    /// The Jacobian after [`forward`](Self::forward): column `k` is the derivative of the
-    /// effector's world position with respect to `theta[k]`.
-    pub fn columns(&self, out: &mut [Vec3A]) {
-        if self.similarity {
-            // `â × (p − pivot)`, with the lever arm shared by the link's angles.
-            let mut last_link = u32::MAX;
-            let mut lever = Vec3A::ZERO;
-            for ((col, axis), &link) in out.iter_mut().zip(&self.axes).zip(&self.dof_link) {
-                if link != last_link {
-                    last_link = link;
-                    lever = self.effector - self.pivots[link as usize];
-                }
-                *col = axis.cross(lever);
+    /// The Jacobian after [`forward`](Self::forward), four unknowns at a time: lane `l` of
+    /// chunk `j` is the derivative of the effector's world position with respect to
+    /// `theta[4j + l]` (zero past the last unknown).
+    #[inline]
+    pub fn columns_by_four<'a>(&self, out: impl Iterator<Item = &'a mut V3x4>) {
+        if !self.similarity {
+            for (j, out) in out.enumerate() {
+                let column = |l: usize| self.column(4 * j + l);
+                let n = self.dof_link.len().min(4 * j + 4) - 4 * j;
+                *out =
+                    V3x4::from_lanes(core::array::from_fn(|l| if l < n { column(l) } else { Vec3A::ZERO }));
             }
-        } else {
-            for (k, col) in out.iter_mut().enumerate() {
-                *col = self.column(k);
-            }
+            return;
+        }
+        // `â × (p − pivot)`, four columns at a time. The padding has zero axes: zero columns.
+        let column = |axis: &Vec3A, link: &u32| axis.cross(self.effector - self.pivots[*link as usize]);
+        let (axes, links) = (self.axes.as_chunks::<4>().0, self.pivot_of.as_chunks::<4>().0);
+        for ((axes, links), out) in axes.iter().zip(links).zip(out) {
+            *out = V3x4::from_lanes(core::array::from_fn(|l| column(&axes[l], &links[l])));
         }
     }
 

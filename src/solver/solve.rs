@@ -2,8 +2,9 @@
 
 use core::fmt;
 
-use glam::{DVec3, Vec3, Vec3A, Vec3Swizzles};
+use glam::{DVec3, Vec3, Vec3A, Vec4};
 
+use super::batch::V3x4;
 use super::chain::{Chain, Kinematics, pivot_frame};
 use super::joint::Dof;
 use super::linalg::{Sym3, solve_damped_f32};
@@ -379,8 +380,6 @@ impl core::error::Error for SolveError {}
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct FreeDof {
     pub link: u32,
-    /// 1 if the last update clamped it at max, -1 at min, 0 otherwise.
-    pub clamped: i8,
     pub weight: f32,
     /// The angle's limits (copied from the joint: read in every step's inner loops).
     pub min: f32,
@@ -393,12 +392,9 @@ pub(crate) struct FreeDof {
 pub struct Solver {
     pub(super) kin: Kinematics,
     pub(super) dofs: Vec<FreeDof>,
-    /// Jacobian columns of the current iteration, one per free angle.
-    cols: Vec<Vec3A>,
-    /// Weight applied this iteration (0 for an angle left out at a limit).
-    active: Vec<f32>,
-    /// Angle changes of the current iteration.
-    delta: Vec<f32>,
+    /// What the step keeps per free angle, four angles at a time: chunk `j` holds angles
+    /// `4j..4j + 4` in its lanes (`theta`'s padding: zeros past the last angle).
+    chunks: Vec<DofChunk>,
     /// The unknowns of the best pose so far.
     best: Vec<f32>,
     /// The latest eigen-decomposition of `A`, the start of the next one.
@@ -409,6 +405,24 @@ pub struct Solver {
     below: Vec<f32>,
     /// The lanes of [`Solver::solve_batch`].
     pub(super) batch: super::batch::Batch,
+}
+
+/// Four free angles as the step sees them, one per lane (see [`Solver::chunks`]); every field
+/// is zero in the lanes past the last angle.
+#[derive(Clone, Copy, Debug, Default)]
+struct DofChunk {
+    /// Weight (inverse stiffness) and limits, from the joints.
+    weight: Vec4,
+    min: Vec4,
+    max: Vec4,
+    /// +1 where the last update clamped the angle at max, −1 at min, else 0.
+    clamped: Vec4,
+    /// Jacobian columns of the current iteration.
+    col: V3x4,
+    /// Weight applied this iteration (0 for an angle left out at a limit).
+    active: Vec4,
+    /// Angle changes of the current iteration.
+    delta: Vec4,
 }
 
 /// What one iteration of a solve does next, decided by [`Control::decide`].
@@ -670,8 +684,8 @@ impl Poses for Solver {
 
     fn randomize(&mut self, seed: u32) {
         random_pose(&self.dofs, seed, |k, angle| self.kin.theta[k] = angle);
-        for d in &mut self.dofs {
-            d.clamped = 0;
+        for chunk in &mut self.chunks {
+            chunk.clamped = Vec4::ZERO;
         }
     }
 }
@@ -792,13 +806,8 @@ impl Solver {
             let unknown = free & weight.cmpgt(Vec3A::ZERO).bitmask();
             for axis in 0..3 {
                 if unknown & 1 << axis != 0 {
-                    dofs[count] = FreeDof {
-                        link: i as u32,
-                        clamped: 0,
-                        weight: weight[axis],
-                        min: min[axis],
-                        max: max[axis],
-                    };
+                    dofs[count] =
+                        FreeDof { link: i as u32, weight: weight[axis], min: min[axis], max: max[axis] };
                     count += 1;
                 }
             }
@@ -809,12 +818,18 @@ impl Solver {
         if self.dofs.is_empty() {
             return Err(SolveError::NoFreeDof);
         }
-        let n = self.dofs.len();
-        self.cols.resize(n, Vec3A::ZERO);
-        self.active.resize(n, 0.0);
-        self.delta.resize(n, 0.0);
         // Poses are stored as `theta`, padded like it.
         let padded = self.kin.theta.len();
+        self.chunks.resize(padded / 4, DofChunk::default());
+        for (chunk, dofs) in self.chunks.iter_mut().zip(self.dofs.chunks(4)) {
+            // Built in registers: a vector load of floats just stored one by one would wait.
+            let lanes = |f: fn(&FreeDof) -> f32| {
+                let lane = |l: usize| dofs.get(l).map_or(0.0, f);
+                Vec4::new(lane(0), lane(1), lane(2), lane(3))
+            };
+            (chunk.weight, chunk.min, chunk.max) = (lanes(|d| d.weight), lanes(|d| d.min), lanes(|d| d.max));
+            chunk.clamped = Vec4::ZERO;
+        }
         self.best.clear();
         self.best.resize(padded, 0.0);
         self.last_eigen = ([0.0; 3], [DVec3::X, DVec3::Y, DVec3::Z]);
@@ -860,43 +875,48 @@ impl Solver {
     fn step(&mut self, e: Vec3A, lambda: f64, settings: &SolveSettings, keep_current: bool) -> Option<f32> {
         let use_limits = settings.use_limits;
         let beta = settings.rest_weight;
-        self.kin.columns(&mut self.cols);
+        self.kin.columns_by_four(self.chunks.iter_mut().map(|chunk| &mut chunk.col));
         // A = J·W·Jᵀ, accumulated column by column in SIMD f32; solved in f32 when damping keeps
         // it well conditioned, else in f64.
         let (mut diag, mut off) = (Vec3A::ZERO, Vec3A::ZERO);
         let mut jz = Vec3A::ZERO;
-        let mut any = false;
-        for (((d, &c), active), &theta) in
-            self.dofs.iter().zip(&self.cols).zip(&mut self.active).zip(&self.kin.theta)
-        {
-            let mut w = d.weight;
+        let mut any = 0;
+        let e4 = V3x4::splat(e);
+        for (chunk, theta) in self.chunks.iter_mut().zip(self.kin.theta.as_chunks::<4>().0) {
+            let (c, theta, clamped) = (&chunk.col, Vec4::from_array(*theta), chunk.clamped);
+            let mut w = chunk.weight;
             if use_limits {
-                let at_max = theta >= d.max - LIMIT_TOLERANCE;
-                let at_min = theta <= d.min + LIMIT_TOLERANCE;
+                let at_max = theta.cmpge(chunk.max - Vec4::splat(LIMIT_TOLERANCE));
+                let at_min = theta.cmple(chunk.min + Vec4::splat(LIMIT_TOLERANCE));
                 // Only an angle on a limit needs the gradient test.
-                if (at_max && (d.clamped > 0 || c.dot(e) > 0.0))
-                    || (at_min && (d.clamped < 0 || c.dot(e) < 0.0))
-                {
-                    w = 0.0;
+                if (at_max | at_min).any() {
+                    let g = c.dot(e4);
+                    let out_max = at_max & (clamped.cmpgt(Vec4::ZERO) | g.cmpgt(Vec4::ZERO));
+                    let out_min = at_min & (clamped.cmplt(Vec4::ZERO) | g.cmplt(Vec4::ZERO));
+                    w = Vec4::select(out_max | out_min, Vec4::ZERO, w);
                 }
             }
-            *active = w;
+            chunk.active = w;
             // Branch-free: an angle left out has w = 0 and adds nothing.
-            any |= w > 0.0;
-            // The six entries of w·c·cᵀ as two vectors: the diagonal and (xy, yz, zx).
-            let wc = c * w;
-            diag += wc * c;
-            off += wc * c.yzx();
-        }
-        if beta > 0.0 {
-            // J·z with z = −β·θ over the angles that take part.
-            for ((&w, &c), &theta) in self.active.iter().zip(&self.cols).zip(&self.kin.theta) {
-                if w > 0.0 {
-                    jz += c * (-beta * theta);
+            any |= w.cmpgt(Vec4::ZERO).bitmask();
+            // The six entries of w·c·cᵀ as two vectors, the diagonal and (xy, yz, zx), added
+            // angle by angle in order.
+            let wc = c.scale(w);
+            let (d, o) = (wc.mul(*c).to_lanes(), wc.mul(c.yzx()).to_lanes());
+            for (d, o) in d.into_iter().zip(o) {
+                diag += d;
+                off += o;
+            }
+            if beta > 0.0 {
+                // J·z with z = −β·θ over the angles that take part.
+                for ((c, w), theta) in c.to_lanes().into_iter().zip(w.to_array()).zip(theta.to_array()) {
+                    if w > 0.0 {
+                        jz += c * (-beta * theta);
+                    }
                 }
             }
         }
-        if !any {
+        if any == 0 {
             return None;
         }
         let [ax, ay, az] = sym_columns(diag, off);
@@ -942,66 +962,56 @@ impl Solver {
         if !(y.is_finite() && y_null.is_finite()) {
             return None;
         }
-        let mut largest = 0.0f32;
-        let mut null_largest = 0.0f32;
-        let deltas = self.active.iter().zip(&self.cols).zip(&mut self.delta);
+        let mut largest = Vec4::ZERO;
+        let mut null_largest = Vec4::ZERO;
+        let (y, y_null) = (V3x4::splat(y), V3x4::splat(y_null));
         if null_space {
-            for (((&w, c), out), &theta) in deltas.zip(&self.kin.theta) {
+            for (chunk, theta) in self.chunks.iter_mut().zip(self.kin.theta.as_chunks::<4>().0) {
+                let (w, c) = (chunk.active, &chunk.col);
                 let mut delta = w * c.dot(y);
-                if w > 0.0 {
-                    let null = -beta * theta - w * c.dot(y_null);
-                    // Finite here: plain compares (`f32::max` would add NaN handling to a loop
-                    // carried dependency).
-                    if null.abs() > null_largest {
-                        null_largest = null.abs();
-                    }
-                    delta += null;
-                }
-                *out = delta;
-                if delta.abs() > largest {
-                    largest = delta.abs();
-                }
+                let moving = w.cmpgt(Vec4::ZERO);
+                let null = -beta * Vec4::from_array(*theta) - w * c.dot(y_null);
+                let null_size = Vec4::select(moving, null.abs(), Vec4::ZERO);
+                null_largest = Vec4::select(null_size.cmpgt(null_largest), null_size, null_largest);
+                delta = Vec4::select(moving, delta + null, delta);
+                chunk.delta = delta;
+                let size = delta.abs();
+                largest = Vec4::select(size.cmpgt(largest), size, largest);
             }
         } else {
-            for ((&w, c), out) in deltas {
-                let delta = w * c.dot(y);
-                *out = delta;
-                // Finite here (y is checked above): a plain compare. `f32::max` would add NaN
-                // handling to this loop-carried dependency (measured 4-8% of a solve).
-                if delta.abs() > largest {
-                    largest = delta.abs();
-                }
+            for chunk in &mut self.chunks {
+                let delta = chunk.active * chunk.col.dot(y);
+                chunk.delta = delta;
+                // A NaN is never larger: `largest` stays finite (y is checked above).
+                let size = delta.abs();
+                largest = Vec4::select(size.cmpgt(largest), size, largest);
             }
         }
+        let (largest, null_largest) = (largest.max_element(), null_largest.max_element());
         if !(largest > 0.0) {
             return None;
         }
         let scale = if largest * settings.step > cap { cap / largest } else { settings.step };
-        let update = |d: &mut FreeDof, old: f32, delta: f32| {
-            let theta = old + scale * delta;
-            d.clamped = 0;
+        let update = |chunk: &mut DofChunk, old: &[f32; 4]| -> [f32; 4] {
+            let new = Vec4::from_array(*old) + scale * chunk.delta;
             if !use_limits {
-                return theta;
+                chunk.clamped = Vec4::ZERO;
+                return new.into();
             }
-            if theta > d.max {
-                d.clamped = 1;
-                d.max
-            } else if theta < d.min {
-                d.clamped = -1;
-                d.min
-            } else {
-                theta
-            }
+            let above = new.cmpgt(chunk.max);
+            let below = !above & new.cmplt(chunk.min);
+            chunk.clamped = Vec4::select(above, Vec4::ONE, Vec4::select(below, Vec4::NEG_ONE, Vec4::ZERO));
+            Vec4::select(above, chunk.max, Vec4::select(below, chunk.min, new)).into()
         };
-        let dofs = self.dofs.iter_mut().zip(&self.delta);
         if keep_current {
             core::mem::swap(&mut self.kin.theta, &mut self.saved);
-            for ((d, &delta), (new, &old)) in dofs.zip(self.kin.theta.iter_mut().zip(&self.saved)) {
-                *new = update(d, old, delta);
+            let poses = self.kin.theta.as_chunks_mut::<4>().0.iter_mut().zip(self.saved.as_chunks::<4>().0);
+            for (chunk, (new, old)) in self.chunks.iter_mut().zip(poses) {
+                *new = update(chunk, old);
             }
         } else {
-            for ((d, &delta), angle) in dofs.zip(&mut self.kin.theta) {
-                *angle = update(d, *angle, delta);
+            for (chunk, angles) in self.chunks.iter_mut().zip(self.kin.theta.as_chunks_mut::<4>().0) {
+                *angles = update(chunk, angles);
             }
         }
         Some(null_largest * scale)
@@ -1028,11 +1038,15 @@ impl Solver {
         // Per direction: Σₖ |ĉₖ·uᵢ|·‖ĉₖ‖ and maxₖ |ĉₖ·uᵢ|.
         let mut sum = [0.0f64; 3];
         let mut max = [0.0f64; 3];
-        for (c, &w) in self.cols.iter().zip(&self.active) {
+        let lanes = self
+            .chunks
+            .iter()
+            .flat_map(|chunk| chunk.col.to_lanes().into_iter().zip(chunk.active.to_array()));
+        for (c, w) in lanes {
             if w <= 0.0 {
                 continue;
             }
-            let c = DVec3::from(Vec3::from(*c)) * f64::from(w).sqrt();
+            let c = DVec3::from(Vec3::from(c)) * f64::from(w).sqrt();
             let norm = c.length();
             for i in 0..3 {
                 let p = c.dot(vecs[i]).abs();
