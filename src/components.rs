@@ -51,7 +51,7 @@ pub struct Bone {
     /// Resistance per angle (default 1): an angle of stiffness 10 moves a tenth as readily.
     pub stiffness: Vec3,
     /// The rest rotation (local). `None` until the plugin captures the `Transform`'s rotation
-    /// at the first frame it sees the bone.
+    /// at the first frame it sees the bone; setting it back to `None` captures it again.
     pub rest: Option<Quat>,
     /// Orientation of the frame whose X, Y and Z axes the Euler angles turn about, relative to
     /// the rest frame (default identity). Rig presets set it so that a hinge's angle turns about
@@ -59,7 +59,9 @@ pub struct Bone {
     pub frame: Quat,
     /// The IK angles the plugin last read or wrote, radians. Written by the plugin; they keep
     /// the Euler representation continuous from frame to frame (a rotation has several Euler
-    /// triples, and only one may be within the limits).
+    /// triples, and only one may be within the limits). The plugin's writes do not mark the
+    /// `Bone` changed (it would be every bone, every frame): `Changed<Transform>` shows what
+    /// IK moved.
     pub angles: Vec3,
     /// The rotation the plugin last wrote to the `Transform`: while the `Transform` still holds
     /// it, `angles` are used as they are instead of being recovered from the rotation.

@@ -7,6 +7,7 @@
 #[cfg(feature = "gltf")]
 use bevy::asset::LoadState;
 use bevy::ecs::entity::EntityHashMap;
+use bevy::ecs::system::SystemParam;
 use bevy::math::Affine3A;
 use bevy::prelude::*;
 use bevy::tasks::{ComputeTaskPool, TaskPool};
@@ -136,6 +137,9 @@ pub(crate) struct IkFrame {
     group_of: EntityHashMap<usize>,
     /// Chains that could not be gathered.
     problems: Vec<(Entity, IkProblem)>,
+    /// Whether last frame's grouping may be reused when nothing it depends on changed (see
+    /// [`GroupingChanges`]): set after a grouping without problems.
+    reusable: bool,
     /// Solvers reused across frames, one per parallel task.
     solvers: Vec<Solvers>,
 }
@@ -259,7 +263,11 @@ pub(crate) fn resolve_chains_by_name(
 }
 
 /// Captures the rest rotation of bones that have none yet, from their current `Transform`.
-pub(crate) fn capture_rest(mut bones: Query<(&mut Bone, &Transform)>) {
+///
+/// Only new or changed bones can have lost their rest rotation: the plugin's own writes to
+/// `Bone::angles` bypass change detection, so a skeleton's thousands of bones are not read
+/// every frame.
+pub(crate) fn capture_rest(mut bones: Query<(&mut Bone, &Transform), Changed<Bone>>) {
     for (mut bone, transform) in &mut bones {
         if bone.rest.is_none() {
             bone.rest = Some(transform.rotation);
@@ -395,18 +403,45 @@ fn world_of(line: &[Entity], joints: &JointQuery) -> Affine3A {
 }
 
 impl GroupJob {
+    /// Starts the group of skeleton `root`, with no chains yet.
     fn reset(&mut self, root: Entity) {
         self.root = Some(root);
+        self.chains.clear();
+        self.pins.clear();
+    }
+
+    /// Clears what is read and solved each frame, keeping the chains and pins (in the parallel
+    /// task, at the start of [`begin`](Self::begin)).
+    fn clear_frame(&mut self) {
         self.skeleton.clear(Affine3A::IDENTITY);
         self.entities.clear();
         self.movable.clear();
         self.gathered.clear();
         self.index.clear();
-        self.chains.clear();
         self.changed.clear();
         self.stale.clear();
         self.refreshed.clear();
-        self.pins.clear();
+        for job in &mut self.chains {
+            job.gathered = None;
+            job.outcome = None;
+        }
+    }
+
+    /// Reads the root's `IkRootMotion` (if any) for this frame.
+    fn read_root_motion(&mut self, root_motion: &Query<(&IkRootMotion, &Transform)>) {
+        self.floating_root = false;
+        self.root_home = None;
+        if let Some(Ok((motion, transform))) = self.root.map(|root| root_motion.get(root)) {
+            // Home is where the game put the root: unchanged since IK wrote it, the stored
+            // home; otherwise the game moved it, and that is home now.
+            let home = match motion.home {
+                Some(home) if motion.written == Some(*transform) => home,
+                _ => *transform,
+            };
+            self.floating_root = true;
+            self.root_home = Some(home);
+            self.root_return = motion.return_weight;
+        }
     }
 
     /// Walks up from `entity` like [`ancestor_line`], but stops at the first joint already in
@@ -517,17 +552,77 @@ impl GroupJob {
     }
 }
 
+/// What the grouping of chains into skeletons depends on, beyond the bones' poses: the chains,
+/// their targets' `IkTarget`s, the pins and the hierarchy (`ChildOf`, and which entities have a
+/// `Transform`).
+#[derive(SystemParam)]
+pub(crate) struct GroupingChanges<'w, 's> {
+    chains: Query<'w, 's, (), Changed<IkChain>>,
+    targets: Query<'w, 's, (), Changed<IkTarget>>,
+    pins: Query<'w, 's, (), Added<IkPin>>,
+    parents: Query<'w, 's, (), Changed<ChildOf>>,
+    removed_chains: RemovedComponents<'w, 's, IkChain>,
+    removed_targets: RemovedComponents<'w, 's, IkTarget>,
+    removed_pins: RemovedComponents<'w, 's, IkPin>,
+    removed_parents: RemovedComponents<'w, 's, ChildOf>,
+    removed_transforms: RemovedComponents<'w, 's, Transform>,
+}
+
+impl GroupingChanges<'_, '_> {
+    /// Whether anything the grouping depends on changed since the last frame. Reads every
+    /// removal list to the end, so each removal is seen once.
+    fn any(&mut self) -> bool {
+        let removed = [
+            self.removed_chains.is_empty(),
+            self.removed_targets.is_empty(),
+            self.removed_pins.is_empty(),
+            self.removed_parents.is_empty(),
+            self.removed_transforms.is_empty(),
+        ]
+        .contains(&false);
+        self.removed_chains.clear();
+        self.removed_targets.clear();
+        self.removed_pins.clear();
+        self.removed_parents.clear();
+        self.removed_transforms.clear();
+        removed
+            || !self.chains.is_empty()
+            || !self.targets.is_empty()
+            || !self.pins.is_empty()
+            || !self.parents.is_empty()
+    }
+}
+
+/// Whether `root` is still the top of its hierarchy as [`root_of`] finds it: it exists with a
+/// `Transform`, and has no parent with one.
+fn still_root(root: Option<Entity>, joints: &JointQuery) -> bool {
+    match root.map(|root| joints.get(root)) {
+        Some(Ok((_, parent, _))) => parent.is_none_or(|p| joints.get(p.parent()).is_err()),
+        _ => false,
+    }
+}
+
 /// Sorts every chain into its skeleton's group (cheap checks only; the bones are read by
-/// [`solve_chains`], in parallel).
+/// [`solve_chains`], in parallel). When nothing the grouping depends on changed since a frame
+/// whose grouping had no problems, that grouping is kept and only the root motion is read again.
 pub(crate) fn gather_chains(
     chains: Query<(Entity, &IkChain)>,
     targets: Query<&IkTarget>,
     pins: Query<Entity, With<IkPin>>,
     root_motion: Query<(&IkRootMotion, &Transform)>,
     joints: JointQuery,
+    mut changes: GroupingChanges,
     mut frame: ResMut<IkFrame>,
 ) {
     let frame = &mut *frame;
+    let changed = changes.any();
+    let used = frame.used;
+    if frame.reusable && !changed && frame.groups[..used].iter().all(|g| still_root(g.root, &joints)) {
+        for group in &mut frame.groups[..used] {
+            group.read_root_motion(&root_motion);
+        }
+        return;
+    }
     frame.used = 0;
     frame.problems.clear();
     frame.group_of.clear();
@@ -555,21 +650,9 @@ pub(crate) fn gather_chains(
                 }
                 let g = frame.used;
                 frame.used += 1;
-                frame.groups[g].reset(root);
                 let group = &mut frame.groups[g];
-                group.floating_root = false;
-                group.root_home = None;
-                if let Ok((motion, transform)) = root_motion.get(root) {
-                    // Home is where the game put the root: unchanged since IK wrote it, the
-                    // stored home; otherwise the game moved it, and that is home now.
-                    let home = match motion.home {
-                        Some(home) if motion.written == Some(*transform) => home,
-                        _ => *transform,
-                    };
-                    group.floating_root = true;
-                    group.root_home = Some(home);
-                    group.root_return = motion.return_weight;
-                }
+                group.reset(root);
+                group.read_root_motion(&root_motion);
                 frame.group_of.insert(root, g);
                 g
             }
@@ -608,6 +691,7 @@ pub(crate) fn gather_chains(
             group.chains.sort_by_key(|job| (job.order, job.entity));
         }
     }
+    frame.reusable = frame.problems.is_empty();
 }
 
 /// Maps a solver error on a chain built from `sc` to a problem naming the entity.
@@ -693,6 +777,7 @@ impl GroupJob {
     /// Reads the group's bones and sorts its chains into sets solved together; the solving is
     /// then done by [`advance`](Self::advance), one chain or full-body set at a time.
     fn begin(&mut self, joints: &JointQuery) {
+        self.clear_frame();
         let mut chains = core::mem::take(&mut self.chains);
         for job in &mut chains {
             match self.gather(job, joints) {
@@ -1134,6 +1219,8 @@ pub(crate) fn write_back(
             if let Ok((mut transform, bone)) = transforms.get_mut(group.entities[i]) {
                 transform.rotation = rotation;
                 if let Some(mut bone) = bone {
+                    // The plugin's bookkeeping: not a change other systems need to see.
+                    let bone = bone.bypass_change_detection();
                     bone.angles = joint.angles;
                     bone.written = Some(rotation);
                 }
@@ -1141,6 +1228,7 @@ pub(crate) fn write_back(
         }
         for &i in &group.refreshed {
             if let Ok((transform, Some(mut bone))) = transforms.get_mut(group.entities[i]) {
+                let bone = bone.bypass_change_detection();
                 bone.angles = group.gathered[i];
                 bone.written = Some(transform.rotation);
             }

@@ -479,3 +479,107 @@ fn a_crowd_of_one_rig_solves_like_one_character() {
     assert!(bones_within_limits(app.world_mut()), "limits kept");
     assert!(all_transforms_finite_except(app.world_mut(), &[bad_target]), "no NaN spread");
 }
+
+/// A root with a two-bone arm at `at`; returns (root, shoulder, hand).
+fn spawn_arm(world: &mut World, at: Vec3) -> (Entity, Entity, Entity) {
+    let root = world.spawn(Transform::from_translation(at)).id();
+    let shoulder = world.spawn((Transform::from_xyz(0.0, 1.5, 0.0), Bone::new(Dof::XYZ), ChildOf(root))).id();
+    let elbow =
+        world.spawn((Transform::from_xyz(0.3, 0.0, 0.0), Bone::new(Dof::XYZ), ChildOf(shoulder))).id();
+    let hand = world.spawn((Transform::from_xyz(0.3, 0.0, 0.0), ChildOf(elbow))).id();
+    (root, shoulder, hand)
+}
+
+/// Runs three frames (the grouping is kept from the second on) and checks that `chain` reaches
+/// `target` with its end `hand`.
+fn reaches_for_frames(app: &mut App, chain: Entity, hand: Entity, target: Vec3, what: &str) {
+    for frame in 0..3 {
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        assert!(status.problem.is_none() && status.reached, "{what}, frame {frame}: {status:?}");
+        let at = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
+        assert!(
+            at.distance(target) <= 1.01e-4,
+            "{what}, frame {frame}: hand {} from the target",
+            at.distance(target)
+        );
+    }
+}
+
+#[test]
+fn grouping_follows_hierarchy_chain_and_pin_changes() {
+    let mut app = test_app();
+    let (root_a, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
+    let (root_b, _, _) = spawn_arm(app.world_mut(), Vec3::new(5.0, 0.0, 0.0));
+    let first = Vec3::new(0.3, 1.7, 0.2);
+    let target = app.world_mut().spawn((Transform::from_translation(first), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4)).id();
+    reaches_for_frames(&mut app, chain, hand, first, "at the start");
+
+    // The arm moves to the other skeleton: its root is B's now (a kept grouping would put it
+    // in A's group and find it disconnected).
+    app.world_mut().entity_mut(shoulder).insert(ChildOf(root_b));
+    let second = Vec3::new(5.3, 1.6, 0.25);
+    app.world_mut().get_mut::<Transform>(target).expect("target").translation = second;
+    reaches_for_frames(&mut app, chain, hand, second, "reparented to another skeleton");
+
+    // B's root gets a parent: the skeleton's root changes.
+    let top = app.world_mut().spawn(Transform::from_xyz(0.0, 0.0, 0.0)).id();
+    app.world_mut().entity_mut(root_b).insert(ChildOf(top));
+    reaches_for_frames(&mut app, chain, hand, second, "under a new root");
+
+    // A parent of the root that had no Transform gains one: only the root check sees it.
+    let bare = app.world_mut().spawn_empty().id();
+    app.world_mut().entity_mut(top).insert(ChildOf(bare));
+    reaches_for_frames(&mut app, chain, hand, second, "under a parent without Transform");
+    app.world_mut().entity_mut(bare).insert(Transform::from_xyz(0.0, 0.0, 0.0));
+    reaches_for_frames(&mut app, chain, hand, second, "after the parent gained a Transform");
+
+    // The chain is pointed at another target.
+    let third = Vec3::new(5.25, 1.75, -0.2);
+    let other = app.world_mut().spawn((Transform::from_translation(third), IkTarget::default())).id();
+    app.world_mut().get_mut::<IkChain>(chain).expect("chain").target = other;
+    reaches_for_frames(&mut app, chain, hand, third, "with a new target");
+
+    // A pin on the hand's skeleton: the chain is then solved with it (the hand still reaches,
+    // and the pinned bone keeps its world pose).
+    let pinned = spawn_arm(app.world_mut(), Vec3::ZERO).1;
+    app.world_mut().entity_mut(pinned).insert(ChildOf(root_b));
+    app.update();
+    let before = app.world().get::<GlobalTransform>(pinned).expect("pinned").translation();
+    app.world_mut().entity_mut(pinned).insert(IkPin);
+    reaches_for_frames(&mut app, chain, hand, third, "with a pin");
+    let after = app.world().get::<GlobalTransform>(pinned).expect("pinned").translation();
+    assert!(after.distance(before) < 1e-4, "the pinned bone moved by {}", after.distance(before));
+
+    // Old skeleton A is gone; a second chain on a new arm joins.
+    app.world_mut().entity_mut(root_a).despawn();
+    let (_, shoulder_c, hand_c) = spawn_arm(app.world_mut(), Vec3::new(-5.0, 0.0, 0.0));
+    let fourth = Vec3::new(-4.7, 1.65, 0.2);
+    let target_c = app.world_mut().spawn((Transform::from_translation(fourth), IkTarget::default())).id();
+    let chain_c = app.world_mut().spawn(IkChain::new(shoulder_c, hand_c, target_c).with_epsilon(1e-4)).id();
+    reaches_for_frames(&mut app, chain_c, hand_c, fourth, "a chain added later");
+    reaches_for_frames(&mut app, chain, hand, third, "the first chain beside it");
+    // And the first chain removed: the other goes on.
+    app.world_mut().entity_mut(chain).despawn();
+    reaches_for_frames(&mut app, chain_c, hand_c, fourth, "after the first chain was despawned");
+}
+
+#[test]
+fn rest_rotation_is_captured_again_when_cleared() {
+    let mut app = test_app();
+    let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
+    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.7, 0.2), IkTarget::default())).id();
+    app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4));
+    app.update();
+    let rest = app.world().get::<Bone>(shoulder).expect("bone").rest;
+    assert_eq!(rest, Some(Quat::IDENTITY), "captured at the first frame");
+    app.update();
+    // IK has turned the shoulder; clearing the rest captures the current rotation.
+    let turned = app.world().get::<Transform>(shoulder).expect("shoulder").rotation;
+    assert!(turned.angle_between(Quat::IDENTITY) > 1e-3, "IK turned the shoulder");
+    app.world_mut().get_mut::<Bone>(shoulder).expect("bone").rest = None;
+    app.update();
+    let rest = app.world().get::<Bone>(shoulder).expect("bone").rest.expect("captured again");
+    assert!(rest.abs_diff_eq(turned, 1e-6), "captured from the Transform: {rest} vs {turned}");
+}
