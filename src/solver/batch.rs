@@ -14,7 +14,7 @@
 
 use glam::{Affine3A, BVec4A, Mat3A, Mat4, Vec3, Vec3A, Vec4};
 
-use super::chain::{Chain, similarity_scale};
+use super::chain::{Chain, same_joints, similarity_scale};
 use super::solve::{
     Control, Decision, FreeDof, LIMIT_TOLERANCE, Method, Poses, SolveError, SolveReport, SolveSettings,
     Solver, damped_solve, f32_damping, random_pose,
@@ -247,7 +247,7 @@ pub(crate) struct Batch {
     active: Vec<Vec4>,
     delta: Vec<Vec4>,
     /// Bitmask of each link's unknowns.
-    unknown: Vec<u32>,
+    unknown: Vec<u8>,
     /// The template's base scale.
     base_scale: f32,
     /// The first link with a free angle (its pivot decides whether restarts can help).
@@ -512,9 +512,6 @@ impl Batch {
     /// angles of the unknowns); else `false`.
     fn admit(&mut self, chain: &Chain, lane: usize, settings: &SolveSettings) -> bool {
         let template = &self.template;
-        if chain.links.len() != template.links.len() || chain.effector != template.effector {
-            return false;
-        }
         // Any base that is a rotation and the template's uniform scale (the reach, a length, is
         // the template's): the lane's forward pass starts from it.
         let scale = if chain.base.matrix3 == template.base.matrix3 {
@@ -527,45 +524,25 @@ impl Batch {
         {
             return false;
         }
+        if !same_joints(chain, template, &self.unknown) {
+            return false;
+        }
+        // The start pose, as `Kinematics::prepare` (and `restart`) clamps it.
         let mut k = 0;
-        for ((a, b), &unknown) in chain.links.iter().zip(&template.links).zip(&self.unknown) {
-            let (ja, jb) = (&a.joint, &b.joint);
-            let angles = Vec3A::from(ja.angles);
-            // The angles that are not unknowns are part of the rig; the unknowns must be finite.
-            let same_angles = angles.cmpeq(Vec3A::from(jb.angles)).bitmask() | unknown == 0b111;
-            let finite = angles.is_finite_mask().bitmask() & unknown == unknown;
-            let v = |x: Vec3| Vec3A::from(x);
-            let q = |x: glam::Quat| Vec4::from(x);
-            let same = v(ja.translation).cmpeq(v(jb.translation))
-                & v(ja.scale).cmpeq(v(jb.scale))
-                & v(ja.min).cmpeq(v(jb.min))
-                & v(ja.max).cmpeq(v(jb.max))
-                & v(ja.stiffness).cmpeq(v(jb.stiffness));
-            let same_rotations = q(ja.rest).cmpeq(q(jb.rest)) & q(ja.frame).cmpeq(q(jb.frame));
-            if !(same_angles
-                && finite
-                && same.all()
-                && same_rotations.all()
-                && a.direction == b.direction
-                && ja.euler == jb.euler
-                && ja.dof == jb.dof)
-            {
-                return false;
-            }
-            if unknown != 0 {
-                // As `Kinematics::prepare` clamps the start pose.
-                let start = if settings.use_limits {
-                    angles.max(Vec3A::from(ja.min)).min(Vec3A::from(ja.max))
-                } else {
-                    angles
-                };
-                for axis in (0..3).filter(|&axis| unknown & 1 << axis != 0) {
-                    put(&mut self.kin.theta[k], lane, start[axis]);
-                    self.saved[k].as_mut()[lane] = 0.0;
-                    self.best[k].as_mut()[lane] = 0.0;
-                    self.clamped[k].as_mut()[lane] = 0.0;
-                    k += 1;
-                }
+        for (link, &unknown) in chain.links.iter().zip(&self.unknown).filter(|&(_, &u)| u != 0) {
+            let j = &link.joint;
+            let angles = Vec3A::from(j.angles);
+            let start = if settings.use_limits {
+                angles.max(Vec3A::from(j.min)).min(Vec3A::from(j.max))
+            } else {
+                angles
+            };
+            for axis in (0..3).filter(|&axis| unknown & 1 << axis != 0) {
+                put(&mut self.kin.theta[k], lane, start[axis]);
+                self.saved[k].as_mut()[lane] = 0.0;
+                self.best[k].as_mut()[lane] = 0.0;
+                self.clamped[k].as_mut()[lane] = 0.0;
+                k += 1;
             }
         }
         self.kin.set_base(lane, &chain.base, scale.recip());

@@ -271,6 +271,8 @@ pub(crate) struct Kinematics {
     origins: Vec<Vec3A>,
     /// Whether the similarity path is used.
     pub similarity: bool,
+    /// Whether every joint's scale is uniform (the similarity path, given a similarity base).
+    uniform_links: bool,
     /// The chain's base frame and effector offset.
     base: Affine3A,
     effector_local: Vec3A,
@@ -328,7 +330,8 @@ impl Kinematics {
         self.base = chain.base;
         self.effector_local = Vec3A::from(chain.effector);
         self.base_inv_scale = base_scale.map_or(1.0, f32::recip);
-        self.similarity = base_scale.is_some() && chain.links.iter().all(|l| uniform_scale(l.joint.scale));
+        self.uniform_links = chain.links.iter().all(|l| uniform_scale(l.joint.scale));
+        self.similarity = base_scale.is_some() && self.uniform_links;
         // Sized for the most unknowns there can be and written by index (cheaper than pushes);
         // cut to length below. `theta` past the last unknown stays zero.
         let most = 3 * chain.links.len() + 4;
@@ -433,6 +436,40 @@ impl Kinematics {
         self.pivots.resize(chain.links.len(), Vec3A::ZERO);
         self.origins.resize(chain.links.len(), Vec3A::ZERO);
         Ok(())
+    }
+
+    /// Takes `base` as the base of the prepared chain, unless that would change the path (a
+    /// base that is not a similarity on the similarity path, or the other way round): then
+    /// returns `false` and changes nothing.
+    pub fn rebase(&mut self, base: &Affine3A) -> bool {
+        let base_scale = similarity_scale(base.matrix3);
+        if (base_scale.is_some() && self.uniform_links) != self.similarity {
+            return false;
+        }
+        self.base = *base;
+        self.base_inv_scale = base_scale.map_or(1.0, f32::recip);
+        true
+    }
+
+    /// Copies the start pose of `chain`, a chain with the prepared joints (see
+    /// [`same_joints`]), into [`theta`](Self::theta) as [`prepare`](Self::prepare) does
+    /// (clamped into the limits with `clamp`). `unknown` is the bitmask of each link's unknowns.
+    pub fn restart(&mut self, chain: &Chain, unknown: &[u8], clamp: bool) {
+        let mut k = 0;
+        for (link, &unknown) in chain.links.iter().zip(unknown) {
+            if unknown == 0 {
+                continue;
+            }
+            let j = &link.joint;
+            let a = Vec3A::from(j.angles);
+            let start = if clamp { a.max(Vec3A::from(j.min)).min(Vec3A::from(j.max)) } else { a };
+            for (axis, start) in start.to_array().into_iter().enumerate() {
+                if unknown & 1 << axis != 0 {
+                    self.theta[k] = start;
+                    k += 1;
+                }
+            }
+        }
     }
 
     /// Number of links.
@@ -768,6 +805,35 @@ impl Kinematics {
         let reach = first.map_or(0.0, |i| below[pivot_frame(&chain.links[i], i)]);
         (reach, first)
     }
+}
+
+/// Whether `chain` has the joints of `rig`, a chain prepared with `unknown` (the bitmask of each
+/// link's unknowns): bit for bit the same links and effector and the same angles except the
+/// unknowns, which must be finite. The bases are not compared.
+pub(crate) fn same_joints(chain: &Chain, rig: &Chain, unknown: &[u8]) -> bool {
+    let v = |a: Vec3, b: Vec3| a.to_array().map(f32::to_bits) == b.to_array().map(f32::to_bits);
+    let q = |a: glam::Quat, b: glam::Quat| a.to_array().map(f32::to_bits) == b.to_array().map(f32::to_bits);
+    chain.links.len() == rig.links.len()
+        && chain.links.len() == unknown.len()
+        && v(chain.effector, rig.effector)
+        && chain.links.iter().zip(&rig.links).zip(unknown).all(|((a, b), &unknown)| {
+            let (ja, jb) = (&a.joint, &b.joint);
+            let angles_fit = (0..3).all(|axis| {
+                let (x, y) = (ja.angles[axis], jb.angles[axis]);
+                if unknown & 1 << axis != 0 { x.is_finite() } else { x.to_bits() == y.to_bits() }
+            });
+            v(ja.translation, jb.translation)
+                && angles_fit
+                && a.direction == b.direction
+                && ja.euler == jb.euler
+                && ja.dof == jb.dof
+                && v(ja.scale, jb.scale)
+                && v(ja.min, jb.min)
+                && v(ja.max, jb.max)
+                && v(ja.stiffness, jb.stiffness)
+                && q(ja.rest, jb.rest)
+                && q(ja.frame, jb.frame)
+        })
 }
 
 /// The frame whose origin is link `i`'s pivot: frame `i + 1` for a forward link (the joint's own

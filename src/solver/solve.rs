@@ -5,7 +5,7 @@ use core::fmt;
 use glam::{DVec3, Vec3, Vec3A, Vec4};
 
 use super::batch::V3x4;
-use super::chain::{Chain, Kinematics, pivot_frame};
+use super::chain::{Chain, Kinematics, pivot_frame, same_joints};
 use super::joint::Dof;
 use super::linalg::{Sym3, solve_damped_f32};
 
@@ -387,7 +387,10 @@ pub(crate) struct FreeDof {
 }
 
 /// Reusable solver state. Keep one per thread and call [`Solver::solve`] as often as needed:
-/// after the first solve of a given chain size it allocates nothing.
+/// after the first solve of a given chain size it allocates nothing. A chain with the same
+/// joints as the last one it prepared (the same rig: any start angles, any base of the same
+/// kind, the same `use_limits`) skips the validation and set-up of the joints, which on short
+/// chains is a good part of a solve; the results are bit for bit those of a fresh solver.
 #[derive(Clone, Debug, Default)]
 pub struct Solver {
     pub(super) kin: Kinematics,
@@ -403,8 +406,22 @@ pub struct Solver {
     /// least-squares trust region, or the best pose so far for the other methods.
     saved: Vec<f32>,
     below: Vec<f32>,
+    /// The chain last prepared without error, to recognise the same joints again.
+    prepared: Prepared,
     /// The lanes of [`Solver::solve_batch`].
     pub(super) batch: super::batch::Batch,
+}
+
+/// The chain a [`Solver`] last prepared without error. A chain with the same joints (any start
+/// angles, any base of the same kind; see [`same_joints`]) and the same `use_limits` reuses
+/// that preparation: only the start pose and the base are copied in.
+#[derive(Clone, Debug, Default)]
+struct Prepared {
+    valid: bool,
+    chain: Chain,
+    /// Per link, the bitmask of its unknowns.
+    unknown: Vec<u8>,
+    use_limits: bool,
 }
 
 /// Four free angles as the step sees them, one per lane (see [`Solver::chunks`]); every field
@@ -769,6 +786,27 @@ impl Solver {
         if !(chain.base.is_finite() && chain.effector.is_finite()) {
             return Err(SolveError::NonFiniteBase);
         }
+        let prepared = &self.prepared;
+        if prepared.valid
+            && prepared.use_limits == settings.use_limits
+            && same_joints(chain, &prepared.chain, &prepared.unknown)
+            && self.kin.rebase(&chain.base)
+        {
+            // The joints were validated and listed when they were prepared: only the start
+            // pose changes (and the base, which `rebase` took).
+            self.kin.restart(chain, &prepared.unknown, settings.use_limits);
+            for chunk in &mut self.chunks {
+                chunk.clamped = Vec4::ZERO;
+            }
+            self.best.fill(0.0);
+            self.saved.fill(0.0);
+            self.last_eigen = ([0.0; 3], [DVec3::X, DVec3::Y, DVec3::Z]);
+            return Ok(());
+        }
+        self.prepared.valid = false;
+        self.prepared.unknown.clear();
+        self.prepared.unknown.resize(chain.links.len(), 0);
+        let unknowns = &mut self.prepared.unknown;
         // One pass: each joint is validated, its free angles listed in `dofs` and copied into
         // the kinematics as unknowns, in the same order (link, then angle).
         // Sized for the most free angles there can be and written by index; cut to length below.
@@ -811,8 +849,8 @@ impl Solver {
                     count += 1;
                 }
             }
-            let unknowns = Dof::from_bits(unknown as u8);
-            Ok(unknowns)
+            unknowns[i] = unknown as u8;
+            Ok(Dof::from_bits(unknown as u8))
         })?;
         self.dofs.truncate(count);
         if self.dofs.is_empty() {
@@ -835,6 +873,9 @@ impl Solver {
         self.last_eigen = ([0.0; 3], [DVec3::X, DVec3::Y, DVec3::Z]);
         self.saved.clear();
         self.saved.resize(padded, 0.0);
+        self.prepared.chain.clone_from(chain);
+        self.prepared.use_limits = settings.use_limits;
+        self.prepared.valid = true;
         Ok(())
     }
 

@@ -1024,3 +1024,68 @@ fn batches_report_bad_input_like_single_solves() {
     Solver::new().solve_batch(core::iter::empty(), &SolveSettings::default(), &mut reports);
     assert!(reports.is_empty(), "an empty batch clears the reports");
 }
+
+#[test]
+fn a_reused_preparation_gives_bit_for_bit_fresh_solves() {
+    // One solver for a stream of chains: runs of the same rig (new start poses, bases turned,
+    // moved, scaled, sheared, a NaN angle, a -0 for a 0, limits on and off, other settings),
+    // interleaved with other rigs. Every report and angle must be what a fresh solver gives.
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(2..=12, false);
+    let turn = prop::array::uniform3(-3.0f32..3.0);
+    let mut reused = Solver::new();
+    let mut previous: Option<Case> = None;
+    let mut solves = 0;
+    for rig in 0..30 {
+        let case = sample(&strategy, &mut runner);
+        for k in 0..12 {
+            let mut chain = case.chain.clone();
+            let start = sample(&strategy, &mut runner);
+            for (link, angles) in chain.links.iter_mut().zip(&start.pose) {
+                for axis in (0..3).filter(|&axis| link.joint.dof.has(axis)) {
+                    // Start angles partly outside the limits (clamped in with `use_limits`).
+                    link.joint.angles[axis] = angles[axis] * 1.5;
+                }
+            }
+            let t = sample(&turn, &mut runner);
+            let rotation = Quat::from_euler(EulerRot::XYZ, t[0], t[1], t[2]);
+            chain.base = match k % 6 {
+                0 => Affine3A::IDENTITY,
+                1 => Affine3A::from_rotation_translation(rotation, Vec3::from(t)),
+                2 => Affine3A::from_scale_rotation_translation(Vec3::splat(0.01), rotation, Vec3::from(t)),
+                3 => Affine3A::from_scale(Vec3::new(1.0, 2.0, 1.0)),
+                _ => Affine3A::from_rotation_translation(rotation, Vec3::ZERO),
+            };
+            match k {
+                7 => chain.links[0].joint.angles.x = f32::NAN,
+                8 => chain.links[0].joint.translation.x = -0.0,
+                _ => {}
+            }
+            let mut goal = case.clone();
+            goal.chain.base = chain.base;
+            let target = if k == 9 { goal.target() * 5.0 } else { goal.target() };
+            let settings = match k {
+                5 => SolveSettings::default().with_limits(false),
+                6 => SolveSettings::default().with_method(Method::selectively_damped()),
+                10 => SolveSettings::default().with_rest_weight(0.1),
+                _ => SolveSettings::default(),
+            };
+            let mut jobs = vec![(chain, target, settings)];
+            if let Some(other) = previous.as_ref().filter(|_| k == 4) {
+                // Back to the previous rig and then to this one.
+                jobs.insert(0, (other.chain.clone(), other.target(), SolveSettings::default()));
+            }
+            for (chain, target, settings) in jobs {
+                let (mut a, mut b) = (chain.clone(), chain);
+                let report = reused.solve(&mut a, target, &settings);
+                let fresh = Solver::new().solve(&mut b, target, &settings);
+                assert_eq!(report, fresh, "rig {rig}, chain {k}: report");
+                // (Compared as text: a NaN angle left as it was is not equal to itself.)
+                assert_eq!(format!("{a:?}"), format!("{b:?}"), "rig {rig}, chain {k}: angles");
+                solves += 1;
+            }
+        }
+        previous = Some(case);
+    }
+    assert!(solves > 360, "{solves} solves");
+}
