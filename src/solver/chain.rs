@@ -816,14 +816,15 @@ pub(crate) fn same_joints(chain: &Chain, rig: &Chain, unknown: &[u8]) -> bool {
     chain.links.len() == rig.links.len()
         && chain.links.len() == unknown.len()
         && v(chain.effector, rig.effector)
+        // The bone lengths first: they tell most other rigs apart cheaply.
+        && chain.links.iter().zip(&rig.links).all(|(a, b)| v(a.joint.translation, b.joint.translation))
         && chain.links.iter().zip(&rig.links).zip(unknown).all(|((a, b), &unknown)| {
             let (ja, jb) = (&a.joint, &b.joint);
             let angles_fit = (0..3).all(|axis| {
                 let (x, y) = (ja.angles[axis], jb.angles[axis]);
                 if unknown & 1 << axis != 0 { x.is_finite() } else { x.to_bits() == y.to_bits() }
             });
-            v(ja.translation, jb.translation)
-                && angles_fit
+            angles_fit
                 && a.direction == b.direction
                 && ja.euler == jb.euler
                 && ja.dof == jb.dof
