@@ -7,6 +7,7 @@
 #[cfg(feature = "gltf")]
 use bevy::asset::LoadState;
 use bevy::ecs::entity::EntityHashMap;
+use bevy::ecs::entity_disabling::Disabled;
 use bevy::ecs::system::SystemParam;
 use bevy::math::Affine3A;
 use bevy::prelude::*;
@@ -138,8 +139,12 @@ pub(crate) struct IkFrame {
     /// Chains that could not be gathered.
     problems: Vec<(Entity, IkProblem)>,
     /// Whether last frame's grouping may be reused when nothing it depends on changed (see
-    /// [`GroupingChanges`]): set after a grouping without problems.
+    /// [`GroupingChanges`]): set after a grouping without problems in which every pin found
+    /// its skeleton.
     reusable: bool,
+    /// The chains and pins that grouping saw (a disabled one is not seen).
+    chain_count: usize,
+    pin_count: usize,
     /// Solvers reused across frames, one per parallel task.
     solvers: Vec<Solvers>,
 }
@@ -262,16 +267,31 @@ pub(crate) fn resolve_chains_by_name(
     }
 }
 
+/// What [`capture_rest`] reads and writes.
+type RestOf = (&'static mut Bone, &'static Transform);
+/// The bones that can lack a rest rotation when no entity was enabled again.
+type NewOrChanged = Or<(Changed<Bone>, Added<Transform>)>;
+
 /// Captures the rest rotation of bones that have none yet, from their current `Transform`.
 ///
-/// Only new or changed bones can have lost their rest rotation: the plugin's own writes to
-/// `Bone::angles` bypass change detection, so a skeleton's thousands of bones are not read
-/// every frame.
-pub(crate) fn capture_rest(mut bones: Query<(&mut Bone, &Transform), Changed<Bone>>) {
-    for (mut bone, transform) in &mut bones {
+/// Only a bone that is new or changed, whose `Transform` is new, or that was disabled can lack
+/// one: the plugin's own writes to `Bone::angles` bypass change detection, so the thousands of
+/// bones of a crowd are not read every frame (their change ticks are).
+pub(crate) fn capture_rest(
+    mut bones: ParamSet<(Query<RestOf, NewOrChanged>, Query<RestOf>)>,
+    mut enabled: RemovedComponents<Disabled>,
+) {
+    let capture = |(mut bone, transform): (Mut<Bone>, &Transform)| {
         if bone.rest.is_none() {
             bone.rest = Some(transform.rotation);
         }
+    };
+    if enabled.is_empty() {
+        bones.p0().iter_mut().for_each(capture);
+    } else {
+        // Entities were enabled again: theirs may be among any of the bones.
+        enabled.clear();
+        bones.p1().iter_mut().for_each(capture);
     }
 }
 
@@ -553,14 +573,16 @@ impl GroupJob {
 }
 
 /// What the grouping of chains into skeletons depends on, beyond the bones' poses: the chains,
-/// their targets' `IkTarget`s, the pins and the hierarchy (`ChildOf`, and which entities have a
-/// `Transform`).
+/// their targets' `IkTarget`s, the pins and the hierarchy (`ChildOf`, which entities have a
+/// `Transform`, which are disabled).
 #[derive(SystemParam)]
 pub(crate) struct GroupingChanges<'w, 's> {
     chains: Query<'w, 's, (), Changed<IkChain>>,
     targets: Query<'w, 's, (), Changed<IkTarget>>,
     pins: Query<'w, 's, (), Added<IkPin>>,
     parents: Query<'w, 's, (), Changed<ChildOf>>,
+    disabled: Query<'w, 's, (), Added<Disabled>>,
+    enabled: RemovedComponents<'w, 's, Disabled>,
     removed_chains: RemovedComponents<'w, 's, IkChain>,
     removed_targets: RemovedComponents<'w, 's, IkTarget>,
     removed_pins: RemovedComponents<'w, 's, IkPin>,
@@ -573,6 +595,7 @@ impl GroupingChanges<'_, '_> {
     /// removal list to the end, so each removal is seen once.
     fn any(&mut self) -> bool {
         let removed = [
+            self.enabled.is_empty(),
             self.removed_chains.is_empty(),
             self.removed_targets.is_empty(),
             self.removed_pins.is_empty(),
@@ -580,6 +603,7 @@ impl GroupingChanges<'_, '_> {
             self.removed_transforms.is_empty(),
         ]
         .contains(&false);
+        self.enabled.clear();
         self.removed_chains.clear();
         self.removed_targets.clear();
         self.removed_pins.clear();
@@ -590,6 +614,7 @@ impl GroupingChanges<'_, '_> {
             || !self.targets.is_empty()
             || !self.pins.is_empty()
             || !self.parents.is_empty()
+            || !self.disabled.is_empty()
     }
 }
 
@@ -604,7 +629,9 @@ fn still_root(root: Option<Entity>, joints: &JointQuery) -> bool {
 
 /// Sorts every chain into its skeleton's group (cheap checks only; the bones are read by
 /// [`solve_chains`], in parallel). When nothing the grouping depends on changed since a frame
-/// whose grouping had no problems, that grouping is kept and only the root motion is read again.
+/// whose grouping had no problems, and the same number of chains and pins is seen (another
+/// disabling component than `Disabled` shows there), that grouping is kept and only the root
+/// motion is read again.
 pub(crate) fn gather_chains(
     chains: Query<(Entity, &IkChain)>,
     targets: Query<&IkTarget>,
@@ -617,7 +644,12 @@ pub(crate) fn gather_chains(
     let frame = &mut *frame;
     let changed = changes.any();
     let used = frame.used;
-    if frame.reusable && !changed && frame.groups[..used].iter().all(|g| still_root(g.root, &joints)) {
+    if frame.reusable
+        && !changed
+        && chains.iter().len() == frame.chain_count
+        && pins.iter().len() == frame.pin_count
+        && frame.groups[..used].iter().all(|g| still_root(g.root, &joints))
+    {
         for group in &mut frame.groups[..used] {
             group.read_root_motion(&root_motion);
         }
@@ -626,7 +658,11 @@ pub(crate) fn gather_chains(
     frame.used = 0;
     frame.problems.clear();
     frame.group_of.clear();
+    frame.chain_count = 0;
+    frame.pin_count = 0;
+    let mut pins_placed = true;
     for (entity, chain) in &chains {
+        frame.chain_count += 1;
         // The end's hierarchy and the target are checked when the bones are read.
         let grouped = (|| {
             let root = root_of(chain.start, &joints, ChainRole::Start)?;
@@ -677,12 +713,17 @@ pub(crate) fn gather_chains(
             outcome: None,
         });
     }
-    // Pins act on skeletons that have chains.
+    // Pins act on skeletons that have chains. One that finds none (not in the hierarchy yet, or
+    // on a skeleton without chains) may find one later without any change the grouping watches
+    // (an ancestor gaining a `Transform`): then the grouping is made again every frame.
     for pin in &pins {
+        frame.pin_count += 1;
         if let Ok(root) = root_of(pin, &joints, ChainRole::Start)
             && let Some(&g) = frame.group_of.get(&root)
         {
             frame.groups[g].pins.push(pin);
+        } else {
+            pins_placed = false;
         }
     }
     // The documented order within a skeleton: `IkChain::order`, then entity.
@@ -691,7 +732,7 @@ pub(crate) fn gather_chains(
             group.chains.sort_by_key(|job| (job.order, job.entity));
         }
     }
-    frame.reusable = frame.problems.is_empty();
+    frame.reusable = frame.problems.is_empty() && pins_placed;
 }
 
 /// Maps a solver error on a chain built from `sc` to a problem naming the entity.

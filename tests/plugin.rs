@@ -552,6 +552,22 @@ fn grouping_follows_hierarchy_chain_and_pin_changes() {
     let after = app.world().get::<GlobalTransform>(pinned).expect("pinned").translation();
     assert!(after.distance(before) < 1e-4, "the pinned bone moved by {}", after.distance(before));
 
+    // A chain disabled is not solved (its hand stays while the target moves); enabled again,
+    // it is.
+    let moved = Vec3::new(5.2, 1.8, -0.1);
+    app.world_mut().get_mut::<Transform>(other).expect("target").translation = moved;
+    app.world_mut().entity_mut(chain).insert(bevy::ecs::entity_disabling::Disabled);
+    let held = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
+    for _ in 0..3 {
+        app.update();
+    }
+    let now = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
+    assert!(now.distance(held) < 1e-6, "a disabled chain moved its hand by {}", now.distance(held));
+    app.world_mut().entity_mut(chain).remove::<bevy::ecs::entity_disabling::Disabled>();
+    reaches_for_frames(&mut app, chain, hand, moved, "enabled again");
+    app.world_mut().get_mut::<Transform>(other).expect("target").translation = third;
+    reaches_for_frames(&mut app, chain, hand, third, "back at the third target");
+
     // Old skeleton A is gone; a second chain on a new arm joins.
     app.world_mut().entity_mut(root_a).despawn();
     let (_, shoulder_c, hand_c) = spawn_arm(app.world_mut(), Vec3::new(-5.0, 0.0, 0.0));
@@ -582,4 +598,46 @@ fn rest_rotation_is_captured_again_when_cleared() {
     app.update();
     let rest = app.world().get::<Bone>(shoulder).expect("bone").rest.expect("captured again");
     assert!(rest.abs_diff_eq(turned, 1e-6), "captured from the Transform: {rest} vs {turned}");
+    // A bone whose Transform comes a frame after it: captured when the Transform comes.
+    let late = app.world_mut().spawn(Bone::new(Dof::XYZ)).id();
+    app.update();
+    let rotation = Quat::from_rotation_y(0.4);
+    app.world_mut().entity_mut(late).insert(Transform::from_rotation(rotation));
+    app.update();
+    assert_eq!(app.world().get::<Bone>(late).expect("bone").rest, Some(rotation), "captured late");
+    // And one that was disabled when it came.
+    let hidden = app.world_mut().spawn((Bone::new(Dof::XYZ), Transform::from_rotation(rotation))).id();
+    app.world_mut().entity_mut(hidden).insert(bevy::ecs::entity_disabling::Disabled);
+    app.update();
+    app.world_mut().entity_mut(hidden).remove::<bevy::ecs::entity_disabling::Disabled>();
+    app.update();
+    assert_eq!(app.world().get::<Bone>(hidden).expect("bone").rest, Some(rotation), "captured when enabled");
+}
+
+#[test]
+fn a_pin_without_transform_takes_hold_when_it_gets_one() {
+    // Not in the hierarchy the solver sees at first, the pin finds no skeleton; once it has a
+    // Transform it holds the left hand while the hips-to-right-hand chain turns the body.
+    let mut app = test_app();
+    let (hips, left, right) = body(app.world_mut());
+    let pin = app.world_mut().spawn((IkPin, ChildOf(left))).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.7, 1.5, 0.2), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(hips, right, target).with_epsilon(1e-4)).id();
+    for _ in 0..3 {
+        app.update();
+    }
+    app.world_mut().entity_mut(pin).insert(Transform::from_xyz(0.05, 0.0, 0.0));
+    app.update();
+    let before = app.world().get::<GlobalTransform>(pin).expect("pin").translation();
+    for (frame, at) in [Vec3::new(0.6, 1.4, 0.3), Vec3::new(0.55, 1.35, 0.35), Vec3::new(0.6, 1.3, 0.3)]
+        .into_iter()
+        .enumerate()
+    {
+        app.world_mut().get_mut::<Transform>(target).expect("target").translation = at;
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        assert!(status.problem.is_none() && status.reached, "frame {frame}: {status:?}");
+        let now = app.world().get::<GlobalTransform>(pin).expect("pin").translation();
+        assert!(now.distance(before) < 1e-4, "frame {frame}: the pin moved by {}", now.distance(before));
+    }
 }
