@@ -424,8 +424,8 @@ struct Prepared {
     use_limits: bool,
 }
 
-/// Four free angles as the step sees them, one per lane (see [`Solver::chunks`]); every field
-/// is zero in the lanes past the last angle.
+/// Four free angles as the step sees them, one per lane (see [`Solver::chunks`]). In the lanes
+/// past the last angle every field is zero but the limits, which are infinite.
 #[derive(Clone, Copy, Debug, Default)]
 struct DofChunk {
     /// Weight (inverse stiffness) and limits, from the joints.
@@ -861,11 +861,14 @@ impl Solver {
         self.chunks.resize(padded / 4, DofChunk::default());
         for (chunk, dofs) in self.chunks.iter_mut().zip(self.dofs.chunks(4)) {
             // Built in registers: a vector load of floats just stored one by one would wait.
-            let lanes = |f: fn(&FreeDof) -> f32| {
-                let lane = |l: usize| dofs.get(l).map_or(0.0, f);
+            // Past the last angle: weight 0, and no limits (so the limit test is not set off).
+            let lanes = |f: fn(&FreeDof) -> f32, none: f32| {
+                let lane = |l: usize| dofs.get(l).map_or(none, f);
                 Vec4::new(lane(0), lane(1), lane(2), lane(3))
             };
-            (chunk.weight, chunk.min, chunk.max) = (lanes(|d| d.weight), lanes(|d| d.min), lanes(|d| d.max));
+            chunk.weight = lanes(|d| d.weight, 0.0);
+            chunk.min = lanes(|d| d.min, f32::NEG_INFINITY);
+            chunk.max = lanes(|d| d.max, f32::INFINITY);
             chunk.clamped = Vec4::ZERO;
         }
         self.best.clear();
