@@ -811,29 +811,36 @@ impl Kinematics {
 /// link's unknowns): bit for bit the same links and effector and the same angles except the
 /// unknowns, which must be finite. The bases are not compared.
 pub(crate) fn same_joints(chain: &Chain, rig: &Chain, unknown: &[u8]) -> bool {
-    let v = |a: Vec3, b: Vec3| a.to_array().map(f32::to_bits) == b.to_array().map(f32::to_bits);
-    let q = |a: glam::Quat, b: glam::Quat| a.to_array().map(f32::to_bits) == b.to_array().map(f32::to_bits);
+    // The bits that differ, or-ed together: one branch per link.
+    let v = |a: Vec3, b: Vec3| {
+        (a.x.to_bits() ^ b.x.to_bits()) | (a.y.to_bits() ^ b.y.to_bits()) | (a.z.to_bits() ^ b.z.to_bits())
+    };
+    let q = |a: glam::Quat, b: glam::Quat| {
+        u32::from(a.to_array().map(f32::to_bits) != b.to_array().map(f32::to_bits))
+    };
     chain.links.len() == rig.links.len()
         && chain.links.len() == unknown.len()
-        && v(chain.effector, rig.effector)
+        && v(chain.effector, rig.effector) == 0
         // The bone lengths first: they tell most other rigs apart cheaply.
-        && chain.links.iter().zip(&rig.links).all(|(a, b)| v(a.joint.translation, b.joint.translation))
+        && chain.links.iter().zip(&rig.links).all(|(a, b)| v(a.joint.translation, b.joint.translation) == 0)
         && chain.links.iter().zip(&rig.links).zip(unknown).all(|((a, b), &unknown)| {
             let (ja, jb) = (&a.joint, &b.joint);
-            let angles_fit = (0..3).all(|axis| {
-                let (x, y) = (ja.angles[axis], jb.angles[axis]);
-                if unknown & 1 << axis != 0 { x.is_finite() } else { x.to_bits() == y.to_bits() }
-            });
-            angles_fit
-                && a.direction == b.direction
-                && ja.euler == jb.euler
-                && ja.dof == jb.dof
-                && v(ja.scale, jb.scale)
-                && v(ja.min, jb.min)
-                && v(ja.max, jb.max)
-                && v(ja.stiffness, jb.stiffness)
-                && q(ja.rest, jb.rest)
-                && q(ja.frame, jb.frame)
+            let mut differ = v(ja.scale, jb.scale)
+                | v(ja.min, jb.min)
+                | v(ja.max, jb.max)
+                | v(ja.stiffness, jb.stiffness)
+                | q(ja.rest, jb.rest)
+                | q(ja.frame, jb.frame);
+            let mut finite = true;
+            for axis in 0..3 {
+                let (x, y) = (ja.angles[axis].to_bits(), jb.angles[axis].to_bits());
+                if unknown & 1 << axis != 0 {
+                    finite &= x & 0x7f80_0000 != 0x7f80_0000;
+                } else {
+                    differ |= x ^ y;
+                }
+            }
+            differ == 0 && finite && a.direction == b.direction && ja.euler == jb.euler && ja.dof == jb.dof
         })
 }
 
