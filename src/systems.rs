@@ -286,12 +286,11 @@ pub(crate) fn capture_rest(
             bone.rest = Some(transform.rotation);
         }
     };
-    if enabled.is_empty() {
-        bones.p0().iter_mut().for_each(capture);
-    } else {
+    if drained(&mut enabled) {
         // Entities were enabled again: theirs may be among any of the bones.
-        enabled.clear();
         bones.p1().iter_mut().for_each(capture);
+    } else {
+        bones.p0().iter_mut().for_each(capture);
     }
 }
 
@@ -594,21 +593,13 @@ impl GroupingChanges<'_, '_> {
     /// Whether anything the grouping depends on changed since the last frame. Reads every
     /// removal list to the end, so each removal is seen once.
     fn any(&mut self) -> bool {
-        let removed = [
-            self.enabled.is_empty(),
-            self.removed_chains.is_empty(),
-            self.removed_targets.is_empty(),
-            self.removed_pins.is_empty(),
-            self.removed_parents.is_empty(),
-            self.removed_transforms.is_empty(),
-        ]
-        .contains(&false);
-        self.enabled.clear();
-        self.removed_chains.clear();
-        self.removed_targets.clear();
-        self.removed_pins.clear();
-        self.removed_parents.clear();
-        self.removed_transforms.clear();
+        // `|`, not `||`: every list is read to its end.
+        let removed = drained(&mut self.enabled)
+            | drained(&mut self.removed_chains)
+            | drained(&mut self.removed_targets)
+            | drained(&mut self.removed_pins)
+            | drained(&mut self.removed_parents)
+            | drained(&mut self.removed_transforms);
         removed
             || !self.chains.is_empty()
             || !self.targets.is_empty()
@@ -616,6 +607,13 @@ impl GroupingChanges<'_, '_> {
             || !self.parents.is_empty()
             || !self.disabled.is_empty()
     }
+}
+
+/// Whether anything was removed since the last read; marks it all read.
+fn drained<C: Component>(removed: &mut RemovedComponents<C>) -> bool {
+    let any = !removed.is_empty();
+    removed.clear();
+    any
 }
 
 /// Whether `root` is still the top of its hierarchy as [`root_of`] finds it: it exists with a
