@@ -14,7 +14,7 @@
 
 use glam::{Affine3A, BVec4A, Mat3A, Mat4, Vec3, Vec3A, Vec4};
 
-use super::chain::{Chain, same_joints, similarity_scale};
+use super::chain::{Chain, same_joints, similarity_scale, start_angles};
 use super::solve::{
     Control, Decision, FreeDof, LIMIT_TOLERANCE, Method, Poses, SolveError, SolveReport, SolveSettings,
     Solver, damped_solve, f32_damping, random_pose,
@@ -501,11 +501,7 @@ impl Batch {
         for (t, &theta) in self.kin.theta.iter_mut().zip(&solver.kin.theta) {
             t.as_mut()[0] = theta;
         }
-        self.unknown.clear();
-        self.unknown.resize(solver.kin.links_len(), 0);
-        for (k, d) in solver.dofs.iter().enumerate() {
-            self.unknown[d.link as usize] |= 1 << solver.kin.dof_angle(k);
-        }
+        self.unknown.clone_from(solver.prepared_unknowns());
     }
 
     /// Puts `chain`'s start pose in lane `lane` if it has the template's joints (any finite
@@ -527,16 +523,10 @@ impl Batch {
         if !same_joints(chain, template, &self.unknown) {
             return false;
         }
-        // The start pose, as `Kinematics::prepare` (and `restart`) clamps it.
+        // The start pose, as `Kinematics::prepare` takes it.
         let mut k = 0;
         for (link, &unknown) in chain.links.iter().zip(&self.unknown).filter(|&(_, &u)| u != 0) {
-            let j = &link.joint;
-            let angles = Vec3A::from(j.angles);
-            let start = if settings.use_limits {
-                angles.max(Vec3A::from(j.min)).min(Vec3A::from(j.max))
-            } else {
-                angles
-            };
+            let start = start_angles(&link.joint, settings.use_limits);
             for axis in (0..3).filter(|&axis| unknown & 1 << axis != 0) {
                 put(&mut self.kin.theta[k], lane, start[axis]);
                 self.saved[k].as_mut()[lane] = 0.0;

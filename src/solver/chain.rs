@@ -351,7 +351,7 @@ impl Kinematics {
             if clamp && !j.dof.is_none() {
                 let free = BVec3A::new(j.dof.has(0), j.dof.has(1), j.dof.has(2));
                 let a = Vec3A::from(angles);
-                let clamped = Vec3A::select(free, a.max(Vec3A::from(j.min)).min(Vec3A::from(j.max)), a);
+                let clamped = Vec3A::select(free, start_angles(j, true), a);
                 self.constants_clamped |= clamped.cmpne(a).bitmask() & !u32::from(unknown.bits()) != 0;
                 angles = clamped.into();
             }
@@ -460,10 +460,7 @@ impl Kinematics {
             if unknown == 0 {
                 continue;
             }
-            let j = &link.joint;
-            let a = Vec3A::from(j.angles);
-            let start = if clamp { a.max(Vec3A::from(j.min)).min(Vec3A::from(j.max)) } else { a };
-            for (axis, start) in start.to_array().into_iter().enumerate() {
+            for (axis, start) in start_angles(&link.joint, clamp).to_array().into_iter().enumerate() {
                 if unknown & 1 << axis != 0 {
                     self.theta[k] = start;
                     k += 1;
@@ -475,11 +472,6 @@ impl Kinematics {
     /// Number of links.
     pub fn links_len(&self) -> usize {
         self.links.len()
-    }
-
-    /// Angle index (0, 1, 2) of unknown `k` in its joint.
-    pub fn dof_angle(&self, k: usize) -> usize {
-        usize::from(self.dof_angle[k])
     }
 
     /// Fills the lanes' sine and cosine tables with the constants (the same in every lane).
@@ -805,6 +797,14 @@ impl Kinematics {
         let reach = first.map_or(0.0, |i| below[pivot_frame(&chain.links[i], i)]);
         (reach, first)
     }
+}
+
+/// A joint's angles as a solve starts from them: clamped into its limits with `clamp` (only
+/// the free angles are used).
+#[inline]
+pub(crate) fn start_angles(joint: &Joint, clamp: bool) -> Vec3A {
+    let a = Vec3A::from(joint.angles);
+    if clamp { a.max(Vec3A::from(joint.min)).min(Vec3A::from(joint.max)) } else { a }
 }
 
 /// Whether `chain` has the joints of `rig`, a chain prepared with `unknown` (the bitmask of each

@@ -795,12 +795,7 @@ impl Solver {
             // The joints were validated and listed when they were prepared: only the start
             // pose changes (and the base, which `rebase` took).
             self.kin.restart(chain, &prepared.unknown, settings.use_limits);
-            for chunk in &mut self.chunks {
-                chunk.clamped = Vec4::ZERO;
-            }
-            self.best.fill(0.0);
-            self.saved.fill(0.0);
-            self.last_eigen = ([0.0; 3], [DVec3::X, DVec3::Y, DVec3::Z]);
+            self.clear_poses();
             return Ok(());
         }
         self.prepared.valid = false;
@@ -869,17 +864,30 @@ impl Solver {
             chunk.weight = lanes(|d| d.weight, 0.0);
             chunk.min = lanes(|d| d.min, f32::NEG_INFINITY);
             chunk.max = lanes(|d| d.max, f32::INFINITY);
-            chunk.clamped = Vec4::ZERO;
         }
-        self.best.clear();
         self.best.resize(padded, 0.0);
-        self.last_eigen = ([0.0; 3], [DVec3::X, DVec3::Y, DVec3::Z]);
-        self.saved.clear();
         self.saved.resize(padded, 0.0);
+        self.clear_poses();
         self.prepared.chain.clone_from(chain);
         self.prepared.use_limits = settings.use_limits;
         self.prepared.valid = true;
         Ok(())
+    }
+
+    /// The state a solve starts from, besides the start pose: no saved or best pose, no clamped
+    /// angle, the eigenvectors of the identity.
+    fn clear_poses(&mut self) {
+        for chunk in &mut self.chunks {
+            chunk.clamped = Vec4::ZERO;
+        }
+        self.best.fill(0.0);
+        self.saved.fill(0.0);
+        self.last_eigen = ([0.0; 3], [DVec3::X, DVec3::Y, DVec3::Z]);
+    }
+
+    /// The bitmask of each link's unknowns in the chain prepared last.
+    pub(super) fn prepared_unknowns(&self) -> &Vec<u8> {
+        &self.prepared.unknown
     }
 
     /// First forward pass, the zero-length check, the reach and the first free pivot (world).
