@@ -5,17 +5,19 @@
 //! iterations, median µs per solve, ns per iteration, and the ratio to a measured arithmetic
 //! floor), then runs criterion on each chain and solver. Each row is the least-total-time pass of
 //! `BENCH_PASSES` (5) over the targets, the passes of all contenders and the floor taken round
-//! robin, and the floor the least of its measurements. `BENCH_TARGETS=N` uses fewer targets;
-//! `BENCH_SKIP_K=1` leaves `k` out.
+//! robin, and the floor the least of its measurements. On the 7-DOF arm a last row is a
+//! reference, not a solver: the same iteration written out by hand for that arm alone
+//! ([`UnrolledArm::solve`]), which shows how close to the floor one solve at a time can come.
+//! `BENCH_TARGETS=N` uses fewer targets; `BENCH_SKIP_K=1` leaves `k` out.
 
 use std::hint::black_box;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use bevy_jacobian_ik::solver::{Chain, Dof, Joint, Method, SolveSettings, Solver};
+use bevy_jacobian_ik::solver::{Chain, Dof, Joint, Method, SolveSettings, Solver, fast_sin_cos4};
 use criterion::Criterion;
-use glam::{Affine3A, Mat3A, Vec3, Vec3A};
+use glam::{Affine3A, Mat3A, Vec3, Vec3A, Vec4};
 use k::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use k::{InverseKinematicsSolver, JointType, NodeBuilder, SerialChain};
 use rand::rngs::StdRng;
@@ -119,6 +121,9 @@ enum Contender {
     OursBatch,
     KDefault,
     KTuned,
+    /// The 7-DOF arm's damped least-squares iteration written out by hand for that one arm: a
+    /// reference for how fast one solve at a time can go (see [`UnrolledArm::solve`]).
+    UnrolledArm,
 }
 
 impl Contender {
@@ -128,17 +133,19 @@ impl Contender {
             Self::OursBatch => "ours DLS, 4 lanes (`solve_batch`)",
             Self::KDefault => "k (defaults)",
             Self::KTuned => "k (tuned: ×1.0, 100 tries)",
+            Self::UnrolledArm => "reference: hand-unrolled DLS loop for this arm",
         }
     }
 }
 
-const CONTENDERS: [Contender; 6] = [
+const CONTENDERS: [Contender; 7] = [
     Contender::Ours("ours DLS", Method::damped_least_squares()),
     Contender::OursBatch,
     Contender::Ours("ours SDLS", Method::selectively_damped()),
     Contender::Ours("ours pseudo-inverse", Method::pseudo_inverse()),
     Contender::KDefault,
     Contender::KTuned,
+    Contender::UnrolledArm,
 ];
 
 fn k_solver(contender: Contender, reach: f32) -> k::JacobianIkSolver<f32> {
@@ -223,6 +230,24 @@ fn measure(bench: &Bench, contender: Contender) -> Row {
                 }
             }
         }
+        Contender::UnrolledArm => {
+            let arm = UnrolledArm::new(&bench.chain).expect("the 7-DOF arm");
+            for &target in &bench.targets {
+                let start = Instant::now();
+                let (its, effector) = black_box(arm.solve(black_box(target)));
+                times.push(start.elapsed().as_secs_f64());
+                total_iterations += u64::from(its);
+                iterations.push(its);
+                if effector.distance(target) <= tolerance {
+                    reached += 1;
+                }
+            }
+            let start = Instant::now();
+            for &target in &bench.targets {
+                black_box(arm.solve(black_box(target)));
+            }
+            total_time = start.elapsed().as_secs_f64();
+        }
         Contender::KDefault | Contender::KTuned => {
             let arm = k_chain(&bench.chain);
             let zeros = vec![0.0; arm.dof()];
@@ -271,13 +296,130 @@ fn measure(bench: &Bench, contender: Contender) -> Row {
         rate: reached as f64 / n as f64,
         median_iterations: Some(percentile(&mut iterations.clone(), 50)),
         p95_iterations: Some(percentile(&mut iterations, 95)),
-        total_s: if matches!(contender, Contender::Ours(..) | Contender::OursBatch) {
+        total_s: if matches!(contender, Contender::Ours(..) | Contender::OursBatch | Contender::UnrolledArm) {
             total_time
         } else {
             times.iter().sum()
         },
         median_us: median_f64(&mut times) * 1e6,
         ns_per_iteration: total_time * 1e9 / total_iterations.max(1) as f64,
+    }
+}
+
+/// The 3-1-3 arm of [`arm7`] (identity base, ball joints in the XYZ order, an elbow about Y, no
+/// limits), for the hand-unrolled reference.
+struct UnrolledArm {
+    elbow: Vec3A,
+    wrist: Vec3A,
+    effector: Vec3A,
+    reach: f32,
+}
+
+impl UnrolledArm {
+    /// The arm's lengths, or `None` for any other chain.
+    fn new(chain: &Chain) -> Option<Self> {
+        let dofs: Vec<Dof> = chain.links.iter().map(|l| l.joint.dof).collect();
+        let plain = chain.base == Affine3A::IDENTITY
+            && chain.links.iter().all(|l| {
+                let j = &l.joint;
+                j.rest == glam::Quat::IDENTITY
+                    && j.frame == glam::Quat::IDENTITY
+                    && j.scale == Vec3::ONE
+                    && j.euler == glam::EulerRot::XYZ
+                    && j.min == Vec3::NEG_INFINITY
+                    && j.max == Vec3::INFINITY
+                    && j.stiffness == Vec3::ONE
+            });
+        (plain && dofs == [Dof::XYZ, Dof::Y, Dof::XYZ] && chain.links[0].joint.translation == Vec3::ZERO)
+            .then(|| Self {
+                elbow: chain.links[1].joint.translation.into(),
+                wrist: chain.links[2].joint.translation.into(),
+                effector: chain.effector.into(),
+                reach: chain.reach(),
+            })
+    }
+
+    /// One cold solve: returns the iterations and the effector's final position.
+    ///
+    /// The iteration of [`Solver::solve`]'s damped least squares with the same arithmetic (the
+    /// same sines and cosines, frames by column rotations, columns `â × (p − pivot)`, `J·Jᵀ`,
+    /// the damped 3×3 solve by the adjugate, the clamped update), written out for this one arm
+    /// with every value in registers and none of the solver's generality: a fixed damping
+    /// (0.05·reach), no trust region, no step caps, no limit test, no stall detection, no
+    /// restarts, no validation. Its time per iteration is what one solve at a time costs when
+    /// it does nothing but the iteration.
+    #[inline(never)]
+    fn solve(&self, target: Vec3) -> (u32, Vec3) {
+        #[inline(always)]
+        fn rotate(m: &mut Mat3A, axis: u8, s: f32, c: f32) {
+            let (u, v) = match axis {
+                0 => (m.y_axis, m.z_axis),
+                1 => (m.z_axis, m.x_axis),
+                _ => (m.x_axis, m.y_axis),
+            };
+            let (nu, nv) = (u * c + v * s, v * c - u * s);
+            match axis {
+                0 => (m.y_axis, m.z_axis) = (nu, nv),
+                1 => (m.z_axis, m.x_axis) = (nu, nv),
+                _ => (m.x_axis, m.y_axis) = (nu, nv),
+            }
+        }
+        let target = Vec3A::from(target);
+        let epsilon = 1e-3 * self.reach;
+        let damping = (0.05 * self.reach) * (0.05 * self.reach);
+        let (low, high) = (Vec4::NEG_INFINITY, Vec4::INFINITY);
+        // Angles 0-3 (shoulder x, y, z, elbow) and 4-6 (wrist x, y, z).
+        let (mut a, mut b) = (Vec4::ZERO, Vec4::ZERO);
+        let mut iterations = 0;
+        loop {
+            let ((sa, ca), (sb, cb)) = (fast_sin_cos4(a), fast_sin_cos4(b));
+            let mut m = Mat3A::IDENTITY;
+            let x0 = m.x_axis;
+            rotate(&mut m, 0, sa.x, ca.x);
+            let x1 = m.y_axis;
+            rotate(&mut m, 1, sa.y, ca.y);
+            let x2 = m.z_axis;
+            rotate(&mut m, 2, sa.z, ca.z);
+            let elbow = m * self.elbow;
+            let x3 = m.y_axis;
+            rotate(&mut m, 1, sa.w, ca.w);
+            let wrist = elbow + m * self.wrist;
+            let x4 = m.x_axis;
+            rotate(&mut m, 0, sb.x, cb.x);
+            let x5 = m.y_axis;
+            rotate(&mut m, 1, sb.y, cb.y);
+            let x6 = m.z_axis;
+            rotate(&mut m, 2, sb.z, cb.z);
+            let p = wrist + m * self.effector;
+            let e = target - p;
+            if e.length() <= epsilon || iterations == SolveSettings::DEFAULT_MAX_ITERATIONS {
+                return (iterations, p.into());
+            }
+            let (d0, d1, d2) = (p, p - elbow, p - wrist);
+            let cols = [
+                x0.cross(d0),
+                x1.cross(d0),
+                x2.cross(d0),
+                x3.cross(d1),
+                x4.cross(d2),
+                x5.cross(d2),
+                x6.cross(d2),
+            ];
+            let (mut diag, mut off) = (Vec3A::ZERO, Vec3A::ZERO);
+            for c in cols {
+                diag += c * c;
+                off += c * Vec3A::new(c.y, c.z, c.x);
+            }
+            let ax = Vec3A::new(diag.x + damping, off.x, off.z);
+            let ay = Vec3A::new(off.x, diag.y + damping, off.y);
+            let az = Vec3A::new(off.z, off.y, diag.z + damping);
+            let (r0, r1, r2) = (ay.cross(az), az.cross(ax), ax.cross(ay));
+            let y = Vec3A::new(r0.dot(e), r1.dot(e), r2.dot(e)) / ax.dot(r0);
+            let d = cols.map(|c| c.dot(y));
+            a = (a + Vec4::new(d[0], d[1], d[2], d[3])).clamp(low, high);
+            b = (b + Vec4::new(d[4], d[5], d[6], 0.0)).clamp(low, high);
+            iterations += 1;
+        }
     }
 }
 
@@ -376,7 +518,8 @@ fn print_table(benches: &[Bench]) {
         let skip_k = std::env::var_os("BENCH_SKIP_K").is_some();
         let contenders: Vec<Contender> = CONTENDERS
             .into_iter()
-            .filter(|c| !skip_k || matches!(c, Contender::Ours(..) | Contender::OursBatch))
+            .filter(|c| !skip_k || !matches!(c, Contender::KDefault | Contender::KTuned))
+            .filter(|c| !matches!(c, Contender::UnrolledArm) || UnrolledArm::new(&bench.chain).is_some())
             .collect();
         let mut floor = f64::INFINITY;
         let mut best: Vec<Option<Row>> = contenders.iter().map(|_| None).collect();
@@ -408,7 +551,7 @@ fn print_table(benches: &[Bench]) {
                 row.ns_per_iteration,
                 row.ns_per_iteration / floor
             );
-            if let Contender::Ours(..) | Contender::OursBatch = contender {
+            if matches!(contender, Contender::Ours(..) | Contender::OursBatch) && k_tuned_us.is_finite() {
                 println!(
                     "|  | ↳ {:.0}× faster per solve than tuned k |  |  |  |  |  |  |",
                     k_tuned_us / row.median_us
@@ -459,7 +602,7 @@ fn criterion_benches(c: &mut Criterion, benches: &[Bench]) {
                         });
                     });
                 }
-                Contender::OursBatch => {}
+                Contender::OursBatch | Contender::UnrolledArm => {}
                 Contender::KDefault | Contender::KTuned => {
                     let arm = k_chain(&bench.chain);
                     let zeros = vec![0.0; arm.dof()];
