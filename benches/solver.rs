@@ -350,19 +350,22 @@ impl UnrolledArm {
     /// it does nothing but the iteration.
     #[inline(never)]
     fn solve(&self, target: Vec3) -> (u32, Vec3) {
+        /// The two columns `(u, v)` of a frame turned by an angle about the third (`sin`, `cos`).
         #[inline(always)]
-        fn rotate(m: &mut Mat3A, axis: u8, s: f32, c: f32) {
-            let (u, v) = match axis {
-                0 => (m.y_axis, m.z_axis),
-                1 => (m.z_axis, m.x_axis),
-                _ => (m.x_axis, m.y_axis),
-            };
-            let (nu, nv) = (u * c + v * s, v * c - u * s);
-            match axis {
-                0 => (m.y_axis, m.z_axis) = (nu, nv),
-                1 => (m.z_axis, m.x_axis) = (nu, nv),
-                _ => (m.x_axis, m.y_axis) = (nu, nv),
-            }
+        fn turn(u: Vec3A, v: Vec3A, s: f32, c: f32) -> (Vec3A, Vec3A) {
+            (u * c + v * s, v * c - u * s)
+        }
+        /// A ball joint in the XYZ order: `m` turned about X, Y then Z as the solver's forward
+        /// pass does it; returns the three Euler axes.
+        #[inline(always)]
+        fn ball(m: &mut Mat3A, s: Vec4, c: Vec4) -> [Vec3A; 3] {
+            let x = m.x_axis;
+            (m.y_axis, m.z_axis) = turn(m.y_axis, m.z_axis, s.x, c.x);
+            let y = m.y_axis;
+            (m.z_axis, m.x_axis) = turn(m.z_axis, m.x_axis, s.y, c.y);
+            let z = m.z_axis;
+            (m.x_axis, m.y_axis) = turn(m.x_axis, m.y_axis, s.z, c.z);
+            [x, y, z]
         }
         let target = Vec3A::from(target);
         let epsilon = 1e-3 * self.reach;
@@ -374,22 +377,12 @@ impl UnrolledArm {
         loop {
             let ((sa, ca), (sb, cb)) = (fast_sin_cos4(a), fast_sin_cos4(b));
             let mut m = Mat3A::IDENTITY;
-            let x0 = m.x_axis;
-            rotate(&mut m, 0, sa.x, ca.x);
-            let x1 = m.y_axis;
-            rotate(&mut m, 1, sa.y, ca.y);
-            let x2 = m.z_axis;
-            rotate(&mut m, 2, sa.z, ca.z);
+            let [x0, x1, x2] = ball(&mut m, sa, ca);
             let elbow = m * self.elbow;
             let x3 = m.y_axis;
-            rotate(&mut m, 1, sa.w, ca.w);
+            (m.z_axis, m.x_axis) = turn(m.z_axis, m.x_axis, sa.w, ca.w);
             let wrist = elbow + m * self.wrist;
-            let x4 = m.x_axis;
-            rotate(&mut m, 0, sb.x, cb.x);
-            let x5 = m.y_axis;
-            rotate(&mut m, 1, sb.y, cb.y);
-            let x6 = m.z_axis;
-            rotate(&mut m, 2, sb.z, cb.z);
+            let [x4, x5, x6] = ball(&mut m, sb, cb);
             let p = wrist + m * self.effector;
             let e = target - p;
             if e.length() <= epsilon || iterations == SolveSettings::DEFAULT_MAX_ITERATIONS {
