@@ -17,7 +17,7 @@
 
 use bevy::prelude::*;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
-use egui_plot::{Line, Plot, PlotPoints};
+use egui_plot::{Line, Plot, PlotPoints, Points};
 
 use crate::components::{Bone, IkChain, IkChainByName, IkPriority, IkSolver, IkStatus, IkTarget};
 use crate::solver::{Dof, euler_factors};
@@ -300,22 +300,24 @@ fn panel(
         ui.colored_label(
             colour,
             format!(
-                "{}  error {:.2e} m  {} iterations",
+                "{}  error {:.2e} m  {} iteration{}",
                 if status.reached { "reached" } else { "not reached" },
                 status.error,
-                status.iterations
+                status.iterations,
+                if status.iterations == 1 { "" } else { "s" }
             ),
         );
         if let Some(problem) = status.problem {
             ui.colored_label(egui::Color32::LIGHT_RED, problem.to_string());
         }
-        let points: PlotPoints<'_> = status
+        // Error before each iteration and after the last, log scale. Markers as well as the line:
+        // a chain solved again from its settled pose takes 0 iterations, a single point.
+        let points: Vec<[f64; 2]> = status
             .errors
             .iter()
             .enumerate()
             .map(|(i, e)| [i as f64, f64::from(e.max(1e-9)).log10()])
-            .collect::<Vec<_>>()
-            .into();
+            .collect();
         Plot::new("convergence")
             .height(120.0)
             .allow_drag(false)
@@ -324,7 +326,11 @@ fn panel(
             .x_axis_label("iteration")
             .y_axis_label("error (m)")
             .y_axis_formatter(|mark, _| format!("{:.0e}", 10f64.powf(mark.value)))
-            .show(ui, |plot| plot.line(Line::new("error", points)));
+            .show(ui, |plot| {
+                let colour = egui::Color32::from_rgb(230, 110, 90);
+                plot.line(Line::new("error", PlotPoints::from(points.clone())).color(colour));
+                plot.points(Points::new("error", PlotPoints::from(points)).radius(2.5).color(colour));
+            });
 
         ui.separator();
         // The bone inspector.

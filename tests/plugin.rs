@@ -168,6 +168,39 @@ fn a_chain_at_its_target_does_not_touch_transforms() {
 }
 
 #[test]
+fn a_reached_chain_with_a_rest_pull_settles_and_stops_touching_transforms() {
+    // The rest-pose pull moves a reached arm within epsilon until it settles: from then on a
+    // frame solves in 0 iterations and writes nothing (measured: 50 iterations in the first
+    // frame, then 0; before the trust region let the pull work within epsilon, 33, 21, 16, ...
+    // and 5 every frame from the ninth on, each undoing the pull's step four times).
+    let mut app = test_app();
+    let (hips, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(hips, right, target).with_rest_weight(0.05)).id();
+    let mut iterations = Vec::new();
+    for _ in 0..30 {
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status");
+        assert!(status.reached, "reached every frame: {status:?}");
+        iterations.push(status.iterations);
+    }
+    println!("plugin: reached arm with a rest pull, iterations per frame {iterations:?}");
+    assert!(iterations[10..].iter().all(|&n| n == 0), "settled: iterations per frame {iterations:?}");
+    #[derive(Resource, Default)]
+    struct ChangedBones(usize);
+    app.init_resource::<ChangedBones>();
+    app.add_systems(
+        Last,
+        |q: Query<(), (Changed<Transform>, With<Bone>)>, mut changed: ResMut<ChangedBones>| {
+            changed.0 = q.iter().count();
+        },
+    );
+    app.update();
+    app.update();
+    assert_eq!(app.world().resource::<ChangedBones>().0, 0, "a settled chain must not mark bones changed");
+}
+
+#[test]
 fn no_schedule_ambiguities() {
     let mut app = test_app();
     app.edit_schedule(PostUpdate, |schedule| {

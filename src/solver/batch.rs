@@ -444,7 +444,8 @@ impl Solver {
                 match control.decide(error[i]) {
                     Decision::Stop(reason) => stop[i] = Some(reason),
                     Decision::Skip => {}
-                    Decision::Step { scale: s, lambda, keep_current } => {
+                    // (No rest-pose pull in the lanes: `pull` is unused.)
+                    Decision::Step { scale: s, lambda, keep_current, .. } => {
                         request.stepping |= 1 << i;
                         request.keep |= u32::from(keep_current) << i;
                         scale[i] = s;

@@ -67,11 +67,16 @@
 //!
 //! **Natural pose.** With `rest_weight = β > 0` a pull `z = −β·θ` towards the rest pose is
 //! added through the null-space projector: `Δθ = z + W·Jᵀ·M·(e − J·z)`, where `M` is the same
-//! 3×3 inverse. To first order it does not move the effector. Per-angle stiffness scales `W`:
-//! a stiff spine moves less than a supple arm.
+//! 3×3 inverse. To first order it does not move the effector; to second order it does, a
+//! little, so the trust region keeps any step that stays within epsilon, and undoes one that
+//! leaves it from a pose within it, cutting the pull to a quarter. A reached solve goes on
+//! until the pull turns no angle by more than 1e-3 rad per iteration; solved again from its
+//! own settled result, a chain takes 0 iterations and is left as it is. Per-angle stiffness
+//! scales `W`: a stiff spine moves less than a supple arm.
 //!
-//! **Stopping.** When the error is below epsilon, at `max_iterations`, or when the best error
-//! has not dropped by 1% for `stall_iterations`. The best pose seen is kept.
+//! **Stopping.** When the error is below epsilon (with a pull: and the pull has settled), at
+//! `max_iterations`, or when the error has not dropped by 0.1% for `stall_iterations`. The
+//! best pose seen is kept.
 
 mod batch;
 pub mod body;

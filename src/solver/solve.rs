@@ -129,6 +129,11 @@ pub struct SolveSettings {
     pub max_error_step: f32,
     /// Gain of the null-space pull towards the rest pose (all angles zero), per iteration; `0`
     /// disables it. It never fights the target: it acts only in the null space of the Jacobian.
+    /// A reached solve goes on while the pull still turns some angle by more than 1e-3 rad per
+    /// iteration, keeping the error within epsilon (a step that would leave it is undone and
+    /// the pull cut). Solved again from its own settled result, a chain is reached in 0
+    /// iterations and left as it was; a pull that needs more than `max_iterations` goes on
+    /// in the next solve from the result.
     pub rest_weight: f32,
     /// Whether joint limits are enforced.
     pub use_limits: bool,
@@ -448,7 +453,8 @@ pub(crate) enum Decision {
     /// Take a least-squares step towards the error vector times `scale` (1, or less to cap the
     /// step's aim at `max_error_step · reach`) with damping `lambda`; with `keep_current` the
     /// current pose is to be kept (moved to the saved buffer).
-    Step { scale: f32, lambda: f64, keep_current: bool },
+    /// `pull` scales the rest-pose pull (1, or less after steps that left epsilon).
+    Step { scale: f32, lambda: f64, keep_current: bool, pull: f32 },
     /// Progress stalled: no step (the caller goes on to [`Control::after_step`] with `None`).
     Skip,
     /// Stop the solve.
@@ -495,6 +501,8 @@ pub(crate) struct Control {
     best_error: f32,
     /// Largest null-space angle change of the last step (infinite until a step is taken).
     null_motion: f32,
+    /// The factor of the rest-pose pull (see [`undo_step`](Self::undo_step)).
+    pull: f32,
     stall_reference: f32,
     stall_since: u32,
     /// Whether the current pose is the one to keep (the accepted pose of the trust region, or
@@ -538,6 +546,7 @@ impl Control {
         self.restarts = 0;
         self.best_error = f32::INFINITY;
         self.null_motion = if settings.rest_weight > 0.0 { f32::INFINITY } else { 0.0 };
+        self.pull = 1.0;
         self.stall_reference = f32::INFINITY;
         self.stall_since = 0;
         self.current_is_saved = false;
@@ -555,10 +564,27 @@ impl Control {
 
     /// Trust region: whether the last step made the error grow and is to be undone. The caller
     /// then swaps the saved pose back in and re-runs the forward pass.
+    ///
+    /// A pose within epsilon is never undone: there the task is met, and what moves the angles
+    /// is the rest-pose pull, whose null-space step grows the error a little (second order,
+    /// e.g. from 2e-7 to 4e-7 m against an epsilon of 6e-4 m). Undoing it would freeze a
+    /// reached pose wherever the approach left it, and cost every warm-started solve a
+    /// series of rejected steps. A step that leaves epsilon from a pose within it is undone,
+    /// and the pull cut to a quarter for the rest of the solve.
     #[inline]
     pub fn undo_step(&mut self, error: f32) -> bool {
         if self.adaptive && self.iterations > 0 {
-            if error > self.accepted_error && self.boost < self.max_boost {
+            let worse = error > self.accepted_error && !(error <= self.epsilon);
+            if worse && self.accepted_error <= self.epsilon && self.pull > MIN_PULL && self.null_motion > 0.0
+            {
+                // From a pose within epsilon, only the pull can have taken the effector out of
+                // it (the task part aims at the target): damping would not shrink the pull,
+                // which goes through the undamped pseudo-inverse, so the pull is cut instead.
+                self.current_is_saved = true;
+                self.pull *= 0.25;
+                return true;
+            }
+            if worse && self.boost < self.max_boost {
                 self.current_is_saved = true;
                 self.boost = (self.boost * 4.0).min(self.max_boost);
                 return true;
@@ -571,7 +597,9 @@ impl Control {
     /// What to do with the current pose, whose error (distance to the target) is `error`.
     #[inline]
     pub fn decide(&mut self, error: f32) -> Decision {
-        if self.adaptive && error <= self.accepted_error {
+        // The trust region accepts a pose that lowers the error, and any pose within epsilon
+        // (see `undo_step`): a later step leaving epsilon goes back to the latest such pose.
+        if self.adaptive && (error <= self.accepted_error || error <= self.epsilon) {
             self.accepted_error = error;
             self.current_is_saved = true;
         }
@@ -602,7 +630,12 @@ impl Control {
         }
         // (Times 1 changes no bit: the step aims at the error vector itself.)
         let scale = if error > self.max_error { self.max_error / error } else { 1.0 };
-        Decision::Step { scale, lambda: self.lambda * self.boost, keep_current: self.current_is_saved }
+        Decision::Step {
+            scale,
+            lambda: self.lambda * self.boost,
+            keep_current: self.current_is_saved,
+            pull: self.pull,
+        }
     }
 
     /// After the step (`None`: no step could be taken, else the largest null-space angle
@@ -616,6 +649,13 @@ impl Control {
         poses: &mut impl Poses,
     ) -> Option<StopReason> {
         if let Some(null) = step {
+            if error <= self.epsilon && null <= NULL_SPACE_SETTLED && self.current_is_saved {
+                // The pose the step started from is within epsilon, and the rest-pose pull has
+                // settled: keep that pose (in `saved`, since the step wrote its own in place of
+                // the current one), so that a solve started at its own result changes nothing.
+                poses.swap_saved();
+                return Some(StopReason::Reached);
+            }
             self.null_motion = null;
             self.current_is_saved = false;
         } else if error <= self.epsilon {
@@ -638,6 +678,7 @@ impl Control {
             poses.randomize(self.restarts);
             self.accepted_error = f32::INFINITY;
             self.boost = 1.0;
+            self.pull = 1.0;
             self.stall_reference = f32::INFINITY;
             self.stall_since = self.iterations;
         }
@@ -712,6 +753,9 @@ const STALL_FACTOR: f32 = 0.999;
 /// With a rest-pose pull, a reached solve goes on while the pull still turns some angle by more
 /// than this many radians per iteration.
 const NULL_SPACE_SETTLED: f32 = 1e-3;
+/// The least factor of the rest-pose pull that a step leaving epsilon cuts it to; below it, the
+/// trust region's damping takes over.
+const MIN_PULL: f32 = 1e-3;
 /// Angles within this distance of a limit count as sitting on it, radians.
 pub(crate) const LIMIT_TOLERANCE: f32 = 1e-6;
 /// A joint whose pivot is closer to the effector than this fraction of the chain's length is
@@ -753,8 +797,8 @@ impl Solver {
             let step = match control.decide(error) {
                 Decision::Stop(reason) => break reason,
                 Decision::Skip => None,
-                Decision::Step { scale, lambda, keep_current } => {
-                    self.step(e * scale, lambda, settings, keep_current)
+                Decision::Step { scale, lambda, keep_current, pull } => {
+                    self.step(e * scale, lambda, settings, keep_current, settings.rest_weight * pull)
                 }
             };
             if let Some(reason) = control.after_step(step, error, self) {
@@ -919,14 +963,20 @@ impl Solver {
         Ok((reach, pivot))
     }
 
-    /// One least-squares step. Returns `None` when no angle can move, else the largest angle
-    /// change due to the rest-pose pull alone (0 without one).
+    /// One least-squares step, with the rest-pose pull `beta`. Returns `None` when no angle can
+    /// move, else the largest angle change due to the rest-pose pull alone (0 without one).
     ///
     /// With `keep_current` the current pose is moved to `saved` and the new one written in its
     /// place; otherwise the angles are updated in place.
-    fn step(&mut self, e: Vec3A, lambda: f64, settings: &SolveSettings, keep_current: bool) -> Option<f32> {
+    fn step(
+        &mut self,
+        e: Vec3A,
+        lambda: f64,
+        settings: &SolveSettings,
+        keep_current: bool,
+        beta: f32,
+    ) -> Option<f32> {
         let use_limits = settings.use_limits;
-        let beta = settings.rest_weight;
         self.kin.columns_by_four(self.chunks.iter_mut().map(|chunk| &mut chunk.col));
         // A = J·W·Jᵀ, accumulated column by column in SIMD f32; solved in f32 when damping keeps
         // it well conditioned, else in f64.

@@ -1089,3 +1089,54 @@ fn a_reused_preparation_gives_bit_for_bit_fresh_solves() {
     }
     assert!(solves > 360, "{solves} solves");
 }
+
+#[test]
+fn rest_pull_works_within_epsilon_and_settles() {
+    // The plugin's case: an arm that already reaches its target, solved again every frame from
+    // the last result with a rest-pose pull. Within epsilon the pull moves the arm in the null
+    // space; its second-order drift grows the error a little (1e-7 m against an epsilon of
+    // 6e-4 m), which the trust region must not take for a failed step (it used to undo the
+    // pull four times per solve and leave the pose where it was).
+    let mut chain = Chain::new(Affine3A::IDENTITY)
+        .with_joint(Joint::new(Vec3::ZERO, Dof::XYZ))
+        .with_joint(Joint::new(Vec3::X * 0.3, Dof::Z))
+        .with_joint(Joint::new(Vec3::X * 0.25, Dof::XYZ))
+        .with_joint(Joint::fixed(Vec3::X * 0.08));
+    for link in &mut chain.links {
+        link.joint.angles = Vec3::new(0.5, -0.4, 0.7);
+    }
+    let target = Vec3::new(0.2, 0.35, 0.2);
+    let plain = SolveSettings::default().with_epsilon(Tolerance::Absolute(1e-5));
+    let first = solve(&mut chain, target, &plain).expect("valid chain");
+    assert!(first.reached, "reaches without the pull: {first:?}");
+    let norm = |c: &Chain| c.angles().map(|a| a.length_squared()).sum::<f32>();
+    let unpulled = norm(&chain);
+
+    let pulled = plain.with_rest_weight(0.05).with_recorded_errors(true);
+    // Frame by frame, until a solve has nothing left to do (measured: 4 frames of 12, 100, 12
+    // and 39 iterations, then 0).
+    let settled_after = (1..=20).find(|frame| {
+        let warm = solve(&mut chain, target, &pulled).expect("valid chain");
+        assert!(warm.reached, "frame {frame}: the pull keeps the target: {warm:?}");
+        assert!(
+            warm.errors.iter().all(|&e| e <= warm.epsilon),
+            "frame {frame}: never leaves epsilon: {warm:?}"
+        );
+        warm.iterations == 0
+    });
+    assert!(settled_after.is_some(), "the pull settles within 20 solves");
+    assert!(
+        norm(&chain) < unpulled * 0.9,
+        "within epsilon the pull must bring the pose closer to rest: {} vs {unpulled}",
+        norm(&chain)
+    );
+
+    // Once the pull has settled, a solve from the result is reached at once and changes nothing
+    // (the plugin then writes no transform).
+    let settled = chain.clone();
+    for frame in 1..=5 {
+        let again = solve(&mut chain, target, &pulled).expect("valid chain");
+        assert!(again.reached && again.iterations == 0, "frame {frame}: {again:?}");
+        assert_eq!(chain.angles().collect::<Vec<_>>(), settled.angles().collect::<Vec<_>>(), "frame {frame}");
+    }
+}
