@@ -312,12 +312,10 @@ fn joint_solve_with_weight_zero_leaves_the_pose() {
     assert_eq!(*app.world().get::<Transform>(root).expect("root"), Transform::IDENTITY, "root unmoved");
 }
 
-/// The `full_body` example's scene: feet planted on a step and the ground (primary, with
-/// orientation and knee poles), both hands and a look-at, root motion. Every goal is met every
-/// frame while the targets move, and a warm frame takes few iterations.
-#[test]
-fn the_full_body_scene_holds_every_goal() {
-    let mut app = test_app();
+/// The `full_body` example's scene on a test app: feet planted on a step and the ground
+/// (primary, with orientation and knee poles), both hands and a look-at, root motion. Returns
+/// each chain with its target and kind ("foot", "hand" or "look").
+fn full_body_scene(app: &mut App) -> Vec<(Entity, Entity, &'static str)> {
     let (root, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
     app.world_mut().entity_mut(root).insert(IkRootMotion::default());
     let step = 0.18;
@@ -326,7 +324,7 @@ fn the_full_body_scene_holds_every_goal() {
         ("LeftThigh", "LeftFoot", Vec3::new(0.10, step + 0.08, 0.12), 0.10),
         ("RightThigh", "RightFoot", Vec3::new(-0.10, 0.08, -0.02), -0.10),
     ] {
-        let t = target(&mut app, Transform::from_translation(at), IkTarget::WITH_ROTATION);
+        let t = target(app, Transform::from_translation(at), IkTarget::WITH_ROTATION);
         let pole = app.world_mut().spawn(Transform::from_xyz(x, 0.5, 1.5)).id();
         let chain = IkChain::new(bones[thigh], bones[foot], t)
             .with_priority(IkPriority::Primary)
@@ -338,14 +336,23 @@ fn the_full_body_scene_holds_every_goal() {
         ("LeftHand", Vec3::new(0.32, 1.05, 0.42), Vec3::new(0.08, 0.0, 0.0)),
         ("RightHand", Vec3::new(-0.36, 0.8, 0.45), Vec3::new(-0.08, 0.0, 0.0)),
     ] {
-        let t = target(&mut app, Transform::from_translation(at), IkTarget::POSITION);
+        let t = target(app, Transform::from_translation(at), IkTarget::POSITION);
         let chain =
             IkChain::new(bones["Spine"], bones[hand], t).with_effector_offset(palm).with_rest_weight(0.05);
         chains.push((app.world_mut().spawn(chain).id(), t, "hand"));
     }
-    let t = target(&mut app, Transform::from_xyz(-0.6, 1.3, 1.4), IkTarget::POSITION);
+    let t = target(app, Transform::from_xyz(-0.6, 1.3, 1.4), IkTarget::POSITION);
     let chain = IkChain::new(bones["Neck"], bones["Head"], t).with_look_at(Vec3::Z);
     chains.push((app.world_mut().spawn(chain).id(), t, "look"));
+    chains
+}
+
+/// The `full_body` example's scene: every goal is met every frame while the targets move, and a
+/// warm frame takes few iterations.
+#[test]
+fn the_full_body_scene_holds_every_goal() {
+    let mut app = test_app();
+    let chains = full_body_scene(&mut app);
     let mut warm_iterations = Vec::new();
     for frame in 0..60 {
         // The hand and look targets drift a little each frame.
@@ -373,4 +380,27 @@ fn the_full_body_scene_holds_every_goal() {
     );
     assert!(median <= 10, "warm frames take {median} iterations");
     assert!(bones_within_limits(app.world_mut()), "limits hold");
+}
+
+/// The `full_body` scene with still targets: once every goal is met and the pulls (rest pose,
+/// poles, root return) have settled, a frame takes 0 iterations and writes no transform
+/// (measured: 71, 12, 16, 16 and 48 iterations in frames 0-4, then 0; before, 1 iteration and
+/// 19 bones changed every frame through frame 59).
+#[test]
+fn a_still_full_body_scene_settles_and_stops_touching_transforms() {
+    let mut app = test_app();
+    let chains = full_body_scene(&mut app);
+    track_changed_bones(&mut app);
+    for frame in 0..30 {
+        app.update();
+        if frame < 10 {
+            continue;
+        }
+        for &(chain, _, kind) in &chains {
+            let s = status(&app, chain);
+            assert!(s.reached && s.iterations == 0, "frame {frame}: {kind}: {s:?}");
+        }
+        let changed = changed_bones(&app);
+        assert_eq!(changed, 0, "frame {frame}: a settled scene must not mark bones changed");
+    }
 }

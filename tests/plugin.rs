@@ -153,18 +153,10 @@ fn a_chain_at_its_target_does_not_touch_transforms() {
     app.update();
     app.update();
     // Clear change ticks by running a frame with a system that records them.
-    #[derive(Resource, Default)]
-    struct ChangedBones(usize);
-    app.init_resource::<ChangedBones>();
-    app.add_systems(
-        Last,
-        |q: Query<(), (Changed<Transform>, With<Bone>)>, mut changed: ResMut<ChangedBones>| {
-            changed.0 = q.iter().count();
-        },
-    );
+    track_changed_bones(&mut app);
     app.update();
     app.update();
-    assert_eq!(app.world().resource::<ChangedBones>().0, 0, "a reached chain must not mark bones changed");
+    assert_eq!(changed_bones(&app), 0, "a reached chain must not mark bones changed");
 }
 
 #[test]
@@ -186,18 +178,10 @@ fn a_reached_chain_with_a_rest_pull_settles_and_stops_touching_transforms() {
     }
     println!("plugin: reached arm with a rest pull, iterations per frame {iterations:?}");
     assert!(iterations[10..].iter().all(|&n| n == 0), "settled: iterations per frame {iterations:?}");
-    #[derive(Resource, Default)]
-    struct ChangedBones(usize);
-    app.init_resource::<ChangedBones>();
-    app.add_systems(
-        Last,
-        |q: Query<(), (Changed<Transform>, With<Bone>)>, mut changed: ResMut<ChangedBones>| {
-            changed.0 = q.iter().count();
-        },
-    );
+    track_changed_bones(&mut app);
     app.update();
     app.update();
-    assert_eq!(app.world().resource::<ChangedBones>().0, 0, "a settled chain must not mark bones changed");
+    assert_eq!(changed_bones(&app), 0, "a settled chain must not mark bones changed");
 }
 
 #[test]

@@ -634,6 +634,10 @@ impl BodySolver {
                 self.step(skeleton, lambda * boost, settings, home, reach, pulls)
             };
             match step {
+                // Every goal met and the pulls settled: the pose the step started from is kept,
+                // so that a problem solved again from its own result changes nothing (0
+                // iterations; the plugin then writes no transform).
+                Some(null) if all && pulls && null <= NULL_SETTLED => break StopReason::Reached,
                 Some(null) => {
                     if pulls {
                         null_motion = null;

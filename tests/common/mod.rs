@@ -15,6 +15,28 @@ pub fn test_app() -> App {
     app
 }
 
+/// How many bones had their `Transform` changed in the last frame, after
+/// [`track_changed_bones`].
+#[derive(Resource, Default)]
+pub struct ChangedBones(pub usize);
+
+/// Counts, at the end of every frame, the bones whose `Transform` changed (in
+/// [`ChangedBones`]).
+pub fn track_changed_bones(app: &mut App) {
+    app.init_resource::<ChangedBones>();
+    app.add_systems(
+        Last,
+        |q: Query<(), (Changed<Transform>, With<Bone>)>, mut changed: ResMut<ChangedBones>| {
+            changed.0 = q.iter().count();
+        },
+    );
+}
+
+/// The bones changed in the last frame (see [`track_changed_bones`]).
+pub fn changed_bones(app: &App) -> usize {
+    app.world().resource::<ChangedBones>().0
+}
+
 /// A small deterministic random source (splitmix64), so tests need no extra crates.
 pub struct Rng(pub u64);
 
