@@ -70,9 +70,11 @@
 //! 3×3 inverse. To first order it does not move the effector; to second order it does, a
 //! little, so the trust region keeps any step that stays within epsilon, and undoes one that
 //! leaves it from a pose within it, cutting the pull to a quarter. A reached solve goes on
-//! until the pull turns no angle by more than 1e-3 rad per iteration; solved again from its
-//! own settled result, a chain takes 0 iterations and is left as it is. Per-angle stiffness
-//! scales `W`: a stiff spine moves less than a supple arm.
+//! until the pull turns no angle by more than 1e-3 rad per iteration (or the iteration and
+//! stall limits end it, and the next solve goes on from there); from a pose within epsilon
+//! where a full-strength pull step would turn no angle by more than that, a solve takes 0
+//! iterations and leaves the chain as it is. Per-angle stiffness scales `W`: a stiff spine
+//! moves less than a supple arm.
 //!
 //! **Stopping.** When the error is below epsilon (with a pull: and the pull has settled), at
 //! `max_iterations`, or when the error has not dropped by 0.1% for `stall_iterations`. The

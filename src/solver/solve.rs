@@ -130,10 +130,11 @@ pub struct SolveSettings {
     /// Gain of the null-space pull towards the rest pose (all angles zero), per iteration; `0`
     /// disables it. It never fights the target: it acts only in the null space of the Jacobian.
     /// A reached solve goes on while the pull still turns some angle by more than 1e-3 rad per
-    /// iteration, keeping the error within epsilon (a step that would leave it is undone and
-    /// the pull cut). Solved again from its own settled result, a chain is reached in 0
-    /// iterations and left as it was; a pull that needs more than `max_iterations` goes on
-    /// in the next solve from the result.
+    /// iteration, until `max_iterations` or `stall_iterations` without the error improving;
+    /// the pull then goes on in the next solve from the result. A step that leaves epsilon
+    /// from a pose within it is undone and the pull cut. From a pose within epsilon where a
+    /// full-strength step of the pull turns no angle by more than 1e-3 rad, a solve takes 0
+    /// iterations and leaves the chain as it was.
     pub rest_weight: f32,
     /// Whether joint limits are enforced.
     pub use_limits: bool,
@@ -570,16 +571,17 @@ impl Control {
     /// e.g. from 2e-7 to 4e-7 m against an epsilon of 6e-4 m). Undoing it would freeze a
     /// reached pose wherever the approach left it, and cost every warm-started solve a
     /// series of rejected steps. A step that leaves epsilon from a pose within it is undone,
-    /// and the pull cut to a quarter for the rest of the solve.
+    /// and the pull cut to a quarter for the rest of the solve (see [`MIN_PULL`]).
     #[inline]
     pub fn undo_step(&mut self, error: f32) -> bool {
         if self.adaptive && self.iterations > 0 {
             let worse = error > self.accepted_error && !(error <= self.epsilon);
             if worse && self.accepted_error <= self.epsilon && self.pull > MIN_PULL && self.null_motion > 0.0
             {
-                // From a pose within epsilon, only the pull can have taken the effector out of
-                // it (the task part aims at the target): damping would not shrink the pull,
-                // which goes through the undamped pseudo-inverse, so the pull is cut instead.
+                // From a pose within epsilon it is the pull that took the effector out of it
+                // (the task part aims at the target; an angle clamped at a limit can also
+                // break the projection). Damping would not shrink the pull, which goes through
+                // the undamped pseudo-inverse, so the pull is cut instead.
                 self.current_is_saved = true;
                 self.pull *= 0.25;
                 return true;
@@ -753,8 +755,8 @@ const STALL_FACTOR: f32 = 0.999;
 /// With a rest-pose pull, a reached solve goes on while the pull still turns some angle by more
 /// than this many radians per iteration.
 const NULL_SPACE_SETTLED: f32 = 1e-3;
-/// The least factor of the rest-pose pull that a step leaving epsilon cuts it to; below it, the
-/// trust region's damping takes over.
+/// Once a step leaving epsilon has cut the rest-pose pull's factor to this or below (about
+/// 1e-3 after five cuts), the trust region raises the damping instead.
 const MIN_PULL: f32 = 1e-3;
 /// Angles within this distance of a limit count as sitting on it, radians.
 pub(crate) const LIMIT_TOLERANCE: f32 = 1e-6;
