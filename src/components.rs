@@ -393,6 +393,8 @@ pub struct IkStatus {
     /// Why the chain could not be solved, if it could not. The pose is then left as it was.
     pub problem: Option<IkProblem>,
     /// The error before each iteration and after the last, when [`IkChain::record_errors`].
+    /// For a chain solved with others as one full-body problem: this chain's own error at each
+    /// iteration of that problem (`iterations` counts the problem's iterations).
     pub errors: Vec<f32>,
 }
 

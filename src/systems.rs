@@ -991,6 +991,9 @@ impl GroupJob {
         }
         let Some(settings) = settings else { return };
         let mut settings = settings;
+        // The first chain gives the settings; every chain that records errors gets its own.
+        settings.record_errors =
+            (c..chains.len()).any(|k| self.goal_of[k] != usize::MAX && chains[k].settings.record_errors);
         if self.floating_root {
             self.body.floating_root = true;
             root_weight = self.weights.iter().copied().fold(root_weight, f32::max);
@@ -1042,7 +1045,11 @@ impl GroupJob {
                             report.stop.unwrap_or(StopReason::Stalled)
                         },
                         reach: report.reach,
-                        errors: report.errors.clone(),
+                        errors: if chains[k].settings.record_errors {
+                            report.goal_errors(self.goal_of[k]).collect()
+                        } else {
+                            Vec::new()
+                        },
                     }));
                 }
             }

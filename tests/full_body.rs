@@ -128,6 +128,48 @@ fn two_hands_with_a_shared_spine_beat_sequential_chains() {
     assert!(joint_ok > sequential_ok, "joint solve must beat sequential chains");
 }
 
+#[test]
+fn each_goal_keeps_its_own_error_history() {
+    let (mut skeleton, index) = humanoid();
+    let (spine, left, right) = (index("Spine"), index("LeftHand"), index("RightHand"));
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, spine, left).expect("connected");
+    problem.add_chain(&skeleton, spine, right).expect("connected");
+    let movable = problem.movable.clone();
+    random_pose(&mut skeleton, &movable, &mut Rng(3));
+    let targets = [position(&skeleton, left), position(&skeleton, right)];
+    rest_pose(&mut skeleton);
+    let start =
+        [position(&skeleton, left).distance(targets[0]), position(&skeleton, right).distance(targets[1])];
+    problem.goals.push(Goal::position(left, targets[0]));
+    problem.goals.push(Goal::position(right, targets[1]));
+    let mut solver = BodySolver::new();
+    let recording = BodySettings { record_errors: true, ..BodySettings::default() };
+    let report = solver.solve(&mut skeleton, &problem, &recording).expect("valid");
+    assert!(report.reached, "{report:?}");
+    let histories: Vec<Vec<f32>> = (0..2).map(|g| report.goal_errors(g).collect()).collect();
+    println!("worst {:?}\nleft {:?}\nright {:?}", report.errors, histories[0], histories[1]);
+    assert_eq!(
+        report.errors.len(),
+        report.iterations as usize + 1,
+        "before each iteration and after the last"
+    );
+    for (g, history) in histories.iter().enumerate() {
+        assert_eq!(history.len(), report.errors.len(), "goal {g}: one value per entry of `errors`");
+        assert_eq!(history[0], start[g], "goal {g} starts at its distance in the rest pose");
+        assert_eq!(*history.last().expect("recorded"), report.goals[g].error, "goal {g} ends at its report");
+    }
+    for (i, &worst) in report.errors.iter().enumerate() {
+        assert_eq!(worst, histories[0][i].max(histories[1][i]), "`errors` is the larger of the two at {i}");
+    }
+    assert_ne!(histories[0], histories[1], "the two hands have their own histories");
+    assert_eq!(report.goal_errors(2).len(), 0, "a goal the problem does not have has none");
+
+    rest_pose(&mut skeleton);
+    let report = solver.solve(&mut skeleton, &problem, &BodySettings::default()).expect("valid");
+    assert!(report.errors.is_empty() && report.goal_errors(0).len() == 0, "nothing is recorded unasked");
+}
+
 /// Both feet planted (primary position + orientation), the root free to move, the right hand
 /// reaching a target it can only get to by bending the whole body.
 fn planted_feet_case(priority: Priority) -> (f32, f32, bool) {

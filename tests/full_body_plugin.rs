@@ -404,3 +404,38 @@ fn a_still_full_body_scene_settles_and_stops_touching_transforms() {
         assert_eq!(changed, 0, "frame {frame}: a settled scene must not mark bones changed");
     }
 }
+
+/// A chain solved in a full-body problem records its own error history (the panel plots it),
+/// also when it is not the problem's first chain (whose settings the problem takes). Before,
+/// both hands got the problem's worst goal error, and only if the first chain (a foot) recorded.
+#[test]
+fn a_full_body_chain_records_its_own_errors() {
+    let mut app = test_app();
+    let chains = full_body_scene(&mut app);
+    let hands = [chains[2].0, chains[3].0];
+    for hand in hands {
+        app.world_mut().get_mut::<IkChain>(hand).expect("chain").record_errors = true;
+    }
+    app.update();
+    let [left, right] = hands.map(|hand| status(&app, hand));
+    println!("left hand: {:?}\nright hand: {:?}", left.errors, right.errors);
+    for hand in [&left, &right] {
+        assert!(hand.reached, "{hand:?}");
+        assert_eq!(
+            hand.errors.len(),
+            hand.iterations as usize + 1,
+            "before each iteration and after the last"
+        );
+        assert_eq!(
+            *hand.errors.last().expect("recorded"),
+            hand.error,
+            "the history ends at the chain's error"
+        );
+    }
+    assert_ne!(left.errors, right.errors, "each hand has its own history");
+    let foot = status(&app, chains[0].0);
+    assert!(
+        foot.iterations > 0 && foot.errors.is_empty(),
+        "a chain that does not ask records nothing: {foot:?}"
+    );
+}

@@ -381,6 +381,22 @@ pub struct BodyReport {
     /// With [`BodySettings::record_errors`]: the largest position error of the position and
     /// look-at goals (world units) before each iteration and after the last.
     pub errors: Vec<f32>,
+    /// With [`BodySettings::record_errors`]: each goal's [`GoalReport::error`] at the same
+    /// points as `errors`, one value per goal at each (read through
+    /// [`goal_errors`](Self::goal_errors)).
+    goal_errors: Vec<f32>,
+}
+
+impl BodyReport {
+    /// With [`BodySettings::record_errors`]: goal number `goal`'s [`GoalReport::error`] (world
+    /// units) before each iteration and after the last, one value for each of
+    /// [`errors`](Self::errors), which is their largest over the position and look-at goals.
+    /// Empty without `record_errors` or for a goal the problem does not have.
+    pub fn goal_errors(&self, goal: usize) -> impl ExactSizeIterator<Item = f32> + '_ {
+        let goals = self.goals.len();
+        let recorded = if goal < goals { self.goal_errors.len() / goals } else { 0 };
+        (0..recorded).map(move |i| self.goal_errors[i * goals + goal])
+    }
 }
 
 /// Why a full-body solve could not run. The skeleton is left exactly as it was.
@@ -558,6 +574,7 @@ impl BodySolver {
         let mut accepted_merit = f64::INFINITY;
         let mut accepted_placement = skeleton.placement;
         let mut errors = Vec::new();
+        let mut goal_errors = Vec::new();
         let mut iterations = 0;
         let mut restarts = 0;
         let mut best_cost = f64::INFINITY;
@@ -600,6 +617,7 @@ impl BodySolver {
             }
             if settings.record_errors {
                 errors.push(worst as f32);
+                goal_errors.extend(self.goal_reports.iter().map(|g| g.error));
             }
             // The latest pose that meets every goal is the best (with null-space tasks it is the
             // most settled); otherwise the one of least weighted error.
@@ -683,6 +701,7 @@ impl BodySolver {
             reach,
             goals: self.goal_reports.clone(),
             errors,
+            goal_errors,
         })
     }
 
