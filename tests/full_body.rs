@@ -9,8 +9,8 @@
 mod humanoid_glb;
 
 use bevy_jacobian_ik::solver::{
-    BodyError, BodyProblem, BodySettings, BodySolver, Goal, PoleHint, Priority, Skeleton, SolveSettings,
-    Solver,
+    BodyError, BodyProblem, BodySettings, BodySolver, Dof, Goal, Joint, PoleHint, Priority, Skeleton,
+    SolveSettings, Solver,
 };
 use glam::{Affine3A, Quat, Vec3};
 
@@ -168,6 +168,58 @@ fn each_goal_keeps_its_own_error_history() {
     rest_pose(&mut skeleton);
     let report = solver.solve(&mut skeleton, &problem, &BodySettings::default()).expect("valid");
     assert!(report.errors.is_empty() && report.goal_errors(0).len() == 0, "nothing is recorded unasked");
+}
+
+/// A 30-joint chain with a rest-pose pull, as a full-body problem, reaches every target (FK of
+/// random angles in ±1 rad, cold start). Before, 60 of these 300 were missed: with the damping
+/// at its largest the steps still grew the error (the undamped pull's second-order drift), so
+/// the solve went back and forth until it ran out of iterations or stalled. Now a step the
+/// largest damping cannot save cuts the pull (measured: 0 missed, median 66 iterations).
+#[test]
+fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
+    let mut state = 0x1234_5678_9abc_def1_u64;
+    let mut uniform = |lo: f32, hi: f32| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        lo + (hi - lo) * ((state >> 40) as f32 / (1u64 << 24) as f32)
+    };
+    let mut skeleton = Skeleton::new(Affine3A::IDENTITY);
+    let mut end = None;
+    for i in 0..31 {
+        let dir = Vec3::new(uniform(-1.0, 1.0), 2.0, uniform(-1.0, 1.0)).normalize();
+        let offset = if i == 0 { Vec3::ZERO } else { dir * 0.1 };
+        let dof = if i == 30 { Dof::NONE } else { Dof::XYZ };
+        end = Some(skeleton.add(end, Joint::new(offset, dof)).expect("a parent before its child"));
+    }
+    let end = end.expect("31 joints");
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, 0, end).expect("connected");
+    let settings = BodySettings { rest_weight: 0.05, ..BodySettings::default() };
+    let mut solver = BodySolver::new();
+    let (mut missed, mut iterations) = (Vec::new(), Vec::new());
+    for case in 0..300 {
+        for joint in skeleton.joints_mut().iter_mut().filter(|j| !j.dof.is_none()) {
+            joint.angles = Vec3::new(uniform(-1.0, 1.0), uniform(-1.0, 1.0), uniform(-1.0, 1.0));
+        }
+        let target = position(&skeleton, end);
+        rest_pose(&mut skeleton);
+        problem.goals.clear();
+        problem.goals.push(Goal::position(end, target));
+        let report = solver.solve(&mut skeleton, &problem, &settings).expect("valid problem");
+        assert!(within_limits(&skeleton), "case {case}: limits hold");
+        iterations.push(report.iterations);
+        if !report.reached {
+            missed.push((case, report.goals[0].error / report.epsilon));
+        }
+    }
+    iterations.sort_unstable();
+    println!(
+        "30 joints with a rest pull, full-body: {} of 300 missed, median {} iterations",
+        missed.len(),
+        iterations[150]
+    );
+    assert!(missed.is_empty(), "missed (case, error / epsilon): {missed:?}");
 }
 
 /// Both feet planted (primary position + orientation), the root free to move, the right hand

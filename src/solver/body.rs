@@ -297,7 +297,10 @@ pub struct BodySettings {
     pub max_angle_step: f32,
     /// Largest position error one iteration aims to remove, fraction of the reach.
     pub max_error_step: f32,
-    /// Gain of the pull towards the rest pose, in the null space of everything else.
+    /// Gain of the pull towards the rest pose, in the null space of everything else. A step
+    /// taken while a secondary goal is unmet that grows the error with the damping at its
+    /// largest is undone and this pull (and the root's way home) cut to a quarter, for the
+    /// rest of the solve.
     pub rest_weight: f32,
     /// Mobility of the floating root relative to a joint (its inverse stiffness).
     pub root_weight: f32,
@@ -535,6 +538,8 @@ const STALL_FACTOR: f64 = 0.999;
 /// Largest angle change of the null-space levels (poles, rest pull) below which they count
 /// as settled, radians.
 const NULL_SETTLED: f64 = 1e-3;
+/// Failed steps cut the rest-pose and root-home pulls' factor down to about this (five cuts).
+const MIN_PULL: f64 = 1e-3;
 /// Largest orientation error one iteration aims to remove, radians.
 const MAX_ANGLE_ERROR_STEP: f32 = 0.5;
 
@@ -587,6 +592,12 @@ impl BodySolver {
             .filter(|h| problem.floating_root && settings.root_return > 0.0 && h.is_finite());
         let has_null = !problem.poles.is_empty() || settings.rest_weight > 0.0 || home.is_some();
         let mut null_motion = if has_null { f64::INFINITY } else { 0.0 };
+        // The factor of the rest-pose and root-home pulls: cut when a step the largest damping
+        // cannot save grows the error (see below).
+        let mut pull = 1.0f64;
+        let has_pull = settings.rest_weight > 0.0 || home.is_some();
+        // Whether the last step pulled while a secondary goal was unmet.
+        let mut pulled_unmet = false;
         let mut last;
         let stop = loop {
             self.forward(skeleton);
@@ -594,14 +605,25 @@ impl BodySolver {
             if iterations > 0 && lambda > 0.0 {
                 // A step is undone only when it clearly made things worse: the null-space pulls
                 // may cost a fraction of a tolerance, which the next step gives back.
-                if !eval.all && eval.merit > accepted_merit * 1.01 + 0.5 && boost < max_boost {
+                let worse = !eval.all && eval.merit > accepted_merit * 1.01 + 0.5;
+                // A step that pulled while a secondary goal was unmet and still makes things
+                // worse with the damping at its largest: what is left of it is mostly the
+                // undamped pulls' second-order drift, so they are cut. (A step from a pose that
+                // met every secondary goal is kept: the next step, without the pulls while only
+                // primary goals are off, puts those back.)
+                let cut_pull = pulled_unmet && boost >= max_boost && pull > MIN_PULL && null_motion > 0.0;
+                if worse && (boost < max_boost || cut_pull) {
                     skeleton.placement = accepted_placement;
                     for (j, a) in skeleton.joints_mut().iter_mut().zip(&self.accepted_angles) {
                         j.angles = *a;
                     }
                     self.forward(skeleton);
                     eval = self.rows(skeleton, problem, reach, &tolerances, settings);
-                    boost = (boost * 4.0).min(max_boost);
+                    if cut_pull {
+                        pull *= 0.25;
+                    } else {
+                        boost = (boost * 4.0).min(max_boost);
+                    }
                 } else {
                     boost = (boost * 0.5).max(1.0);
                 }
@@ -646,10 +668,11 @@ impl BodySolver {
             // order, but a primary goal's tolerance is tight: when only primary goals are off,
             // the next step is the goals' alone, which puts them back.
             let pulls = has_null && (all || !secondary_met);
+            pulled_unmet = pulls && has_pull && !secondary_met;
             let step = if stalled {
                 None
             } else {
-                self.step(skeleton, lambda * boost, settings, home, reach, pulls)
+                self.step(skeleton, lambda * boost, settings, home, reach, pulls.then_some(pull))
             };
             match step {
                 // Every goal met and the pulls settled: the pose the step started from is kept,
@@ -675,6 +698,7 @@ impl BodySolver {
                     stall_reference = f64::INFINITY;
                     stall_since = iterations;
                     null_motion = if has_null { f64::INFINITY } else { 0.0 };
+                    pull = 1.0;
                 }
             }
             iterations += 1;
@@ -1065,8 +1089,10 @@ impl BodySolver {
         Evaluation { cost, merit, worst, all, secondary_met }
     }
 
-    /// One task-priority damped least-squares step into `delta`. Returns the largest angle
-    /// change due to the null-space levels (poles, rest pull), or `None` if nothing can move.
+    /// One task-priority damped least-squares step into `delta`, with the null-space levels
+    /// when `pulls` is given (the factor of the rest-pose and root-home pulls). Returns the
+    /// largest angle change due to the null-space levels (poles, rest pull), or `None` if
+    /// nothing can move.
     fn step(
         &mut self,
         skeleton: &Skeleton,
@@ -1074,7 +1100,7 @@ impl BodySolver {
         settings: &BodySettings,
         home: Option<Affine3A>,
         reach: f32,
-        pulls: bool,
+        pulls: Option<f64>,
     ) -> Option<f64> {
         let n = self.unknowns.len();
         let rows = self.err.len();
@@ -1117,7 +1143,7 @@ impl BodySolver {
         self.z.clear();
         self.z.resize(rows, 0.0);
         let lambda2 = lambda * lambda;
-        let levels = if pulls { 3 } else { 2 };
+        let levels = if pulls.is_some() { 3 } else { 2 };
         for level in 0..levels {
             let (a, b) = (bounds[level], bounds[level + 1]);
             if a == b {
@@ -1141,7 +1167,7 @@ impl BodySolver {
             *d *= w;
         }
         let mut null_largest = 0.0f64;
-        if pulls && bounds[2] < rows {
+        if pulls.is_some() && bounds[2] < rows {
             // The pole level's own share of Δθ: W·Jᵀ·(z − z_before).
             self.tmp.clear();
             self.tmp.resize(n, 0.0);
@@ -1155,10 +1181,10 @@ impl BodySolver {
             }
             null_largest = self.tmp.iter().zip(&self.active).fold(0.0, |m, (t, w)| m.max((t * w).abs()));
         }
-        if pulls && (settings.rest_weight > 0.0 || home.is_some()) {
+        if let Some(pull) = pulls.filter(|_| settings.rest_weight > 0.0 || home.is_some()) {
             // z = −β·θ (and the root's way home) projected onto the null space of every row:
             // z − W·Jᵀ·(J·W·Jᵀ)⁻¹·J·z.
-            let beta = f64::from(settings.rest_weight);
+            let beta = f64::from(settings.rest_weight) * pull;
             // The root's way home: translation in units of the reach, rotation as a vector
             // about the root pivot, both scaled by the return gain.
             let (home_t, home_r) = home.map_or((Vec3::ZERO, Vec3::ZERO), |h| {
@@ -1173,6 +1199,7 @@ impl BodySolver {
                 if turn.w < 0.0 {
                     turn = -turn;
                 }
+                let gain = gain * pull as f32;
                 (Vec3::from(home_pivot - pivot) * (gain / reach), turn.to_scaled_axis() * gain)
             });
             self.tmp.clear();

@@ -69,7 +69,10 @@
 //! added through the null-space projector: `Δθ = z + W·Jᵀ·M·(e − J·z)`, where `M` is the same
 //! 3×3 inverse. To first order it does not move the effector; to second order it does, a
 //! little, so the trust region keeps any step that stays within epsilon, and undoes one that
-//! leaves it from a pose within it, cutting the pull to a quarter. A reached solve goes on
+//! leaves it from a pose within it, cutting the pull to a quarter; it does the same with a
+//! step that grows the error although the damping is at its largest (on a 30-joint chain the
+//! drift is millimetres, and it used to keep 2% to 15% of cold solves just outside epsilon).
+//! A reached solve goes on
 //! until the pull turns no angle by more than 1e-3 rad per iteration (or the iteration and
 //! stall limits end it, and the next solve goes on from there); from a pose within epsilon
 //! where a full-strength pull step would turn no angle by more than that, a solve takes 0

@@ -132,7 +132,9 @@ pub struct SolveSettings {
     /// A reached solve goes on while the pull still turns some angle by more than 1e-3 rad per
     /// iteration, until `max_iterations` or `stall_iterations` without the error improving;
     /// the pull then goes on in the next solve from the result. A step that leaves epsilon
-    /// from a pose within it is undone and the pull cut. From a pose within epsilon where a
+    /// from a pose within it is undone and the pull cut, and so is a step that grows the error
+    /// with the damping already at its largest (the pull's second-order drift, which can keep
+    /// a long chain just outside epsilon). From a pose within epsilon where a
     /// full-strength step of the pull turns no angle by more than 1e-3 rad, a solve takes 0
     /// iterations and leaves the chain as it was.
     pub rest_weight: f32,
@@ -571,7 +573,8 @@ impl Control {
     /// e.g. from 2e-7 to 4e-7 m against an epsilon of 6e-4 m). Undoing it would freeze a
     /// reached pose wherever the approach left it, and cost every warm-started solve a
     /// series of rejected steps. A step that leaves epsilon from a pose within it is undone,
-    /// and the pull cut to a quarter for the rest of the solve (see [`MIN_PULL`]).
+    /// and the pull cut to a quarter for the rest of the solve (see [`MIN_PULL`]); so is a
+    /// step that grows the error with the damping already at its largest.
     #[inline]
     pub fn undo_step(&mut self, error: f32) -> bool {
         if self.adaptive && self.iterations > 0 {
@@ -589,6 +592,15 @@ impl Control {
             if worse && self.boost < self.max_boost {
                 self.current_is_saved = true;
                 self.boost = (self.boost * 4.0).min(self.max_boost);
+                return true;
+            }
+            if worse && self.pull > MIN_PULL && self.null_motion > 0.0 {
+                // Even the largest damping leaves the step worse: what is left of it is mostly
+                // the pull's second-order drift (on a long chain, millimetres: a 30-joint chain
+                // used to go back and forth between 2e-3 and 4e-3 m against an epsilon of 1e-3
+                // until it stalled). The pull is cut, as within epsilon.
+                self.current_is_saved = true;
+                self.pull *= 0.25;
                 return true;
             }
             self.boost = (self.boost * 0.5).max(1.0);
@@ -755,8 +767,9 @@ const STALL_FACTOR: f32 = 0.999;
 /// With a rest-pose pull, a reached solve goes on while the pull still turns some angle by more
 /// than this many radians per iteration.
 const NULL_SPACE_SETTLED: f32 = 1e-3;
-/// Once a step leaving epsilon has cut the rest-pose pull's factor to this or below (about
-/// 1e-3 after five cuts), the trust region raises the damping instead.
+/// Once failed steps have cut the rest-pose pull's factor to this or below (about 1e-3 after
+/// five cuts), the trust region no longer cuts it: within epsilon it raises the damping
+/// instead, and with the damping at its largest it keeps the step.
 const MIN_PULL: f32 = 1e-3;
 /// Angles within this distance of a limit count as sitting on it, radians.
 pub(crate) const LIMIT_TOLERANCE: f32 = 1e-6;

@@ -563,6 +563,52 @@ fn rest_weight_pulls_towards_rest_without_losing_the_target() {
     );
 }
 
+/// A 30-joint chain with a rest-pose pull reaches every target (FK of random angles in ±1
+/// rad, cold start). Before, 77 of these 500 ended 1.0 to 7.0 × epsilon away (median 1.6):
+/// with the damping at its largest each step was still worse (the pull's second-order drift),
+/// was kept, the next one undone, and so on until the solve stalled, and its restarts did the
+/// same. Now all are reached (median 68 iterations).
+#[test]
+fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
+    let mut state = 0x1234_5678_9abc_def1_u64;
+    let mut uniform = |lo: f32, hi: f32| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        lo + (hi - lo) * ((state >> 40) as f32 / (1u64 << 24) as f32)
+    };
+    let mut chain = Chain::new(Affine3A::IDENTITY);
+    for i in 0..30 {
+        let dir = Vec3::new(uniform(-1.0, 1.0), 2.0, uniform(-1.0, 1.0)).normalize();
+        chain = chain.with_joint(Joint::new(if i == 0 { Vec3::ZERO } else { dir * 0.1 }, Dof::XYZ));
+    }
+    let chain = chain.with_effector(Vec3::Y * 0.1);
+    let settings = SolveSettings::default().with_rest_weight(0.05);
+    let mut solver = Solver::new();
+    let (mut missed, mut iterations) = (Vec::new(), Vec::new());
+    for case in 0..500 {
+        let mut posed = chain.clone();
+        for link in &mut posed.links {
+            link.joint.angles = Vec3::new(uniform(-1.0, 1.0), uniform(-1.0, 1.0), uniform(-1.0, 1.0));
+        }
+        let target = posed.effector_position();
+        let mut solved = chain.clone();
+        let report = solver.solve(&mut solved, target, &settings).expect("valid chain");
+        assert!(within_limits(&solved) && all_finite(&solved), "case {case}");
+        iterations.push(report.iterations);
+        if !report.reached {
+            missed.push((case, report.error / report.epsilon));
+        }
+    }
+    iterations.sort_unstable();
+    println!(
+        "30 joints with a rest pull: {} of 500 missed, median {} iterations",
+        missed.len(),
+        iterations[250]
+    );
+    assert!(missed.is_empty(), "missed (case, error / epsilon): {missed:?}");
+}
+
 #[test]
 fn stiffness_moves_stiff_joints_less() {
     let target = Vec3::new(0.6, 0.9, 0.4);
