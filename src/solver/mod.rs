@@ -72,6 +72,8 @@
 //! leaves it from a pose within it, cutting the pull to a quarter; it does the same with a
 //! step that grows the error although the damping is at its largest (on a 30-joint chain the
 //! drift is millimetres, and it used to keep 2% to 15% of cold solves just outside epsilon).
+//! Without the trust region (pseudo-inverse, SDLS) a step that grows the error outside epsilon
+//! cuts the pull.
 //! A reached solve goes on
 //! until the pull turns no angle by more than 1e-3 rad per iteration (or the iteration and
 //! stall limits end it, and the next solve goes on from there); from a pose within epsilon

@@ -37,7 +37,9 @@ pub enum Method {
         gamma_max: f32,
     },
     /// The Jacobian transpose `Δθ = α·Jᵀ·e` with the step `α` that minimises the linearised
-    /// error. Cheap per iteration but needs many iterations.
+    /// error. Cheap per iteration but needs many iterations: from a cold start it often runs
+    /// out of the default 100 where the other methods take under 20. It has no null-space
+    /// projector, so [`SolveSettings::rest_weight`] does not apply to it.
     Transpose,
 }
 
@@ -128,15 +130,17 @@ pub struct SolveSettings {
     /// far targets from overshooting; `f32::INFINITY` disables it.
     pub max_error_step: f32,
     /// Gain of the null-space pull towards the rest pose (all angles zero), per iteration; `0`
-    /// disables it. It never fights the target: it acts only in the null space of the Jacobian.
+    /// disables it. It never fights the target: it acts only in the null space of the Jacobian
+    /// (with every method but [`Method::Transpose`], which has no null space projector).
     /// A reached solve goes on while the pull still turns some angle by more than 1e-3 rad per
     /// iteration, until `max_iterations` or `stall_iterations` without the error improving;
     /// the pull then goes on in the next solve from the result. A step that leaves epsilon
     /// from a pose within it is undone and the pull cut, and so is a step that grows the error
     /// with the damping already at its largest (the pull's second-order drift, which can keep
-    /// a long chain just outside epsilon). From a pose within epsilon where a
-    /// full-strength step of the pull turns no angle by more than 1e-3 rad, a solve takes 0
-    /// iterations and leaves the chain as it was.
+    /// a long chain just outside epsilon); without the trust region (the pseudo-inverse,
+    /// SDLS) a step that grows the error outside epsilon cuts the pull. From a pose within
+    /// epsilon where a full-strength step of the pull turns no angle by more than 1e-3 rad, a
+    /// solve takes 0 iterations and leaves the chain as it was.
     pub rest_weight: f32,
     /// Whether joint limits are enforced.
     pub use_limits: bool,
@@ -504,8 +508,11 @@ pub(crate) struct Control {
     best_error: f32,
     /// Largest null-space angle change of the last step (infinite until a step is taken).
     null_motion: f32,
-    /// The factor of the rest-pose pull (see [`undo_step`](Self::undo_step)).
+    /// The factor of the rest-pose pull (see [`undo_step`](Self::undo_step) and
+    /// [`decide`](Self::decide)).
     pull: f32,
+    /// The error of the previous pose (read without the trust region).
+    last_error: f32,
     stall_reference: f32,
     stall_since: u32,
     /// Whether the current pose is the one to keep (the accepted pose of the trust region, or
@@ -550,6 +557,7 @@ impl Control {
         self.best_error = f32::INFINITY;
         self.null_motion = if settings.rest_weight > 0.0 { f32::INFINITY } else { 0.0 };
         self.pull = 1.0;
+        self.last_error = f32::INFINITY;
         self.stall_reference = f32::INFINITY;
         self.stall_since = 0;
         self.current_is_saved = false;
@@ -624,9 +632,22 @@ impl Control {
         // a rest-pose pull, later poses within epsilon are more natural). With the trust
         // region the accepted pose is the best of this attempt and is saved only when an
         // attempt ends (a restart), not every iteration.
-        if !self.adaptive && (error < self.best_error || error <= self.epsilon) {
-            self.best_error = error;
-            self.current_is_saved = true;
+        if !self.adaptive {
+            if error < self.best_error || error <= self.epsilon {
+                self.best_error = error;
+                self.current_is_saved = true;
+            }
+            // Without a trust region no step is undone, but one that grew the error outside
+            // epsilon cuts the rest-pose pull, as `undo_step` does: its second-order drift
+            // can otherwise keep a long chain from ever getting within epsilon.
+            if error > self.last_error
+                && !(error <= self.epsilon)
+                && self.null_motion > 0.0
+                && self.pull > MIN_PULL
+            {
+                self.pull *= 0.25;
+            }
+            self.last_error = error;
         }
         if error <= self.epsilon
             && (self.null_motion <= NULL_SPACE_SETTLED || self.iterations >= self.max_iterations)
@@ -693,6 +714,7 @@ impl Control {
             self.accepted_error = f32::INFINITY;
             self.boost = 1.0;
             self.pull = 1.0;
+            self.last_error = f32::INFINITY;
             self.stall_reference = f32::INFINITY;
             self.stall_since = self.iterations;
         }

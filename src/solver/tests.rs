@@ -564,10 +564,12 @@ fn rest_weight_pulls_towards_rest_without_losing_the_target() {
 }
 
 /// A 30-joint chain with a rest-pose pull reaches every target (FK of random angles in ±1
-/// rad, cold start). Before, 77 of these 500 ended 1.0 to 7.0 × epsilon away (median 1.6):
-/// with the damping at its largest each step was still worse (the pull's second-order drift),
-/// was kept, the next one undone, and so on until the solve stalled, and its restarts did the
-/// same. Now all are reached (median 68 iterations).
+/// rad, cold start) with each method that has the pull. Before, damped least squares missed 77
+/// of these 500, 1.0 to 7.0 × epsilon away (median 1.6): with the damping at its largest each
+/// step was still worse (the pull's second-order drift), was kept, the next one undone, and so
+/// on until the solve stalled, and its restarts did the same. The pseudo-inverse (no trust
+/// region) missed 2 (1.1 and 1.4 × epsilon). Now all are reached (median 68, 69 and 45
+/// iterations for DLS, pseudo-inverse and SDLS).
 #[test]
 fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
     let mut state = 0x1234_5678_9abc_def1_u64;
@@ -583,30 +585,36 @@ fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
         chain = chain.with_joint(Joint::new(if i == 0 { Vec3::ZERO } else { dir * 0.1 }, Dof::XYZ));
     }
     let chain = chain.with_effector(Vec3::Y * 0.1);
-    let settings = SolveSettings::default().with_rest_weight(0.05);
+    let targets: Vec<Vec3> = (0..500)
+        .map(|_| {
+            let mut posed = chain.clone();
+            for link in &mut posed.links {
+                link.joint.angles = Vec3::new(uniform(-1.0, 1.0), uniform(-1.0, 1.0), uniform(-1.0, 1.0));
+            }
+            posed.effector_position()
+        })
+        .collect();
     let mut solver = Solver::new();
-    let (mut missed, mut iterations) = (Vec::new(), Vec::new());
-    for case in 0..500 {
-        let mut posed = chain.clone();
-        for link in &mut posed.links {
-            link.joint.angles = Vec3::new(uniform(-1.0, 1.0), uniform(-1.0, 1.0), uniform(-1.0, 1.0));
+    for method in [Method::damped_least_squares(), Method::pseudo_inverse(), Method::selectively_damped()] {
+        let settings = SolveSettings::default().with_method(method).with_rest_weight(0.05);
+        let (mut missed, mut iterations) = (Vec::new(), Vec::new());
+        for (case, &target) in targets.iter().enumerate() {
+            let mut solved = chain.clone();
+            let report = solver.solve(&mut solved, target, &settings).expect("valid chain");
+            assert!(within_limits(&solved) && all_finite(&solved), "{method:?}, case {case}");
+            iterations.push(report.iterations);
+            if !report.reached {
+                missed.push((case, report.error / report.epsilon));
+            }
         }
-        let target = posed.effector_position();
-        let mut solved = chain.clone();
-        let report = solver.solve(&mut solved, target, &settings).expect("valid chain");
-        assert!(within_limits(&solved) && all_finite(&solved), "case {case}");
-        iterations.push(report.iterations);
-        if !report.reached {
-            missed.push((case, report.error / report.epsilon));
-        }
+        iterations.sort_unstable();
+        println!(
+            "30 joints with a rest pull, {method:?}: {} of 500 missed, median {} iterations",
+            missed.len(),
+            iterations[250]
+        );
+        assert!(missed.is_empty(), "{method:?}: missed (case, error / epsilon): {missed:?}");
     }
-    iterations.sort_unstable();
-    println!(
-        "30 joints with a rest pull: {} of 500 missed, median {} iterations",
-        missed.len(),
-        iterations[250]
-    );
-    assert!(missed.is_empty(), "missed (case, error / epsilon): {missed:?}");
 }
 
 #[test]
