@@ -135,12 +135,14 @@ pub struct SolveSettings {
     /// A reached solve goes on while the pull still turns some angle by more than 1e-3 rad per
     /// iteration, until `max_iterations` or `stall_iterations` without the error improving;
     /// the pull then goes on in the next solve from the result. A step that leaves epsilon
-    /// from a pose within it is undone and the pull cut, and so is a step that grows the error
-    /// with the damping already at its largest (the pull's second-order drift, which can keep
-    /// a long chain just outside epsilon); without the trust region (the pseudo-inverse,
-    /// SDLS) a step that grows the error outside epsilon cuts the pull. From a pose within
-    /// epsilon where a full-strength step of the pull turns no angle by more than 1e-3 rad, a
-    /// solve takes 0 iterations and leaves the chain as it was.
+    /// from a pose within it is undone and the pull cut. Outside epsilon, where the pull's
+    /// second-order drift can hold a long chain or a strong pull just short of it, the pull is
+    /// weakened until the target is reached (a step that grows the error with the damping at
+    /// its largest, or that removes less than 5% of it near the target; without the trust
+    /// region, the pseudo-inverse and SDLS, a step that grows the error), then given its full
+    /// strength back. From a pose within epsilon where a full-strength step of the pull turns
+    /// no angle by more than 1e-3 rad, a solve takes 0 iterations and leaves the chain as it
+    /// was.
     pub rest_weight: f32,
     /// Whether joint limits are enforced.
     pub use_limits: bool,
@@ -513,6 +515,10 @@ pub(crate) struct Control {
     pull: f32,
     /// The error of the previous pose (read without the trust region).
     last_error: f32,
+    /// Whether this attempt has seen a pose within epsilon.
+    inside: bool,
+    /// Whether the solve has a rest-pose pull.
+    pulling: bool,
     stall_reference: f32,
     stall_since: u32,
     /// Whether the current pose is the one to keep (the accepted pose of the trust region, or
@@ -555,9 +561,11 @@ impl Control {
         self.iterations = 0;
         self.restarts = 0;
         self.best_error = f32::INFINITY;
-        self.null_motion = if settings.rest_weight > 0.0 { f32::INFINITY } else { 0.0 };
+        self.pulling = settings.rest_weight > 0.0;
+        self.null_motion = if self.pulling { f32::INFINITY } else { 0.0 };
         self.pull = 1.0;
         self.last_error = f32::INFINITY;
+        self.inside = false;
         self.stall_reference = f32::INFINITY;
         self.stall_since = 0;
         self.current_is_saved = false;
@@ -581,39 +589,78 @@ impl Control {
     /// e.g. from 2e-7 to 4e-7 m against an epsilon of 6e-4 m). Undoing it would freeze a
     /// reached pose wherever the approach left it, and cost every warm-started solve a
     /// series of rejected steps. A step that leaves epsilon from a pose within it is undone,
-    /// and the pull cut to a quarter for the rest of the solve (see [`MIN_PULL`]); so is a
-    /// step that grows the error with the damping already at its largest.
+    /// and the pull cut to a quarter for the rest of the solve (see [`MIN_PULL`]).
+    ///
+    /// Outside epsilon the pull is cut so as to get there: a step that grows the error with
+    /// the damping already at its largest is undone and the pull cut to a quarter, and an
+    /// accepted step near the target that removes less than 5% of the error halves it (see
+    /// [`SLOW_PROGRESS`]). The first pose within epsilon gives the pull its full strength back
+    /// (see [`decide`](Self::decide)).
     #[inline]
     pub fn undo_step(&mut self, error: f32) -> bool {
         if self.adaptive && self.iterations > 0 {
             let worse = error > self.accepted_error && !(error <= self.epsilon);
-            if worse && self.accepted_error <= self.epsilon && self.pull > MIN_PULL && self.null_motion > 0.0
+            // (`null_motion` is 0 after a step that did not pull, or once the pull is cut off.)
+            let pulled = self.pulling && self.pull > MIN_PULL && self.null_motion > 0.0;
+            if worse {
+                if pulled && self.accepted_error <= self.epsilon {
+                    // From a pose within epsilon it is the pull that took the effector out of
+                    // it (the task part aims at the target; an angle clamped at a limit can
+                    // also break the projection). Damping would not shrink the pull, which
+                    // goes through the undamped pseudo-inverse, so the pull is cut instead.
+                    self.current_is_saved = true;
+                    self.pull *= 0.25;
+                    return true;
+                }
+                if self.boost < self.max_boost {
+                    self.current_is_saved = true;
+                    self.boost = (self.boost * 4.0).min(self.max_boost);
+                    return true;
+                }
+                if pulled {
+                    // Even the largest damping leaves the step worse: what is left of it is
+                    // mostly the pull's second-order drift (on a long chain, millimetres: a
+                    // 30-joint chain used to go back and forth between 2e-3 and 4e-3 m against
+                    // an epsilon of 1e-3 until it stalled). The pull is cut, as within epsilon.
+                    self.current_is_saved = true;
+                    self.pull *= 0.25;
+                    return true;
+                }
+            } else if pulled
+                && !(error <= self.epsilon)
+                && error < self.max_error
+                && error > SLOW_PROGRESS * self.accepted_error
             {
-                // From a pose within epsilon it is the pull that took the effector out of it
-                // (the task part aims at the target; an angle clamped at a limit can also
-                // break the projection). Damping would not shrink the pull, which goes through
-                // the undamped pseudo-inverse, so the pull is cut instead.
-                self.current_is_saved = true;
-                self.pull *= 0.25;
-                return true;
-            }
-            if worse && self.boost < self.max_boost {
-                self.current_is_saved = true;
-                self.boost = (self.boost * 4.0).min(self.max_boost);
-                return true;
-            }
-            if worse && self.pull > MIN_PULL && self.null_motion > 0.0 {
-                // Even the largest damping leaves the step worse: what is left of it is mostly
-                // the pull's second-order drift (on a long chain, millimetres: a 30-joint chain
-                // used to go back and forth between 2e-3 and 4e-3 m against an epsilon of 1e-3
-                // until it stalled). The pull is cut, as within epsilon.
-                self.current_is_saved = true;
-                self.pull *= 0.25;
-                return true;
+                // Near the target (the step aims at the whole error) a step that removes less
+                // than 5% of it: the task and the pull's drift have come to a standstill short
+                // of epsilon (with a strong pull, 0.5, it used to leave 2.8% of reachable
+                // targets missed at `max_iterations`). The pull is halved.
+                self.pull *= 0.5;
             }
             self.boost = (self.boost * 0.5).max(1.0);
         }
         false
+    }
+
+    /// The rest-pose pull's factor, from the current pose's error (see
+    /// [`undo_step`](Self::undo_step)).
+    fn adjust_pull(&mut self, error: f32) {
+        if error <= self.epsilon {
+            if !self.inside {
+                // The cuts outside epsilon were to get here: from the first pose within it the
+                // pull settles the pose at full strength (and is cut again only by a step that
+                // leaves epsilon).
+                self.inside = true;
+                self.pull = 1.0;
+            }
+        } else if !self.adaptive && error > self.last_error && self.null_motion > 0.0 && self.pull > MIN_PULL
+        {
+            // Without a trust region no step is undone, but one that grew the error outside
+            // epsilon cuts the pull, as `undo_step` does: its second-order drift can otherwise
+            // keep a long chain from ever getting within epsilon.
+            self.pull *= 0.25;
+        }
+        self.last_error = error;
     }
 
     /// What to do with the current pose, whose error (distance to the target) is `error`.
@@ -632,22 +679,12 @@ impl Control {
         // a rest-pose pull, later poses within epsilon are more natural). With the trust
         // region the accepted pose is the best of this attempt and is saved only when an
         // attempt ends (a restart), not every iteration.
-        if !self.adaptive {
-            if error < self.best_error || error <= self.epsilon {
-                self.best_error = error;
-                self.current_is_saved = true;
-            }
-            // Without a trust region no step is undone, but one that grew the error outside
-            // epsilon cuts the rest-pose pull, as `undo_step` does: its second-order drift
-            // can otherwise keep a long chain from ever getting within epsilon.
-            if error > self.last_error
-                && !(error <= self.epsilon)
-                && self.null_motion > 0.0
-                && self.pull > MIN_PULL
-            {
-                self.pull *= 0.25;
-            }
-            self.last_error = error;
+        if !self.adaptive && (error < self.best_error || error <= self.epsilon) {
+            self.best_error = error;
+            self.current_is_saved = true;
+        }
+        if self.pulling {
+            self.adjust_pull(error);
         }
         if error <= self.epsilon
             && (self.null_motion <= NULL_SPACE_SETTLED || self.iterations >= self.max_iterations)
@@ -715,6 +752,7 @@ impl Control {
             self.boost = 1.0;
             self.pull = 1.0;
             self.last_error = f32::INFINITY;
+            self.inside = false;
             self.stall_reference = f32::INFINITY;
             self.stall_since = self.iterations;
         }
@@ -793,6 +831,9 @@ const NULL_SPACE_SETTLED: f32 = 1e-3;
 /// five cuts), the trust region no longer cuts it: within epsilon it raises the damping
 /// instead, and with the damping at its largest it keeps the step.
 const MIN_PULL: f32 = 1e-3;
+/// Outside epsilon, near the target, an accepted step that leaves more than this fraction of
+/// the error halves the rest-pose pull.
+const SLOW_PROGRESS: f32 = 0.95;
 /// Angles within this distance of a limit count as sitting on it, radians.
 pub(crate) const LIMIT_TOLERANCE: f32 = 1e-6;
 /// A joint whose pivot is closer to the effector than this fraction of the chain's length is

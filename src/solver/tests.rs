@@ -306,6 +306,38 @@ fn reaches_at_least_99_percent_of_reachable_targets() {
     assert!(rate >= 0.99, "solve rate {rate} below 99%");
 }
 
+/// The random chains of the test above, with rest-pose pulls from light to strong: the pull
+/// must not cost the target. Before the pull was weakened outside epsilon while steps made no
+/// headway, a pull of 0.2 reached 98.9% and one of 0.5 or 1.0 97.2% (the misses stopped at
+/// `max_iterations`, 1 to 14 × epsilon away).
+#[test]
+fn rest_pulls_keep_99_percent_of_reachable_targets() {
+    let strategy = case_strategy(2..=30, false);
+    for weight in [0.05, 0.2, 0.5, 1.0] {
+        let mut runner = TestRunner::deterministic();
+        let settings = SolveSettings::default().with_rest_weight(weight);
+        let mut solver = Solver::new();
+        let cases = 1000;
+        let (mut reached, mut iterations) = (0, Vec::new());
+        for _ in 0..cases {
+            let case = sample(&strategy, &mut runner);
+            let mut chain = case.chain.clone();
+            let report = solver.solve(&mut chain, case.target(), &settings).expect("valid chain");
+            assert!(within_limits(&chain) && all_finite(&chain), "rest weight {weight}");
+            reached += usize::from(report.reached);
+            iterations.push(report.iterations);
+        }
+        iterations.sort_unstable();
+        let rate = reached as f64 / cases as f64;
+        println!(
+            "rest weight {weight}: reached {reached}/{cases} ({:.1}%), median iterations {}",
+            rate * 100.0,
+            iterations[cases / 2]
+        );
+        assert!(rate >= 0.99, "rest weight {weight}: solve rate {rate} below 99%");
+    }
+}
+
 proptest! {
     // A fixed seed: CI runs the same cases every time (and no failure files are written).
     #![proptest_config(Config {
