@@ -394,7 +394,9 @@ pub struct IkStatus {
     pub problem: Option<IkProblem>,
     /// The error before each iteration and after the last, when [`IkChain::record_errors`].
     /// For a chain solved with others as one full-body problem: this chain's own error at each
-    /// iteration of that problem (`iterations` counts the problem's iterations).
+    /// iteration of that problem (`iterations` counts the problem's iterations). The last value
+    /// is that of the last pose tried; when the solver keeps an earlier, better pose, `error`
+    /// is that pose's.
     pub errors: Vec<f32>,
 }
 

@@ -174,7 +174,8 @@ fn each_goal_keeps_its_own_error_history() {
 /// random angles in ±1 rad, cold start). Before, 60 of these 300 were missed: with the damping
 /// at its largest the steps still grew the error (the undamped pull's second-order drift), so
 /// the solve went back and forth until it ran out of iterations or stalled. Now a step the
-/// largest damping cannot save cuts the pull (measured: 0 missed, median 66 iterations).
+/// largest damping cannot save cuts the pull (measured: 0 missed, median 66 iterations), and
+/// the pull still does its work: 287 of the 300 poses end closer to rest than without it.
 #[test]
 fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
     let mut state = 0x1234_5678_9abc_def1_u64;
@@ -196,8 +197,10 @@ fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
     let mut problem = BodyProblem::new(&skeleton);
     problem.add_chain(&skeleton, 0, end).expect("connected");
     let settings = BodySettings { rest_weight: 0.05, ..BodySettings::default() };
+    let unpulled_settings = BodySettings { rest_weight: 0.0, ..settings };
+    let norm = |s: &Skeleton| s.joints().iter().map(|j| j.angles.length_squared()).sum::<f32>();
     let mut solver = BodySolver::new();
-    let (mut missed, mut iterations) = (Vec::new(), Vec::new());
+    let (mut missed, mut iterations, mut closer) = (Vec::new(), Vec::new(), 0);
     for case in 0..300 {
         for joint in skeleton.joints_mut().iter_mut().filter(|j| !j.dof.is_none()) {
             joint.angles = Vec3::new(uniform(-1.0, 1.0), uniform(-1.0, 1.0), uniform(-1.0, 1.0));
@@ -212,14 +215,20 @@ fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
         if !report.reached {
             missed.push((case, report.goals[0].error / report.epsilon));
         }
+        let pulled = norm(&skeleton);
+        rest_pose(&mut skeleton);
+        solver.solve(&mut skeleton, &problem, &unpulled_settings).expect("valid problem");
+        closer += usize::from(pulled < norm(&skeleton));
     }
     iterations.sort_unstable();
     println!(
-        "30 joints with a rest pull, full-body: {} of 300 missed, median {} iterations",
+        "30 joints with a rest pull, full-body: {} of 300 missed, median {} iterations, {closer} of 300 \
+         closer to rest than without the pull",
         missed.len(),
         iterations[150]
     );
     assert!(missed.is_empty(), "missed (case, error / epsilon): {missed:?}");
+    assert!(closer >= 270, "only {closer} of 300 poses closer to rest than without the pull");
 }
 
 /// Both feet planted (primary position + orientation), the root free to move, the right hand

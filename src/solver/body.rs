@@ -299,8 +299,8 @@ pub struct BodySettings {
     pub max_error_step: f32,
     /// Gain of the pull towards the rest pose, in the null space of everything else. A step
     /// taken while a secondary goal is unmet that grows the error with the damping at its
-    /// largest is undone and this pull (and the root's way home) cut to a quarter, for the
-    /// rest of the solve.
+    /// largest (weighted error above 1.01 × the accepted one, not every goal met) is undone and
+    /// this pull (and the root's way home) cut to a quarter, until a restart.
     pub rest_weight: f32,
     /// Mobility of the floating root relative to a joint (its inverse stiffness).
     pub root_weight: f32,

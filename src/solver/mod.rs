@@ -71,11 +71,11 @@
 //! little, so the trust region keeps any step that stays within epsilon, and undoes one that
 //! leaves it from a pose within it, cutting the pull to a quarter. Outside epsilon the drift
 //! can hold the effector just short of it (on a 30-joint chain it is millimetres, and it used
-//! to keep 2% to 15% of cold solves out; a strong pull of 0.5 missed 2.8% of reachable
-//! targets): there the pull is weakened while steps fail (the error grows with the damping at
-//! its largest, or a step near the target removes less than 5% of it; without the trust
-//! region, the pseudo-inverse and SDLS, the error grows), and the first pose within epsilon
-//! gives it its full strength back. A reached solve goes on until the pull turns no angle by
+//! to keep 15% of the cold solves of one test chain out; a strong pull of 0.5 missed 2.8% of
+//! reachable targets): there the pull is weakened while steps fail (the error grows with the
+//! damping at its largest, or a step near the target removes less than 5% of it;
+//! without the trust region, the pseudo-inverse and SDLS, the error grows), and the first pose
+//! within epsilon gives it its full strength back (for a target out of reach it ends up weak). A reached solve goes on until the pull turns no angle by
 //! more than 1e-3 rad per iteration (or the iteration and stall limits end it, and the next
 //! solve goes on from there); from a pose within epsilon where a full-strength pull step would
 //! turn no angle by more than that, a solve takes 0 iterations and leaves the chain as it is.

@@ -37,9 +37,8 @@ pub enum Method {
         gamma_max: f32,
     },
     /// The Jacobian transpose `Δθ = α·Jᵀ·e` with the step `α` that minimises the linearised
-    /// error. Cheap per iteration but needs many iterations: from a cold start it often runs
-    /// out of the default 100 where the other methods take under 20. It has no null-space
-    /// projector, so [`SolveSettings::rest_weight`] does not apply to it.
+    /// error. Cheap per iteration but needs many iterations. It has no null-space projector, so
+    /// [`SolveSettings::rest_weight`] does not apply to it.
     Transpose,
 }
 
@@ -138,9 +137,9 @@ pub struct SolveSettings {
     /// from a pose within it is undone and the pull cut. Outside epsilon, where the pull's
     /// second-order drift can hold a long chain or a strong pull just short of it, the pull is
     /// weakened until the target is reached (a step that grows the error with the damping at
-    /// its largest, or that removes less than 5% of it near the target; without the trust
-    /// region, the pseudo-inverse and SDLS, a step that grows the error), then given its full
-    /// strength back. From a pose within epsilon where a full-strength step of the pull turns
+    /// its largest, or one that removes less than 5% of it near the target;
+    /// without the trust region, the pseudo-inverse and SDLS, a step that grows the error),
+    /// then given its full strength back (for a target out of reach it ends up weak). From a pose within epsilon where a full-strength step of the pull turns
     /// no angle by more than 1e-3 rad, a solve takes 0 iterations and leaves the chain as it
     /// was.
     pub rest_weight: f32,
@@ -589,13 +588,15 @@ impl Control {
     /// e.g. from 2e-7 to 4e-7 m against an epsilon of 6e-4 m). Undoing it would freeze a
     /// reached pose wherever the approach left it, and cost every warm-started solve a
     /// series of rejected steps. A step that leaves epsilon from a pose within it is undone,
-    /// and the pull cut to a quarter for the rest of the solve (see [`MIN_PULL`]).
+    /// and the pull cut to a quarter for the rest of the attempt (a restart resets it; see
+    /// [`MIN_PULL`]).
     ///
     /// Outside epsilon the pull is cut so as to get there: a step that grows the error with
     /// the damping already at its largest is undone and the pull cut to a quarter, and an
-    /// accepted step near the target that removes less than 5% of the error halves it (see
-    /// [`SLOW_PROGRESS`]). The first pose within epsilon gives the pull its full strength back
-    /// (see [`decide`](Self::decide)).
+    /// accepted step near the target that removes less than 5% of the error (however damped)
+    /// halves it (see [`SLOW_PROGRESS`]). The first pose within epsilon gives
+    /// the pull its full strength back (see [`adjust_pull`](Self::adjust_pull)). A target out
+    /// of reach is never within epsilon: there the pull ends up weak.
     #[inline]
     pub fn undo_step(&mut self, error: f32) -> bool {
         if self.adaptive && self.iterations > 0 {
@@ -634,7 +635,9 @@ impl Control {
                 // Near the target (the step aims at the whole error) a step that removes less
                 // than 5% of it: the task and the pull's drift have come to a standstill short
                 // of epsilon (with a strong pull, 0.5, it used to leave 2.8% of reachable
-                // targets missed at `max_iterations`). The pull is halved.
+                // targets missed at `max_iterations`). The pull is halved, also when it is the
+                // damping boost that slows the task: the drift then holds it off all the more.
+                // (Requiring no boost measured 98.9% reached with a pull of 0.2, as before.)
                 self.pull *= 0.5;
             }
             self.boost = (self.boost * 0.5).max(1.0);
@@ -649,9 +652,13 @@ impl Control {
             if !self.inside {
                 // The cuts outside epsilon were to get here: from the first pose within it the
                 // pull settles the pose at full strength (and is cut again only by a step that
-                // leaves epsilon).
+                // leaves epsilon). The motion of a weakened pull says nothing about whether
+                // the full one has settled.
                 self.inside = true;
-                self.pull = 1.0;
+                if self.pull < 1.0 {
+                    self.pull = 1.0;
+                    self.null_motion = f32::INFINITY;
+                }
             }
         } else if !self.adaptive && error > self.last_error && self.null_motion > 0.0 && self.pull > MIN_PULL
         {

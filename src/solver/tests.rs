@@ -307,34 +307,47 @@ fn reaches_at_least_99_percent_of_reachable_targets() {
 }
 
 /// The random chains of the test above, with rest-pose pulls from light to strong: the pull
-/// must not cost the target. Before the pull was weakened outside epsilon while steps made no
-/// headway, a pull of 0.2 reached 98.9% and one of 0.5 or 1.0 97.2% (the misses stopped at
-/// `max_iterations`, 1 to 14 × epsilon away).
+/// must not cost the target, and must still bring the poses closer to rest (the mean of
+/// `Σθ²` over the reached poses, against the same solves without a pull). Before the pull was
+/// weakened outside epsilon while steps made no headway, a pull of 0.2 reached 98.9% and one
+/// of 0.5 or 1.0 97.2% (the misses stopped at `max_iterations`, 1 to 14 × epsilon away).
 #[test]
 fn rest_pulls_keep_99_percent_of_reachable_targets() {
     let strategy = case_strategy(2..=30, false);
-    for weight in [0.05, 0.2, 0.5, 1.0] {
+    let mut unpulled = None;
+    for weight in [0.0, 0.05, 0.2, 0.5, 1.0] {
         let mut runner = TestRunner::deterministic();
         let settings = SolveSettings::default().with_rest_weight(weight);
         let mut solver = Solver::new();
         let cases = 1000;
-        let (mut reached, mut iterations) = (0, Vec::new());
+        let (mut reached, mut iterations, mut norm) = (0, Vec::new(), 0.0f64);
         for _ in 0..cases {
             let case = sample(&strategy, &mut runner);
             let mut chain = case.chain.clone();
             let report = solver.solve(&mut chain, case.target(), &settings).expect("valid chain");
             assert!(within_limits(&chain) && all_finite(&chain), "rest weight {weight}");
-            reached += usize::from(report.reached);
+            if report.reached {
+                reached += 1;
+                norm += chain.angles().map(|a| f64::from(a.length_squared())).sum::<f64>();
+            }
             iterations.push(report.iterations);
         }
         iterations.sort_unstable();
         let rate = reached as f64 / cases as f64;
+        let norm = norm / f64::from(reached);
         println!(
-            "rest weight {weight}: reached {reached}/{cases} ({:.1}%), median iterations {}",
+            "rest weight {weight}: reached {reached}/{cases} ({:.1}%), median iterations {}, mean Σθ² {norm:.3}",
             rate * 100.0,
             iterations[cases / 2]
         );
         assert!(rate >= 0.99, "rest weight {weight}: solve rate {rate} below 99%");
+        match unpulled {
+            None => unpulled = Some(norm),
+            Some(unpulled) => assert!(
+                norm < 0.85 * unpulled,
+                "rest weight {weight}: mean Σθ² {norm} not clearly below {unpulled} without the pull"
+            ),
+        }
     }
 }
 
@@ -601,7 +614,8 @@ fn rest_weight_pulls_towards_rest_without_losing_the_target() {
 /// step was still worse (the pull's second-order drift), was kept, the next one undone, and so
 /// on until the solve stalled, and its restarts did the same. The pseudo-inverse (no trust
 /// region) missed 2 (1.1 and 1.4 × epsilon). Now all are reached (median 68, 69 and 45
-/// iterations for DLS, pseudo-inverse and SDLS).
+/// iterations for DLS, pseudo-inverse and SDLS), and 500, 499 and 499 of them end closer to
+/// rest than without the pull.
 #[test]
 fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
     let mut state = 0x1234_5678_9abc_def1_u64;
@@ -627,9 +641,10 @@ fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
         })
         .collect();
     let mut solver = Solver::new();
+    let norm = |c: &Chain| c.angles().map(|a| f64::from(a.length_squared())).sum::<f64>();
     for method in [Method::damped_least_squares(), Method::pseudo_inverse(), Method::selectively_damped()] {
         let settings = SolveSettings::default().with_method(method).with_rest_weight(0.05);
-        let (mut missed, mut iterations) = (Vec::new(), Vec::new());
+        let (mut missed, mut iterations, mut closer) = (Vec::new(), Vec::new(), 0);
         for (case, &target) in targets.iter().enumerate() {
             let mut solved = chain.clone();
             let report = solver.solve(&mut solved, target, &settings).expect("valid chain");
@@ -638,14 +653,19 @@ fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
             if !report.reached {
                 missed.push((case, report.error / report.epsilon));
             }
+            let mut unpulled = chain.clone();
+            solver.solve(&mut unpulled, target, &settings.with_rest_weight(0.0)).expect("valid chain");
+            closer += usize::from(norm(&solved) < norm(&unpulled));
         }
         iterations.sort_unstable();
         println!(
-            "30 joints with a rest pull, {method:?}: {} of 500 missed, median {} iterations",
+            "30 joints with a rest pull, {method:?}: {} of 500 missed, median {} iterations, {closer} of 500 \
+             closer to rest than without the pull",
             missed.len(),
             iterations[250]
         );
         assert!(missed.is_empty(), "{method:?}: missed (case, error / epsilon): {missed:?}");
+        assert!(closer >= 475, "{method:?}: only {closer} of 500 poses closer to rest than without the pull");
     }
 }
 
