@@ -69,13 +69,20 @@ fn rotation(skeleton: &Skeleton, joint: usize) -> Quat {
     skeleton.world_transform(joint).to_scale_rotation_translation().1
 }
 
-#[test]
-fn two_hands_with_a_shared_spine_beat_sequential_chains() {
-    let (mut skeleton, index) = humanoid();
+/// Both hands from the spine: the skeleton, the problem (chains, no goals), the spine and the
+/// two hands.
+fn two_hands() -> (Skeleton, BodyProblem, [usize; 3]) {
+    let (skeleton, index) = humanoid();
     let (spine, left, right) = (index("Spine"), index("LeftHand"), index("RightHand"));
     let mut problem = BodyProblem::new(&skeleton);
     problem.add_chain(&skeleton, spine, left).expect("connected");
     problem.add_chain(&skeleton, spine, right).expect("connected");
+    (skeleton, problem, [spine, left, right])
+}
+
+#[test]
+fn two_hands_with_a_shared_spine_beat_sequential_chains() {
+    let (mut skeleton, mut problem, [spine, left, right]) = two_hands();
     let movable = problem.movable.clone();
     let settings = BodySettings::default();
     let mut body = BodySolver::new();
@@ -130,11 +137,7 @@ fn two_hands_with_a_shared_spine_beat_sequential_chains() {
 
 #[test]
 fn each_goal_keeps_its_own_error_history() {
-    let (mut skeleton, index) = humanoid();
-    let (spine, left, right) = (index("Spine"), index("LeftHand"), index("RightHand"));
-    let mut problem = BodyProblem::new(&skeleton);
-    problem.add_chain(&skeleton, spine, left).expect("connected");
-    problem.add_chain(&skeleton, spine, right).expect("connected");
+    let (mut skeleton, mut problem, [_, left, right]) = two_hands();
     let movable = problem.movable.clone();
     random_pose(&mut skeleton, &movable, &mut Rng(3));
     let targets = [position(&skeleton, left), position(&skeleton, right)];
@@ -171,20 +174,15 @@ fn each_goal_keeps_its_own_error_history() {
 }
 
 /// A 30-joint chain with a rest-pose pull, as a full-body problem, reaches every target (FK of
-/// random angles in ±1 rad, cold start). Before, 60 of these 300 were missed: with the damping
+/// random angles in ±1 rad, cold start). Before, 22 of these 300 were missed: with the damping
 /// at its largest the steps still grew the error (the undamped pull's second-order drift), so
 /// the solve went back and forth until it ran out of iterations or stalled. Now a step the
-/// largest damping cannot save cuts the pull (measured: 0 missed, median 66 iterations), and
-/// the pull still does its work: 287 of the 300 poses end closer to rest than without it.
+/// largest damping cannot save cuts the pull (measured: 0 missed, median 67 iterations), and
+/// the pull still does its work: 296 of the 300 poses end closer to rest than without it.
 #[test]
 fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
-    let mut state = 0x1234_5678_9abc_def1_u64;
-    let mut uniform = |lo: f32, hi: f32| {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        lo + (hi - lo) * ((state >> 40) as f32 / (1u64 << 24) as f32)
-    };
+    let mut rng = Rng(5);
+    let mut uniform = |lo: f32, hi: f32| lo + (hi - lo) * rng.next();
     let mut skeleton = Skeleton::new(Affine3A::IDENTITY);
     let mut end = None;
     for i in 0..31 {
