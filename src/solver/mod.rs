@@ -73,13 +73,14 @@
 //! can hold the effector just short of it (on a 30-joint chain it is millimetres, and it used
 //! to keep 15% of the cold solves of one test chain out; a strong pull of 0.5 missed 2.8% of
 //! reachable targets): there the pull is weakened while steps fail (the error grows with the
-//! damping at its largest, or a step near the target removes less than 5% of it;
-//! without the trust region, the pseudo-inverse and SDLS, the error grows), and the first pose
-//! within epsilon gives it its full strength back (for a target out of reach it ends up weak). A reached solve goes on until the pull turns no angle by
-//! more than 1e-3 rad per iteration (or the iteration and stall limits end it, and the next
-//! solve goes on from there); from a pose within epsilon where a full-strength pull step would
-//! turn no angle by more than that, a solve takes 0 iterations and leaves the chain as it is.
-//! Per-angle stiffness scales `W`: a stiff spine moves less than a supple arm.
+//! damping at its largest, or a step near the target removes less than 5% of it; without the
+//! trust region, the pseudo-inverse and SDLS, the error grows), and the first pose within
+//! epsilon gives it its full strength back (for a target out of reach it ends up weak). A
+//! reached solve goes on until the pull turns no angle by more than 1e-3 rad per iteration (or
+//! the iteration and stall limits end it, and the next solve goes on from there); from a pose
+//! within epsilon where a full-strength pull step would turn no angle by more than that, a
+//! solve takes 0 iterations and leaves the chain as it is. Per-angle stiffness scales `W`: a
+//! stiff spine moves less than a supple arm.
 //!
 //! **Stopping.** When the error is below epsilon (with a pull: and the pull has settled), at
 //! `max_iterations`, or when the error has not dropped by 0.1% for `stall_iterations`. The

@@ -137,11 +137,11 @@ pub struct SolveSettings {
     /// from a pose within it is undone and the pull cut. Outside epsilon, where the pull's
     /// second-order drift can hold a long chain or a strong pull just short of it, the pull is
     /// weakened until the target is reached (a step that grows the error with the damping at
-    /// its largest, or one that removes less than 5% of it near the target;
-    /// without the trust region, the pseudo-inverse and SDLS, a step that grows the error),
-    /// then given its full strength back (for a target out of reach it ends up weak). From a pose within epsilon where a full-strength step of the pull turns
-    /// no angle by more than 1e-3 rad, a solve takes 0 iterations and leaves the chain as it
-    /// was.
+    /// its largest, or one that removes less than 5% of it near the target; without the trust
+    /// region, the pseudo-inverse and SDLS, a step that grows the error), then given its full
+    /// strength back (for a target out of reach it ends up weak). From a pose within epsilon
+    /// where a full-strength step of the pull turns no angle by more than 1e-3 rad, a solve
+    /// takes 0 iterations and leaves the chain as it was.
     pub rest_weight: f32,
     /// Whether joint limits are enforced.
     pub use_limits: bool,
@@ -594,9 +594,9 @@ impl Control {
     /// Outside epsilon the pull is cut so as to get there: a step that grows the error with
     /// the damping already at its largest is undone and the pull cut to a quarter, and an
     /// accepted step near the target that removes less than 5% of the error (however damped)
-    /// halves it (see [`SLOW_PROGRESS`]). The first pose within epsilon gives
-    /// the pull its full strength back (see [`adjust_pull`](Self::adjust_pull)). A target out
-    /// of reach is never within epsilon: there the pull ends up weak.
+    /// halves it (see [`SLOW_PROGRESS`]). The first pose within epsilon gives the pull its full
+    /// strength back (see [`adjust_pull`](Self::adjust_pull)). A target out of reach is never
+    /// within epsilon: there the pull ends up weak.
     #[inline]
     pub fn undo_step(&mut self, error: f32) -> bool {
         if self.adaptive && self.iterations > 0 {
@@ -604,11 +604,15 @@ impl Control {
             // (`null_motion` is 0 after a step that did not pull, or once the pull is cut off.)
             let pulled = self.pulling && self.pull > MIN_PULL && self.null_motion > 0.0;
             if worse {
-                if pulled && self.accepted_error <= self.epsilon {
-                    // From a pose within epsilon it is the pull that took the effector out of
-                    // it (the task part aims at the target; an angle clamped at a limit can
-                    // also break the projection). Damping would not shrink the pull, which
-                    // goes through the undamped pseudo-inverse, so the pull is cut instead.
+                // The pull is cut, not the damping raised, when the step left epsilon from a
+                // pose within it (there it is the pull that took the effector out: the task
+                // part aims at the target, though an angle clamped at a limit can also break
+                // the projection), and when even the largest damping leaves the step worse
+                // (what is left of it is mostly the pull's second-order drift: on a long
+                // chain, millimetres; a 30-joint chain used to go back and forth between 2e-3
+                // and 4e-3 m against an epsilon of 1e-3 until it stalled). Damping would not
+                // shrink the pull, which goes through the undamped pseudo-inverse.
+                if pulled && (self.accepted_error <= self.epsilon || self.boost >= self.max_boost) {
                     self.current_is_saved = true;
                     self.pull *= 0.25;
                     return true;
@@ -616,15 +620,6 @@ impl Control {
                 if self.boost < self.max_boost {
                     self.current_is_saved = true;
                     self.boost = (self.boost * 4.0).min(self.max_boost);
-                    return true;
-                }
-                if pulled {
-                    // Even the largest damping leaves the step worse: what is left of it is
-                    // mostly the pull's second-order drift (on a long chain, millimetres: a
-                    // 30-joint chain used to go back and forth between 2e-3 and 4e-3 m against
-                    // an epsilon of 1e-3 until it stalled). The pull is cut, as within epsilon.
-                    self.current_is_saved = true;
-                    self.pull *= 0.25;
                     return true;
                 }
             } else if pulled
