@@ -27,7 +27,7 @@ fn files() -> (PathBuf, Option<PathBuf>) {
             positional.push(PathBuf::from(a));
         }
     }
-    let mocap = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/mocap");
+    let mocap = support::repo_dir::repo_dir().join("assets/mocap");
     match positional.len() {
         0 => (mocap.join("sample.asf"), Some(mocap.join("wave.amc"))),
         1 => (positional.remove(0), None),

@@ -6,9 +6,11 @@
 
 #[path = "support/humanoid_glb.rs"]
 mod humanoid_glb;
+#[path = "support/repo_dir.rs"]
+mod repo_dir;
 
 fn main() -> std::io::Result<()> {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/humanoid.glb");
+    let path = repo_dir::repo_dir().join("assets/models/humanoid.glb");
     std::fs::create_dir_all(path.parent().expect("a file path has a parent"))?;
     let bytes = humanoid_glb::glb();
     std::fs::write(&path, &bytes)?;

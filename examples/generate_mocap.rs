@@ -6,9 +6,11 @@
 
 #[path = "support/mocap_sample.rs"]
 mod mocap_sample;
+#[path = "support/repo_dir.rs"]
+mod repo_dir;
 
 fn main() -> std::io::Result<()> {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/mocap");
+    let dir = repo_dir::repo_dir().join("assets/mocap");
     std::fs::create_dir_all(&dir)?;
     for (name, text) in [("sample.asf", mocap_sample::asf()), ("wave.amc", mocap_sample::amc())] {
         let path = dir.join(name);

@@ -10,7 +10,6 @@ mod common;
 #[path = "../examples/support/mocap_sample.rs"]
 mod mocap_sample;
 
-use std::path::PathBuf;
 use std::sync::Arc;
 
 use bevy::math::Mat3;
@@ -23,13 +22,13 @@ use common::{Rng, all_transforms_finite, reaches_fk_targets, test_app};
 use proptest::prelude::*;
 
 fn repo_file(name: &str) -> String {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/mocap").join(name);
+    let path = common::repo_dir::repo_dir().join("assets/mocap").join(name);
     std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 /// The CMU backflip pair, if `../shared/assets` is present.
 fn cmu_files() -> Option<(String, String)> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/assets/cmu-asf-amc");
+    let dir = common::repo_dir::repo_dir().join("../shared/assets/cmu-asf-amc");
     match (
         std::fs::read_to_string(dir.join("backflip.asf")),
         std::fs::read_to_string(dir.join("backflip.amc")),
@@ -619,7 +618,7 @@ proptest! {
 }
 
 fn cmu_files_quiet() -> Option<(String, String)> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/assets/cmu-asf-amc");
+    let dir = common::repo_dir::repo_dir().join("../shared/assets/cmu-asf-amc");
     Some((std::fs::read_to_string(dir.join("backflip.asf")).ok()?, String::new()))
 }
 
@@ -650,7 +649,7 @@ fn truncated_files_and_unknown_sections() {
 /// must give an error or a usable skeleton, never a panic.
 #[test]
 fn fuzz_corpus_regressions() {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/asf_corpus");
+    let dir = common::repo_dir::repo_dir().join("tests/asf_corpus");
     let mut count = 0;
     let (skeleton, _) = sample();
     for entry in std::fs::read_dir(&dir).expect("tests/asf_corpus exists") {

@@ -28,7 +28,7 @@ mod humanoid_glb;
 
 /// `../shared/assets`, if present.
 fn shared_assets() -> Option<PathBuf> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/assets");
+    let dir = common::repo_dir::repo_dir().join("../shared/assets");
     if dir.join("fox/Fox.glb").is_file() {
         Some(dir.canonicalize().unwrap_or(dir))
     } else {
@@ -40,7 +40,7 @@ fn shared_assets() -> Option<PathBuf> {
 /// A headless app that loads glTF files from `assets` and plays animations.
 /// The repo's own `assets/` folder (the bundled humanoid).
 fn repo_assets() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets")
+    common::repo_dir::repo_dir().join("assets")
 }
 
 fn gltf_app(assets: PathBuf) -> App {

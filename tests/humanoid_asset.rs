@@ -3,13 +3,15 @@
 
 #[path = "../examples/support/humanoid_glb.rs"]
 mod humanoid_glb;
+#[path = "../examples/support/repo_dir.rs"]
+mod repo_dir;
 
 use glam::{Mat4, Vec3};
 use humanoid_glb::{JointSpec, bind_pose, index, mesh, posed, skeleton};
 
 #[test]
 fn committed_file_is_what_the_generator_writes() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/humanoid.glb");
+    let path = repo_dir::repo_dir().join("assets/models/humanoid.glb");
     let committed = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let generated = humanoid_glb::glb();
     assert!(

@@ -13,6 +13,8 @@ use bevy::render::view::screenshot::{Screenshot, save_to_disk};
 use bevy::world_serialization::{WorldAssetRoot, WorldInstanceReady};
 use bevy_jacobian_ik::prelude::*;
 
+pub mod repo_dir;
+
 /// Path of the bundled humanoid inside `assets/`.
 pub const HUMANOID: &str = "models/humanoid.glb";
 

@@ -6,6 +6,9 @@ use bevy::math::Affine3A;
 use bevy::prelude::*;
 use bevy_jacobian_ik::prelude::*;
 
+#[path = "../../examples/support/repo_dir.rs"]
+pub mod repo_dir;
+
 /// A headless app: `MinimalPlugins`, `TransformPlugin` and `IkPlugin`.
 pub fn test_app() -> App {
     let mut app = App::new();
