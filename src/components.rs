@@ -237,6 +237,11 @@ pub struct IkChain {
     pub weight: f32,
     /// Null-space pull towards the rest pose (0 disables it).
     pub rest_weight: f32,
+    /// Most iterations per frame the rest-pose pull (and a pole, or a root's way home) may go
+    /// on once every goal is met (see [`SolveSettings::settle_iterations`](crate::solver::SolveSettings::settle_iterations)):
+    /// a character standing still settles over a few frames; an animated one, which starts every
+    /// frame from its animation, pays this many iterations per frame at most.
+    pub settle_iterations: u32,
     /// Whether bone limits are enforced.
     pub use_limits: bool,
     /// Chains on one skeleton that are solved separately (they share no movable bone) are
@@ -272,6 +277,7 @@ impl IkChain {
             effector_offset: Vec3::ZERO,
             weight: 1.0,
             rest_weight: 0.0,
+            settle_iterations: crate::solver::SolveSettings::DEFAULT_SETTLE_ITERATIONS,
             use_limits: true,
             order: 0,
             record_errors: false,
@@ -330,6 +336,13 @@ impl IkChain {
         self
     }
 
+    /// Sets the most iterations per frame spent settling once every goal is met.
+    #[must_use]
+    pub const fn with_settle_iterations(mut self, settle_iterations: u32) -> Self {
+        self.settle_iterations = settle_iterations;
+        self
+    }
+
     /// Sets the order among chains of the same skeleton.
     #[must_use]
     pub const fn with_order(mut self, order: i32) -> Self {
@@ -371,6 +384,7 @@ impl IkChain {
             .with_step(self.step)
             .with_max_iterations(self.max_iterations)
             .with_rest_weight(self.rest_weight)
+            .with_settle_iterations(self.settle_iterations)
             .with_limits(self.use_limits)
             .with_recorded_errors(self.record_errors);
         if let Some(e) = self.epsilon {

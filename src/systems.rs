@@ -782,6 +782,7 @@ fn body_settings(s: &SolveSettings) -> BodySettings {
         max_angle_step: s.max_angle_step,
         max_error_step: s.max_error_step,
         rest_weight: s.rest_weight,
+        settle_iterations: s.settle_iterations,
         use_limits: s.use_limits,
         stall_iterations: s.stall_iterations,
         restarts: s.restarts,

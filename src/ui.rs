@@ -289,6 +289,11 @@ fn panel(
             ui.label("rest-pose weight");
             ui.add(egui::Slider::new(&mut chain.rest_weight, 0.0..=1.0));
             ui.end_row();
+            ui.label("settle iterations");
+            ui.add(egui::Slider::new(&mut chain.settle_iterations, 0..=100)).on_hover_text(
+                "most iterations per frame the rest-pose pull goes on once the target is reached",
+            );
+            ui.end_row();
             ui.label("blend weight");
             ui.add(egui::Slider::new(&mut chain.weight, 0.0..=1.0));
             ui.end_row();

@@ -692,3 +692,61 @@ fn a_random_pose_of_the_sample_is_within_limits_after_ik_with_playback_paused() 
         assert!(status.problem.is_none(), "{:?}", status.problem);
     }
 }
+
+/// Under animation every frame starts again from the animated pose, so a rest-pose pull has to
+/// settle again every frame. Its steps within epsilon speed up (the gain doubles while the
+/// target stays reached) and a frame spends at most `settle_iterations` on it: 18 to 22
+/// iterations per frame here with a pull of 0.05, where it took 87 every frame before (100, the
+/// cap, with 0.02), against 6 or 7 without a pull. The pose the pull settles to is still closer
+/// to rest than the one without it, every frame.
+#[test]
+fn a_rest_pull_under_playback_settles_in_few_iterations_per_frame() {
+    let (skeleton, motion) = sample();
+    // Two apps in lock step (a fixed 1/60 s per update): with and without the pull.
+    let run = |rest_weight: f32| {
+        let mut app = asf_app();
+        app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(
+            std::time::Duration::from_secs_f32(1.0 / 60.0),
+        ));
+        let root = spawn(&mut app, &skeleton);
+        app.world_mut().entity_mut(root).insert(AmcPlayback::new(motion.clone()));
+        let (start, end) = (named(&mut app, "lhumerus"), named(&mut app, "lhand"));
+        let target = app.world_mut().spawn((Transform::from_xyz(0.45, 1.25, 0.25), IkTarget::default())).id();
+        let chain =
+            app.world_mut().spawn(IkChain::new(start, end, target).with_rest_weight(rest_weight)).id();
+        let bones: Vec<Entity> =
+            ["lhumerus", "lradius", "lwrist", "lhand"].map(|n| named(&mut app, n)).into();
+        let mut frames = Vec::new();
+        for _ in 0..60 {
+            app.update();
+            let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+            let norm: f32 = bones
+                .iter()
+                .map(|&b| app.world().get::<Bone>(b).expect("bone").angles.length_squared())
+                .sum();
+            frames.push((status, norm));
+        }
+        frames
+    };
+    let (pulled, plain) = (run(0.05), run(0.0));
+    let iterations: Vec<u32> = pulled.iter().map(|(s, _)| s.iterations).collect();
+    let closer = pulled.iter().zip(&plain).filter(|((_, a), (_, b))| a < b).count();
+    println!(
+        "AMC playback, arm with a rest pull of 0.05: iterations per frame {iterations:?} (without the pull: {:?}); \
+         {closer} of 60 frames closer to rest",
+        plain.iter().map(|(s, _)| s.iterations).collect::<Vec<_>>()
+    );
+    for (frame, (status, _)) in pulled.iter().enumerate() {
+        assert!(status.reached && status.problem.is_none(), "frame {frame}: {status:?}");
+        let spent = status.iterations - plain[frame].0.iterations.min(status.iterations);
+        assert!(
+            spent <= bevy_jacobian_ik::solver::SolveSettings::DEFAULT_SETTLE_ITERATIONS,
+            "frame {frame}: {} iterations, {spent} more than without the pull",
+            status.iterations
+        );
+    }
+    let mut sorted = iterations.clone();
+    sorted.sort_unstable();
+    assert!(sorted[30] <= 25, "median {} iterations per frame", sorted[30]);
+    assert_eq!(closer, 60, "every frame's pose closer to rest than without the pull");
+}

@@ -177,8 +177,9 @@ fn each_goal_keeps_its_own_error_history() {
 /// random angles in ±1 rad, cold start). Before, 22 of these 300 were missed: with the damping
 /// at its largest the steps still grew the error (the undamped pull's second-order drift), so
 /// the solve went back and forth until it ran out of iterations or stalled. Now a step the
-/// largest damping cannot save cuts the pull (measured: 0 missed, median 67 iterations), and
-/// the pull still does its work: 296 of the 300 poses end closer to rest than without it.
+/// largest damping cannot save cuts the pull (measured: 0 missed, median 37 iterations with
+/// `settle_iterations` at 32, 67 without), and the pull still does its work: 296 of the 300
+/// poses end closer to rest than without it.
 #[test]
 fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
     let mut rng = Rng(5);

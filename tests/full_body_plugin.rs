@@ -384,7 +384,8 @@ fn the_full_body_scene_holds_every_goal() {
 
 /// The `full_body` scene with still targets: once every goal is met and the pulls (rest pose,
 /// poles, root return) have settled, a frame takes 0 iterations and writes no transform
-/// (measured: 71, 12, 16, 16 and 48 iterations in frames 0-4, then 0; before, 1 iteration and
+/// (measured: 53, 18, 12, 14 and 42 iterations in frames 0-4, then 0, with at most
+/// `settle_iterations` (32) spent settling per frame; 71, 12, 16, 16 and 48 without that bound; before, 1 iteration and
 /// 19 bones changed every frame through frame 59).
 #[test]
 fn a_still_full_body_scene_settles_and_stops_touching_transforms() {

@@ -302,6 +302,10 @@ pub struct BodySettings {
     /// largest (weighted error above 1.01 × the accepted one, not every goal met) is undone and
     /// this pull (and the root's way home) cut to a quarter, until a restart.
     pub rest_weight: f32,
+    /// Most iterations the null-space pulls (rest pose, poles, the root's way home) go on once
+    /// every goal is met, counted from the first such pose of an attempt (as
+    /// [`SolveSettings::settle_iterations`](super::SolveSettings::settle_iterations)).
+    pub settle_iterations: u32,
     /// Mobility of the floating root relative to a joint (its inverse stiffness).
     pub root_weight: f32,
     /// Gain of the pull of a floating root back to [`BodyProblem::root_home`], per iteration,
@@ -339,6 +343,7 @@ impl Default for BodySettings {
             max_angle_step: 0.5,
             max_error_step: 0.3,
             rest_weight: 0.0,
+            settle_iterations: super::SolveSettings::DEFAULT_SETTLE_ITERATIONS,
             root_weight: 1.0,
             root_return: 0.1,
             use_limits: true,
@@ -592,6 +597,8 @@ impl BodySolver {
             .filter(|h| problem.floating_root && settings.root_return > 0.0 && h.is_finite());
         let has_null = !problem.poles.is_empty() || settings.rest_weight > 0.0 || home.is_some();
         let mut null_motion = if has_null { f64::INFINITY } else { 0.0 };
+        // The iteration of this attempt's first pose that meets every goal.
+        let mut all_since = None;
         // The factor of the rest-pose and root-home pulls: cut when a step the largest damping
         // cannot save grows the error (see below).
         let mut pull = 1.0f64;
@@ -651,7 +658,11 @@ impl BodySolver {
                     *b = j.angles;
                 }
             }
-            if all && null_motion <= NULL_SETTLED {
+            if all && all_since.is_none() {
+                all_since = Some(iterations);
+            }
+            let settle_spent = all_since.is_some_and(|i| iterations - i >= settings.settle_iterations);
+            if all && (null_motion <= NULL_SETTLED || settle_spent) {
                 break StopReason::Reached;
             }
             if iterations >= settings.max_iterations {
@@ -698,6 +709,7 @@ impl BodySolver {
                     stall_reference = f64::INFINITY;
                     stall_since = iterations;
                     null_motion = if has_null { f64::INFINITY } else { 0.0 };
+                    all_since = None;
                     pull = 1.0;
                 }
             }

@@ -76,10 +76,16 @@
 //! damping at its largest, or a step near the target removes less than 5% of it; without the
 //! trust region, the pseudo-inverse and SDLS, the error grows), and the first pose within
 //! epsilon gives it its full strength back (for a target out of reach it ends up weak). A
-//! reached solve goes on until the pull turns no angle by more than 1e-3 rad per iteration (or
-//! the iteration and stall limits end it, and the next solve goes on from there); from a pose
-//! within epsilon where a full-strength pull step would turn no angle by more than that, a
-//! solve takes 0 iterations and leaves the chain as it is. Per-angle stiffness scales `W`: a
+//! reached solve goes on until the pull turns no angle by more than 1e-3 rad per iteration, for
+//! at most `settle_iterations` (32) iterations from the first pose within epsilon (or the
+//! iteration and stall limits end it, and the next solve goes on from there). Within epsilon
+//! the pull's gain doubles after every step that stays there, up to `β·pull = 1` (the whole
+//! projection of the way back to rest in one step; damped least squares only): the settled
+//! pose, where the projection of `θ` onto the null space vanishes, does not depend on `β`, and
+//! the pull gets there in a few steps instead of `ln(θ/1e-3)/β` (87 iterations per frame on an
+//! animated arm with `β = 0.05`, now 18 to 22). From a pose within epsilon where a pull step at
+//! the gain `β` would turn no angle by more than 1e-3 rad, a solve takes 0 iterations and
+//! leaves the chain as it is. Per-angle stiffness scales `W`: a
 //! stiff spine moves less than a supple arm.
 //!
 //! **Stopping.** When the error is below epsilon (with a pull: and the pull has settled), at

@@ -131,18 +131,34 @@ pub struct SolveSettings {
     /// Gain of the null-space pull towards the rest pose (all angles zero), per iteration; `0`
     /// disables it. It never fights the target: it acts only in the null space of the Jacobian
     /// (with every method but [`Method::Transpose`], which has no null space projector).
+    ///
     /// A reached solve goes on while the pull still turns some angle by more than 1e-3 rad per
-    /// iteration, until `max_iterations` or `stall_iterations` without the error improving;
-    /// the pull then goes on in the next solve from the result. A step that leaves epsilon
-    /// from a pose within it is undone and the pull cut. Outside epsilon, where the pull's
-    /// second-order drift can hold a long chain or a strong pull just short of it, the pull is
-    /// weakened until the target is reached (a step that grows the error with the damping at
-    /// its largest, or one that removes less than 5% of it near the target; without the trust
-    /// region, the pseudo-inverse and SDLS, a step that grows the error), then given its full
-    /// strength back (for a target out of reach it ends up weak). From a pose within epsilon
-    /// where a full-strength step of the pull turns no angle by more than 1e-3 rad, a solve
-    /// takes 0 iterations and leaves the chain as it was.
+    /// iteration, for at most [`settle_iterations`](Self::settle_iterations) iterations from
+    /// the first pose within epsilon (and within `max_iterations`); the pull then goes on in the
+    /// next solve from the result. With damped least squares each step within epsilon that
+    /// stays there doubles the pull's gain, up to 1 (a step then takes the whole null-space
+    /// projection of the way back to rest): the pose the pull settles to does not depend on the
+    /// gain, only the number of steps to it does (with a gain of 0.05, the plugin tests' arm
+    /// settles in 11 iterations instead of 50). A step that leaves epsilon from a pose
+    /// within it is undone and the pull cut to a quarter.
+    ///
+    /// Outside epsilon, where the pull's second-order drift can hold a long chain or a strong
+    /// pull just short of it, the pull is weakened until the target is reached (a step that
+    /// grows the error with the damping at its largest, or one that removes less than 5% of it
+    /// near the target; without the trust region, the pseudo-inverse and SDLS, a step that
+    /// grows the error), then given its full strength back (for a target out of reach it ends
+    /// up weak). From a pose within epsilon where a step of the pull at its own gain turns no
+    /// angle by more than 1e-3 rad, a solve takes 0 iterations and leaves the chain as it was.
     pub rest_weight: f32,
+    /// Most iterations a solve goes on for the rest-pose pull once the target is reached,
+    /// counted from the first pose within epsilon of the attempt. A scene that stands still
+    /// settles over as many solves as it needs, each starting from the last result. Under
+    /// animation every solve starts again from the animated pose and settles again: this bounds
+    /// what that costs per frame (measured on the ASF sample's arm under playback with a pull of
+    /// 0.05: 18 to 22 iterations per frame, 6 or 7 without the pull; before the gain doubled
+    /// within epsilon it was 87, with 0.02 the cap of 100). `0` stops at the first pose within
+    /// epsilon; `u32::MAX` leaves only `max_iterations`.
+    pub settle_iterations: u32,
     /// Whether joint limits are enforced.
     pub use_limits: bool,
     /// Stop as stalled when the error has not improved by 0.1% over this many iterations.
@@ -166,6 +182,8 @@ impl SolveSettings {
     pub const DEFAULT_MAX_ERROR_STEP: f32 = 0.3;
     /// Default [`stall_iterations`](Self::stall_iterations).
     pub const DEFAULT_STALL_ITERATIONS: u32 = 12;
+    /// Default [`settle_iterations`](Self::settle_iterations).
+    pub const DEFAULT_SETTLE_ITERATIONS: u32 = 32;
     /// Default [`restarts`](Self::restarts).
     pub const DEFAULT_RESTARTS: u32 = 4;
 
@@ -201,6 +219,13 @@ impl SolveSettings {
     #[must_use]
     pub const fn with_rest_weight(mut self, rest_weight: f32) -> Self {
         self.rest_weight = rest_weight;
+        self
+    }
+
+    /// Sets the most iterations the rest-pose pull may go on within epsilon.
+    #[must_use]
+    pub const fn with_settle_iterations(mut self, settle_iterations: u32) -> Self {
+        self.settle_iterations = settle_iterations;
         self
     }
 
@@ -267,6 +292,7 @@ impl Default for SolveSettings {
             max_angle_step: Self::DEFAULT_MAX_ANGLE_STEP,
             max_error_step: Self::DEFAULT_MAX_ERROR_STEP,
             rest_weight: 0.0,
+            settle_iterations: Self::DEFAULT_SETTLE_ITERATIONS,
             use_limits: true,
             stall_iterations: Self::DEFAULT_STALL_ITERATIONS,
             restarts: Self::DEFAULT_RESTARTS,
@@ -461,7 +487,8 @@ pub(crate) enum Decision {
     /// Take a least-squares step towards the error vector times `scale` (1, or less to cap the
     /// step's aim at `max_error_step · reach`) with damping `lambda`; with `keep_current` the
     /// current pose is to be kept (moved to the saved buffer).
-    /// `pull` scales the rest-pose pull (1, or less after steps that left epsilon).
+    /// `pull` scales the rest-pose pull (1; less after steps that left epsilon, more after
+    /// steps that stayed within it).
     Step { scale: f32, lambda: f64, keep_current: bool, pull: f32 },
     /// Progress stalled: no step (the caller goes on to [`Control::after_step`] with `None`).
     Skip,
@@ -510,14 +537,21 @@ pub(crate) struct Control {
     /// Largest null-space angle change of the last step (infinite until a step is taken).
     null_motion: f32,
     /// The factor of the rest-pose pull (see [`undo_step`](Self::undo_step) and
-    /// [`decide`](Self::decide)).
+    /// [`adjust_pull`](Self::adjust_pull)).
     pull: f32,
     /// The error of the previous pose (read without the trust region).
     last_error: f32,
     /// Whether this attempt has seen a pose within epsilon.
     inside: bool,
+    /// The iteration of this attempt's first pose within epsilon (with a pull).
+    inside_since: u32,
+    settle_iterations: u32,
     /// Whether the solve has a rest-pose pull.
     pulling: bool,
+    /// Largest [`pull`](Self::pull): `1 / rest_weight` (at least 1).
+    max_pull: f32,
+    /// Whether the last step was undone and the pull cut.
+    pull_undone: bool,
     stall_reference: f32,
     stall_since: u32,
     /// Whether the current pose is the one to keep (the accepted pose of the trust region, or
@@ -563,8 +597,12 @@ impl Control {
         self.pulling = settings.rest_weight > 0.0;
         self.null_motion = if self.pulling { f32::INFINITY } else { 0.0 };
         self.pull = 1.0;
+        self.max_pull = if self.pulling { settings.rest_weight.recip().max(1.0) } else { 1.0 };
+        self.pull_undone = false;
         self.last_error = f32::INFINITY;
         self.inside = false;
+        self.inside_since = 0;
+        self.settle_iterations = settings.settle_iterations;
         self.stall_reference = f32::INFINITY;
         self.stall_since = 0;
         self.current_is_saved = false;
@@ -615,6 +653,7 @@ impl Control {
                 if pulled && (self.accepted_error <= self.epsilon || self.boost >= self.max_boost) {
                     self.current_is_saved = true;
                     self.pull *= 0.25;
+                    self.pull_undone = true;
                     return true;
                 }
                 if self.boost < self.max_boost {
@@ -650,10 +689,17 @@ impl Control {
                 // leaves epsilon). The motion of a weakened pull says nothing about whether
                 // the full one has settled.
                 self.inside = true;
+                self.inside_since = self.iterations;
                 if self.pull < 1.0 {
                     self.pull = 1.0;
                     self.null_motion = f32::INFINITY;
                 }
+            } else if self.adaptive && !self.pull_undone {
+                // A step within epsilon that stayed there: the pull may go faster. Its fixed
+                // point (the pose nearest rest among those that reach) does not depend on the
+                // gain, only the number of steps to it does; at `rest_weight · pull = 1` a step
+                // is the whole null-space projection of the way back to rest.
+                self.pull = (self.pull * 2.0).min(self.max_pull);
             }
         } else if !self.adaptive && error > self.last_error && self.null_motion > 0.0 && self.pull > MIN_PULL
         {
@@ -663,6 +709,7 @@ impl Control {
             self.pull *= 0.25;
         }
         self.last_error = error;
+        self.pull_undone = false;
     }
 
     /// What to do with the current pose, whose error (distance to the target) is `error`.
@@ -688,8 +735,12 @@ impl Control {
         if self.pulling {
             self.adjust_pull(error);
         }
+        // (With a pull, a pose within epsilon has set `inside_since` in `adjust_pull`; without
+        // one `null_motion` is 0.)
         if error <= self.epsilon
-            && (self.null_motion <= NULL_SPACE_SETTLED || self.iterations >= self.max_iterations)
+            && (self.null_motion <= NULL_SPACE_SETTLED
+                || self.iterations >= self.max_iterations
+                || self.iterations - self.inside_since >= self.settle_iterations)
         {
             return Decision::Stop(StopReason::Reached);
         }

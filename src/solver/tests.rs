@@ -351,6 +351,48 @@ fn rest_pulls_keep_99_percent_of_reachable_targets() {
     }
 }
 
+#[test]
+fn settle_iterations_bounds_the_pull_within_epsilon() {
+    // Iterations after the first pose within epsilon are the pull's alone: at most
+    // `settle_iterations` of them, and the more of them, the closer to rest the pose ends.
+    let strategy = case_strategy(2..=30, false);
+    let mut previous = f64::INFINITY;
+    for settle in [0, 4, 32, u32::MAX] {
+        let mut runner = TestRunner::deterministic();
+        let settings = SolveSettings::default()
+            .with_rest_weight(0.05)
+            .with_settle_iterations(settle)
+            .with_recorded_errors(true);
+        let mut solver = Solver::new();
+        let (mut spent, mut norm, mut reached) = (Vec::new(), 0.0f64, 0);
+        for case in 0..300 {
+            let sampled = sample(&strategy, &mut runner);
+            let mut chain = sampled.chain.clone();
+            let report = solver.solve(&mut chain, sampled.target(), &settings).expect("valid chain");
+            if !report.reached || report.restarts > 0 {
+                continue;
+            }
+            reached += 1;
+            norm += chain.angles().map(|a| f64::from(a.length_squared())).sum::<f64>();
+            let first =
+                report.errors.iter().position(|&e| e <= report.epsilon).expect("a pose within epsilon");
+            let n = report.iterations - first as u32;
+            assert!(n <= settle, "settle {settle}, case {case}: {n} iterations within epsilon");
+            spent.push(n);
+        }
+        spent.sort_unstable();
+        let norm = norm / f64::from(reached);
+        println!(
+            "settle_iterations {settle}: {reached} reached without restarts, iterations within epsilon median {} max {}, \
+             mean Σθ² {norm:.3}",
+            spent[spent.len() / 2],
+            spent[spent.len() - 1]
+        );
+        assert!(norm <= previous, "settle {settle}: mean Σθ² {norm} above {previous} with fewer iterations");
+        previous = norm;
+    }
+}
+
 proptest! {
     // A fixed seed: CI runs the same cases every time (and no failure files are written).
     #![proptest_config(Config {
@@ -1219,10 +1261,13 @@ fn rest_pull_works_within_epsilon_and_settles() {
     let unpulled = norm(&chain);
 
     let pulled = plain.with_rest_weight(0.05).with_recorded_errors(true);
-    // Frame by frame, until a solve has nothing left to do (measured: 4 frames of 12, 100, 12
-    // and 39 iterations, then 0).
+    // Frame by frame, until a solve has nothing left to do (measured: 5 solves of 25, 32, 26, 30
+    // and 13 iterations, then 0, each spending at most `settle_iterations` (32) within epsilon;
+    // 12, 100, 12 and 39 before the pull's gain doubled within epsilon).
+    let mut per_frame = Vec::new();
     let settled_after = (1..=20).find(|frame| {
         let warm = solve(&mut chain, target, &pulled).expect("valid chain");
+        per_frame.push(warm.iterations);
         assert!(warm.reached, "frame {frame}: the pull keeps the target: {warm:?}");
         assert!(
             warm.errors.iter().all(|&e| e <= warm.epsilon),
@@ -1230,6 +1275,7 @@ fn rest_pull_works_within_epsilon_and_settles() {
         );
         warm.iterations == 0
     });
+    println!("reached arm, rest pull: iterations per solve {per_frame:?}");
     assert!(settled_after.is_some(), "the pull settles within 20 solves");
     assert!(
         norm(&chain) < unpulled * 0.9,
