@@ -238,9 +238,12 @@ pub struct IkChain {
     /// Null-space pull towards the rest pose (0 disables it).
     pub rest_weight: f32,
     /// Most iterations per frame the rest-pose pull (and a pole, or a root's way home) may go
-    /// on once every goal is met (see [`SolveSettings::settle_iterations`](crate::solver::SolveSettings::settle_iterations)):
-    /// a character standing still settles over a few frames; an animated one, which starts every
-    /// frame from its animation, pays this many iterations per frame at most.
+    /// on once every goal is met, on top of those that reach the target (see
+    /// [`SolveSettings::settle_iterations`](crate::solver::SolveSettings::settle_iterations)):
+    /// a character standing still settles over as many frames as it needs; an animated one,
+    /// which starts every frame from its animation, pays at most this many settling iterations
+    /// per frame. Chains solved together as one full-body problem take the first chain's value
+    /// (as they do its other settings).
     pub settle_iterations: u32,
     /// Whether bone limits are enforced.
     pub use_limits: bool,

@@ -695,12 +695,13 @@ fn a_random_pose_of_the_sample_is_within_limits_after_ik_with_playback_paused() 
 
 /// Under animation every frame starts again from the animated pose, so a rest-pose pull has to
 /// settle again every frame. Its steps within epsilon speed up (the gain doubles while the
-/// target stays reached) and a frame spends at most `settle_iterations` on it: 18 to 22
+/// target stays reached) and a frame spends at most `settle_iterations` on it: 16 to 20
 /// iterations per frame here with a pull of 0.05, where it took 87 every frame before (100, the
 /// cap, with 0.02), against 6 or 7 without a pull. The pose the pull settles to is still closer
 /// to rest than the one without it, every frame.
 #[test]
 fn a_rest_pull_under_playback_settles_in_few_iterations_per_frame() {
+    const EPSILON: f32 = 5e-4;
     let (skeleton, motion) = sample();
     // Two apps in lock step (a fixed 1/60 s per update): with and without the pull.
     let run = |rest_weight: f32| {
@@ -712,8 +713,8 @@ fn a_rest_pull_under_playback_settles_in_few_iterations_per_frame() {
         app.world_mut().entity_mut(root).insert(AmcPlayback::new(motion.clone()));
         let (start, end) = (named(&mut app, "lhumerus"), named(&mut app, "lhand"));
         let target = app.world_mut().spawn((Transform::from_xyz(0.45, 1.25, 0.25), IkTarget::default())).id();
-        let chain =
-            app.world_mut().spawn(IkChain::new(start, end, target).with_rest_weight(rest_weight)).id();
+        let chain = IkChain { record_errors: true, ..IkChain::new(start, end, target) };
+        let chain = app.world_mut().spawn(chain.with_rest_weight(rest_weight).with_epsilon(EPSILON)).id();
         let bones: Vec<Entity> =
             ["lhumerus", "lradius", "lwrist", "lhand"].map(|n| named(&mut app, n)).into();
         let mut frames = Vec::new();
@@ -738,10 +739,12 @@ fn a_rest_pull_under_playback_settles_in_few_iterations_per_frame() {
     );
     for (frame, (status, _)) in pulled.iter().enumerate() {
         assert!(status.reached && status.problem.is_none(), "frame {frame}: {status:?}");
-        let spent = status.iterations - plain[frame].0.iterations.min(status.iterations);
+        // The iterations after the first pose within epsilon are the pull's alone.
+        let first = status.errors.iter().position(|&e| e <= EPSILON).expect("a pose within epsilon");
+        let settling = status.iterations - first as u32;
         assert!(
-            spent <= bevy_jacobian_ik::solver::SolveSettings::DEFAULT_SETTLE_ITERATIONS,
-            "frame {frame}: {} iterations, {spent} more than without the pull",
+            settling <= bevy_jacobian_ik::solver::SolveSettings::DEFAULT_SETTLE_ITERATIONS,
+            "frame {frame}: {} iterations, {settling} of them within epsilon",
             status.iterations
         );
     }

@@ -162,7 +162,7 @@ fn a_chain_at_its_target_does_not_touch_transforms() {
 #[test]
 fn a_reached_chain_with_a_rest_pull_settles_and_stops_touching_transforms() {
     // The rest-pose pull moves a reached arm within epsilon until it settles: from then on a
-    // frame solves in 0 iterations and writes nothing (measured: 11 iterations in the first
+    // frame solves in 0 iterations and writes nothing (measured: 9 iterations in the first
     // frame, then 0; 50 before the pull's gain doubled within epsilon; before the trust region let the pull work within epsilon, 33, 21, 16, ...
     // and 5 every frame from the ninth on, each undoing the pull's step four times).
     let mut app = test_app();

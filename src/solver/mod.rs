@@ -82,13 +82,14 @@
 //! the pull's gain doubles after every step that stays there, up to `β·pull = 1` (the whole
 //! projection of the way back to rest in one step; damped least squares only): the settled
 //! pose, where the projection of `θ` onto the null space vanishes, does not depend on `β`, and
-//! the pull gets there in a few steps instead of `ln(θ/1e-3)/β` (87 iterations per frame on an
-//! animated arm with `β = 0.05`, now 18 to 22). From a pose within epsilon where a pull step at
+//! the pull gets there in a few steps instead of about `ln(β·|θ|/1e-3)/β` (on an animated arm
+//! with `β = 0.05`, 16 to 19 iterations per frame where they were 87). From a pose within epsilon where a pull step at
 //! the gain `β` would turn no angle by more than 1e-3 rad, a solve takes 0 iterations and
 //! leaves the chain as it is. Per-angle stiffness scales `W`: a
 //! stiff spine moves less than a supple arm.
 //!
-//! **Stopping.** When the error is below epsilon (with a pull: and the pull has settled), at
+//! **Stopping.** When the error is below epsilon (with a pull: and the pull has settled, or
+//! `settle_iterations` have gone by since the first pose within epsilon), at
 //! `max_iterations`, or when the error has not dropped by 0.1% for `stall_iterations`. The
 //! best pose seen is kept.
 

@@ -137,9 +137,9 @@ pub struct SolveSettings {
     /// the first pose within epsilon (and within `max_iterations`); the pull then goes on in the
     /// next solve from the result. With damped least squares each step within epsilon that
     /// stays there doubles the pull's gain, up to 1 (a step then takes the whole null-space
-    /// projection of the way back to rest): the pose the pull settles to does not depend on the
+    /// projection of the way back to rest; a `rest_weight` above 1 keeps its own gain): the pose the pull settles to does not depend on the
     /// gain, only the number of steps to it does (with a gain of 0.05, the plugin tests' arm
-    /// settles in 11 iterations instead of 50). A step that leaves epsilon from a pose
+    /// settles in 9 iterations instead of 50). A step that leaves epsilon from a pose
     /// within it is undone and the pull cut to a quarter.
     ///
     /// Outside epsilon, where the pull's second-order drift can hold a long chain or a strong
@@ -155,7 +155,7 @@ pub struct SolveSettings {
     /// settles over as many solves as it needs, each starting from the last result. Under
     /// animation every solve starts again from the animated pose and settles again: this bounds
     /// what that costs per frame (measured on the ASF sample's arm under playback with a pull of
-    /// 0.05: 18 to 22 iterations per frame, 6 or 7 without the pull; before the gain doubled
+    /// 0.05: 16 to 19 iterations per frame, 6 or 7 without the pull; before the gain doubled
     /// within epsilon it was 87, with 0.02 the cap of 100). `0` stops at the first pose within
     /// epsilon; `u32::MAX` leaves only `max_iterations`.
     pub settle_iterations: u32,
@@ -548,7 +548,8 @@ pub(crate) struct Control {
     settle_iterations: u32,
     /// Whether the solve has a rest-pose pull.
     pulling: bool,
-    /// Largest [`pull`](Self::pull): `1 / rest_weight` (at least 1).
+    /// Largest [`pull`](Self::pull): `1 / rest_weight` (at least 1, finite), where the pull's
+    /// gain is 1.
     max_pull: f32,
     /// Whether the last step was undone and the pull cut.
     pull_undone: bool,
@@ -597,7 +598,7 @@ impl Control {
         self.pulling = settings.rest_weight > 0.0;
         self.null_motion = if self.pulling { f32::INFINITY } else { 0.0 };
         self.pull = 1.0;
-        self.max_pull = if self.pulling { settings.rest_weight.recip().max(1.0) } else { 1.0 };
+        self.max_pull = if self.pulling { settings.rest_weight.recip().clamp(1.0, f32::MAX) } else { 1.0 };
         self.pull_undone = false;
         self.last_error = f32::INFINITY;
         self.inside = false;
@@ -626,8 +627,8 @@ impl Control {
     /// e.g. from 2e-7 to 4e-7 m against an epsilon of 6e-4 m). Undoing it would freeze a
     /// reached pose wherever the approach left it, and cost every warm-started solve a
     /// series of rejected steps. A step that leaves epsilon from a pose within it is undone,
-    /// and the pull cut to a quarter for the rest of the attempt (a restart resets it; see
-    /// [`MIN_PULL`]).
+    /// and the pull cut to a quarter (steps that stay within epsilon double it again, see
+    /// [`adjust_pull`](Self::adjust_pull); a restart resets it; see [`MIN_PULL`]).
     ///
     /// Outside epsilon the pull is cut so as to get there: a step that grows the error with
     /// the damping already at its largest is undone and the pull cut to a quarter, and an
@@ -652,6 +653,10 @@ impl Control {
                 // shrink the pull, which goes through the undamped pseudo-inverse.
                 if pulled && (self.accepted_error <= self.epsilon || self.boost >= self.max_boost) {
                     self.current_is_saved = true;
+                    // (A sped-up pull, see `adjust_pull`, doubles back to the gain that failed
+                    // in two steps. Capping it at half that gain for the rest of the attempt
+                    // measured worse: 19 to 29 iterations per frame on the animated arm of
+                    // `tests/asf.rs` instead of 16 to 19.)
                     self.pull *= 0.25;
                     self.pull_undone = true;
                     return true;
@@ -659,6 +664,7 @@ impl Control {
                 if self.boost < self.max_boost {
                     self.current_is_saved = true;
                     self.boost = (self.boost * 4.0).min(self.max_boost);
+                    self.pull_undone = true;
                     return true;
                 }
             } else if pulled
@@ -773,7 +779,12 @@ impl Control {
         error: f32,
         poses: &mut impl Poses,
     ) -> Option<StopReason> {
-        if let Some(null) = step {
+        if let Some(mut null) = step {
+            if self.pulling && self.pull > 1.0 {
+                // The motion at the pull's own gain (the step's null-space part is linear in
+                // it): whether the next solve, which starts at that gain, has anything to do.
+                null /= self.pull;
+            }
             if error <= self.epsilon && null <= NULL_SPACE_SETTLED && self.current_is_saved {
                 // The pose the step started from is within epsilon, and the rest-pose pull has
                 // settled: keep that pose (in `saved`, since the step wrote its own in place of
@@ -881,7 +892,8 @@ const STALL_FACTOR: f32 = 0.999;
 /// than this many radians per iteration.
 const NULL_SPACE_SETTLED: f32 = 1e-3;
 /// Once failed steps have cut the rest-pose pull's factor to this or below (about 1e-3 after
-/// five cuts), the trust region no longer cuts it: within epsilon it raises the damping
+/// five cuts in a row, with no step within epsilon doubling it in between), the trust region
+/// no longer cuts it: within epsilon it raises the damping
 /// instead, and with the damping at its largest it keeps the step.
 const MIN_PULL: f32 = 1e-3;
 /// Outside epsilon, near the target, an accepted step that leaves more than this fraction of

@@ -388,6 +388,10 @@ fn settle_iterations_bounds_the_pull_within_epsilon() {
             spent[spent.len() / 2],
             spent[spent.len() - 1]
         );
+        if settle > 0 && settle < u32::MAX {
+            // The bound is reached, not only respected.
+            assert_eq!(spent[spent.len() - 1], settle, "settle {settle}: the bound never cut a solve short");
+        }
         assert!(norm <= previous, "settle {settle}: mean Σθ² {norm} above {previous} with fewer iterations");
         previous = norm;
     }
@@ -655,9 +659,10 @@ fn rest_weight_pulls_towards_rest_without_losing_the_target() {
 /// of these 500, 1.0 to 7.0 × epsilon away (median 1.6): with the damping at its largest each
 /// step was still worse (the pull's second-order drift), was kept, the next one undone, and so
 /// on until the solve stalled, and its restarts did the same. The pseudo-inverse (no trust
-/// region) missed 2 (1.1 and 1.4 × epsilon). Now all are reached (median 68, 69 and 45
-/// iterations for DLS, pseudo-inverse and SDLS), and 500, 499 and 499 of them end closer to
-/// rest than without the pull.
+/// region) missed 2 (1.1 and 1.4 × epsilon). Now all are reached (median 31, 39 and 38
+/// iterations for DLS, pseudo-inverse and SDLS, with the pull's gain doubling within epsilon
+/// for DLS and `settle_iterations` at 32; 68, 69 and 45 before those two), and 500, 499 and
+/// 499 of them end closer to rest than without the pull.
 #[test]
 fn a_rest_pull_does_not_keep_a_long_chain_from_its_target() {
     let mut state = 0x1234_5678_9abc_def1_u64;
