@@ -81,6 +81,8 @@ fn setup(
 ) {
     let Loaded(skeleton, motion) = &*loaded;
     let root = spawn_asf_skeleton(&mut commands, skeleton, AsfSpawnSettings::default());
+    // The capsules are the bones' children: every entity above a mesh needs visibility too.
+    commands.entity(root).insert(Visibility::default());
     if let Some(motion) = motion {
         commands.entity(root).insert(AmcPlayback::new(motion.clone()));
     }
@@ -114,6 +116,7 @@ fn add_capsules(
         ..default()
     });
     for (entity, joint) in &joints {
+        commands.entity(entity).insert(Visibility::default());
         if joint.length < 1e-4 {
             continue;
         }

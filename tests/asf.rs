@@ -695,7 +695,7 @@ fn a_random_pose_of_the_sample_is_within_limits_after_ik_with_playback_paused() 
 
 /// Under animation every frame starts again from the animated pose, so a rest-pose pull has to
 /// settle again every frame. Its steps within epsilon speed up (the gain doubles while the
-/// target stays reached) and a frame spends at most `settle_iterations` on it: 16 to 20
+/// target stays reached) and a frame spends at most `settle_iterations` on it: 16 to 19
 /// iterations per frame here with a pull of 0.05, where it took 87 every frame before (100, the
 /// cap, with 0.02), against 6 or 7 without a pull. The pose the pull settles to is still closer
 /// to rest than the one without it, every frame.
@@ -734,8 +734,9 @@ fn a_rest_pull_under_playback_settles_in_few_iterations_per_frame() {
     let closer = pulled.iter().zip(&plain).filter(|((_, a), (_, b))| a < b).count();
     println!(
         "AMC playback, arm with a rest pull of 0.05: iterations per frame {iterations:?} (without the pull: {:?}); \
-         {closer} of 60 frames closer to rest",
-        plain.iter().map(|(s, _)| s.iterations).collect::<Vec<_>>()
+         {closer} of 60 frames closer to rest; largest final error {:e}",
+        plain.iter().map(|(s, _)| s.iterations).collect::<Vec<_>>(),
+        pulled.iter().map(|(s, _)| s.error).fold(0.0f32, f32::max)
     );
     for (frame, (status, _)) in pulled.iter().enumerate() {
         assert!(status.reached && status.problem.is_none(), "frame {frame}: {status:?}");

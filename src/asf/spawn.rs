@@ -122,7 +122,8 @@ impl AmcPlayback {
 /// the rotations in (CMU's `rx ry rz`: `Rz · Ry · Rx`, glam's `EulerRot::XYZEx`), angle `i` being
 /// the `i`-th rotation of the line, so its limits are the file's. A bone's joint sits at the end of
 /// its parent: `direction · length` of the parent, in metres. Works without a renderer; add
-/// meshes to the entities to see them.
+/// meshes to the entities to see them, and a `Visibility` to the root and every bone (as the
+/// `asf` example does: Bevy warns, B0004, about a mesh whose parent has no visibility).
 pub fn spawn_asf_skeleton(
     commands: &mut Commands,
     skeleton: &AsfSkeleton,

@@ -79,7 +79,8 @@
 //! reached solve goes on until the pull turns no angle by more than 1e-3 rad per iteration, for
 //! at most `settle_iterations` (32) iterations from the first pose within epsilon (or the
 //! iteration and stall limits end it, and the next solve goes on from there). Within epsilon
-//! the pull's gain doubles after every step that stays there, up to `β·pull = 1` (the whole
+//! the pull's gain doubles after every step that keeps the error within a quarter of epsilon
+//! (and halves, not below `β`, after one beyond half of it), up to `β·pull = 1` (the whole
 //! projection of the way back to rest in one step; damped least squares only): the settled
 //! pose, where the projection of `θ` onto the null space vanishes, does not depend on `β`, and
 //! the pull gets there in a few steps instead of about `ln(β·|θ|/1e-3)/β` (on an animated arm

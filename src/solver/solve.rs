@@ -136,8 +136,10 @@ pub struct SolveSettings {
     /// iteration, for at most [`settle_iterations`](Self::settle_iterations) iterations from
     /// the first pose within epsilon (and within `max_iterations`); the pull then goes on in the
     /// next solve from the result. With damped least squares each step within epsilon that
-    /// stays there doubles the pull's gain, up to 1 (a step then takes the whole null-space
-    /// projection of the way back to rest; a `rest_weight` above 1 keeps its own gain): the pose the pull settles to does not depend on the
+    /// leaves the error within a quarter of epsilon doubles the pull's gain, up to 1 (a step
+    /// then takes the whole null-space projection of the way back to rest; a `rest_weight`
+    /// above 1 keeps its own gain), and one that leaves it beyond half of epsilon halves it
+    /// again (not below `rest_weight`): the pose the pull settles to does not depend on the
     /// gain, only the number of steps to it does (with a gain of 0.05, the plugin tests' arm
     /// settles in 9 iterations instead of 50). A step that leaves epsilon from a pose
     /// within it is undone and the pull cut to a quarter.
@@ -627,7 +629,7 @@ impl Control {
     /// e.g. from 2e-7 to 4e-7 m against an epsilon of 6e-4 m). Undoing it would freeze a
     /// reached pose wherever the approach left it, and cost every warm-started solve a
     /// series of rejected steps. A step that leaves epsilon from a pose within it is undone,
-    /// and the pull cut to a quarter (steps that stay within epsilon double it again, see
+    /// and the pull cut to a quarter (steps well within epsilon double it again, see
     /// [`adjust_pull`](Self::adjust_pull); a restart resets it; see [`MIN_PULL`]).
     ///
     /// Outside epsilon the pull is cut so as to get there: a step that grows the error with
@@ -656,7 +658,8 @@ impl Control {
                     // (A sped-up pull, see `adjust_pull`, doubles back to the gain that failed
                     // in two steps. Capping it at half that gain for the rest of the attempt
                     // measured worse: 19 to 29 iterations per frame on the animated arm of
-                    // `tests/asf.rs` instead of 16 to 19.)
+                    // `tests/asf.rs` instead of 16 to 19, measured before the quarter-epsilon rule
+                    // of `adjust_pull`.)
                     self.pull *= 0.25;
                     self.pull_undone = true;
                     return true;
@@ -704,8 +707,18 @@ impl Control {
                 // A step within epsilon that stayed there: the pull may go faster. Its fixed
                 // point (the pose nearest rest among those that reach) does not depend on the
                 // gain, only the number of steps to it does; at `rest_weight · pull = 1` a step
-                // is the whole null-space projection of the way back to rest.
-                self.pull = (self.pull * 2.0).min(self.max_pull);
+                // is the whole null-space projection of the way back to rest. Faster only while
+                // the pull's drift leaves the error within a quarter of epsilon, slower (not
+                // below its own gain) beyond half of it: a sped-up pull would otherwise end
+                // the solve at the edge of epsilon (6.6e-4 m against 6.6e-4 m on the `asf`
+                // example's arm, where the pull at its own gain ended at 8e-7 m). Measured
+                // against doubling while within epsilon: the poses closer to rest (mean Σθ²
+                // 2.100 → 2.069 on the random chains of the tests) in fewer iterations.
+                if error <= 0.25 * self.epsilon {
+                    self.pull = (self.pull * 2.0).min(self.max_pull);
+                } else if error > 0.5 * self.epsilon {
+                    self.pull = (self.pull * 0.5).max(1.0f32.min(self.pull));
+                }
             }
         } else if !self.adaptive && error > self.last_error && self.null_motion > 0.0 && self.pull > MIN_PULL
         {

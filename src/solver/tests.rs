@@ -659,7 +659,7 @@ fn rest_weight_pulls_towards_rest_without_losing_the_target() {
 /// of these 500, 1.0 to 7.0 × epsilon away (median 1.6): with the damping at its largest each
 /// step was still worse (the pull's second-order drift), was kept, the next one undone, and so
 /// on until the solve stalled, and its restarts did the same. The pseudo-inverse (no trust
-/// region) missed 2 (1.1 and 1.4 × epsilon). Now all are reached (median 31, 39 and 38
+/// region) missed 2 (1.1 and 1.4 × epsilon). Now all are reached (median 26, 39 and 38
 /// iterations for DLS, pseudo-inverse and SDLS, with the pull's gain doubling within epsilon
 /// for DLS and `settle_iterations` at 32; 68, 69 and 45 before those two), and 500, 499 and
 /// 499 of them end closer to rest than without the pull.
@@ -1266,8 +1266,8 @@ fn rest_pull_works_within_epsilon_and_settles() {
     let unpulled = norm(&chain);
 
     let pulled = plain.with_rest_weight(0.05).with_recorded_errors(true);
-    // Frame by frame, until a solve has nothing left to do (measured: 5 solves of 25, 32, 26, 30
-    // and 13 iterations, then 0, each spending at most `settle_iterations` (32) within epsilon;
+    // Frame by frame, until a solve has nothing left to do (measured: 5 solves of 12, 14, 14, 14
+    // and 19 iterations, then 0, each spending at most `settle_iterations` (32) within epsilon;
     // 12, 100, 12 and 39 before the pull's gain doubled within epsilon).
     let mut per_frame = Vec::new();
     let settled_after = (1..=20).find(|frame| {
