@@ -201,10 +201,10 @@ fn panel(
             ui.end_row();
             if let Ok(mut target) = targets.get_mut(chain.target) {
                 ui.label("target rotation weight");
-                let mut w = target.rotation_weight;
-                ui.add(egui::Slider::new(&mut w, 0.0..=4.0))
+                let (response, w) = slider(ui, target.rotation_weight, 0.0..=4.0, |s| s);
+                response
                     .on_hover_text("0: position only; above 0 the end bone also takes the target's rotation");
-                if w != target.rotation_weight {
+                if let Some(w) = w {
                     target.rotation_weight = w;
                 }
                 ui.end_row();
@@ -248,17 +248,21 @@ fn panel(
             match &mut solver {
                 IkSolver::DampedLeastSquares { lambda } => {
                     ui.label("damping λ (× reach)");
-                    ui.add(egui::Slider::new(lambda, 0.0..=1.0).logarithmic(true).smallest_positive(1e-4));
+                    let edit =
+                        slider(ui, *lambda, 0.0..=1.0, |s| s.logarithmic(true).smallest_positive(1e-4));
+                    *lambda = edit.1.unwrap_or(*lambda);
                     ui.end_row();
                 }
                 IkSolver::PseudoInverse { threshold } => {
                     ui.label("σ threshold (× σmax)");
-                    ui.add(egui::Slider::new(threshold, 1e-6..=0.1).logarithmic(true));
+                    let edit = slider(ui, *threshold, 1e-6..=0.1, |s| s.logarithmic(true));
+                    *threshold = edit.1.unwrap_or(*threshold);
                     ui.end_row();
                 }
                 IkSolver::SelectivelyDamped { gamma_max } => {
                     ui.label("γmax (rad)");
-                    ui.add(egui::Slider::new(gamma_max, 0.01..=core::f32::consts::PI));
+                    *gamma_max =
+                        slider(ui, *gamma_max, 0.01..=core::f32::consts::PI, |s| s).1.unwrap_or(*gamma_max);
                     ui.end_row();
                 }
                 IkSolver::Transpose => {}
@@ -267,7 +271,9 @@ fn panel(
                 chain.solver = solver;
             }
             ui.label("step");
-            ui.add(egui::Slider::new(&mut chain.step, 0.05..=1.0));
+            if let Some(step) = slider(ui, chain.step, 0.05..=1.0, |s| s).1 {
+                chain.step = step;
+            }
             ui.end_row();
             ui.label("epsilon (m)");
             ui.horizontal(|ui| {
@@ -275,27 +281,42 @@ fn panel(
                 if ui.checkbox(&mut auto, "auto").changed() {
                     chain.epsilon = if auto { None } else { Some(1e-3) };
                 }
-                if let Some(e) = &mut chain.epsilon {
-                    ui.add(egui::Slider::new(e, 1e-5..=0.05).logarithmic(true));
+                if let Some(e) = chain.epsilon
+                    && let Some(e) = slider(ui, e, 1e-5..=0.05, |s| s.logarithmic(true)).1
+                {
+                    chain.epsilon = Some(e);
                 }
             });
             ui.end_row();
             ui.label("max iterations");
-            ui.add(egui::Slider::new(&mut chain.max_iterations, 1..=500));
+            if let Some(n) = slider(ui, chain.max_iterations, 1..=500, |s| s).1 {
+                chain.max_iterations = n;
+            }
             ui.end_row();
             ui.label("joint limits");
-            ui.checkbox(&mut chain.use_limits, "on");
+            let mut use_limits = chain.use_limits;
+            if ui.checkbox(&mut use_limits, "on").changed() {
+                chain.use_limits = use_limits;
+            }
             ui.end_row();
             ui.label("rest-pose weight");
-            ui.add(egui::Slider::new(&mut chain.rest_weight, 0.0..=1.0));
+            if let Some(w) = slider(ui, chain.rest_weight, 0.0..=1.0, |s| s).1 {
+                chain.rest_weight = w;
+            }
             ui.end_row();
             ui.label("settle iterations");
-            ui.add(egui::Slider::new(&mut chain.settle_iterations, 0..=100)).on_hover_text(
+            let (response, n) = slider(ui, chain.settle_iterations, 0..=100, |s| s);
+            response.on_hover_text(
                 "most iterations per frame the rest-pose pull goes on once the target is reached",
             );
+            if let Some(n) = n {
+                chain.settle_iterations = n;
+            }
             ui.end_row();
             ui.label("blend weight");
-            ui.add(egui::Slider::new(&mut chain.weight, 0.0..=1.0));
+            if let Some(w) = slider(ui, chain.weight, 0.0..=1.0, |s| s).1 {
+                chain.weight = w;
+            }
             ui.end_row();
         });
 
@@ -375,8 +396,14 @@ fn panel(
                     let mut hi =
                         if edited.max[axis].is_finite() { edited.max[axis].to_degrees() } else { 180.0 };
                     ui.label(format!("{label} min/max (°)"));
-                    let a = ui.add(egui::Slider::new(&mut lo, -180.0..=180.0).fixed_decimals(0)).changed();
-                    let b2 = ui.add(egui::Slider::new(&mut hi, -180.0..=180.0).fixed_decimals(0)).changed();
+                    let a = slider(ui, lo, -180.0..=180.0, |s| s.fixed_decimals(0))
+                        .1
+                        .inspect(|&v| lo = v)
+                        .is_some();
+                    let b2 = slider(ui, hi, -180.0..=180.0, |s| s.fixed_decimals(0))
+                        .1
+                        .inspect(|&v| hi = v)
+                        .is_some();
                     if a || b2 {
                         edited.min[axis] = lo.min(hi).to_radians();
                         edited.max[axis] = hi.max(lo).to_radians();
@@ -409,4 +436,56 @@ fn panel(
         }
     });
     Ok(())
+}
+
+/// A slider over a copy of `value`: returns the response and, when the user changed it, the new
+/// value. Only edits are clamped to `range` (a value set in code outside it is shown and kept
+/// as it is: egui's default clamps it as soon as the slider is drawn), and the caller writes
+/// the component only on a change, so showing the panel marks nothing changed.
+fn slider<N: egui::emath::Numeric>(
+    ui: &mut egui::Ui,
+    mut value: N,
+    range: core::ops::RangeInclusive<N>,
+    style: impl FnOnce(egui::Slider<'_>) -> egui::Slider<'_>,
+) -> (egui::Response, Option<N>) {
+    let response = ui.add(style(egui::Slider::new(&mut value, range).clamping(egui::SliderClamping::Edits)));
+    let changed = response.changed();
+    (response, changed.then_some(value))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::slider;
+    use bevy_egui::egui;
+
+    /// Draws one slider in a headless egui frame and returns what the helper reported.
+    fn draw(value: f32) -> Option<f32> {
+        let ctx = egui::Context::default();
+        let mut out = None;
+        let mut output = ctx.run_ui(egui::RawInput::default(), |ui| {
+            out = slider(ui, value, 0.05..=1.0, |s| s).1;
+        });
+        // (Nothing renders the font atlas here.)
+        output.textures_delta.clear();
+        out
+    }
+
+    #[test]
+    fn drawing_a_slider_changes_nothing() {
+        // The hazard: a slider drawn over a field with egui's default clamping sets a value
+        // outside its range (a step of 2.0 set in code) to the range's end, unasked. The panel
+        // drew its sliders over the chain's own fields, so showing a chain changed it (and
+        // marked it changed every frame).
+        let ctx = egui::Context::default();
+        let mut step = 2.0f32;
+        let mut output = ctx.run_ui(egui::RawInput::default(), |ui| {
+            ui.add(egui::Slider::new(&mut step, 0.05..=1.0));
+        });
+        output.textures_delta.clear();
+        assert_eq!(step, 1.0, "egui's default clamping");
+        // The helper: in range and outside it, no edit, no new value.
+        for value in [0.5, 2.0, 0.01] {
+            assert_eq!(draw(value), None, "{value}");
+        }
+    }
 }
