@@ -655,11 +655,6 @@ impl Control {
                 // shrink the pull, which goes through the undamped pseudo-inverse.
                 if pulled && (self.accepted_error <= self.epsilon || self.boost >= self.max_boost) {
                     self.current_is_saved = true;
-                    // (A sped-up pull, see `adjust_pull`, doubles back to the gain that failed
-                    // in two steps. Capping it at half that gain for the rest of the attempt
-                    // measured worse: 19 to 29 iterations per frame on the animated arm of
-                    // `tests/asf.rs` instead of 16 to 19, measured before the quarter-epsilon rule
-                    // of `adjust_pull`.)
                     self.pull *= 0.25;
                     self.pull_undone = true;
                     return true;
@@ -709,15 +704,13 @@ impl Control {
                 // gain, only the number of steps to it does; at `rest_weight · pull = 1` a step
                 // is the whole null-space projection of the way back to rest. Faster only while
                 // the pull's drift leaves the error within a quarter of epsilon, slower (not
-                // below its own gain) beyond half of it: a sped-up pull would otherwise end
-                // the solve at the edge of epsilon (6.6e-4 m against 6.6e-4 m on the `asf`
-                // example's arm, where the pull at its own gain ended at 8e-7 m). Measured
-                // against doubling while within epsilon: the poses closer to rest (mean Σθ²
-                // 2.100 → 2.069 on the random chains of the tests) in fewer iterations.
+                // below its own gain) beyond half of it, so that it does not end the solve at
+                // the edge of epsilon. (Doubling anywhere within epsilon, tighter bands, and a
+                // cap after a failed step all measured worse; see the commit history.)
                 if error <= 0.25 * self.epsilon {
                     self.pull = (self.pull * 2.0).min(self.max_pull);
-                } else if error > 0.5 * self.epsilon {
-                    self.pull = (self.pull * 0.5).max(1.0f32.min(self.pull));
+                } else if error > 0.5 * self.epsilon && self.pull > 1.0 {
+                    self.pull = (self.pull * 0.5).max(1.0);
                 }
             }
         } else if !self.adaptive && error > self.last_error && self.null_motion > 0.0 && self.pull > MIN_PULL
@@ -906,8 +899,8 @@ const STALL_FACTOR: f32 = 0.999;
 const NULL_SPACE_SETTLED: f32 = 1e-3;
 /// Once failed steps have cut the rest-pose pull's factor to this or below (about 1e-3 after
 /// five cuts in a row, with no step within epsilon doubling it in between), the trust region
-/// no longer cuts it: within epsilon it raises the damping
-/// instead, and with the damping at its largest it keeps the step.
+/// no longer cuts it: within epsilon it raises the damping instead, and with the damping at
+/// its largest it keeps the step.
 const MIN_PULL: f32 = 1e-3;
 /// Outside epsilon, near the target, an accepted step that leaves more than this fraction of
 /// the error halves the rest-pose pull.
