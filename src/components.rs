@@ -51,11 +51,12 @@ pub struct Bone {
     /// Resistance per angle (default 1): an angle of stiffness 10 moves a tenth as readily.
     pub stiffness: Vec3,
     /// The rest rotation (local). `None` until the plugin captures the `Transform`'s rotation
-    /// at the first frame it sees the bone; setting it back to `None` captures it again.
+    /// at the first frame it sees the bone; setting it back to `None` captures it again. Used
+    /// normalised; a zero or non-finite quaternion is reported as [`IkProblem::InvalidRotation`].
     pub rest: Option<Quat>,
     /// Orientation of the frame whose X, Y and Z axes the Euler angles turn about, relative to
     /// the rest frame (default identity). Rig presets set it so that a hinge's angle turns about
-    /// the limb's bend axis whatever the exporter's local axes are.
+    /// the limb's bend axis whatever the exporter's local axes are. Used normalised, like `rest`.
     pub frame: Quat,
     /// The IK angles the plugin last read or wrote, radians. Written by the plugin; they keep
     /// the Euler representation continuous from frame to frame (a rotation has several Euler
@@ -233,7 +234,8 @@ pub struct IkChain {
     /// The point that must touch the target, in the end bone's frame.
     #[doc(alias = "effector")]
     pub effector_offset: Vec3,
-    /// Blend with the incoming (animated) pose: 0 leaves it, 1 is full IK.
+    /// Blend with the incoming (animated) pose: 0 leaves it, 1 is full IK. Clamped to `0..=1`
+    /// when used; NaN is reported as [`IkProblem::InvalidSettings`].
     pub weight: f32,
     /// Null-space pull towards the rest pose (0 disables it).
     pub rest_weight: f32,
@@ -379,6 +381,21 @@ impl IkChain {
         self.pole.is_some() || self.aim.is_some()
     }
 
+    /// Checks what the solver's own validation does not see: the blend weight, the effector
+    /// offset and the look-at axis.
+    pub(crate) fn check(&self) -> Result<(), IkProblem> {
+        if self.weight.is_nan() {
+            return Err(IkProblem::InvalidSettings("weight is NaN"));
+        }
+        if !self.effector_offset.is_finite() {
+            return Err(IkProblem::InvalidSettings("effector_offset is not finite"));
+        }
+        if self.aim.is_some_and(|axis| !(axis.is_finite() && axis.length_squared() > 0.0)) {
+            return Err(IkProblem::InvalidSettings("the look-at axis is zero or not finite"));
+        }
+        Ok(())
+    }
+
     /// The solver settings this chain asks for.
     #[must_use]
     pub fn settings(&self) -> crate::solver::SolveSettings {
@@ -428,6 +445,8 @@ pub enum ChainRole {
     Target,
     /// [`IkChain::pole`].
     Pole,
+    /// [`IkChainByName::character`].
+    Character,
 }
 
 /// Why a chain could not be solved this frame.
@@ -456,7 +475,7 @@ pub enum IkProblem {
         /// The bone.
         bone: Entity,
     },
-    /// A bone has `min > max` or NaN limits on a free angle.
+    /// A bone has `min > max`, NaN limits, or `min = +∞` or `max = −∞` on a free angle.
     InvalidLimits {
         /// The bone.
         bone: Entity,
@@ -466,12 +485,24 @@ pub enum IkProblem {
         /// The bone.
         bone: Entity,
     },
+    /// A bone's [`rest`](Bone::rest) or [`frame`](Bone::frame), or its `Transform`'s rotation,
+    /// is a zero or non-finite quaternion, so not a rotation. (Other quaternions are used
+    /// normalised.)
+    InvalidRotation {
+        /// The bone.
+        bone: Entity,
+    },
     /// A joint's `Transform` has a NaN or infinite value.
     NonFiniteTransform {
         /// The joint.
         entity: Entity,
     },
-    /// The chain's settings are out of range.
+    /// The target hangs from a bone that the chain itself moves (the end bone, or a bone below
+    /// a movable bone of the path; for a pinned chain anything but the start's own subtree), so
+    /// it would move away with every step that chases it. Parent the target elsewhere.
+    TargetMovesWithChain,
+    /// The chain's settings are out of range (a NaN blend weight, a non-finite effector offset,
+    /// a zero or non-finite look-at axis) or the solver's settings made from them are.
     InvalidSettings(&'static str),
     /// An [`IkChainByName`] names a bone that the character does not have (the warning names it).
     UnknownBoneName {
@@ -499,14 +530,23 @@ impl fmt::Display for IkProblem {
             Self::ZeroLengthBone { bone } => {
                 write!(f, "bone {bone} sits on the effector (zero-length bones) and cannot move it")
             }
-            Self::InvalidLimits { bone } => write!(f, "bone {bone} has min > max or NaN limits"),
+            Self::InvalidLimits { bone } => {
+                write!(f, "bone {bone} has min > max, NaN limits, or limits that leave no finite angle")
+            }
             Self::InvalidStiffness { bone } => write!(f, "bone {bone} has a non-positive or NaN stiffness"),
+            Self::InvalidRotation { bone } => {
+                write!(f, "bone {bone} has a rest, frame or rotation that is a zero or non-finite quaternion")
+            }
             Self::NonFiniteTransform { entity } => {
                 write!(f, "entity {entity} has a NaN or infinite Transform")
             }
             Self::UnknownBoneName { role } => {
                 write!(f, "the character has no bone with the {role:?} name of the IkChainByName")
             }
+            Self::TargetMovesWithChain => write!(
+                f,
+                "the target hangs from a bone the chain moves, so it would move with the solve: parent it elsewhere"
+            ),
             Self::InvalidSettings(what) => write!(f, "invalid chain settings: {what}"),
             Self::SceneFailedToLoad => write!(f, "the character's glTF scene failed to load"),
         }
@@ -525,8 +565,9 @@ pub struct IkProblemReported {
 /// A chain given by bone names on a character, for skeletons spawned from files (glTF, ASF)
 /// whose entities are not known when the chain is made.
 ///
-/// Put it on any entity; once the character's scene is ready (at once for a hierarchy that is
-/// not a glTF scene still loading) the plugin finds the two bones among the character's
+/// Put it on any entity; once the character's scene is ready (the glTF scene on the character
+/// or on one of its descendants; at once for a hierarchy with no scene still loading) the
+/// plugin finds the two bones among the character's
 /// descendants by [`Name`] (exactly, or after a `namespace:` prefix, so `"RightHand"` finds
 /// `"mixamorig:RightHand"`) and inserts an [`IkChain`] with [`chain`](Self::chain)'s settings on
 /// the same entity. A name that no descendant has is reported on [`IkStatus::problem`]

@@ -11,7 +11,7 @@ use bevy::prelude::*;
 use bevy::transform::TransformSystems;
 
 use crate::components::{Bone, IkChain, IkStatus};
-use crate::solver::find_path;
+use crate::solver::{euler_factors, find_path};
 
 /// Gizmo config group of IK debug drawing; toggle it with
 /// `GizmoConfigStore::config_mut::<IkGizmos>().0.enabled`.
@@ -117,14 +117,21 @@ fn draw_chains(
                 if !(lo.is_finite() && hi.is_finite()) {
                     continue;
                 }
-                // The arc lies in the plane normal to the hinge's rest axis, through the joint.
+                // The arc lies in the plane normal to the hinge's rest axis, through the joint:
+                // the angle turns about the coordinate axis its Euler order gives it, in the
+                // bone's axis frame.
                 let parent_rotation = parents
                     .get(joint)
                     .ok()
                     .and_then(|p| globals.get(p.parent()).ok())
                     .map_or(Quat::IDENTITY, |g| g.compute_transform().rotation);
-                let rest = parent_rotation * bone.rest.unwrap_or(Quat::IDENTITY);
-                let hinge = [Vec3::X, Vec3::Y, Vec3::Z][axis];
+                let Some(frame) = Vec4::from(bone.frame).try_normalize().map(Quat::from_vec4) else {
+                    continue;
+                };
+                let rest = parent_rotation * bone.rest.unwrap_or(Quat::IDENTITY) * frame;
+                let about =
+                    euler_factors(bone.euler).into_iter().find(|f| f.angle == axis).map_or(axis, |f| f.axis);
+                let hinge = [Vec3::X, Vec3::Y, Vec3::Z][about];
                 // Isometry whose local Y is the hinge axis and whose arc starts at angle `lo`.
                 let to_y = Quat::from_rotation_arc(Vec3::Y, hinge);
                 let rotation = rest * to_y * Quat::from_rotation_y(lo);

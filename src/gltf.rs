@@ -71,9 +71,11 @@ impl IkRig {
 pub struct IkRigReady {
     /// Names of [`IkRig::bones`] that no descendant has (a warning is logged for each).
     pub missing: Vec<String>,
-    /// How many bones came from node extras.
+    /// How many bones were added from node extras (not counting nodes that [`IkRig::bones`]
+    /// names, or that already had a [`Bone`]).
     pub from_extras: usize,
-    /// How many bones came from the humanoid preset.
+    /// How many bones were added from the humanoid preset (not counting nodes that had one
+    /// from the rig or their extras, or already had a [`Bone`]).
     pub from_preset: usize,
     /// Nodes whose `extras.ik` could not be read, with the reason (a warning is logged for each).
     pub invalid_extras: Vec<(String, String)>,
@@ -274,6 +276,17 @@ fn preset_bones(input: &PresetInput<'_, '_, '_>) -> Vec<(Entity, Bone)> {
     out
 }
 
+/// Where [`attach_bones`] took a node's bone from.
+#[derive(Clone, Copy, Debug)]
+enum BoneSource {
+    /// [`IkRig::bones`].
+    Rig,
+    /// The node's glTF extras.
+    Extras,
+    /// The humanoid preset.
+    Preset,
+}
+
 #[expect(clippy::too_many_arguments, reason = "an observer's queries")]
 fn attach_bones(
     ready: On<WorldInstanceReady>,
@@ -288,13 +301,14 @@ fn attach_bones(
 ) {
     let root = ready.entity;
     let rig = rigs.get(root).ok();
-    let mut chosen: EntityHashMap<Bone> = EntityHashMap::default();
+    // Each node's bone and where it came from; the first source wins (rig, extras, preset).
+    let mut chosen: EntityHashMap<(Bone, BoneSource)> = EntityHashMap::default();
     let mut report = IkRigReady::default();
     if let Some(rig) = rig {
         for (name, bone) in &rig.bones {
             match find_named(root, name, &children, &names) {
                 Some(entity) => {
-                    chosen.insert(entity, bone.clone());
+                    chosen.insert(entity, (bone.clone(), BoneSource::Rig));
                 }
                 None => {
                     warn!("IkRig on {root}: no node named {name:?} in the spawned scene");
@@ -307,8 +321,7 @@ fn attach_bones(
         let Ok((_, extra, name)) = extras.get(entity) else { continue };
         match bone_from_extras(&extra.value) {
             Ok(Some(bone)) => {
-                report.from_extras += 1;
-                chosen.entry(entity).or_insert(bone);
+                chosen.entry(entity).or_insert((bone, BoneSource::Extras));
             }
             Ok(None) => {}
             Err(reason) => {
@@ -327,15 +340,17 @@ fn attach_bones(
             parents: &parents,
         };
         for (entity, bone) in preset_bones(&input) {
-            if !chosen.contains_key(&entity) {
-                report.from_preset += 1;
-                chosen.insert(entity, bone);
-            }
+            chosen.entry(entity).or_insert((bone, BoneSource::Preset));
         }
     }
-    for (entity, mut bone) in chosen {
+    for (entity, (mut bone, source)) in chosen {
         if existing.contains(entity) {
             continue;
+        }
+        match source {
+            BoneSource::Rig => {}
+            BoneSource::Extras => report.from_extras += 1,
+            BoneSource::Preset => report.from_preset += 1,
         }
         if bone.rest.is_none() {
             bone.rest = transforms.get(entity).ok().map(|t| t.rotation);

@@ -104,6 +104,8 @@ struct GroupJob {
     /// Pinned bones (`IkPin`) of this skeleton, and their joint indices once read.
     pins: Vec<Entity>,
     pin_joints: Vec<usize>,
+    /// Pins that could not be read (a NaN `Transform` on their line), warned about once.
+    failed_pins: Vec<Entity>,
     /// Whether the root has `IkRootMotion`, its home (world transform of the root) and gain.
     floating_root: bool,
     root_home: Option<Transform>,
@@ -124,6 +126,7 @@ struct GroupJob {
     selected: bool,
     /// Scratch buffers.
     line: Vec<Entity>,
+    target_line: Vec<Entity>,
     line_joints: Vec<LineJoint>,
     scratch: SkeletonChain,
     incoming: Vec<Joint>,
@@ -188,6 +191,16 @@ type PendingScene = (With<WorldAssetRoot>, Without<crate::gltf::IkRigReady>);
 #[cfg(not(feature = "gltf"))]
 type PendingScene = (With<IkChainByName>, Without<IkChainByName>);
 
+/// The character itself or the first of its descendants whose scene has not spawned its bones
+/// yet (a character entity may hold its glTF scene on a child).
+fn pending_scene(
+    character: Entity,
+    pending: &Query<(), PendingScene>,
+    children: &Query<&Children>,
+) -> Option<Entity> {
+    core::iter::once(character).chain(children.iter_descendants(character)).find(|&e| pending.contains(e))
+}
+
 /// Turns [`IkChainByName`]s into [`IkChain`]s once their character's bones exist.
 #[cfg_attr(feature = "gltf", expect(clippy::too_many_arguments, reason = "a system's queries"))]
 pub(crate) fn resolve_chains_by_name(
@@ -206,7 +219,7 @@ pub(crate) fn resolve_chains_by_name(
             continue;
         }
         if !exists.contains(by_name.character) {
-            let problem = IkProblem::MissingEntity { entity: by_name.character, role: ChainRole::Start };
+            let problem = IkProblem::MissingEntity { entity: by_name.character, role: ChainRole::Character };
             if status.problem != Some(problem) {
                 warn!("IK chain {entity}: the character {} does not exist", by_name.character);
                 reported.write(IkProblemReported { chain: entity, problem });
@@ -223,10 +236,12 @@ pub(crate) fn resolve_chains_by_name(
                 commands.entity(entity).insert(chain);
                 status.problem = None;
             }
-            _ if pending.contains(by_name.character) => {
+            _ if let Some(scene) = pending_scene(by_name.character, &pending, &children) => {
                 // Still loading, unless loading failed: then the bones never come.
+                #[cfg(not(feature = "gltf"))]
+                let _ = scene;
                 #[cfg(feature = "gltf")]
-                if let (Ok(root), Some(server)) = (scenes.get(by_name.character), server.as_deref()) {
+                if let (Ok(root), Some(server)) = (scenes.get(scene), server.as_deref()) {
                     let failed =
                         match server.load_state(&root.0) {
                             LoadState::Failed(error) => Some(error.to_string()),
@@ -272,7 +287,8 @@ type RestOf = (&'static mut Bone, &'static Transform);
 /// The bones that can lack a rest rotation when no entity was enabled again.
 type NewOrChanged = Or<(Changed<Bone>, Added<Transform>)>;
 
-/// Captures the rest rotation of bones that have none yet, from their current `Transform`.
+/// Captures the rest rotation of bones that have none yet, from their current `Transform`, and
+/// makes the solver read the angles of changed bones afresh from their rotation.
 ///
 /// Only a bone that is new or changed, whose `Transform` is new, or that was disabled can lack
 /// one: the plugin's own writes to `Bone::angles` bypass change detection, so the thousands of
@@ -282,6 +298,9 @@ pub(crate) fn capture_rest(
     mut enabled: RemovedComponents<Disabled>,
 ) {
     let capture = |(mut bone, transform): (Mut<Bone>, &Transform)| {
+        // A bone changed by anyone but the plugin (its rest, frame or Euler order may be new)
+        // has its angles recovered from the rotation again, not reused as the plugin wrote them.
+        bone.bypass_change_detection().written = None;
         if bone.rest.is_none() {
             bone.rest = Some(transform.rotation);
         }
@@ -327,19 +346,45 @@ pub(crate) fn euler_near(local: Quat, order: EulerRot, reference: Vec3) -> Vec3 
     best
 }
 
+/// `angles` with each angle that has no limits on either side brought within ±π (whole turns
+/// taken off: the same rotation). Following the previous frame's angles, an unlimited angle
+/// would otherwise wind up a turn each time a target circles the joint, and the rest-pose pull
+/// would unwind every turn.
+fn wrap_unlimited(angles: Vec3, min: Vec3, max: Vec3) -> Vec3 {
+    use core::f32::consts::{PI, TAU};
+    let unlimited = min.cmpeq(Vec3::NEG_INFINITY) & max.cmpeq(Vec3::INFINITY);
+    let wound = unlimited & angles.abs().cmpgt(Vec3::splat(PI));
+    if wound.any() { Vec3::select(wound, angles - (angles / TAU).round() * TAU, angles) } else { angles }
+}
+
 /// The solver joint for an entity: its `Transform`, and its `Bone` if it has one.
-fn joint_of(transform: &Transform, bone: Option<&Bone>) -> Joint {
+///
+/// A bone's rest rotation, axis frame and rotation are normalised (the solver and the written
+/// rotation then agree); one that is zero or not finite is an error.
+fn joint_of(entity: Entity, transform: &Transform, bone: Option<&Bone>) -> Result<Joint, IkProblem> {
     let mut joint = Joint::fixed(transform.translation).with_scale(transform.scale);
     match bone {
         Some(bone) => {
-            joint.rest = bone.rest.unwrap_or(transform.rotation);
-            joint.frame = bone.frame;
+            let unit = |q: Quat| {
+                let length_squared = q.length_squared();
+                if (length_squared - 1.0).abs() <= 1e-5 {
+                    Ok(q)
+                } else if length_squared.is_finite() && length_squared > 1e-12 {
+                    Ok(q / length_squared.sqrt())
+                } else {
+                    Err(IkProblem::InvalidRotation { bone: entity })
+                }
+            };
+            let rotation = unit(transform.rotation)?;
+            joint.rest = unit(bone.rest.unwrap_or(rotation))?;
+            joint.frame = unit(bone.frame)?;
             let angles = if bone.written == Some(transform.rotation) {
                 // Unchanged since the plugin wrote it: keep the exact angles.
                 bone.angles
             } else {
-                euler_near(joint.euler_part(transform.rotation), bone.euler, bone.angles)
+                euler_near(joint.euler_part(rotation), bone.euler, bone.angles)
             };
+            let angles = wrap_unlimited(angles, bone.min, bone.max);
             joint.euler = bone.euler;
             joint.dof = bone.dof;
             joint.min = bone.min;
@@ -349,7 +394,7 @@ fn joint_of(transform: &Transform, bone: Option<&Bone>) -> Joint {
         }
         None => joint.rest = transform.rotation,
     }
-    joint
+    Ok(joint)
 }
 
 type JointQuery<'w, 's> =
@@ -491,7 +536,7 @@ impl GroupJob {
             if !transform_is_finite(transform) {
                 return Err(IkProblem::NonFiniteTransform { entity: node });
             }
-            let joint = joint_of(transform, bone);
+            let joint = joint_of(node, transform, bone)?;
             self.line_joints.push(LineJoint {
                 joint,
                 movable: bone.is_some(),
@@ -534,6 +579,10 @@ impl GroupJob {
     fn gather(&mut self, job: &ChainJob, joints: &JointQuery) -> Result<Gathered, IkProblem> {
         ancestor_line(job.target, joints, ChainRole::Target, &mut self.line)?;
         let target_world = world_of(&self.line, joints);
+        self.target_line.clear();
+        if self.line.last() == self.root.as_ref() {
+            self.target_line.extend_from_slice(&self.line);
+        }
         let target = Vec3::from(target_world.translation);
         if !target.is_finite() {
             return Err(IkProblem::NonFiniteTarget);
@@ -567,6 +616,11 @@ impl GroupJob {
         let end = self.add_line(known);
         let known = self.walk_line(job.start, joints, ChainRole::Start)?;
         let start = self.add_line(known);
+        // A target in the skeleton hangs from the deepest of its ancestors that was read.
+        let attached = self.target_line.iter().find_map(|e| self.index.get(e).copied());
+        if attached.is_some_and(|k| self.skeleton.moves_with_chain(start, end, k)) {
+            return Err(IkProblem::TargetMovesWithChain);
+        }
         Ok(Gathered { start, end, target, rotation, pole })
     }
 }
@@ -663,6 +717,7 @@ pub(crate) fn gather_chains(
         frame.chain_count += 1;
         // The end's hierarchy and the target are checked when the bones are read.
         let grouped = (|| {
+            chain.check()?;
             let root = root_of(chain.start, &joints, ChainRole::Start)?;
             if chain.start == chain.end {
                 return Err(IkProblem::StartIsEnd);
@@ -827,9 +882,19 @@ impl GroupJob {
         }
         self.pin_joints.clear();
         for k in 0..self.pins.len() {
-            if let Ok(known) = self.walk_line(self.pins[k], joints, ChainRole::Start) {
-                let joint = self.add_line(known);
-                self.pin_joints.push(joint);
+            let pin = self.pins[k];
+            match self.walk_line(pin, joints, ChainRole::Start) {
+                Ok(known) => {
+                    let joint = self.add_line(known);
+                    self.pin_joints.push(joint);
+                    self.failed_pins.retain(|&p| p != pin);
+                }
+                // The skeleton is solved without it; one warning until it can be read again.
+                Err(problem) if !self.failed_pins.contains(&pin) => {
+                    warn!("IK pin {pin} is ignored: {problem}");
+                    self.failed_pins.push(pin);
+                }
+                Err(_) => {}
             }
         }
         self.components(&chains);

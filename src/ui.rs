@@ -413,9 +413,9 @@ fn panel(
                 ui.label("stiffness");
                 ui.horizontal(|ui| {
                     for axis in 0..3 {
-                        ui.add(
-                            egui::DragValue::new(&mut edited.stiffness[axis]).speed(0.05).range(0.05..=100.0),
-                        );
+                        if let Some(v) = drag_value(ui, edited.stiffness[axis], 0.05..=100.0, 0.05) {
+                            edited.stiffness[axis] = v;
+                        }
                     }
                 });
                 ui.end_row();
@@ -453,9 +453,22 @@ fn slider<N: egui::emath::Numeric>(
     (response, changed.then_some(value))
 }
 
+/// A drag value on a copy of `value`, like [`slider`]: `Some` only when the user edited it, and
+/// only edits are clamped to `range` (an infinite stiffness, which locks an angle, stays as it is
+/// until the user drags it).
+fn drag_value(
+    ui: &mut egui::Ui,
+    mut value: f32,
+    range: core::ops::RangeInclusive<f32>,
+    speed: f32,
+) -> Option<f32> {
+    let widget = egui::DragValue::new(&mut value).speed(speed).range(range).clamp_existing_to_range(false);
+    ui.add(widget).changed().then_some(value)
+}
+
 #[cfg(test)]
 mod tests {
-    use super::slider;
+    use super::{drag_value, slider};
     use bevy_egui::egui;
 
     /// Draws one slider in a headless egui frame and returns what the helper reported.
@@ -486,6 +499,27 @@ mod tests {
         // The helper: in range and outside it, no edit, no new value.
         for value in [0.5, 2.0, 0.01] {
             assert_eq!(draw(value), None, "{value}");
+        }
+    }
+
+    #[test]
+    fn drawing_a_drag_value_changes_nothing() {
+        // The same hazard with egui's drag values, which clamp what they show by default: an
+        // infinite stiffness (a locked angle) shown in the panel became 100, unlocking it.
+        let ctx = egui::Context::default();
+        let mut stiffness = f32::INFINITY;
+        let mut output = ctx.run_ui(egui::RawInput::default(), |ui| {
+            ui.add(egui::DragValue::new(&mut stiffness).range(0.05..=100.0));
+        });
+        output.textures_delta.clear();
+        assert_eq!(stiffness, 100.0, "egui's default clamping");
+        for value in [1.0, f32::INFINITY, 0.01] {
+            let mut out = Some(f32::NAN);
+            let mut output = ctx.run_ui(egui::RawInput::default(), |ui| {
+                out = drag_value(ui, value, 0.05..=100.0, 0.05);
+            });
+            output.textures_delta.clear();
+            assert_eq!(out, None, "{value}");
         }
     }
 }

@@ -128,6 +128,8 @@ fn errors_name_the_line_and_what_was_expected() {
         (ok.replace("length 2", "length two"), "line 15: expected a number after `length`, found `two`"),
         (ok.replace("length 2", "length 1e40"), "line 15: `1e40` after `length` is not a finite number"),
         (ok.replace("(-20 20)", "(20 -20)"), "line 19: limit min 20 is greater than max -20"),
+        (ok.replace("(-20 20)", "(inf inf)"), "line 19: limit (inf inf) leaves no finite value"),
+        (ok.replace("(-20 20)", "(-inf -inf)"), "line 19: limit (-inf -inf) leaves no finite value"),
         (
             ok.replace("dof rx ry rz", "dof rx ry rw"),
             "line 17: expected a channel (rx ry rz tx ty tz l) after `dof`, found `rw`",

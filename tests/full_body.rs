@@ -421,6 +421,13 @@ fn bad_input_is_an_error_value() {
         "min > max"
     );
     let mut bad = skeleton.clone();
+    bad.joints_mut()[hand - 1].min.y = f32::INFINITY;
+    bad.joints_mut()[hand - 1].max.y = f32::INFINITY;
+    assert!(
+        matches!(solver.solve(&mut bad, &p, &settings), Err(BodyError::InvalidLimits { .. })),
+        "limits that leave no finite angle"
+    );
+    let mut bad = skeleton.clone();
     bad.joints_mut()[hand].translation.x = f32::INFINITY;
     assert!(matches!(solver.solve(&mut bad, &p, &settings), Err(BodyError::NonFiniteJoint { .. })), "inf");
     let nothing = BodyProblem::new(&skeleton).with_goal(Goal::position(hand, Vec3::ONE));

@@ -385,6 +385,33 @@ fn chain_by_name_on_a_scene_that_fails_to_load_is_reported_once() {
 }
 
 #[test]
+fn chain_by_name_waits_for_a_scene_below_the_character() {
+    // The character is a plain parent entity holding the glTF scene on a child: the names are
+    // looked up once that scene is ready, not reported missing before it spawns.
+    // The scene is spawned before its file has loaded, so the bones come some frames later.
+    let mut app = gltf_app(repo_assets());
+    let scene_handle =
+        app.world().resource::<AssetServer>().load(GltfAssetLabel::Scene(0).from_asset("models/humanoid.glb"));
+    let character = app.world_mut().spawn((Transform::default(), Visibility::default())).id();
+    let scene = app.world_mut().spawn((WorldAssetRoot(scene_handle), ChildOf(character))).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(-0.3, 1.2, 0.3), IkTarget::default())).id();
+    let chain =
+        app.world_mut().spawn(IkChainByName::new(character, "RightUpperArm", "RightHand", target)).id();
+    app.update();
+    assert!(app.world().get::<IkRigReady>(scene).is_none(), "the scene has not spawned in the first frame");
+    assert_eq!(app.world().get::<IkStatus>(chain).expect("status").problem, None, "waiting, not missing");
+    wait_ready(&mut app, scene);
+    for _ in 0..3 {
+        app.update();
+    }
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert_eq!(status.problem, None, "{status:?}");
+    let hand = named(&mut app, character, "RightHand");
+    let made = app.world().get::<IkChain>(chain).expect("the chain was made once the scene spawned");
+    assert_eq!(made.end, hand, "the end bone found below the character");
+}
+
+#[test]
 fn chain_by_name_reports_a_missing_name_once() {
     let mut app = gltf_app(repo_assets());
     let (character, _) = spawn_humanoid(&mut app);

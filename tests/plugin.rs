@@ -331,7 +331,11 @@ fn zero_length_bone() {
 
 #[test]
 fn bad_limits() {
-    for (min, max) in [(Vec3::splat(1.0), Vec3::splat(-1.0)), (Vec3::splat(f32::NAN), Vec3::ONE)] {
+    for (min, max) in [
+        (Vec3::splat(1.0), Vec3::splat(-1.0)),
+        (Vec3::splat(f32::NAN), Vec3::ONE),
+        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::INFINITY)),
+    ] {
         let mut app = test_app();
         let (good, good_target) = good_chain(&mut app);
         let a = app.world_mut().spawn((Transform::default(), Bone::new(Dof::XYZ).with_limits(min, max))).id();
@@ -340,6 +344,91 @@ fn bad_limits() {
         let bad = app.world_mut().spawn(IkChain::new(a, b, target)).id();
         expect_problem(app, bad, good, good_target, &[], |p| matches!(p, IkProblem::InvalidLimits { .. }));
     }
+}
+
+#[test]
+fn a_target_that_moves_with_its_own_chain() {
+    // A target on the end bone, on a bone the chain turns, or (pinned) anywhere on the body but
+    // the start's own subtree would run away from every step that chases it.
+    for case in 0..3 {
+        let mut app = test_app();
+        let (good, good_target) = good_chain(&mut app);
+        let (hips, left, right) = body(app.world_mut());
+        let parent_of = |app: &App, e: Entity| app.world().get::<ChildOf>(e).expect("a parent").parent();
+        let chest = parent_of(&app, parent_of(&app, parent_of(&app, right)));
+        let (start, on) = [(hips, right), (hips, chest), (left, hips)][case];
+        let target = app
+            .world_mut()
+            .spawn((Transform::from_xyz(0.1, 0.2, 0.1), IkTarget::default(), ChildOf(on)))
+            .id();
+        let bad = app.world_mut().spawn(IkChain::new(start, right, target)).id();
+        expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::TargetMovesWithChain);
+    }
+}
+
+#[test]
+fn a_target_on_the_body_above_the_chain_is_fine() {
+    // Shoulder to hand with the target on the hips: the arm does not move the hips.
+    let mut app = test_app();
+    let (hips, _, right) = body(app.world_mut());
+    let elbow = app.world().get::<ChildOf>(right).expect("hand").parent();
+    let shoulder = app.world().get::<ChildOf>(elbow).expect("elbow").parent();
+    let target =
+        app.world_mut().spawn((Transform::from_xyz(0.5, 0.6, 0.3), IkTarget::default(), ChildOf(hips))).id();
+    let chain = app.world_mut().spawn(IkChain::new(shoulder, right, target).with_epsilon(1e-4)).id();
+    app.update();
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.reached && status.problem.is_none(), "{status:?}");
+    let hand = app.world().get::<GlobalTransform>(right).expect("hand").translation();
+    assert!(hand.distance(Vec3::new(0.5, 1.6, 0.3)) < 1e-4, "the hand at the target: {hand}");
+}
+
+#[test]
+fn chain_settings_the_solver_does_not_see() {
+    let cases: [fn(IkChain) -> IkChain; 3] = [
+        |c| c.with_weight(f32::NAN),
+        |c| c.with_effector_offset(Vec3::new(0.0, f32::INFINITY, 0.0)),
+        |c| c.with_look_at(Vec3::ZERO),
+    ];
+    for configure in cases {
+        let mut app = test_app();
+        let (good, good_target) = good_chain(&mut app);
+        let (hips, _, right) = body(app.world_mut());
+        let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+        let bad = app.world_mut().spawn(configure(IkChain::new(hips, right, target))).id();
+        expect_problem(app, bad, good, good_target, &[], |p| matches!(p, IkProblem::InvalidSettings(_)));
+    }
+}
+
+#[test]
+fn bone_rotations_are_normalised_and_zero_ones_reported() {
+    // A rest and a frame given at twice unit length are used as the rotations they stand for:
+    // the written rotation is a unit quaternion and the hand reaches.
+    let mut app = test_app();
+    let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
+    let turn = Quat::from_rotation_z(0.3);
+    app.world_mut()
+        .entity_mut(shoulder)
+        .insert(Bone::new(Dof::XYZ).with_rest(turn * 2.0).with_frame(Quat::from_rotation_x(0.5) * 2.0));
+    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.7, 0.2), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4)).id();
+    app.update();
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.reached && status.problem.is_none(), "{status:?}");
+    let rotation = app.world().get::<Transform>(shoulder).expect("shoulder").rotation;
+    assert!((rotation.length() - 1.0).abs() < 1e-5, "a unit rotation is written: {rotation}");
+    let at = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
+    assert!(at.distance(Vec3::new(0.3, 1.7, 0.2)) < 1e-4, "the hand at the target: {at}");
+    // A zero frame is no rotation at all.
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::new(5.0, 0.0, 0.0));
+    app.world_mut()
+        .entity_mut(shoulder)
+        .insert(Bone::new(Dof::XYZ).with_frame(Quat::from_xyzw(0.0, 0.0, 0.0, 0.0)));
+    let target = app.world_mut().spawn((Transform::from_xyz(5.3, 1.7, 0.2), IkTarget::default())).id();
+    let bad = app.world_mut().spawn(IkChain::new(shoulder, hand, target)).id();
+    expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::InvalidRotation { bone: shoulder });
 }
 
 #[test]
@@ -599,6 +688,28 @@ fn grouping_follows_hierarchy_chain_and_pin_changes() {
 }
 
 #[test]
+fn unlimited_angles_do_not_wind_up() {
+    // A target circling the shoulder three times: the shoulder's unlimited angles follow it
+    // continuously within a frame, but are brought back within ±π (whole turns off) when read.
+    let mut app = test_app();
+    let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
+    let target = app.world_mut().spawn((Transform::default(), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4)).id();
+    let mut largest = 0.0f32;
+    for frame in 0..95 {
+        let t = frame as f32 * 0.2;
+        let at = Vec3::new(0.0, 1.5, 0.0) + 0.45 * Vec3::new(t.cos(), t.sin(), 0.3);
+        app.world_mut().get_mut::<Transform>(target).expect("target").translation = at;
+        app.update();
+        assert!(app.world().get::<IkStatus>(chain).expect("status").reached, "frame {frame}");
+        let angles = app.world().get::<Bone>(shoulder).expect("bone").angles;
+        largest = largest.max(angles.abs().max_element());
+    }
+    println!("largest shoulder angle over three turns: {largest:.3} rad");
+    assert!(largest < core::f32::consts::PI + 0.5, "the shoulder's angles wound up to {largest} rad");
+}
+
+#[test]
 fn rest_rotation_is_captured_again_when_cleared() {
     let mut app = test_app();
     let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
@@ -615,6 +726,12 @@ fn rest_rotation_is_captured_again_when_cleared() {
     app.update();
     let rest = app.world().get::<Bone>(shoulder).expect("bone").rest.expect("captured again");
     assert!(rest.abs_diff_eq(turned, 1e-6), "captured from the Transform: {rest} vs {turned}");
+    // The angles are read again against the new rest (about zero), not kept from before: the
+    // chain is still at its target and the shoulder does not move.
+    let angles = app.world().get::<Bone>(shoulder).expect("bone").angles;
+    assert!(angles.length() < 1e-4, "angles against the new rest: {angles}");
+    let now = app.world().get::<Transform>(shoulder).expect("shoulder").rotation;
+    assert!(now.abs_diff_eq(turned, 1e-5), "the shoulder jumped: {now} vs {turned}");
     // A bone whose Transform comes a frame after it: captured when the Transform comes.
     let late = app.world_mut().spawn(Bone::new(Dof::XYZ)).id();
     app.update();

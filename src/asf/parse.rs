@@ -816,6 +816,12 @@ fn parse_bonedata(c: &mut Cursor<'_>, angle: AngleUnit) -> Result<Vec<AsfBone>, 
                                 format!("limit min {lo} is greater than max {hi}"),
                             ));
                         }
+                        if lo == f32::INFINITY || hi == f32::NEG_INFINITY {
+                            return Err(AsfError::new(
+                                line,
+                                format!("limit ({lo} {hi}) leaves no finite value"),
+                            ));
+                        }
                         let (lo, hi) = if bone.dof[found].rotation_axis().is_some() {
                             (angle.to_radians(lo), angle.to_radians(hi))
                         } else {

@@ -431,7 +431,8 @@ pub enum BodyError {
     },
     /// The skeleton's placement is not finite.
     NonFinitePlacement,
-    /// A free angle of a movable joint has `min > max` or a NaN limit.
+    /// A free angle of a movable joint has `min > max`, a NaN limit, or `min = +∞` or
+    /// `max = −∞` (no angle at all).
     InvalidLimits {
         /// The joint index.
         joint: usize,
@@ -460,7 +461,10 @@ impl fmt::Display for BodyError {
             Self::NonFiniteJoint { joint } => write!(f, "joint {joint} has a NaN or infinite transform"),
             Self::NonFinitePlacement => write!(f, "the skeleton's placement is NaN or infinite"),
             Self::InvalidLimits { joint, axis } => {
-                write!(f, "joint {joint} angle {axis} has min > max or NaN limits")
+                write!(
+                    f,
+                    "joint {joint} angle {axis} has min > max, NaN limits, or limits that leave no finite angle"
+                )
             }
             Self::InvalidStiffness { joint, axis } => {
                 write!(f, "joint {joint} angle {axis} has a non-positive or NaN stiffness")
@@ -818,7 +822,8 @@ impl BodySolver {
                     continue;
                 }
                 let (lo, hi) = (joint.min[axis], joint.max[axis]);
-                if lo.is_nan() || hi.is_nan() || lo > hi {
+                // NaN fails every comparison; `min = +∞` or `max = −∞` leaves no angle.
+                if !(lo <= hi && lo < f32::INFINITY && hi > f32::NEG_INFINITY) {
                     return Err(BodyError::InvalidLimits { joint: i, axis });
                 }
                 let s = joint.stiffness[axis];

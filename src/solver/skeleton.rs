@@ -202,6 +202,50 @@ impl Skeleton {
         self.parents.get(i).copied().flatten()
     }
 
+    /// Whether `ancestor` is `node` or one of its ancestors.
+    #[must_use]
+    pub fn is_ancestor_or_self(&self, ancestor: usize, node: usize) -> bool {
+        let mut at = Some(node);
+        for _ in 0..=self.joints.len() {
+            match at {
+                Some(i) if i == ancestor => return true,
+                Some(i) => at = self.parent(i),
+                None => return false,
+            }
+        }
+        false
+    }
+
+    /// Whether a point fixed to joint `node` moves when the chain from `start` to `end` (as
+    /// [`chain`](Self::chain) builds it) changes its angles: a target attached there would move
+    /// with the solve that chases it.
+    ///
+    /// For a chain whose start is an ancestor of its end, that is when a joint on the path with
+    /// a free angle is `node` or one of its ancestors. A pinned chain keeps its start's world
+    /// pose and moves the rest of the skeleton, so everything but the start's own subtree moves.
+    #[must_use]
+    pub fn moves_with_chain(&self, start: usize, end: usize, node: usize) -> bool {
+        if !self.is_ancestor_or_self(start, end) {
+            return !self.is_ancestor_or_self(start, node);
+        }
+        if !self.is_ancestor_or_self(start, node) {
+            return false;
+        }
+        let mut at = Some(node);
+        for _ in 0..=self.joints.len() {
+            let Some(i) = at else { return false };
+            let on_path = self.is_ancestor_or_self(i, end) && self.is_ancestor_or_self(start, i);
+            if on_path && !self.joints[i].dof.is_none() {
+                return true;
+            }
+            if i == start {
+                return false;
+            }
+            at = self.parent(i);
+        }
+        false
+    }
+
     /// World transform of every joint.
     #[must_use]
     pub fn world_transforms(&self) -> Vec<Affine3A> {

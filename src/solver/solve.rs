@@ -357,7 +357,7 @@ pub enum SolveError {
         /// Index of the link.
         link: usize,
     },
-    /// A free angle has `min > max` or a NaN limit.
+    /// A free angle has `min > max`, a NaN limit, or `min = +∞` or `max = −∞` (no angle at all).
     InvalidLimits {
         /// Index of the link.
         link: usize,
@@ -398,7 +398,7 @@ impl fmt::Display for SolveError {
                 write!(f, "joint {link} has a zero scale and is walked in reverse, so it cannot be inverted")
             }
             Self::InvalidLimits { link, axis } => {
-                write!(f, "joint {link} angle {axis}: limits are NaN or min > max")
+                write!(f, "joint {link} angle {axis}: limits are NaN, min > max, or leave no finite angle")
             }
             Self::InvalidStiffness { link, axis } => {
                 write!(f, "joint {link} angle {axis}: stiffness must be positive (infinity locks the angle)")
@@ -1014,10 +1014,11 @@ impl Solver {
                 return Ok(Dof::NONE);
             }
             // All three axes at once; the first axis with a problem is reported, limits first.
-            // `min <= max` is false for NaN limits too.
+            // `min <= max` is false for NaN limits too; `min = +∞` or `max = −∞` leaves no angle.
             let (min, max) = (Vec3A::from(j.min), Vec3A::from(j.max));
             let stiffness = Vec3A::from(j.stiffness);
-            let bad_limits = free & !min.cmple(max).bitmask();
+            let some_angle = min.cmple(max) & min.cmplt(Vec3A::INFINITY) & max.cmpgt(Vec3A::NEG_INFINITY);
+            let bad_limits = free & !some_angle.bitmask();
             let bad_stiffness = free & !stiffness.cmpgt(Vec3A::ZERO).bitmask();
             if bad_limits | bad_stiffness != 0 {
                 let axis = (bad_limits | bad_stiffness).trailing_zeros() as usize;

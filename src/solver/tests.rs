@@ -505,6 +505,13 @@ fn bad_limits_are_errors() {
     let mut chain = arm();
     chain.links[0].joint.max.y = f32::NAN;
     expect_error(chain, Vec3::ONE, SolveError::InvalidLimits { link: 0, axis: 1 });
+    // Infinite limits on the wrong side leave no angle at all (clamping would give ±∞).
+    for (min, max) in [(f32::INFINITY, f32::INFINITY), (f32::NEG_INFINITY, f32::NEG_INFINITY)] {
+        let mut chain = arm();
+        chain.links[1].joint.min.z = min;
+        chain.links[1].joint.max.z = max;
+        expect_error(chain, Vec3::ONE, SolveError::InvalidLimits { link: 1, axis: 2 });
+    }
     // Limits of locked angles are not used and not checked.
     let mut chain = arm();
     chain.links[1].joint.min.x = 1.0;
@@ -823,6 +830,34 @@ fn path_through_common_ancestor() {
     };
     assert_eq!(find_path(1, 2, parent), Err(PathError::Disconnected), "no common ancestor");
     assert_eq!(find_path(3, 1, parent), Err(PathError::TooDeep), "cycles do not hang");
+}
+
+#[test]
+fn what_moves_with_a_chain() {
+    let (mut s, hips, left, right) = upper_body();
+    let (spine, chest, right_shoulder, right_elbow) = (1, 2, right - 2, right - 1);
+    // Shoulder to hand: the arm and what hangs from it move, the body and the other arm do not.
+    for node in [right_shoulder, right_elbow, right] {
+        assert!(s.moves_with_chain(right_shoulder, right, node), "joint {node} is on the arm");
+    }
+    for node in [hips, spine, chest, left] {
+        assert!(!s.moves_with_chain(right_shoulder, right, node), "joint {node} is off the arm");
+    }
+    // From the spine, the spine's own rotation moves the other arm too, not the hips.
+    assert!(s.moves_with_chain(spine, right, left), "the left hand hangs from the spine");
+    assert!(!s.moves_with_chain(spine, right, hips), "the hips are above the chain");
+    // A start without free angles moves nothing of its own: the chest without angles, from the
+    // chest, leaves the left arm in place.
+    s.joints_mut()[chest].dof = Dof::NONE;
+    assert!(!s.moves_with_chain(chest, right, left), "a rigid start does not carry the other arm");
+    assert!(s.moves_with_chain(chest, right, right), "the right arm still moves");
+    // Pinned (left hand to right hand): all but the start's own subtree moves.
+    assert!(!s.moves_with_chain(left, right, left), "the start keeps its world pose");
+    for node in [hips, chest, left - 1, right] {
+        assert!(s.moves_with_chain(left, right, node), "joint {node} moves with the body");
+    }
+    assert!(s.is_ancestor_or_self(hips, right) && s.is_ancestor_or_self(right, right));
+    assert!(!s.is_ancestor_or_self(right, hips) && !s.is_ancestor_or_self(left, right));
 }
 
 #[test]
