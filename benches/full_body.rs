@@ -58,7 +58,7 @@ fn problem(skeleton: &Skeleton, index: &impl Fn(&str) -> usize) -> BodyProblem {
     }
     p.floating_root = true;
     for foot in ["LeftFoot", "RightFoot"] {
-        p.goals.push(Goal::pin(skeleton, index(foot)).with_priority(Priority::Primary));
+        p.goals.push(Goal::pin(skeleton, index(foot)).expect("a joint").with_priority(Priority::Primary));
     }
     let [l, r, look] = motion(0.0, 0.0);
     p.goals.push(Goal::position(index("LeftHand"), l));

@@ -851,6 +851,10 @@ fn body_problem(error: BodyError, entities: &[Entity]) -> IkProblem {
     let entity = |joint: usize| entities.get(joint).copied().unwrap_or(Entity::PLACEHOLDER);
     match error {
         BodyError::NonFiniteTarget { .. } => IkProblem::NonFiniteTarget,
+        BodyError::InvalidGoal { .. } => {
+            IkProblem::InvalidSettings("a goal's offset, weight or look-at axis")
+        }
+        BodyError::TooDeep { .. } => IkProblem::HierarchyTooDeep,
         BodyError::NonFiniteJoint { joint } => IkProblem::NonFiniteTransform { entity: entity(joint) },
         BodyError::NonFinitePlacement => IkProblem::NonFiniteTransform { entity: entity(0) },
         BodyError::InvalidLimits { joint, .. } => IkProblem::InvalidLimits { bone: entity(joint) },
@@ -1051,7 +1055,7 @@ impl GroupJob {
             if let Some(pole) = g.pole
                 && self.skeleton.parent(g.end).and_then(|m| self.skeleton.parent(m)).is_some()
             {
-                self.body.poles.push(PoleHint { joint: g.end, pole, weight: 1.0 });
+                self.body.poles.push(PoleHint::new(g.end, pole));
             }
             settings.get_or_insert_with(|| body_settings(&job.settings));
         }

@@ -9,8 +9,8 @@
 mod humanoid_glb;
 
 use bevy_jacobian_ik::solver::{
-    BodyError, BodyProblem, BodySettings, BodySolver, Dof, Goal, Joint, PoleHint, Priority, Skeleton,
-    SolveSettings, Solver,
+    BodyError, BodyProblem, BodySettings, BodySolver, Dof, Goal, Joint, MAX_DEPTH, PathError, PoleHint,
+    Priority, Skeleton, SolveSettings, Solver, Tolerance,
 };
 use glam::{Affine3A, Quat, Vec3};
 
@@ -112,8 +112,7 @@ fn two_hands_with_a_shared_spine_beat_sequential_chains() {
         rest_pose(&mut skeleton);
         for (end, target) in [(left, targets[0]), (right, targets[1])] {
             let mut chain = skeleton.chain(spine, end, Vec3::ZERO).expect("connected");
-            let s = SolveSettings::default()
-                .with_epsilon(bevy_jacobian_ik::solver::Tolerance::Absolute(report.epsilon));
+            let s = SolveSettings::default().with_epsilon(Tolerance::Absolute(report.epsilon));
             single.solve(&mut chain.chain, target, &s).expect("valid chain");
             skeleton.apply(&chain);
         }
@@ -322,6 +321,37 @@ fn orientation_goals_converge() {
     assert!(rate >= 97.0, "orientation goals reached in {rate:.1}% of cases");
 }
 
+#[test]
+fn a_zero_tolerance_gets_as_close_as_it_can() {
+    // Zero tolerances are valid: met by an exact hit only, else the solve keeps the closest pose
+    // it finds (and the weighted error it steers by stays finite, so its trust region and stall
+    // test still work).
+    let (mut skeleton, index) = humanoid();
+    let (upper, hand) = (index("RightUpperArm"), index("RightHand"));
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, upper, hand).expect("connected");
+    let movable = problem.movable.clone();
+    let settings =
+        BodySettings { epsilon: Tolerance::Absolute(0.0), angle_epsilon: 0.0, ..BodySettings::default() };
+    let mut solver = BodySolver::new();
+    let mut rng = Rng(5);
+    let mut worst = 0.0f32;
+    for _ in 0..50 {
+        random_pose(&mut skeleton, &movable, &mut rng);
+        let target = position(&skeleton, hand);
+        rest_pose(&mut skeleton);
+        problem.goals.clear();
+        problem.goals.push(Goal::position(hand, target));
+        let report = solver.solve(&mut skeleton, &problem, &settings).expect("valid");
+        let error = position(&skeleton, hand).distance(target);
+        assert_eq!(report.reached, error == 0.0, "only an exact hit meets a zero tolerance");
+        worst = worst.max(error);
+    }
+    println!("zero tolerance, 50 FK targets: worst final error {worst:.2e} m");
+    // (Dividing by the zero tolerance, the worst was 1.5e-4 m.)
+    assert!(worst < 5e-5, "worst final error {worst} m");
+}
+
 /// Angle between the elbow's offset from the shoulder–hand line and the pole's, degrees.
 fn bend_angle(skeleton: &Skeleton, hand: usize, pole: Vec3) -> f32 {
     let elbow = skeleton.parent(hand).expect("hand has an elbow");
@@ -350,7 +380,7 @@ fn pole_hints_set_the_bend_plane() {
             problem.goals.clear();
             problem.goals.push(Goal::position(hand, target));
             problem.poles.clear();
-            problem.poles.extend(pole.map(|pole| PoleHint { joint: hand, pole, weight: 1.0 }));
+            problem.poles.extend(pole.map(|pole| PoleHint::new(hand, pole)));
             let report = solver.solve(&mut skeleton, &problem, &BodySettings::default()).expect("valid");
             assert!(report.reached, "target {target} reached with pole {pole:?}: {report:?}");
             assert!(within_limits(&skeleton), "limits hold");
@@ -412,6 +442,23 @@ fn bad_input_is_an_error_value() {
         Some(BodyError::UnknownJoint { joint: 999 }),
         "joint"
     );
+    assert_eq!(Goal::pin(&skeleton, 999).err(), Some(PathError::UnknownJoint), "a pin on no joint");
+    // Goals that are not targets' fault: a NaN offset, a negative weight, a zero look-at axis,
+    // and a goal with nothing to solve (no position weight, no orientation).
+    let goals = [
+        Goal::position(hand, Vec3::ONE).with_offset(Vec3::NAN),
+        Goal { weight: -1.0, ..Goal::position(hand, Vec3::ONE) },
+        Goal::look_at(hand, Vec3::ZERO, Vec3::ONE),
+        Goal { weight: 0.0, ..Goal::position(hand, Vec3::ONE) },
+    ];
+    for (k, goal) in goals.into_iter().enumerate() {
+        p.goals[0] = goal;
+        assert_eq!(
+            solver.solve(&mut skeleton, &p, &settings).err(),
+            Some(BodyError::InvalidGoal { goal: 0 }),
+            "bad goal {k}"
+        );
+    }
     p.goals[0] = Goal::position(hand, Vec3::ONE);
     let mut bad = skeleton.clone();
     bad.joints_mut()[hand - 1].min.y = 1.0;
@@ -436,12 +483,30 @@ fn bad_input_is_an_error_value() {
         Some(BodyError::NoFreeDof),
         "nothing moves"
     );
-    let p = p.with_pole(PoleHint { joint: 0, pole: Vec3::ONE, weight: 1.0 });
+    let p = p.with_pole(PoleHint::new(0, Vec3::ONE).with_weight(2.0));
     assert!(
         matches!(solver.solve(&mut skeleton, &p, &settings), Err(BodyError::UnknownJoint { joint: 0 })),
         "pole"
     );
     assert_eq!(skeleton, untouched, "errors change nothing");
+    // A goal deeper than the solver walks: an error before anything is clamped.
+    let mut deep = Skeleton::new(Affine3A::IDENTITY);
+    let mut parent = None;
+    for _ in 0..MAX_DEPTH + 10 {
+        let joint = Joint::new(Vec3::Y * 0.01, Dof::Z).with_limits(Vec3::splat(-0.1), Vec3::splat(0.1));
+        parent = Some(deep.add(parent, joint.with_angles(Vec3::splat(1.0))).expect("parent first"));
+    }
+    let tip = parent.expect("joints");
+    let mut deep_problem = BodyProblem::new(&deep);
+    deep_problem.movable = vec![true; deep.len()];
+    let deep_problem = deep_problem.with_goal(Goal::position(tip, Vec3::ONE));
+    let before = deep.clone();
+    assert_eq!(
+        solver.solve(&mut deep, &deep_problem, &settings).err(),
+        Some(BodyError::TooDeep { joint: tip }),
+        "too deep"
+    );
+    assert_eq!(deep, before, "the out-of-limit angles are not clamped on an error");
     // Far out of reach: finite, within limits, as close as it gets.
     let far = problem.with_goal(Goal::position(hand, Vec3::new(-5.0, 1.0, 0.0)));
     let report = solver.solve(&mut skeleton, &far, &settings).expect("valid");

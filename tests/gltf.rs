@@ -390,8 +390,10 @@ fn chain_by_name_waits_for_a_scene_below_the_character() {
     // looked up once that scene is ready, not reported missing before it spawns.
     // The scene is spawned before its file has loaded, so the bones come some frames later.
     let mut app = gltf_app(repo_assets());
-    let scene_handle =
-        app.world().resource::<AssetServer>().load(GltfAssetLabel::Scene(0).from_asset("models/humanoid.glb"));
+    let scene_handle = app
+        .world()
+        .resource::<AssetServer>()
+        .load(GltfAssetLabel::Scene(0).from_asset("models/humanoid.glb"));
     let character = app.world_mut().spawn((Transform::default(), Visibility::default())).id();
     let scene = app.world_mut().spawn((WorldAssetRoot(scene_handle), ChildOf(character))).id();
     let target = app.world_mut().spawn((Transform::from_xyz(-0.3, 1.2, 0.3), IkTarget::default())).id();

@@ -41,7 +41,7 @@ use glam::{Affine3A, Quat, Vec3, Vec3A};
 
 use super::linalg::{cholesky_in_place, cholesky_solve};
 use super::skeleton::{PathError, Skeleton, find_path};
-use super::solve::{StopReason, Tolerance};
+use super::solve::{SolveSettings, StopReason, Tolerance};
 
 /// Which goals win when not all can be met.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -110,11 +110,18 @@ impl Goal {
     }
 
     /// Holds `joint` at its current world position and orientation: a primary goal.
-    #[must_use]
-    pub fn pin(skeleton: &Skeleton, joint: usize) -> Self {
+    ///
+    /// # Errors
+    /// [`PathError::UnknownJoint`] when `joint` is not a joint of `skeleton`.
+    pub fn pin(skeleton: &Skeleton, joint: usize) -> Result<Self, PathError> {
+        if joint >= skeleton.len() {
+            return Err(PathError::UnknownJoint);
+        }
         let world = skeleton.world_transform(joint);
         let (_, rotation, translation) = world.to_scale_rotation_translation();
-        Self::position(joint, translation).with_orientation(rotation, 1.0).with_priority(Priority::Primary)
+        Ok(Self::position(joint, translation)
+            .with_orientation(rotation, 1.0)
+            .with_priority(Priority::Primary))
     }
 
     /// Sets the effector offset (bone frame).
@@ -164,6 +171,21 @@ pub struct PoleHint {
     pub pole: Vec3,
     /// Weight of the hint's rows.
     pub weight: f32,
+}
+
+impl PoleHint {
+    /// The limb ending at `joint` bends towards `pole` (world), with weight 1.
+    #[must_use]
+    pub const fn new(joint: usize, pole: Vec3) -> Self {
+        Self { joint, pole, weight: 1.0 }
+    }
+
+    /// Sets the weight of the hint's rows.
+    #[must_use]
+    pub const fn with_weight(mut self, weight: f32) -> Self {
+        self.weight = weight;
+        self
+    }
 }
 
 /// Everything one full-body solve is about.
@@ -222,7 +244,7 @@ impl BodyProblem {
                 .iter()
                 .any(|g| g.joint == start && g.priority == Priority::Primary && g.has_orientation())
             {
-                self.goals.push(Goal::pin(skeleton, start));
+                self.goals.push(Goal::pin(skeleton, start)?);
             }
         }
         Ok(pinned)
@@ -256,7 +278,7 @@ impl BodyProblem {
             .iter()
             .any(|g| g.joint == joint && g.priority == Priority::Primary && g.has_orientation())
         {
-            self.goals.push(Goal::pin(skeleton, joint));
+            self.goals.push(Goal::pin(skeleton, joint)?);
         }
         Ok(())
     }
@@ -284,9 +306,10 @@ pub struct BodySettings {
     pub lambda: f32,
     /// Fraction of each step applied.
     pub step: f32,
-    /// Position tolerance.
+    /// Position tolerance. Zero is allowed: only an exact hit meets it, and otherwise the solve
+    /// returns the closest pose it finds.
     pub epsilon: Tolerance,
-    /// Orientation and aim tolerance, radians.
+    /// Orientation and aim tolerance, radians (zero as for `epsilon`).
     pub angle_epsilon: f32,
     /// Position tolerance of primary goals (pins, planted feet): tighter, since nothing may
     /// pull them away. Their angle tolerance is a tenth of [`angle_epsilon`](Self::angle_epsilon).
@@ -339,16 +362,16 @@ impl Default for BodySettings {
             epsilon: Tolerance::default(),
             angle_epsilon: Self::DEFAULT_ANGLE_EPSILON,
             primary_epsilon: Tolerance::Relative(2e-5),
-            max_iterations: 100,
-            max_angle_step: 0.5,
-            max_error_step: 0.3,
+            max_iterations: SolveSettings::DEFAULT_MAX_ITERATIONS,
+            max_angle_step: SolveSettings::DEFAULT_MAX_ANGLE_STEP,
+            max_error_step: SolveSettings::DEFAULT_MAX_ERROR_STEP,
             rest_weight: 0.0,
-            settle_iterations: super::SolveSettings::DEFAULT_SETTLE_ITERATIONS,
+            settle_iterations: SolveSettings::DEFAULT_SETTLE_ITERATIONS,
             root_weight: 1.0,
             root_return: 0.1,
             use_limits: true,
-            stall_iterations: 12,
-            restarts: 4,
+            stall_iterations: SolveSettings::DEFAULT_STALL_ITERATIONS,
+            restarts: SolveSettings::DEFAULT_RESTARTS,
             record_errors: false,
         }
     }
@@ -408,7 +431,7 @@ impl BodyReport {
 }
 
 /// Why a full-body solve could not run. The skeleton is left exactly as it was.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[non_exhaustive]
 pub enum BodyError {
     /// The problem has no goal.
@@ -423,6 +446,19 @@ pub enum BodyError {
     NonFiniteTarget {
         /// Index of the goal (poles count after the goals).
         goal: usize,
+    },
+    /// A goal has a non-finite offset, a negative or non-finite weight, a zero or non-finite
+    /// look-at axis, or nothing to solve (no positive position weight and no weighted
+    /// orientation).
+    InvalidGoal {
+        /// Index of the goal.
+        goal: usize,
+    },
+    /// A goal's joint is more than [`MAX_DEPTH`](super::MAX_DEPTH) joints below the top (or the
+    /// skeleton's parents form a cycle).
+    TooDeep {
+        /// The goal's joint.
+        joint: usize,
     },
     /// A joint's transform or angles are not finite.
     NonFiniteJoint {
@@ -458,6 +494,13 @@ impl fmt::Display for BodyError {
             Self::NoGoals => write!(f, "the full-body problem has no goal"),
             Self::UnknownJoint { joint } => write!(f, "joint {joint} does not exist (or has no parent limb)"),
             Self::NonFiniteTarget { goal } => write!(f, "the target of goal {goal} is NaN or infinite"),
+            Self::InvalidGoal { goal } => write!(
+                f,
+                "goal {goal} has a non-finite offset, a negative or non-finite weight, a zero look-at axis, or nothing to solve"
+            ),
+            Self::TooDeep { joint } => {
+                write!(f, "joint {joint} is too deep in the hierarchy (or in a cycle)")
+            }
             Self::NonFiniteJoint { joint } => write!(f, "joint {joint} has a NaN or infinite transform"),
             Self::NonFinitePlacement => write!(f, "the skeleton's placement is NaN or infinite"),
             Self::InvalidLimits { joint, axis } => {
@@ -573,9 +616,13 @@ impl BodySolver {
         validate(settings)?;
         self.prepare(skeleton, problem, settings)?;
         let reach = self.reach(skeleton, problem);
+        let epsilon = settings.epsilon.resolve(reach);
         let tolerances = Tolerances {
-            epsilon: settings.epsilon.resolve(reach),
+            epsilon,
             angle: settings.angle_epsilon,
+            // The merit divides by these: a zero tolerance counts as the least f32 resolves.
+            merit_epsilon: epsilon.max(reach * MIN_TOLERANCE).max(f32::MIN_POSITIVE),
+            merit_angle: settings.angle_epsilon.max(MIN_TOLERANCE),
             primary: settings.primary_epsilon.resolve(reach),
             primary_angle: settings.angle_epsilon * 0.1,
         };
@@ -787,14 +834,17 @@ impl BodySolver {
             if g.joint >= len {
                 return Err(BodyError::UnknownJoint { joint: g.joint });
             }
-            let finite = g.position.is_finite()
-                && g.offset.is_finite()
-                && g.weight.is_finite()
-                && g.rotation_weight.is_finite()
-                && g.orientation.is_none_or(Quat::is_finite)
-                && g.aim.is_none_or(|a| a.is_finite() && a.length_squared() > 0.0);
-            if !finite {
+            if !(g.position.is_finite() && g.orientation.is_none_or(Quat::is_finite)) {
                 return Err(BodyError::NonFiniteTarget { goal: i });
+            }
+            // Weights finite and not negative, and some row with a positive weight to solve.
+            let valid = g.offset.is_finite()
+                && (0.0..f32::INFINITY).contains(&g.weight)
+                && (0.0..f32::INFINITY).contains(&g.rotation_weight)
+                && g.aim.is_none_or(|a| a.is_finite() && a.length_squared() > 0.0)
+                && (g.weight > 0.0 || g.has_orientation());
+            if !valid {
+                return Err(BodyError::InvalidGoal { goal: i });
             }
         }
         for (i, p) in problem.poles.iter().enumerate() {
@@ -851,13 +901,6 @@ impl BodySolver {
         if self.unknowns.is_empty() {
             return Err(BodyError::NoFreeDof);
         }
-        if settings.use_limits {
-            for (i, joint) in skeleton.joints_mut().iter_mut().enumerate() {
-                if problem.movable.get(i).copied().unwrap_or(false) {
-                    joint.clamp_to_limits();
-                }
-            }
-        }
         // Row blocks, primary goals first, then secondary, then poles.
         self.blocks.clear();
         let mut row = 0;
@@ -895,7 +938,15 @@ impl BodySolver {
                 node = skeleton.parent(j);
                 depth += 1;
                 if depth > super::MAX_DEPTH {
-                    return Err(BodyError::UnknownJoint { joint: block.joint });
+                    return Err(BodyError::TooDeep { joint: block.joint });
+                }
+            }
+        }
+        // Everything is checked: only now is the skeleton touched.
+        if settings.use_limits {
+            for (i, joint) in skeleton.joints_mut().iter_mut().enumerate() {
+                if problem.movable.get(i).copied().unwrap_or(false) {
+                    joint.clamp_to_limits();
                 }
             }
         }
@@ -993,7 +1044,7 @@ impl BodySolver {
                     report.reached &= d <= epsilon;
                     let relative = f64::from(d / epsilon.max(f32::MIN_POSITIVE));
                     cost += goal_cost(block.level, relative);
-                    merit += merit_of(block.level, d / tolerances.epsilon);
+                    merit += merit_of(block.level, d / tolerances.merit_epsilon);
                     worst = worst.max(f64::from(d));
                     (p, goal.weight, if d > max_error { e * (max_error / d) } else { e }, false)
                 }
@@ -1012,7 +1063,7 @@ impl BodySolver {
                     report.reached &= angle <= angle_epsilon;
                     let relative = f64::from(angle / angle_epsilon.max(f32::MIN_POSITIVE));
                     cost += goal_cost(block.level, relative);
-                    merit += merit_of(block.level, angle / tolerances.angle);
+                    merit += merit_of(block.level, angle / tolerances.merit_angle);
                     worst = worst.max(f64::from(report.error));
                     let e = Vec3A::from(goal.position) - p;
                     let d = e.length();
@@ -1040,7 +1091,7 @@ impl BodySolver {
                     report.reached &= angle <= angle_epsilon;
                     let relative = f64::from(angle / angle_epsilon.max(f32::MIN_POSITIVE));
                     cost += goal_cost(block.level, relative);
-                    merit += merit_of(block.level, angle / tolerances.angle);
+                    merit += merit_of(block.level, angle / tolerances.merit_angle);
                     let step_angle = angle.min(MAX_ANGLE_ERROR_STEP);
                     let e = if sin_half > 0.0 { v * (step_angle / sin_half) } else { Vec3A::ZERO };
                     let s = goal.rotation_weight * reach;
@@ -1437,6 +1488,11 @@ struct Evaluation {
     secondary_met: bool,
 }
 
+/// Smallest tolerance the merit divides by, relative to the reach (positions) or in radians
+/// (angles): about what f32 resolves. A zero tolerance is met by an exact hit only, and the
+/// solve keeps the closest pose it finds.
+const MIN_TOLERANCE: f32 = 1e-7;
+
 /// A goal's share of the merit, from its error relative to the secondary tolerance.
 fn merit_of(level: u8, relative: f32) -> f64 {
     let r = f64::from(relative);
@@ -1447,6 +1503,9 @@ fn merit_of(level: u8, relative: f32) -> f64 {
 struct Tolerances {
     epsilon: f32,
     angle: f32,
+    /// `epsilon` and `angle` as the merit uses them: never zero.
+    merit_epsilon: f32,
+    merit_angle: f32,
     primary: f32,
     primary_angle: f32,
 }

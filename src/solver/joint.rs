@@ -7,8 +7,9 @@ use glam::{Affine3A, EulerRot, Mat3A, Quat, Vec3, Vec3A};
 /// Which of a joint's three Euler angles the solver may change.
 ///
 /// Bit `i` frees angle `i` of the joint's [`EulerRot`] (the `x`, `y`, `z` fields of
-/// [`Joint::angles`]). With the default [`EulerRot::XYZ`] order these are rotations about the
-/// joint's rest-frame X, Y and Z axes, hence the names.
+/// [`Joint::angles`]). With the default [`EulerRot::XYZ`] order and no axis
+/// [`frame`](Joint::frame) these are rotations about the joint's rest-frame X, Y and Z axes,
+/// hence the names (with a frame, about the frame's axes).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct Dof(u8);
 
@@ -198,7 +199,9 @@ const C0: f32 = 4.166_664_6e-2;
 const C1: f32 = -1.388_731_6e-3;
 const C2: f32 = 2.443_315_7e-5;
 
-/// `(sin x, cos x)` to within 2.5e-7, several times faster than the libm calls.
+/// `(sin x, cos x)` to within 2.5e-7 for `|x| ≤ 10⁴`, several times faster than the libm
+/// calls. (Largest error against f64 over 2·10⁶ points: 7.7e-8 up to 10⁴, 9.6e-7 up to 10⁵,
+/// 3e-2 up to 10⁶: the reduction by π/2 loses its exactness; joint angles are far inside.)
 ///
 /// Cody-Waite reduction by multiples of π/2, then the Cephes minimax polynomials on
 /// [-π/4, π/4]. The solver evaluates three of these per joint per iteration, which made

@@ -248,6 +248,9 @@ impl Sym3 {
 ///
 /// Returns `false` when `A` is not positive definite (or not finite). Used by the full-body
 /// solver for its `(3m×3m)` systems, `m` the number of goals: a few dozen rows at most.
+///
+/// # Panics
+/// If `a` holds fewer than `n·n` values.
 #[must_use]
 pub fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
     debug_assert!(a.len() >= n * n, "matrix buffer too small");
@@ -274,6 +277,9 @@ pub fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
 }
 
 /// Solves `L·Lᵀ·x = b` in place (`b` becomes `x`) with the factor from [`cholesky_in_place`].
+///
+/// # Panics
+/// If `l` holds fewer than `n·n` values or `b` fewer than `n`.
 pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
     for i in 0..n {
         let mut s = b[i];

@@ -24,7 +24,9 @@
 //! - Angles are radians, relative to each joint's rest rotation.
 //! - A joint's local rotation is `rest · Quat::from_euler(euler, a.x, a.y, a.z)` (glam's
 //!   convention; default [`EulerRot::XYZ`]): `a.x` is the *first* angle of the
-//!   order, and [`Dof`] bit `i` frees angle `i`.
+//!   order, and [`Dof`] bit `i` frees angle `i`. With an axis frame `F`
+//!   ([`Joint::frame`], default identity) it is `rest · F · from_euler(..) · F⁻¹`: the angles
+//!   turn about `F`'s axes in the rest frame.
 //! - Translations are in the parent's frame; every frame is a full affine transform, so scaled
 //!   ancestors (a glTF armature at ×0.01) are handled.
 //! - Distances (`error`, `epsilon`, reach) are world units. Defaults that need a length are

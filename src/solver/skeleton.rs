@@ -223,8 +223,13 @@ impl Skeleton {
     /// For a chain whose start is an ancestor of its end, that is when a joint on the path with
     /// a free angle is `node` or one of its ancestors. A pinned chain keeps its start's world
     /// pose and moves the rest of the skeleton, so everything but the start's own subtree moves.
+    /// False when an index is not a joint's.
     #[must_use]
     pub fn moves_with_chain(&self, start: usize, end: usize, node: usize) -> bool {
+        let n = self.joints.len();
+        if start >= n || end >= n || node >= n {
+            return false;
+        }
         if !self.is_ancestor_or_self(start, end) {
             return !self.is_ancestor_or_self(start, node);
         }
@@ -258,6 +263,9 @@ impl Skeleton {
     }
 
     /// World transform of joint `i`, walking up its ancestors only.
+    ///
+    /// # Panics
+    /// If `i` is not a joint index (`i >= len()`), like indexing a slice.
     #[must_use]
     pub fn world_transform(&self, i: usize) -> Affine3A {
         let local = self.joints[i].local_transform();
@@ -305,6 +313,10 @@ impl Skeleton {
 
     /// Writes a solved chain's angles back and, for a pinned chain, re-places the skeleton so
     /// the start joint keeps the world pose the chain was based on.
+    ///
+    /// # Panics
+    /// If `solved` was not built by [`chain`](Self::chain) or [`chain_into`](Self::chain_into)
+    /// on this skeleton (its joint indices or links do not fit it).
     pub fn apply(&mut self, solved: &SkeletonChain) {
         for (&i, link) in solved.joints.iter().zip(&solved.chain.links) {
             self.joints[i].angles = link.joint.angles;

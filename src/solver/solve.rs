@@ -16,13 +16,14 @@ use super::linalg::{Sym3, solve_damped_f32};
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[non_exhaustive]
 pub enum Method {
-    /// The classic pseudo-inverse `Δθ = J⁺·e` through the SVD of `J`; singular values below
-    /// `threshold · σ_max` are dropped. Fast near the target, jumpy near singular poses.
+    /// The classic pseudo-inverse `Δθ = J⁺·e` (weighted: `W·Jᵀ·(J·W·Jᵀ)⁺·e`) through the SVD of
+    /// `J`; singular values below `threshold · σ_max` are dropped. Fast near the target, jumpy
+    /// near singular poses.
     PseudoInverse {
         /// Relative cut-off for small singular values (dimensionless, e.g. `1e-3`).
         threshold: f32,
     },
-    /// Damped least squares `Δθ = Jᵀ·(J·Jᵀ + λ²·I)⁻¹·e`: stable near singular poses.
+    /// Damped least squares `Δθ = W·Jᵀ·(J·W·Jᵀ + λ²·I)⁻¹·e`: stable near singular poses.
     #[doc(alias = "levenberg_marquardt")]
     DampedLeastSquares {
         /// The damping `λ` as a fraction of the chain's reach (dimensionless), so the same
@@ -36,7 +37,7 @@ pub enum Method {
         /// Largest joint-angle change per iteration, radians (Buss & Kim use π/4).
         gamma_max: f32,
     },
-    /// The Jacobian transpose `Δθ = α·Jᵀ·e` with the step `α` that minimises the linearised
+    /// The Jacobian transpose `Δθ = α·W·Jᵀ·e` with the step `α` that minimises the linearised
     /// error. Cheap per iteration but needs many iterations. It has no null-space projector, so
     /// [`SolveSettings::rest_weight`] does not apply to it.
     Transpose,
@@ -252,7 +253,32 @@ impl SolveSettings {
         self
     }
 
-    pub(super) fn validate(&self) -> Result<(), SolveError> {
+    /// Sets the largest angle change per iteration (radians).
+    #[must_use]
+    pub const fn with_max_angle_step(mut self, max_angle_step: f32) -> Self {
+        self.max_angle_step = max_angle_step;
+        self
+    }
+
+    /// Sets the largest error one step aims to remove, as a fraction of the reach.
+    #[must_use]
+    pub const fn with_max_error_step(mut self, max_error_step: f32) -> Self {
+        self.max_error_step = max_error_step;
+        self
+    }
+
+    /// Sets the number of iterations without progress after which a solve stalls.
+    #[must_use]
+    pub const fn with_stall_iterations(mut self, stall_iterations: u32) -> Self {
+        self.stall_iterations = stall_iterations;
+        self
+    }
+
+    /// Checks the settings as [`Solver::solve`] does before it touches a chain.
+    ///
+    /// # Errors
+    /// [`SolveError::InvalidSettings`] naming the first setting out of range.
+    pub fn validate(&self) -> Result<(), SolveError> {
         let bad = |what: &'static str| Err(SolveError::InvalidSettings(what));
         if !(self.step.is_finite() && self.step > 0.0) {
             return bad("step must be finite and positive");
@@ -338,7 +364,7 @@ pub struct SolveReport {
 }
 
 /// Why a solve could not run. The chain's angles are left exactly as they were.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[non_exhaustive]
 pub enum SolveError {
     /// The chain has no links.
@@ -347,7 +373,7 @@ pub enum SolveError {
     NonFiniteTarget,
     /// The base transform or the effector offset has a NaN or infinite value.
     NonFiniteBase,
-    /// A joint's translation, rest rotation, scale or angles are not finite.
+    /// A joint's translation, rest rotation, axis frame, scale or angles are not finite.
     NonFiniteJoint {
         /// Index of the link.
         link: usize,
@@ -920,8 +946,10 @@ impl Solver {
 
     /// Moves the chain's free angles so that its effector reaches `target` (world space).
     ///
-    /// On `Err` nothing was changed. On `Ok` the angles are the best pose found (never worse
-    /// than the starting pose, always within limits when [`SolveSettings::use_limits`] is set).
+    /// On `Err` nothing was changed. On `Ok` the angles are the best pose found, always within
+    /// limits when [`SolveSettings::use_limits`] is set: its error is never above that of the
+    /// starting pose (clamped into the limits), except that with a rest-pose pull a pose within
+    /// epsilon nearer the rest pose is kept over a closer one.
     pub fn solve(
         &mut self,
         chain: &mut Chain,
