@@ -15,7 +15,7 @@ use crate::solver::{euler_factors, find_path};
 
 /// Gizmo config group of IK debug drawing; toggle it with
 /// `GizmoConfigStore::config_mut::<IkGizmos>().0.enabled`.
-#[derive(Clone, Debug, Reflect, GizmoConfigGroup)]
+#[derive(Clone, Debug, PartialEq, Reflect, GizmoConfigGroup)]
 #[reflect(Default)]
 pub struct IkGizmos {
     /// Lines along each chain's bones.

@@ -5,7 +5,8 @@
 //! position, the solver and every setting, the live [`IkStatus`] and a convergence plot (error
 //! against iteration of the latest solve, log scale). A bone inspector edits the selected bone's
 //! degrees of freedom, limits (degrees) and stiffness, and "Reset pose" puts the skeleton's bones
-//! back at their rest rotations.
+//! back at their rest rotations. With the `gizmos` feature, checkboxes turn the debug drawing
+//! ([`IkGizmos`](crate::debug::IkGizmos)) and each of its parts on and off.
 //!
 //! ```no_run
 //! use bevy::prelude::*;
@@ -130,6 +131,7 @@ fn panel(
     parents: Query<&ChildOf>,
     children: Query<&Children>,
     names: Query<&Name>,
+    #[cfg(feature = "gizmos")] mut gizmos: Option<ResMut<GizmoConfigStore>>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
     let mut chain_ids: Vec<(Entity, String)> = chains
@@ -434,8 +436,37 @@ fn panel(
                 }
             }
         }
+        #[cfg(feature = "gizmos")]
+        if let Some(store) = gizmos.as_deref_mut() {
+            gizmo_toggles(ui, store);
+        }
     });
     Ok(())
+}
+
+/// Checkboxes for what [`IkGizmos`](crate::debug::IkGizmos) draws (when its drawing is added).
+#[cfg(feature = "gizmos")]
+fn gizmo_toggles(ui: &mut egui::Ui, store: &mut GizmoConfigStore) {
+    // Absent unless the debug drawing was added.
+    let Some((config, ik)) = store.get_config::<crate::debug::IkGizmos>() else { return };
+    let mut edited = (config.enabled, ik.clone());
+    ui.separator();
+    ui.horizontal_wrapped(|ui| {
+        ui.checkbox(&mut edited.0, "gizmos");
+        ui.add_enabled_ui(edited.0, |ui| {
+            ui.checkbox(&mut edited.1.bones, "bones");
+            ui.checkbox(&mut edited.1.target, "target");
+            ui.checkbox(&mut edited.1.effector, "effector");
+            ui.checkbox(&mut edited.1.limits, "hinge limits");
+        });
+    });
+    // Written only on an edit, so showing the panel changes nothing.
+    if (edited.0 != config.enabled || edited.1 != *ik)
+        && let Some((config, ik)) = store.get_config_mut::<crate::debug::IkGizmos>()
+    {
+        config.enabled = edited.0;
+        *ik = edited.1;
+    }
 }
 
 /// A slider over a copy of `value`: returns the response and, when the user changed it, the new
@@ -500,6 +531,26 @@ mod tests {
         for value in [0.5, 2.0, 0.01] {
             assert_eq!(draw(value), None, "{value}");
         }
+    }
+
+    #[cfg(feature = "gizmos")]
+    #[test]
+    fn the_gizmo_toggles_show_the_config_and_change_nothing_unasked() {
+        use bevy::gizmos::config::{GizmoConfig, GizmoConfigStore};
+
+        use crate::debug::IkGizmos;
+        let ctx = egui::Context::default();
+        // Without the debug drawing there is nothing to show.
+        let mut empty = GizmoConfigStore::default();
+        let mut output = ctx.run_ui(egui::RawInput::default(), |ui| super::gizmo_toggles(ui, &mut empty));
+        output.textures_delta.clear();
+        assert!(empty.get_config::<IkGizmos>().is_none());
+        let mut store = GizmoConfigStore::default();
+        let ik = IkGizmos { limits: true, effector: false, ..IkGizmos::default() };
+        store.insert(GizmoConfig::default(), ik.clone());
+        let mut output = ctx.run_ui(egui::RawInput::default(), |ui| super::gizmo_toggles(ui, &mut store));
+        output.textures_delta.clear();
+        assert_eq!(store.config::<IkGizmos>().1, &ik, "drawing the toggles changes nothing");
     }
 
     #[test]
