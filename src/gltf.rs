@@ -103,6 +103,11 @@ pub fn bone_from_extras(extras: &str) -> Result<Option<Bone>, String> {
     let value: Value = serde_json::from_str(extras).map_err(|e| format!("extras are not JSON: {e}"))?;
     let Some(ik) = value.get("ik") else { return Ok(None) };
     let ik = ik.as_object().ok_or("`ik` must be an object")?;
+    // A misspelt key would otherwise leave its setting at the default without a word.
+    const KEYS: [&str; 6] = ["dof", "min", "max", "stiffness", "euler", "frame"];
+    if let Some(key) = ik.keys().find(|k| !KEYS.contains(&k.as_str())) {
+        return Err(format!("unknown key `ik.{key}` (expected dof, min, max, stiffness, euler, frame)"));
+    }
     let dof = match ik.get("dof") {
         None => return Err("`ik.dof` is missing (a string such as \"xz\", or \"\" for rigid)".into()),
         Some(Value::String(s)) => {
@@ -170,8 +175,9 @@ pub fn bone_from_extras(extras: &str) -> Result<Option<Bone>, String> {
         },
         Some(_) => return Err("`ik.euler` must be a string such as \"XYZ\"".into()),
     };
+    // `to_radians` is one multiplication by π/180: it cannot overflow a finite limit.
     let mut bone = Bone::new(dof)
-        .with_limits(min * core::f32::consts::PI / 180.0, max * core::f32::consts::PI / 180.0)
+        .with_limits(min.map(f32::to_radians), max.map(f32::to_radians))
         .with_stiffness(stiffness)
         .with_euler(euler);
     if let Some(frame) = ik.get("frame") {
@@ -179,10 +185,14 @@ pub fn bone_from_extras(extras: &str) -> Result<Option<Bone>, String> {
             .as_array()
             .filter(|a| a.len() == 4)
             .and_then(|a| a.iter().map(|v| v.as_f64().map(|x| x as f32)).collect::<Option<Vec<f32>>>())
-            .map(|v| Quat::from_xyzw(v[0], v[1], v[2], v[3]))
-            .filter(|q| q.is_finite() && q.length() > 1e-6)
-            .ok_or("`ik.frame` must be a quaternion [x, y, z, w]")?;
-        bone = bone.with_frame(q.normalize());
+            .map(|v| Vec4::new(v[0], v[1], v[2], v[3]))
+            // Scaled by its largest component first: neither tiny nor huge values lose it.
+            .filter(|q| q.is_finite() && q.abs().max_element() > 0.0)
+            .map(|q| q / q.abs().max_element())
+            .and_then(Vec4::try_normalize)
+            .map(Quat::from_vec4)
+            .ok_or("`ik.frame` must be a non-zero quaternion [x, y, z, w]")?;
+        bone = bone.with_frame(q);
     }
     Ok(Some(bone))
 }

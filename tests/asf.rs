@@ -152,7 +152,7 @@ fn errors_name_the_line_and_what_was_expected() {
     }
 
     // Two bones in a cycle: neither reaches the root.
-    let two = format!("{BONE_B}{}", BONE_B.replace("name b", "name c"));
+    let two = format!("{BONE_B}{}", BONE_B.replace("name b", "name c").replace("id 1", "id 2"));
     let cyclic = asf_with(&two, "    root b\n    b c\n    c b\n");
     let error = AsfSkeleton::parse(&cyclic).expect_err("a cycle");
     assert!(error.to_string().contains("two parents"), "{error}");
@@ -169,10 +169,40 @@ fn errors_name_the_line_and_what_was_expected() {
         (":FULLY-SPECIFIED\n1\nb 0 x 2\n", "line 3: expected a finite number for `b`, found `x`"),
         ("1\nroot 0 0 0 0 0 1e39\n", "line 2: expected a finite number for `root`, found `1e39`"),
         ("99999999999999999999999\n", "line 1: frame number `99999999999999999999999` is too large"),
+        ("1\nb 0 1 2\nb 0 1 2\n", "line 3: `b` appears twice in frame 1"),
     ] {
         let error = AmcMotion::parse(text, &skeleton).expect_err(expected);
         assert_eq!(error.to_string(), expected);
     }
+    // A BOM before the first line is not a token; frames without bone lines take no slots.
+    let motion = AmcMotion::parse("\u{feff}:DEGREES\n1\n2\nb 0 1 2\n", &skeleton).expect("parses");
+    assert!(motion.frames()[0].bones.is_empty(), "no slots for a frame without bones");
+    assert_eq!(motion.frames()[0].bone(0), &[] as &[f32], "read through `bone`");
+    assert_eq!(motion.frames()[1].bone(0).len(), 3, "the second frame's values");
+    AsfSkeleton::parse(&format!("\u{feff}{ok}")).expect("a BOM before `:version`");
+}
+
+#[test]
+fn extreme_numbers_in_a_skeleton_are_errors_or_exact() {
+    let ok = asf_with(BONE_B, "    root b\n");
+    // A unit so small that metres per unit overflow, and a bone too long for its unit.
+    let tiny = ok.replace("  length 1\n  angle", "  length 1e-41\n  angle");
+    let error = AsfSkeleton::parse(&tiny).expect_err("tiny unit");
+    assert!(error.to_string().contains("no usable scale"), "{error}");
+    let long = ok.replace("  length 1\n  angle", "  length 1e-35\n  angle").replace("length 2", "length 1e6");
+    let error = AsfSkeleton::parse(&long).expect_err("too long");
+    assert!(error.to_string().contains("too long to place in metres"), "{error}");
+    // Huge and tiny directions are normalised exactly, not overflowed to zero or refused.
+    for direction in ["1e20 0 0", "1e-7 1e-7 0"] {
+        let text = ok.replace("direction 1 0 0", &format!("direction {direction}"));
+        let skeleton = AsfSkeleton::parse(&text).unwrap_or_else(|e| panic!("{direction}: {e}"));
+        let d = skeleton.bones()[0].direction;
+        assert!((d.length() - 1.0).abs() < 1e-6, "{direction}: unit direction, got {d}");
+    }
+    // Two bones with one id.
+    let two = format!("{BONE_B}{}", BONE_B.replace("name b", "name c"));
+    let error = AsfSkeleton::parse(&asf_with(&two, "    root b\n    b c\n")).expect_err("same id");
+    assert!(error.to_string().contains("repeats the id 1"), "{error}");
 }
 
 /// The angle between two rotations, accurate for small angles (unlike `acos` of the dot product).
@@ -386,6 +416,27 @@ fn cmu_hand_chain_reaches_within_the_files_limits() {
 }
 
 #[test]
+fn a_bone_a_frame_leaves_out_holds_its_values() {
+    // Frame 2 gives the root but not bone `b`: between frames 1 and 2, `b` keeps frame 1's
+    // rotation instead of turning halfway back to zero.
+    let skeleton = AsfSkeleton::parse(&asf_with(BONE_B, "    root b\n")).expect("parses");
+    let motion =
+        AmcMotion::parse("1\nroot 0 0 0 0 0 0\nb 8 0 0\n2\nroot 0 0 0 0 0 0\n", &skeleton).expect("parses");
+    let mut app = asf_app();
+    let root = spawn(&mut app, &skeleton);
+    let mut playback = AmcPlayback::new(motion.clone()).with_frame_rate(1.0);
+    playback.speed = 0.0;
+    playback.time = 0.5;
+    playback.looping = false;
+    app.world_mut().entity_mut(root).insert(playback);
+    app.update();
+    let b = named(&mut app, "b");
+    let expected = skeleton.bones()[0].rotation(motion.frames()[0].bone(0));
+    let actual = app.world().get::<Transform>(b).expect("b").rotation;
+    assert!(small_angle(actual, expected) < 1e-6, "held: {actual} vs {expected}");
+}
+
+#[test]
 fn ik_runs_on_top_of_amc_playback() {
     let (skeleton, motion) = sample();
     let mut app = asf_app();
@@ -586,7 +637,10 @@ fn check_amc(text: &str, skeleton: &AsfSkeleton) {
         Ok(m) => {
             for f in m.frames() {
                 assert!(f.root.iter().chain(f.bones.iter().flatten()).all(|v| v.is_finite()));
-                assert_eq!(f.bones.len(), skeleton.bones().len());
+                assert!(
+                    f.bones.is_empty() || f.bones.len() == skeleton.bones().len(),
+                    "a slot per bone or none"
+                );
             }
         }
     }

@@ -453,6 +453,7 @@ fn extras_errors_are_clear() {
         (r#"{"ik": {"dof": "x", "euler": "XYX"}}"#, "expected one of"),
         (r#"{"ik": {"dof": "x", "frame": [0, 0, 0, 0]}}"#, "quaternion"),
         (r#"{"ik": {"dof": "x", "min": [1e39, 0, 0]}}"#, "not a finite 32-bit number"),
+        (r#"{"ik": {"dof": "x", "Min": [-10, 0, 0]}}"#, "unknown key `ik.Min`"),
     ];
     for (json, expected) in cases {
         let err = bone_from_extras(json).expect_err(json);
@@ -466,6 +467,18 @@ fn extras_errors_are_clear() {
     assert_eq!(bone.dof, Dof::XZ, "dof letters");
     assert!((bone.min.x + core::f32::consts::FRAC_PI_2).abs() < 1e-6, "degrees to radians");
     assert_eq!(bone.euler, EulerRot::ZYX, "euler order");
+    // Extreme but finite values stay finite: limits near f32's range (π·x would overflow before
+    // the division by 180), a frame with huge or tiny components (whose length over- or
+    // underflows).
+    let bone = bone_from_extras(r#"{"ik": {"dof": "x", "min": 2e38, "max": 3e38}}"#)
+        .expect("valid")
+        .expect("a bone");
+    assert!(bone.min.is_finite() && bone.max.is_finite(), "limits {} {}", bone.min, bone.max);
+    for frame in ["[1e20, 0, 0, 0]", "[1e-30, 0, 0, 1e-30]"] {
+        let json = format!(r#"{{"ik": {{"dof": "x", "frame": {frame}}}}}"#);
+        let bone = bone_from_extras(&json).expect("valid").expect("a bone");
+        assert!((bone.frame.length() - 1.0).abs() < 1e-6, "{frame}: a unit frame, got {}", bone.frame);
+    }
 }
 
 #[test]

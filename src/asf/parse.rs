@@ -339,6 +339,7 @@ struct Token<'a> {
 /// Splits a file into tokens: `#` comments dropped, parentheses made tokens of their own, and the
 /// free text of `:documentation` kept apart.
 fn tokenize(text: &str) -> (Vec<Token<'_>>, String) {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut tokens = Vec::new();
     let mut documentation = String::new();
     let mut in_doc = false;
@@ -540,12 +541,20 @@ impl AsfSkeleton {
     /// Bone indices ordered so that every parent comes before its children.
     #[must_use]
     pub fn depth_first(&self) -> Vec<usize> {
-        let mut order = Vec::with_capacity(self.bones.len());
-        let mut stack: Vec<usize> =
-            (0..self.bones.len()).rev().filter(|&i| self.bones[i].parent.is_none()).collect();
+        let n = self.bones.len();
+        let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
+        let mut stack = Vec::new();
+        for (i, bone) in self.bones.iter().enumerate().rev() {
+            match bone.parent {
+                Some(p) if p < n => children[p].push(i),
+                Some(_) => {}
+                None => stack.push(i),
+            }
+        }
+        let mut order = Vec::with_capacity(n);
         while let Some(i) = stack.pop() {
             order.push(i);
-            stack.extend((0..self.bones.len()).rev().filter(|&c| self.bones[c].parent == Some(i)));
+            stack.extend(children[i].iter().copied());
         }
         order
     }
@@ -646,20 +655,27 @@ impl AsfSkeleton {
                 format!("bone `{}` is not in `:hierarchy`", skeleton.bones[i].name),
             ));
         }
-        // Every chain of parents must end at the root.
-        for (start, line) in parent_line.iter().enumerate() {
-            let mut at = start;
-            let mut steps = 0;
-            while let Some(p) = skeleton.bones[at].parent {
-                at = p;
-                steps += 1;
-                if steps > skeleton.bones.len() {
-                    return Err(AsfError::new(
-                        line.unwrap_or(0),
-                        format!("`:hierarchy` has a cycle through bone `{}`", skeleton.bones[start].name),
-                    ));
-                }
+        // Every chain of parents must end at the root: exactly the bones a depth-first walk
+        // from the root reaches (one pass, however many bones).
+        let reached = skeleton.depth_first();
+        if reached.len() < skeleton.bones.len() {
+            let mut seen = vec![false; skeleton.bones.len()];
+            for &i in &reached {
+                seen[i] = true;
             }
+            let start = seen.iter().position(|&s| !s).unwrap_or(0);
+            return Err(AsfError::new(
+                parent_line[start].unwrap_or(0),
+                format!("`:hierarchy` has a cycle through bone `{}`", skeleton.bones[start].name),
+            ));
+        }
+        // Offsets in metres must be finite (a huge `length` at a small unit would overflow).
+        let scale = skeleton.meters_per_unit();
+        if let Some(bone) = skeleton.bones.iter().find(|b| !(b.direction * b.length * scale).is_finite()) {
+            return Err(AsfError::new(0, format!("bone `{}` is too long to place in metres", bone.name)));
+        }
+        if !(skeleton.root.position * scale).is_finite() {
+            return Err(AsfError::new(0, "the root `position` is too far to place in metres"));
         }
         Ok(skeleton)
     }
@@ -675,6 +691,12 @@ fn parse_units(c: &mut Cursor<'_>) -> Result<AsfUnits, AsfError> {
                 units.length = c.number(t, 1, 0, false)?;
                 if !(units.length > 0.0) {
                     return Err(AsfError::new(t.line, "the `length` unit must be positive"));
+                }
+                if !(0.0254 / units.length).is_normal() {
+                    return Err(AsfError::new(
+                        t.line,
+                        format!("the `length` unit {} gives no usable scale (metres per unit)", units.length),
+                    ));
                 }
             }
             "angle" => {
@@ -733,6 +755,8 @@ fn parse_root(c: &mut Cursor<'_>, angle: AngleUnit) -> Result<AsfRoot, AsfError>
 
 fn parse_bonedata(c: &mut Cursor<'_>, angle: AngleUnit) -> Result<Vec<AsfBone>, AsfError> {
     let mut bones: Vec<AsfBone> = Vec::new();
+    let mut names = std::collections::HashSet::new();
+    let mut ids = std::collections::HashSet::new();
     while let Some(t) = c.peek().filter(|t| !t.text.starts_with(':')) {
         c.next();
         if !t.text.eq_ignore_ascii_case("begin") {
@@ -847,12 +871,20 @@ fn parse_bonedata(c: &mut Cursor<'_>, angle: AngleUnit) -> Result<Vec<AsfBone>, 
         if bone.name.is_empty() {
             return Err(AsfError::new(begin_line, "bone has no `name`"));
         }
-        if bone.name.eq_ignore_ascii_case("root") || bones.iter().any(|b| b.name == bone.name) {
+        if bone.name.eq_ignore_ascii_case("root") || !names.insert(bone.name.clone()) {
             return Err(AsfError::new(begin_line, format!("a bone called `{}` already exists", bone.name)));
         }
-        let len = bone.direction.length();
-        if len > 1e-6 {
-            bone.direction /= len;
+        if let Some(id) = bone.id
+            && !ids.insert(id)
+        {
+            return Err(AsfError::new(begin_line, format!("bone `{}` repeats the id {id}", bone.name)));
+        }
+        // Scaled by its largest component first, so neither a tiny nor a huge direction
+        // underflows or overflows on the way to unit length.
+        let largest = bone.direction.abs().max_element();
+        if largest > 0.0 {
+            let d = bone.direction / largest;
+            bone.direction = d / d.length();
         } else if bone.length > 0.0 {
             return Err(AsfError::new(begin_line, format!("bone `{}` has a zero `direction`", bone.name)));
         }
@@ -884,13 +916,15 @@ fn parse_hierarchy(
     if !c.next().is_some_and(|t| t.text.eq_ignore_ascii_case("begin")) {
         return Err(AsfError::new(line, "expected `begin` after `:hierarchy`"));
     }
+    let index: std::collections::HashMap<&str, usize> =
+        bones.iter().enumerate().map(|(i, b)| (b.name.as_str(), i)).collect();
     let find = |t: Token<'_>| -> Result<Option<usize>, AsfError> {
         if t.text.eq_ignore_ascii_case("root") {
             return Ok(None);
         }
-        bones
-            .iter()
-            .position(|b| b.name == t.text)
+        index
+            .get(t.text)
+            .copied()
             .map(Some)
             .ok_or_else(|| AsfError::new(t.line, format!("unknown bone `{}` in `:hierarchy`", t.text)))
     };
@@ -945,7 +979,8 @@ pub struct AmcFrame {
     /// The root's values, in [`AsfRoot::order`] (angles in radians, translations in file units).
     pub root: Vec<f32>,
     /// Per bone of [`AsfSkeleton::bones`], its values in the bone's `dof` order (angles in
-    /// radians); empty for a bone the frame does not mention.
+    /// radians); empty for a bone the frame does not mention. Empty as a whole (no slots) for a
+    /// frame that mentions no bone: read it through [`bone`](Self::bone).
     pub bones: Vec<Vec<f32>>,
 }
 
@@ -959,6 +994,14 @@ pub struct AmcMotion {
     frames: Vec<AmcFrame>,
 }
 
+impl AmcFrame {
+    /// The values of bone `index` in this frame (empty when the frame does not mention it).
+    #[must_use]
+    pub fn bone(&self, index: usize) -> &[f32] {
+        self.bones.get(index).map_or(&[], Vec::as_slice)
+    }
+}
+
 impl AmcMotion {
     /// The frames, in file order.
     #[must_use]
@@ -970,11 +1013,13 @@ impl AmcMotion {
     ///
     /// # Errors
     /// An [`AsfError`] with the line: values before the first frame number, unknown bone names,
+    /// a bone (or the root) given twice in one frame,
     /// wrong value counts for a bone's `dof` (or the root's `order`), non-numeric or non-finite
     /// values.
     pub fn parse(text: &str, skeleton: &AsfSkeleton) -> Result<Self, AsfError> {
         let mut motion = Self { angle: skeleton.units.angle, ..Self::default() };
         let mut current: Option<AmcFrame> = None;
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         for (i, raw) in text.lines().enumerate() {
             let line = i + 1;
             let content = raw.split('#').next().unwrap_or("").trim();
@@ -1005,11 +1050,9 @@ impl AmcMotion {
                 if let Some(frame) = current.take() {
                     motion.frames.push(frame);
                 }
-                current = Some(AmcFrame {
-                    number,
-                    root: Vec::new(),
-                    bones: vec![Vec::new(); skeleton.bones.len()],
-                });
+                // Bone slots are made with the frame's first bone line: a file of bare frame
+                // numbers costs no more memory than its text.
+                current = Some(AmcFrame { number, root: Vec::new(), bones: Vec::new() });
                 continue;
             }
             let Some(frame) = current.as_mut() else {
@@ -1024,8 +1067,17 @@ impl AmcMotion {
                 let index = skeleton.bone_index(first).ok_or_else(|| {
                     AsfError::new(line, format!("unknown bone `{first}` (not in the skeleton)"))
                 })?;
+                if frame.bones.is_empty() {
+                    frame.bones.resize(skeleton.bones.len(), Vec::new());
+                }
                 (&skeleton.bones[index].dof, &mut frame.bones[index])
             };
+            if !slot.is_empty() {
+                return Err(AsfError::new(
+                    line,
+                    format!("`{first}` appears twice in frame {}", frame.number),
+                ));
+            }
             let mut values = Vec::with_capacity(channels.len());
             for word in words {
                 let v = parse_number(word).filter(|v| v.is_finite()).ok_or_else(|| {

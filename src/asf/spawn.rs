@@ -233,11 +233,14 @@ pub(crate) fn play_amc(
                 * skeleton.root.rotation_order().rotation(channel_angles(order, values))
                 * root_frame.conjugate()
         };
-        let translation = channel_translation(order, &a.root).lerp(channel_translation(order, &b.root), s)
-            * skeleton_root.scale;
-        let rotation = root_rotation(&a.root).slerp(root_rotation(&b.root), s);
+        // A frame that leaves a bone (or the root) out holds the other frame's values, not zeros.
+        let (ra, rb) = held(&a.root, &b.root);
+        let translation =
+            channel_translation(order, ra).lerp(channel_translation(order, rb), s) * skeleton_root.scale;
+        let rotation = root_rotation(ra).slerp(root_rotation(rb), s);
         let placement = skeleton_root.placement;
-        if translation.is_finite()
+        if !ra.is_empty()
+            && translation.is_finite()
             && rotation.is_finite()
             && let Ok(mut t) = transforms.get_mut(root)
         {
@@ -246,9 +249,8 @@ pub(crate) fn play_amc(
         }
 
         for (index, bone) in skeleton.bones().iter().enumerate() {
-            let va = a.bones.get(index).map_or(&[][..], Vec::as_slice);
-            let vb = b.bones.get(index).map_or(&[][..], Vec::as_slice);
-            if bone.rotations().next().is_none() || (va.is_empty() && vb.is_empty()) {
+            let (va, vb) = held(a.bone(index), b.bone(index));
+            if bone.rotations().next().is_none() || va.is_empty() {
                 continue;
             }
             let rotation = bone.rotation(va).slerp(bone.rotation(vb), s);
@@ -259,5 +261,15 @@ pub(crate) fn play_amc(
                 t.rotation = rotation;
             }
         }
+    }
+}
+
+/// The values of one bone (or the root) in two frames to blend between: a frame that does not
+/// mention it holds the other's values.
+fn held<'a>(a: &'a [f32], b: &'a [f32]) -> (&'a [f32], &'a [f32]) {
+    match (a.is_empty(), b.is_empty()) {
+        (true, _) => (b, b),
+        (_, true) => (a, a),
+        _ => (a, b),
     }
 }
