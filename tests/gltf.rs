@@ -18,7 +18,7 @@ use bevy::image::ImagePlugin;
 use bevy::mesh::MeshPlugin;
 use bevy::platform::collections::HashMap;
 use bevy::prelude::*;
-use bevy::world_serialization::{WorldAssetRoot, WorldSerializationPlugin};
+use bevy::world_serialization::{WorldAsset, WorldAssetRoot, WorldSerializationPlugin};
 use bevy_jacobian_ik::gltf::{IkRig, IkRigReady, bone_from_extras, find_named};
 use bevy_jacobian_ik::prelude::*;
 use common::{bones_within_limits, reaches_fk_targets};
@@ -387,21 +387,23 @@ fn chain_by_name_on_a_scene_that_fails_to_load_is_reported_once() {
 #[test]
 fn chain_by_name_waits_for_a_scene_below_the_character() {
     // The character is a plain parent entity holding the glTF scene on a child: the names are
-    // looked up once that scene is ready, not reported missing before it spawns.
-    // The scene is spawned before its file has loaded, so the bones come some frames later.
+    // looked up once that scene is ready, not reported missing before it spawns. The scene's
+    // handle is first a reserved one with no asset (it cannot spawn, however fast the disk),
+    // then the loaded humanoid.
     let mut app = gltf_app(repo_assets());
-    let scene_handle = app
-        .world()
-        .resource::<AssetServer>()
-        .load(GltfAssetLabel::Scene(0).from_asset("models/humanoid.glb"));
+    let (scenes, _) = load_gltf(&mut app, "models/humanoid.glb");
+    let nothing_yet = app.world().resource::<Assets<WorldAsset>>().reserve_handle();
     let character = app.world_mut().spawn((Transform::default(), Visibility::default())).id();
-    let scene = app.world_mut().spawn((WorldAssetRoot(scene_handle), ChildOf(character))).id();
+    let scene = app.world_mut().spawn((WorldAssetRoot(nothing_yet), ChildOf(character))).id();
     let target = app.world_mut().spawn((Transform::from_xyz(-0.3, 1.2, 0.3), IkTarget::default())).id();
     let chain =
         app.world_mut().spawn(IkChainByName::new(character, "RightUpperArm", "RightHand", target)).id();
-    app.update();
-    assert!(app.world().get::<IkRigReady>(scene).is_none(), "the scene has not spawned in the first frame");
+    for _ in 0..3 {
+        app.update();
+    }
+    assert!(app.world().get::<IkRigReady>(scene).is_none(), "the scene has not spawned");
     assert_eq!(app.world().get::<IkStatus>(chain).expect("status").problem, None, "waiting, not missing");
+    app.world_mut().entity_mut(scene).insert(WorldAssetRoot(scenes[0].clone()));
     wait_ready(&mut app, scene);
     for _ in 0..3 {
         app.update();
