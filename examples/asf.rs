@@ -2,8 +2,9 @@
 //! (within the file's own limits) reaching for a target you drag, and the tuning panel.
 //!
 //! Run with `cargo run --release --example asf -- [SKELETON.asf [MOTION.amc]]` (default: the
-//! repo's `assets/mocap/sample.asf` and `wave.amc`; a CMU file such as
-//! `../shared/assets/cmu-asf-amc/backflip.asf backflip.amc` works too). `--screenshot PATH` saves
+//! repo's `assets/mocap/sample.asf` and `wave.amc`; CMU files such as
+//! `../shared/assets/cmu-asf-amc/backflip.asf ../shared/assets/cmu-asf-amc/backflip.amc` work
+//! too: each path is taken as given). `--screenshot PATH` saves
 //! a picture and exits.
 
 mod support;

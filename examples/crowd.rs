@@ -1,5 +1,6 @@
 //! Many humanoids (`--count N`, default 200) reach for targets orbiting in front of them; the
-//! frame time and the time IK takes are shown on screen.
+//! frame time and the time IK takes (from `IkSystems::Prepare` to `IkSystems::Writeback`) are
+//! shown on screen.
 //!
 //! Run with `cargo run --release --example crowd -- --count 500`.
 
@@ -16,7 +17,7 @@ struct Orbit {
     phase: f32,
 }
 
-/// When the IK solve started this frame, and smoothed timings.
+/// When IK (its three phases, prepare to write-back) started this frame, and smoothed timings.
 #[derive(Resource, Default)]
 struct Timings {
     start: Option<Instant>,
@@ -43,7 +44,10 @@ fn main() {
         .init_resource::<Timings>()
         .add_systems(Startup, setup)
         .add_systems(Update, (orbit, readout))
-        .add_systems(PostUpdate, (ik_started.before(IkSystems::Solve), ik_finished.after(IkSystems::Solve)))
+        .add_systems(
+            PostUpdate,
+            (ik_started.before(IkSystems::Prepare), ik_finished.after(IkSystems::Writeback)),
+        )
         .run();
 }
 

@@ -5,7 +5,8 @@
 //! with position and orientation (flat on the step and the ground), the hands and the head's
 //! look-at are secondary, so they use only the freedom the feet leave; `IkRootMotion` lets the
 //! hips drop and turn; pole entities in front of the knees keep them bending forwards. The panel
-//! tunes every chain (priority, target rotation weight, solver, limits).
+//! tunes every chain (priority, target rotation weight, damping, limits; a full-body problem
+//! always solves by damped least squares).
 //!
 //! Run with `cargo run --release --example full_body` (`--screenshot PATH` saves a picture and
 //! exits).

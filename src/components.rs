@@ -131,8 +131,8 @@ impl Bone {
 }
 
 /// An entity whose world position is an IK target. Any entity with a `Transform` can be a
-/// chain's target; this component lets debug drawing and tools find targets, and asks for the
-/// end bone's orientation too.
+/// chain's target; this component asks for the end bone's orientation too, and tools (the
+/// tuning panel) find targets by it.
 ///
 /// With [`rotation_weight`](Self::rotation_weight) above 0 the chain's end bone should also take
 /// the target's world rotation (a foot flat on sloped ground, a hand on a handle): three more
@@ -229,7 +229,10 @@ pub struct IkChain {
     pub epsilon: Option<f32>,
     /// Most iterations per frame.
     pub max_iterations: u32,
-    /// The least-squares method.
+    /// The least-squares method of single-chain solves. A chain solved as part of a full-body
+    /// problem (shared bones, pins, root motion, orientation, look-at or pole) is solved by
+    /// damped least squares: with this `lambda` when the method is damped least squares, else
+    /// with [`BodySettings::DEFAULT_LAMBDA`](crate::solver::BodySettings::DEFAULT_LAMBDA).
     pub solver: IkSolver,
     /// The point that must touch the target, in the end bone's frame.
     #[doc(alias = "effector")]

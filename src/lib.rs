@@ -9,7 +9,9 @@
 //! - [`rig`]: humanoid presets: body part from a bone name, limits and hinge axes from the rest
 //!   pose.
 //! - `asf` (feature `asf`, default): Acclaim ASF skeletons and AMC motions.
-//! - `gltf` (feature `gltf`): bones from glTF node extras and presets when a scene spawns.
+//! - `gltf` (feature `gltf`): bones from glTF node extras when a scene spawns, and from humanoid
+//!   presets when its root has `IkRig::humanoid()`.
+//! - `debug` (feature `gizmos`): debug drawing, `IkGizmosPlugin` and its `IkGizmos` settings.
 //! - `ui` (feature `egui`): the live tuning panel, `IkEguiPlugin`.
 //! - [`prelude`]: everything above a Bevy user needs.
 

@@ -18,10 +18,10 @@ use crate::systems;
 ///    bones without a rest rotation take their `Transform`'s;
 /// 2. [`IkSystems::Solve`]: every [`IkChain`] is read into plain data, grouped by skeleton
 ///    (hierarchy root), and solved: skeletons in parallel on the compute task pool. On one
-///    skeleton, chains whose paths share a movable bone (two hands from the spine), and all
-///    chains of a skeleton with [`IkPin`]s or [`IkRootMotion`], are solved together as one
-///    full-body problem ([`solver::body`](crate::solver::body)); the other chains one after the
-///    other in increasing [`IkChain::order`], then entity order;
+///    skeleton, chains whose paths share a movable bone (two hands from the spine), all chains of
+///    a skeleton with [`IkPin`]s or [`IkRootMotion`], and a chain with an orientation goal, a
+///    look-at or a pole, are solved as full-body problems ([`solver::body`](crate::solver::body));
+///    the other chains one after the other in increasing [`IkChain::order`], then entity order;
 /// 3. [`IkSystems::Writeback`]: changed bone rotations, a pinned skeleton's root and every
 ///    [`IkStatus`] are written.
 ///
@@ -43,7 +43,7 @@ impl Default for IkPlugin {
 /// The phases of IK in [`PostUpdate`], chained in this order.
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum IkSystems {
-    /// Capture rest rotations of new bones.
+    /// Turn resolvable [`IkChainByName`]s into chains and capture rest rotations of new bones.
     Prepare,
     /// Gather chains and solve them.
     Solve,

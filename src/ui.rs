@@ -13,7 +13,13 @@
 //! use bevy_jacobian_ik::prelude::*;
 //! use bevy_jacobian_ik::ui::IkEguiPlugin;
 //!
-//! App::new().add_plugins((DefaultPlugins, IkPlugin::default(), IkEguiPlugin::default())).run();
+//! App::new()
+//!     .add_plugins((DefaultPlugins, IkPlugin::default(), IkEguiPlugin::default()))
+//!     // egui draws on a camera's window: the panel needs one.
+//!     .add_systems(Startup, |mut commands: Commands| {
+//!         commands.spawn(Camera3d::default());
+//!     })
+//!     .run();
 //! ```
 
 use bevy::prelude::*;
