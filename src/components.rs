@@ -60,9 +60,11 @@ pub struct Bone {
     pub frame: Quat,
     /// The IK angles the plugin last read or wrote, radians. Written by the plugin; they keep
     /// the Euler representation continuous from frame to frame (a rotation has several Euler
-    /// triples, and only one may be within the limits). The plugin's writes do not mark the
-    /// `Bone` changed (it would be every bone, every frame): `Changed<Transform>` shows what
-    /// IK moved.
+    /// triples, and only one may be within the limits). Setting them does not pose the bone:
+    /// the plugin reads the pose from the `Transform` (set its rotation instead), and uses
+    /// these only to choose among the Euler triples of that rotation. The plugin's writes do not
+    /// mark the `Bone` changed (it would be every bone, every frame): `Changed<Transform>`
+    /// shows what IK moved.
     pub angles: Vec3,
     /// The rotation the plugin last wrote to the `Transform`: while the `Transform` still holds
     /// it, `angles` are used as they are instead of being recovered from the rotation.
@@ -166,6 +168,9 @@ pub use crate::solver::Priority as IkPriority;
 /// On a skeleton's root (the top entity of its hierarchy): the full-body solve may move and
 /// turn the whole skeleton, not only bend its bones.
 ///
+/// The root is the top of the whole hierarchy: keep the character at the top of its own (not
+/// parented under a level or a platform, which would be what moves).
+///
 /// With it, primary chains keep the feet planted while the hips drop and turn so the hands reach
 /// further. All chains of the skeleton are then solved as one problem, and the root's
 /// `Transform` is written back (blended by the largest chain weight). The root is pulled back
@@ -238,7 +243,11 @@ pub struct IkChain {
     #[doc(alias = "effector")]
     pub effector_offset: Vec3,
     /// Blend with the incoming (animated) pose: 0 leaves it, 1 is full IK. Clamped to `0..=1`
-    /// when used; NaN is reported as [`IkProblem::InvalidSettings`].
+    /// when used; NaN is reported as [`IkProblem::InvalidSettings`]. The incoming pose is what
+    /// the bones hold when IK starts the frame: under an animation that writes them every frame,
+    /// the animated pose; with nothing writing them, last frame's result, so a weight below 1
+    /// then closes a share of the remaining distance each frame (it fades in, and does not fade
+    /// out: lowering it leaves the pose where IK put it).
     pub weight: f32,
     /// Null-space pull towards the rest pose (0 disables it).
     pub rest_weight: f32,

@@ -1365,6 +1365,8 @@ pub(crate) fn write_back(
         {
             let written = Some(*transform);
             if motion.home != Some(home) || motion.written != written {
+                // The plugin's bookkeeping, like `Bone::written`: not a change to announce.
+                let motion = motion.bypass_change_detection();
                 motion.home = Some(home);
                 motion.written = written;
             }

@@ -557,8 +557,9 @@ pub struct BodySolver {
     blocks: Vec<Block>,
     /// `ancestors[b * len + j]`: joint `j` is block `b`'s joint or one of its ancestors.
     ancestors: Vec<bool>,
-    /// Joints whose world transform is needed, parents first.
+    /// Joints whose world transform is needed, parents first (and, per joint, whether it is).
     relevant: Vec<usize>,
+    needed: Vec<bool>,
     world: Vec<Affine3A>,
     /// World Euler axes of each relevant joint.
     axes: Vec<[Vec3A; 3]>,
@@ -928,7 +929,9 @@ impl BodySolver {
         // Ancestor tables and the joints forward kinematics needs.
         self.ancestors.clear();
         self.ancestors.resize(self.blocks.len() * len, false);
-        let mut needed = vec![false; len];
+        let mut needed = core::mem::take(&mut self.needed);
+        needed.clear();
+        needed.resize(len, false);
         for (b, block) in self.blocks.iter().enumerate() {
             let mut node = Some(block.joint);
             let mut depth = 0;
@@ -952,6 +955,7 @@ impl BodySolver {
         }
         self.relevant.clear();
         self.relevant.extend((0..len).filter(|&j| needed[j]));
+        self.needed = needed;
         let n = self.unknowns.len();
         self.jac.clear();
         self.jac.resize(row * n, 0.0);
