@@ -165,11 +165,17 @@ impl IkTarget {
 /// Priority of a chain's goal when several chains of one skeleton are solved together.
 pub use crate::solver::Priority as IkPriority;
 
-/// On a skeleton's root (the top entity of its hierarchy): the full-body solve may move and
-/// turn the whole skeleton, not only bend its bones.
-///
-/// The root is the top of the whole hierarchy: keep the character at the top of its own (not
-/// parented under a level or a platform, which would be what moves).
+/// Marks a character's root inside a larger hierarchy: the plugin's walks up from the bones stop
+/// here, so a character parented under a level entity, a vehicle or a moving platform is a
+/// skeleton of its own (solved in parallel with the others), and what a pin, root motion or a
+/// pinned chain moves is this entity, never its parent. Without it a skeleton is the whole
+/// hierarchy up to its top entity. [`IkRootMotion`] implies it.
+#[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
+#[reflect(Component, Debug, PartialEq, Default)]
+pub struct IkRoot;
+
+/// On a skeleton's root (its [`IkRoot`], or the top entity of its hierarchy): the full-body
+/// solve may move and turn the whole skeleton, not only bend its bones.
 ///
 /// With it, primary chains keep the feet planted while the hips drop and turn so the hands reach
 /// further. All chains of the skeleton are then solved as one problem, and the root's
@@ -178,6 +184,7 @@ pub use crate::solver::Priority as IkPriority;
 /// it, or whatever the game or an animation sets later), in the freedom the goals leave.
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
+#[require(IkRoot)]
 pub struct IkRootMotion {
     /// Gain of the pull back home per iteration (0: the root stays wherever IK moved it).
     pub return_weight: f32,
@@ -208,7 +215,8 @@ impl IkRootMotion {
 ///
 /// A pin is a primary goal (position and orientation) of the skeleton's full-body solve, and the
 /// skeleton's root may move and turn to keep it: a hand on a wall, a foot on a ledge. It acts
-/// only on skeletons that have at least one [`IkChain`]; it implies [`IkRootMotion`].
+/// only on skeletons that have at least one [`IkChain`]; it implies [`IkRootMotion`]. The root
+/// is the character's [`IkRoot`], or else the top of its hierarchy.
 #[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkPin;

@@ -16,8 +16,8 @@ use bevy::tasks::{ComputeTaskPool, TaskPool};
 use bevy::world_serialization::WorldAssetRoot;
 
 use crate::components::{
-    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPriority, IkProblem, IkProblemReported, IkRootMotion,
-    IkStatus, IkTarget,
+    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPriority, IkProblem, IkProblemReported, IkRoot,
+    IkRootMotion, IkStatus, IkTarget,
 };
 use crate::solver::{
     BodyError, BodyProblem, BodySettings, BodySolver, Chain, Goal, Joint, MAX_DEPTH, Method, PathError,
@@ -85,6 +85,11 @@ pub(crate) struct Solvers {
 #[derive(Debug, Default)]
 struct GroupJob {
     root: Option<Entity>,
+    /// World transform of the root's parent (identity at the top of a hierarchy): the skeleton's
+    /// placement before IK moves it.
+    base: Affine3A,
+    /// Why the base could not be read this frame (a NaN above the root), for every chain.
+    base_problem: Option<IkProblem>,
     skeleton: Skeleton,
     /// Entity of each skeleton joint.
     entities: Vec<Entity>,
@@ -398,7 +403,7 @@ fn joint_of(entity: Entity, transform: &Transform, bone: Option<&Bone>) -> Resul
 }
 
 type JointQuery<'w, 's> =
-    Query<'w, 's, (&'static Transform, Option<&'static ChildOf>, Option<&'static Bone>)>;
+    Query<'w, 's, (&'static Transform, Option<&'static ChildOf>, Option<&'static Bone>, Has<IkRoot>)>;
 
 /// Writes the ancestor line of `entity` into `line`: itself first, root last.
 fn ancestor_line(
@@ -411,7 +416,7 @@ fn ancestor_line(
     line.push(entity);
     let mut node = entity;
     loop {
-        let Ok((transform, parent, _)) = joints.get(node) else {
+        let Ok((transform, parent, _, _)) = joints.get(node) else {
             if node == entity {
                 return Err(IkProblem::MissingEntity { entity, role });
             }
@@ -438,18 +443,23 @@ fn ancestor_line(
     }
 }
 
-/// The top of `entity`'s hierarchy (the last ancestor with a `Transform`), without allocating.
+/// The root of `entity`'s skeleton: the nearest ancestor (or itself) with [`IkRoot`], else the
+/// top of its hierarchy (the last ancestor with a `Transform`), without allocating.
 fn root_of(entity: Entity, joints: &JointQuery, role: ChainRole) -> Result<Entity, IkProblem> {
-    let Ok((_, mut parent, _)) = joints.get(entity) else {
+    let Ok((_, mut parent, _, mut is_root)) = joints.get(entity) else {
         return Err(IkProblem::MissingEntity { entity, role });
     };
     let mut node = entity;
     for _ in 0..=MAX_DEPTH {
+        if is_root {
+            return Ok(node);
+        }
         match parent.map(ChildOf::parent) {
             Some(p) => match joints.get(p) {
-                Ok((_, next, _)) => {
+                Ok((_, next, _, root)) => {
                     node = p;
                     parent = next;
+                    is_root = root;
                 }
                 Err(_) => return Ok(node),
             },
@@ -462,7 +472,7 @@ fn root_of(entity: Entity, joints: &JointQuery, role: ChainRole) -> Result<Entit
 /// World transform of the entity at the head of `line` (root last), from current `Transform`s.
 fn world_of(line: &[Entity], joints: &JointQuery) -> Affine3A {
     line.iter().rev().fold(Affine3A::IDENTITY, |world, &e| {
-        joints.get(e).map_or(world, |(t, _, _)| world * t.compute_affine())
+        joints.get(e).map_or(world, |(t, _, _, _)| world * t.compute_affine())
     })
 }
 
@@ -489,6 +499,30 @@ impl GroupJob {
             job.gathered = None;
             job.outcome = None;
         }
+    }
+
+    /// Reads the world transform the skeleton hangs from: the root's parent's (a level or a
+    /// platform above an [`IkRoot`]), identity at the top of a hierarchy.
+    fn read_base(&mut self, joints: &JointQuery) {
+        self.base = Affine3A::IDENTITY;
+        self.base_problem = None;
+        let parent = self.root.and_then(|r| joints.get(r).ok()).and_then(|(_, parent, _, _)| parent);
+        if let Some(parent) = parent {
+            match ancestor_line(parent.parent(), joints, ChainRole::Start, &mut self.line) {
+                Ok(()) => {
+                    let base = world_of(&self.line, joints);
+                    if base.is_finite() {
+                        self.base = base;
+                    } else {
+                        self.base_problem = Some(IkProblem::NonFiniteTransform { entity: parent.parent() });
+                    }
+                }
+                // A parent without `Transform` is not part of the hierarchy.
+                Err(IkProblem::MissingEntity { .. }) => {}
+                Err(problem) => self.base_problem = Some(problem),
+            }
+        }
+        self.skeleton.placement = self.base;
     }
 
     /// Reads the root's `IkRootMotion` (if any) for this frame.
@@ -525,7 +559,7 @@ impl GroupJob {
             if let Some(&known) = self.index.get(&node) {
                 return Ok(Some(known));
             }
-            let Ok((transform, parent, bone)) = joints.get(node) else {
+            let Ok((transform, parent, bone, is_root)) = joints.get(node) else {
                 if node == entity {
                     return Err(IkProblem::MissingEntity { entity, role });
                 }
@@ -545,7 +579,8 @@ impl GroupJob {
                 stale: bone
                     .is_some_and(|b| b.angles != joint.angles || b.written != Some(transform.rotation)),
             });
-            match parent {
+            // An `IkRoot` is the top of its skeleton: what is above it is the skeleton's base.
+            match parent.filter(|_| !is_root) {
                 Some(p) => {
                     if self.line.len() > MAX_DEPTH {
                         return Err(IkProblem::HierarchyTooDeep);
@@ -580,8 +615,8 @@ impl GroupJob {
         ancestor_line(job.target, joints, ChainRole::Target, &mut self.line)?;
         let target_world = world_of(&self.line, joints);
         self.target_line.clear();
-        if self.line.last() == self.root.as_ref() {
-            self.target_line.extend_from_slice(&self.line);
+        if let Some(k) = self.root.and_then(|root| self.line.iter().position(|&e| e == root)) {
+            self.target_line.extend_from_slice(&self.line[..=k]);
         }
         let target = Vec3::from(target_world.translation);
         if !target.is_finite() {
@@ -633,12 +668,14 @@ pub(crate) struct GroupingChanges<'w, 's> {
     chains: Query<'w, 's, (), Changed<IkChain>>,
     targets: Query<'w, 's, (), Changed<IkTarget>>,
     pins: Query<'w, 's, (), Added<IkPin>>,
+    roots: Query<'w, 's, (), Added<IkRoot>>,
     parents: Query<'w, 's, (), Changed<ChildOf>>,
     disabled: Query<'w, 's, (), Added<Disabled>>,
     enabled: RemovedComponents<'w, 's, Disabled>,
     removed_chains: RemovedComponents<'w, 's, IkChain>,
     removed_targets: RemovedComponents<'w, 's, IkTarget>,
     removed_pins: RemovedComponents<'w, 's, IkPin>,
+    removed_roots: RemovedComponents<'w, 's, IkRoot>,
     removed_parents: RemovedComponents<'w, 's, ChildOf>,
     removed_transforms: RemovedComponents<'w, 's, Transform>,
 }
@@ -652,12 +689,14 @@ impl GroupingChanges<'_, '_> {
             | drained(&mut self.removed_chains)
             | drained(&mut self.removed_targets)
             | drained(&mut self.removed_pins)
+            | drained(&mut self.removed_roots)
             | drained(&mut self.removed_parents)
             | drained(&mut self.removed_transforms);
         removed
             || !self.chains.is_empty()
             || !self.targets.is_empty()
             || !self.pins.is_empty()
+            || !self.roots.is_empty()
             || !self.parents.is_empty()
             || !self.disabled.is_empty()
     }
@@ -674,7 +713,9 @@ fn drained<C: Component>(removed: &mut RemovedComponents<C>) -> bool {
 /// `Transform`, and has no parent with one.
 fn still_root(root: Option<Entity>, joints: &JointQuery) -> bool {
     match root.map(|root| joints.get(root)) {
-        Some(Ok((_, parent, _))) => parent.is_none_or(|p| joints.get(p.parent()).is_err()),
+        Some(Ok((_, parent, _, is_root))) => {
+            is_root || parent.is_none_or(|p| joints.get(p.parent()).is_err())
+        }
         _ => false,
     }
 }
@@ -877,8 +918,13 @@ impl GroupJob {
     /// then done by [`advance`](Self::advance), one chain or full-body set at a time.
     fn begin(&mut self, joints: &JointQuery) {
         self.clear_frame();
+        self.read_base(joints);
         let mut chains = core::mem::take(&mut self.chains);
         for job in &mut chains {
+            if let Some(problem) = self.base_problem {
+                job.outcome = Some(Err(problem));
+                continue;
+            }
             match self.gather(job, joints) {
                 Ok(gathered) => job.gathered = Some(gathered),
                 Err(problem) => job.outcome = Some(Err(problem)),
@@ -1068,8 +1114,9 @@ impl GroupJob {
             self.body.floating_root = true;
             root_weight = self.weights.iter().copied().fold(root_weight, f32::max);
             if let (Some(home), Some(root)) = (self.root_home, self.skeleton.joints().first()) {
-                // The placement that puts the root at home: home · local⁻¹.
-                self.body.root_home = Some(home.compute_affine() * root.local_transform().inverse());
+                // The placement that puts the root at home: base · home · local⁻¹.
+                self.body.root_home =
+                    Some(self.base * home.compute_affine() * root.local_transform().inverse());
                 settings.root_return = self.root_return.max(0.0);
             }
         }
@@ -1350,8 +1397,8 @@ pub(crate) fn write_back(
             }
         }
         // A pinned chain or root motion re-placed the skeleton: move its root.
-        if group.skeleton.placement != Affine3A::IDENTITY && !joints.is_empty() {
-            let root = group.skeleton.placement * joints[0].local_transform();
+        if group.skeleton.placement != group.base && !joints.is_empty() {
+            let root = group.base.inverse() * group.skeleton.placement * joints[0].local_transform();
             let new = Transform::from_matrix(Mat4::from(root));
             if let Some(Ok((mut transform, _))) = group.root.map(|r| transforms.get_mut(r))
                 && transform_is_finite(&new)

@@ -145,6 +145,85 @@ fn pinned_start_keeps_its_world_pose() {
 }
 
 #[test]
+fn characters_under_a_level_are_skeletons_of_their_own_with_ik_root() {
+    // Two characters under a moved and turned level entity, each root marked `IkRoot`: a pinned
+    // chain on one moves that character (never the level), the other reaches in world space, and
+    // they are two skeletons.
+    let mut app = test_app();
+    let level_at = Transform::from_xyz(3.0, 0.5, -2.0).with_rotation(Quat::from_rotation_y(0.7));
+    let level = app.world_mut().spawn(level_at).id();
+    let mut parts = Vec::new();
+    for x in [-1.0f32, 1.0] {
+        let (hips, left, right) = body(app.world_mut());
+        let root = app.world_mut().spawn((Transform::from_xyz(x, 0.0, 0.0), IkRoot, ChildOf(level))).id();
+        app.world_mut().entity_mut(hips).insert(ChildOf(root));
+        parts.push((root, hips, left, right));
+    }
+    app.update();
+    let world_of = |app: &App, e: Entity| *app.world().get::<GlobalTransform>(e).expect("global");
+    let (_, _, left_a, right_a) = parts[0];
+    let (root_b, hips_b, _, right_b) = parts[1];
+    let pinned_before = world_of(&app, left_a);
+    // A target near each character, in world space.
+    let near = |app: &App, e: Entity, d: Vec3| world_of(app, e).translation() + d;
+    let goal_a = near(&app, left_a, Vec3::new(0.3, -0.2, 0.3));
+    let goal_b = near(&app, right_b, Vec3::new(-0.15, 0.15, 0.25));
+    let target_a = app.world_mut().spawn((Transform::from_translation(goal_a), IkTarget::default())).id();
+    let target_b = app.world_mut().spawn((Transform::from_translation(goal_b), IkTarget::default())).id();
+    let pinned = app.world_mut().spawn(IkChain::new(left_a, right_a, target_a).with_epsilon(1e-4)).id();
+    let plain = app.world_mut().spawn(IkChain::new(hips_b, right_b, target_b).with_epsilon(1e-4)).id();
+    for _ in 0..3 {
+        app.update();
+    }
+    for (chain, end, goal) in [(pinned, right_a, goal_a), (plain, right_b, goal_b)] {
+        let status = app.world().get::<IkStatus>(chain).expect("status");
+        assert!(status.reached && status.problem.is_none(), "{status:?}");
+        let at = world_of(&app, end).translation();
+        assert!(at.distance(goal) <= 1.01e-4, "the end in world space: {at} vs {goal}");
+    }
+    assert_eq!(*app.world().get::<Transform>(level).expect("level"), level_at, "the level never moves");
+    let pinned_after = world_of(&app, left_a);
+    assert!(pinned_after.translation().distance(pinned_before.translation()) < 1e-4, "the pinned hand stays");
+    assert_eq!(
+        *app.world().get::<Transform>(root_b).expect("root"),
+        Transform::from_xyz(1.0, 0.0, 0.0),
+        "a plain chain does not move its character's root"
+    );
+    let _ = hips_b;
+}
+
+#[test]
+fn root_motion_under_a_level_moves_the_character_not_the_level() {
+    // `IkRootMotion` (which implies `IkRoot`) on a character under a turned level: the hips may
+    // move to bring a far target in reach; the root's new local Transform keeps it under the
+    // level.
+    let mut app = test_app();
+    let level_at = Transform::from_xyz(-2.0, 0.3, 1.0).with_rotation(Quat::from_rotation_y(-1.1));
+    let level = app.world_mut().spawn(level_at).id();
+    let (hips, _, right) = body(app.world_mut());
+    let home = Transform::from_xyz(0.5, 0.0, 0.0);
+    let root = app.world_mut().spawn((home, IkRootMotion::default(), ChildOf(level))).id();
+    app.world_mut().entity_mut(hips).insert(ChildOf(root));
+    app.update();
+    let hand = app.world().get::<GlobalTransform>(right).expect("hand").translation();
+    // Beyond the arm's and spine's reach from where the character stands: the root must move.
+    let goal = hand + level_at.rotation * Vec3::new(0.9, 0.0, 0.0);
+    let target = app.world_mut().spawn((Transform::from_translation(goal), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(hips, right, target).with_epsilon(1e-4)).id();
+    for _ in 0..5 {
+        app.update();
+    }
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.reached && status.problem.is_none(), "{status:?}");
+    let at = app.world().get::<GlobalTransform>(right).expect("hand").translation();
+    assert!(at.distance(goal) <= 1.01e-4, "the hand at the target: {at} vs {goal}");
+    assert_eq!(*app.world().get::<Transform>(level).expect("level"), level_at, "the level never moves");
+    let moved = app.world().get::<Transform>(root).expect("root").translation;
+    assert!(moved.distance(home.translation) > 0.1, "the character's root moved: {moved}");
+    assert_eq!(app.world().get::<ChildOf>(root).map(ChildOf::parent), Some(level), "still under the level");
+}
+
+#[test]
 fn a_chain_at_its_target_does_not_touch_transforms() {
     let mut app = test_app();
     let (hips, _, right) = body(app.world_mut());
