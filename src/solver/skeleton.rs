@@ -236,11 +236,12 @@ impl Skeleton {
         if !self.is_ancestor_or_self(start, node) {
             return false;
         }
+        // Walking up from `node` to `start`, every joint is below the start: it is on the path
+        // when it is also above the end.
         let mut at = Some(node);
         for _ in 0..=self.joints.len() {
             let Some(i) = at else { return false };
-            let on_path = self.is_ancestor_or_self(i, end) && self.is_ancestor_or_self(start, i);
-            if on_path && !self.joints[i].dof.is_none() {
+            if !self.joints[i].dof.is_none() && self.is_ancestor_or_self(i, end) {
                 return true;
             }
             if i == start {
