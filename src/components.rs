@@ -182,6 +182,14 @@ pub struct IkRoot;
 /// `Transform` is written back (blended by the largest chain weight). The root is pulled back
 /// towards where the game last put it (its *home*: the `Transform` it had before IK first moved
 /// it, or whatever the game or an animation sets later), in the freedom the goals leave.
+///
+/// The game's moves and IK's offset share this `Transform`: a game that sets it outright each
+/// frame (a path, an animation) gives a new home each time, but a character controller that
+/// moves it by increments (`translation += velocity * dt`) would start every move from where IK
+/// put it, and the offset would become part of home. Move a parent entity instead and put
+/// `IkRootMotion` on the model's root below it: IK's offset then lives in the model root's
+/// local `Transform`, which the controller never touches (the parent is the skeleton's base,
+/// like a level above an [`IkRoot`]).
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 #[require(IkRoot)]

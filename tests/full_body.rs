@@ -517,3 +517,42 @@ fn bad_input_is_an_error_value() {
     );
     assert!(BodyError::NoGoals.to_string().contains("no goal"), "errors explain themselves");
 }
+
+#[test]
+fn a_floating_root_goes_home_in_the_freedom_the_goals_leave() {
+    // The root starts 0.35 m and 0.3 rad away from its home with a hand goal that the arm
+    // meets from home: the root's way home is a task below the goal, so over a few solves (a
+    // few frames, `settle_iterations` each) the root gets home and the hand stays on its
+    // target (measured: 5.6 mm after the first solve, 1.3 mm from the second on, 0.04° turn).
+    // Before, the pull was a projected gradient, which the hand goal cancelled almost entirely:
+    // the root stayed 73 mm away, turned 1.2°.
+    let (mut skeleton, index) = humanoid();
+    let (spine, hand) = (index("Spine"), index("RightHand"));
+    let home = skeleton.placement;
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, spine, hand).expect("connected");
+    problem.floating_root = true;
+    problem.root_home = Some(home);
+    let target = position(&skeleton, hand) + Vec3::new(0.05, 0.1, 0.1);
+    problem.goals.push(Goal::position(hand, target));
+    skeleton.placement =
+        Affine3A::from_rotation_translation(Quat::from_rotation_y(0.3), Vec3::new(0.25, -0.1, 0.22)) * home;
+    let mut solver = BodySolver::new();
+    let settings = BodySettings::default();
+    let mut offsets = Vec::new();
+    for _ in 0..10 {
+        let report = solver.solve(&mut skeleton, &problem, &settings).expect("valid");
+        assert!(report.goals[0].reached, "the hand stays on its target: {report:?}");
+        let off = skeleton.placement.translation.distance(home.translation);
+        offsets.push(off);
+    }
+    let (_, turn, _) = (home.inverse() * skeleton.placement).to_scale_rotation_translation();
+    println!(
+        "floating root on its way home: offset per solve {offsets:?} m, turned {:.3}° at the end",
+        turn.angle_between(Quat::IDENTITY).to_degrees()
+    );
+    assert!(offsets[0] < 0.02, "the first solve takes the root most of the way: {offsets:?}");
+    assert!(*offsets.last().expect("ten") < 3e-3, "the root got home: {offsets:?}");
+    assert!(turn.angle_between(Quat::IDENTITY) < 0.01, "and turned back");
+    assert!(within_limits(&skeleton), "limits hold");
+}

@@ -854,3 +854,65 @@ fn a_pin_without_transform_takes_hold_when_it_gets_one() {
         assert!(now.distance(before) < 1e-4, "frame {frame}: the pin moved by {}", now.distance(before));
     }
 }
+
+#[test]
+fn root_motion_below_a_controller_that_moves_by_increments_returns_home() {
+    // A character controller moves its entity by increments (`translation += v·dt`) every frame;
+    // the model's root below it has `IkRootMotion`. IK's offset lives in the model root's local
+    // Transform, which the controller never touches: the controller's moves never absorb it, and
+    // once the target is easy to reach again the root goes back to its home under the controller.
+    let mut app = test_app();
+    let controller = app.world_mut().spawn(Transform::default()).id();
+    let (hips, _, right) = body(app.world_mut());
+    let root =
+        app.world_mut().spawn((Transform::default(), IkRootMotion::default(), ChildOf(controller))).id();
+    app.world_mut().entity_mut(hips).insert(ChildOf(root));
+    app.update();
+    let hand = app.world().get::<GlobalTransform>(right).expect("hand").translation();
+    // Under the controller, so it walks along; beyond the arm's and spine's reach.
+    let target = app
+        .world_mut()
+        .spawn((
+            Transform::from_translation(hand + Vec3::new(0.9, 0.0, 0.0)),
+            IkTarget::default(),
+            ChildOf(controller),
+        ))
+        .id();
+    let chain = app.world_mut().spawn(IkChain::new(hips, right, target).with_epsilon(1e-4)).id();
+    let step = Vec3::new(0.0, 0.0, 0.02);
+    // Where the controller's own moves alone put it (summed like the controller sums them).
+    let mut walked = Vec3::ZERO;
+    let mut walk = |app: &mut App, frames: usize| {
+        for _ in 0..frames {
+            app.world_mut().get_mut::<Transform>(controller).expect("controller").translation += step;
+            walked += step;
+            app.update();
+        }
+        walked
+    };
+    let walked_far = walk(&mut app, 20);
+    let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+    assert!(status.reached && status.problem.is_none(), "far target reached while walking: {status:?}");
+    let offset = app.world().get::<Transform>(root).expect("root").translation;
+    assert!(offset.length() > 0.1, "the model root moved under the controller: {offset}");
+    assert_eq!(
+        app.world().get::<Transform>(controller).expect("controller").translation,
+        walked_far,
+        "IK never writes the controller"
+    );
+    // The target comes back to where the hand hangs: nothing needs the root away from home.
+    app.world_mut().get_mut::<Transform>(target).expect("target").translation = hand;
+    let walked_all = walk(&mut app, 40);
+    let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+    assert!(status.reached, "{status:?}");
+    let back = app.world().get::<Transform>(root).expect("root").translation;
+    println!(
+        "model root offset under the controller: {offset} while reaching far, {back} after 40 frames near"
+    );
+    assert!(back.length() < 1e-2, "the model root went back home under the controller: {back}");
+    assert_eq!(
+        app.world().get::<Transform>(controller).expect("controller").translation,
+        walked_all,
+        "the controller's own moves are all that moved it"
+    );
+}

@@ -201,8 +201,9 @@ pub struct BodyProblem {
     /// move the body.
     pub floating_root: bool,
     /// Where a floating root would rather be (a placement): with
-    /// [`BodySettings::root_return`] the placement is pulled back towards it in the null space
-    /// of every goal, so the hips do not wander off when the goals leave them free.
+    /// [`BodySettings::root_return`] the placement goes back towards it in the freedom every
+    /// goal leaves (a task of its own below them), so the hips do not wander off when the
+    /// goals leave them free.
     pub root_home: Option<Affine3A>,
 }
 
@@ -331,8 +332,10 @@ pub struct BodySettings {
     pub settle_iterations: u32,
     /// Mobility of the floating root relative to a joint (its inverse stiffness).
     pub root_weight: f32,
-    /// Gain of the pull of a floating root back to [`BodyProblem::root_home`], per iteration,
-    /// in the null space of every goal (like [`rest_weight`](Self::rest_weight) for angles).
+    /// Gain of the pull of a floating root back to [`BodyProblem::root_home`]: each iteration
+    /// the root aims to close this fraction of its way home, as a task below every goal (the
+    /// joints move to keep the goals while the root goes). Settled when its motion over the
+    /// gain is below a thousandth of the reach, near home or where the goals hold it.
     pub root_return: f32,
     /// Whether joint limits are enforced.
     pub use_limits: bool,
@@ -591,6 +594,10 @@ const STALL_FACTOR: f64 = 0.999;
 /// Largest angle change of the null-space levels (poles, rest pull) below which they count
 /// as settled, radians.
 const NULL_SETTLED: f64 = 1e-3;
+/// Damping of the root's way home, relative to the root's mobility: a direction the goals
+/// leave the root only at a large cost in joint motion (near straight legs, say) gets a
+/// bounded share of it rather than a large swing of the joints.
+const HOME_DAMPING: f64 = 0.01;
 /// Failed steps cut the rest-pose and root-home pulls' factor down to about this (five cuts).
 const MIN_PULL: f64 = 1e-3;
 /// Largest orientation error one iteration aims to remove, radians.
@@ -1163,7 +1170,8 @@ impl BodySolver {
 
     /// One task-priority damped least-squares step into `delta`, with the null-space levels
     /// when `pulls` is given (the factor of the rest-pose and root-home pulls). Returns the
-    /// largest angle change due to the null-space levels (poles, rest pull), or `None` if
+    /// largest angle change due to the null-space levels (poles, rest pull; for the root's way
+    /// home, its motion over the gain), or `None` if
     /// nothing can move.
     fn step(
         &mut self,
@@ -1254,13 +1262,36 @@ impl BodySolver {
             null_largest = self.tmp.iter().zip(&self.active).fold(0.0, |m, (t, w)| m.max((t * w).abs()));
         }
         if let Some(pull) = pulls.filter(|_| settings.rest_weight > 0.0 || home.is_some()) {
-            // z = −β·θ (and the root's way home) projected onto the null space of every row:
-            // z − W·Jᵀ·(J·W·Jᵀ)⁻¹·J·z.
+            // Both pulls live in the null space of every row, which needs K⁻¹ (factored once).
+            let factored = self.factor_gram(rows);
             let beta = f64::from(settings.rest_weight) * pull;
-            // The root's way home: translation in units of the reach, rotation as a vector
-            // about the root pivot, both scaled by the return gain.
-            let (home_t, home_r) = home.map_or((Vec3::ZERO, Vec3::ZERO), |h| {
-                let gain = settings.root_return;
+            // The root motion the rest pull brings with it (its projection keeps the goals by
+            // moving the root too), which the way home then takes into account.
+            let mut rest_root = [0.0f64; 6];
+            if beta > 0.0 {
+                // z = −β·θ projected onto the null space of every row: z − W·Jᵀ·K⁻¹·J·z.
+                self.tmp.clear();
+                for (k, u) in self.unknowns.iter().enumerate() {
+                    let z = if u.axis < 3 && self.active[k] > 0.0 {
+                        -beta * f64::from(joints[u.joint as usize].angles[u.axis as usize])
+                    } else {
+                        0.0
+                    };
+                    self.tmp.push(z);
+                }
+                self.project_tmp(rows, factored);
+                for ((d, p), u) in self.delta.iter_mut().zip(&self.tmp).zip(&self.unknowns) {
+                    *d += p;
+                    null_largest = null_largest.max(p.abs());
+                    if u.axis >= 3 {
+                        rest_root[usize::from(u.axis - 3)] = *p;
+                    }
+                }
+            }
+            if let Some(h) = home {
+                // The root's way home: translation in units of the reach, rotation as a vector
+                // about the root pivot, both scaled by the return gain.
+                let gain = settings.root_return * pull as f32;
                 let current = skeleton.placement;
                 let pivot = self.world.first().map_or(Vec3A::ZERO, |w| w.translation);
                 // Where the pivot would be at home, and the turn from now to home.
@@ -1271,23 +1302,20 @@ impl BodySolver {
                 if turn.w < 0.0 {
                     turn = -turn;
                 }
-                let gain = gain * pull as f32;
-                (Vec3::from(home_pivot - pivot) * (gain / reach), turn.to_scaled_axis() * gain)
-            });
-            self.tmp.clear();
-            for (k, u) in self.unknowns.iter().enumerate() {
-                let z = match u.axis {
-                    _ if self.active[k] <= 0.0 => 0.0,
-                    0..3 => -beta * f64::from(joints[u.joint as usize].angles[u.axis as usize]),
-                    3..6 => f64::from(home_t[(u.axis - 3) as usize]),
-                    _ => f64::from(home_r[(u.axis - 6) as usize]),
-                };
-                self.tmp.push(z);
-            }
-            self.project_tmp(rows);
-            for (d, p) in self.delta.iter_mut().zip(&self.tmp) {
-                *d += p;
-                null_largest = null_largest.max(p.abs());
+                let (t, r) = (Vec3::from(home_pivot - pivot) * (gain / reach), turn.to_scaled_axis() * gain);
+                let mut way = [0.0f64; 6];
+                for (i, w) in way.iter_mut().enumerate() {
+                    let aim = if i < 3 { t[i] } else { r[i - 3] };
+                    *w = f64::from(aim) - rest_root[i];
+                }
+                // The root's own motion over the gain: about the offset still to close, times
+                // the share of the way the goals let it go. Settled near home, and where the
+                // goals hold the root (a creep of a fraction of the way per iteration is not
+                // worth iterating for).
+                let root_motion = self.home_step(rows, factored, &way);
+                if gain > 0.0 {
+                    null_largest = null_largest.max(root_motion / f64::from(gain));
+                }
             }
         }
         let mut largest = 0.0f64;
@@ -1402,23 +1430,31 @@ impl BodySolver {
         Some(())
     }
 
-    /// Projects `tmp` (a joint-space motion `z`) in place onto the null space of rows
-    /// `0..rows`: `z − W·Jᵀ·(J·W·Jᵀ)⁻¹·J·z`, with `K` from [`gram_all`](Self::gram_all).
-    /// Returns `false` (and zeroes `tmp`) if the system is singular.
-    fn project_tmp(&mut self, rows: usize) -> bool {
-        let n = self.unknowns.len();
-        if rows == 0 {
-            return true;
-        }
+    /// Factors the Gram matrix of rows `0..rows` (regularised) into `prev` for
+    /// [`project_tmp`](Self::project_tmp) and [`home_step`](Self::home_step). Returns `false`
+    /// if it is singular (then nothing is projected: the null space is taken as empty).
+    fn factor_gram(&mut self, rows: usize) -> bool {
         self.prev.clear();
         self.prev.extend_from_slice(&self.k[..rows * rows]);
         let mu = regulariser(&self.prev, rows);
         for i in 0..rows {
             self.prev[i * rows + i] += mu;
         }
-        if !cholesky_in_place(&mut self.prev, rows) {
+        cholesky_in_place(&mut self.prev, rows)
+    }
+
+    /// Projects `tmp` (a joint-space motion `z`) in place onto the null space of rows
+    /// `0..rows`: `z − W·Jᵀ·(J·W·Jᵀ)⁻¹·J·z`, with the factor from
+    /// [`factor_gram`](Self::factor_gram) (`factored`: whether it succeeded; if not, `tmp` is
+    /// zeroed).
+    fn project_tmp(&mut self, rows: usize, factored: bool) {
+        let n = self.unknowns.len();
+        if rows == 0 {
+            return;
+        }
+        if !factored {
             self.tmp.iter_mut().for_each(|z| *z = 0.0);
-            return false;
+            return;
         }
         self.col.clear();
         for r in 0..rows {
@@ -1431,7 +1467,74 @@ impl BodySolver {
                 *z -= wj * y;
             }
         }
-        true
+    }
+
+    /// The floating root's way home as a task of its own below every row (task priority, not
+    /// a projected gradient: a projected pull on the root alone is almost all cancelled,
+    /// because a root move shifts every goal by as much and the goals' correction takes the
+    /// root back): the least `W⁻¹`-norm motion in the null space of rows `0..rows` whose root
+    /// part comes closest to `way` (the six root unknowns), damped where the goals hold the
+    /// root. Adds it to `delta` and returns the largest change of the root's own unknowns
+    /// (reach units and radians): how far the root gets on its way, not the joints' share.
+    ///
+    /// With `N = P·W` the weighted null-space projector (`P = I − W·Jᵀ·K⁻¹·J`) and `S` the
+    /// selection of the root unknowns: `Δ = N·Sᵀ·(S·N·Sᵀ + μ·I)⁻¹·way`, where
+    /// `S·N·Sᵀ = W_root − Bᵀ·K⁻¹·B` for `B` the columns of `J·W` at the root unknowns (6×6).
+    fn home_step(&mut self, rows: usize, factored: bool, way: &[f64; 6]) -> f64 {
+        let n = self.unknowns.len();
+        let mut root = [usize::MAX; 6];
+        for (k, u) in self.unknowns.iter().enumerate() {
+            if u.axis >= 3 && self.active[k] > 0.0 {
+                root[usize::from(u.axis - 3)] = k;
+            }
+        }
+        if root.contains(&usize::MAX) || (rows > 0 && !factored) {
+            return 0.0;
+        }
+        // X = K⁻¹·B, column by column (rows × 6, column major in `x`).
+        self.x.clear();
+        for &k in &root {
+            let start = self.x.len();
+            self.x.extend((0..rows).map(|r| self.wjac[r * n + k]));
+            cholesky_solve(&self.prev, rows, &mut self.x[start..]);
+        }
+        // M = S·N·Sᵀ + μ·I: W_root − Bᵀ·X, damped by `HOME_DAMPING` times the root's mobility
+        // (so a root the goals hold gets a bounded, small motion).
+        let mut m = [0.0f64; 36];
+        let mut mobility = 0.0f64;
+        for (i, &ki) in root.iter().enumerate() {
+            mobility = mobility.max(self.active[ki]);
+            for (j, _) in root.iter().enumerate() {
+                let bx: f64 = (0..rows).map(|r| self.wjac[r * n + ki] * self.x[j * rows + r]).sum();
+                m[i * 6 + j] = if i == j { self.active[ki] } else { 0.0 } - bx;
+            }
+        }
+        for i in 0..6 {
+            m[i * 6 + i] += HOME_DAMPING * mobility;
+        }
+        if !cholesky_in_place(&mut m, 6) {
+            return 0.0;
+        }
+        let mut y = *way;
+        cholesky_solve(&m, 6, &mut y);
+        // Δ = W·Sᵀ·y − W·Jᵀ·(X·y).
+        self.col.clear();
+        self.col.extend((0..rows).map(|r| (0..6).map(|j| self.x[j * rows + r] * y[j]).sum::<f64>()));
+        self.tmp.clear();
+        self.tmp.resize(n, 0.0);
+        for (j, &k) in root.iter().enumerate() {
+            self.tmp[k] = self.active[k] * y[j];
+        }
+        for r in 0..rows {
+            let c = self.col[r];
+            for (t, wj) in self.tmp.iter_mut().zip(&self.wjac[r * n..(r + 1) * n]) {
+                *t -= wj * c;
+            }
+        }
+        for (d, t) in self.delta.iter_mut().zip(&self.tmp) {
+            *d += t;
+        }
+        root.iter().fold(0.0f64, |m, &k| m.max(self.tmp[k].abs()))
     }
 
     /// Adds `delta` to the angles (clamped) and to the floating root.
