@@ -520,7 +520,8 @@ pub enum IkProblem {
         /// The bone.
         bone: Entity,
     },
-    /// A joint's `Transform` has a NaN or infinite value.
+    /// A joint's `Transform` has a NaN or infinite value, or a zero scale where a frame must
+    /// be inverted.
     NonFiniteTransform {
         /// The joint.
         entity: Entity,
@@ -566,7 +567,10 @@ impl fmt::Display for IkProblem {
                 write!(f, "bone {bone} has a rest, frame or rotation that is a zero or non-finite quaternion")
             }
             Self::NonFiniteTransform { entity } => {
-                write!(f, "entity {entity} has a NaN or infinite Transform")
+                write!(
+                    f,
+                    "entity {entity} has a NaN or infinite Transform (or a zero scale that must be inverted)"
+                )
             }
             Self::UnknownBoneName { role } => {
                 write!(f, "the character has no bone with the {role:?} name of the IkChainByName")

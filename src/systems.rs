@@ -898,6 +898,9 @@ fn body_problem(error: BodyError, entities: &[Entity]) -> IkProblem {
         BodyError::TooDeep { .. } => IkProblem::HierarchyTooDeep,
         BodyError::NonFiniteJoint { joint } => IkProblem::NonFiniteTransform { entity: entity(joint) },
         BodyError::NonFinitePlacement => IkProblem::NonFiniteTransform { entity: entity(0) },
+        BodyError::SingularScale { joint } => {
+            IkProblem::NonFiniteTransform { entity: entity(joint.unwrap_or(0)) }
+        }
         BodyError::InvalidLimits { joint, .. } => IkProblem::InvalidLimits { bone: entity(joint) },
         BodyError::InvalidStiffness { joint, .. } => IkProblem::InvalidStiffness { bone: entity(joint) },
         BodyError::InvalidSettings(what) => IkProblem::InvalidSettings(what),

@@ -384,6 +384,10 @@ fn pole_hints_set_the_bend_plane() {
             let report = solver.solve(&mut skeleton, &problem, &BodySettings::default()).expect("valid");
             assert!(report.reached, "target {target} reached with pole {pole:?}: {report:?}");
             assert!(within_limits(&skeleton), "limits hold");
+            // The hand's own angles move neither its origin (the goal) nor the elbow (the pole):
+            // nothing turns them. Before, the pole's rows gave them columns and twisted the wrist.
+            let wrist = skeleton.joints()[hand].angles;
+            assert!(wrist.abs().max_element() < 1e-6, "the wrist stays: {wrist} with pole {pole:?}");
             bends.push((
                 pole,
                 pole.map(|p| bend_angle(&skeleton, hand, p)),
@@ -397,7 +401,7 @@ fn pole_hints_set_the_bend_plane() {
             "target {target}: elbow {down:.1}° from the low pole, {up:.1}° from the high pole; elbows {:.3} m apart",
             elbow_down.distance(elbow_up)
         );
-        assert!(down < 20.0 && up < 20.0, "the elbow points at its pole ({down:.1}°, {up:.1}°)");
+        assert!(down < 1.0 && up < 1.0, "the elbow points at its pole ({down:.1}°, {up:.1}°)");
         assert!(elbow_down.distance(elbow_up) > 0.05, "different poles, different bend planes");
     }
 }
@@ -450,6 +454,10 @@ fn bad_input_is_an_error_value() {
         Goal { weight: -1.0, ..Goal::position(hand, Vec3::ONE) },
         Goal::look_at(hand, Vec3::ZERO, Vec3::ONE),
         Goal { weight: 0.0, ..Goal::position(hand, Vec3::ONE) },
+        // A zero orientation, and a look-at with no weight (its rows would be empty, and it
+        // could never count as reached).
+        Goal::position(hand, Vec3::ONE).with_orientation(Quat::from_xyzw(0.0, 0.0, 0.0, 0.0), 1.0),
+        Goal { weight: 0.0, ..Goal::look_at(hand, Vec3::X, Vec3::ONE) }.with_orientation(Quat::IDENTITY, 1.0),
     ];
     for (k, goal) in goals.into_iter().enumerate() {
         p.goals[0] = goal;
@@ -477,6 +485,28 @@ fn bad_input_is_an_error_value() {
     let mut bad = skeleton.clone();
     bad.joints_mut()[hand].translation.x = f32::INFINITY;
     assert!(matches!(solver.solve(&mut bad, &p, &settings), Err(BodyError::NonFiniteJoint { .. })), "inf");
+    // A zero scale collapses the frames below it (and the placement's cannot be inverted).
+    let mut bad = skeleton.clone();
+    bad.joints_mut()[hand - 1].scale = Vec3::new(1.0, 0.0, 1.0);
+    assert_eq!(
+        solver.solve(&mut bad, &p, &settings).err(),
+        Some(BodyError::SingularScale { joint: Some(hand - 1) }),
+        "zero scale"
+    );
+    let mut bad = skeleton.clone();
+    bad.placement = Affine3A::from_scale(Vec3::new(0.0, 1.0, 1.0));
+    assert_eq!(
+        solver.solve(&mut bad, &p, &settings).err(),
+        Some(BodyError::SingularScale { joint: None }),
+        "placement"
+    );
+    // A pole with a negative weight (counted after the goals).
+    let negative = p.clone().with_pole(PoleHint::new(hand, Vec3::ONE).with_weight(-1.0));
+    assert_eq!(
+        solver.solve(&mut skeleton, &negative, &settings).err(),
+        Some(BodyError::InvalidGoal { goal: 1 }),
+        "pole weight"
+    );
     let nothing = BodyProblem::new(&skeleton).with_goal(Goal::position(hand, Vec3::ONE));
     assert_eq!(
         solver.solve(&mut skeleton, &nothing, &settings).err(),
@@ -555,4 +585,38 @@ fn a_floating_root_goes_home_in_the_freedom_the_goals_leave() {
     assert!(*offsets.last().expect("ten") < 3e-3, "the root got home: {offsets:?}");
     assert!(turn.angle_between(Quat::IDENTITY) < 0.01, "and turned back");
     assert!(within_limits(&skeleton), "limits hold");
+}
+
+#[test]
+fn mirrored_and_non_uniformly_scaled_frames_solve() {
+    // The skeleton placed through a mirroring frame (a glTF node with scale −1) and through a
+    // non-uniform scale: the Euler axes turn the other way below a mirror, and a non-uniform
+    // frame needs the general column L·(a × L⁻¹·(p − pivot)). FK targets: reachable.
+    let mut rng = Rng(11);
+    for (name, frame) in [
+        ("mirrored", Affine3A::from_scale(Vec3::new(-1.0, 1.0, 1.0))),
+        ("non-uniform", Affine3A::from_scale(Vec3::new(1.3, 0.8, 1.1))),
+        ("mirrored, ×0.01", Affine3A::from_scale(Vec3::new(0.01, 0.01, -0.01))),
+    ] {
+        let (mut skeleton, problem, [_, left, right]) = two_hands();
+        skeleton.placement = frame * skeleton.placement;
+        let mut solver = BodySolver::new();
+        let movable = problem.movable.clone();
+        let mut reached = 0;
+        let cases = 50;
+        for _ in 0..cases {
+            random_pose(&mut skeleton, &movable, &mut rng);
+            let goals = [left, right].map(|h| position(&skeleton, h));
+            rest_pose(&mut skeleton);
+            let mut p = problem.clone();
+            for (&h, &g) in [left, right].iter().zip(&goals) {
+                p.goals.push(Goal::position(h, g));
+            }
+            let report = solver.solve(&mut skeleton, &p, &BodySettings::default()).expect("valid");
+            reached += usize::from(report.reached);
+            assert!(within_limits(&skeleton), "{name}: limits hold");
+        }
+        println!("{name} frame: {reached} of {cases} two-hand FK targets reached");
+        assert!(reached * 100 >= cases * 90, "{name}: only {reached} of {cases} reached");
+    }
 }

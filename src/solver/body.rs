@@ -37,11 +37,11 @@
 
 use core::fmt;
 
-use glam::{Affine3A, Quat, Vec3, Vec3A};
+use glam::{Affine3A, Mat3A, Quat, Vec3, Vec3A};
 
 use super::linalg::{cholesky_in_place, cholesky_solve};
 use super::skeleton::{PathError, Skeleton, find_path};
-use super::solve::{SolveSettings, StopReason, Tolerance};
+use super::solve::{SolveSettings, StopReason, Tolerance, random_angle};
 
 /// Which goals win when not all can be met.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -451,8 +451,10 @@ pub enum BodyError {
         goal: usize,
     },
     /// A goal has a non-finite offset, a negative or non-finite weight, a zero or non-finite
-    /// look-at axis, or nothing to solve (no positive position weight and no weighted
-    /// orientation).
+    /// look-at axis (or a look-at with weight 0, whose rows would be empty), a zero
+    /// orientation quaternion, or nothing to solve (no positive position weight and no weighted
+    /// orientation); or a pole hint has a negative or non-finite weight (poles count after the
+    /// goals).
     InvalidGoal {
         /// Index of the goal.
         goal: usize,
@@ -470,6 +472,12 @@ pub enum BodyError {
     },
     /// The skeleton's placement is not finite.
     NonFinitePlacement,
+    /// A joint's scale (or the placement's, `None`) has a zero: the frames below it collapse
+    /// and cannot be inverted.
+    SingularScale {
+        /// The joint index, `None` for the placement.
+        joint: Option<usize>,
+    },
     /// A free angle of a movable joint has `min > max`, a NaN limit, or `min = +∞` or
     /// `max = −∞` (no angle at all).
     InvalidLimits {
@@ -499,13 +507,15 @@ impl fmt::Display for BodyError {
             Self::NonFiniteTarget { goal } => write!(f, "the target of goal {goal} is NaN or infinite"),
             Self::InvalidGoal { goal } => write!(
                 f,
-                "goal {goal} has a non-finite offset, a negative or non-finite weight, a zero look-at axis, or nothing to solve"
+                "goal {goal} has a non-finite offset, a negative or non-finite weight, a zero look-at axis or one with no weight, a zero orientation, or nothing to solve (poles count after the goals)"
             ),
             Self::TooDeep { joint } => {
                 write!(f, "joint {joint} is too deep in the hierarchy (or in a cycle)")
             }
             Self::NonFiniteJoint { joint } => write!(f, "joint {joint} has a NaN or infinite transform"),
             Self::NonFinitePlacement => write!(f, "the skeleton's placement is NaN or infinite"),
+            Self::SingularScale { joint: Some(joint) } => write!(f, "joint {joint} has a zero scale"),
+            Self::SingularScale { joint: None } => write!(f, "the skeleton's placement has a zero scale"),
             Self::InvalidLimits { joint, axis } => {
                 write!(
                     f,
@@ -564,8 +574,11 @@ pub struct BodySolver {
     relevant: Vec<usize>,
     needed: Vec<bool>,
     world: Vec<Affine3A>,
-    /// World Euler axes of each relevant joint.
+    /// World Euler axes of each relevant joint (the angular velocity of a unit rate).
     axes: Vec<[Vec3A; 3]>,
+    /// The frame of each relevant joint whose axes live in a frame that is not a similarity
+    /// (non-uniform scale above it): position columns then take the general form.
+    general: Vec<Option<GeneralFrame>>,
     /// Row-major Jacobian, rows × unknowns.
     jac: Vec<f64>,
     err: Vec<f64>,
@@ -587,6 +600,27 @@ pub struct BodySolver {
     best_angles: Vec<Vec3>,
     accepted_angles: Vec<Vec3>,
     goal_reports: Vec<GoalReport>,
+}
+
+/// The linear map of a joint's axis frame (its parent's world frame) when it is not a
+/// similarity, its inverse, and the joint's Euler axes in it.
+#[derive(Clone, Copy, Debug)]
+struct GeneralFrame {
+    lin: Mat3A,
+    inverse: Mat3A,
+    axes: [Vec3A; 3],
+}
+
+/// Whether `m` is a rotation (or mirroring) times a uniform scale.
+fn is_similarity(m: Mat3A) -> bool {
+    let (x, y, z) = (m.x_axis, m.y_axis, m.z_axis);
+    let s2 = x.length_squared();
+    let tol = 1e-5 * s2;
+    (y.length_squared() - s2).abs() <= tol
+        && (z.length_squared() - s2).abs() <= tol
+        && x.dot(y).abs() <= tol
+        && x.dot(z).abs() <= tol
+        && y.dot(z).abs() <= tol
 }
 
 const LIMIT_TOLERANCE: f32 = 1e-6;
@@ -783,7 +817,18 @@ impl BodySolver {
                 j.angles = *b;
             }
             self.forward(skeleton);
-            self.rows(skeleton, problem, reach, &tolerances, settings);
+            let restored = self.rows(skeleton, problem, reach, &tolerances, settings);
+            if settings.record_errors {
+                // The history ends at the errors of the pose returned.
+                if let Some(last) = errors.last_mut() {
+                    *last = restored.worst as f32;
+                }
+                let goals = self.goal_reports.len();
+                let from = goal_errors.len().saturating_sub(goals);
+                for (e, g) in goal_errors[from..].iter_mut().zip(&self.goal_reports) {
+                    *e = g.error;
+                }
+            }
         }
         let reached = self.goal_reports.iter().all(|g| g.reached);
         Ok(BodyReport {
@@ -818,9 +863,7 @@ impl BodySolver {
             let t = (z >> 40) as f32 / (1u64 << 24) as f32;
             let j = &mut joints[u.joint as usize];
             let axis = u.axis as usize;
-            let lo = j.min[axis].max(-core::f32::consts::PI);
-            let hi = j.max[axis].min(core::f32::consts::PI);
-            j.angles[axis] = if lo <= hi { lo + (hi - lo) * t } else { j.min[axis] };
+            j.angles[axis] = random_angle(j.min[axis], j.max[axis], t);
         }
     }
 
@@ -845,11 +888,13 @@ impl BodySolver {
             if !(g.position.is_finite() && g.orientation.is_none_or(Quat::is_finite)) {
                 return Err(BodyError::NonFiniteTarget { goal: i });
             }
-            // Weights finite and not negative, and some row with a positive weight to solve.
+            // Weights finite and not negative, and some row with a positive weight to solve (a
+            // look-at's rows are weighted by `weight`); an orientation that is a rotation.
             let valid = g.offset.is_finite()
                 && (0.0..f32::INFINITY).contains(&g.weight)
                 && (0.0..f32::INFINITY).contains(&g.rotation_weight)
-                && g.aim.is_none_or(|a| a.is_finite() && a.length_squared() > 0.0)
+                && g.aim.is_none_or(|a| a.is_finite() && a.length_squared() > 0.0 && g.weight > 0.0)
+                && g.orientation.is_none_or(|q| q.length_squared() > 1e-12)
                 && (g.weight > 0.0 || g.has_orientation());
             if !valid {
                 return Err(BodyError::InvalidGoal { goal: i });
@@ -861,13 +906,22 @@ impl BodySolver {
             if limb.is_none() {
                 return Err(BodyError::UnknownJoint { joint: p.joint });
             }
-            if !(p.pole.is_finite() && p.weight.is_finite()) {
+            if !p.pole.is_finite() {
                 return Err(BodyError::NonFiniteTarget { goal: problem.goals.len() + i });
             }
+            if !(p.weight.is_finite() && p.weight >= 0.0) {
+                return Err(BodyError::InvalidGoal { goal: problem.goals.len() + i });
+            }
+        }
+        if skeleton.placement.matrix3.determinant() == 0.0 {
+            return Err(BodyError::SingularScale { joint: None });
         }
         for (i, j) in skeleton.joints().iter().enumerate() {
             if !j.is_finite() {
                 return Err(BodyError::NonFiniteJoint { joint: i });
+            }
+            if j.scale.cmpeq(Vec3::ZERO).any() {
+                return Err(BodyError::SingularScale { joint: Some(i) });
             }
         }
         self.unknowns.clear();
@@ -930,7 +984,8 @@ impl BodySolver {
         }
         for (i, p) in problem.poles.iter().enumerate() {
             let mid = skeleton.parent(p.joint).expect("checked above");
-            self.blocks.push(Block { kind: BlockKind::Pole(i), joint: p.joint.max(mid), level: 2, row });
+            // The rows act on the middle joint's position: the end's own angles do not move it.
+            self.blocks.push(Block { kind: BlockKind::Pole(i), joint: mid, level: 2, row });
             row += 3;
         }
         // Ancestor tables and the joints forward kinematics needs.
@@ -952,6 +1007,10 @@ impl BodySolver {
                 }
             }
         }
+        // A pole's rows also read the limb's end (a child of the middle joint, whose line is in).
+        for p in &problem.poles {
+            needed[p.joint] = true;
+        }
         // Everything is checked: only now is the skeleton touched.
         if settings.use_limits {
             for (i, joint) in skeleton.joints_mut().iter_mut().enumerate() {
@@ -972,6 +1031,7 @@ impl BodySolver {
         self.delta.resize(n, 0.0);
         self.world.resize(len, Affine3A::IDENTITY);
         self.axes.resize(len, [Vec3A::ZERO; 3]);
+        self.general.resize(len, None);
         self.best_angles.clear();
         self.best_angles.extend(skeleton.joints().iter().map(|j| j.angles));
         self.accepted_angles.clone_from(&self.best_angles);
@@ -981,15 +1041,18 @@ impl BodySolver {
     }
 
     /// The length the relative settings scale by: the longest goal chain (sum of the world
-    /// lengths of the bones from its top movable joint to its effector), at least the
-    /// skeleton's size when nothing moves.
+    /// lengths of the bones from its top movable joint to its effector, the whole line up with
+    /// a floating root); when that is zero, the summed bone lengths of the joints the goals
+    /// read; else one unit.
     fn reach(&mut self, skeleton: &Skeleton, problem: &BodyProblem) -> f32 {
         self.forward(skeleton);
         let mut reach = 0.0f32;
         for g in &problem.goals {
             let mut length = self.world[g.joint].matrix3.mul_vec3a(Vec3A::from(g.offset)).length();
             let mut node = g.joint;
-            let mut top_length = 0.0;
+            // The goal's own joint swings its offset.
+            let mut top_length =
+                if problem.movable.get(g.joint).copied().unwrap_or(false) { length } else { 0.0 };
             while let Some(p) = skeleton.parent(node) {
                 length += self.world[node].translation.distance(self.world[p].translation);
                 if problem.movable.get(p).copied().unwrap_or(false) {
@@ -999,7 +1062,19 @@ impl BodySolver {
             }
             reach = reach.max(if problem.floating_root { length } else { top_length });
         }
-        if reach > 0.0 && reach.is_finite() { reach } else { 1.0 }
+        if reach > 0.0 && reach.is_finite() {
+            return reach;
+        }
+        // No goal chain has a length (a goal on a joint at its movable parent's pivot, say): the
+        // size of the skeleton's part the goals read, else one unit.
+        let size: f32 = self
+            .relevant
+            .iter()
+            .filter_map(|&j| {
+                skeleton.parent(j).map(|p| self.world[j].translation.distance(self.world[p].translation))
+            })
+            .sum();
+        if size > 0.0 && size.is_finite() { size } else { 1.0 }
     }
 
     /// World transforms and world Euler axes of the relevant joints.
@@ -1012,7 +1087,11 @@ impl BodySolver {
             self.world[j] =
                 base * Affine3A::from_scale_rotation_translation(joint.scale, rotation, joint.translation);
             let m = base.matrix3;
-            self.axes[j] = axes.map(|a| (m * a).normalize_or_zero());
+            // A mirroring frame turns the other way: L·(a × v) = det(Q)·(Q·a × Q·v) for L = s·Q.
+            let sign = if m.determinant() < 0.0 { -1.0 } else { 1.0 };
+            self.axes[j] = axes.map(|a| (m * a).normalize_or_zero() * sign);
+            self.general[j] =
+                (!is_similarity(m)).then(|| GeneralFrame { lin: m, inverse: m.inverse(), axes });
         }
     }
 
@@ -1053,7 +1132,7 @@ impl BodySolver {
                     let report = &mut self.goal_reports[g];
                     report.error = d;
                     report.reached &= d <= epsilon;
-                    let relative = f64::from(d / epsilon.max(f32::MIN_POSITIVE));
+                    let relative = f64::from(d) / f64::from(epsilon.max(f32::MIN_POSITIVE));
                     cost += goal_cost(block.level, relative);
                     merit += merit_of(block.level, d / tolerances.merit_epsilon);
                     worst = worst.max(f64::from(d));
@@ -1067,12 +1146,14 @@ impl BodySolver {
                     let range = to_target.length().max(1e-3 * reach);
                     let dir = (world.matrix3 * Vec3A::from(goal.aim.unwrap_or(Vec3::X))).normalize_or_zero();
                     let p = origin + dir * range;
-                    let angle = dir.angle_between(to_target).min(core::f32::consts::PI);
+                    // atan2 resolves small angles (acos of a dot product does not, below about
+                    // 6e-4 rad in f32: more than a primary look-at's tolerance).
+                    let angle = dir.cross(to_target).length().atan2(dir.dot(to_target));
                     let report = &mut self.goal_reports[g];
                     report.error = p.distance(Vec3A::from(goal.position));
                     report.angle_error = angle;
                     report.reached &= angle <= angle_epsilon;
-                    let relative = f64::from(angle / angle_epsilon.max(f32::MIN_POSITIVE));
+                    let relative = f64::from(angle) / f64::from(angle_epsilon.max(f32::MIN_POSITIVE));
                     cost += goal_cost(block.level, relative);
                     merit += merit_of(block.level, angle / tolerances.merit_angle);
                     worst = worst.max(f64::from(report.error));
@@ -1100,7 +1181,7 @@ impl BodySolver {
                     let report = &mut self.goal_reports[g];
                     report.angle_error = angle;
                     report.reached &= angle <= angle_epsilon;
-                    let relative = f64::from(angle / angle_epsilon.max(f32::MIN_POSITIVE));
+                    let relative = f64::from(angle) / f64::from(angle_epsilon.max(f32::MIN_POSITIVE));
                     cost += goal_cost(block.level, relative);
                     merit += merit_of(block.level, angle / tolerances.merit_angle);
                     let step_angle = angle.min(MAX_ANGLE_ERROR_STEP);
@@ -1142,9 +1223,15 @@ impl BodySolver {
                         let j = u.joint as usize;
                         if !anc[j] {
                             Vec3A::ZERO
+                        } else if rotational {
+                            self.axes[j][u.axis as usize]
                         } else {
-                            let axis = self.axes[j][u.axis as usize];
-                            if rotational { axis } else { axis.cross(point - self.world[j].translation) }
+                            let to_point = point - self.world[j].translation;
+                            match &self.general[j] {
+                                // Non-uniform scale above the joint: L·(a × L⁻¹·(p − pivot)).
+                                Some(g) => g.lin * g.axes[u.axis as usize].cross(g.inverse * to_point),
+                                None => self.axes[j][u.axis as usize].cross(to_point),
+                            }
                         }
                     }
                     3..6 if rotational => Vec3A::ZERO,
@@ -1232,7 +1319,11 @@ impl BodySolver {
             if level == 2 {
                 self.before.clone_from(&self.z);
             }
-            self.level_step(a, b, rows, lambda2)?;
+            // A level whose system fails (round-off with no damping) is left out; only the
+            // primary goals' failure means nothing can move.
+            if self.level_step(a, b, rows, lambda2).is_none() && level == 0 {
+                return None;
+            }
         }
         // Δθ = W·Jᵀ·z.
         self.delta.iter_mut().for_each(|d| *d = 0.0);
@@ -1318,17 +1409,21 @@ impl BodySolver {
                 }
             }
         }
+        // The cap applies to angles (and the root's turn); a step that only moves the root is a
+        // step too.
         let mut largest = 0.0f64;
+        let mut moves = false;
         for (k, u) in self.unknowns.iter().enumerate() {
             let d = self.delta[k];
             if !d.is_finite() {
                 return None;
             }
+            moves |= d != 0.0;
             if u.axis < 3 || u.axis >= 6 {
                 largest = largest.max(d.abs());
             }
         }
-        if !(largest > 0.0) {
+        if !moves {
             return None;
         }
         let step = f64::from(settings.step);

@@ -1412,10 +1412,17 @@ pub(crate) fn random_pose(dofs: &[FreeDof], seed: u32, mut set: impl FnMut(usize
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^= z >> 31;
         let u = (z >> 40) as f32 / (1u64 << 24) as f32;
-        let lo = d.min.max(-core::f32::consts::PI);
-        let hi = d.max.min(core::f32::consts::PI);
-        set(k, if lo <= hi { lo + (hi - lo) * u } else { d.min });
+        set(k, random_angle(d.min, d.max, u));
     }
+}
+
+/// The angle at `t` ∈ [0, 1) of the limits `[min, max]` cut to ±π; for limits wholly outside
+/// ±π (one end may be infinite), their end nearest to it. Always finite and within the limits
+/// (as validated: `min <= max`, `min < +∞`, `max > −∞`).
+pub(crate) fn random_angle(min: f32, max: f32, t: f32) -> f32 {
+    let lo = min.max(-core::f32::consts::PI);
+    let hi = max.min(core::f32::consts::PI);
+    (lo + (hi - lo) * t).clamp(min, max)
 }
 
 /// Solves with a temporary [`Solver`]. Prefer keeping a `Solver` to reuse its buffers.

@@ -520,6 +520,28 @@ fn bad_limits_are_errors() {
 }
 
 #[test]
+fn restart_angles_with_limits_beyond_pi_are_finite_and_within_them() {
+    // Limits wholly outside ±π, one end possibly infinite: a restart's random angle is the
+    // limit's end nearest to ±π. Before, it fell back to `min`, here −∞, and a solve whose best
+    // pose was a restart's returned it.
+    for (min, max) in [(f32::NEG_INFINITY, -4.0), (4.0, f32::INFINITY), (-5.0, -4.0), (3.5, 9.0)] {
+        for t in [0.0, 0.25, 0.5, 0.999_999] {
+            let a = solve::random_angle(min, max, t);
+            assert!(a.is_finite() && (min..=max).contains(&a), "[{min}, {max}] at {t}: {a}");
+        }
+    }
+    // Through a solve: the elbow held to [−5, −4] cannot fold enough for a target near the
+    // shoulder, so the solve stalls within reach and restarts.
+    let mut chain = arm();
+    chain.links[1].joint.min.z = -5.0;
+    chain.links[1].joint.max.z = -4.0;
+    let settings = SolveSettings::default().with_restarts(4).with_max_iterations(400);
+    let report = solve(&mut chain, Vec3::new(0.2, 0.1, 0.0), &settings).expect("valid");
+    assert!(report.restarts > 0, "the solve restarted: {report:?}");
+    assert!(report.error.is_finite() && all_finite(&chain) && within_limits(&chain), "{report:?}");
+}
+
+#[test]
 fn the_first_bad_axis_is_reported_limits_before_stiffness() {
     // All three angles of a joint are checked at once; the report names the first axis with a
     // problem, and on that axis bad limits come before a bad stiffness.
