@@ -3,6 +3,7 @@
 
 use core::fmt;
 
+use bevy::ecs::entity::{EntityMapper, MapEntities};
 use bevy::prelude::*;
 
 use crate::solver::{Dof, Method};
@@ -239,10 +240,13 @@ pub struct IkPin;
 #[require(IkStatus)]
 pub struct IkChain {
     /// The first bone that may move.
+    #[entities]
     pub start: Entity,
     /// The bone that must touch the target.
+    #[entities]
     pub end: Entity,
     /// The entity whose world position is the target.
+    #[entities]
     pub target: Entity,
     /// Fraction of each computed angle change applied per iteration.
     pub step: f32,
@@ -289,6 +293,7 @@ pub struct IkChain {
     pub priority: IkPriority,
     /// An entity whose position sets the bend plane of the limb that ends at `end`: the end
     /// bone's parent (elbow, knee) points towards it. Applied below every goal.
+    #[entities]
     pub pole: Option<Entity>,
     /// Look-at: instead of touching the target, this axis of the end bone (in its own frame)
     /// points at it, e.g. a head's forward axis.
@@ -359,6 +364,20 @@ impl IkChain {
     #[must_use]
     pub const fn with_weight(mut self, weight: f32) -> Self {
         self.weight = weight;
+        self
+    }
+
+    /// Sets whether bone limits are enforced (see [`use_limits`](Self::use_limits)).
+    #[must_use]
+    pub const fn with_limits(mut self, use_limits: bool) -> Self {
+        self.use_limits = use_limits;
+        self
+    }
+
+    /// Sets whether the error after each iteration is kept in [`IkStatus::errors`].
+    #[must_use]
+    pub const fn with_recorded_errors(mut self, record: bool) -> Self {
+        self.record_errors = record;
         self
     }
 
@@ -603,25 +622,40 @@ pub struct IkProblemReported {
 /// descendants by [`Name`] (exactly, or after a `namespace:` prefix, so `"RightHand"` finds
 /// `"mixamorig:RightHand"`) and inserts an [`IkChain`] with [`chain`](Self::chain)'s settings on
 /// the same entity. A name that no descendant has is reported on [`IkStatus::problem`]
-/// ([`IkProblem::UnknownBoneName`]) with one warning that names it. Changing the component
-/// resolves it again.
+/// ([`IkProblem::UnknownBoneName`]) with one warning that names it, and looked up again
+/// whenever a hierarchy changes (bones that come a frame later are found then). Changing the
+/// component resolves it again.
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq)]
 #[require(IkStatus)]
 pub struct IkChainByName {
     /// The character: the root the names are looked up under.
+    #[entities]
     pub character: Entity,
     /// Name of the start bone.
     pub start: String,
     /// Name of the end bone.
     pub end: String,
     /// The target entity.
+    #[entities]
     pub target: Entity,
     /// Settings of the chain to make (its `start`, `end` and `target` are replaced).
+    #[entities]
     pub chain: IkChain,
     /// Whether the names were looked up (successfully or not) since the last change.
     #[reflect(ignore)]
     pub(crate) resolved: bool,
+}
+
+/// The entities a chain names, for copies of it (a cloned prefab, a scene): `#[entities]` on an
+/// [`IkChainByName::chain`] maps them like the component's own.
+impl MapEntities for IkChain {
+    fn map_entities<E: EntityMapper>(&mut self, mapper: &mut E) {
+        self.start.map_entities(mapper);
+        self.end.map_entities(mapper);
+        self.target.map_entities(mapper);
+        self.pole.map_entities(mapper);
+    }
 }
 
 impl IkChainByName {

@@ -214,13 +214,22 @@ pub(crate) fn resolve_chains_by_name(
     exists: Query<()>,
     children: Query<&Children>,
     names: Query<&Name>,
+    changed_children: Query<(), Changed<Children>>,
     #[cfg(feature = "gltf")] scenes: Query<&WorldAssetRoot>,
     #[cfg(feature = "gltf")] server: Option<Res<AssetServer>>,
     mut reported: MessageWriter<IkProblemReported>,
     mut commands: Commands,
 ) {
+    // A name not found is looked up again whenever a hierarchy changes (bones spawned a frame
+    // later, a scene without the `gltf` feature's tracking): checked once per frame, and only
+    // while such a chain waits.
+    let mut hierarchy_changed = None;
     for (entity, mut by_name, mut status) in &mut named {
-        if by_name.resolved && !by_name.is_changed() {
+        let waiting = matches!(status.problem, Some(IkProblem::UnknownBoneName { .. }));
+        if by_name.resolved
+            && !by_name.is_changed()
+            && !(waiting && *hierarchy_changed.get_or_insert_with(|| !changed_children.is_empty()))
+        {
             continue;
         }
         if !exists.contains(by_name.character) {
@@ -277,10 +286,12 @@ pub(crate) fn resolve_chains_by_name(
                     (ChainRole::End, &by_name.end)
                 };
                 let problem = IkProblem::UnknownBoneName { role };
-                warn!("IK chain {entity}: character {} has no bone named {name:?}", by_name.character);
-                reported.write(IkProblemReported { chain: entity, problem });
-                status.problem = Some(problem);
-                commands.entity(entity).remove::<IkChain>();
+                if status.problem != Some(problem) {
+                    warn!("IK chain {entity}: character {} has no bone named {name:?}", by_name.character);
+                    reported.write(IkProblemReported { chain: entity, problem });
+                    status.problem = Some(problem);
+                    commands.entity(entity).remove::<IkChain>();
+                }
             }
         }
         by_name.bypass_change_detection().resolved = true;

@@ -23,13 +23,20 @@
 //! ```
 
 use bevy::prelude::*;
-use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
+use bevy_egui::{EguiContexts, EguiPlugin, EguiPostUpdateSet, EguiPrimaryContextPass, egui};
 use egui_plot::{Line, Plot, PlotPoints, Points};
 
 use crate::components::{Bone, IkChain, IkChainByName, IkPriority, IkSolver, IkStatus, IkTarget};
 use crate::solver::{Dof, euler_factors};
 
-/// Adds the tuning panel (and `bevy_egui`'s `EguiPlugin` when the app has none).
+/// Adds the tuning panel (and `bevy_egui`'s `EguiPlugin` when the app has none yet: add yours
+/// before this plugin, since adding it twice panics).
+///
+/// The panel runs in `PostUpdate` before [`IkSystems::Prepare`](crate::plugin::IkSystems::Prepare), so
+/// what it edits (targets, limits, settings, a pose reset) is solved in the same frame, and it
+/// shows the statuses of the frame before. It records the shown chain's error history while the
+/// chain is selected (switching [`IkChain::record_errors`] on, and back off when another is
+/// selected, unless the chain had it on already).
 #[derive(Debug, Clone, Default)]
 pub struct IkEguiPlugin {
     /// Start with the window collapsed.
@@ -42,9 +49,16 @@ impl Plugin for IkEguiPlugin {
             app.add_plugins(EguiPlugin::default());
         }
         app.insert_resource(IkPanel { collapsed: self.collapsed, ..IkPanel::default() })
+            .init_resource::<PanelRecording>()
+            .configure_sets(PostUpdate, EguiPostUpdateSet::EndPass.before(crate::plugin::IkSystems::Prepare))
             .add_systems(EguiPrimaryContextPass, panel);
     }
 }
+
+/// The chain whose error recording the panel switched on (switched off again when another chain
+/// is selected).
+#[derive(Resource, Debug, Default)]
+struct PanelRecording(Option<Entity>);
 
 /// What the panel shows: the selected chain and bone. Set it to select from code.
 #[derive(Resource, Debug, Clone, Default)]
@@ -130,6 +144,7 @@ type ChainRow = (
 fn panel(
     mut contexts: EguiContexts,
     mut state: ResMut<IkPanel>,
+    mut recording: ResMut<PanelRecording>,
     mut chains: Query<ChainRow>,
     mut bones: Query<&mut Bone>,
     mut transforms: Query<&mut Transform>,
@@ -167,9 +182,16 @@ fn panel(
                 }
             }
         });
+        if let Some(previous) = recording.0.filter(|&c| c != selected) {
+            if let Ok((_, mut chain, ..)) = chains.get_mut(previous) {
+                chain.record_errors = false;
+            }
+            recording.0 = None;
+        }
         let Ok((_, mut chain, status, _, by_name)) = chains.get_mut(selected) else { return };
         if !chain.record_errors {
             chain.record_errors = true;
+            recording.0 = Some(selected);
         }
         let skeleton = skeleton_bones(chain.start, &parents, &children, &names);
 

@@ -916,3 +916,68 @@ fn root_motion_below_a_controller_that_moves_by_increments_returns_home() {
         "the controller's own moves are all that moved it"
     );
 }
+
+#[test]
+fn chains_map_their_entities_when_copied() {
+    // A cloned prefab or a spawned scene maps entity fields marked `#[entities]`: a copied
+    // chain must drive the copy's bones, not the original's.
+    use bevy::ecs::entity::EntityHashMap;
+    let mut world = World::new();
+    let [a, b, c, d, e] = core::array::from_fn(|_| world.spawn_empty().id());
+    let [a2, b2, c2, d2, e2] = core::array::from_fn(|_| world.spawn_empty().id());
+    let mut map = EntityHashMap::default();
+    for (from, to) in [(a, a2), (b, b2), (c, c2), (d, d2), (e, e2)] {
+        map.insert(from, to);
+    }
+    let mut chain = IkChain::new(a, b, c).with_pole(d);
+    Component::map_entities(&mut chain, &mut map);
+    assert_eq!((chain.start, chain.end, chain.target, chain.pole), (a2, b2, c2, Some(d2)));
+    let mut by_name = IkChainByName::new(e, "Hips", "Hand", c).with_chain(|chain| chain.with_pole(d));
+    Component::map_entities(&mut by_name, &mut map);
+    assert_eq!((by_name.character, by_name.target, by_name.chain.pole), (e2, c2, Some(d2)));
+}
+
+#[test]
+fn the_plugin_runs_without_time() {
+    // No `TimePlugin` (a server or a tool solving IK alone): the plugin's systems still run
+    // (motion playback, which needs time, does nothing).
+    let mut app = App::new();
+    app.add_plugins((TaskPoolPlugin::default(), TransformPlugin, IkPlugin::default()));
+    app.finish();
+    app.cleanup();
+    let (hips, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
+    app.update();
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.reached && status.problem.is_none(), "{status:?}");
+}
+
+#[test]
+fn a_chain_by_name_finds_bones_spawned_later() {
+    // Bones that come a frame or more after the chain (spawned by game code, or a scene with no
+    // load tracking): reported once as unknown, then found when the hierarchy changes.
+    let mut app = test_app();
+    let character = app.world_mut().spawn(Transform::default()).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChainByName::new(character, "Hips", "RightHand", target)).id();
+    let mut reports = 0;
+    for _ in 0..3 {
+        app.update();
+        let messages = app.world().resource::<Messages<IkProblemReported>>();
+        reports += messages.get_cursor().read(messages).filter(|m| m.chain == chain).count();
+        app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
+    }
+    let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+    assert!(matches!(status.problem, Some(IkProblem::UnknownBoneName { .. })), "{status:?}");
+    assert_eq!(reports, 1, "reported once while waiting");
+    let (hips, _, right) = body(app.world_mut());
+    app.world_mut().entity_mut(hips).insert((Name::new("mixamorig:Hips"), ChildOf(character)));
+    app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
+    app.update();
+    app.update();
+    let made = app.world().get::<IkChain>(chain).expect("the chain was made once the bones came");
+    assert_eq!((made.start, made.end), (hips, right), "found by name (the first after a namespace prefix)");
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.problem.is_none() && status.reached, "{status:?}");
+}

@@ -202,10 +202,13 @@ pub fn spawn_asf_skeleton(
 
 /// Advances every [`AmcPlayback`] and poses its skeleton.
 pub(crate) fn play_amc(
-    time: Res<Time>,
+    // Optional: an app without `TimePlugin` (a server, a test of the IK alone) runs the plugin
+    // without playing motions.
+    time: Option<Res<Time>>,
     mut players: Query<(Entity, &mut AmcPlayback, &AsfSkeletonRoot)>,
     mut transforms: Query<&mut Transform>,
 ) {
+    let Some(time) = time else { return };
     for (root, mut playback, skeleton_root) in &mut players {
         playback.time += time.delta_secs() * playback.speed;
         let frames = playback.motion.frames();
