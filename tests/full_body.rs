@@ -279,6 +279,12 @@ fn planted_feet_hold_while_a_hand_reaches() {
     assert!(moved < 1e-4 * height, "a primary foot moved {moved} m");
     assert!(turned.to_degrees() < 0.5, "a primary foot turned {}°", turned.to_degrees());
     assert!(hand_reached, "the hand reaches by moving the body");
+    // As secondary goals the feet give way to the hand (measured 2.25e-4 m, a hundred times as
+    // far as primary ones).
+    assert!(
+        moved_secondary > 10.0 * moved.max(1e-7),
+        "secondary feet move more: {moved_secondary} vs {moved}"
+    );
 }
 
 #[test]

@@ -113,13 +113,17 @@ fn thickness_at(joint: &str, pose: &[(&str, [f32; 3])], radius: f32) -> f32 {
     let (world, posed_positions) = skinned(&joints, pose);
     let pivot = world[i].w_axis.truncate();
     let mut min = f32::MAX;
+    let mut checked = 0;
     for (k, p) in m.positions.iter().enumerate() {
         let owner = m.joints[k][0] as usize;
         let d = p.distance(pivot_bind);
         if (owner == i || owner == parent) && d >= radius * 0.95 && d <= radius * 2.0 {
             min = min.min(posed_positions[k].distance(pivot) / radius);
+            checked += 1;
         }
     }
+    // The ring of skin about the joint: enough vertices that the minimum means something.
+    assert!(checked >= 20, "only {checked} vertices about {joint} were checked");
     min
 }
 

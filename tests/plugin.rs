@@ -228,9 +228,14 @@ fn a_chain_at_its_target_does_not_touch_transforms() {
     let mut app = test_app();
     let (hips, _, right) = body(app.world_mut());
     let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget::default())).id();
-    app.world_mut().spawn(IkChain::new(hips, right, target));
+    let chain = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     app.update();
     app.update();
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(
+        status.reached && status.problem.is_none() && status.iterations == 0,
+        "at its target: {status:?}"
+    );
     // Clear change ticks by running a frame with a system that records them.
     track_changed_bones(&mut app);
     app.update();
@@ -305,11 +310,32 @@ fn expect_problem(
     expected: impl Fn(&IkProblem) -> bool,
 ) {
     let mut reports = 0;
+    // The bad chain keeps its last pose: the bones above its end (the ones the good chain does
+    // not move) never change.
+    let line = |app: &App, chain: Entity| -> Vec<Entity> {
+        let Some(c) = app.world().get::<IkChain>(chain) else { return Vec::new() };
+        let mut line = vec![c.end];
+        let mut e = c.end;
+        while let Some(parent) = app.world().get::<ChildOf>(e).map(ChildOf::parent) {
+            line.push(parent);
+            e = parent;
+        }
+        line
+    };
+    let good_line = line(&app, good);
+    let kept: Vec<(Entity, Transform)> = line(&app, bad)
+        .into_iter()
+        .filter(|e| !good_line.contains(e) && !made_bad.contains(e))
+        .filter_map(|e| app.world().get::<Transform>(e).map(|t| (e, *t)))
+        .collect();
     for frame in 0..4 {
         // Move the good target so the good chain must solve every frame.
         app.world_mut().get_mut::<Transform>(good_target).expect("target").translation.x =
             0.3 + 0.05 * frame as f32;
         app.update();
+        for (e, t) in &kept {
+            assert_eq!(app.world().get::<Transform>(*e), Some(t), "frame {frame}: the bad chain moved {e}");
+        }
         reports += take_reports(&mut app, bad);
         let status = app.world().get::<IkStatus>(bad).expect("status");
         let problem = status.problem.expect("the bad chain reports a problem");
@@ -633,6 +659,11 @@ fn a_crowd_of_one_rig_solves_like_one_character() {
     let mut alone = test_app();
     let (root, end, _, _, reach) = spawn_limb(alone.world_mut(), 11, Vec3::ZERO, 0.0);
     alone.update();
+    let lone_status = alone.world_mut().query::<&IkStatus>().single(alone.world()).expect("one chain");
+    assert!(
+        lone_status.reached && lone_status.problem.is_none(),
+        "the lone character reaches: {lone_status:?}"
+    );
     let lone = alone.world().get::<GlobalTransform>(end).expect("end").translation()
         - alone.world().get::<GlobalTransform>(root).expect("root").translation();
 
@@ -652,6 +683,7 @@ fn a_crowd_of_one_rig_solves_like_one_character() {
     };
     assert_eq!(statuses.iter().filter(|s| s.problem == Some(IkProblem::NonFiniteTarget)).count(), 1);
     assert_eq!(statuses.iter().filter(|s| s.reached).count(), 59, "every other character reaches");
+    let mut worst = 0.0f32;
     for (k, ((_, end, _, target, _), origin, turn)) in crowd.iter().enumerate() {
         if k == 17 {
             continue;
@@ -659,8 +691,12 @@ fn a_crowd_of_one_rig_solves_like_one_character() {
         let at = app.world().get::<GlobalTransform>(*end).expect("end").translation();
         assert!(at.distance(*target) <= 1e-3 * reach * 1.01, "character {k} reaches its target");
         let local = Quat::from_rotation_y(*turn).inverse() * (at - *origin);
-        assert!(local.distance(lone) <= 2e-3 * reach, "character {k} ends where the lone one does");
+        worst = worst.max(local.distance(lone));
     }
+    // Each member's target is the lone one's turned and moved, so only the rounding of the
+    // turned frames (up to 100 m from the origin) tells them apart: far below the tolerance.
+    println!("crowd: furthest from the lone character's end {worst:.2e} (reach {reach:.2})");
+    assert!(worst <= 1e-4 * reach, "a member ends {worst} from where the lone one does");
     assert!(bones_within_limits(app.world_mut()), "limits kept");
     assert!(all_transforms_finite_except(app.world_mut(), &[bad_target]), "no NaN spread");
 }

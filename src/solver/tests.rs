@@ -380,6 +380,8 @@ fn settle_iterations_bounds_the_pull_within_epsilon() {
             assert!(n <= settle, "settle {settle}, case {case}: {n} iterations within epsilon");
             spent.push(n);
         }
+        // The bound is checked on most cases, not on the few a skip leaves (measured: 295).
+        assert!(reached >= 280, "settle {settle}: only {reached} of 300 reached without restarts");
         spent.sort_unstable();
         let norm = norm / f64::from(reached);
         println!(
@@ -771,16 +773,22 @@ fn stiffness_moves_stiff_joints_less() {
 fn scale_invariance() {
     let mut runner = TestRunner::deterministic();
     let strategy = case_strategy(3..=20, false);
+    let (mut same, mut solves) = (0, 0);
     for _ in 0..50 {
         let case = sample(&strategy, &mut runner);
         let target = case.target();
         let mut unit = case.chain.clone();
         let reference = solve(&mut unit, target, &SolveSettings::default()).expect("valid");
+        let mut count = |r: &SolveReport| {
+            solves += 1;
+            same += usize::from(r.iterations == reference.iterations);
+        };
         for scale in [0.01f32, 100.0] {
             // Scaled through the base (a scaled glTF armature node) ...
             let mut scaled = case.chain.clone();
             scaled.base = Affine3A::from_scale(Vec3::splat(scale));
             let r = solve(&mut scaled, target * scale, &SolveSettings::default()).expect("valid");
+            count(&r);
             assert_eq!(r.reached, reference.reached, "×{scale} changed the outcome");
             assert!(
                 r.iterations.abs_diff(reference.iterations) <= 1,
@@ -794,6 +802,7 @@ fn scale_invariance() {
                 link.joint.translation *= scale;
             }
             let r = solve(&mut scaled, target * scale, &SolveSettings::default()).expect("valid");
+            count(&r);
             assert_eq!(r.reached, reference.reached, "×{scale} lengths changed the outcome");
             assert!(
                 r.iterations.abs_diff(reference.iterations) <= 1,
@@ -803,6 +812,10 @@ fn scale_invariance() {
             );
         }
     }
+    // Within one iteration above (rounding differs at other scales); in fact every one (200 of
+    // 200 measured), as the README says.
+    println!("scale invariance: {same} of {solves} scaled solves took the unscaled iterations");
+    assert_eq!(same, solves, "scaled solves that took other iterations than the unscaled one");
 }
 
 /// A small humanoid upper body: hips → spine → chest → {left, right} shoulder → elbow → hand.
