@@ -36,13 +36,9 @@ fn setup(
     // Clip 0 is "Idle" (clip 1 is "Wave").
     commands.entity(character).insert(support::PlayClip(0)).observe(support::play_clip);
     let centre = Vec3::new(0.32, 1.2, 0.38);
-    let target = support::spawn_target(
-        &mut commands,
-        &mut meshes,
-        &mut materials,
-        centre,
-        Color::srgb(0.1, 0.6, 0.95),
-    );
+    // It circles by itself (not draggable).
+    let (mesh, material) = support::target_look(&mut meshes, &mut materials, Color::srgb(0.1, 0.6, 0.95));
+    let target = support::spawn_target_with(&mut commands, mesh, material, centre);
     commands.entity(target).insert(Circling { centre, radius: 0.12 });
     commands.spawn((
         Name::new("Left arm"),

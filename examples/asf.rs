@@ -111,6 +111,10 @@ fn add_capsules(
     mut meshes: ResMut<Assets<Mesh>>,
     mut materials: ResMut<Assets<StandardMaterial>>,
 ) {
+    // Runs every frame: only a frame with new joints makes a material.
+    if joints.is_empty() {
+        return;
+    }
     let material = materials.add(StandardMaterial {
         base_color: Color::srgb(0.85, 0.72, 0.55),
         perceptual_roughness: 0.7,

@@ -8,7 +8,9 @@ mod support;
 
 use std::time::{Duration, Instant};
 
+use bevy::app::AnimationSystems;
 use bevy::prelude::*;
+use bevy::transform::TransformSystems;
 use bevy_jacobian_ik::prelude::*;
 
 #[derive(Component)]
@@ -42,17 +44,27 @@ fn main() {
         })
         .insert_resource(Count(count))
         .init_resource::<Timings>()
-        .add_systems(Startup, setup)
+        .add_systems(Startup, (setup, no_gizmos))
         .add_systems(Update, (orbit, readout))
+        // Right before the first IK phase and right after the last, so the reading is IK's
+        // alone (not other PostUpdate systems).
         .add_systems(
             PostUpdate,
-            (ik_started.before(IkSystems::Prepare), ik_finished.after(IkSystems::Writeback)),
+            (
+                ik_started.after(AnimationSystems).before(IkSystems::Prepare),
+                ik_finished.after(IkSystems::Writeback).before(TransformSystems::Propagate),
+            ),
         )
         .run();
 }
 
 #[derive(Resource)]
 struct Count(usize);
+
+/// Debug lines for hundreds of chains would cost more than their IK: off here.
+fn no_gizmos(mut store: ResMut<GizmoConfigStore>) {
+    store.config_mut::<IkGizmos>().0.enabled = false;
+}
 
 fn setup(
     mut commands: Commands,
@@ -62,18 +74,15 @@ fn setup(
     mut materials: ResMut<Assets<StandardMaterial>>,
 ) {
     let side = (count.0 as f32).sqrt().ceil() as usize;
+    // One mesh and material for all targets (they draw in one batch); they orbit by themselves,
+    // so they are not draggable.
+    let (mesh, material) = support::target_look(&mut meshes, &mut materials, Color::srgb(0.9, 0.2, 0.1));
     for i in 0..count.0 {
         let (row, col) = (i / side, i % side);
         let origin = Vec3::new((col as f32 - side as f32 / 2.0) * 0.9, 0.0, row as f32 * -0.9);
         let character = support::spawn_humanoid(&mut commands, &assets, Transform::from_translation(origin));
         let centre = origin + Vec3::new(-0.3, 1.25, 0.35);
-        let target = support::spawn_target(
-            &mut commands,
-            &mut meshes,
-            &mut materials,
-            centre,
-            Color::srgb(0.9, 0.2, 0.1),
-        );
+        let target = support::spawn_target_with(&mut commands, mesh.clone(), material.clone(), centre);
         commands.entity(target).insert(Orbit { centre, phase: i as f32 * 0.7 });
         commands.spawn(
             IkChainByName::new(character, "RightUpperArm", "RightHand", target)

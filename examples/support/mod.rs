@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use bevy::animation::graph::{AnimationGraph, AnimationGraphHandle, AnimationNodeIndex};
 use bevy::gltf::GltfAssetLabel;
+use bevy::math::Affine3A;
 use bevy::picking::mesh_picking::MeshPickingPlugin;
 use bevy::prelude::*;
 use bevy::render::view::screenshot::{Screenshot, save_to_disk};
@@ -128,7 +129,8 @@ fn screenshot(mut commands: Commands, mut mode: ResMut<ScreenshotMode>, mut exit
     }
 }
 
-/// A draggable target sphere: drag it with the mouse in the plane facing the camera.
+/// A draggable target sphere: drag it with the left mouse button in the plane facing the
+/// camera.
 pub fn spawn_target(
     commands: &mut Commands,
     meshes: &mut Assets<Mesh>,
@@ -136,34 +138,67 @@ pub fn spawn_target(
     position: Vec3,
     color: Color,
 ) -> Entity {
+    let (mesh, material) = target_look(meshes, materials, color);
+    let target = spawn_target_with(commands, mesh, material, position);
+    commands.entity(target).observe(drag_target);
+    target
+}
+
+/// The sphere mesh and glowing material of a target: make them once and share them between many
+/// targets (see [`spawn_target_with`]), so that they draw in one batch.
+pub fn target_look(
+    meshes: &mut Assets<Mesh>,
+    materials: &mut Assets<StandardMaterial>,
+    color: Color,
+) -> (Handle<Mesh>, Handle<StandardMaterial>) {
+    let mesh = meshes.add(Sphere::new(0.035).mesh().uv(24, 16));
+    let material = materials.add(StandardMaterial {
+        base_color: color,
+        emissive: LinearRgba::from(color) * 0.6,
+        ..default()
+    });
+    (mesh, material)
+}
+
+/// A target sphere with a shared mesh and material, not draggable (for targets a system moves).
+pub fn spawn_target_with(
+    commands: &mut Commands,
+    mesh: Handle<Mesh>,
+    material: Handle<StandardMaterial>,
+    position: Vec3,
+) -> Entity {
     commands
         .spawn((
             Name::new("Target"),
-            Mesh3d(meshes.add(Sphere::new(0.035).mesh().uv(24, 16))),
-            MeshMaterial3d(materials.add(StandardMaterial {
-                base_color: color,
-                emissive: LinearRgba::from(color) * 0.6,
-                ..default()
-            })),
+            Mesh3d(mesh),
+            MeshMaterial3d(material),
             Transform::from_translation(position),
             IkTarget::default(),
         ))
-        .observe(drag_target)
         .id()
 }
 
+/// Moves a dragged target in the plane through it that faces the camera. Works in world space
+/// (the point under the pointer) and writes the local translation, so a parented target follows
+/// the pointer too.
 fn drag_target(
     drag: On<Pointer<Drag>>,
-    mut transforms: Query<&mut Transform>,
+    mut transforms: Query<(&mut Transform, &GlobalTransform, Option<&ChildOf>)>,
+    globals: Query<&GlobalTransform>,
     cameras: Query<(&Camera, &GlobalTransform)>,
 ) {
+    if drag.button != PointerButton::Primary {
+        return;
+    }
     let Ok((camera, camera_transform)) = cameras.single() else { return };
-    let Ok(mut transform) = transforms.get_mut(drag.entity) else { return };
+    let Ok((mut transform, global, parent)) = transforms.get_mut(drag.entity) else { return };
     let Ok(ray) = camera.viewport_to_world(camera_transform, drag.pointer_location.position) else { return };
     let plane = InfinitePlane3d::new(camera_transform.forward());
-    if let Some(distance) = ray.intersect_plane(transform.translation, plane) {
-        transform.translation = ray.get_point(distance);
-    }
+    let Some(distance) = ray.intersect_plane(global.translation(), plane) else { return };
+    let world = ray.get_point(distance);
+    let parent_world =
+        parent.and_then(|p| globals.get(p.parent()).ok()).map_or(Affine3A::IDENTITY, |g| g.affine());
+    transform.translation = parent_world.inverse().transform_point3(world);
 }
 
 /// Spawns the bundled humanoid. Its bones come from the IK extras in the file.
