@@ -19,6 +19,9 @@ mod reflect_solver_types {
     bevy::reflect::impl_reflect_opaque!(
         (in bevy_jacobian_ik::solver) crate::solver::Method(Clone, Debug, PartialEq, Default)
     );
+    bevy::reflect::impl_reflect_opaque!(
+        (in bevy_jacobian_ik::solver) crate::solver::Priority(Clone, Debug, PartialEq, Hash, Default)
+    );
 }
 
 /// The least-squares method of a chain: an alias of [`solver::Method`](crate::solver::Method).
@@ -289,7 +292,6 @@ pub struct IkChain {
     pub record_errors: bool,
     /// Primary goals (planted feet) are met first; secondary ones (reaching hands) only in the
     /// freedom they leave. Matters when chains of one skeleton are solved together.
-    #[reflect(ignore)]
     pub priority: IkPriority,
     /// An entity whose position sets the bend plane of the limb that ends at `end`: the end
     /// bone's parent (elbow, knee) points towards it. Applied below every goal.

@@ -5,8 +5,8 @@ use bevy::prelude::*;
 use bevy::transform::TransformSystems;
 
 use crate::components::{
-    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkProblem, IkProblemReported, IkRoot, IkRootMotion,
-    IkStatus, IkTarget,
+    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPriority, IkProblem, IkProblemReported, IkRoot,
+    IkRootMotion, IkStatus, IkTarget,
 };
 use crate::systems;
 
@@ -63,6 +63,7 @@ impl Plugin for IkPlugin {
             .register_type::<IkStatus>()
             .register_type::<IkProblem>()
             .register_type::<ChainRole>()
+            .register_type::<IkPriority>()
             .add_message::<IkProblemReported>()
             .init_resource::<systems::IkFrame>()
             .insert_resource(systems::IkConfig { parallel: self.parallel })

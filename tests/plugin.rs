@@ -1017,3 +1017,19 @@ fn a_chain_by_name_finds_bones_spawned_later() {
     let status = app.world().get::<IkStatus>(chain).expect("status");
     assert!(status.problem.is_none() && status.reached, "{status:?}");
 }
+
+#[test]
+fn reflection_keeps_every_chain_setting() {
+    // Inspectors, reflection-based cloning and scene round-trips see the whole chain (the
+    // priority was left out of reflection before: a copied planted foot became secondary).
+    use bevy::reflect::{FromReflect, PartialReflect};
+    let mut world = World::new();
+    let [a, b, c] = core::array::from_fn(|_| world.spawn_empty().id());
+    let chain = IkChain::new(a, b, c)
+        .with_priority(IkPriority::Primary)
+        .with_solver(IkSolver::DampedLeastSquares { lambda: 0.2 })
+        .with_weight(0.5);
+    let copy = IkChain::from_reflect(chain.as_partial_reflect()).expect("a full IkChain");
+    assert_eq!(copy, chain);
+    assert!(chain.reflect_partial_eq(copy.as_partial_reflect()) == Some(true));
+}
