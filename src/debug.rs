@@ -58,6 +58,7 @@ fn draw_chains(
     chains: Query<(&IkChain, &IkStatus)>,
     parents: Query<&ChildOf>,
     globals: Query<&GlobalTransform>,
+    transforms: Query<&Transform>,
     bones: Query<&Bone>,
 ) {
     let config = store.config::<IkGizmos>().1.clone();
@@ -107,7 +108,7 @@ fn draw_chains(
             }
         }
         if config.limits {
-            for &joint in &joints {
+            for (k, &joint) in joints.iter().enumerate() {
                 let (Ok(bone), Ok(global)) = (bones.get(joint), globals.get(joint)) else { continue };
                 if bone.dof.count() != 1 {
                     continue;
@@ -132,15 +133,69 @@ fn draw_chains(
                 let about =
                     euler_factors(bone.euler).into_iter().find(|f| f.angle == axis).map_or(axis, |f| f.axis);
                 let hinge = [Vec3::X, Vec3::Y, Vec3::Z][about];
-                // Isometry whose local Y is the hinge axis and whose arc starts at angle `lo`.
-                let to_y = Quat::from_rotation_arc(Vec3::Y, hinge);
-                let rotation = rest * to_y * Quat::from_rotation_y(lo);
+                // Isometry whose local Y is the hinge axis and whose local X, angle 0, is the
+                // bone's rest direction (towards its child on the chain, or the effector offset
+                // at the end) in the hinge's plane: the arc starts at angle `lo` from it, so it
+                // spans where the bone can point (a right arm's bone along −X too).
+                let child = [k + 1, k.wrapping_sub(1)]
+                    .into_iter()
+                    .filter_map(|c| joints.get(c))
+                    .find(|&&c| parents.get(c).is_ok_and(|p| p.parent() == joint));
+                let along = match child {
+                    Some(&c) => transforms.get(c).map_or(Vec3::ZERO, |t| t.translation),
+                    None if joint == chain.end => chain.effector_offset,
+                    None => Vec3::ZERO,
+                };
+                let rotation = rest * arc_start(frame, hinge, along, lo);
                 gizmos.arc_3d(
                     hi - lo,
                     size * 3.0,
                     Isometry3d::new(global.translation(), rotation),
                     css::WHITE,
                 );
+            }
+        }
+    }
+}
+
+/// The rotation, in the bone's `rest · frame` coordinates, of a hinge's limit arc: local Y the
+/// hinge axis (a coordinate axis of the frame), local X the bone's direction at angle `lo`
+/// (`along`, the child's offset in the bone's frame, turned about the hinge; the frame's own
+/// axis when `along` is on the hinge).
+fn arc_start(frame: Quat, hinge: Vec3, along: Vec3, lo: f32) -> Quat {
+    let to_y = Quat::from_rotation_arc(Vec3::Y, hinge);
+    // In the hinge's own coordinates (the frame's, turned so the hinge is Y).
+    let local = (frame * to_y).inverse() * along;
+    let zero = if local.x.hypot(local.z) > 1e-6 { (-local.z).atan2(local.x) } else { 0.0 };
+    to_y * Quat::from_rotation_y(zero + lo)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_limit_arc_starts_where_the_bone_points_at_its_lower_limit() {
+        // Left and right forearms (along +X and −X), a knee (along −Y), hinges about Y and X,
+        // with and without an axis frame: the arc's first point is the bone turned to `lo`.
+        let frames = [Quat::IDENTITY, Quat::from_rotation_z(0.4)];
+        for (along, axis) in [(Vec3::X, 1), (-Vec3::X, 1), (-Vec3::Y, 0), (Vec3::new(0.2, -1.0, 0.1), 0)] {
+            for frame in frames {
+                for lo in [0.0f32, -0.5, 1.2] {
+                    let hinge = [Vec3::X, Vec3::Y, Vec3::Z][axis];
+                    let start = frame * arc_start(frame, hinge, along, lo) * Vec3::X;
+                    // The bone at angle `lo`: frame · R(hinge, lo) · frame⁻¹ · along.
+                    let bone = frame * Quat::from_axis_angle(hinge, lo) * frame.inverse() * along;
+                    let (plane_normal, bone) = (frame * hinge, bone.normalize());
+                    let expected = (bone - plane_normal * bone.dot(plane_normal)).normalize();
+                    assert!(
+                        start.distance(expected) < 1e-5,
+                        "along {along}, axis {axis}, frame {frame}, lo {lo}: {start} vs {expected}"
+                    );
+                    assert!(
+                        (frame * arc_start(frame, hinge, along, lo) * Vec3::Y).distance(frame * hinge) < 1e-5
+                    );
+                }
             }
         }
     }
