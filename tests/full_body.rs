@@ -559,7 +559,8 @@ fn a_floating_root_goes_home_in_the_freedom_the_goals_leave() {
     // The root starts 0.35 m and 0.3 rad away from its home with a hand goal that the arm
     // meets from home: the root's way home is a task below the goal, so over a few solves (a
     // few frames, `settle_iterations` each) the root gets home and the hand stays on its
-    // target (measured: 5.6 mm after the first solve, 1.3 mm from the second on, 0.04° turn).
+    // target (measured: 5.6 mm after the first solve, 3.0 mm from the second on, where the way
+    // left no longer keeps a solve going, 0.18° turn).
     // Before, the pull was a projected gradient, which the hand goal cancelled almost entirely:
     // the root stayed 73 mm away, turned 1.2°.
     let (mut skeleton, index) = humanoid();
@@ -588,7 +589,7 @@ fn a_floating_root_goes_home_in_the_freedom_the_goals_leave() {
         turn.angle_between(Quat::IDENTITY).to_degrees()
     );
     assert!(offsets[0] < 0.02, "the first solve takes the root most of the way: {offsets:?}");
-    assert!(*offsets.last().expect("ten") < 3e-3, "the root got home: {offsets:?}");
+    assert!(*offsets.last().expect("ten") < 5e-3, "the root got home: {offsets:?}");
     assert!(turn.angle_between(Quat::IDENTITY) < 0.01, "and turned back");
     assert!(within_limits(&skeleton), "limits hold");
 }

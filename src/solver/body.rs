@@ -335,7 +335,8 @@ pub struct BodySettings {
     /// Gain of the pull of a floating root back to [`BodyProblem::root_home`]: each iteration
     /// the root aims to close this fraction of its way home, as a task below every goal (the
     /// joints move to keep the goals while the root goes). Settled when its motion over the
-    /// gain is below a thousandth of the reach, near home or where the goals hold it.
+    /// gain is below 3e-3 of the reach (it then no longer keeps a solve going), near home or
+    /// where the goals hold it.
     pub root_return: f32,
     /// Whether joint limits are enforced.
     pub use_limits: bool,
@@ -600,6 +601,8 @@ pub struct BodySolver {
     best_angles: Vec<Vec3>,
     accepted_angles: Vec<Vec3>,
     goal_reports: Vec<GoalReport>,
+    /// The last step's way home: the root's motion over the gain (0 without one).
+    home_motion: f64,
 }
 
 /// The linear map of a joint's axis frame (its parent's world frame) when it is not a
@@ -628,6 +631,10 @@ const STALL_FACTOR: f64 = 0.999;
 /// Largest angle change of the null-space levels (poles, rest pull) below which they count
 /// as settled, radians.
 const NULL_SETTLED: f64 = 1e-3;
+/// The root's way home (its motion over the gain, reach units and radians: about the offset
+/// left times the share the goals let it go) below which it no longer keeps a solve going.
+const HOME_SETTLED: f64 = 3e-3;
+
 /// Damping of the root's way home, relative to the root's mobility: a direction the goals
 /// leave the root only at a large cost in joint motion (near straight legs, say) gets a
 /// bounded share of it rather than a large swing of the joints.
@@ -782,8 +789,15 @@ impl BodySolver {
                 // Every goal met and the pulls settled: the pose the step started from is kept,
                 // so that a problem solved again from its own result changes nothing (0
                 // iterations; the plugin then writes no transform).
-                Some(null) if all && pulls && null <= NULL_SETTLED => break StopReason::Reached,
                 Some(null) => {
+                    // The way home rides along with every step that pulls, and keeps a solve going
+                    // while it has more than `HOME_SETTLED` to go: near home, or where the goals
+                    // hold the root, it is not worth iterating for.
+                    let home = if self.home_motion > HOME_SETTLED { self.home_motion } else { 0.0 };
+                    let null = null.max(home);
+                    if all && pulls && null <= NULL_SETTLED {
+                        break StopReason::Reached;
+                    }
                     if pulls {
                         null_motion = null;
                     }
@@ -1272,6 +1286,7 @@ impl BodySolver {
         let n = self.unknowns.len();
         let rows = self.err.len();
         let joints = skeleton.joints();
+        self.home_motion = 0.0;
         // Active set: an angle on a limit that the error (or the last step) pushes further out
         // sits this step out.
         let mut any = false;
@@ -1400,12 +1415,10 @@ impl BodySolver {
                     *w = f64::from(aim) - rest_root[i];
                 }
                 // The root's own motion over the gain: about the offset still to close, times
-                // the share of the way the goals let it go. Settled near home, and where the
-                // goals hold the root (a creep of a fraction of the way per iteration is not
-                // worth iterating for).
+
                 let root_motion = self.home_step(rows, factored, &way);
                 if gain > 0.0 {
-                    null_largest = null_largest.max(root_motion / f64::from(gain));
+                    self.home_motion = root_motion / f64::from(gain);
                 }
             }
         }
