@@ -1415,7 +1415,8 @@ impl BodySolver {
                     *w = f64::from(aim) - rest_root[i];
                 }
                 // The root's own motion over the gain: about the offset still to close, times
-
+                // the share of the way the goals let it go (the solve loop compares it with
+                // `HOME_SETTLED`).
                 let root_motion = self.home_step(rows, factored, &way);
                 if gain > 0.0 {
                     self.home_motion = root_motion / f64::from(gain);
