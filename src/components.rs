@@ -42,7 +42,8 @@ pub type IkSolver = Method;
 /// underneath is respected): `a = to_euler(F⁻¹ · rest⁻¹ · rotation · F)`. Angles that are not free keep
 /// whatever that gives (zero when nothing else turns the bone).
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
-#[reflect(Component, Debug, PartialEq)]
+#[reflect(Component, Debug, PartialEq, Default)]
+#[require(BoneWritten)]
 pub struct Bone {
     /// Which Euler angles IK may change.
     pub dof: Dof,
@@ -70,11 +71,13 @@ pub struct Bone {
     /// mark the `Bone` changed (it would be every bone, every frame): `Changed<Transform>`
     /// shows what IK moved.
     pub angles: Vec3,
-    /// The rotation the plugin last wrote to the `Transform`: while the `Transform` still holds
-    /// it, `angles` are used as they are instead of being recovered from the rotation.
-    #[reflect(ignore)]
-    pub(crate) written: Option<Quat>,
 }
+
+/// The plugin's bookkeeping for a [`Bone`] (kept out of it so that `Bone { dof, ..default() }`
+/// works): the rotation the plugin last wrote to the `Transform`. While the `Transform` still
+/// holds it, `Bone::angles` are used as they are instead of being recovered from the rotation.
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct BoneWritten(pub(crate) Option<Quat>);
 
 impl Default for Bone {
     fn default() -> Self {
@@ -95,7 +98,6 @@ impl Bone {
             rest: None,
             frame: Quat::IDENTITY,
             angles: Vec3::ZERO,
-            written: None,
         }
     }
 
@@ -196,21 +198,15 @@ pub struct IkRoot;
 /// like a level above an [`IkRoot`]).
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
-#[require(IkRoot)]
+#[require(IkRoot, RootMotionState)]
 pub struct IkRootMotion {
     /// Gain of the pull back home per iteration (0: the root stays wherever IK moved it).
     pub return_weight: f32,
-    /// The game's placement of the root.
-    #[reflect(ignore)]
-    pub(crate) home: Option<Transform>,
-    /// What IK last wrote to the root's `Transform`.
-    #[reflect(ignore)]
-    pub(crate) written: Option<Transform>,
 }
 
 impl Default for IkRootMotion {
     fn default() -> Self {
-        Self { return_weight: 0.1, home: None, written: None }
+        Self { return_weight: 0.1 }
     }
 }
 
@@ -218,8 +214,17 @@ impl IkRootMotion {
     /// Root motion with the given return gain.
     #[must_use]
     pub const fn with_return_weight(return_weight: f32) -> Self {
-        Self { return_weight, home: None, written: None }
+        Self { return_weight }
     }
+}
+
+/// The plugin's bookkeeping for an [`IkRootMotion`] (kept out of it, like [`BoneWritten`]).
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct RootMotionState {
+    /// The game's placement of the root.
+    pub(crate) home: Option<Transform>,
+    /// What IK last wrote to the root's `Transform`.
+    pub(crate) written: Option<Transform>,
 }
 
 /// Holds a bone at the world pose it has when IK starts this frame (after animation): the rest
@@ -629,7 +634,7 @@ pub struct IkProblemReported {
 /// component resolves it again.
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq)]
-#[require(IkStatus)]
+#[require(IkStatus, ByNameResolved)]
 pub struct IkChainByName {
     /// The character: the root the names are looked up under.
     #[entities]
@@ -644,10 +649,12 @@ pub struct IkChainByName {
     /// Settings of the chain to make (its `start`, `end` and `target` are replaced).
     #[entities]
     pub chain: IkChain,
-    /// Whether the names were looked up (successfully or not) since the last change.
-    #[reflect(ignore)]
-    pub(crate) resolved: bool,
 }
+
+/// The plugin's bookkeeping for an [`IkChainByName`] (kept out of it, like [`BoneWritten`]):
+/// whether the names were looked up (successfully or not) since the last change.
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct ByNameResolved(pub(crate) bool);
 
 /// The entities a chain names, for copies of it (a cloned prefab, a scene): `#[entities]` on an
 /// [`IkChainByName::chain`] maps them like the component's own.
@@ -671,7 +678,6 @@ impl IkChainByName {
             end: end.into(),
             target,
             chain: IkChain::new(Entity::PLACEHOLDER, Entity::PLACEHOLDER, target),
-            resolved: false,
         }
     }
 

@@ -16,8 +16,8 @@ use bevy::tasks::{ComputeTaskPool, TaskPool};
 use bevy::world_serialization::WorldAssetRoot;
 
 use crate::components::{
-    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPriority, IkProblem, IkProblemReported, IkRoot,
-    IkRootMotion, IkStatus, IkTarget,
+    Bone, BoneWritten, ByNameResolved, ChainRole, IkChain, IkChainByName, IkPin, IkPriority, IkProblem,
+    IkProblemReported, IkRoot, IkRootMotion, IkStatus, IkTarget, RootMotionState,
 };
 use crate::solver::{
     BodyError, BodyProblem, BodySettings, BodySolver, Chain, Goal, Joint, MAX_DEPTH, Method, PathError,
@@ -209,7 +209,7 @@ fn pending_scene(
 /// Turns [`IkChainByName`]s into [`IkChain`]s once their character's bones exist.
 #[cfg_attr(feature = "gltf", expect(clippy::too_many_arguments, reason = "a system's queries"))]
 pub(crate) fn resolve_chains_by_name(
-    mut named: Query<(Entity, &mut IkChainByName, &mut IkStatus)>,
+    mut named: Query<(Entity, Ref<IkChainByName>, &mut ByNameResolved, &mut IkStatus)>,
     pending: Query<(), PendingScene>,
     exists: Query<()>,
     children: Query<&Children>,
@@ -224,9 +224,9 @@ pub(crate) fn resolve_chains_by_name(
     // later, a scene without the `gltf` feature's tracking): checked once per frame, and only
     // while such a chain waits.
     let mut hierarchy_changed = None;
-    for (entity, mut by_name, mut status) in &mut named {
+    for (entity, by_name, mut resolved, mut status) in &mut named {
         let waiting = matches!(status.problem, Some(IkProblem::UnknownBoneName { .. }));
-        if by_name.resolved
+        if resolved.0
             && !by_name.is_changed()
             && !(waiting && *hierarchy_changed.get_or_insert_with(|| !changed_children.is_empty()))
         {
@@ -239,7 +239,7 @@ pub(crate) fn resolve_chains_by_name(
                 reported.write(IkProblemReported { chain: entity, problem });
                 status.problem = Some(problem);
             }
-            by_name.bypass_change_detection().resolved = true;
+            resolved.0 = true;
             continue;
         }
         let start = find_named(by_name.character, &by_name.start, &children, &names);
@@ -274,7 +274,7 @@ pub(crate) fn resolve_chains_by_name(
                         );
                         reported.write(IkProblemReported { chain: entity, problem });
                         status.problem = Some(problem);
-                        by_name.bypass_change_detection().resolved = true;
+                        resolved.0 = true;
                     }
                 }
                 continue;
@@ -294,12 +294,12 @@ pub(crate) fn resolve_chains_by_name(
                 }
             }
         }
-        by_name.bypass_change_detection().resolved = true;
+        resolved.0 = true;
     }
 }
 
 /// What [`capture_rest`] reads and writes.
-type RestOf = (&'static mut Bone, &'static Transform);
+type RestOf = (&'static mut Bone, &'static mut BoneWritten, &'static Transform);
 /// The bones that can lack a rest rotation when no entity was enabled again.
 type NewOrChanged = Or<(Changed<Bone>, Added<Transform>)>;
 
@@ -313,10 +313,10 @@ pub(crate) fn capture_rest(
     mut bones: ParamSet<(Query<RestOf, NewOrChanged>, Query<RestOf>)>,
     mut enabled: RemovedComponents<Disabled>,
 ) {
-    let capture = |(mut bone, transform): (Mut<Bone>, &Transform)| {
+    let capture = |(mut bone, mut written, transform): (Mut<Bone>, Mut<BoneWritten>, &Transform)| {
         // A bone changed by anyone but the plugin (its rest, frame or Euler order may be new)
         // has its angles recovered from the rotation again, not reused as the plugin wrote them.
-        bone.bypass_change_detection().written = None;
+        written.bypass_change_detection().0 = None;
         if bone.rest.is_none() {
             bone.rest = Some(transform.rotation);
         }
@@ -377,10 +377,14 @@ fn wrap_unlimited(angles: Vec3, min: Vec3, max: Vec3) -> Vec3 {
 ///
 /// A bone's rest rotation, axis frame and rotation are normalised (the solver and the written
 /// rotation then agree); one that is zero or not finite is an error.
-fn joint_of(entity: Entity, transform: &Transform, bone: Option<&Bone>) -> Result<Joint, IkProblem> {
+fn joint_of(
+    entity: Entity,
+    transform: &Transform,
+    bone: Option<(&Bone, &BoneWritten)>,
+) -> Result<Joint, IkProblem> {
     let mut joint = Joint::fixed(transform.translation).with_scale(transform.scale);
     match bone {
-        Some(bone) => {
+        Some((bone, written)) => {
             let unit = |q: Quat| {
                 let length_squared = q.length_squared();
                 if (length_squared - 1.0).abs() <= 1e-5 {
@@ -394,7 +398,7 @@ fn joint_of(entity: Entity, transform: &Transform, bone: Option<&Bone>) -> Resul
             let rotation = unit(transform.rotation)?;
             joint.rest = unit(bone.rest.unwrap_or(rotation))?;
             joint.frame = unit(bone.frame)?;
-            let angles = if bone.written == Some(transform.rotation) {
+            let angles = if written.0 == Some(transform.rotation) {
                 // Unchanged since the plugin wrote it: keep the exact angles.
                 bone.angles
             } else {
@@ -413,8 +417,10 @@ fn joint_of(entity: Entity, transform: &Transform, bone: Option<&Bone>) -> Resul
     Ok(joint)
 }
 
+/// A bone and the plugin's bookkeeping for it (which every `Bone` has).
+type BoneOf = (&'static Bone, &'static BoneWritten);
 type JointQuery<'w, 's> =
-    Query<'w, 's, (&'static Transform, Option<&'static ChildOf>, Option<&'static Bone>, Has<IkRoot>)>;
+    Query<'w, 's, (&'static Transform, Option<&'static ChildOf>, Option<BoneOf>, Has<IkRoot>)>;
 
 /// Writes the ancestor line of `entity` into `line`: itself first, root last.
 fn ancestor_line(
@@ -537,14 +543,14 @@ impl GroupJob {
     }
 
     /// Reads the root's `IkRootMotion` (if any) for this frame.
-    fn read_root_motion(&mut self, root_motion: &Query<(&IkRootMotion, &Transform)>) {
+    fn read_root_motion(&mut self, root_motion: &Query<(&IkRootMotion, &RootMotionState, &Transform)>) {
         self.floating_root = false;
         self.root_home = None;
-        if let Some(Ok((motion, transform))) = self.root.map(|root| root_motion.get(root)) {
+        if let Some(Ok((motion, state, transform))) = self.root.map(|root| root_motion.get(root)) {
             // Home is where the game put the root: unchanged since IK wrote it, the stored
             // home; otherwise the game moved it, and that is home now.
-            let home = match motion.home {
-                Some(home) if motion.written == Some(*transform) => home,
+            let home = match state.home {
+                Some(home) if state.written == Some(*transform) => home,
                 _ => *transform,
             };
             self.floating_root = true;
@@ -587,8 +593,7 @@ impl GroupJob {
                 movable: bone.is_some(),
                 // Angles recovered from the rotation (not the ones IK wrote): store them and
                 // the rotation once, so later frames skip the Euler recovery.
-                stale: bone
-                    .is_some_and(|b| b.angles != joint.angles || b.written != Some(transform.rotation)),
+                stale: bone.is_some_and(|(b, w)| b.angles != joint.angles || w.0 != Some(transform.rotation)),
             });
             // An `IkRoot` is the top of its skeleton: what is above it is the skeleton's base.
             match parent.filter(|_| !is_root) {
@@ -740,7 +745,7 @@ pub(crate) fn gather_chains(
     chains: Query<(Entity, &IkChain)>,
     targets: Query<&IkTarget>,
     pins: Query<Entity, With<IkPin>>,
-    root_motion: Query<(&IkRootMotion, &Transform)>,
+    root_motion: Query<(&IkRootMotion, &RootMotionState, &Transform)>,
     joints: JointQuery,
     mut changes: GroupingChanges,
     mut frame: ResMut<IkFrame>,
@@ -1354,9 +1359,9 @@ pub(crate) fn solve_chains(mut frame: ResMut<IkFrame>, joints: JointQuery, confi
 /// Writes changed bone rotations (and a pinned skeleton's root) and every chain's status.
 pub(crate) fn write_back(
     mut frame: ResMut<IkFrame>,
-    mut transforms: Query<(&mut Transform, Option<&mut Bone>)>,
+    mut transforms: Query<(&mut Transform, Option<(&mut Bone, &mut BoneWritten)>)>,
     mut statuses: Query<&mut IkStatus>,
-    mut root_motion: Query<&mut IkRootMotion>,
+    mut root_motion: Query<&mut RootMotionState>,
     mut reported: MessageWriter<IkProblemReported>,
 ) {
     let frame = &mut *frame;
@@ -1395,19 +1400,17 @@ pub(crate) fn write_back(
             let joint = &joints[i];
             if let Ok((mut transform, bone)) = transforms.get_mut(group.entities[i]) {
                 transform.rotation = rotation;
-                if let Some(mut bone) = bone {
+                if let Some((mut bone, mut written)) = bone {
                     // The plugin's bookkeeping: not a change other systems need to see.
-                    let bone = bone.bypass_change_detection();
-                    bone.angles = joint.angles;
-                    bone.written = Some(rotation);
+                    bone.bypass_change_detection().angles = joint.angles;
+                    written.bypass_change_detection().0 = Some(rotation);
                 }
             }
         }
         for &i in &group.refreshed {
-            if let Ok((transform, Some(mut bone))) = transforms.get_mut(group.entities[i]) {
-                let bone = bone.bypass_change_detection();
-                bone.angles = group.gathered[i];
-                bone.written = Some(transform.rotation);
+            if let Ok((transform, Some((mut bone, mut written)))) = transforms.get_mut(group.entities[i]) {
+                bone.bypass_change_detection().angles = group.gathered[i];
+                written.bypass_change_detection().0 = Some(transform.rotation);
             }
         }
         // A pinned chain or root motion re-placed the skeleton: move its root.
@@ -1426,7 +1429,7 @@ pub(crate) fn write_back(
         {
             let written = Some(*transform);
             if motion.home != Some(home) || motion.written != written {
-                // The plugin's bookkeeping, like `Bone::written`: not a change to announce.
+                // The plugin's bookkeeping, like `BoneWritten`: not a change to announce.
                 let motion = motion.bypass_change_detection();
                 motion.home = Some(home);
                 motion.written = written;

@@ -1034,3 +1034,49 @@ fn reflection_keeps_every_chain_setting() {
     assert_eq!(copy, chain);
     assert!(chain.reflect_partial_eq(copy.as_partial_reflect()) == Some(true));
 }
+
+#[test]
+fn components_can_be_written_as_struct_literals() {
+    // Every field of the public components is public configuration (the plugin's bookkeeping
+    // lives in private components they require), so the usual Bevy idiom compiles and works.
+    let mut app = test_app();
+    let root = app.world_mut().spawn((Transform::default(), IkRootMotion { return_weight: 0.2 })).id();
+    let shoulder = app
+        .world_mut()
+        .spawn((
+            Transform::from_xyz(0.0, 1.5, 0.0),
+            Bone { dof: Dof::XYZ, stiffness: Vec3::splat(2.0), ..default() },
+            ChildOf(root),
+        ))
+        .id();
+    let elbow = app
+        .world_mut()
+        .spawn((
+            Transform::from_xyz(0.3, 0.0, 0.0),
+            Bone { dof: Dof::Y, min: Vec3::splat(-2.5), max: Vec3::splat(0.0), ..default() },
+            Name::new("Elbow"),
+            ChildOf(shoulder),
+        ))
+        .id();
+    let hand =
+        app.world_mut().spawn((Transform::from_xyz(0.3, 0.0, 0.0), Name::new("Hand"), ChildOf(elbow))).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.35, 1.7, 0.2), IkTarget::default())).id();
+    let chain = app
+        .world_mut()
+        .spawn(IkChainByName {
+            character: root,
+            start: "Elbow".into(),
+            end: "Hand".into(),
+            target,
+            chain: IkChain { start: shoulder, end: hand, target, ..IkChain::new(shoulder, hand, target) },
+        })
+        .id();
+    for _ in 0..3 {
+        app.update();
+    }
+    let made = app.world().get::<IkChain>(chain).expect("made from the names");
+    assert_eq!((made.start, made.end), (elbow, hand));
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.problem.is_none(), "{status:?}");
+    assert!(bones_within_limits(app.world_mut()), "limits");
+}
