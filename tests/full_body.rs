@@ -627,3 +627,28 @@ fn mirrored_and_non_uniformly_scaled_frames_solve() {
         assert!(reached * 100 >= cases * 90, "{name}: only {reached} of {cases} reached");
     }
 }
+
+#[test]
+fn pins_are_added_whole_or_not_at_all() {
+    // A pin deeper than the solver walks is an error that changes nothing (before, the joints
+    // above it were already marked movable); a primary orientation-only goal on the joint does
+    // not count as its pin (it holds no position: the joint would drift).
+    let mut deep = Skeleton::new(Affine3A::IDENTITY);
+    let mut parent = None;
+    for _ in 0..MAX_DEPTH + 10 {
+        parent = Some(deep.add(parent, Joint::new(Vec3::Y * 0.01, Dof::Z)).expect("parent first"));
+    }
+    let tip = parent.expect("joints");
+    let mut problem = BodyProblem::new(&deep);
+    let before = problem.clone();
+    assert_eq!(problem.add_pin(&deep, tip), Err(PathError::TooDeep));
+    assert_eq!(problem, before, "an error changes nothing");
+
+    let (skeleton, index) = humanoid();
+    let hand = index("LeftHand");
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.goals.push(Goal::orientation(hand, Quat::IDENTITY).with_priority(Priority::Primary));
+    problem.add_pin(&skeleton, hand).expect("a pin");
+    assert_eq!(problem.goals.len(), 2, "the pin is added beside the orientation-only goal");
+    assert!(problem.goals[1].weight > 0.0, "and holds the position");
+}

@@ -31,7 +31,9 @@
 //!
 //! Each level's system is at most `3m×3m` for `m` goals (6 rows for a goal with orientation),
 //! solved by Cholesky. The cost per iteration is O(N·R²) for R rows in all; the buffers are kept
-//! in the [`BodySolver`], so after the first solve of a problem size nothing is allocated.
+//! in the [`BodySolver`], so after the first solve of a problem size nothing is allocated per
+//! iteration (each solve allocates its report: the goals' reports, and with
+//! [`BodySettings::record_errors`] the error histories).
 //! Limits work as in the single-chain solver: angles are clamped, and an angle on a limit that
 //! the error pushes further out is left out of the next step.
 
@@ -240,11 +242,9 @@ impl BodyProblem {
         let pinned = path.is_pinned();
         if pinned {
             self.floating_root = true;
-            if !self
-                .goals
-                .iter()
-                .any(|g| g.joint == start && g.priority == Priority::Primary && g.has_orientation())
-            {
+            if !self.goals.iter().any(|g| {
+                g.joint == start && g.priority == Priority::Primary && g.has_orientation() && g.weight > 0.0
+            }) {
                 self.goals.push(Goal::pin(skeleton, start)?);
             }
         }
@@ -260,25 +260,26 @@ impl BodyProblem {
             return Err(PathError::UnknownJoint);
         }
         self.movable.resize(skeleton.len(), false);
+        // The joints to make movable, listed first, so that an error changes nothing.
+        let mut newly = Vec::new();
         let mut node = Some(joint);
-        let mut depth = 0;
         while let Some(j) = node {
             if self.movable[j] && j != joint {
                 break;
             }
-            self.movable[j] = true;
-            node = skeleton.parent(j);
-            depth += 1;
-            if depth > super::MAX_DEPTH {
+            newly.push(j);
+            if newly.len() > super::MAX_DEPTH {
                 return Err(PathError::TooDeep);
             }
+            node = skeleton.parent(j);
+        }
+        for j in newly {
+            self.movable[j] = true;
         }
         self.floating_root = true;
-        if !self
-            .goals
-            .iter()
-            .any(|g| g.joint == joint && g.priority == Priority::Primary && g.has_orientation())
-        {
+        if !self.goals.iter().any(|g| {
+            g.joint == joint && g.priority == Priority::Primary && g.has_orientation() && g.weight > 0.0
+        }) {
             self.goals.push(Goal::pin(skeleton, joint)?);
         }
         Ok(())
@@ -654,8 +655,11 @@ impl BodySolver {
     /// Moves the problem's movable joints (and the placement, with a floating root) so that
     /// the goals are met, primary ones first.
     ///
-    /// On `Err` nothing was changed. On `Ok` the pose is the best one found (by primary error,
-    /// then secondary error), within limits when [`BodySettings::use_limits`] is set.
+    /// On `Err` nothing was changed. On `Ok` the pose is the latest that meets every goal, else
+    /// the one of least weighted error (a primary goal beyond its tolerance weighs 10⁴ times its
+    /// squared excess, a secondary one its squared error relative to its tolerance: a slipping
+    /// foot outweighs a hand a hundred tolerances off), within limits when
+    /// [`BodySettings::use_limits`] is set.
     pub fn solve(
         &mut self,
         skeleton: &mut Skeleton,
@@ -1729,7 +1733,7 @@ struct Tolerances {
 /// A goal's share of the weighted error that picks the best pose and drives the trust region,
 /// from its error relative to its tolerance: a secondary goal counts its squared relative error;
 /// a primary goal counts nothing within its tolerance and far more beyond it, so a pose that
-/// lets a planted foot slip is never preferred, while the second-order wobble of a foot that
+/// lets a planted foot slip is hardly ever preferred, while the second-order wobble of a foot that
 /// stays within its (tight) tolerance does not block the other goals.
 fn goal_cost(level: u8, relative: f64) -> f64 {
     if level == 0 {
