@@ -652,8 +652,20 @@ fn fuzz_cases() -> u32 {
     std::env::var("ASF_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(400)
 }
 
+/// A fixed seed, so a run (CI's included) sees the same inputs every time and a failure comes
+/// back; `ASF_FUZZ_SEED=N` explores others (with `ASF_FUZZ_CASES` for longer runs).
+fn fuzz_seed() -> proptest::test_runner::RngSeed {
+    let seed = std::env::var("ASF_FUZZ_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0x00A5_F0A3_u64);
+    proptest::test_runner::RngSeed::Fixed(seed)
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: fuzz_cases(), failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig {
+        cases: fuzz_cases(),
+        rng_seed: fuzz_seed(),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
 
     #[test]
     fn mutated_asf_files_never_panic(mutations in prop::collection::vec(mutation(), 1..4)) {

@@ -1080,3 +1080,40 @@ fn components_can_be_written_as_struct_literals() {
     assert!(status.problem.is_none(), "{status:?}");
     assert!(bones_within_limits(app.world_mut()), "limits");
 }
+
+#[test]
+fn more_bad_input_is_reported_once() {
+    // A start that does not exist (despawned), a zero rest rotation, and a NaN look-at axis:
+    // each reported on the chain with one report, the other chain solving on.
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (hips, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let gone = app.world_mut().spawn(Transform::default()).id();
+    app.world_mut().despawn(gone);
+    let bad = app.world_mut().spawn(IkChain::new(gone, right, target)).id();
+    let _ = hips;
+    expect_problem(app, bad, good, good_target, &[], |p| {
+        matches!(p, IkProblem::MissingEntity { role: ChainRole::Start, .. })
+    });
+
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::new(5.0, 0.0, 0.0));
+    app.world_mut()
+        .entity_mut(shoulder)
+        .insert(Bone::new(Dof::XYZ).with_rest(Quat::from_xyzw(0.0, 0.0, 0.0, 0.0)));
+    let target = app.world_mut().spawn((Transform::from_xyz(5.3, 1.7, 0.2), IkTarget::default())).id();
+    let bad = app.world_mut().spawn(IkChain::new(shoulder, hand, target)).id();
+    expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::InvalidRotation { bone: shoulder });
+
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (hips, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let bad = app
+        .world_mut()
+        .spawn(IkChain::new(hips, right, target).with_look_at(Vec3::new(f32::NAN, 0.0, 1.0)))
+        .id();
+    expect_problem(app, bad, good, good_target, &[], |p| matches!(p, IkProblem::InvalidSettings(_)));
+}
