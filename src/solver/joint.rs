@@ -625,14 +625,35 @@ mod tests {
 
     #[test]
     fn rotation_and_axes_agree_with_rotation() {
-        let joint = Joint::new(Vec3::X, Dof::XYZ)
-            .with_rest(Quat::from_rotation_y(0.4))
-            .with_euler(EulerRot::ZXY)
-            .with_angles(Vec3::new(0.2, -0.5, 1.3));
-        let (q, axes) = joint.rotation_and_axes();
-        assert!(q.dot(joint.rotation()).abs() > 1.0 - 1e-6, "rotation differs");
-        for axis in axes {
-            assert!((axis.length() - 1.0).abs() < 1e-5, "axes must be unit vectors");
+        // Each axis is the angular velocity (in the parent frame) of a unit rate of its angle:
+        // checked against central differences of the rotation, for the six orders, with and
+        // without an axis frame.
+        let orders =
+            [EulerRot::XYZ, EulerRot::XZY, EulerRot::YXZ, EulerRot::YZX, EulerRot::ZXY, EulerRot::ZYX];
+        for order in orders {
+            for frame in [Quat::IDENTITY, Quat::from_euler(EulerRot::XYZ, 0.3, -0.7, 0.2)] {
+                let joint = Joint::new(Vec3::X, Dof::XYZ)
+                    .with_rest(Quat::from_rotation_y(0.4))
+                    .with_frame(frame)
+                    .with_euler(order)
+                    .with_angles(Vec3::new(0.2, -0.5, 1.3));
+                let (q, axes) = joint.rotation_and_axes();
+                assert!(q.dot(joint.rotation()).abs() > 1.0 - 1e-6, "{order:?}: rotation differs");
+                for (i, axis) in axes.iter().enumerate() {
+                    let h = 1e-3;
+                    let mut plus = joint;
+                    plus.angles[i] += h;
+                    let mut minus = joint;
+                    minus.angles[i] -= h;
+                    let turn = plus.rotation() * minus.rotation().inverse();
+                    let (fd_axis, angle) = turn.to_axis_angle();
+                    let fd = fd_axis * (angle / (2.0 * h));
+                    assert!(
+                        (Vec3::from(*axis) - fd).length() < 1e-3,
+                        "{order:?}, frame {frame}, angle {i}: axis {axis} vs finite difference {fd}"
+                    );
+                }
+            }
         }
     }
 

@@ -1016,28 +1016,9 @@ fn locked_angles_keep_their_values_and_turn_the_chain() {
     chain.links[1].joint.min.y = -0.2;
     chain.links[1].joint.max.y = 0.2;
 
-    // The Jacobian (every free angle, the stiff one included) against finite differences.
-    let columns = chain.jacobian();
-    let mut k = 0;
-    for i in 0..chain.links.len() {
-        for axis in 0..3 {
-            if !chain.links[i].joint.dof.has(axis) {
-                continue;
-            }
-            let h = 1e-3;
-            let mut plus = chain.clone();
-            plus.links[i].joint.angles[axis] += h;
-            let mut minus = chain.clone();
-            minus.links[i].joint.angles[axis] -= h;
-            let fd = (plus.effector_position() - minus.effector_position()) / (2.0 * h);
-            assert!(
-                (columns[k] - fd).length() < 1e-3 * fd.length().max(0.1),
-                "column {k}: {:?} vs {fd:?}",
-                columns[k]
-            );
-            k += 1;
-        }
-    }
+    // The Jacobian (every free angle, the stiff one included) against finite differences of
+    // the independent f64 forward kinematics.
+    check_jacobian(&chain);
 
     let mut posed = chain.clone();
     posed.links[0].joint.angles.x = -0.4;
