@@ -281,9 +281,7 @@ fn a_missing_pole_is_one_problem() {
     let mut reports = 0;
     for _ in 0..3 {
         app.update();
-        let messages = app.world().resource::<Messages<IkProblemReported>>();
-        reports += messages.get_cursor().read(messages).filter(|m| m.chain == chain).count();
-        app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
+        reports += take_reports(&mut app, chain);
     }
     let s = status(&app, chain);
     assert_eq!(s.problem, Some(IkProblem::MissingEntity { entity: pole, role: ChainRole::Pole }), "named");

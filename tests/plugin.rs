@@ -291,14 +291,6 @@ fn good_chain(app: &mut App) -> (Entity, Entity) {
     (app.world_mut().spawn(IkChain::new(hips, right, target)).id(), target)
 }
 
-/// Counts this frame's problem reports for `chain`, then clears them so each is counted once.
-fn take_reports(app: &mut App, chain: Entity) -> usize {
-    let messages = app.world().resource::<Messages<IkProblemReported>>();
-    let count = messages.get_cursor().read(messages).filter(|m| m.chain == chain).count();
-    app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
-    count
-}
-
 /// Runs a few frames and checks: the bad chain reports `expected`, exactly one problem message
 /// was sent for it, every Transform stays finite, and the good chain keeps solving.
 fn expect_problem(
@@ -1001,9 +993,7 @@ fn a_chain_by_name_finds_bones_spawned_later() {
     let mut reports = 0;
     for _ in 0..3 {
         app.update();
-        let messages = app.world().resource::<Messages<IkProblemReported>>();
-        reports += messages.get_cursor().read(messages).filter(|m| m.chain == chain).count();
-        app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
+        reports += take_reports(&mut app, chain);
     }
     let status = app.world().get::<IkStatus>(chain).expect("status").clone();
     assert!(matches!(status.problem, Some(IkProblem::UnknownBoneName { .. })), "{status:?}");

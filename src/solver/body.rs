@@ -41,6 +41,7 @@ use core::fmt;
 
 use glam::{Affine3A, Mat3A, Quat, Vec3, Vec3A};
 
+use super::chain::is_similarity;
 use super::linalg::{cholesky_in_place, cholesky_solve};
 use super::skeleton::{PathError, Skeleton, find_path};
 use super::solve::{SolveSettings, StopReason, Tolerance, random_angle};
@@ -613,18 +614,6 @@ struct GeneralFrame {
     lin: Mat3A,
     inverse: Mat3A,
     axes: [Vec3A; 3],
-}
-
-/// Whether `m` is a rotation (or mirroring) times a uniform scale.
-fn is_similarity(m: Mat3A) -> bool {
-    let (x, y, z) = (m.x_axis, m.y_axis, m.z_axis);
-    let s2 = x.length_squared();
-    let tol = 1e-5 * s2;
-    (y.length_squared() - s2).abs() <= tol
-        && (z.length_squared() - s2).abs() <= tol
-        && x.dot(y).abs() <= tol
-        && x.dot(z).abs() <= tol
-        && y.dot(z).abs() <= tol
 }
 
 const LIMIT_TOLERANCE: f32 = 1e-6;

@@ -303,12 +303,18 @@ fn rotate_columns(m: &mut Mat3A, axis: u8, s: f32, c: f32) {
 
 /// Whether `m` is a rotation times a positive uniform scale; returns that scale.
 pub(crate) fn similarity_scale(m: Mat3A) -> Option<f32> {
+    let s2 = m.x_axis.length_squared();
+    (s2 > 0.0 && is_similarity(m) && m.determinant() > 0.0).then(|| s2.sqrt())
+}
+
+/// Whether `m` is a rotation or a mirroring times a uniform scale (within 1e-5 relative).
+pub(crate) fn is_similarity(m: Mat3A) -> bool {
     let (x, y, z) = (m.x_axis, m.y_axis, m.z_axis);
     let s2 = x.length_squared();
     let tol = 1e-5 * s2;
     let uniform = (y.length_squared() - s2).abs() <= tol && (z.length_squared() - s2).abs() <= tol;
     let orthogonal = x.dot(y).abs() <= tol && x.dot(z).abs() <= tol && y.dot(z).abs() <= tol;
-    (s2 > 0.0 && uniform && orthogonal && m.determinant() > 0.0).then(|| s2.sqrt())
+    uniform && orthogonal
 }
 
 fn uniform_scale(s: Vec3) -> bool {

@@ -228,3 +228,12 @@ pub fn reaches_fk_targets(app: &mut App, chain: Entity, offset: Vec3, cases: usi
     }
     reached as f64 / cases as f64
 }
+
+/// How many `IkProblemReported` messages were sent for `chain` since the last call (the
+/// messages are cleared).
+pub fn take_reports(app: &mut App, chain: Entity) -> usize {
+    let messages = app.world().resource::<Messages<IkProblemReported>>();
+    let count = messages.get_cursor().read(messages).filter(|m| m.chain == chain).count();
+    app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
+    count
+}
