@@ -161,10 +161,12 @@ impl IkTarget {
     /// A target whose world rotation the end bone should match too, with weight 1.
     pub const WITH_ROTATION: Self = Self { rotation_weight: 1.0 };
 
-    /// A target whose rotation the end bone should match with the given weight.
+    /// Sets [`rotation_weight`](Self::rotation_weight): `IkTarget::POSITION.with_rotation_weight(0.5)`
+    /// asks for the end bone's orientation at half the weight of [`WITH_ROTATION`](Self::WITH_ROTATION).
     #[must_use]
-    pub const fn with_rotation(rotation_weight: f32) -> Self {
-        Self { rotation_weight }
+    pub const fn with_rotation_weight(mut self, rotation_weight: f32) -> Self {
+        self.rotation_weight = rotation_weight;
+        self
     }
 }
 
@@ -211,10 +213,12 @@ impl Default for IkRootMotion {
 }
 
 impl IkRootMotion {
-    /// Root motion with the given return gain.
+    /// Sets [`return_weight`](Self::return_weight): `IkRootMotion::default().with_return_weight(0.0)`
+    /// leaves the root wherever IK moved it.
     #[must_use]
-    pub const fn with_return_weight(return_weight: f32) -> Self {
-        Self { return_weight }
+    pub const fn with_return_weight(mut self, return_weight: f32) -> Self {
+        self.return_weight = return_weight;
+        self
     }
 }
 

@@ -97,26 +97,38 @@ type LoadedGltf = (Vec<Handle<WorldAsset>>, HashMap<Box<str>, Handle<AnimationCl
 fn load_gltf(app: &mut App, path: &str) -> LoadedGltf {
     let handle: Handle<Gltf> =
         app.world().resource::<AssetServer>().load_builder().with_settings(no_meshes).load(path.to_owned());
-    for _ in 0..5000 {
+    let loaded = update_until(app, |app| app.world().resource::<Assets<Gltf>>().get(&handle).is_some());
+    let gltf = loaded.then(|| app.world().resource::<Assets<Gltf>>().get(&handle)).flatten();
+    let gltf = gltf.unwrap_or_else(|| panic!("{path} did not load within {LOAD_WAIT:?}"));
+    (gltf.scenes.clone(), gltf.named_animations.clone())
+}
+
+/// How long a test waits for a file to load or a scene to spawn: generous, since the loads run
+/// on task pools of a machine that may be busy with other builds (a wait is measured in time,
+/// not in frames, which a fast machine runs through before the disk answers).
+const LOAD_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// Runs frames (1 ms apart) until `done` holds, for at most [`LOAD_WAIT`]. Returns whether it
+/// held.
+fn update_until(app: &mut App, mut done: impl FnMut(&App) -> bool) -> bool {
+    let start = std::time::Instant::now();
+    while start.elapsed() < LOAD_WAIT {
         app.update();
-        if let Some(gltf) = app.world().resource::<Assets<Gltf>>().get(&handle) {
-            return (gltf.scenes.clone(), gltf.named_animations.clone());
+        if done(app) {
+            return true;
         }
         std::thread::sleep(std::time::Duration::from_millis(1));
     }
-    panic!("{path} did not load");
+    false
 }
 
 /// Runs frames until `entity` has [`IkRigReady`].
 fn wait_ready(app: &mut App, entity: Entity) -> IkRigReady {
-    for _ in 0..2000 {
-        app.update();
-        if let Some(ready) = app.world().get::<IkRigReady>(entity) {
-            return ready.clone();
-        }
-        std::thread::sleep(std::time::Duration::from_millis(1));
-    }
-    panic!("scene never became ready");
+    assert!(
+        update_until(app, |app| app.world().get::<IkRigReady>(entity).is_some()),
+        "scene not ready within {LOAD_WAIT:?}"
+    );
+    app.world().get::<IkRigReady>(entity).expect("ready").clone()
 }
 
 fn named(app: &mut App, root: Entity, name: &str) -> Entity {
@@ -192,6 +204,10 @@ fn rig_helper_attaches_bones_on_fox_and_cesium_man() {
 fn fox_walk_with_ik_on_top() {
     let Some(assets) = shared_assets() else { return };
     let mut app = gltf_app(assets);
+    // Frames of a 60 Hz game, however fast the test runs: 90 frames play 1.5 s of the Walk.
+    app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(std::time::Duration::from_secs_f64(
+        1.0 / 60.0,
+    )));
     let (scenes, clips) = load_gltf(&mut app, "fox/Fox.glb");
     let scene = scenes[0].clone();
     let clip = clips.get("Walk").expect("the Fox has a Walk clip").clone();
@@ -238,8 +254,13 @@ fn fox_walk_with_ik_on_top() {
             }),
         );
     }
-    let mut frames_checked = 0;
     app.update();
+    // How far the plain animated paw travels from its first place, against the arm's length:
+    // the Walk must really move it for the checks below to mean IK on top of an animation.
+    let first_paw = app.world().get::<GlobalTransform>(paws[0]).expect("paw").translation();
+    let arm =
+        first_paw.distance(app.world().get::<GlobalTransform>(shoulders[0]).expect("shoulder").translation());
+    let mut travel: f32 = 0.0;
     for frame in 0..90 {
         // Each fox's target circles around a point a little inside where the plain animated
         // fox's paw was last frame (pulled towards its shoulder, so it stays within reach).
@@ -283,9 +304,10 @@ fn fox_walk_with_ik_on_top() {
             "frame {frame}: weight 0.5 is nearer than the animation"
         );
         assert!(d_half > full.error, "frame {frame}: weight 0.5 does not reach all the way");
-        frames_checked += 1;
+        travel = travel.max(paw(0).distance(first_paw));
     }
-    assert!(frames_checked > 40, "enough frames checked");
+    println!("fox walk: the animated paw travelled up to {travel:.2} (arm {arm:.2})");
+    assert!(travel > 0.2 * arm, "the Walk moves the paw: {travel} of an arm of {arm}");
 }
 
 /// Spawns the bundled humanoid and waits for its rig.
@@ -366,13 +388,9 @@ fn chain_by_name_on_a_scene_that_fails_to_load_is_reported_once() {
             app.world_mut().spawn(IkChainByName::new(character, "RightUpperArm", "RightHand", target)).id(),
         );
     }
-    for _ in 0..200 {
-        app.update();
-        if chains.iter().all(|&c| app.world().get::<IkStatus>(c).is_some_and(|s| s.problem.is_some())) {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
+    update_until(&mut app, |app| {
+        chains.iter().all(|&c| app.world().get::<IkStatus>(c).is_some_and(|s| s.problem.is_some()))
+    });
     for _ in 0..5 {
         app.update();
     }
