@@ -81,7 +81,9 @@ fn setup(
     mut materials: ResMut<Assets<StandardMaterial>>,
 ) {
     let Loaded(skeleton, motion) = &*loaded;
-    let root = spawn_asf_skeleton(&mut commands, skeleton, AsfSpawnSettings::default());
+    // Default settings place any skeleton that parsed (the parser checks its size in metres).
+    let root = spawn_asf_skeleton(&mut commands, skeleton, AsfSpawnSettings::default())
+        .expect("a parsed skeleton spawns with the default settings");
     // The capsules are the bones' children: every entity above a mesh needs visibility too.
     commands.entity(root).insert(Visibility::default());
     if let Some(motion) = motion {

@@ -101,7 +101,7 @@ fn cmu_backflip_parses() {
     // Every bone with channels has values in every frame of a fully specified file.
     for frame in motion.frames() {
         for (i, bone) in skeleton.bones().iter().enumerate() {
-            assert_eq!(frame.bones[i].len(), bone.dof.len(), "frame {} bone {}", frame.number, bone.name);
+            assert_eq!(frame.bone(i).len(), bone.dof.len(), "frame {} bone {}", frame.number, bone.name);
         }
     }
 }
@@ -159,6 +159,11 @@ fn errors_name_the_line_and_what_was_expected() {
     let cyclic = asf_with(&two, "    b c\n    c b\n");
     let error = AsfSkeleton::parse(&cyclic).expect_err("a cycle");
     assert!(error.to_string().contains("cycle"), "{error}");
+    // A bone hanging off a cycle (listed first) is not named as on it: the cycle's bone is.
+    let three = format!("{}{two}", BONE_B.replace("name b", "name d").replace("id 1", "id 3"));
+    let hanging = asf_with(&three, "    b c\n    c b\n    b d\n");
+    let error = AsfSkeleton::parse(&hanging).expect_err("a cycle");
+    assert!(error.to_string().contains("cycle through bone `b`"), "{error}");
 
     // AMC errors.
     let skeleton = AsfSkeleton::parse(&ok).expect("parses");
@@ -170,15 +175,36 @@ fn errors_name_the_line_and_what_was_expected() {
         ("1\nroot 0 0 0 0 0 1e39\n", "line 2: expected a finite number for `root`, found `1e39`"),
         ("99999999999999999999999\n", "line 1: frame number `99999999999999999999999` is too large"),
         ("1\nb 0 1 2\nb 0 1 2\n", "line 3: `b` appears twice in frame 1"),
+        ("1\nroot 0 0 0 0 0 0\nroot 0 0 0 0 0 0\n", "line 3: `root` appears twice in frame 1"),
+        ("1\n2\n1\n", "line 3: frame 1 follows frame 2: frames are numbered one by one"),
+        ("1\n3\n", "line 2: frame 3 follows frame 1: frames are numbered one by one"),
+        ("1\n:RADIANS\n2\n", "line 2: the header `:RADIANS` must come before the first frame"),
+        (
+            ":FULLY-SPECIFIED\n1\nroot 0 0 0 0 0 0\n",
+            "line 2: frame 1 leaves out `b`, but the file is `:FULLY-SPECIFIED`",
+        ),
+        (
+            ":FULLY-SPECIFIED\n1\nb 0 1 2\n2\n",
+            "line 2: frame 1 leaves out `root`, but the file is `:FULLY-SPECIFIED`",
+        ),
+        (":DEGREES\n# nothing else\n", "the motion has no frames"),
+        ("", "the motion has no frames"),
     ] {
         let error = AmcMotion::parse(text, &skeleton).expect_err(expected);
         assert_eq!(error.to_string(), expected);
     }
     // A BOM before the first line is not a token; frames without bone lines take no slots.
     let motion = AmcMotion::parse("\u{feff}:DEGREES\n1\n2\nb 0 1 2\n", &skeleton).expect("parses");
-    assert!(motion.frames()[0].bones.is_empty(), "no slots for a frame without bones");
+    assert_eq!(motion.frames()[0].bones().len(), 0, "nothing stored for a frame without bones");
     assert_eq!(motion.frames()[0].bone(0), &[] as &[f32], "read through `bone`");
     assert_eq!(motion.frames()[1].bone(0).len(), 3, "the second frame's values");
+    assert_eq!(motion.frames()[1].bones().map(|(i, v)| (i, v.len())).collect::<Vec<_>>(), [(0, 3)]);
+    // A complete `:FULLY-SPECIFIED` file parses.
+    AmcMotion::parse(
+        ":FULLY-SPECIFIED\n7\nroot 0 0 0 0 0 0\nb 0 1 2\n8\nb 0 1 2\nroot 1 0 0 0 0 0\n",
+        &skeleton,
+    )
+    .expect("fully specified");
     AsfSkeleton::parse(&format!("\u{feff}{ok}")).expect("a BOM before `:version`");
 }
 
@@ -191,7 +217,15 @@ fn extreme_numbers_in_a_skeleton_are_errors_or_exact() {
     assert!(error.to_string().contains("no usable scale"), "{error}");
     let long = ok.replace("  length 1\n  angle", "  length 1e-35\n  angle").replace("length 2", "length 1e6");
     let error = AsfSkeleton::parse(&long).expect_err("too long");
-    assert!(error.to_string().contains("too long to place in metres"), "{error}");
+    assert!(error.to_string().contains("too far from the origin to place in metres"), "{error}");
+    // Each bone finite in metres, but two in a row overflow: the second is refused.
+    let two = format!("{BONE_B}{}", BONE_B.replace("name b", "name c").replace("id 1", "id 2"));
+    let in_a_row = asf_with(&two, "    root b\n    b c\n")
+        .replace("  length 1\n  angle", "  length 1e-3\n  angle")
+        .replace("length 2", "length 1e37");
+    let error = AsfSkeleton::parse(&in_a_row).expect_err("overflow down the chain");
+    assert_eq!(error.to_string(), "bone `c` ends too far from the origin to place in metres");
+    AsfSkeleton::parse(&in_a_row.replace("    b c\n", "    root c\n")).expect("side by side, each is finite");
     // Huge and tiny directions are normalised exactly, not overflowed to zero or refused.
     for direction in ["1e20 0 0", "1e-7 1e-7 0"] {
         let text = ok.replace("direction 1 0 0", &format!("direction {direction}"));
@@ -216,7 +250,7 @@ fn asf_app() -> App {
 
 fn spawn(app: &mut App, skeleton: &AsfSkeleton) -> Entity {
     let mut commands = app.world_mut().commands();
-    let root = spawn_asf_skeleton(&mut commands, skeleton, AsfSpawnSettings::default());
+    let root = spawn_asf_skeleton(&mut commands, skeleton, AsfSpawnSettings::default()).expect("spawns");
     app.world_mut().flush();
     app.update();
     root
@@ -359,7 +393,7 @@ fn cmu_frame_forward_kinematics_matches_matrices() {
         };
         let c = m(bone.axis);
         let mut r = Mat3::IDENTITY;
-        for (channel, value) in bone.dof.iter().zip(&frame.bones[i]) {
+        for (channel, value) in bone.dof.iter().zip(frame.bone(i)) {
             if let Some(axis) = channel.rotation_axis() {
                 r = rot(axis, value.to_degrees()) * r;
             }
@@ -437,6 +471,100 @@ fn a_bone_a_frame_leaves_out_holds_its_values() {
 }
 
 #[test]
+fn root_playback_keeps_unanimated_axes_and_the_placement() {
+    // The root animates only its rotation and x: y and z stay at the file's `position`, and
+    // the placement's scale applies to root motion as to the bones.
+    let text = asf_with(BONE_B, "    root b\n")
+        .replace("order TX TY TZ RX RY RZ", "order TX RX RY RZ")
+        .replace("position 0 0 0", "position 1 20 3");
+    let skeleton = AsfSkeleton::parse(&text).expect("parses");
+    let motion = AmcMotion::parse("1\nroot 5 0 0 0\n", &skeleton).expect("parses");
+    let mut app = asf_app();
+    let placement = Transform::from_xyz(10.0, 0.0, 0.0).with_scale(Vec3::splat(2.0));
+    let settings = AsfSpawnSettings { scale: Some(0.1), transform: placement, ..default() };
+    let mut commands = app.world_mut().commands();
+    let root = spawn_asf_skeleton(&mut commands, &skeleton, settings).expect("spawns");
+    app.world_mut().flush();
+    app.update();
+    let at_rest = app.world().get::<Transform>(root).expect("root").translation;
+    assert!(
+        at_rest.distance(Vec3::new(10.2, 4.0, 0.6)) < 1e-5,
+        "rest: placement of position·scale, {at_rest}"
+    );
+    let mut playback = AmcPlayback::new(motion);
+    playback.speed = 0.0;
+    app.world_mut().entity_mut(root).insert(playback);
+    app.update();
+    let played = app.world().get::<Transform>(root).expect("root").translation;
+    assert!(played.distance(Vec3::new(11.0, 4.0, 0.6)) < 1e-5, "x from the motion, y and z kept: {played}");
+}
+
+#[test]
+fn playback_time_wraps_and_survives_a_bad_speed() {
+    let (_, motion) = sample();
+    let count = motion.frames().len() as f32;
+    let mut playback = AmcPlayback::new(motion);
+    let duration = playback.duration().expect("a frame rate");
+    assert!((duration - count / 120.0).abs() < 1e-6, "looping: every frame lasts one frame time");
+    // A day of play stays within one loop, at full precision.
+    for _ in 0..1000 {
+        playback.advance(86.4);
+    }
+    assert!((0.0..duration).contains(&playback.time), "wrapped: {}", playback.time);
+    // Backwards wraps too; a NaN or infinite speed leaves the time alone.
+    playback.time = 0.01;
+    playback.speed = -1.0;
+    playback.advance(0.02);
+    assert!((playback.time - (duration - 0.01)).abs() < 1e-5, "backwards: {}", playback.time);
+    for speed in [f32::NAN, f32::INFINITY] {
+        playback.speed = speed;
+        let before = playback.time;
+        playback.advance(1.0 / 60.0);
+        assert_eq!(playback.time, before, "speed {speed}");
+    }
+    // Not looping: held between the first and the last frame.
+    playback.looping = false;
+    playback.speed = 1.0;
+    playback.advance(1e6);
+    assert_eq!(playback.time, playback.duration().expect("a frame rate"));
+    playback.speed = -1.0;
+    playback.advance(1e7);
+    assert_eq!(playback.time, 0.0);
+}
+
+#[test]
+fn spawn_settings_that_cannot_place_the_skeleton_are_errors() {
+    let skeleton = AsfSkeleton::parse(&asf_with(BONE_B, "    root b\n")).expect("parses");
+    let mut world = World::new();
+    let bad = [
+        (
+            AsfSpawnSettings { scale: Some(f32::NAN), ..default() },
+            "the spawn scale NaN is not a positive finite number",
+        ),
+        (
+            AsfSpawnSettings { scale: Some(0.0), ..default() },
+            "the spawn scale 0 is not a positive finite number",
+        ),
+        (AsfSpawnSettings { scale: Some(3e38), ..default() }, "bone `b` would end too far from the origin"),
+        (
+            AsfSpawnSettings { transform: Transform::from_scale(Vec3::new(1.0, 0.0, 1.0)), ..default() },
+            "the spawn transform is not finite, or scales by zero",
+        ),
+        (
+            AsfSpawnSettings { transform: Transform::from_xyz(f32::NAN, 0.0, 0.0), ..default() },
+            "the spawn transform is not finite, or scales by zero",
+        ),
+    ];
+    for (settings, expected) in bad {
+        let mut commands = world.commands();
+        let error = spawn_asf_skeleton(&mut commands, &skeleton, settings).expect_err(expected);
+        assert!(error.to_string().contains(expected), "{error}");
+        world.flush();
+        assert_eq!(world.query::<&Transform>().iter(&world).count(), 0, "{expected}: nothing spawned");
+    }
+}
+
+#[test]
 fn ik_runs_on_top_of_amc_playback() {
     let (skeleton, motion) = sample();
     let mut app = asf_app();
@@ -483,7 +611,7 @@ fn ik_runs_on_top_of_amc_playback() {
     app.update();
     let frame = &motion.frames()[60];
     let index = skeleton.bone_index("lradius").expect("lradius");
-    let expected = skeleton.bones()[index].rotation(&frame.bones[index]);
+    let expected = skeleton.bones()[index].rotation(frame.bone(index));
     let lradius = named(&mut app, "lradius");
     let actual = app.world().get::<Transform>(lradius).expect("radius").rotation;
     assert!(
@@ -622,10 +750,26 @@ fn check_asf(text: &str) -> Result<AsfSkeleton, AsfError> {
             }
             let mut world = World::new();
             let mut commands = world.commands();
-            spawn_asf_skeleton(&mut commands, s, AsfSpawnSettings::default());
+            spawn_asf_skeleton(&mut commands, s, AsfSpawnSettings::default())
+                .expect("a skeleton that parsed spawns with the default settings");
             world.flush();
             let mut q = world.query::<&Transform>();
             assert!(q.iter(&world).all(|t| t.translation.is_finite() && t.rotation.is_finite()));
+            // Finite in the world too, in any pose: the distances from the root add up finite.
+            let mut q = world.query::<(Entity, &Transform, Option<&ChildOf>)>();
+            let joints: std::collections::HashMap<Entity, (f32, Option<Entity>)> = q
+                .iter(&world)
+                .map(|(e, t, parent)| (e, (t.translation.length(), parent.map(ChildOf::parent))))
+                .collect();
+            for &(length, mut parent) in joints.values() {
+                let mut distance = length;
+                while let Some(p) = parent {
+                    let &(up_length, up) = joints.get(&p).expect("parent spawned");
+                    distance += up_length;
+                    parent = up;
+                }
+                assert!(distance.is_finite(), "a joint at {distance} m from the origin");
+            }
         }
     }
     result
@@ -636,11 +780,14 @@ fn check_amc(text: &str, skeleton: &AsfSkeleton) {
         Err(e) => assert!(e.line <= text.lines().count().max(1), "line {} past the end: {e}", e.line),
         Ok(m) => {
             for f in m.frames() {
-                assert!(f.root.iter().chain(f.bones.iter().flatten()).all(|v| v.is_finite()));
-                assert!(
-                    f.bones.is_empty() || f.bones.len() == skeleton.bones().len(),
-                    "a slot per bone or none"
-                );
+                assert!(f.root.iter().chain(f.bones().flat_map(|(_, v)| v)).all(|v| v.is_finite()));
+                let mut last = None;
+                for (i, values) in f.bones() {
+                    assert!(last < Some(i), "bones by increasing index, each once");
+                    last = Some(i);
+                    assert_eq!(values.len(), skeleton.bones()[i].dof.len(), "a value per dof");
+                    assert_eq!(f.bone(i), values);
+                }
             }
         }
     }

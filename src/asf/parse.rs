@@ -17,7 +17,7 @@ pub struct AsfError {
 }
 
 impl AsfError {
-    fn new(line: usize, message: impl Into<String>) -> Self {
+    pub(super) fn new(line: usize, message: impl Into<String>) -> Self {
         Self { line, message: message.into() }
     }
 }
@@ -663,19 +663,41 @@ impl AsfSkeleton {
             for &i in &reached {
                 seen[i] = true;
             }
-            let start = seen.iter().position(|&s| !s).unwrap_or(0);
+            // A bone the walk missed hangs from a cycle, or is on one: its parents, followed
+            // up, come back to a bone of the cycle, the first one seen twice.
+            let mut start = seen.iter().position(|&s| !s).unwrap_or(0);
+            let mut on_path = vec![false; skeleton.bones.len()];
+            while !on_path[start] {
+                on_path[start] = true;
+                match skeleton.bones[start].parent {
+                    Some(p) => start = p,
+                    None => break,
+                }
+            }
             return Err(AsfError::new(
                 parent_line[start].unwrap_or(0),
                 format!("`:hierarchy` has a cycle through bone `{}`", skeleton.bones[start].name),
             ));
         }
-        // Offsets in metres must be finite (a huge `length` at a small unit would overflow).
+        // Every point of the skeleton, in any pose, must be finite in metres: a bone's tip is at
+        // most the root's distance plus the lengths down to it (a huge `length` at a small unit,
+        // or many long bones in a row, would overflow).
         let scale = skeleton.meters_per_unit();
-        if let Some(bone) = skeleton.bones.iter().find(|b| !(b.direction * b.length * scale).is_finite()) {
-            return Err(AsfError::new(0, format!("bone `{}` is too long to place in metres", bone.name)));
-        }
-        if !(skeleton.root.position * scale).is_finite() {
+        let root_distance = (skeleton.root.position * scale).length();
+        if !root_distance.is_finite() {
             return Err(AsfError::new(0, "the root `position` is too far to place in metres"));
+        }
+        let mut tip_distance = vec![0.0_f32; skeleton.bones.len()];
+        for &i in &reached {
+            let bone = &skeleton.bones[i];
+            let base = bone.parent.map_or(root_distance, |p| tip_distance[p]);
+            tip_distance[i] = base + bone.length * scale;
+            if !(tip_distance[i].is_finite() && (bone.direction * bone.length * scale).is_finite()) {
+                return Err(AsfError::new(
+                    0,
+                    format!("bone `{}` ends too far from the origin to place in metres", bone.name),
+                ));
+            }
         }
         Ok(skeleton)
     }
@@ -976,18 +998,20 @@ fn parse_hierarchy(
 pub struct AmcFrame {
     /// The frame number as written in the file.
     pub number: u64,
-    /// The root's values, in [`AsfRoot::order`] (angles in radians, translations in file units).
+    /// The root's values, in [`AsfRoot::order`] (angles in radians, translations in file units);
+    /// empty when the frame does not mention the root.
     pub root: Vec<f32>,
-    /// Per bone of [`AsfSkeleton::bones`], its values in the bone's `dof` order (angles in
-    /// radians); empty for a bone the frame does not mention. Empty as a whole (no slots) for a
-    /// frame that mentions no bone: read it through [`bone`](Self::bone).
-    pub bones: Vec<Vec<f32>>,
+    /// The bones the frame mentions, sorted by index: (bone, start, end) of its values in
+    /// `values`. Its memory grows with the lines the file gives, never with the skeleton.
+    entries: Vec<(usize, usize, usize)>,
+    values: Vec<f32>,
 }
 
 /// A parsed Acclaim motion (`.amc`) for one skeleton.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct AmcMotion {
-    /// The file said `:FULLY-SPECIFIED`.
+    /// The file said `:FULLY-SPECIFIED` (and every frame gives the root and every bone with a
+    /// `dof`: the parser checks it).
     pub fully_specified: bool,
     /// The unit the file's angles were in (`:DEGREES`, `:RADIANS`, or the skeleton's).
     pub angle: AngleUnit,
@@ -995,15 +1019,27 @@ pub struct AmcMotion {
 }
 
 impl AmcFrame {
-    /// The values of bone `index` in this frame (empty when the frame does not mention it).
+    /// The values of bone `index` (into [`AsfSkeleton::bones`]) in this frame, in the bone's
+    /// `dof` order (angles in radians); empty when the frame does not mention it.
     #[must_use]
     pub fn bone(&self, index: usize) -> &[f32] {
-        self.bones.get(index).map_or(&[], Vec::as_slice)
+        match self.entries.binary_search_by_key(&index, |&(bone, ..)| bone) {
+            Ok(k) => {
+                let (_, start, end) = self.entries[k];
+                &self.values[start..end]
+            }
+            Err(_) => &[],
+        }
+    }
+
+    /// The bones the frame mentions, by increasing index, with their values.
+    pub fn bones(&self) -> impl ExactSizeIterator<Item = (usize, &[f32])> + '_ {
+        self.entries.iter().map(|&(bone, start, end)| (bone, &self.values[start..end]))
     }
 }
 
 impl AmcMotion {
-    /// The frames, in file order.
+    /// The frames, in file order (numbered consecutively).
     #[must_use]
     pub fn frames(&self) -> &[AmcFrame] {
         &self.frames
@@ -1012,13 +1048,22 @@ impl AmcMotion {
     /// Parses an AMC file for `skeleton`.
     ///
     /// # Errors
-    /// An [`AsfError`] with the line: values before the first frame number, unknown bone names,
-    /// a bone (or the root) given twice in one frame,
-    /// wrong value counts for a bone's `dof` (or the root's `order`), non-numeric or non-finite
-    /// values.
+    /// An [`AsfError`] with the line: values before the first frame number, frame numbers that
+    /// do not count up by one, a header (`:DEGREES`, `:RADIANS`, `:FULLY-SPECIFIED`) after the
+    /// first frame, unknown bone names, a bone (or the root) given twice in one frame, a frame
+    /// of a `:FULLY-SPECIFIED` file that leaves out the root or a bone with a `dof`, wrong
+    /// value counts for a bone's `dof` (or the root's `order`), non-numeric or non-finite
+    /// values, and a file with no frame.
     pub fn parse(text: &str, skeleton: &AsfSkeleton) -> Result<Self, AsfError> {
         let mut motion = Self { angle: skeleton.units.angle, ..Self::default() };
         let mut current: Option<AmcFrame> = None;
+        // Names are looked up in a map, and each bone's last frame is stamped: the time and the
+        // memory grow with the file and the skeleton, never with their product.
+        let index: std::collections::HashMap<&str, usize> =
+            skeleton.bones.iter().enumerate().map(|(i, b)| (b.name.as_str(), i)).collect();
+        let mut seen_in = vec![0_usize; skeleton.bones.len()];
+        let mut root_seen_in = 0;
+        let mut frame_line = 0;
         let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         for (i, raw) in text.lines().enumerate() {
             let line = i + 1;
@@ -1027,6 +1072,12 @@ impl AmcMotion {
                 continue;
             }
             if content.starts_with(':') {
+                if current.is_some() || !motion.frames.is_empty() {
+                    return Err(AsfError::new(
+                        line,
+                        format!("the header `{content}` must come before the first frame"),
+                    ));
+                }
                 match content.to_ascii_uppercase().as_str() {
                     ":FULLY-SPECIFIED" => motion.fully_specified = true,
                     ":DEGREES" => motion.angle = AngleUnit::Degrees,
@@ -1044,15 +1095,23 @@ impl AmcMotion {
                         format!("expected only a frame number on the line of frame `{first}`"),
                     ));
                 }
-                let number = first
+                let number: u64 = first
                     .parse()
                     .map_err(|_| AsfError::new(line, format!("frame number `{first}` is too large")))?;
                 if let Some(frame) = current.take() {
-                    motion.frames.push(frame);
+                    let previous = frame.number;
+                    motion.finish_frame(frame, skeleton, frame_line)?;
+                    if previous.checked_add(1) != Some(number) {
+                        return Err(AsfError::new(
+                            line,
+                            format!(
+                                "frame {number} follows frame {previous}: frames are numbered one by one"
+                            ),
+                        ));
+                    }
                 }
-                // Bone slots are made with the frame's first bone line: a file of bare frame
-                // numbers costs no more memory than its text.
-                current = Some(AmcFrame { number, root: Vec::new(), bones: Vec::new() });
+                current = Some(AmcFrame { number, ..AmcFrame::default() });
+                frame_line = line;
                 continue;
             }
             let Some(frame) = current.as_mut() else {
@@ -1061,47 +1120,89 @@ impl AmcMotion {
                     format!("expected a frame number before the values of `{first}`"),
                 ));
             };
-            let (channels, slot) = if first.eq_ignore_ascii_case("root") {
-                (&skeleton.root.order, &mut frame.root)
+            // Frames are counted from 1 in `seen_in`, so that 0 means never.
+            let ordinal = motion.frames.len() + 1;
+            let is_root = first.eq_ignore_ascii_case("root");
+            let channels = if is_root {
+                if root_seen_in == ordinal {
+                    return Err(AsfError::new(
+                        line,
+                        format!("`{first}` appears twice in frame {}", frame.number),
+                    ));
+                }
+                root_seen_in = ordinal;
+                &skeleton.root.order
             } else {
-                let index = skeleton.bone_index(first).ok_or_else(|| {
+                let bone = *index.get(first).ok_or_else(|| {
                     AsfError::new(line, format!("unknown bone `{first}` (not in the skeleton)"))
                 })?;
-                if frame.bones.is_empty() {
-                    frame.bones.resize(skeleton.bones.len(), Vec::new());
+                if seen_in[bone] == ordinal {
+                    return Err(AsfError::new(
+                        line,
+                        format!("`{first}` appears twice in frame {}", frame.number),
+                    ));
                 }
-                (&skeleton.bones[index].dof, &mut frame.bones[index])
+                seen_in[bone] = ordinal;
+                &skeleton.bones[bone].dof
             };
-            if !slot.is_empty() {
-                return Err(AsfError::new(
-                    line,
-                    format!("`{first}` appears twice in frame {}", frame.number),
-                ));
-            }
-            let mut values = Vec::with_capacity(channels.len());
+            let start = frame.values.len();
             for word in words {
                 let v = parse_number(word).filter(|v| v.is_finite()).ok_or_else(|| {
                     AsfError::new(line, format!("expected a finite number for `{first}`, found `{word}`"))
                 })?;
-                values.push(v);
+                frame.values.push(v);
             }
-            if values.len() != channels.len() {
+            let count = frame.values.len() - start;
+            if count != channels.len() {
                 return Err(AsfError::new(
                     line,
-                    format!("expected {} values after `{first}`, found {}", channels.len(), values.len()),
+                    format!("expected {} values after `{first}`, found {count}", channels.len()),
                 ));
             }
-            for (v, c) in values.iter_mut().zip(channels) {
+            for (v, c) in frame.values[start..].iter_mut().zip(channels) {
                 if c.rotation_axis().is_some() {
                     *v = motion.angle.to_radians(*v);
                 }
             }
-            *slot = values;
+            if is_root {
+                frame.root = frame.values.drain(start..).collect();
+            } else {
+                let bone = index[first];
+                frame.entries.push((bone, start, frame.values.len()));
+            }
         }
-        if let Some(frame) = current {
-            motion.frames.push(frame);
+        match current {
+            Some(frame) => motion.finish_frame(frame, skeleton, frame_line)?,
+            None => return Err(AsfError::new(0, "the motion has no frames")),
         }
         Ok(motion)
+    }
+
+    /// Sorts a frame's bones by index, checks it against `:FULLY-SPECIFIED` and keeps it
+    /// (`line`: where its number is).
+    fn finish_frame(
+        &mut self,
+        mut frame: AmcFrame,
+        skeleton: &AsfSkeleton,
+        line: usize,
+    ) -> Result<(), AsfError> {
+        frame.entries.sort_unstable_by_key(|&(bone, ..)| bone);
+        if self.fully_specified {
+            let missing_root = !skeleton.root.order.is_empty() && frame.root.is_empty();
+            let given = |i: usize| frame.entries.binary_search_by_key(&i, |&(bone, ..)| bone).is_ok();
+            let missing = skeleton.bones.iter().enumerate().find(|(i, b)| !b.dof.is_empty() && !given(*i));
+            let name = if missing_root { Some("root") } else { missing.map(|(_, b)| b.name.as_str()) };
+            if let Some(name) = name {
+                return Err(AsfError::new(
+                    line,
+                    format!("frame {} leaves out `{name}`, but the file is `:FULLY-SPECIFIED`", frame.number),
+                ));
+            }
+        }
+        frame.entries.shrink_to_fit();
+        frame.values.shrink_to_fit();
+        self.frames.push(frame);
+        Ok(())
     }
 }
 

@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use bevy::prelude::*;
 
-use super::parse::{AmcMotion, AsfSkeleton, channel_angles, channel_translation};
+use super::parse::{AmcMotion, AsfChannel, AsfError, AsfSkeleton, channel_angles, channel_translation};
 use crate::components::Bone;
 use crate::rig;
 use crate::solver::Dof;
@@ -99,6 +99,32 @@ impl AmcPlayback {
         self
     }
 
+    /// The motion's length in seconds: its frames at [`frame_rate`](Self::frame_rate), the
+    /// last one held for a frame when looping (it blends back into the first); `None` without
+    /// a positive frame rate.
+    #[must_use]
+    pub fn duration(&self) -> Option<f32> {
+        let count = self.motion.frames().len();
+        let frames = if self.looping { count } else { count.saturating_sub(1) };
+        (self.frame_rate > 0.0 && self.frame_rate.is_finite()).then(|| frames as f32 / self.frame_rate)
+    }
+
+    /// Moves [`time`](Self::time) on by `seconds` at [`speed`](Self::speed): wrapped into the
+    /// motion when looping (so it never grows large enough to lose precision, and a negative
+    /// speed plays backwards), held between the first and last frame otherwise. A NaN or
+    /// infinite speed leaves the time where it was.
+    pub fn advance(&mut self, seconds: f32) {
+        let time = self.time + seconds * self.speed;
+        if !time.is_finite() {
+            return;
+        }
+        self.time = match self.duration() {
+            Some(duration) if self.looping && duration > 0.0 => time.rem_euclid(duration),
+            Some(duration) => time.clamp(0.0, duration),
+            None => time,
+        };
+    }
+
     /// The fractional frame index at [`time`](Self::time): frames `floor` and `floor + 1`,
     /// blended by the fraction.
     #[must_use]
@@ -124,12 +150,48 @@ impl AmcPlayback {
 /// its parent: `direction · length` of the parent, in metres. Works without a renderer; add
 /// meshes to the entities to see them, and a `Visibility` to the root and every bone (as the
 /// `asf` example does: Bevy warns, B0004, about a mesh whose parent has no visibility).
+///
+/// # Errors
+/// Spawns nothing and returns an [`AsfError`] when the settings cannot place the skeleton: a
+/// [`scale`](AsfSpawnSettings::scale) that is not a positive finite number, one so large that a
+/// bone would land at an infinite distance, or a [`transform`](AsfSpawnSettings::transform) that
+/// is not finite or has a zero scale. (With the default settings a parsed skeleton always
+/// spawns: [`AsfSkeleton::parse`] checks the distances in metres.)
 pub fn spawn_asf_skeleton(
     commands: &mut Commands,
     skeleton: &AsfSkeleton,
     settings: AsfSpawnSettings,
-) -> Entity {
+) -> Result<Entity, AsfError> {
     let scale = settings.scale.unwrap_or_else(|| skeleton.meters_per_unit());
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(AsfError::new(0, format!("the spawn scale {scale} is not a positive finite number")));
+    }
+    let placement = settings.transform;
+    if !(placement.is_finite()
+        && placement.scale.cmpne(Vec3::ZERO).all()
+        && placement.rotation.length() > 0.0)
+    {
+        return Err(AsfError::new(0, "the spawn transform is not finite, or scales by zero"));
+    }
+    // The farthest any joint can be from the root's placement, in metres, in any pose.
+    let mut distance = vec![0.0_f32; skeleton.bones().len()];
+    let root_distance = (skeleton.root.position * scale).length();
+    for index in skeleton.depth_first() {
+        let bone = &skeleton.bones()[index];
+        let base = bone.parent.map_or(root_distance, |p| distance[p]);
+        distance[index] = base + bone.length * scale;
+        let far = placement.transform_point(Vec3::splat(distance[index]));
+        if !(distance[index].is_finite() && far.is_finite()) {
+            return Err(AsfError::new(
+                0,
+                format!("at scale {scale}, bone `{}` would end too far from the origin", bone.name),
+            ));
+        }
+    }
+    let settings = AsfSpawnSettings {
+        transform: Transform { rotation: placement.rotation.normalize(), ..placement },
+        ..settings
+    };
     let root_order = skeleton.root.rotation_order();
     let root_rotations: Vec<_> = skeleton.root.order.iter().filter_map(|c| c.rotation_axis()).collect();
     let root_frame = skeleton.root.frame();
@@ -143,8 +205,7 @@ pub fn spawn_asf_skeleton(
     .with_frame(root_frame);
     root_bone.stiffness = Vec3::splat(4.0);
     let root_transform = Transform {
-        translation: settings.transform.translation
-            + settings.transform.rotation * (skeleton.root.position * scale),
+        translation: settings.transform.transform_point(skeleton.root.position * scale),
         ..settings.transform
     };
     let root = commands
@@ -197,7 +258,7 @@ pub fn spawn_asf_skeleton(
         placement: settings.transform,
         joints,
     });
-    root
+    Ok(root)
 }
 
 /// Advances every [`AmcPlayback`] and poses its skeleton.
@@ -210,7 +271,7 @@ pub(crate) fn play_amc(
 ) {
     let Some(time) = time else { return };
     for (root, mut playback, skeleton_root) in &mut players {
-        playback.time += time.delta_secs() * playback.speed;
+        playback.advance(time.delta_secs());
         let frames = playback.motion.frames();
         if frames.is_empty() {
             continue;
@@ -238,16 +299,19 @@ pub(crate) fn play_amc(
         };
         // A frame that leaves a bone (or the root) out holds the other frame's values, not zeros.
         let (ra, rb) = held(&a.root, &b.root);
-        let translation =
-            channel_translation(order, ra).lerp(channel_translation(order, rb), s) * skeleton_root.scale;
+        // An axis the root's `order` does not animate stays at the `position` of the file.
+        let rest = skeleton.root.position;
+        let translation = root_translation(order, ra, rest).lerp(root_translation(order, rb, rest), s)
+            * skeleton_root.scale;
         let rotation = root_rotation(ra).slerp(root_rotation(rb), s);
         let placement = skeleton_root.placement;
+        let translation = placement.transform_point(translation);
         if !ra.is_empty()
             && translation.is_finite()
             && rotation.is_finite()
             && let Ok(mut t) = transforms.get_mut(root)
         {
-            t.translation = placement.translation + placement.rotation * translation;
+            t.translation = translation;
             t.rotation = placement.rotation * rotation;
         }
 
@@ -265,6 +329,18 @@ pub(crate) fn play_amc(
             }
         }
     }
+}
+
+/// The root's translation from its channels: an axis they leave out keeps `rest`.
+fn root_translation(order: &[AsfChannel], values: &[f32], rest: Vec3) -> Vec3 {
+    let listed = channel_translation(order, values);
+    let mut t = rest;
+    for channel in order {
+        if let Some(axis) = channel.translation_axis() {
+            t[axis] = listed[axis];
+        }
+    }
+    t
 }
 
 /// The values of one bone (or the root) in two frames to blend between: a frame that does not
