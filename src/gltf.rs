@@ -154,11 +154,13 @@ pub fn bone_from_extras(extras: &str) -> Result<Option<Bone>, String> {
     let min = triple("min", f32::NEG_INFINITY)?;
     let max = triple("max", f32::INFINITY)?;
     let stiffness = triple("stiffness", 1.0)?;
+    // Every axis is checked, free or not: the panel can free a locked one later, and wrong
+    // data is wrong wherever it is.
     for axis in 0..3 {
-        if dof.has(axis) && (min[axis].is_nan() || max[axis].is_nan() || min[axis] > max[axis]) {
+        if min[axis].is_nan() || max[axis].is_nan() || min[axis] > max[axis] {
             return Err(format!("`ik.min` > `ik.max` on angle {axis} ({} > {})", min[axis], max[axis]));
         }
-        if dof.has(axis) && !(stiffness[axis] > 0.0 && stiffness[axis].is_finite()) {
+        if !(stiffness[axis] > 0.0 && stiffness[axis].is_finite()) {
             return Err(format!("`ik.stiffness` must be positive, got {}", stiffness[axis]));
         }
     }
@@ -318,7 +320,13 @@ fn attach_bones(
         for (name, bone) in &rig.bones {
             match find_named(root, name, &children, &names) {
                 Some(entity) => {
-                    chosen.insert(entity, (bone.clone(), BoneSource::Rig));
+                    // Two names can find one node ("RightHand" and "mixamorig:RightHand"): the
+                    // later entry is kept, as with any builder, and the clash said once.
+                    if chosen.insert(entity, (bone.clone(), BoneSource::Rig)).is_some() {
+                        warn!(
+                            "IkRig on {root}: {name:?} names a node an earlier entry named; the later bone is used"
+                        );
+                    }
                 }
                 None => {
                     warn!("IkRig on {root}: no node named {name:?} in the spawned scene");

@@ -10,6 +10,7 @@
 //! | VRM humanoid | `leftUpperArm`, `leftLowerArm`, `rightUpperLeg`, `upperChest`, `leftThumbProximal` |
 //! | Blender (`.L`/`.R`) | `upper_arm.L`, `forearm.R`, `thigh.L`, `shin.R`, `spine.001`, `toe.L` |
 //! | CMU mocap (ASF) | `lhumerus`, `rradius`, `lwrist`, `rfemur`, `ltibia`, `lowerback`, `thorax` |
+//! | 3ds Max Biped | `Bip01 L UpperArm`, `Bip01 R Forearm`, `Bip01 L Calf`, `Bip001 R Hand`, `Bip01 L Finger0` (thumb) |
 //! | the bundled humanoid | `LeftUpperArm`, `LeftForearm`, `RightThigh`, `RightShin`, `Chest` |
 //!
 //! [`preset_bone`] turns a classified bone into a [`Bone`]. Local bone axes differ between
@@ -108,13 +109,26 @@ pub fn classify(name: &str) -> Option<BoneClass> {
     // Namespaces (`mixamorig:`, `Armature|`), then exporter prefixes and numeric suffixes.
     let name = name.rsplit([':', '|']).next().unwrap_or(name);
     let mut lower = name.to_ascii_lowercase();
-    for prefix in ["b_", "def-", "def_", "bip01_", "bip01 ", "j_bip_"] {
+    let mut biped = false;
+    for prefix in ["b_", "def-", "def_", "bip01_", "bip01 ", "bip001_", "bip001 ", "j_bip_"] {
         if let Some(rest) = lower.strip_prefix(prefix) {
+            biped |= prefix.starts_with("bip0");
             lower = rest.to_owned();
         }
     }
-    if lower.contains("twist") || lower.contains("end") || lower.contains("tail") || lower.contains("ik") {
+    if ["twist", "end", "tail", "ik", "nub"].iter().any(|w| lower.contains(w)) {
         return None;
+    }
+    // 3ds Max Biped: `Bip01 L UpperArm`, and its first finger (`Finger0`, `Finger01`, …) is
+    // the thumb.
+    if biped {
+        for (prefix, side) in [("l ", "left"), ("r ", "right")] {
+            if let Some(rest) = lower.strip_prefix(prefix) {
+                let class = classify(&format!("{side}{rest}"))?;
+                let thumb = rest.starts_with("finger0");
+                return Some(if thumb { BoneClass { part: BodyPart::Thumb, ..class } } else { class });
+            }
+        }
     }
     // Blender's `.L` / `_R` suffixes and `L_` prefixes.
     let mut side = Side::Center;
@@ -353,6 +367,20 @@ mod tests {
             ("RightShin", class(P::Shin, R)),
             ("b_RightUpperArm_06", class(P::UpperArm, R)),
             ("b_Tail01_012", None),
+            ("Bip01 L UpperArm", class(P::UpperArm, L)),
+            ("Bip01 R Forearm", class(P::Forearm, R)),
+            ("Bip01 L Calf", class(P::Shin, L)),
+            ("Bip01 R Thigh", class(P::Thigh, R)),
+            ("Bip01 L Clavicle", class(P::Clavicle, L)),
+            ("Bip001 R Hand", class(P::Hand, R)),
+            ("Bip01 L Finger0", class(P::Thumb, L)),
+            ("Bip01 L Finger02", class(P::Thumb, L)),
+            ("Bip01 R Finger11", class(P::Finger, R)),
+            ("Bip01 L Toe0", class(P::Toes, L)),
+            ("Bip01 Spine1", class(P::Spine, C)),
+            ("Bip01 Head", class(P::Head, C)),
+            ("Bip01 L Finger0Nub", None),
+            ("Bip01 HeadNub", None),
         ];
         for (name, expected) in cases {
             assert_eq!(classify(name), expected, "classify({name:?})");

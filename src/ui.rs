@@ -219,9 +219,17 @@ fn panel(
                 ui.horizontal(|ui| {
                     let mut p = t.translation;
                     for axis in 0..3 {
-                        ui.add(egui::DragValue::new(&mut p[axis]).speed(0.005).fixed_decimals(3));
+                        // A typed `inf` or `1e39` is clamped: a target at infinity could not be
+                        // dragged back (the drag plane through it has no intersection).
+                        ui.add(
+                            egui::DragValue::new(&mut p[axis])
+                                .speed(0.005)
+                                .fixed_decimals(3)
+                                .range(-TARGET_RANGE..=TARGET_RANGE)
+                                .clamp_existing_to_range(false),
+                        );
                     }
-                    if p != t.translation {
+                    if p != t.translation && p.is_finite() {
                         t.translation = p;
                     }
                 });
@@ -421,23 +429,17 @@ fn panel(
                     if !edited.dof.has(axis) {
                         continue;
                     }
-                    let mut lo =
+                    let lo =
                         if edited.min[axis].is_finite() { edited.min[axis].to_degrees() } else { -180.0 };
-                    let mut hi =
-                        if edited.max[axis].is_finite() { edited.max[axis].to_degrees() } else { 180.0 };
+                    let hi = if edited.max[axis].is_finite() { edited.max[axis].to_degrees() } else { 180.0 };
                     ui.label(format!("{label} min/max (°)"));
-                    let a = slider(ui, lo, -180.0..=180.0, |s| s.fixed_decimals(0))
-                        .1
-                        .inspect(|&v| lo = v)
-                        .is_some();
-                    let b2 = slider(ui, hi, -180.0..=180.0, |s| s.fixed_decimals(0))
-                        .1
-                        .inspect(|&v| hi = v)
-                        .is_some();
-                    if a || b2 {
-                        edited.min[axis] = lo.min(hi).to_radians();
-                        edited.max[axis] = hi.max(lo).to_radians();
-                    }
+                    let new_lo = slider(ui, lo, -180.0..=180.0, |s| s.fixed_decimals(0)).1;
+                    let new_hi = slider(ui, hi, -180.0..=180.0, |s| s.fixed_decimals(0)).1;
+                    (edited.min[axis], edited.max[axis]) = edit_limits(
+                        (edited.min[axis], edited.max[axis]),
+                        new_lo.map(f32::to_radians),
+                        new_hi.map(f32::to_radians),
+                    );
                     ui.end_row();
                 }
                 ui.label("stiffness");
@@ -501,6 +503,24 @@ fn gizmo_toggles(ui: &mut egui::Ui, store: &mut GizmoConfigStore) {
 /// value. Only edits are clamped to `range` (a value set in code outside it is shown and kept
 /// as it is: egui's default clamps it as soon as the slider is drawn), and the caller writes
 /// the component only on a change, so showing the panel marks nothing changed.
+/// A limit pair after the user moved its min slider to `lo` or its max slider to `hi`
+/// (radians): only the side moved changes, so an unlimited other side (shown as ±180°) stays
+/// unlimited, and a side dragged past the other pushes it along.
+fn edit_limits((mut min, mut max): (f32, f32), lo: Option<f32>, hi: Option<f32>) -> (f32, f32) {
+    if let Some(lo) = lo {
+        min = lo;
+        max = max.max(lo);
+    }
+    if let Some(hi) = hi {
+        max = hi;
+        min = min.min(hi);
+    }
+    (min, max)
+}
+
+/// How far from the origin the panel lets a target be typed, per axis (world units).
+const TARGET_RANGE: f32 = 1.0e4;
+
 fn slider<N: egui::emath::Numeric>(
     ui: &mut egui::Ui,
     mut value: N,
@@ -579,6 +599,17 @@ mod tests {
         let mut output = ctx.run_ui(egui::RawInput::default(), |ui| super::gizmo_toggles(ui, &mut store));
         output.textures_delta.clear();
         assert_eq!(store.config::<IkGizmos>().1, &ik, "drawing the toggles changes nothing");
+    }
+
+    #[test]
+    fn editing_one_side_of_a_limit_keeps_the_other() {
+        use super::edit_limits;
+        let inf = f32::INFINITY;
+        assert_eq!(edit_limits((-inf, inf), Some(-0.5), None), (-0.5, inf), "max stays unlimited");
+        assert_eq!(edit_limits((-inf, inf), None, Some(1.0)), (-inf, 1.0), "min stays unlimited");
+        assert_eq!(edit_limits((-1.0, 1.0), Some(1.5), None), (1.5, 1.5), "min pushes max");
+        assert_eq!(edit_limits((-1.0, 1.0), None, Some(-2.0)), (-2.0, -2.0), "max pushes min");
+        assert_eq!(edit_limits((-1.0, 1.0), None, None), (-1.0, 1.0), "no edit, no change");
     }
 
     #[test]

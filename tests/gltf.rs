@@ -474,6 +474,9 @@ fn extras_errors_are_clear() {
         (r#"{"ik": {"dof": "x", "frame": [0, 0, 0, 0]}}"#, "quaternion"),
         (r#"{"ik": {"dof": "x", "min": [1e39, 0, 0]}}"#, "not a finite 32-bit number"),
         (r#"{"ik": {"dof": "x", "Min": [-10, 0, 0]}}"#, "unknown key `ik.Min`"),
+        // Locked axes too: the panel can free them later.
+        (r#"{"ik": {"dof": "x", "min": [0, 50, 0], "max": [0, 10, 0]}}"#, "`ik.min` > `ik.max` on angle 1"),
+        (r#"{"ik": {"dof": "x", "stiffness": [1, -1, 1]}}"#, "must be positive"),
     ];
     for (json, expected) in cases {
         let err = bone_from_extras(json).expect_err(json);

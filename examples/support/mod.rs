@@ -86,7 +86,14 @@ impl Plugin for ExamplePlugin {
             app.add_plugins(IkEguiPlugin::default());
         }
         if let Some(path) = arg("--screenshot") {
-            app.insert_resource(ScreenshotMode { path: path.into(), frame: 0, taken_at: None })
+            // A picture left by an earlier run must not pass for this one's.
+            let path = PathBuf::from(path);
+            if let Err(e) = std::fs::remove_file(&path)
+                && e.kind() != std::io::ErrorKind::NotFound
+            {
+                warn!("cannot remove the old {}: {e}", path.display());
+            }
+            app.insert_resource(ScreenshotMode { path, frame: 0, taken_at: None })
                 .add_systems(Update, screenshot);
         }
     }
@@ -122,10 +129,11 @@ fn screenshot(mut commands: Commands, mut mode: ResMut<ScreenshotMode>, mut exit
         mode.taken_at = Some(mode.frame);
     }
     // Give the capture a few frames to come back and be written.
-    if mode.taken_at.is_some_and(|t| mode.frame > t + 20 && mode.path.is_file())
-        || mode.frame > SCREENSHOT_FRAME + 600
-    {
+    if mode.taken_at.is_some_and(|t| mode.frame > t + 20 && mode.path.is_file()) {
         exit.write(AppExit::Success);
+    } else if mode.frame > SCREENSHOT_FRAME + 600 {
+        error!("the screenshot {} was not written", mode.path.display());
+        exit.write(AppExit::from_code(1));
     }
 }
 
