@@ -236,8 +236,10 @@ pub(crate) struct RootMotionState {
 ///
 /// A pin is a primary goal (position and orientation) of the skeleton's full-body solve, and the
 /// skeleton's root may move and turn to keep it: a hand on a wall, a foot on a ledge. It acts
-/// only on skeletons that have at least one [`IkChain`]; it implies [`IkRootMotion`]. The root
-/// is the character's [`IkRoot`], or else the top of its hierarchy.
+/// only on skeletons that have at least one [`IkChain`]. The root is the character's
+/// [`IkRoot`], or else the top of its hierarchy, and its `Transform` is written back: without
+/// [`IkRootMotion`] it stays wherever the pins last needed it (as with a pinned chain), with it
+/// the root is also pulled back towards where the game put it, as far as the pins allow.
 #[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkPin;
@@ -476,9 +478,11 @@ impl IkChain {
 #[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkStatus {
-    /// Whether the effector is within epsilon of the target.
+    /// Whether the effector is within epsilon of the target in the pose applied: with a
+    /// [`weight`](IkChain::weight) below 1, the solve's pose blended with the incoming one (so
+    /// a chain fading in reports `false` until its weight brings the effector there).
     pub reached: bool,
-    /// Distance from effector to target after the solve, world units.
+    /// Distance from effector to target in the pose applied (after blending), world units.
     pub error: f32,
     /// Iterations this frame.
     pub iterations: u32,

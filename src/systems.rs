@@ -1021,7 +1021,8 @@ impl GroupJob {
     fn apply_pending(&mut self, result: Result<SolveReport, SolveError>) {
         let Some(c) = self.pending.take() else { return };
         let weight = self.chains[c].weight;
-        let outcome = self.apply_one(weight, result);
+        let target = self.chains[c].gathered.as_ref().expect("pending chains are gathered").target;
+        let outcome = self.apply_one(weight, target, result);
         self.chains[c].outcome = Some(outcome);
     }
 
@@ -1160,8 +1161,13 @@ impl GroupJob {
         let placement = self.skeleton.placement;
         let end = chains.len();
         match solver.solve(&mut self.skeleton, &self.body, &settings) {
-            Ok(report) => {
-                self.blend(placement, root_weight);
+            Ok(mut report) => {
+                // A blend moves the effectors off the solved pose: the status describes the pose
+                // applied, so its goals are measured again there.
+                if self.blend(placement, root_weight) {
+                    report.goals.clear();
+                    report.goals.extend_from_slice(solver.measure(&self.skeleton, &self.body, &settings));
+                }
                 for k in (c..end).filter(|&k| self.goal_of[k] != usize::MAX) {
                     let goal = report.goals[self.goal_of[k]];
                     let epsilon = if chains[k].priority == Priority::Primary {
@@ -1199,21 +1205,24 @@ impl GroupJob {
     }
 
     /// Blends the solved pose with the incoming one by each joint's chain weight (and the
-    /// placement by the root's).
-    fn blend(&mut self, placement: Affine3A, root_weight: f32) {
+    /// placement by the root's). Returns whether that changed the pose.
+    fn blend(&mut self, placement: Affine3A, root_weight: f32) -> bool {
+        let mut changed = root_weight < 1.0 && self.skeleton.placement != placement;
         for (j, joint) in self.skeleton.joints_mut().iter_mut().enumerate() {
             let w = self.weights[j];
             if w >= 1.0 || joint.dof.is_none() {
                 continue;
             }
             let before = &self.incoming[j];
-            if w <= 0.0 {
-                joint.angles = before.angles;
-                continue;
-            }
-            let q = before.rotation().slerp(joint.rotation(), w);
-            let blended = before.angles.lerp(joint.angles, w);
-            joint.angles = euler_near(joint.euler_part(q), joint.euler, blended);
+            let angles = if w <= 0.0 {
+                before.angles
+            } else {
+                let q = before.rotation().slerp(joint.rotation(), w);
+                let blended = before.angles.lerp(joint.angles, w);
+                euler_near(joint.euler_part(q), joint.euler, blended)
+            };
+            changed |= angles != joint.angles;
+            joint.angles = angles;
         }
         if root_weight < 1.0 {
             if root_weight <= 0.0 {
@@ -1228,6 +1237,7 @@ impl GroupJob {
                 );
             }
         }
+        changed
     }
 
     /// Builds chain `job` from the skeleton into `scratch` (and keeps the incoming pose for
@@ -1248,27 +1258,35 @@ impl GroupJob {
     fn apply_one(
         &mut self,
         weight: f32,
+        target: Vec3,
         result: Result<SolveReport, SolveError>,
     ) -> Result<SolveReport, IkProblem> {
         let sc = &mut self.scratch;
         let report = result.map_err(|e| problem_of(e, sc, &self.entities))?;
         let weight = weight.clamp(0.0, 1.0);
-        if weight <= 0.0 {
-            // Weight 0: report, but leave the incoming pose exactly as it is.
-            return Ok(report);
-        }
+        let mut report = report;
         if weight < 1.0 {
-            // Blend each joint's rotation with the incoming pose, back into angles.
+            // Blend each joint's rotation with the incoming pose, back into angles (weight 0:
+            // the incoming pose exactly).
             for (link, before) in sc.chain.links.iter_mut().zip(&self.incoming) {
                 if link.joint.dof.is_none() {
                     continue;
                 }
-                let q = before.rotation().slerp(link.joint.rotation(), weight);
-                let blended = before.angles.lerp(link.joint.angles, weight);
-                link.joint.angles = euler_near(link.joint.euler_part(q), link.joint.euler, blended);
+                link.joint.angles = if weight <= 0.0 {
+                    before.angles
+                } else {
+                    let q = before.rotation().slerp(link.joint.rotation(), weight);
+                    let blended = before.angles.lerp(link.joint.angles, weight);
+                    euler_near(link.joint.euler_part(q), link.joint.euler, blended)
+                };
             }
+            // The status describes the pose applied: the effector measured again there.
+            report.error = sc.chain.effector_position().distance(target);
+            report.reached = report.error <= report.epsilon;
         }
-        self.skeleton.apply(sc);
+        if weight > 0.0 {
+            self.skeleton.apply(sc);
+        }
         Ok(report)
     }
 }

@@ -589,6 +589,39 @@ fn weight_blends_with_the_incoming_pose() {
     assert!(half.distance(goal) > 1e-3, "weight 0.5 does not reach all the way");
 }
 
+/// `IkStatus` describes the pose applied: under a weight below 1 the hand is not on the target,
+/// and `reached` must not say it is (a game that starts a grab on `reached` while fading IK in).
+#[test]
+fn status_describes_the_blended_pose() {
+    let goal = Vec3::new(0.3, 1.6, 0.4);
+    let other = Vec3::new(-0.3, 1.6, 0.4);
+    // One chain alone, then two sharing the spine (solved as one full-body problem).
+    for both in [false, true] {
+        let mut app = test_app();
+        let (hips, left, right) = body(app.world_mut());
+        let target = app.world_mut().spawn((Transform::from_translation(goal), IkTarget::default())).id();
+        let mut chains = vec![(app.world_mut().spawn(IkChain::new(hips, right, target)).id(), right, goal)];
+        if both {
+            let t = app.world_mut().spawn((Transform::from_translation(other), IkTarget::default())).id();
+            chains.push((app.world_mut().spawn(IkChain::new(hips, left, t)).id(), left, other));
+        }
+        for weight in [0.0, 0.5, 1.0] {
+            for &(chain, _, _) in &chains {
+                app.world_mut().get_mut::<IkChain>(chain).expect("chain").weight = weight;
+            }
+            app.update();
+            for &(chain, hand, at) in &chains {
+                let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+                let hand_at = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
+                let distance = hand_at.distance(at);
+                let what = format!("both {both}, weight {weight}: {status:?}, hand {distance} from its target");
+                assert!((status.error - distance).abs() < 1e-4, "{what}");
+                assert_eq!(status.reached, weight == 1.0, "{what}");
+            }
+        }
+    }
+}
+
 /// A Mixamo-style character: the armature node is scaled ×0.01 and the bones are in
 /// centimetres; and the opposite (×100 over bones in hundredths). Default settings reach on both.
 #[test]

@@ -641,6 +641,22 @@ impl BodySolver {
         Self::default()
     }
 
+    /// The goals' errors at the skeleton's pose now, measured as [`solve`](Self::solve) measures
+    /// them (the same tolerances): for a pose that is not the solve's own, such as the solve's
+    /// blended with an animation. Only after a successful `solve` of the same `problem`.
+    pub(crate) fn measure(
+        &mut self,
+        skeleton: &Skeleton,
+        problem: &BodyProblem,
+        settings: &BodySettings,
+    ) -> &[GoalReport] {
+        // (`reach` runs the forward pass the rows read.)
+        let reach = self.reach(skeleton, problem);
+        let tolerances = Tolerances::new(settings, reach);
+        self.rows(skeleton, problem, reach, &tolerances, settings);
+        &self.goal_reports
+    }
+
     /// Moves the problem's movable joints (and the placement, with a floating root) so that
     /// the goals are met, primary ones first.
     ///
@@ -658,16 +674,8 @@ impl BodySolver {
         validate(settings)?;
         self.prepare(skeleton, problem, settings)?;
         let reach = self.reach(skeleton, problem);
-        let epsilon = settings.epsilon.resolve(reach);
-        let tolerances = Tolerances {
-            epsilon,
-            angle: settings.angle_epsilon,
-            // The merit divides by these: a zero tolerance counts as the least f32 resolves.
-            merit_epsilon: epsilon.max(reach * MIN_TOLERANCE).max(f32::MIN_POSITIVE),
-            merit_angle: settings.angle_epsilon.max(MIN_TOLERANCE),
-            primary: settings.primary_epsilon.resolve(reach),
-            primary_angle: settings.angle_epsilon * 0.1,
-        };
+        let tolerances = Tolerances::new(settings, reach);
+        let epsilon = tolerances.epsilon;
         let lambda = f64::from(settings.lambda * reach);
         // Levenberg-Marquardt trust region as in the single-chain solver: a step that makes the
         // weighted error grow is undone and the damping raised.
@@ -1706,6 +1714,21 @@ const MIN_TOLERANCE: f32 = 1e-7;
 fn merit_of(level: u8, relative: f32) -> f64 {
     let r = f64::from(relative);
     if level == 0 { 10.0 * r * r } else { r * r }
+}
+
+impl Tolerances {
+    fn new(settings: &BodySettings, reach: f32) -> Self {
+        let epsilon = settings.epsilon.resolve(reach);
+        Self {
+            epsilon,
+            angle: settings.angle_epsilon,
+            // The merit divides by these: a zero tolerance counts as the least f32 resolves.
+            merit_epsilon: epsilon.max(reach * MIN_TOLERANCE).max(f32::MIN_POSITIVE),
+            merit_angle: settings.angle_epsilon.max(MIN_TOLERANCE),
+            primary: settings.primary_epsilon.resolve(reach),
+            primary_angle: settings.angle_epsilon * 0.1,
+        }
+    }
 }
 
 /// Tolerances in force, world units and radians.
