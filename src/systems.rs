@@ -6,7 +6,7 @@
 
 #[cfg(feature = "gltf")]
 use bevy::asset::LoadState;
-use bevy::ecs::entity::EntityHashMap;
+use bevy::ecs::entity::{EntityHashMap, EntityHashSet};
 use bevy::ecs::entity_disabling::Disabled;
 use bevy::ecs::system::SystemParam;
 use bevy::math::Affine3A;
@@ -309,24 +309,52 @@ type NewOrChanged = Or<(Changed<Bone>, Added<Transform>)>;
 /// Only a bone that is new or changed, whose `Transform` is new, or that was disabled can lack
 /// one: the plugin's own writes to `Bone::angles` bypass change detection, so the thousands of
 /// bones of a crowd are not read every frame (their change ticks are).
+///
+/// A rotation that is zero or not finite is not a rest: the bone is looked at again every frame
+/// (from `waiting`) until its `Transform` holds one, and its chain reports the bad rotation
+/// meanwhile.
 pub(crate) fn capture_rest(
-    mut bones: ParamSet<(Query<RestOf, NewOrChanged>, Query<RestOf>)>,
+    mut bones: ParamSet<(Query<(Entity, RestOf), NewOrChanged>, Query<(Entity, RestOf)>)>,
     mut enabled: RemovedComponents<Disabled>,
+    mut waiting: Local<EntityHashSet>,
 ) {
+    // Whether the bone has a rest rotation now.
     let capture = |(mut bone, mut written, transform): (Mut<Bone>, Mut<BoneWritten>, &Transform)| {
         // A bone changed by anyone but the plugin (its rest, frame or Euler order may be new)
         // has its angles recovered from the rotation again, not reused as the plugin wrote them.
         written.bypass_change_detection().0 = None;
         if bone.rest.is_none() {
-            bone.rest = Some(transform.rotation);
+            let q = transform.rotation;
+            if !(q.is_finite() && q.length_squared() > 1e-12) {
+                return false;
+            }
+            bone.rest = Some(q);
+        }
+        true
+    };
+    let mut seen = |(entity, item)| {
+        if capture(item) {
+            waiting.remove(&entity);
+        } else {
+            waiting.insert(entity);
         }
     };
     if drained(&mut enabled) {
         // Entities were enabled again: theirs may be among any of the bones.
-        bones.p1().iter_mut().for_each(capture);
-    } else {
-        bones.p0().iter_mut().for_each(capture);
+        bones.p1().iter_mut().for_each(&mut seen);
+        return;
     }
+    bones.p0().iter_mut().for_each(&mut seen);
+    if waiting.is_empty() {
+        return;
+    }
+    let mut all = bones.p1();
+    waiting.retain(|&entity| match all.get_mut(entity) {
+        Ok((_, (bone, ..))) if bone.rest.is_some() => false,
+        Ok((_, item)) => !capture(item),
+        // Despawned, or no longer a bone.
+        Err(_) => false,
+    });
 }
 
 fn transform_is_finite(t: &Transform) -> bool {
@@ -343,6 +371,8 @@ pub(crate) fn euler_near(local: Quat, order: EulerRot, reference: Vec3) -> Vec3 
     use core::f32::consts::PI;
     let (a, b, c) = local.to_euler(order);
     let principal = Vec3::new(a, b, c);
+    // Angles set to NaN from outside (an inspector) have no nearest triple: the principal one.
+    let reference = if reference.is_finite() { reference } else { principal };
     let wrap = |v: Vec3| {
         let d = v - reference;
         reference + d - (d / (2.0 * PI)).round() * 2.0 * PI

@@ -528,6 +528,38 @@ fn bone_rotations_are_normalised_and_zero_ones_reported() {
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::InvalidRotation { bone: shoulder });
 }
 
+/// A bone first seen with a bad rotation has no rest yet: once its `Transform` is good, the
+/// rest is captured and the chain solves (it reported the rotation until then, and did not keep
+/// a NaN rest for good). Angles set to NaN from outside are read afresh from the rotation.
+#[test]
+fn bad_rotations_and_angles_recover_once_fixed() {
+    let mut app = test_app();
+    let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
+    app.world_mut().get_mut::<Transform>(shoulder).expect("shoulder").rotation =
+        Quat::from_xyzw(f32::NAN, 0.0, 0.0, 1.0);
+    let goal = Vec3::new(0.3, 1.7, 0.2);
+    let target = app.world_mut().spawn((Transform::from_translation(goal), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4)).id();
+    app.update();
+    let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+    assert!(status.problem.is_some(), "a NaN rotation is reported: {status:?}");
+    assert_eq!(app.world().get::<Bone>(shoulder).expect("bone").rest, None, "no NaN rest kept");
+    let fixed = Quat::from_rotation_z(0.3);
+    app.world_mut().get_mut::<Transform>(shoulder).expect("shoulder").rotation = fixed;
+    reaches_for_frames(&mut app, chain, hand, goal, "rotation fixed");
+    assert_eq!(
+        app.world().get::<Bone>(shoulder).expect("bone").rest,
+        Some(fixed),
+        "the good rotation is the rest"
+    );
+    // NaN angles (an inspector's edit): the angles come from the rotation again.
+    app.world_mut().get_mut::<Bone>(shoulder).expect("bone").angles = Vec3::NAN;
+    app.world_mut().get_mut::<Transform>(target).expect("target").translation =
+        goal + Vec3::new(0.0, -0.1, 0.05);
+    reaches_for_frames(&mut app, chain, hand, goal + Vec3::new(0.0, -0.1, 0.05), "after NaN angles");
+    assert!(app.world().get::<Bone>(shoulder).expect("bone").angles.is_finite());
+}
+
 #[test]
 fn nan_in_a_bone_transform() {
     let mut app = test_app();
@@ -614,7 +646,8 @@ fn status_describes_the_blended_pose() {
                 let status = app.world().get::<IkStatus>(chain).expect("status").clone();
                 let hand_at = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
                 let distance = hand_at.distance(at);
-                let what = format!("both {both}, weight {weight}: {status:?}, hand {distance} from its target");
+                let what =
+                    format!("both {both}, weight {weight}: {status:?}, hand {distance} from its target");
                 assert!((status.error - distance).abs() < 1e-4, "{what}");
                 assert_eq!(status.reached, weight == 1.0, "{what}");
             }

@@ -675,7 +675,6 @@ impl BodySolver {
         self.prepare(skeleton, problem, settings)?;
         let reach = self.reach(skeleton, problem);
         let tolerances = Tolerances::new(settings, reach);
-        let epsilon = tolerances.epsilon;
         let lambda = f64::from(settings.lambda * reach);
         // Levenberg-Marquardt trust region as in the single-chain solver: a step that makes the
         // weighted error grow is undone and the damping raised.
