@@ -660,9 +660,10 @@ pub struct IkChainByName {
 }
 
 /// The plugin's bookkeeping for an [`IkChainByName`] (kept out of it, like [`BoneWritten`]):
-/// whether the names were looked up (successfully or not) since the last change.
-#[derive(Component, Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub(crate) struct ByNameResolved(pub(crate) bool);
+/// whether the names were looked up (successfully or not) since the last change, and the
+/// chain's problem when they last were.
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct ByNameResolved(pub(crate) bool, pub(crate) Option<IkProblem>);
 
 /// The entities a chain names, for copies of it (a cloned prefab, a scene): `#[entities]` on an
 /// [`IkChainByName::chain`] maps them like the component's own.

@@ -225,13 +225,28 @@ pub(crate) fn resolve_chains_by_name(
     // while such a chain waits.
     let mut hierarchy_changed = None;
     for (entity, by_name, mut resolved, mut status) in &mut named {
-        let waiting = matches!(status.problem, Some(IkProblem::UnknownBoneName { .. }));
+        // Looked up again when the hierarchy changes: a name not found yet, a scene that failed
+        // to load (a fallback or a hot reload may spawn the bones), and a chain made earlier
+        // whose bones are gone (the model was swapped for another with the same names).
+        let waiting = matches!(
+            status.problem,
+            Some(
+                IkProblem::UnknownBoneName { .. }
+                    | IkProblem::SceneFailedToLoad
+                    | IkProblem::MissingEntity { role: ChainRole::Start | ChainRole::End, .. }
+            )
+        );
+        // A problem new since the last lookup is looked at at once: the bones may have gone in
+        // the same frame as their replacements came.
+        let new_problem = status.problem != resolved.1;
         if resolved.0
             && !by_name.is_changed()
-            && !(waiting && *hierarchy_changed.get_or_insert_with(|| !changed_children.is_empty()))
+            && !(waiting
+                && (new_problem || *hierarchy_changed.get_or_insert_with(|| !changed_children.is_empty())))
         {
             continue;
         }
+        resolved.1 = status.problem;
         if !exists.contains(by_name.character) {
             let problem = IkProblem::MissingEntity { entity: by_name.character, role: ChainRole::Character };
             if status.problem != Some(problem) {
@@ -268,12 +283,14 @@ pub(crate) fn resolve_chains_by_name(
                         };
                     if let Some(error) = failed {
                         let problem = IkProblem::SceneFailedToLoad;
-                        warn!(
-                            "IK chain {entity}: the scene of character {} failed to load: {error}",
-                            by_name.character
-                        );
-                        reported.write(IkProblemReported { chain: entity, problem });
-                        status.problem = Some(problem);
+                        if status.problem != Some(problem) {
+                            warn!(
+                                "IK chain {entity}: the scene of character {} failed to load: {error}",
+                                by_name.character
+                            );
+                            reported.write(IkProblemReported { chain: entity, problem });
+                            status.problem = Some(problem);
+                        }
                         resolved.0 = true;
                     }
                 }

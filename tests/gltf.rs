@@ -434,6 +434,57 @@ fn chain_by_name_waits_for_a_scene_below_the_character() {
 }
 
 #[test]
+fn chain_by_name_follows_a_swapped_model_and_a_scene_that_loads_later() {
+    // The character holds its model on a child. First the model's file is broken (the chain
+    // waits on `SceneFailedToLoad`), then the game puts a good scene there; later it swaps
+    // the model for a fresh copy with the same bone names. Each time the chain is made again on
+    // the bones that exist.
+    let dir = std::env::temp_dir().join(format!("bevy_jacobian_ik_swap_{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("models")).expect("temp dir");
+    std::fs::copy(repo_assets().join("models/humanoid.glb"), dir.join("models/humanoid.glb")).expect("copy");
+    std::fs::write(dir.join("broken.glb"), b"glTF\x02\x00\x00\x00 this is not a glb").expect("write");
+    let mut app = gltf_app(dir.clone());
+    let (scenes, _) = load_gltf(&mut app, "models/humanoid.glb");
+    let broken =
+        app.world().resource::<AssetServer>().load(GltfAssetLabel::Scene(0).from_asset("broken.glb"));
+    let character = app.world_mut().spawn((Transform::default(), Visibility::default())).id();
+    let model = app.world_mut().spawn((WorldAssetRoot(broken), ChildOf(character))).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(-0.3, 1.2, 0.3), IkTarget::default())).id();
+    let chain =
+        app.world_mut().spawn(IkChainByName::new(character, "RightUpperArm", "RightHand", target)).id();
+    let problem = |app: &App| app.world().get::<IkStatus>(chain).expect("status").problem;
+    assert!(update_until(&mut app, |app| problem(app) == Some(IkProblem::SceneFailedToLoad)));
+    // A good scene in place of the broken one.
+    app.world_mut().entity_mut(model).despawn();
+    let model = app.world_mut().spawn((WorldAssetRoot(scenes[0].clone()), ChildOf(character))).id();
+    wait_ready(&mut app, model);
+    for _ in 0..3 {
+        app.update();
+    }
+    let hand = named(&mut app, character, "RightHand");
+    assert_eq!(app.world().get::<IkChain>(chain).map(|c| c.end), Some(hand), "made once the bones came");
+    assert_eq!(problem(&app), None);
+    assert_eq!(reports_for(&app, chain), 1, "the failed load was reported once");
+    // The model swapped for a fresh copy: new entities, the same names.
+    app.world_mut().entity_mut(model).despawn();
+    let model = app.world_mut().spawn((WorldAssetRoot(scenes[0].clone()), ChildOf(character))).id();
+    wait_ready(&mut app, model);
+    for _ in 0..3 {
+        app.update();
+    }
+    let new_hand = named(&mut app, character, "RightHand");
+    assert_ne!(new_hand, hand, "a new model");
+    assert_eq!(
+        app.world().get::<IkChain>(chain).map(|c| c.end),
+        Some(new_hand),
+        "made again on the new bones"
+    );
+    let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+    assert!(status.problem.is_none() && status.reached, "{status:?}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
 fn chain_by_name_reports_a_missing_name_once() {
     let mut app = gltf_app(repo_assets());
     let (character, _) = spawn_humanoid(&mut app);
