@@ -317,6 +317,8 @@ pub(crate) fn resolve_chains_by_name(
 
 /// What [`capture_rest`] reads and writes.
 type RestOf = (&'static mut Bone, &'static mut BoneWritten, &'static Transform);
+/// A bone's entity and [`RestOf`].
+type RestItem = (Entity, RestOf);
 /// The bones that can lack a rest rotation when no entity was enabled again.
 type NewOrChanged = Or<(Changed<Bone>, Added<Transform>)>;
 
@@ -331,7 +333,7 @@ type NewOrChanged = Or<(Changed<Bone>, Added<Transform>)>;
 /// (from `waiting`) until its `Transform` holds one, and its chain reports the bad rotation
 /// meanwhile.
 pub(crate) fn capture_rest(
-    mut bones: ParamSet<(Query<(Entity, RestOf), NewOrChanged>, Query<(Entity, RestOf)>)>,
+    mut bones: ParamSet<(Query<RestItem, NewOrChanged>, Query<RestItem>)>,
     mut enabled: RemovedComponents<Disabled>,
     mut waiting: Local<EntityHashSet>,
 ) {
@@ -1013,6 +1015,10 @@ impl GroupJob {
                 Err(_) => {}
             }
         }
+        // A pin removed while it failed is forgotten: added back and still failing, it is
+        // warned about again.
+        let pins = &self.pins;
+        self.failed_pins.retain(|p| pins.contains(p));
         self.components(&chains);
         self.chains = chains;
         self.next = 0;

@@ -353,7 +353,11 @@ impl Kinematics {
         for (i, link) in chain.links.iter().enumerate() {
             let unknown = unknowns(i, link)?;
             let j = &link.joint;
-            let mut angles = j.angles;
+            let mut angles = if Vec3A::from(j.angles).abs().cmpgt(Vec3A::splat(super::joint::WOUND)).any() {
+                super::joint::unwound(Vec3A::from(j.angles)).into()
+            } else {
+                j.angles
+            };
             if clamp && !j.dof.is_none() {
                 let free = BVec3A::new(j.dof.has(0), j.dof.has(1), j.dof.has(2));
                 let a = Vec3A::from(angles);
@@ -806,11 +810,14 @@ impl Kinematics {
 }
 
 /// A joint's angles as a solve starts from them: clamped into its limits with `clamp` (only
-/// the free angles are used).
+/// the free angles are used), and whole turns taken off an angle beyond ±[`WOUND`](super::joint::WOUND).
 #[inline]
 pub(crate) fn start_angles(joint: &Joint, clamp: bool) -> Vec3A {
-    let a = Vec3A::from(joint.angles);
-    if clamp { a.max(Vec3A::from(joint.min)).min(Vec3A::from(joint.max)) } else { a }
+    use super::joint::{WOUND, unwound};
+    let clamped =
+        |a: Vec3A| if clamp { a.max(Vec3A::from(joint.min)).min(Vec3A::from(joint.max)) } else { a };
+    let a = clamped(Vec3A::from(joint.angles));
+    if a.abs().cmpgt(Vec3A::splat(WOUND)).any() { clamped(unwound(a)) } else { a }
 }
 
 /// Whether `chain` has the joints of `rig`, a chain prepared with `unknown` (the bitmask of each

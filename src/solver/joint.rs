@@ -206,10 +206,14 @@ const C2: f32 = 2.443_315_7e-5;
 /// Cody-Waite reduction by multiples of π/2, then the Cephes minimax polynomials on
 /// [-π/4, π/4]. The solver evaluates three of these per joint per iteration, which made
 /// trigonometry the largest single cost of an iteration with `f32::sin_cos`.
+///
+/// An angle beyond ±[`WOUND`] has its whole turns taken off first (in f64), so any finite angle
+/// gives a sine and cosine as exact as its f32 value allows.
 #[inline]
 #[must_use]
 pub fn fast_sin_cos(x: f32) -> (f32, f32) {
     const FRAC_2_PI: f32 = core::f32::consts::FRAC_2_PI;
+    let x = if x.abs() > WOUND { unwind(x) } else { x };
     // Round to nearest without `f32::round` (a libm call on baseline x86-64).
     let q = (x * FRAC_2_PI + 0.5f32.copysign(x)) as i32 as f32;
     let r = ((x - q * PIO2_A) - q * PIO2_B) - q * PIO2_C;
@@ -230,6 +234,8 @@ pub fn fast_sin_cos(x: f32) -> (f32, f32) {
 #[must_use]
 pub fn fast_sin_cos3(x: Vec3) -> (Vec3, Vec3) {
     use glam::Vec4;
+    // (Turns taken off beyond ±WOUND, as in `fast_sin_cos`.)
+    let x = if x.abs().cmpgt(Vec3::splat(WOUND)).any() { unwound(x.into()).into() } else { x };
     let v = Vec4::from((x, 0.0));
     let half = Vec4::splat(0.5).copysign(v);
     let scaled = v * core::f32::consts::FRAC_2_PI + half;
@@ -263,13 +269,34 @@ fn sin_cos_reduced4(x: glam::Vec4, q: glam::Vec4) -> (glam::Vec4, glam::Vec4) {
     (sp, cp)
 }
 
+/// Beyond this many radians (about 1,600 turns) an angle has its whole turns taken off before
+/// its sine and cosine are taken ([`fast_sin_cos`], [`fast_sin_cos3`]; a solve's start angles
+/// likewise): the reduction by π/2 is exact only within about ±10⁴, and an f32 that large has
+/// lost most of its fraction of a turn anyway.
+pub const WOUND: f32 = 1.0e4;
+
+/// `x` less its whole turns, computed in f64 (the same rotation); NaN for an infinite `x`.
+#[cold]
+pub(crate) fn unwind(x: f32) -> f32 {
+    let x = f64::from(x);
+    (x - (x / core::f64::consts::TAU).round() * core::f64::consts::TAU) as f32
+}
+
+/// [`unwind`] of each angle beyond ±[`WOUND`].
+pub(crate) fn unwound(a: Vec3A) -> Vec3A {
+    let one = |x: f32| if x.abs() > WOUND { unwind(x) } else { x };
+    Vec3A::new(one(a.x), one(a.y), one(a.z))
+}
+
 /// [`fast_sin_cos`] of four angles, entirely in SIMD lanes: the rounding and the quadrant
 /// fix-up are done with float arithmetic and selects instead of a conversion and a branch per
 /// lane (random angles make those branches unpredictable).
 ///
 /// Rounds the quadrant to nearest even where [`fast_sin_cos`] rounds half away from zero, so
 /// the two can differ by rounding at exact multiples of π/4; both are within 2.5e-7 of the exact
-/// values (tested on [-1000, 1000]). NaN and infinities give NaN.
+/// values (tested on [-1000, 1000]). NaN and infinities give NaN. Unlike the others it does
+/// not unwind angles beyond ±[`WOUND`] (it is the solver's inner loop, whose angles start
+/// unwound and move by capped steps): keep `|x|` below 10⁴.
 #[inline]
 #[must_use]
 pub fn fast_sin_cos4(x: glam::Vec4) -> (glam::Vec4, glam::Vec4) {

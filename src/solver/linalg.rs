@@ -3,8 +3,11 @@
 //! A position task has three rows, so `A = J·W·Jᵀ` is a symmetric positive semi-definite 3×3
 //! matrix whatever the number of joints. Its eigen-decomposition `A = U·diag(σ²)·Uᵀ` gives the
 //! singular values `σ` and left singular vectors `U` of `J·W^½`; the right singular vectors are
-//! never formed, they are `W^½·Jᵀ·uᵢ / σᵢ`. Everything here works in `f64`, which keeps the
-//! small eigenvalues of badly conditioned chains, except [`solve_damped_f32`]: the damped solve of
+//! never formed, they are `W^½·Jᵀ·uᵢ / σᵢ`. The chain solver sums `A` in `f32` (its columns are
+//! f32; an eigenvalue below about 10⁻⁷ of the largest is then rounding, which the
+//! pseudo-inverse's threshold and SDLS's damping keep out of the step) and hands it over with
+//! [`Sym3::from_cols_f32`]; everything here works in `f64` from there on, except
+//! [`solve_damped_f32`]: the damped solve of
 //! a well-conditioned system, on the path of every damped least-squares iteration, where the
 //! conversions and the wider arithmetic were a tenth of the iteration on a short chain.
 

@@ -68,8 +68,10 @@
 //! the chain stalling against the limit.
 //!
 //! **Natural pose.** With `rest_weight = β > 0` a pull `z = −β·θ` towards the rest pose is
-//! added through the null-space projector: `Δθ = z + W·Jᵀ·M·(e − J·z)`, where `M` is the same
-//! 3×3 inverse. To first order it does not move the effector; to second order it does, a
+//! added through the null-space projector: `Δθ = W·Jᵀ·M·e + z − W·Jᵀ·A⁺·J·z`, where `M` is the
+//! method's 3×3 inverse and `A⁺` the undamped pseudo-inverse of `A` (singular values below
+//! 10⁻³·σmax dropped), so that the pull's part is an exact projection whatever the damping.
+//! To first order it does not move the effector; to second order it does, a
 //! little, so the trust region keeps any step that stays within epsilon, and undoes one that
 //! leaves it from a pose within it, cutting the pull to a quarter. Outside epsilon the drift
 //! can hold the effector just short of it (on a 30-joint chain it is millimetres, and it used
@@ -110,8 +112,8 @@ pub use body::{
 pub use chain::{Chain, Link, LinkDirection};
 pub use glam::EulerRot;
 pub use joint::{
-    ALL_EULER_ORDERS, Dof, EulerFactor, Joint, euler_factors, fast_sin_cos, fast_sin_cos3, fast_sin_cos4,
-    sin_cos_slices,
+    ALL_EULER_ORDERS, Dof, EulerFactor, Joint, WOUND, euler_factors, fast_sin_cos, fast_sin_cos3,
+    fast_sin_cos4, sin_cos_slices,
 };
 pub use skeleton::{JointPath, MAX_DEPTH, PathError, Skeleton, SkeletonChain, find_path, find_path_into};
 pub use solve::{Method, SolveError, SolveReport, SolveSettings, Solver, StopReason, Tolerance, solve};

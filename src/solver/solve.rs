@@ -20,7 +20,10 @@ pub enum Method {
     /// `J`; singular values below `threshold · σ_max` are dropped. Fast near the target, jumpy
     /// near singular poses.
     PseudoInverse {
-        /// Relative cut-off for small singular values (dimensionless, e.g. `1e-3`).
+        /// Relative cut-off for small singular values (dimensionless, e.g. `1e-3`), in
+        /// `[0, 1)`. `J·W·Jᵀ` is summed in f32, so below about `1e-3` (σ² below about 10⁻⁶ of
+        /// σ²max) the kept directions include ones that are only rounding at stretched poses,
+        /// where the step can jump.
         threshold: f32,
     },
     /// Damped least squares `Δθ = W·Jᵀ·(J·W·Jᵀ + λ²·I)⁻¹·e`: stable near singular poses.
@@ -296,8 +299,9 @@ impl SolveSettings {
             return bad("rest_weight must be finite and not negative");
         }
         match self.method {
-            Method::PseudoInverse { threshold } if !(threshold.is_finite() && threshold >= 0.0) => {
-                bad("pseudo-inverse threshold must be finite and not negative")
+            Method::PseudoInverse { threshold } if !(0.0..1.0).contains(&threshold) => {
+                // (At 1 or more every singular value is dropped: the chain would never move.)
+                bad("pseudo-inverse threshold must be at least 0 and below 1")
             }
             Method::DampedLeastSquares { lambda } if !(lambda.is_finite() && lambda >= 0.0) => {
                 bad("lambda must be finite and not negative")
@@ -350,7 +354,8 @@ pub struct SolveReport {
     pub error: f32,
     /// The tolerance that was applied, world units.
     pub epsilon: f32,
-    /// Iterations performed (angle updates), over all attempts.
+    /// Iterations performed, over all attempts: each evaluates a pose and usually takes a
+    /// step (the iterations that undo a step, or start a restart from its new pose, count too).
     pub iterations: u32,
     /// Restarts used (see [`SolveSettings::restarts`]).
     pub restarts: u32,
@@ -390,7 +395,8 @@ pub enum SolveError {
         /// Which angle (0, 1, 2).
         axis: usize,
     },
-    /// A free angle has a stiffness that is NaN, zero or negative.
+    /// A free angle has a stiffness that is NaN, zero, negative, or so small (below about
+    /// 3e-39) that its weight, the reciprocal, overflows.
     InvalidStiffness {
         /// Index of the link.
         link: usize,
@@ -427,7 +433,10 @@ impl fmt::Display for SolveError {
                 write!(f, "joint {link} angle {axis}: limits are NaN, min > max, or leave no finite angle")
             }
             Self::InvalidStiffness { link, axis } => {
-                write!(f, "joint {link} angle {axis}: stiffness must be positive (infinity locks the angle)")
+                write!(
+                    f,
+                    "joint {link} angle {axis}: stiffness must be positive, at least 3e-39 (infinity locks the angle)"
+                )
             }
             Self::NoFreeDof => write!(f, "no joint on the chain has a free angle: give at least one a Dof"),
             Self::ZeroLengthBone { link } => write!(
@@ -552,9 +561,11 @@ pub(crate) struct Control {
     adaptive: bool,
     max_boost: f64,
     /// Levenberg-Marquardt style trust region for damped least squares: a step that makes
-    /// the error grow is undone and the damping raised; accepted steps lower it again, never
-    /// below `lambda`. Keeps small damping fast near the target and stable near singular
-    /// (stretched-out) poses.
+    /// the error grow is undone and the damping raised, up to `max_boost`; accepted steps lower
+    /// it again, never below `lambda`. A step that grows the error with the damping already at
+    /// its largest is kept (without a rest-pose pull: with one, it is undone and the pull cut),
+    /// and stall detection ends a solve that goes on like that. Keeps small damping fast near
+    /// the target and stable near singular (stretched-out) poses.
     boost: f64,
     accepted_error: f32,
     restarts_allowed: u32,
@@ -667,7 +678,8 @@ impl Control {
     #[inline]
     pub fn undo_step(&mut self, error: f32) -> bool {
         if self.adaptive && self.iterations > 0 {
-            let worse = error > self.accepted_error && !(error <= self.epsilon);
+            // (Written so that a NaN error, from a forward pass that overflowed, counts as worse.)
+            let worse = !(error <= self.accepted_error) && !(error <= self.epsilon);
             // (`null_motion` is 0 after a step that did not pull, or once the pull is cut off.)
             let pulled = self.pulling && self.pull > MIN_PULL && self.null_motion > 0.0;
             if worse {
@@ -870,11 +882,16 @@ impl Control {
         let epsilon = self.epsilon;
         // (When the current pose is the saved one its error is the saved error, so the saved
         // buffer is only read when it holds the saved pose.)
-        if self.adaptive && self.accepted_error < error && !(error <= epsilon) {
+        // (A NaN error is worse than any other.)
+        if self.adaptive
+            && self.accepted_error.is_finite()
+            && !(error <= self.accepted_error)
+            && !(error <= epsilon)
+        {
             poses.swap_saved();
             error = self.accepted_error;
         }
-        if self.best_error < error && !(error <= epsilon) {
+        if self.best_error.is_finite() && !(error <= self.best_error) && !(error <= epsilon) {
             if self.adaptive {
                 poses.restore_best();
             } else {
@@ -1047,7 +1064,10 @@ impl Solver {
             let stiffness = Vec3A::from(j.stiffness);
             let some_angle = min.cmple(max) & min.cmplt(Vec3A::INFINITY) & max.cmpgt(Vec3A::NEG_INFINITY);
             let bad_limits = free & !some_angle.bitmask();
-            let bad_stiffness = free & !stiffness.cmpgt(Vec3A::ZERO).bitmask();
+            // A stiffness so small that its reciprocal (the angle's weight) overflows is as bad
+            // as zero; an infinite one locks the angle (weight 0).
+            let bad_stiffness =
+                free & !(stiffness.cmpgt(Vec3A::ZERO) & stiffness.recip().cmplt(Vec3A::INFINITY)).bitmask();
             if bad_limits | bad_stiffness != 0 {
                 let axis = (bad_limits | bad_stiffness).trailing_zeros() as usize;
                 return Err(if bad_limits & 1 << axis != 0 {

@@ -522,6 +522,39 @@ fn bad_limits_are_errors() {
 }
 
 #[test]
+fn wound_start_angles_are_unwound() {
+    // Start angles of many thousand turns (finite, so valid): beyond the range of the fast sine
+    // and cosine the forward pass would not be a rotation. Whole turns are taken off first: the
+    // solve reaches as from the same rotation near zero, on both solving paths.
+    let target = Vec3::new(0.8, 1.1, -0.6);
+    for wound in [1.0e5_f32, -3.0e7, 1.0e9] {
+        let mut chain = arm();
+        chain.links[0].joint.angles = Vec3::new(wound, 0.2, -wound);
+        let start = chain.effector_position();
+        let unwound = joint::unwound(glam::Vec3A::from(chain.links[0].joint.angles));
+        let mut same = arm();
+        same.links[0].joint.angles = unwound.into();
+        assert!(same.effector_position().distance(start) < 1e-3, "{wound}: the same rotation");
+        let settings = SolveSettings::default();
+        let mut batched = [chain.clone()];
+        let report = solve(&mut chain, target, &settings).expect("valid");
+        assert!(report.reached, "{wound}: {report:?}");
+        assert!(
+            chain.links[0].joint.angles.abs().max_element() < 1e3,
+            "{wound}: unwound, {:?}",
+            chain.links[0].joint.angles
+        );
+        assert!(
+            chain.effector_position().distance(target) <= report.epsilon * 1.01,
+            "{wound}: rigid forward pass"
+        );
+        let mut reports = Vec::new();
+        Solver::new().solve_batch(batched.iter_mut().zip([target]), &settings, &mut reports);
+        assert_eq!(batched[0], chain, "{wound}: the batch agrees");
+    }
+}
+
+#[test]
 fn restart_angles_with_limits_beyond_pi_are_finite_and_within_them() {
     // Limits wholly outside ±π, one end possibly infinite: a restart's random angle is the
     // limit's end nearest to ±π. Before, it fell back to `min`, here −∞, and a solve whose best
@@ -592,12 +625,20 @@ fn non_finite_joints_and_settings_are_errors() {
     let mut chain = arm();
     chain.links[1].joint.stiffness.z = 0.0;
     expect_error(chain, Vec3::ONE, SolveError::InvalidStiffness { link: 1, axis: 2 });
+    // A stiffness whose reciprocal overflows: its weight would be infinite (the solve used to
+    // stall silently on an infinite J·W·Jᵀ).
+    let mut chain = arm();
+    chain.links[0].joint.stiffness.y = 1e-39;
+    expect_error(chain, Vec3::ONE, SolveError::InvalidStiffness { link: 0, axis: 1 });
     let mut chain = arm();
     for settings in [
         SolveSettings::default().with_step(f32::NAN),
         SolveSettings::default().with_step(0.0),
         SolveSettings::default().with_epsilon(Tolerance::Absolute(-1.0)),
         SolveSettings::default().with_method(Method::DampedLeastSquares { lambda: f32::NAN }),
+        // Every singular value dropped: the chain could never move.
+        SolveSettings::default().with_method(Method::PseudoInverse { threshold: 1.0 }),
+        SolveSettings::default().with_method(Method::PseudoInverse { threshold: f32::NAN }),
     ] {
         assert!(
             matches!(solve(&mut chain, Vec3::ONE, &settings), Err(SolveError::InvalidSettings(_))),
