@@ -1219,7 +1219,7 @@ impl GroupJob {
                 // applied, so its goals are measured again there.
                 if self.blend(placement, root_weight) {
                     report.goals.clear();
-                    report.goals.extend_from_slice(solver.measure(&self.skeleton, &self.body, &settings));
+                    report.goals.extend_from_slice(solver.measure(&mut self.skeleton, &self.body, &settings));
                 }
                 for k in (c..end).filter(|&k| self.goal_of[k] != usize::MAX) {
                     let goal = report.goals[self.goal_of[k]];

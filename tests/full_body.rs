@@ -555,6 +555,44 @@ fn bad_input_is_an_error_value() {
 }
 
 #[test]
+fn far_from_the_origin_solves_as_at_it() {
+    // The two-hand problem 100 km from the world's origin, where f32 positions are 8 mm apart:
+    // the solve works relative to the placement, so it reaches as often as at the origin (in
+    // world coordinates no pose could come within the millimetre tolerance). With a floating
+    // root going home, so that the home is moved along too.
+    let (mut skeleton, mut problem, [_, left, right]) = two_hands();
+    let movable = problem.movable.clone();
+    let settings = BodySettings::default();
+    let mut solver = BodySolver::new();
+    let home = skeleton.placement;
+    let mut rates = Vec::new();
+    for offset in [Vec3::ZERO, Vec3::new(1.0e5, 0.0, -1.0e5)] {
+        let placed = Affine3A::from_translation(offset) * home;
+        problem.floating_root = true;
+        problem.root_home = Some(placed);
+        let mut rng = Rng(11);
+        let mut reached = 0;
+        let cases = 200;
+        for _ in 0..cases {
+            skeleton.placement = placed;
+            random_pose(&mut skeleton, &movable, &mut rng);
+            let targets = [position(&skeleton, left), position(&skeleton, right)];
+            rest_pose(&mut skeleton);
+            problem.goals.clear();
+            problem.goals.push(Goal::position(left, targets[0]));
+            problem.goals.push(Goal::position(right, targets[1]));
+            let report = solver.solve(&mut skeleton, &problem, &settings).expect("valid problem");
+            reached += usize::from(report.reached);
+            assert!(skeleton.placement.is_finite() && within_limits(&skeleton));
+        }
+        println!("{} m from the origin: {reached} of {cases} reached", offset.length());
+        rates.push(reached);
+    }
+    assert!(rates[0] >= 190, "at the origin: {rates:?}");
+    assert!(rates[1] + 4 >= rates[0], "far away as at the origin: {rates:?}");
+}
+
+#[test]
 fn a_floating_root_goes_home_in_the_freedom_the_goals_leave() {
     // The root starts 0.35 m and 0.3 rad away from its home with a hand goal that the arm
     // meets from home: the root's way home is a task below the goal, so over a few solves (a

@@ -15,7 +15,10 @@ fn reaches_random_hierarchies() {
     let mut cases = Vec::new();
     for k in 0..200 {
         let n = 3 + (rng.unit() * 28.0) as usize % 28;
-        let origin = Vec3::new(k as f32 * 50.0, 0.0, 0.0);
+        // A grid 50 m apart, within 1 km of the origin: f32 world positions there are finer
+        // than a tenth of epsilon (10 km away they would be a millimetre apart, as coarse as
+        // the GlobalTransform the check below reads).
+        let origin = Vec3::new((k % 20) as f32 * 50.0, 0.0, (k / 20) as f32 * 50.0);
         let (_, bones, target, reach) = spawn_random_chain(app.world_mut(), &mut rng, n, origin);
         let epsilon = 1e-3 * reach;
         let t = app.world_mut().spawn((Transform::from_translation(target), IkTarget::default())).id();

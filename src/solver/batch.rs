@@ -252,8 +252,10 @@ pub(crate) struct Batch {
     base_scale: f32,
     /// The first link with a free angle (its pivot decides whether restarts can help).
     first_free: Option<usize>,
-    /// Each lane's target (world space).
+    /// Each lane's target, relative to the lane's base origin.
     targets: V3x4,
+    /// Each lane's target as given (world space).
+    world_targets: [Vec3; LANES],
     /// The first chain, whose prepared kinematics every lane shares.
     template: Chain,
     /// For chains that cannot share the lanes.
@@ -347,7 +349,9 @@ impl Solver {
                 Ok(prepared) if self.kin.similarity => {
                     batch.template.clone_from(chain);
                     batch.start(self);
-                    let target = Vec3A::from(target);
+                    batch.world_targets[0] = target;
+                    // Relative to the lane's base origin, as `Solver::solve` does.
+                    let target = Vec3A::from(target) - self.origin;
                     controls[0].reset(settings, prepared.0, prepared.1.distance(target));
                     batch.targets.set_lane(0, target);
                     index[0] = reports.len();
@@ -365,7 +369,8 @@ impl Solver {
         let mut next = |batch: &mut Batch, reports: &mut Vec<_>, slot: usize, control: &mut Control| loop {
             let (chain, target) = jobs.next()?;
             if target.is_finite() && batch.admit(chain, slot, settings) {
-                let target = Vec3A::from(target);
+                batch.world_targets[slot] = target;
+                let target = Vec3A::from(target) - Vec3A::from(chain.base.translation);
                 control.reset(settings, reach, 0.0);
                 batch.targets.set_lane(slot, target);
                 // A place holder, overwritten when the lane finishes.
@@ -387,7 +392,7 @@ impl Solver {
             // (the lanes would do the work of four). Nothing was written to them yet.
             for (i, chain) in chains.iter_mut().enumerate() {
                 if let Some(chain) = chain.take() {
-                    reports[index[i]] = self.solve(chain, Vec3::from(batch.targets.lane(i)), settings);
+                    reports[index[i]] = self.solve(chain, batch.world_targets[i], settings);
                 }
             }
         }
@@ -406,7 +411,8 @@ impl Solver {
                 // the reach sphere about the first free pivot.
                 fresh[i] = false;
                 let effector = batch.kin.effector.lane(i);
-                if effector.is_finite() {
+                let origin = chains[i].as_ref().map_or(Vec3A::ZERO, |c| Vec3A::from(c.base.translation));
+                if effector.is_finite() && (origin + effector).is_finite() {
                     let pivot = batch.first_free.map_or(effector, |f| batch.kin.pivots[f].lane(i));
                     controls[i].allow_restarts(settings, reach, pivot.distance(batch.targets.lane(i)));
                     continue;
@@ -536,7 +542,8 @@ impl Batch {
                 k += 1;
             }
         }
-        self.kin.set_base(lane, &chain.base, scale.recip());
+        // The lane works relative to its base's origin (its target is moved likewise).
+        self.kin.set_base(lane, &Affine3A { translation: Vec3A::ZERO, ..chain.base }, scale.recip());
         true
     }
 

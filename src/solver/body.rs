@@ -605,6 +605,8 @@ pub struct BodySolver {
     goal_reports: Vec<GoalReport>,
     /// The last step's way home: the root's motion over the gain (0 without one).
     home_motion: f64,
+    /// The problem being solved, relative to the placement's origin.
+    local: BodyProblem,
 }
 
 /// The linear map of a joint's axis frame (its parent's world frame) when it is not a
@@ -646,15 +648,45 @@ impl BodySolver {
     /// blended with an animation. Only after a successful `solve` of the same `problem`.
     pub(crate) fn measure(
         &mut self,
-        skeleton: &Skeleton,
+        skeleton: &mut Skeleton,
         problem: &BodyProblem,
         settings: &BodySettings,
     ) -> &[GoalReport] {
+        let origin = self.recenter(skeleton, problem);
+        let local = core::mem::take(&mut self.local);
         // (`reach` runs the forward pass the rows read.)
-        let reach = self.reach(skeleton, problem);
+        let reach = self.reach(skeleton, &local);
         let tolerances = Tolerances::new(settings, reach);
-        self.rows(skeleton, problem, reach, &tolerances, settings);
+        self.rows(skeleton, &local, reach, &tolerances, settings);
+        self.local = local;
+        skeleton.placement.translation += origin;
         &self.goal_reports
+    }
+
+    /// Moves the placement's translation out of the skeleton, and copies `problem` into
+    /// `local` relative to it: the solve then works near the origin, where f32 keeps its
+    /// precision however far the character stands from the world's origin (10 km away, f32
+    /// positions are a millimetre apart). Returns the translation, to be added back (zero, and
+    /// nothing moved, for a placement that is not finite).
+    fn recenter(&mut self, skeleton: &mut Skeleton, problem: &BodyProblem) -> Vec3A {
+        self.local.clone_from(problem);
+        let origin = skeleton.placement.translation;
+        if !origin.is_finite() {
+            // (Left as it is, for the validation to report.)
+            return Vec3A::ZERO;
+        }
+        let shift = Vec3::from(origin);
+        for goal in &mut self.local.goals {
+            goal.position -= shift;
+        }
+        for pole in &mut self.local.poles {
+            pole.pole -= shift;
+        }
+        if let Some(home) = &mut self.local.root_home {
+            home.translation -= origin;
+        }
+        skeleton.placement.translation = Vec3A::ZERO;
+        origin
     }
 
     /// Moves the problem's movable joints (and the placement, with a floating root) so that
@@ -666,6 +698,22 @@ impl BodySolver {
     /// foot outweighs a hand a hundred tolerances off), within limits when
     /// [`BodySettings::use_limits`] is set.
     pub fn solve(
+        &mut self,
+        skeleton: &mut Skeleton,
+        problem: &BodyProblem,
+        settings: &BodySettings,
+    ) -> Result<BodyReport, BodyError> {
+        let origin = self.recenter(skeleton, problem);
+        let local = core::mem::take(&mut self.local);
+        let result = self.solve_local(skeleton, &local, settings);
+        self.local = local;
+        // (Exactly as it was on an error: 0 + x is x.)
+        skeleton.placement.translation += origin;
+        result
+    }
+
+    /// [`solve`](Self::solve) of a problem relative to the placement's origin.
+    fn solve_local(
         &mut self,
         skeleton: &mut Skeleton,
         problem: &BodyProblem,

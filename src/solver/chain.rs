@@ -461,6 +461,13 @@ impl Kinematics {
         true
     }
 
+    /// Moves the base's translation out of the kinematics and returns it: from here on the
+    /// forward pass works relative to the base's origin, where f32 keeps its precision however
+    /// far the chain stands from the world's origin (10 km away, f32 positions are 1 mm apart).
+    pub fn recenter(&mut self) -> Vec3A {
+        core::mem::replace(&mut self.base.translation, Vec3A::ZERO)
+    }
+
     /// Copies the start pose of `chain`, a chain with the prepared joints (see
     /// [`same_joints`]), into [`theta`](Self::theta) as [`prepare`](Self::prepare) does
     /// (clamped into the limits with `clamp`). `unknown` is the bitmask of each link's unknowns.

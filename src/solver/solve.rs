@@ -486,6 +486,8 @@ pub struct Solver {
     prepared: Prepared,
     /// The lanes of [`Solver::solve_batch`].
     pub(super) batch: super::batch::Batch,
+    /// The base translation of the chain prepared last: the kinematics work relative to it.
+    pub(super) origin: Vec3A,
 }
 
 /// The chain a [`Solver`] last prepared without error. A chain with the same joints (any start
@@ -975,7 +977,8 @@ impl Solver {
     ) -> Result<SolveReport, SolveError> {
         settings.validate()?;
         self.prepare(chain, target, settings)?;
-        let target = Vec3A::from(target);
+        // Relative to the base's origin, as the kinematics are.
+        let target = Vec3A::from(target) - self.origin;
         let (reach, pivot) = self.prepare_reach(chain)?;
         let mut control = Control::new(settings, reach, pivot.distance(target));
         let stop = loop {
@@ -1008,7 +1011,8 @@ impl Solver {
     }
 
     /// Validates the input, lists the free angles and copies the chain (its start pose clamped
-    /// into the limits) into the kinematics. The chain itself is not changed.
+    /// into the limits) into the kinematics, relative to the base's origin (kept in `origin`).
+    /// The chain itself is not changed.
     pub(super) fn prepare(
         &mut self,
         chain: &Chain,
@@ -1034,6 +1038,7 @@ impl Solver {
             // pose changes (and the base, which `rebase` took).
             self.kin.restart(chain, &prepared.unknown, settings.use_limits);
             self.clear_poses();
+            self.origin = self.kin.recenter();
             return Ok(());
         }
         self.prepared.valid = false;
@@ -1113,6 +1118,7 @@ impl Solver {
         self.prepared.chain.clone_from(chain);
         self.prepared.use_limits = settings.use_limits;
         self.prepared.valid = true;
+        self.origin = self.kin.recenter();
         Ok(())
     }
 
@@ -1135,7 +1141,8 @@ impl Solver {
     /// First forward pass, the zero-length check, the reach and the first free pivot (world).
     pub(super) fn prepare_reach(&mut self, chain: &Chain) -> Result<(f32, Vec3A), SolveError> {
         self.kin.forward();
-        if !self.kin.effector.is_finite() {
+        // The effector in the world, too: a finite but huge base can put it beyond f32.
+        if !(self.kin.effector.is_finite() && (self.origin + self.kin.effector).is_finite()) {
             return Err(SolveError::NonFiniteBase);
         }
         let (reach, first) = self.kin.reach(chain, &mut self.below);

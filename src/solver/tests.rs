@@ -811,6 +811,54 @@ fn stiffness_moves_stiff_joints_less() {
 }
 
 #[test]
+fn far_from_the_origin_solves_as_at_it() {
+    // A chain 10 km and 100 km from the world's origin (an open world without a floating
+    // origin), where f32 positions are 1 mm and 8 mm apart: the solve works relative to the
+    // base, so it reaches as at the origin, one at a time and batched.
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(3..=12, false);
+    let settings = SolveSettings::default();
+    for distance in [1.0e4f32, 1.0e5] {
+        let (mut jobs, mut reference) = (Vec::new(), Vec::new());
+        let (mut far_iterations, mut origin_iterations) = (0, 0);
+        for _ in 0..30 {
+            let case = sample(&strategy, &mut runner);
+            let target = case.target();
+            let mut at_origin = case.chain.clone();
+            reference.push(solve(&mut at_origin, target, &settings).expect("valid"));
+            let mut far = case.chain.clone();
+            let offset = Vec3::new(distance, -0.37 * distance, 0.5 * distance);
+            far.base.translation += glam::Vec3A::from(offset);
+            // The same relative target (as far as f32 holds it out there).
+            jobs.push((far, target + offset));
+        }
+        let mut single: Vec<Chain> = jobs.iter().map(|(c, _)| c.clone()).collect();
+        for (k, ((chain, (_, target)), expected)) in single.iter_mut().zip(&jobs).zip(&reference).enumerate()
+        {
+            let r = solve(chain, *target, &settings).expect("valid");
+            assert_eq!(r.reached, expected.reached, "{distance} m, case {k}: {r:?} vs {expected:?}");
+            far_iterations += r.iterations;
+            origin_iterations += expected.iterations;
+        }
+        // (Out there the target itself is only known to the f32 spacing: hard cases can take
+        // another path, so only the totals are compared.)
+        println!("{distance} m from the origin: {far_iterations} iterations, {origin_iterations} at it");
+        assert!(
+            far_iterations * 2 < origin_iterations * 3,
+            "{distance} m: {far_iterations} vs {origin_iterations}"
+        );
+        let mut batched: Vec<Chain> = jobs.iter().map(|(c, _)| c.clone()).collect();
+        let mut reports = Vec::new();
+        Solver::new().solve_batch(
+            batched.iter_mut().zip(jobs.iter().map(|(_, t)| *t)),
+            &settings,
+            &mut reports,
+        );
+        assert_eq!(batched, single, "{distance} m: the batch agrees");
+    }
+}
+
+#[test]
 fn scale_invariance() {
     let mut runner = TestRunner::deterministic();
     let strategy = case_strategy(3..=20, false);
