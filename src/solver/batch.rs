@@ -370,7 +370,7 @@ impl Solver {
             let (chain, target) = jobs.next()?;
             if target.is_finite() && batch.admit(chain, slot, settings) {
                 batch.world_targets[slot] = target;
-                let target = Vec3A::from(target) - Vec3A::from(chain.base.translation);
+                let target = Vec3A::from(target) - chain.base.translation;
                 control.reset(settings, reach, 0.0);
                 batch.targets.set_lane(slot, target);
                 // A place holder, overwritten when the lane finishes.
@@ -411,7 +411,7 @@ impl Solver {
                 // the reach sphere about the first free pivot.
                 fresh[i] = false;
                 let effector = batch.kin.effector.lane(i);
-                let origin = chains[i].as_ref().map_or(Vec3A::ZERO, |c| Vec3A::from(c.base.translation));
+                let origin = chains[i].as_ref().map_or(Vec3A::ZERO, |c| c.base.translation);
                 if effector.is_finite() && (origin + effector).is_finite() {
                     let pivot = batch.first_free.map_or(effector, |f| batch.kin.pivots[f].lane(i));
                     controls[i].allow_restarts(settings, reach, pivot.distance(batch.targets.lane(i)));
