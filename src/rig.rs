@@ -23,8 +23,8 @@
 //!
 //! Hinges (elbow, knee, fingers, toes) have only `x`, about the limb's bend axis: the normal of
 //! the plane of the bone and its parent when the rest pose is bent, and otherwise the axis that
-//! takes an elbow's hand forwards or a knee's foot backwards, oriented so that positive `x` is
-//! flexion. Right-side limits are the left ones mirrored (`y` and `z` negated).
+//! takes an elbow's hand forwards, a knee's foot backwards or a finger towards the palm (about
+//! the knuckle line, along the character's forward), oriented so that positive `x` is flexion. Right-side limits are the left ones mirrored (`y` and `z` negated).
 
 use bevy::math::{EulerRot, Mat3, Quat, Vec3};
 
@@ -249,11 +249,12 @@ pub fn preset_stiffness(part: BodyPart) -> f32 {
 }
 
 /// Whether the part is a hinge whose flexion takes the child forwards (`true`: elbow) or
-/// backwards (`false`: knee, toes, fingers); `None` for ball joints.
+/// backwards (`false`: knee, toes); `None` for ball joints and fingers (which curl towards the
+/// palm, see [`preset_frame`]).
 fn hinge_flexes_forward(part: BodyPart) -> Option<bool> {
     match part {
         BodyPart::Forearm => Some(true),
-        BodyPart::Shin | BodyPart::Toes | BodyPart::Finger => Some(false),
+        BodyPart::Shin | BodyPart::Toes => Some(false),
         _ => None,
     }
 }
@@ -267,20 +268,36 @@ fn perpendicular(d: Vec3, a: Vec3, b: Vec3) -> Vec3 {
 }
 
 /// The axis frame of a bone: columns `(e₁, e₂, e₃)` as in the module docs.
+///
+/// A finger's straight rest pose gives no bend plane: it curls about the line across the
+/// knuckles, which in both common rest poses (arms out palms down, arms hanging palms in) runs
+/// along the character's forward, oriented by the side so that positive `x` curls it towards
+/// the palm.
 #[must_use]
-pub fn preset_frame(part: BodyPart, geometry: &BoneGeometry) -> Quat {
+pub fn preset_frame(class: BoneClass, geometry: &BoneGeometry) -> Quat {
     let d = geometry.direction.try_normalize().unwrap_or(Vec3::Y);
     let f = geometry.forward;
-    let e1 = match hinge_flexes_forward(part) {
-        Some(forward) => {
+    let part = class.part;
+    // The hinge axis a straight rest pose gets, if the part is a hinge.
+    let straight = match (part, hinge_flexes_forward(part)) {
+        (BodyPart::Finger, _) => {
+            // `a × d` is the palm: down with the arms out (d along ±X), inwards with them hanging
+            // (d = −Y), for `a = ∓f` on the left and the right (left is `up × forward`).
+            let sign = if class.side == Side::Right { 1.0 } else { -1.0 };
+            Some(perpendicular(d, f, Vec3::Z) * sign)
+        }
+        // `f × d` turns `d` towards `−f`: backwards.
+        (_, Some(forward)) => Some(perpendicular(d, f.cross(d), Vec3::X) * if forward { -1.0 } else { 1.0 }),
+        (_, None) => None,
+    };
+    let e1 = match straight {
+        Some(straight) => {
             // A bent rest pose shows the bend plane; flexing goes on bending the same way.
             let bent = geometry
                 .parent_direction
                 .map(|a| a.cross(d))
                 .filter(|n| n.length() > 0.1)
                 .map(Vec3::normalize);
-            // `f × d` turns `d` towards `−f`: backwards.
-            let straight = perpendicular(d, f.cross(d), Vec3::X) * if forward { -1.0 } else { 1.0 };
             match bent {
                 // `a × d` turns `d` further from the parent: more of the bend the rest pose shows.
                 // Flip it only when that bend clearly goes against the anatomical way.
@@ -300,7 +317,11 @@ pub fn preset_frame(part: BodyPart, geometry: &BoneGeometry) -> Quat {
 #[must_use]
 pub fn preset_bone(class: BoneClass, geometry: &BoneGeometry) -> Option<Bone> {
     let (dof, mut min, mut max, stiffness) = table(class.part)?;
-    if class.side == Side::Right && hinge_flexes_forward(class.part).is_none() {
+    // (Hinges, fingers among them, turn about `x` only: nothing to mirror.)
+    if class.side == Side::Right
+        && hinge_flexes_forward(class.part).is_none()
+        && class.part != BodyPart::Finger
+    {
         (min, max) = ([min[0], -max[1], -max[2]], [max[0], -min[1], -min[2]]);
     }
     let deg = |v: [f32; 3]| Vec3::from(v.map(f32::to_radians));
@@ -309,7 +330,7 @@ pub fn preset_bone(class: BoneClass, geometry: &BoneGeometry) -> Option<Bone> {
             .with_limits(deg(min), deg(max))
             .with_euler(EulerRot::XYZ)
             .with_stiffness(Vec3::splat(stiffness))
-            .with_frame(preset_frame(class.part, geometry)),
+            .with_frame(preset_frame(class, geometry)),
     )
 }
 
@@ -399,13 +420,39 @@ mod tests {
                 parent_direction: Some(to_local(Vec3::NEG_Y)),
                 forward: to_local(Vec3::Z),
             };
-            let elbow = preset_frame(BodyPart::Forearm, &geometry);
-            let knee = preset_frame(BodyPart::Shin, &geometry);
+            let left = |part| BoneClass { part, side: Side::Left };
+            let elbow = preset_frame(left(BodyPart::Forearm), &geometry);
+            let knee = preset_frame(left(BodyPart::Shin), &geometry);
             // Positive x (about the frame's X axis) by 90°: the child's direction afterwards.
             let bend =
                 |frame: Quat| local * (Quat::from_axis_angle(frame * Vec3::X, 1.5) * geometry.direction);
             assert!(bend(elbow).dot(Vec3::Z) > 0.9, "elbow flexion must go forwards: {}", bend(elbow));
             assert!(bend(knee).dot(Vec3::NEG_Z) > 0.9, "knee flexion must go backwards: {}", bend(knee));
+        }
+    }
+
+    #[test]
+    fn straight_fingers_curl_towards_the_palm() {
+        // Arms out, palms down (a T-pose: the left arm along +X with forward +Z), and arms
+        // hanging with the palms in, each finger straight, in a twisted local frame: positive x
+        // curls the finger down, then inwards (before, the straight-finger axis was `f × d`, and
+        // a T-pose finger swung sideways, level).
+        let local = Quat::from_euler(EulerRot::YXZ, 0.4, 2.0, -1.0);
+        let to_local = |v: Vec3| local.inverse() * v;
+        for (side, out) in [(Side::Left, Vec3::X), (Side::Right, Vec3::NEG_X)] {
+            for (direction, palm) in [(out, Vec3::NEG_Y), (Vec3::NEG_Y, -out)] {
+                let geometry = BoneGeometry {
+                    direction: to_local(direction),
+                    parent_direction: Some(to_local(direction)),
+                    forward: to_local(Vec3::Z),
+                };
+                let frame = preset_frame(BoneClass { part: BodyPart::Finger, side }, &geometry);
+                let curled = local * (Quat::from_axis_angle(frame * Vec3::X, 1.2) * geometry.direction);
+                assert!(
+                    curled.dot(palm) > 0.9,
+                    "{side:?} finger along {direction}: curled to {curled}, palm {palm}"
+                );
+            }
         }
     }
 
@@ -417,7 +464,7 @@ mod tests {
             parent_direction: Some(Vec3::NEG_Y),
             forward: Vec3::Z,
         };
-        let frame = preset_frame(BodyPart::Forearm, &geometry);
+        let frame = preset_frame(BoneClass { part: BodyPart::Forearm, side: Side::Left }, &geometry);
         let axis = frame * Vec3::X;
         assert!(axis.dot(Vec3::Z).abs() > 0.99, "hinge axis {axis} must be normal to the bend plane");
     }
