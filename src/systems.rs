@@ -1333,8 +1333,11 @@ impl GroupJob {
                     euler_near(link.joint.euler_part(q), link.joint.euler, blended)
                 };
             }
-            // The status describes the pose applied: the effector measured again there.
-            report.error = sc.chain.effector_position().distance(target);
+            // The status describes the pose applied: the effector measured again there,
+            // relative to the base as the solver measures (f32 keeps its precision far away).
+            let origin = core::mem::take(&mut sc.chain.base.translation);
+            report.error = sc.chain.effector_position().distance(target - Vec3::from(origin));
+            sc.chain.base.translation = origin;
             report.reached = report.error <= report.epsilon;
         }
         if weight > 0.0 {

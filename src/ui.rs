@@ -219,16 +219,11 @@ fn panel(
                 ui.horizontal(|ui| {
                     let mut p = t.translation;
                     for axis in 0..3 {
-                        // A typed `inf` or `1e39` is clamped: a target at infinity could not be
-                        // dragged back (the drag plane through it has no intersection).
-                        ui.add(
-                            egui::DragValue::new(&mut p[axis])
-                                .speed(0.005)
-                                .fixed_decimals(3)
-                                .range(-TARGET_RANGE..=TARGET_RANGE)
-                                .clamp_existing_to_range(false),
-                        );
+                        ui.add(egui::DragValue::new(&mut p[axis]).speed(0.005).fixed_decimals(3));
                     }
+                    // A typed `inf` (or `1e39`) is not taken: a target at infinity could not be
+                    // dragged back (the drag plane through it has no intersection). Any finite
+                    // place is, however far (the solvers work relative to the character).
                     if p != t.translation && p.is_finite() {
                         t.translation = p;
                     }
@@ -499,10 +494,6 @@ fn gizmo_toggles(ui: &mut egui::Ui, store: &mut GizmoConfigStore) {
     }
 }
 
-/// A slider over a copy of `value`: returns the response and, when the user changed it, the new
-/// value. Only edits are clamped to `range` (a value set in code outside it is shown and kept
-/// as it is: egui's default clamps it as soon as the slider is drawn), and the caller writes
-/// the component only on a change, so showing the panel marks nothing changed.
 /// A limit pair after the user moved its min slider to `lo` or its max slider to `hi`
 /// (radians): only the side moved changes, so an unlimited other side (shown as ±180°) stays
 /// unlimited, and a side dragged past the other pushes it along.
@@ -518,9 +509,10 @@ fn edit_limits((mut min, mut max): (f32, f32), lo: Option<f32>, hi: Option<f32>)
     (min, max)
 }
 
-/// How far from the origin the panel lets a target be typed, per axis (world units).
-const TARGET_RANGE: f32 = 1.0e4;
-
+/// A slider over a copy of `value`: returns the response and, when the user changed it, the new
+/// value. Only edits are clamped to `range` (a value set in code outside it is shown and kept
+/// as it is: egui's default clamps it as soon as the slider is drawn), and the caller writes
+/// the component only on a change, so showing the panel marks nothing changed.
 fn slider<N: egui::emath::Numeric>(
     ui: &mut egui::Ui,
     mut value: N,

@@ -593,6 +593,38 @@ fn far_from_the_origin_solves_as_at_it() {
 }
 
 #[test]
+fn wound_start_angles_are_unwound() {
+    // Every movable angle a million turns out (limits off, so nothing clamps them): the same
+    // pose, but f32 angles there are half a radian apart and could not take a step. The solve
+    // takes the turns off first and reaches as from the pose near zero.
+    let (mut skeleton, mut problem, [_, left, right]) = two_hands();
+    let movable = problem.movable.clone();
+    let settings = BodySettings { use_limits: false, ..BodySettings::default() };
+    let mut solver = BodySolver::new();
+    let mut rng = Rng(5);
+    let mut reached = 0;
+    for _ in 0..50 {
+        random_pose(&mut skeleton, &movable, &mut rng);
+        let targets = [position(&skeleton, left), position(&skeleton, right)];
+        rest_pose(&mut skeleton);
+        let turns = 1.0e6 * core::f32::consts::TAU;
+        for (joint, _) in skeleton.joints_mut().iter_mut().zip(&movable).filter(|(_, m)| **m) {
+            for axis in (0..3).filter(|&a| joint.dof.has(a)) {
+                joint.angles[axis] += turns;
+            }
+        }
+        problem.goals.clear();
+        problem.goals.push(Goal::position(left, targets[0]));
+        problem.goals.push(Goal::position(right, targets[1]));
+        let report = solver.solve(&mut skeleton, &problem, &settings).expect("valid problem");
+        reached += usize::from(report.reached);
+        let largest = skeleton.joints().iter().map(|j| j.angles.abs().max_element()).fold(0.0, f32::max);
+        assert!(largest < 100.0, "the turns are taken off: an angle of {largest}");
+    }
+    assert!(reached >= 48, "{reached} of 50 reached");
+}
+
+#[test]
 fn a_floating_root_goes_home_in_the_freedom_the_goals_leave() {
     // The root starts 0.35 m and 0.3 rad away from its home with a hand goal that the arm
     // meets from home: the root's way home is a task below the goal, so over a few solves (a

@@ -994,7 +994,7 @@ fn parse_hierarchy(
 }
 
 /// One frame of an AMC motion.
-#[derive(Clone, Debug, PartialEq, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct AmcFrame {
     /// The frame number as written in the file.
     pub number: u64,
@@ -1016,6 +1016,14 @@ pub struct AmcMotion {
     /// The unit the file's angles were in (`:DEGREES`, `:RADIANS`, or the skeleton's).
     pub angle: AngleUnit,
     frames: Vec<AmcFrame>,
+}
+
+/// Frames are equal when they have the same number, root values and bones' values, whatever
+/// the order of the file's lines.
+impl PartialEq for AmcFrame {
+    fn eq(&self, other: &Self) -> bool {
+        self.number == other.number && self.root == other.root && self.bones().eq(other.bones())
+    }
 }
 
 impl AmcFrame {

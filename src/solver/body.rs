@@ -652,14 +652,15 @@ impl BodySolver {
         problem: &BodyProblem,
         settings: &BodySettings,
     ) -> &[GoalReport] {
-        let origin = self.recenter(skeleton, problem);
+        let placed = skeleton.placement.translation;
+        self.recenter(skeleton, problem);
         let local = core::mem::take(&mut self.local);
         // (`reach` runs the forward pass the rows read.)
         let reach = self.reach(skeleton, &local);
         let tolerances = Tolerances::new(settings, reach);
         self.rows(skeleton, &local, reach, &tolerances, settings);
         self.local = local;
-        skeleton.placement.translation += origin;
+        skeleton.placement.translation = placed;
         &self.goal_reports
     }
 
@@ -703,12 +704,17 @@ impl BodySolver {
         problem: &BodyProblem,
         settings: &BodySettings,
     ) -> Result<BodyReport, BodyError> {
+        let placed = skeleton.placement.translation;
         let origin = self.recenter(skeleton, problem);
         let local = core::mem::take(&mut self.local);
         let result = self.solve_local(skeleton, &local, settings);
         self.local = local;
-        // (Exactly as it was on an error: 0 + x is x.)
-        skeleton.placement.translation += origin;
+        // Back in the world: bit for bit as it was on an error (or a placement that stays).
+        skeleton.placement.translation = if result.is_ok() && skeleton.placement.translation != Vec3A::ZERO {
+            skeleton.placement.translation + origin
+        } else {
+            placed
+        };
         result
     }
 
@@ -1073,11 +1079,21 @@ impl BodySolver {
         for p in &problem.poles {
             needed[p.joint] = true;
         }
-        // Everything is checked: only now is the skeleton touched.
-        if settings.use_limits {
-            for (i, joint) in skeleton.joints_mut().iter_mut().enumerate() {
-                if problem.movable.get(i).copied().unwrap_or(false) {
+        // Everything is checked: only now is the skeleton touched. Free angles start within
+        // their limits, and with their whole turns taken off beyond ±WOUND (as in the chain
+        // solver: out there f32 angles are too coarse to step).
+        for (i, joint) in skeleton.joints_mut().iter_mut().enumerate() {
+            if problem.movable.get(i).copied().unwrap_or(false) {
+                if settings.use_limits {
                     joint.clamp_to_limits();
+                }
+                for axis in (0..3).filter(|&a| joint.dof.has(a)) {
+                    let (lo, hi) = if settings.use_limits {
+                        (joint.min[axis], joint.max[axis])
+                    } else {
+                        (f32::NEG_INFINITY, f32::INFINITY)
+                    };
+                    joint.angles[axis] = super::joint::unwound_within(joint.angles[axis], lo, hi);
                 }
             }
         }

@@ -820,11 +820,23 @@ impl Kinematics {
 /// the free angles are used), and whole turns taken off an angle beyond ±[`WOUND`](super::joint::WOUND).
 #[inline]
 pub(crate) fn start_angles(joint: &Joint, clamp: bool) -> Vec3A {
-    use super::joint::{WOUND, unwound};
-    let clamped =
-        |a: Vec3A| if clamp { a.max(Vec3A::from(joint.min)).min(Vec3A::from(joint.max)) } else { a };
-    let a = clamped(Vec3A::from(joint.angles));
-    if a.abs().cmpgt(Vec3A::splat(WOUND)).any() { clamped(unwound(a)) } else { a }
+    use super::joint::{WOUND, unwound_within};
+    let a = Vec3A::from(joint.angles);
+    if !clamp {
+        return if a.abs().cmpgt(Vec3A::splat(WOUND)).any() { super::joint::unwound(a) } else { a };
+    }
+    let (min, max) = (Vec3A::from(joint.min), Vec3A::from(joint.max));
+    let a = a.max(min).min(max);
+    if a.abs().cmpgt(Vec3A::splat(WOUND)).any() {
+        // Unwound within the limits: the same rotation, still inside them.
+        Vec3A::new(
+            unwound_within(a.x, min.x, max.x),
+            unwound_within(a.y, min.y, max.y),
+            unwound_within(a.z, min.z, max.z),
+        )
+    } else {
+        a
+    }
 }
 
 /// Whether `chain` has the joints of `rig`, a chain prepared with `unknown` (the bitmask of each

@@ -288,6 +288,29 @@ pub(crate) fn unwound(a: Vec3A) -> Vec3A {
     Vec3A::new(one(a.x), one(a.y), one(a.z))
 }
 
+/// `x` (within `[lo, hi]`) less whole turns when it is beyond ±[`WOUND`]: the same rotation
+/// within the same limits, as near zero as they allow (limits that lie wholly beyond `WOUND`
+/// keep it out there; a one-sided `[0, ∞)` takes `unwind(x)` plus a turn if that is negative).
+#[inline]
+pub(crate) fn unwound_within(x: f32, lo: f32, hi: f32) -> f32 {
+    if x.abs() > WOUND { unwind_within(x, lo, hi) } else { x }
+}
+
+#[cold]
+fn unwind_within(x: f32, lo: f32, hi: f32) -> f32 {
+    use core::f64::consts::TAU;
+    let u = f64::from(unwind(x));
+    let y = if u < f64::from(lo) {
+        u + ((f64::from(lo) - u) / TAU).ceil() * TAU
+    } else if u > f64::from(hi) {
+        u - ((u - f64::from(hi)) / TAU).ceil() * TAU
+    } else {
+        u
+    };
+    let y = y as f32;
+    if (lo..=hi).contains(&y) { y } else { x }
+}
+
 /// [`fast_sin_cos`] of four angles, entirely in SIMD lanes: the rounding and the quadrant
 /// fix-up are done with float arithmetic and selects instead of a conversion and a branch per
 /// lane (random angles make those branches unpredictable).

@@ -530,11 +530,27 @@ fn wound_start_angles_are_unwound() {
     for wound in [1.0e5_f32, -3.0e7, 1.0e9] {
         let mut chain = arm();
         chain.links[0].joint.angles = Vec3::new(wound, 0.2, -wound);
-        let start = chain.effector_position();
+        // The same rotation: against glam's `from_euler` of the wound angles (libm's sine and
+        // cosine reduce any argument exactly).
         let unwound = joint::unwound(glam::Vec3A::from(chain.links[0].joint.angles));
-        let mut same = arm();
-        same.links[0].joint.angles = unwound.into();
-        assert!(same.effector_position().distance(start) < 1e-3, "{wound}: the same rotation");
+        let (a, b, c) = (wound, 0.2, -wound);
+        let exact = Quat::from_euler(EulerRot::XYZ, a, b, c);
+        let mut same = chain.links[0].joint;
+        same.angles = unwound.into();
+        assert!(same.rotation().dot(exact).abs() > 1.0 - 1e-6, "{wound}: the same rotation");
+        assert!(
+            chain.links[0].joint.rotation().dot(exact).abs() > 1.0 - 1e-6,
+            "{wound}: Joint::rotation unwinds"
+        );
+        // Within limits: a one-sided [0, ∞) takes the turn that keeps the angle inside.
+        let mut one_sided = chain.links[0].joint;
+        one_sided.min.x = 0.0;
+        one_sided.max.x = f32::INFINITY;
+        let start = chain::start_angles(&one_sided, true).x;
+        assert!((0.0..7.0).contains(&start), "{wound}: {start} within [0, ∞) and near 0");
+        let (s0, c0) = (start as f64).sin_cos();
+        let (s1, c1) = f64::from(wound.max(0.0)).sin_cos();
+        assert!((s0 - s1).abs() < 1e-5 && (c0 - c1).abs() < 1e-5, "{wound}: the same angle, a turn apart");
         let settings = SolveSettings::default();
         let mut batched = [chain.clone()];
         let report = solve(&mut chain, target, &settings).expect("valid");
