@@ -313,9 +313,10 @@ impl Solver {
     /// not [`Method::DampedLeastSquares`] or a rest-pose pull is set, and a batch of fewer than
     /// three chains are solved one by one.
     /// Each lane runs its own chain's forward kinematics from its own base, with the operations
-    /// of `Solver::solve` in the same order: a chain whose start pose and base give the reach
-    /// the first chain gives gets bit for bit the result of `Solver::solve`; any other, the same
-    /// up to the rounding of the reach (a length, here the first chain's).
+    /// of `Solver::solve` in the same order, relative to its base's origin: a chain whose start
+    /// pose and base rotation give the reach the first chain gives (the same pose and rotation
+    /// do, wherever the base stands) gets bit for bit the result of `Solver::solve`; any other,
+    /// the same up to the rounding of the reach (a length, here the first chain's).
     ///
     /// On `Err` the chain was not changed.
     pub fn solve_batch<'a>(

@@ -1181,6 +1181,38 @@ fn batch_and_single(
 }
 
 #[test]
+fn batches_of_characters_standing_anywhere_give_bit_for_bit_the_single_solves() {
+    // One rig, one start pose, bases moved anywhere (up to 50 km out) but not turned: the reach,
+    // computed relative to each base, is the same bit for bit, so every lane gets exactly the
+    // single solve's result, wherever its character stands.
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(3..=10, false);
+    let mut rng = 0x2545_f491_u32;
+    let mut next = move || {
+        rng ^= rng << 13;
+        rng ^= rng >> 17;
+        rng ^= rng << 5;
+        (rng as f32 / u32::MAX as f32) * 2.0 - 1.0
+    };
+    for _ in 0..10 {
+        let case = sample(&strategy, &mut runner);
+        let target = case.target();
+        let jobs: Vec<(Chain, Vec3)> = (0..24)
+            .map(|k| {
+                let mut chain = case.chain.clone();
+                let scale = [1.0, 1.0e3, 5.0e4][k % 3];
+                let offset = Vec3::new(next(), next(), next()) * scale;
+                chain.base.translation += glam::Vec3A::from(offset);
+                (chain, target + offset)
+            })
+            .collect();
+        let (batched, reports, alone, expected) = batch_and_single(&jobs, &SolveSettings::default());
+        assert_eq!(reports, expected);
+        assert_eq!(batched, alone);
+    }
+}
+
+#[test]
 fn batches_give_bit_for_bit_the_single_solves() {
     // Random rigs (2-12 joints, random DOF masks, limits, Euler orders, rest rotations), each
     // with 23 reachable targets and 3 beyond reach, the same start pose: one batch per rig.
