@@ -454,24 +454,24 @@ fn chain_by_name_follows_a_swapped_model_and_a_scene_that_loads_later() {
         app.world_mut().spawn(IkChainByName::new(character, "RightUpperArm", "RightHand", target)).id();
     let problem = |app: &App| app.world().get::<IkStatus>(chain).expect("status").problem;
     assert!(update_until(&mut app, |app| problem(app) == Some(IkProblem::SceneFailedToLoad)));
+    // The character's model replaced by a fresh copy of the humanoid, spawned and settled.
+    let replace = |app: &mut App, model: Entity| {
+        app.world_mut().entity_mut(model).despawn();
+        let model = app.world_mut().spawn((WorldAssetRoot(scenes[0].clone()), ChildOf(character))).id();
+        wait_ready(app, model);
+        for _ in 0..3 {
+            app.update();
+        }
+        model
+    };
     // A good scene in place of the broken one.
-    app.world_mut().entity_mut(model).despawn();
-    let model = app.world_mut().spawn((WorldAssetRoot(scenes[0].clone()), ChildOf(character))).id();
-    wait_ready(&mut app, model);
-    for _ in 0..3 {
-        app.update();
-    }
+    let model = replace(&mut app, model);
     let hand = named(&mut app, character, "RightHand");
     assert_eq!(app.world().get::<IkChain>(chain).map(|c| c.end), Some(hand), "made once the bones came");
     assert_eq!(problem(&app), None);
     assert_eq!(reports_for(&app, chain), 1, "the failed load was reported once");
     // The model swapped for a fresh copy: new entities, the same names.
-    app.world_mut().entity_mut(model).despawn();
-    let model = app.world_mut().spawn((WorldAssetRoot(scenes[0].clone()), ChildOf(character))).id();
-    wait_ready(&mut app, model);
-    for _ in 0..3 {
-        app.update();
-    }
+    replace(&mut app, model);
     let new_hand = named(&mut app, character, "RightHand");
     assert_ne!(new_hand, hand, "a new model");
     assert_eq!(

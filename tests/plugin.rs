@@ -520,12 +520,16 @@ fn bone_rotations_are_normalised_and_zero_ones_reported() {
     let at = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
     assert!(at.distance(Vec3::new(0.3, 1.7, 0.2)) < 1e-4, "the hand at the target: {at}");
     // A zero frame is no rotation at all.
+    expect_bad_shoulder(Bone::new(Dof::XYZ).with_frame(Quat::from_xyzw(0.0, 0.0, 0.0, 0.0)));
+}
+
+/// An arm whose shoulder gets `bone` (a zero rest or frame) next to a good chain: the arm's
+/// chain reports the shoulder's rotation, as [`expect_problem`] checks.
+fn expect_bad_shoulder(bone: Bone) {
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);
     let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::new(5.0, 0.0, 0.0));
-    app.world_mut()
-        .entity_mut(shoulder)
-        .insert(Bone::new(Dof::XYZ).with_frame(Quat::from_xyzw(0.0, 0.0, 0.0, 0.0)));
+    app.world_mut().entity_mut(shoulder).insert(bone);
     let target = app.world_mut().spawn((Transform::from_xyz(5.3, 1.7, 0.2), IkTarget::default())).id();
     let bad = app.world_mut().spawn(IkChain::new(shoulder, hand, target)).id();
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::InvalidRotation { bone: shoulder });
@@ -1156,15 +1160,7 @@ fn more_bad_input_is_reported_once() {
         matches!(p, IkProblem::MissingEntity { role: ChainRole::Start, .. })
     });
 
-    let mut app = test_app();
-    let (good, good_target) = good_chain(&mut app);
-    let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::new(5.0, 0.0, 0.0));
-    app.world_mut()
-        .entity_mut(shoulder)
-        .insert(Bone::new(Dof::XYZ).with_rest(Quat::from_xyzw(0.0, 0.0, 0.0, 0.0)));
-    let target = app.world_mut().spawn((Transform::from_xyz(5.3, 1.7, 0.2), IkTarget::default())).id();
-    let bad = app.world_mut().spawn(IkChain::new(shoulder, hand, target)).id();
-    expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::InvalidRotation { bone: shoulder });
+    expect_bad_shoulder(Bone::new(Dof::XYZ).with_rest(Quat::from_xyzw(0.0, 0.0, 0.0, 0.0)));
 
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);

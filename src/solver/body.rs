@@ -192,7 +192,7 @@ impl PoleHint {
 }
 
 /// Everything one full-body solve is about.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Debug, Default, PartialEq)]
 pub struct BodyProblem {
     /// Which skeleton joints may turn (indexed like the skeleton's joints).
     pub movable: Vec<bool>,
@@ -208,6 +208,24 @@ pub struct BodyProblem {
     /// goal leaves (a task of its own below them), so the hips do not wander off when the
     /// goals leave them free.
     pub root_home: Option<Affine3A>,
+}
+
+impl Clone for BodyProblem {
+    fn clone(&self) -> Self {
+        let mut copy = Self::default();
+        copy.clone_from(self);
+        copy
+    }
+
+    /// Field by field, keeping the buffers (every solve copies its problem: see
+    /// `BodySolver::recenter`).
+    fn clone_from(&mut self, source: &Self) {
+        self.movable.clone_from(&source.movable);
+        self.goals.clone_from(&source.goals);
+        self.poles.clone_from(&source.poles);
+        self.floating_root = source.floating_root;
+        self.root_home = source.root_home;
+    }
 }
 
 impl BodyProblem {
