@@ -42,7 +42,9 @@ use core::fmt;
 use glam::{Affine3A, Mat3A, Quat, Vec3, Vec3A};
 
 use super::chain::is_similarity;
-use super::linalg::{cholesky_in_place, cholesky_solve};
+use super::linalg::{
+    cholesky_columns, cholesky_in_place, cholesky_solve, dot, solve_lower, solve_lower_transposed,
+};
 use super::skeleton::{PathError, Skeleton, find_path};
 use super::solve::{SolveSettings, StopReason, Tolerance, random_angle};
 
@@ -591,6 +593,14 @@ pub struct BodySolver {
     blocks: Vec<Block>,
     /// `ancestors[b * len + j]`: joint `j` is block `b`'s joint or one of its ancestors.
     ancestors: Vec<bool>,
+    /// The unknowns that can move block `b`'s rows (its Jacobian's nonzero columns), ascending:
+    /// `support[support_of[b].0..support_of[b].1]`. The other columns stay zero.
+    support: Vec<u32>,
+    support_of: Vec<(u32, u32)>,
+    /// The unknowns two blocks share, ascending, for block pairs `(a, b)`, `b <= a`, at
+    /// `a·(a + 1)/2 + b`: the Gram matrix's entries between their rows sum over these alone.
+    shared: Vec<u32>,
+    shared_of: Vec<(u32, u32)>,
     /// Joints whose world transform is needed, parents first (and, per joint, whether it is).
     relevant: Vec<usize>,
     needed: Vec<bool>,
@@ -778,8 +788,12 @@ impl BodySolver {
         // Whether the last step pulled while a secondary goal was unmet.
         let mut pulled_unmet = false;
         let mut last;
+        // `reach` ran the forward pass of the start pose.
+        let mut fresh = true;
         let stop = loop {
-            self.forward(skeleton);
+            if !core::mem::take(&mut fresh) {
+                self.forward(skeleton);
+            }
             let mut eval = self.rows(skeleton, problem, reach, &tolerances, settings);
             if iterations > 0 && lambda > 0.0 {
                 // A step is undone only when it clearly made things worse: the null-space pulls
@@ -1093,6 +1107,41 @@ impl BodySolver {
                 }
             }
         }
+        // Each block's nonzero columns: the angles of its joint's movable ancestors, the root's
+        // rotation, and the root's translation unless the rows are rotational.
+        self.support.clear();
+        self.support_of.clear();
+        for (b, block) in self.blocks.iter().enumerate() {
+            let from = self.support.len() as u32;
+            let rotational = matches!(block.kind, BlockKind::Orientation(_));
+            let anc = &self.ancestors[b * len..(b + 1) * len];
+            self.support.extend(self.unknowns.iter().enumerate().filter_map(|(k, u)| {
+                let moves = match u.axis {
+                    0..3 => anc[u.joint as usize],
+                    3..6 => !rotational,
+                    _ => true,
+                };
+                moves.then_some(k as u32)
+            }));
+            self.support_of.push((from, self.support.len() as u32));
+        }
+        self.shared.clear();
+        self.shared_of.clear();
+        for a in 0..self.blocks.len() {
+            let (a0, a1) = self.support_of[a];
+            for b in 0..=a {
+                let (b0, b1) = self.support_of[b];
+                let from = self.shared.len() as u32;
+                let theirs = &self.support[b0 as usize..b1 as usize];
+                for i in a0..a1 {
+                    let k = self.support[i as usize];
+                    if theirs.binary_search(&k).is_ok() {
+                        self.shared.push(k);
+                    }
+                }
+                self.shared_of.push((from, self.shared.len() as u32));
+            }
+        }
         // A pole's rows also read the limb's end (a child of the middle joint, whose line is in).
         for p in &problem.poles {
             needed[p.joint] = true;
@@ -1200,7 +1249,6 @@ impl BodySolver {
         tolerances: &Tolerances,
         settings: &BodySettings,
     ) -> Evaluation {
-        let len = skeleton.len();
         let n = self.unknowns.len();
         let max_error = settings.max_error_step * reach;
         let root_pivot = self.world.first().map_or(Vec3A::ZERO, |w| w.translation);
@@ -1212,7 +1260,6 @@ impl BodySolver {
         let mut worst = 0.0f64;
         for b in 0..self.blocks.len() {
             let block = self.blocks[b];
-            let anc = &self.ancestors[b * len..(b + 1) * len];
             let (epsilon, angle_epsilon) = if block.level == 0 {
                 (tolerances.primary, tolerances.primary_angle)
             } else {
@@ -1313,13 +1360,14 @@ impl BodySolver {
                 self.err[row + r] = f64::from(error[r] * scale);
             }
             let rows = &mut self.jac[row * n..(row + 3) * n];
-            for (k, u) in self.unknowns.iter().enumerate() {
+            let (from, to) = self.support_of[b];
+            // The columns outside the support are zero (from `prepare`).
+            for &k in &self.support[from as usize..to as usize] {
+                let (k, u) = (k as usize, &self.unknowns[k as usize]);
                 let c = match u.axis {
                     0..3 => {
                         let j = u.joint as usize;
-                        if !anc[j] {
-                            Vec3A::ZERO
-                        } else if rotational {
+                        if rotational {
                             self.axes[j][u.axis as usize]
                         } else {
                             let to_point = point - self.world[j].translation;
@@ -1408,6 +1456,13 @@ impl BodySolver {
         self.z.resize(rows, 0.0);
         let lambda2 = lambda * lambda;
         let levels = if pulls.is_some() { 3 } else { 2 };
+        // One Cholesky factor of K (regularised) serves every level and both pulls: its leading
+        // block factors the rows above a level, and its rows below give that level's projected
+        // Gram matrix (see `level_step`). The pulls need all of it, the levels the rows above
+        // the last one.
+        let pulled = pulls.is_some() && (settings.rest_weight > 0.0 || home.is_some());
+        let last_top = (1..levels).rev().map(|l| bounds[l]).find(|&a| a < rows).unwrap_or(0);
+        let factored = self.factor_gram(rows, if pulled { rows } else { last_top });
         for level in 0..levels {
             let (a, b) = (bounds[level], bounds[level + 1]);
             if a == b {
@@ -1418,19 +1473,15 @@ impl BodySolver {
             }
             // A level whose system fails (round-off with no damping) is left out; only the
             // primary goals' failure means nothing can move.
-            if self.level_step(a, b, rows, lambda2).is_none() && level == 0 {
+            if self.level_step(a, b, rows, lambda2, factored).is_none() && level == 0 {
                 return None;
             }
         }
         // Δθ = W·Jᵀ·z.
         self.delta.iter_mut().for_each(|d| *d = 0.0);
-        for (r, &zr) in self.z.iter().enumerate() {
-            if zr != 0.0 {
-                for (d, j) in self.delta.iter_mut().zip(&self.jac[r * n..(r + 1) * n]) {
-                    *d += j * zr;
-                }
-            }
-        }
+        let mut delta = core::mem::take(&mut self.delta);
+        self.add_jt(&self.z, &mut delta);
+        self.delta = delta;
         for (d, w) in self.delta.iter_mut().zip(&self.active) {
             *d *= w;
         }
@@ -1439,19 +1490,17 @@ impl BodySolver {
             // The pole level's own share of Δθ: W·Jᵀ·(z − z_before).
             self.tmp.clear();
             self.tmp.resize(n, 0.0);
-            for r in 0..rows {
-                let dz = self.z[r] - self.before[r];
-                if dz != 0.0 {
-                    for (t, j) in self.tmp.iter_mut().zip(&self.jac[r * n..(r + 1) * n]) {
-                        *t += j * dz;
-                    }
-                }
+            for (b, z) in self.before.iter_mut().zip(&self.z) {
+                *b = z - *b;
             }
+            let mut tmp = core::mem::take(&mut self.tmp);
+            self.add_jt(&self.before, &mut tmp);
+            self.tmp = tmp;
             null_largest = self.tmp.iter().zip(&self.active).fold(0.0, |m, (t, w)| m.max((t * w).abs()));
         }
         if let Some(pull) = pulls.filter(|_| settings.rest_weight > 0.0 || home.is_some()) {
-            // Both pulls live in the null space of every row, which needs K⁻¹ (factored once).
-            let factored = self.factor_gram(rows);
+            // Both pulls live in the null space of every row, which needs K⁻¹ (factored above).
+            let factored = factored == rows;
             let beta = f64::from(settings.rest_weight) * pull;
             // The root motion the rest pull brings with it (its projection keeps the goals by
             // moving the root too), which the way home then takes into account.
@@ -1542,13 +1591,42 @@ impl BodySolver {
         }
         self.k.clear();
         self.k.resize(rows * rows, 0.0);
-        for i in 0..rows {
-            let wi = &self.wjac[i * n..(i + 1) * n];
-            for j in 0..=i {
-                let rj = &self.jac[j * n..(j + 1) * n];
-                let s = dot(wi, rj);
-                self.k[i * rows + j] = s;
-                self.k[j * rows + i] = s;
+        // Block by block, over the unknowns both blocks' rows depend on: a foot and a hand
+        // share only the root and the joints above the hips.
+        let mut pair = 0;
+        for (a, ba) in self.blocks.iter().enumerate() {
+            for bb in &self.blocks[..=a] {
+                let (from, to) = self.shared_of[pair];
+                pair += 1;
+                let shared = &self.shared[from as usize..to as usize];
+                for i in ba.row..ba.row + 3 {
+                    let wi = &self.wjac[i * n..(i + 1) * n];
+                    // Within a block, the lower triangle.
+                    let last = if ba.row == bb.row { i + 1 } else { bb.row + 3 };
+                    for j in bb.row..last {
+                        let rj = &self.jac[j * n..(j + 1) * n];
+                        let s = sparse_dot(shared, wi, rj);
+                        self.k[i * rows + j] = s;
+                        self.k[j * rows + i] = s;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Adds `Jᵀ·z` to `out` (one entry per unknown), block by block over each block's support;
+    /// the caller applies the weights.
+    fn add_jt(&self, z: &[f64], out: &mut [f64]) {
+        let n = self.unknowns.len();
+        for (block, &(from, to)) in self.blocks.iter().zip(&self.support_of) {
+            let support = &self.support[from as usize..to as usize];
+            for (r, &zr) in z.iter().enumerate().skip(block.row).take(3) {
+                if zr != 0.0 {
+                    let row = &self.jac[r * n..(r + 1) * n];
+                    for &k in support {
+                        out[k as usize] += row[k as usize] * zr;
+                    }
+                }
             }
         }
     }
@@ -1557,48 +1635,32 @@ impl BodySolver {
     /// with `A = K[0..a, 0..a]`, `C = K[a..b, 0..a]` and `X = A⁻¹·Cᵀ`, the projected rows are
     /// `Ĵ = Jₗ − Xᵀ·J₍<ₗ₎`, `Ĵ·W·Ĵᵀ = K[a..b, a..b] − C·X`, and the step `W·Ĵᵀ·y` adds `y` to
     /// `z[a..b]` and `−X·y` to `z[0..a]`.
-    fn level_step(&mut self, a: usize, b: usize, rows: usize, lambda2: f64) -> Option<()> {
+    ///
+    /// Both come from the factor of `K` in `prev` (`factored` of its columns): with `L_A` its
+    /// leading `a×a` block and `L_C` its rows `a..b` in columns `0..a`, `C·X = L_C·L_Cᵀ` and
+    /// `X·y = L_A⁻ᵀ·(L_Cᵀ·y)`.
+    fn level_step(&mut self, a: usize, b: usize, rows: usize, lambda2: f64, factored: usize) -> Option<()> {
         let r = b - a;
+        if a > factored {
+            // The rows above are singular (round-off with no damping): no projection to do.
+            return None;
+        }
         // Residual eₗ − Jₗ·Δθ = eₗ − K[a..b, :]·z.
         self.rhs.clear();
         for i in a..b {
             let krow = &self.k[i * rows..(i + 1) * rows];
             self.rhs.push(self.err[i] - dot(krow, &self.z));
         }
-        // G = K[a..b, a..b] (− C·X).
+        // G = K[a..b, a..b] − L_C·L_Cᵀ.
         self.gram.clear();
-        for i in a..b {
-            self.gram.extend_from_slice(&self.k[i * rows + a..i * rows + b]);
-        }
-        if a > 0 {
-            self.prev.clear();
-            for i in 0..a {
-                self.prev.extend_from_slice(&self.k[i * rows..i * rows + a]);
-            }
-            let mu = regulariser(&self.prev, a);
-            for i in 0..a {
-                self.prev[i * a + i] += mu;
-            }
-            if !cholesky_in_place(&mut self.prev, a) {
-                return None;
-            }
-            // X, column by column (column i = A⁻¹ · C[i, :]ᵀ), stored row major a×r in `x`.
-            self.x.clear();
-            self.x.resize(a * r, 0.0);
-            for i in 0..r {
-                self.col.clear();
-                self.col.extend_from_slice(&self.k[(a + i) * rows..(a + i) * rows + a]);
-                cholesky_solve(&self.prev, a, &mut self.col);
-                for (p, &v) in self.col.iter().enumerate() {
-                    self.x[p * r + i] = v;
-                }
-            }
-            for i in 0..r {
-                let c = &self.k[(a + i) * rows..(a + i) * rows + a];
-                for j in 0..r {
-                    let cx: f64 = c.iter().enumerate().map(|(p, cp)| cp * self.x[p * r + j]).sum();
-                    self.gram[i * r + j] -= cx;
-                }
+        self.gram.resize(r * r, 0.0);
+        for i in 0..r {
+            let li = &self.prev[(a + i) * rows..(a + i) * rows + a];
+            for j in 0..=i {
+                let lj = &self.prev[(a + j) * rows..(a + j) * rows + a];
+                let g = self.k[(a + i) * rows + a + j] - dot(li, lj);
+                self.gram[i * r + j] = g;
+                self.gram[j * r + i] = g;
             }
         }
         let floor = regulariser(&self.gram, r);
@@ -1613,25 +1675,34 @@ impl BodySolver {
             self.z[a + i] += y;
         }
         if a > 0 {
-            for p in 0..a {
-                let xy: f64 = (0..r).map(|i| self.x[p * r + i] * self.rhs[i]).sum();
-                self.z[p] -= xy;
+            self.col.clear();
+            self.col.resize(a, 0.0);
+            for (i, &y) in self.rhs.iter().enumerate() {
+                let li = &self.prev[(a + i) * rows..(a + i) * rows + a];
+                for (c, l) in self.col.iter_mut().zip(li) {
+                    *c += l * y;
+                }
+            }
+            solve_lower_transposed(&self.prev, rows, a, &mut self.col);
+            for (z, xy) in self.z.iter_mut().zip(&self.col) {
+                *z -= xy;
             }
         }
         Some(())
     }
 
-    /// Factors the Gram matrix of rows `0..rows` (regularised) into `prev` for
-    /// [`project_tmp`](Self::project_tmp) and [`home_step`](Self::home_step). Returns `false`
-    /// if it is singular (then nothing is projected: the null space is taken as empty).
-    fn factor_gram(&mut self, rows: usize) -> bool {
+    /// Factors the first `columns` columns of the Gram matrix of rows `0..rows` (regularised)
+    /// into `prev` for [`level_step`](Self::level_step), [`project_tmp`](Self::project_tmp)
+    /// and [`home_step`](Self::home_step). Returns how many were factored: fewer where a
+    /// leading block is singular (the null space of those rows is then taken as empty).
+    fn factor_gram(&mut self, rows: usize, columns: usize) -> usize {
         self.prev.clear();
         self.prev.extend_from_slice(&self.k[..rows * rows]);
         let mu = regulariser(&self.prev, rows);
         for i in 0..rows {
             self.prev[i * rows + i] += mu;
         }
-        cholesky_in_place(&mut self.prev, rows)
+        cholesky_columns(&mut self.prev, rows, columns)
     }
 
     /// Projects `tmp` (a joint-space motion `z`) in place onto the null space of rows
@@ -1682,22 +1753,23 @@ impl BodySolver {
         if root.contains(&usize::MAX) || (rows > 0 && !factored) {
             return 0.0;
         }
-        // X = K⁻¹·B, column by column (rows × 6, column major in `x`).
+        // V = L⁻¹·B, column by column (rows × 6, column major in `x`), for K = L·Lᵀ: then
+        // Bᵀ·K⁻¹·B = Vᵀ·V and K⁻¹·B·y = L⁻ᵀ·(V·y).
         self.x.clear();
         for &k in &root {
             let start = self.x.len();
             self.x.extend((0..rows).map(|r| self.wjac[r * n + k]));
-            cholesky_solve(&self.prev, rows, &mut self.x[start..]);
+            solve_lower(&self.prev, rows, rows, &mut self.x[start..]);
         }
-        // M = S·N·Sᵀ + μ·I: W_root − Bᵀ·X, damped by `HOME_DAMPING` times the root's mobility
+        // M = S·N·Sᵀ + μ·I: W_root − Vᵀ·V, damped by `HOME_DAMPING` times the root's mobility
         // (so a root the goals hold gets a bounded, small motion).
         let mut m = [0.0f64; 36];
         let mut mobility = 0.0f64;
         for (i, &ki) in root.iter().enumerate() {
             mobility = mobility.max(self.active[ki]);
-            for (j, _) in root.iter().enumerate() {
-                let bx: f64 = (0..rows).map(|r| self.wjac[r * n + ki] * self.x[j * rows + r]).sum();
-                m[i * 6 + j] = if i == j { self.active[ki] } else { 0.0 } - bx;
+            for j in 0..6 {
+                let vv = dot(&self.x[i * rows..(i + 1) * rows], &self.x[j * rows..(j + 1) * rows]);
+                m[i * 6 + j] = if i == j { self.active[ki] } else { 0.0 } - vv;
             }
         }
         for i in 0..6 {
@@ -1708,9 +1780,10 @@ impl BodySolver {
         }
         let mut y = *way;
         cholesky_solve(&m, 6, &mut y);
-        // Δ = W·Sᵀ·y − W·Jᵀ·(X·y).
+        // Δ = W·Sᵀ·y − W·Jᵀ·(K⁻¹·B·y).
         self.col.clear();
         self.col.extend((0..rows).map(|r| (0..6).map(|j| self.x[j * rows + r] * y[j]).sum::<f64>()));
+        solve_lower_transposed(&self.prev, rows, rows, &mut self.col);
         self.tmp.clear();
         self.tmp.resize(n, 0.0);
         for (j, &k) in root.iter().enumerate() {
@@ -1837,18 +1910,17 @@ fn goal_cost(level: u8, relative: f64) -> f64 {
     }
 }
 
-/// Dot product of two equally long slices, in four independent sums (so it vectorises).
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 4];
-    let (ca, ra) = a.as_chunks::<4>();
-    let (cb, rb) = b.as_chunks::<4>();
-    for (x, y) in ca.iter().zip(cb) {
-        for i in 0..4 {
-            acc[i] += x[i] * y[i];
+/// `Σ a[k]·b[k]` over the indices `k` in `index`, in two independent sums.
+fn sparse_dot(index: &[u32], a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 2];
+    let (pairs, rest) = index.as_chunks::<2>();
+    for p in pairs {
+        for (acc, &k) in acc.iter_mut().zip(p) {
+            *acc += a[k as usize] * b[k as usize];
         }
     }
-    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+    let tail = rest.first().map_or(0.0, |&k| a[k as usize] * b[k as usize]);
+    acc[0] + acc[1] + tail
 }
 
 /// A tiny diagonal term that keeps a rank-deficient system (a goal no movable joint can

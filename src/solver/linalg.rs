@@ -256,27 +256,37 @@ impl Sym3 {
 /// If `a` holds fewer than `n·n` values.
 #[must_use]
 pub fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
-    debug_assert!(a.len() >= n * n, "matrix buffer too small");
-    for j in 0..n {
-        let mut d = a[j * n + j];
-        for k in 0..j {
-            d -= a[j * n + k] * a[j * n + k];
-        }
+    cholesky_columns(a, n, n) == n
+}
+
+/// The first `columns` columns of the Cholesky factor of the symmetric `n×n` matrix `a` (row
+/// major), in place: every row of `L` in those columns, so that the leading `c×c` block is the
+/// factor of `A`'s leading block, and rows `c..n` hold `L₂₁ = A₂₁·L₁₁⁻ᵀ` (the Schur
+/// complement of the leading block is `A₂₂ − L₂₁·L₂₁ᵀ`).
+///
+/// Returns how many columns were factored: fewer than `columns` when the pivot of the next one
+/// is not positive (or not finite), i.e. when that leading block is not positive definite.
+///
+/// # Panics
+/// If `a` holds fewer than `n·n` values or `columns > n`.
+#[must_use]
+pub fn cholesky_columns(a: &mut [f64], n: usize, columns: usize) -> usize {
+    assert!(a.len() >= n * n && columns <= n, "matrix buffer too small");
+    for j in 0..columns {
+        let (row_j, below) = a[j * n..n * n].split_at_mut(n);
+        let d = row_j[j] - dot(&row_j[..j], &row_j[..j]);
         if !(d > 0.0) {
-            return false;
+            return j;
         }
         let l = d.sqrt();
-        a[j * n + j] = l;
+        row_j[j] = l;
         let inv = 1.0 / l;
-        for i in j + 1..n {
-            let mut s = a[i * n + j];
-            for k in 0..j {
-                s -= a[i * n + k] * a[j * n + k];
-            }
-            a[i * n + j] = s * inv;
+        let lj = &row_j[..j];
+        for row in below.chunks_exact_mut(n) {
+            row[j] = (row[j] - dot(&row[..j], lj)) * inv;
         }
     }
-    true
+    columns
 }
 
 /// Solves `L·Lᵀ·x = b` in place (`b` becomes `x`) with the factor from [`cholesky_in_place`].
@@ -284,20 +294,52 @@ pub fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
 /// # Panics
 /// If `l` holds fewer than `n·n` values or `b` fewer than `n`.
 pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
-    for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= l[i * n + k] * b[k];
-        }
-        b[i] = s / l[i * n + i];
+    solve_lower(l, n, n, b);
+    solve_lower_transposed(l, n, n, b);
+}
+
+/// Solves `L·y = b` in place for the leading `size×size` block of a factor stored row major
+/// with `stride` values per row (from [`cholesky_columns`]).
+///
+/// # Panics
+/// If `l` or `b` is too short for `size` rows.
+pub fn solve_lower(l: &[f64], stride: usize, size: usize, b: &mut [f64]) {
+    for i in 0..size {
+        let row = &l[i * stride..i * stride + i + 1];
+        b[i] = (b[i] - dot(&row[..i], &b[..i])) / row[i];
     }
-    for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in i + 1..n {
-            s -= l[k * n + i] * b[k];
+}
+
+/// Solves `Lᵀ·x = b` in place for the leading `size×size` block of a factor stored row major
+/// with `stride` values per row: row by row from the last, each one subtracted from the
+/// entries above it (contiguous reads of `L`).
+///
+/// # Panics
+/// If `l` or `b` is too short for `size` rows.
+pub fn solve_lower_transposed(l: &[f64], stride: usize, size: usize, b: &mut [f64]) {
+    for i in (0..size).rev() {
+        let row = &l[i * stride..i * stride + i + 1];
+        let x = b[i] / row[i];
+        b[i] = x;
+        for (bk, lk) in b[..i].iter_mut().zip(&row[..i]) {
+            *bk -= lk * x;
         }
-        b[i] = s / l[i * n + i];
     }
+}
+
+/// Dot product of two equally long slices, in four independent sums (so it vectorises).
+#[must_use]
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (ca, ra) = a.as_chunks::<4>();
+    let (cb, rb) = b.as_chunks::<4>();
+    for (x, y) in ca.iter().zip(cb) {
+        for i in 0..4 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 #[cfg(test)]
@@ -425,5 +467,35 @@ mod tests {
         }
         let mut singular = vec![0.0; 4];
         assert!(!cholesky_in_place(&mut singular, 2), "zero matrix is rejected");
+        // The first three columns: the leading 3×3 factor and L₂₁, which give the Schur
+        // complement A₂₂ − L₂₁·L₂₁ᵀ; its factor completes the whole one.
+        let mut part = a.clone();
+        assert_eq!(cholesky_columns(&mut part, n, 3), 3);
+        let mut schur = [0.0; 4];
+        for i in 0..2 {
+            for j in 0..2 {
+                schur[i * 2 + j] = a[(3 + i) * n + 3 + j]
+                    - dot(&part[(3 + i) * n..(3 + i) * n + 3], &part[(3 + j) * n..(3 + j) * n + 3]);
+            }
+        }
+        assert!(cholesky_in_place(&mut schur, 2), "Schur complement of an SPD matrix is SPD");
+        for i in 0..n {
+            for j in 0..=i {
+                let whole = l[i * n + j];
+                let pieced = if j < 3 { part[i * n + j] } else { schur[(i - 3) * 2 + j - 3] };
+                assert!((whole - pieced).abs() < 1e-12, "L[{i}][{j}]: {whole} vs {pieced}");
+            }
+        }
+        // A singular leading block stops the factorisation there.
+        let mut bad = [1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        assert_eq!(cholesky_columns(&mut bad, 3, 3), 1, "column 1 repeats column 0");
+        // Lᵀ·x = b and L·y = b on a strided leading block.
+        let mut y = vec![1.0, -2.0, 0.5];
+        solve_lower(&l, n, 3, &mut y);
+        solve_lower_transposed(&l, n, 3, &mut y);
+        let lead: Vec<f64> = (0..3).map(|i| (0..3).map(|j| a[i * n + j] * y[j]).sum()).collect();
+        for (got, want) in lead.iter().zip([1.0, -2.0, 0.5]) {
+            assert!((got - want).abs() < 1e-12, "leading block solve: {got} vs {want}");
+        }
     }
 }
