@@ -593,14 +593,21 @@ pub struct BodySolver {
     blocks: Vec<Block>,
     /// `ancestors[b * len + j]`: joint `j` is block `b`'s joint or one of its ancestors.
     ancestors: Vec<bool>,
-    /// The unknowns that can move block `b`'s rows (its Jacobian's nonzero columns), ascending:
-    /// `support[support_of[b].0..support_of[b].1]`. The other columns stay zero.
+    /// The unknowns that can move block `b`'s rows (its Jacobian's nonzero columns):
+    /// `support[support_of[b].0..support_of[b].1]`, the root's rotation first, then the angles
+    /// of the joint's movable ancestors from the top down, then the root's translation (not
+    /// for rotational rows). The other columns stay zero.
     support: Vec<u32>,
     support_of: Vec<(u32, u32)>,
-    /// The unknowns two blocks share, ascending, for block pairs `(a, b)`, `b <= a`, at
-    /// `a·(a + 1)/2 + b`: the Gram matrix's entries between their rows sum over these alone.
-    shared: Vec<u32>,
+    /// What two blocks' supports share, for block pairs `(a, b)`, `b <= a`, at
+    /// `a·(a + 1)/2 + b`: the lengths of the common prefix (the root's rotation and the common
+    /// ancestors, since joints come parents first) and of the common suffix (the root's
+    /// translation). The Gram matrix's entries between their rows sum over these alone.
     shared_of: Vec<(u32, u32)>,
+    /// The Jacobian and `J·W` compressed to each block's support: block `b`'s three rows,
+    /// `support` long each, one after the other.
+    cjac: Vec<f64>,
+    cwjac: Vec<f64>,
     /// Joints whose world transform is needed, parents first (and, per joint, whether it is).
     relevant: Vec<usize>,
     needed: Vec<bool>,
@@ -1107,39 +1114,44 @@ impl BodySolver {
                 }
             }
         }
-        // Each block's nonzero columns: the angles of its joint's movable ancestors, the root's
-        // rotation, and the root's translation unless the rows are rotational.
+        // Each block's nonzero columns: the root's rotation, the angles of its joint's movable
+        // ancestors, and the root's translation unless the rows are rotational.
         self.support.clear();
         self.support_of.clear();
         for (b, block) in self.blocks.iter().enumerate() {
             let from = self.support.len() as u32;
             let rotational = matches!(block.kind, BlockKind::Orientation(_));
             let anc = &self.ancestors[b * len..(b + 1) * len];
-            self.support.extend(self.unknowns.iter().enumerate().filter_map(|(k, u)| {
-                let moves = match u.axis {
-                    0..3 => anc[u.joint as usize],
-                    3..6 => !rotational,
-                    _ => true,
-                };
-                moves.then_some(k as u32)
-            }));
+            let unknowns = self.unknowns.iter().enumerate();
+            let of = |range: core::ops::Range<u8>, joint: bool| {
+                unknowns.clone().filter_map(move |(k, u)| {
+                    (range.contains(&u.axis) && (!joint || anc[u.joint as usize])).then_some(k as u32)
+                })
+            };
+            self.support.extend(of(6..9, false));
+            self.support.extend(of(0..3, true));
+            if !rotational {
+                self.support.extend(of(3..6, false));
+            }
             self.support_of.push((from, self.support.len() as u32));
         }
-        self.shared.clear();
         self.shared_of.clear();
         for a in 0..self.blocks.len() {
             let (a0, a1) = self.support_of[a];
+            let sa = &self.support[a0 as usize..a1 as usize];
             for b in 0..=a {
                 let (b0, b1) = self.support_of[b];
-                let from = self.shared.len() as u32;
-                let theirs = &self.support[b0 as usize..b1 as usize];
-                for i in a0..a1 {
-                    let k = self.support[i as usize];
-                    if theirs.binary_search(&k).is_ok() {
-                        self.shared.push(k);
-                    }
-                }
-                self.shared_of.push((from, self.shared.len() as u32));
+                let sb = &self.support[b0 as usize..b1 as usize];
+                let prefix = sa.iter().zip(sb).take_while(|(x, y)| x == y).count();
+                let room = sa.len().min(sb.len()) - prefix;
+                let suffix =
+                    sa.iter().rev().zip(sb.iter().rev()).take(room).take_while(|(x, y)| x == y).count();
+                debug_assert_eq!(
+                    prefix + suffix,
+                    sa.iter().filter(|k| sb.contains(k)).count(),
+                    "what two blocks share is a prefix and a suffix"
+                );
+                self.shared_of.push((prefix as u32, suffix as u32));
             }
         }
         // A pole's rows also read the limb's end (a child of the middle joint, whose line is in).
@@ -1589,28 +1601,47 @@ impl BodySolver {
             let row = &self.jac[r * n..(r + 1) * n];
             self.wjac.extend(row.iter().zip(&self.active).map(|(j, w)| j * w));
         }
+        // J and W·J compressed to each block's support, so that each entry of K between two
+        // blocks is a dot product over their common prefix and suffix.
+        self.cjac.clear();
+        self.cwjac.clear();
+        for (block, &(from, to)) in self.blocks.iter().zip(&self.support_of) {
+            let support = &self.support[from as usize..to as usize];
+            for r in block.row..block.row + 3 {
+                let (row, wrow) = (&self.jac[r * n..(r + 1) * n], &self.wjac[r * n..(r + 1) * n]);
+                self.cjac.extend(support.iter().map(|&k| row[k as usize]));
+                self.cwjac.extend(support.iter().map(|&k| wrow[k as usize]));
+            }
+        }
         self.k.clear();
         self.k.resize(rows * rows, 0.0);
-        // Block by block, over the unknowns both blocks' rows depend on: a foot and a hand
-        // share only the root and the joints above the hips.
+        // Block by block: a foot and a hand share only the root and the joints above the hips.
         let mut pair = 0;
+        let mut offset_a = 0;
         for (a, ba) in self.blocks.iter().enumerate() {
-            for bb in &self.blocks[..=a] {
-                let (from, to) = self.shared_of[pair];
+            let ma = (self.support_of[a].1 - self.support_of[a].0) as usize;
+            let mut offset_b = 0;
+            for (b, bb) in self.blocks[..=a].iter().enumerate() {
+                let mb = (self.support_of[b].1 - self.support_of[b].0) as usize;
+                let (prefix, suffix) = self.shared_of[pair];
+                let (prefix, suffix) = (prefix as usize, suffix as usize);
                 pair += 1;
-                let shared = &self.shared[from as usize..to as usize];
-                for i in ba.row..ba.row + 3 {
-                    let wi = &self.wjac[i * n..(i + 1) * n];
+                for i in 0..3 {
+                    let wi = &self.cwjac[offset_a + i * ma..offset_a + (i + 1) * ma];
                     // Within a block, the lower triangle.
-                    let last = if ba.row == bb.row { i + 1 } else { bb.row + 3 };
-                    for j in bb.row..last {
-                        let rj = &self.jac[j * n..(j + 1) * n];
-                        let s = sparse_dot(shared, wi, rj);
+                    let last = if a == b { i + 1 } else { 3 };
+                    for j in 0..last {
+                        let rj = &self.cjac[offset_b + j * mb..offset_b + (j + 1) * mb];
+                        let s =
+                            dot(&wi[..prefix], &rj[..prefix]) + dot(&wi[ma - suffix..], &rj[mb - suffix..]);
+                        let (i, j) = (ba.row + i, bb.row + j);
                         self.k[i * rows + j] = s;
                         self.k[j * rows + i] = s;
                     }
                 }
+                offset_b += 3 * mb;
             }
+            offset_a += 3 * ma;
         }
     }
 
@@ -1908,19 +1939,6 @@ fn goal_cost(level: u8, relative: f64) -> f64 {
     } else {
         relative * relative
     }
-}
-
-/// `Σ a[k]·b[k]` over the indices `k` in `index`, in two independent sums.
-fn sparse_dot(index: &[u32], a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 2];
-    let (pairs, rest) = index.as_chunks::<2>();
-    for p in pairs {
-        for (acc, &k) in acc.iter_mut().zip(p) {
-            *acc += a[k as usize] * b[k as usize];
-        }
-    }
-    let tail = rest.first().map_or(0.0, |&k| a[k as usize] * b[k as usize]);
-    acc[0] + acc[1] + tail
 }
 
 /// A tiny diagonal term that keeps a rank-deficient system (a goal no movable joint can
