@@ -43,7 +43,7 @@ use glam::{Affine3A, Mat3A, Quat, Vec3, Vec3A};
 
 use super::chain::is_similarity;
 use super::linalg::{
-    cholesky_columns, cholesky_in_place, cholesky_solve, dot, solve_lower, solve_lower_transposed,
+    cholesky_columns, cholesky_in_place, cholesky_solve, dot, solve_lower_6, solve_lower_transposed,
 };
 use super::skeleton::{PathError, Skeleton, find_path};
 use super::solve::{SolveSettings, StopReason, Tolerance, random_angle};
@@ -593,17 +593,17 @@ pub struct BodySolver {
     blocks: Vec<Block>,
     /// `ancestors[b * len + j]`: joint `j` is block `b`'s joint or one of its ancestors.
     ancestors: Vec<bool>,
-    /// The unknowns that can move block `b`'s rows (its Jacobian's nonzero columns):
-    /// `support[support_of[b].0..support_of[b].1]`, the root's rotation first, then the angles
-    /// of the joint's movable ancestors from the top down, then the root's translation (not
-    /// for rotational rows). The other columns stay zero.
+    /// The unknowns that can move block `b`'s rows (its Jacobian's nonzero columns, and the
+    /// root's translation, which is zero in rotational rows):
+    /// `support[support_of[b].0..support_of[b].1]`, the root's six first, then the angles of
+    /// the joint's movable ancestors from the top down. The other columns stay zero.
     support: Vec<u32>,
     support_of: Vec<(u32, u32)>,
     /// What two blocks' supports share, for block pairs `(a, b)`, `b <= a`, at
-    /// `a·(a + 1)/2 + b`: the lengths of the common prefix (the root's rotation and the common
-    /// ancestors, since joints come parents first) and of the common suffix (the root's
-    /// translation). The Gram matrix's entries between their rows sum over these alone.
-    shared_of: Vec<(u32, u32)>,
+    /// `a·(a + 1)/2 + b`: the length of their common prefix (the root and the common
+    /// ancestors, since joints come parents first). The Gram matrix's entries between their
+    /// rows sum over it alone.
+    shared_of: Vec<u32>,
     /// The Jacobian and `J·W` compressed to each block's support: block `b`'s three rows,
     /// `support` long each, one after the other.
     cjac: Vec<f64>,
@@ -628,10 +628,11 @@ pub struct BodySolver {
     prev: Vec<f64>,
     tmp: Vec<f64>,
     before: Vec<f64>,
-    /// Row-space step coefficients (Δθ = W·Jᵀ·z), the Gram matrix K = J·W·Jᵀ, W·J, X, a column.
+    /// Row-space step coefficients (Δθ = W·Jᵀ·z), the Gram matrix K = J·W·Jᵀ, X, a column, and
+    /// `Jᵀ·y` (one entry per unknown).
     z: Vec<f64>,
     k: Vec<f64>,
-    wjac: Vec<f64>,
+    jt: Vec<f64>,
     x: Vec<f64>,
     col: Vec<f64>,
     rhs: Vec<f64>,
@@ -1114,25 +1115,18 @@ impl BodySolver {
                 }
             }
         }
-        // Each block's nonzero columns: the root's rotation, the angles of its joint's movable
-        // ancestors, and the root's translation unless the rows are rotational.
+        // Each block's columns: the root's six (translation columns are zero in rotational
+        // rows), then the angles of its joint's movable ancestors, parents first.
         self.support.clear();
         self.support_of.clear();
-        for (b, block) in self.blocks.iter().enumerate() {
+        for b in 0..self.blocks.len() {
             let from = self.support.len() as u32;
-            let rotational = matches!(block.kind, BlockKind::Orientation(_));
             let anc = &self.ancestors[b * len..(b + 1) * len];
             let unknowns = self.unknowns.iter().enumerate();
-            let of = |range: core::ops::Range<u8>, joint: bool| {
-                unknowns.clone().filter_map(move |(k, u)| {
-                    (range.contains(&u.axis) && (!joint || anc[u.joint as usize])).then_some(k as u32)
-                })
-            };
-            self.support.extend(of(6..9, false));
-            self.support.extend(of(0..3, true));
-            if !rotational {
-                self.support.extend(of(3..6, false));
-            }
+            self.support.extend(unknowns.clone().filter_map(|(k, u)| (u.axis >= 3).then_some(k as u32)));
+            self.support.extend(
+                unknowns.filter_map(|(k, u)| (u.axis < 3 && anc[u.joint as usize]).then_some(k as u32)),
+            );
             self.support_of.push((from, self.support.len() as u32));
         }
         self.shared_of.clear();
@@ -1143,15 +1137,12 @@ impl BodySolver {
                 let (b0, b1) = self.support_of[b];
                 let sb = &self.support[b0 as usize..b1 as usize];
                 let prefix = sa.iter().zip(sb).take_while(|(x, y)| x == y).count();
-                let room = sa.len().min(sb.len()) - prefix;
-                let suffix =
-                    sa.iter().rev().zip(sb.iter().rev()).take(room).take_while(|(x, y)| x == y).count();
                 debug_assert_eq!(
-                    prefix + suffix,
+                    prefix,
                     sa.iter().filter(|k| sb.contains(k)).count(),
-                    "what two blocks share is a prefix and a suffix"
+                    "what two blocks share is a prefix"
                 );
-                self.shared_of.push((prefix as u32, suffix as u32));
+                self.shared_of.push(prefix as u32);
             }
         }
         // A pole's rows also read the limb's end (a child of the middle joint, whose line is in).
@@ -1595,22 +1586,16 @@ impl BodySolver {
     /// The Gram matrix `K = J·W·Jᵀ` of all rows into `k` (`rows²`, row major).
     fn gram_all(&mut self, rows: usize) {
         let n = self.unknowns.len();
-        // W·J, so that each entry of K is a plain dot product (vectorises).
-        self.wjac.clear();
-        for r in 0..rows {
-            let row = &self.jac[r * n..(r + 1) * n];
-            self.wjac.extend(row.iter().zip(&self.active).map(|(j, w)| j * w));
-        }
         // J and W·J compressed to each block's support, so that each entry of K between two
-        // blocks is a dot product over their common prefix and suffix.
+        // blocks is a dot product over their common prefix.
         self.cjac.clear();
         self.cwjac.clear();
         for (block, &(from, to)) in self.blocks.iter().zip(&self.support_of) {
             let support = &self.support[from as usize..to as usize];
             for r in block.row..block.row + 3 {
-                let (row, wrow) = (&self.jac[r * n..(r + 1) * n], &self.wjac[r * n..(r + 1) * n]);
+                let row = &self.jac[r * n..(r + 1) * n];
                 self.cjac.extend(support.iter().map(|&k| row[k as usize]));
-                self.cwjac.extend(support.iter().map(|&k| wrow[k as usize]));
+                self.cwjac.extend(support.iter().map(|&k| row[k as usize] * self.active[k as usize]));
             }
         }
         self.k.clear();
@@ -1623,8 +1608,7 @@ impl BodySolver {
             let mut offset_b = 0;
             for (b, bb) in self.blocks[..=a].iter().enumerate() {
                 let mb = (self.support_of[b].1 - self.support_of[b].0) as usize;
-                let (prefix, suffix) = self.shared_of[pair];
-                let (prefix, suffix) = (prefix as usize, suffix as usize);
+                let shared = self.shared_of[pair] as usize;
                 pair += 1;
                 for i in 0..3 {
                     let wi = &self.cwjac[offset_a + i * ma..offset_a + (i + 1) * ma];
@@ -1632,8 +1616,7 @@ impl BodySolver {
                     let last = if a == b { i + 1 } else { 3 };
                     for j in 0..last {
                         let rj = &self.cjac[offset_b + j * mb..offset_b + (j + 1) * mb];
-                        let s =
-                            dot(&wi[..prefix], &rj[..prefix]) + dot(&wi[ma - suffix..], &rj[mb - suffix..]);
+                        let s = dot(&wi[..shared], &rj[..shared]);
                         let (i, j) = (ba.row + i, bb.row + j);
                         self.k[i * rows + j] = s;
                         self.k[j * rows + i] = s;
@@ -1645,21 +1628,39 @@ impl BodySolver {
         }
     }
 
-    /// Adds `Jᵀ·z` to `out` (one entry per unknown), block by block over each block's support;
-    /// the caller applies the weights.
+    /// Adds `Jᵀ·z` to `out` (one entry per unknown), block by block over each block's support
+    /// (the compressed rows of [`gram_all`](Self::gram_all)); the caller applies the weights.
     fn add_jt(&self, z: &[f64], out: &mut [f64]) {
-        let n = self.unknowns.len();
+        let mut offset = 0;
         for (block, &(from, to)) in self.blocks.iter().zip(&self.support_of) {
             let support = &self.support[from as usize..to as usize];
-            for (r, &zr) in z.iter().enumerate().skip(block.row).take(3) {
-                if zr != 0.0 {
-                    let row = &self.jac[r * n..(r + 1) * n];
-                    for &k in support {
-                        out[k as usize] += row[k as usize] * zr;
-                    }
-                }
+            let m = support.len();
+            let rows = &self.cjac[offset..offset + 3 * m];
+            offset += 3 * m;
+            let (z0, z1, z2) = (z[block.row], z[block.row + 1], z[block.row + 2]);
+            if z0 == 0.0 && z1 == 0.0 && z2 == 0.0 {
+                continue;
+            }
+            let (r0, rest) = rows.split_at(m);
+            let (r1, r2) = rest.split_at(m);
+            for ((&k, (a, b)), c) in support.iter().zip(r0.iter().zip(r1)).zip(r2) {
+                out[k as usize] += a * z0 + b * z1 + c * z2;
             }
         }
+    }
+
+    /// Subtracts `W·Jᵀ·y` from `tmp` (a joint-space motion; `jt` is scratch): a null-space
+    /// task's motion less its row-space correction `y`.
+    fn weighted_minus_jt(&mut self, y: &[f64]) {
+        let n = self.unknowns.len();
+        let mut jt = core::mem::take(&mut self.jt);
+        jt.clear();
+        jt.resize(n, 0.0);
+        self.add_jt(y, &mut jt);
+        for ((t, j), w) in self.tmp.iter_mut().zip(&jt).zip(&self.active) {
+            *t -= w * j;
+        }
+        self.jt = jt;
     }
 
     /// Damped least squares for rows `a..b` in the null space of rows `0..a`, in row space:
@@ -1750,16 +1751,19 @@ impl BodySolver {
             return;
         }
         self.col.clear();
-        for r in 0..rows {
-            self.col.push(dot(&self.jac[r * n..(r + 1) * n], &self.tmp));
-        }
-        cholesky_solve(&self.prev, rows, &mut self.col);
-        for r in 0..rows {
-            let y = self.col[r];
-            for (z, wj) in self.tmp.iter_mut().zip(&self.wjac[r * n..(r + 1) * n]) {
-                *z -= wj * y;
+        self.col.resize(rows, 0.0);
+        for (block, &(from, to)) in self.blocks.iter().zip(&self.support_of) {
+            let support = &self.support[from as usize..to as usize];
+            for r in block.row..block.row + 3 {
+                let row = &self.jac[r * n..(r + 1) * n];
+                self.col[r] = support.iter().map(|&k| row[k as usize] * self.tmp[k as usize]).sum();
             }
         }
+        cholesky_solve(&self.prev, rows, &mut self.col);
+        // z − W·Jᵀ·y.
+        let y = core::mem::take(&mut self.col);
+        self.weighted_minus_jt(&y);
+        self.col = y;
     }
 
     /// The floating root's way home as a task of its own below every row (task priority, not
@@ -1784,23 +1788,29 @@ impl BodySolver {
         if root.contains(&usize::MAX) || (rows > 0 && !factored) {
             return 0.0;
         }
-        // V = L⁻¹·B, column by column (rows × 6, column major in `x`), for K = L·Lᵀ: then
-        // Bᵀ·K⁻¹·B = Vᵀ·V and K⁻¹·B·y = L⁻ᵀ·(V·y).
+        // V = L⁻¹·B (rows × 6, row major in `x`), for K = L·Lᵀ: then Bᵀ·K⁻¹·B = Vᵀ·V and
+        // K⁻¹·B·y = L⁻ᵀ·(V·y).
         self.x.clear();
-        for &k in &root {
-            let start = self.x.len();
-            self.x.extend((0..rows).map(|r| self.wjac[r * n + k]));
-            solve_lower(&self.prev, rows, rows, &mut self.x[start..]);
+        for r in 0..rows {
+            self.x.extend(root.iter().map(|&k| self.jac[r * n + k] * self.active[k]));
         }
+        solve_lower_6(&self.prev, rows, rows, &mut self.x);
         // M = S·N·Sᵀ + μ·I: W_root − Vᵀ·V, damped by `HOME_DAMPING` times the root's mobility
         // (so a root the goals hold gets a bounded, small motion).
+        let mut vv = [0.0f64; 36];
+        for v in self.x.as_chunks::<6>().0 {
+            for (i, row) in vv.as_chunks_mut::<6>().0.iter_mut().enumerate() {
+                for (e, vj) in row.iter_mut().zip(v) {
+                    *e += v[i] * vj;
+                }
+            }
+        }
         let mut m = [0.0f64; 36];
         let mut mobility = 0.0f64;
         for (i, &ki) in root.iter().enumerate() {
             mobility = mobility.max(self.active[ki]);
             for j in 0..6 {
-                let vv = dot(&self.x[i * rows..(i + 1) * rows], &self.x[j * rows..(j + 1) * rows]);
-                m[i * 6 + j] = if i == j { self.active[ki] } else { 0.0 } - vv;
+                m[i * 6 + j] = if i == j { self.active[ki] } else { 0.0 } - vv[i * 6 + j];
             }
         }
         for i in 0..6 {
@@ -1813,19 +1823,18 @@ impl BodySolver {
         cholesky_solve(&m, 6, &mut y);
         // Δ = W·Sᵀ·y − W·Jᵀ·(K⁻¹·B·y).
         self.col.clear();
-        self.col.extend((0..rows).map(|r| (0..6).map(|j| self.x[j * rows + r] * y[j]).sum::<f64>()));
+        self.col.extend(
+            self.x.as_chunks::<6>().0.iter().map(|v| v.iter().zip(&y).map(|(v, y)| v * y).sum::<f64>()),
+        );
         solve_lower_transposed(&self.prev, rows, rows, &mut self.col);
         self.tmp.clear();
         self.tmp.resize(n, 0.0);
         for (j, &k) in root.iter().enumerate() {
             self.tmp[k] = self.active[k] * y[j];
         }
-        for r in 0..rows {
-            let c = self.col[r];
-            for (t, wj) in self.tmp.iter_mut().zip(&self.wjac[r * n..(r + 1) * n]) {
-                *t -= wj * c;
-            }
-        }
+        let c = core::mem::take(&mut self.col);
+        self.weighted_minus_jt(&c);
+        self.col = c;
         for (d, t) in self.delta.iter_mut().zip(&self.tmp) {
             *d += t;
         }

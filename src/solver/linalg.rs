@@ -310,6 +310,27 @@ pub fn solve_lower(l: &[f64], stride: usize, size: usize, b: &mut [f64]) {
     }
 }
 
+/// [`solve_lower`] for six right-hand sides at once: `b` holds `size` rows of six values (row
+/// major), each column a right-hand side; the six run side by side in every row.
+///
+/// # Panics
+/// If `l` is too short for `size` rows or `b` holds fewer than `6·size` values.
+pub fn solve_lower_6(l: &[f64], stride: usize, size: usize, b: &mut [f64]) {
+    let rows = &mut b.as_chunks_mut::<6>().0[..size];
+    for i in 0..size {
+        let (done, rest) = rows.split_at_mut(i);
+        let l_row = &l[i * stride..i * stride + i + 1];
+        let mut acc = rest[0];
+        for (x, &lk) in done.iter().zip(&l_row[..i]) {
+            for (a, x) in acc.iter_mut().zip(x) {
+                *a -= lk * x;
+            }
+        }
+        let inv = 1.0 / l_row[i];
+        rest[0] = acc.map(|a| a * inv);
+    }
+}
+
 /// Solves `Lᵀ·x = b` in place for the leading `size×size` block of a factor stored row major
 /// with `stride` values per row: row by row from the last, each one subtracted from the
 /// entries above it (contiguous reads of `L`).
@@ -489,6 +510,20 @@ mod tests {
         // A singular leading block stops the factorisation there.
         let mut bad = [1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0];
         assert_eq!(cholesky_columns(&mut bad, 3, 3), 1, "column 1 repeats column 0");
+        // Six right-hand sides at once, as six single solves.
+        let mut six: Vec<f64> = (0..6 * n).map(|i| ((i * 5 + 1) % 7) as f64 - 3.0).collect();
+        let mut single: Vec<Vec<f64>> = (0..6).map(|c| (0..n).map(|r| six[r * 6 + c]).collect()).collect();
+        solve_lower_6(&l, n, n, &mut six);
+        for (c, column) in single.iter_mut().enumerate() {
+            solve_lower(&l, n, n, column);
+            for (r, want) in column.iter().enumerate() {
+                assert!(
+                    (six[r * 6 + c] - want).abs() < 1e-12,
+                    "column {c}, row {r}: {} vs {want}",
+                    six[r * 6 + c]
+                );
+            }
+        }
         // Lᵀ·x = b and L·y = b on a strided leading block.
         let mut y = vec![1.0, -2.0, 0.5];
         solve_lower(&l, n, 3, &mut y);
