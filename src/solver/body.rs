@@ -30,7 +30,12 @@
 //!   `(rₗ×rₗ)` system, correcting for what the higher levels' step already does to level `l`.
 //!
 //! Each level's system is at most `3m×3m` for `m` goals (6 rows for a goal with orientation),
-//! solved by Cholesky. The cost per iteration is O(N·R²) for R rows in all; the buffers are kept
+//! solved by Cholesky. Everything runs in row space on the Gram matrix `K = J·W·Jᵀ`, factored
+//! once per step: the factor's leading block serves the levels above, its rows below a level
+//! give that level's projected system. Each goal's rows depend only on the unknowns above its
+//! joint, so they are stored and multiplied over that support alone (what two goals share, the
+//! root and their common ancestors, is a common prefix of both). The cost per iteration is at
+//! most O(N·R²) for R rows in all, less as the goals share fewer joints; the buffers are kept
 //! in the [`BodySolver`], so after the first solve of a problem size nothing is allocated per
 //! iteration (each solve allocates its report: the goals' reports, and with
 //! [`BodySettings::record_errors`] the error histories).
