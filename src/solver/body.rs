@@ -600,8 +600,9 @@ pub struct BodySolver {
     ancestors: Vec<bool>,
     /// The unknowns that can move block `b`'s rows (its Jacobian's nonzero columns, and the
     /// root's translation, which is zero in rotational rows):
-    /// `support[support_of[b].0..support_of[b].1]`, the root's six first, then the angles of
-    /// the joint's movable ancestors from the top down. The other columns stay zero.
+    /// `support[support_of[b].0..support_of[b].1]`, the root's six first (with a floating
+    /// root), then the angles of the joint's movable ancestors from the top down. The other
+    /// columns stay zero.
     support: Vec<u32>,
     support_of: Vec<(u32, u32)>,
     /// What two blocks' supports share, for block pairs `(a, b)`, `b <= a`, at
@@ -628,16 +629,21 @@ pub struct BodySolver {
     /// Active weight of each unknown this iteration.
     active: Vec<f64>,
     delta: Vec<f64>,
-    /// Scratch: small matrices and vectors.
+    /// A level's damped system and its factor (scratch).
     gram: Vec<f64>,
+    /// The Cholesky factor of the regularised `K`, for the whole of a step
+    /// ([`factor_gram`](Self::factor_gram)).
     prev: Vec<f64>,
+    /// Scratch, one entry per unknown: a null-space task's motion; `Jᵀ·y`.
     tmp: Vec<f64>,
+    jt: Vec<f64>,
+    /// `z` before the pole level, then the pole level's share of it.
     before: Vec<f64>,
-    /// Row-space step coefficients (Δθ = W·Jᵀ·z), the Gram matrix K = J·W·Jᵀ, X, a column, and
-    /// `Jᵀ·y` (one entry per unknown).
+    /// Row-space step coefficients (Δθ = W·Jᵀ·z) and the Gram matrix K = J·W·Jᵀ.
     z: Vec<f64>,
     k: Vec<f64>,
-    jt: Vec<f64>,
+    /// Scratch: `V = L⁻¹·B` of the way home (rows × 6), a column of one entry per row, and a
+    /// level's right-hand side.
     x: Vec<f64>,
     col: Vec<f64>,
     rhs: Vec<f64>,
@@ -1468,8 +1474,10 @@ impl BodySolver {
         // block factors the rows above a level, and its rows below give that level's projected
         // Gram matrix (see `level_step`). The pulls need all of it, the levels the rows above
         // the last one.
-        let pulled = pulls.is_some() && (settings.rest_weight > 0.0 || home.is_some());
-        let last_top = (1..levels).rev().map(|l| bounds[l]).find(|&a| a < rows).unwrap_or(0);
+        let root_moves = self.unknowns.last().is_some_and(|u| u.axis >= 3);
+        let pulled = pulls.is_some() && (settings.rest_weight > 0.0 || (home.is_some() && root_moves));
+        // The first row of the last level that has rows.
+        let last_top = (1..levels).rev().find(|&l| bounds[l] < bounds[l + 1]).map_or(0, |l| bounds[l]);
         let factored = self.factor_gram(rows, if pulled { rows } else { last_top });
         for level in 0..levels {
             let (a, b) = (bounds[level], bounds[level + 1]);
@@ -1732,12 +1740,16 @@ impl BodySolver {
     /// into `prev` for [`level_step`](Self::level_step), [`project_tmp`](Self::project_tmp)
     /// and [`home_step`](Self::home_step). Returns how many were factored: fewer where a
     /// leading block is singular (the null space of those rows is then taken as empty).
+    ///
+    /// Each diagonal entry is raised by a tiny fraction of itself, so that the regularisation
+    /// of a level's rows does not depend on the rows below it (a heavily weighted pole would
+    /// otherwise loosen the primary goals' projection).
     fn factor_gram(&mut self, rows: usize, columns: usize) -> usize {
         self.prev.clear();
         self.prev.extend_from_slice(&self.k[..rows * rows]);
-        let mu = regulariser(&self.prev, rows);
         for i in 0..rows {
-            self.prev[i * rows + i] += mu;
+            self.prev[i * rows + i] *= 1.0 + 1e-9;
+            self.prev[i * rows + i] += 1e-30;
         }
         cholesky_columns(&mut self.prev, rows, columns)
     }

@@ -262,16 +262,19 @@ pub fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
 /// The first `columns` columns of the Cholesky factor of the symmetric `n×n` matrix `a` (row
 /// major), in place: every row of `L` in those columns, so that the leading `c×c` block is the
 /// factor of `A`'s leading block, and rows `c..n` hold `L₂₁ = A₂₁·L₁₁⁻ᵀ` (the Schur
-/// complement of the leading block is `A₂₂ − L₂₁·L₂₁ᵀ`).
+/// complement of the leading block is `A₂₂ − L₂₁·L₂₁ᵀ`). Only the lower triangle of those
+/// columns is read and written: `A₂₂` and the upper triangle are left as they are.
 ///
 /// Returns how many columns were factored: fewer than `columns` when the pivot of the next one
-/// is not positive (or not finite), i.e. when that leading block is not positive definite.
+/// is not positive or is NaN, i.e. when that leading block is not positive definite (a NaN or
+/// infinity in the first `columns` columns ends in such a pivot, or in the last column's).
 ///
 /// # Panics
 /// If `a` holds fewer than `n·n` values or `columns > n`.
 #[must_use]
 pub fn cholesky_columns(a: &mut [f64], n: usize, columns: usize) -> usize {
-    assert!(a.len() >= n * n && columns <= n, "matrix buffer too small");
+    assert!(a.len() >= n * n, "matrix buffer too small");
+    assert!(columns <= n, "more columns than the matrix has");
     for j in 0..columns {
         let (row_j, below) = a[j * n..n * n].split_at_mut(n);
         let d = row_j[j] - dot(&row_j[..j], &row_j[..j]);
@@ -302,8 +305,9 @@ pub fn cholesky_solve(l: &[f64], n: usize, b: &mut [f64]) {
 /// with `stride` values per row (from [`cholesky_columns`]).
 ///
 /// # Panics
-/// If `l` or `b` is too short for `size` rows.
+/// If `l` or `b` is too short for `size` rows, or `stride < size`.
 pub fn solve_lower(l: &[f64], stride: usize, size: usize, b: &mut [f64]) {
+    assert!(stride >= size, "rows overlap: stride {stride} < size {size}");
     for i in 0..size {
         let row = &l[i * stride..i * stride + i + 1];
         b[i] = (b[i] - dot(&row[..i], &b[..i])) / row[i];
@@ -314,8 +318,10 @@ pub fn solve_lower(l: &[f64], stride: usize, size: usize, b: &mut [f64]) {
 /// major), each column a right-hand side; the six run side by side in every row.
 ///
 /// # Panics
-/// If `l` is too short for `size` rows or `b` holds fewer than `6·size` values.
+/// If `l` is too short for `size` rows, `b` holds fewer than `6·size` values, or
+/// `stride < size`.
 pub fn solve_lower_6(l: &[f64], stride: usize, size: usize, b: &mut [f64]) {
+    assert!(stride >= size, "rows overlap: stride {stride} < size {size}");
     let rows = &mut b.as_chunks_mut::<6>().0[..size];
     for i in 0..size {
         let (done, rest) = rows.split_at_mut(i);
@@ -336,8 +342,9 @@ pub fn solve_lower_6(l: &[f64], stride: usize, size: usize, b: &mut [f64]) {
 /// entries above it (contiguous reads of `L`).
 ///
 /// # Panics
-/// If `l` or `b` is too short for `size` rows.
+/// If `l` or `b` is too short for `size` rows, or `stride < size`.
 pub fn solve_lower_transposed(l: &[f64], stride: usize, size: usize, b: &mut [f64]) {
+    assert!(stride >= size, "rows overlap: stride {stride} < size {size}");
     for i in (0..size).rev() {
         let row = &l[i * stride..i * stride + i + 1];
         let x = b[i] / row[i];
@@ -349,8 +356,12 @@ pub fn solve_lower_transposed(l: &[f64], stride: usize, size: usize, b: &mut [f6
 }
 
 /// Dot product of two equally long slices, in four independent sums (so it vectorises).
+///
+/// # Panics
+/// If the lengths differ.
 #[must_use]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len(), "dot product of slices of different lengths");
     let mut acc = [0.0f64; 4];
     let (ca, ra) = a.as_chunks::<4>();
     let (cb, rb) = b.as_chunks::<4>();
