@@ -494,6 +494,11 @@ pub struct IkStatus {
     /// is that of the last pose tried; when the solver keeps an earlier, better pose, `error`
     /// is that pose's.
     pub errors: Vec<f32>,
+    /// Whether the chain was solved as part of a full-body problem: with other chains sharing a
+    /// movable bone, a pin or root motion, or alone for an orientation, look-at or pole. Its
+    /// [`solver`](IkChain::solver) then only gives the damping (a damped least-squares
+    /// chain's `lambda`; the default otherwise): the full-body solve always damps.
+    pub full_body: bool,
 }
 
 /// The role of an entity in a chain, for [`IkProblem::MissingEntity`].

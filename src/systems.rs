@@ -47,6 +47,8 @@ struct ChainJob {
     /// The chain read into the group's skeleton.
     gathered: Option<Gathered>,
     outcome: Option<Result<SolveReport, IkProblem>>,
+    /// Whether `outcome` comes from the full-body solver.
+    full_body: bool,
 }
 
 /// A chain read into its group's skeleton.
@@ -564,6 +566,7 @@ impl GroupJob {
         for job in &mut self.chains {
             job.gathered = None;
             job.outcome = None;
+            job.full_body = false;
         }
     }
 
@@ -870,6 +873,7 @@ pub(crate) fn gather_chains(
             needs_body: chain.needs_body_solver() || rotation_weight > 0.0,
             gathered: None,
             outcome: None,
+            full_body: false,
         });
     }
     // Pins act on skeletons that have chains. One that finds none (not in the hierarchy yet, or
@@ -1228,6 +1232,7 @@ impl GroupJob {
                     } else {
                         report.epsilon
                     };
+                    chains[k].full_body = true;
                     chains[k].outcome = Some(Ok(SolveReport {
                         reached: goal.reached,
                         error: goal.error,
@@ -1251,6 +1256,7 @@ impl GroupJob {
             Err(error) => {
                 let problem = body_problem(error, &self.entities);
                 for k in (c..end).filter(|&k| self.goal_of[k] != usize::MAX) {
+                    chains[k].full_body = true;
                     chains[k].outcome = Some(Err(problem));
                 }
             }
@@ -1439,7 +1445,7 @@ pub(crate) fn write_back(
     mut reported: MessageWriter<IkProblemReported>,
 ) {
     let frame = &mut *frame;
-    let mut set_status = |entity: Entity, outcome: Result<SolveReport, IkProblem>| {
+    let mut set_status = |entity: Entity, outcome: Result<SolveReport, IkProblem>, full_body: bool| {
         let Ok(mut status) = statuses.get_mut(entity) else { return };
         let new = match outcome {
             Ok(report) => IkStatus {
@@ -1448,6 +1454,7 @@ pub(crate) fn write_back(
                 iterations: report.iterations,
                 problem: None,
                 errors: report.errors,
+                full_body,
             },
             Err(problem) => {
                 if status.problem != Some(problem) {
@@ -1459,6 +1466,7 @@ pub(crate) fn write_back(
                     iterations: 0,
                     problem: Some(problem),
                     errors: Vec::new(),
+                    full_body,
                     ..*status
                 }
             }
@@ -1466,7 +1474,7 @@ pub(crate) fn write_back(
         status.set_if_neq(new);
     };
     for (entity, problem) in frame.problems.drain(..) {
-        set_status(entity, Err(problem));
+        set_status(entity, Err(problem), false);
     }
     for group in &mut frame.groups[..frame.used] {
         let joints = group.skeleton.joints();
@@ -1511,7 +1519,7 @@ pub(crate) fn write_back(
         }
         for job in &mut group.chains {
             if let Some(outcome) = job.outcome.take() {
-                set_status(job.entity, outcome);
+                set_status(job.entity, outcome, job.full_body);
             }
         }
     }

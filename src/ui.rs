@@ -278,6 +278,15 @@ fn panel(
                 }
             });
             ui.end_row();
+            if status.full_body {
+                ui.label("");
+                ui.label("solved full-body: damped least squares").on_hover_text(
+                    "This chain is solved with others (or for its orientation, look-at or pole) as one \
+                     full-body problem, which always damps: it takes λ when the solver is damped \
+                     least squares, else the default λ.",
+                );
+                ui.end_row();
+            }
             match &mut solver {
                 IkSolver::DampedLeastSquares { lambda } => {
                     ui.label("damping λ (× reach)");

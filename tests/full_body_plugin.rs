@@ -102,6 +102,7 @@ fn chains_sharing_the_spine_are_solved_together() {
         for &(chain, hand, at) in pair {
             let s = status(&app, chain);
             assert!(s.problem.is_none(), "no problem: {:?}", s.problem);
+            assert!(s.full_body, "two hands from the spine are one full-body problem");
             let distance = global(&app, hand).translation().distance(at);
             if s.reached {
                 assert!(distance <= s.error + 1e-4, "reported reached, but {distance} from the target");

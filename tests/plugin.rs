@@ -729,6 +729,7 @@ fn a_crowd_of_one_rig_solves_like_one_character() {
         lone_status.reached && lone_status.problem.is_none(),
         "the lone character reaches: {lone_status:?}"
     );
+    assert!(!lone_status.full_body, "a lone limb is a single-chain solve");
     let lone = alone.world().get::<GlobalTransform>(end).expect("end").translation()
         - alone.world().get::<GlobalTransform>(root).expect("root").translation();
 
