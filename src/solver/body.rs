@@ -652,6 +652,9 @@ pub struct BodySolver {
     goal_reports: Vec<GoalReport>,
     /// The last step's way home: the root's motion over the gain (0 without one).
     home_motion: f64,
+    /// Whether the placement and every relevant joint's scale make every frame a rotation
+    /// times a positive uniform scale (the forward pass then skips the general frames).
+    similar: bool,
     /// The problem being solved, relative to the placement's origin.
     local: BodyProblem,
 }
@@ -703,6 +706,11 @@ impl BodySolver {
         self.recenter(skeleton, problem);
         let local = core::mem::take(&mut self.local);
         // (`reach` runs the forward pass the rows read.)
+        self.similar = self.frames_similar(skeleton);
+        if self.similar {
+            // The similarity pass writes no general frames: none is left from the solve.
+            self.general.iter_mut().for_each(|g| *g = None);
+        }
         let reach = self.reach(skeleton, &local);
         let tolerances = Tolerances::new(settings, reach);
         self.rows(skeleton, &local, reach, &tolerances, settings);
@@ -1190,13 +1198,26 @@ impl BodySolver {
         self.delta.resize(n, 0.0);
         self.world.resize(len, Affine3A::IDENTITY);
         self.axes.resize(len, [Vec3A::ZERO; 3]);
+        self.general.clear();
         self.general.resize(len, None);
+        self.similar = self.frames_similar(skeleton);
         self.best_angles.clear();
         self.best_angles.extend(skeleton.joints().iter().map(|j| j.angles));
         self.accepted_angles.clone_from(&self.best_angles);
         self.goal_reports.clear();
         self.goal_reports.resize(problem.goals.len(), GoalReport::default());
         Ok(())
+    }
+
+    /// Whether the placement and every relevant joint's scale make every frame a rotation times
+    /// a positive uniform scale.
+    fn frames_similar(&self, skeleton: &Skeleton) -> bool {
+        let uniform =
+            |s: Vec3| s.x > 0.0 && (s.y - s.x).abs() <= 1e-6 * s.x && (s.z - s.x).abs() <= 1e-6 * s.x;
+        let placement = skeleton.placement.matrix3;
+        is_similarity(placement)
+            && placement.determinant() > 0.0
+            && self.relevant.iter().all(|&j| uniform(skeleton.joints()[j].scale))
     }
 
     /// The length the relative settings scale by: the longest goal chain (sum of the world
@@ -1243,9 +1264,17 @@ impl BodySolver {
             let joint = &joints[j];
             let base = skeleton.parent(j).map_or(skeleton.placement, |p| self.world[p]);
             let (rotation, axes) = joint.rotation_and_axes();
+            // The same arithmetic as `Skeleton`'s own forward kinematics, so that an error the
+            // solve measures is the error a caller measures.
             self.world[j] =
                 base * Affine3A::from_scale_rotation_translation(joint.scale, rotation, joint.translation);
             let m = base.matrix3;
+            if self.similar {
+                // Every frame is a rotation times a positive uniform scale (checked in
+                // `prepare`): no mirroring, no general frames.
+                self.axes[j] = axes.map(|a| (m * a).normalize_or_zero());
+                continue;
+            }
             // A mirroring frame turns the other way: L·(a × v) = det(Q)·(Q·a × Q·v) for L = s·Q.
             let sign = if m.determinant() < 0.0 { -1.0 } else { 1.0 };
             self.axes[j] = axes.map(|a| (m * a).normalize_or_zero() * sign);

@@ -368,9 +368,10 @@ pub fn sin_cos_slices(x: &[f32], sin: &mut [f32], cos: &mut [f32]) {
     }
 }
 
-/// Rotation about coordinate axis `axis` by `angle` radians.
-#[inline]
-pub(crate) fn axis_rotation(axis: usize, angle: f32) -> Quat {
+/// Rotation about coordinate axis `axis` by `angle` radians (the tests' reference for the
+/// factor table).
+#[cfg(test)]
+fn axis_rotation(axis: usize, angle: f32) -> Quat {
     let (s, c) = fast_sin_cos(angle * 0.5);
     half_angle_rotation(axis, s, c)
 }
@@ -577,17 +578,19 @@ impl Joint {
     /// stand to its left in the product.
     #[inline]
     pub(crate) fn rotation_and_axes(&self) -> (Quat, [Vec3A; 3]) {
-        let factors = euler_factors(self.euler);
-        let mut partial = self.rest * self.frame;
+        // The arithmetic of `rotation`, step for step (the same rotation to the bit), with the
+        // axes read off on the way.
+        let identity_frame = self.frame == Quat::IDENTITY;
+        let mut q = if identity_frame { self.rest } else { self.rest * self.frame };
+        let (sin, cos) = fast_sin_cos3(self.angles * 0.5);
         let mut axes = [Vec3A::ZERO; 3];
-        for f in factors {
-            axes[f.angle] = rotated_unit(partial, f.axis);
-            let angle = self.angles[f.angle];
-            if angle != 0.0 {
-                partial *= axis_rotation(f.axis, angle);
+        for f in euler_factors(self.euler) {
+            axes[f.angle] = rotated_unit(q, f.axis);
+            if self.angles[f.angle] != 0.0 {
+                q *= half_angle_rotation(f.axis, sin[f.angle], cos[f.angle]);
             }
         }
-        (partial * self.frame.conjugate(), axes)
+        (if identity_frame { q } else { q * self.frame.conjugate() }, axes)
     }
 
     /// The linear part of the local transform: rotation matrix times scale.
@@ -688,7 +691,7 @@ mod tests {
                     .with_euler(order)
                     .with_angles(Vec3::new(0.2, -0.5, 1.3));
                 let (q, axes) = joint.rotation_and_axes();
-                assert!(q.dot(joint.rotation()).abs() > 1.0 - 1e-6, "{order:?}: rotation differs");
+                assert_eq!(q, joint.rotation(), "{order:?}: the same rotation to the bit");
                 for (i, axis) in axes.iter().enumerate() {
                     let h = 1e-3;
                     let mut plus = joint;
