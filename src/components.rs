@@ -494,10 +494,12 @@ pub struct IkStatus {
     /// is that of the last pose tried; when the solver keeps an earlier, better pose, `error`
     /// is that pose's.
     pub errors: Vec<f32>,
-    /// Whether the chain was solved as part of a full-body problem: with other chains sharing a
-    /// movable bone, a pin or root motion, or alone for an orientation, look-at or pole. Its
-    /// [`solver`](IkChain::solver) then only gives the damping (a damped least-squares
-    /// chain's `lambda`; the default otherwise): the full-body solve always damps.
+    /// Whether the chain was solved (or, with a [`problem`](Self::problem), was to be solved)
+    /// as part of a full-body problem this frame: with other chains sharing a movable bone, or
+    /// alone for an orientation, look-at, pole, pin or root motion. Such a problem always
+    /// damps and takes the settings of its first chain (its `lambda` when that chain's
+    /// [`solver`](IkChain::solver) is damped least squares, else the default); the other
+    /// chains' solver settings do not apply.
     pub full_body: bool,
 }
 

@@ -255,6 +255,7 @@ pub(crate) fn resolve_chains_by_name(
                 warn!("IK chain {entity}: the character {} does not exist", by_name.character);
                 reported.write(IkProblemReported { chain: entity, problem });
                 status.problem = Some(problem);
+                status.full_body = false;
             }
             resolved.0 = true;
             continue;
@@ -292,6 +293,7 @@ pub(crate) fn resolve_chains_by_name(
                             );
                             reported.write(IkProblemReported { chain: entity, problem });
                             status.problem = Some(problem);
+                            status.full_body = false;
                         }
                         resolved.0 = true;
                     }
@@ -309,6 +311,7 @@ pub(crate) fn resolve_chains_by_name(
                     warn!("IK chain {entity}: character {} has no bone named {name:?}", by_name.character);
                     reported.write(IkProblemReported { chain: entity, problem });
                     status.problem = Some(problem);
+                    status.full_body = false;
                     commands.entity(entity).remove::<IkChain>();
                 }
             }
@@ -1156,6 +1159,7 @@ impl GroupJob {
                     }
                 }
                 Err(error) => {
+                    job.full_body = true;
                     job.outcome = Some(Err(path_problem(error)));
                     continue;
                 }

@@ -281,9 +281,10 @@ fn panel(
             if status.full_body {
                 ui.label("");
                 ui.label("solved full-body: damped least squares").on_hover_text(
-                    "This chain is solved with others (or for its orientation, look-at or pole) as one \
-                     full-body problem, which always damps: it takes λ when the solver is damped \
-                     least squares, else the default λ.",
+                    "This chain is solved with others (or alone, for its orientation, look-at, pole, \
+                     a pin or root motion) as one full-body problem. It always damps, with the \
+                     settings of the problem's first chain (its λ when that chain's solver is damped \
+                     least squares, else the default λ): the others' solver settings do not apply.",
                 );
                 ui.end_row();
             }

@@ -46,7 +46,7 @@ use core::fmt;
 
 use glam::{Affine3A, Mat3A, Quat, Vec3, Vec3A};
 
-use super::chain::is_similarity;
+use super::chain::{is_similarity, uniform_scale};
 use super::linalg::{
     cholesky_columns, cholesky_in_place, cholesky_solve, dot, solve_lower_6, solve_lower_transposed,
 };
@@ -1212,12 +1212,10 @@ impl BodySolver {
     /// Whether the placement and every relevant joint's scale make every frame a rotation times
     /// a positive uniform scale.
     fn frames_similar(&self, skeleton: &Skeleton) -> bool {
-        let uniform =
-            |s: Vec3| s.x > 0.0 && (s.y - s.x).abs() <= 1e-6 * s.x && (s.z - s.x).abs() <= 1e-6 * s.x;
         let placement = skeleton.placement.matrix3;
         is_similarity(placement)
             && placement.determinant() > 0.0
-            && self.relevant.iter().all(|&j| uniform(skeleton.joints()[j].scale))
+            && self.relevant.iter().all(|&j| uniform_scale(skeleton.joints()[j].scale))
     }
 
     /// The length the relative settings scale by: the longest goal chain (sum of the world
@@ -1271,7 +1269,7 @@ impl BodySolver {
             let m = base.matrix3;
             if self.similar {
                 // Every frame is a rotation times a positive uniform scale (checked in
-                // `prepare`): no mirroring, no general frames.
+                // `prepare` and `measure`): no mirroring, no general frames.
                 self.axes[j] = axes.map(|a| (m * a).normalize_or_zero());
                 continue;
             }

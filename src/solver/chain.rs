@@ -317,7 +317,7 @@ pub(crate) fn is_similarity(m: Mat3A) -> bool {
     uniform && orthogonal
 }
 
-fn uniform_scale(s: Vec3) -> bool {
+pub(crate) fn uniform_scale(s: Vec3) -> bool {
     s.x > 0.0 && (s.y - s.x).abs() <= 1e-6 * s.x && (s.z - s.x).abs() <= 1e-6 * s.x
 }
 

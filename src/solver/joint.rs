@@ -571,7 +571,7 @@ impl Joint {
         }
     }
 
-    /// Rotation, the world-independent Euler axes and the scale-free rotation matrix, in one go.
+    /// The local rotation and the world-independent Euler axes, in one go.
     ///
     /// Returns the local rotation and, for each of the three angles, the unit axis it turns
     /// about, expressed in the parent's frame: the rest frame turned by the Euler factors that

@@ -266,8 +266,9 @@ pub fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
 /// columns is read and written: `A₂₂` and the upper triangle are left as they are.
 ///
 /// Returns how many columns were factored: fewer than `columns` when the pivot of the next one
-/// is not positive or is NaN, i.e. when that leading block is not positive definite (a NaN or
-/// infinity in the first `columns` columns ends in such a pivot, or in the last column's).
+/// is not positive or is NaN, i.e. when that leading block is not positive definite. A NaN in
+/// the leading block ends in such a pivot; an infinite pivot, and non-finite values in rows
+/// `columns..n`, are not detected (check the results where that matters).
 ///
 /// # Panics
 /// If `a` holds fewer than `n·n` values or `columns > n`.
