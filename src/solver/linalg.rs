@@ -356,23 +356,24 @@ pub fn solve_lower_transposed(l: &[f64], stride: usize, size: usize, b: &mut [f6
     }
 }
 
-/// Dot product of two equally long slices, in four independent sums (so it vectorises).
+/// Dot product of two equally long slices, in two independent sums (one SSE2 register of
+/// f64: the slices here are short, so a wider unrolling costs more in its tail than it saves).
 ///
 /// # Panics
 /// If the lengths differ.
 #[must_use]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len(), "dot product of slices of different lengths");
-    let mut acc = [0.0f64; 4];
-    let (ca, ra) = a.as_chunks::<4>();
-    let (cb, rb) = b.as_chunks::<4>();
+    let mut acc = [0.0f64; 2];
+    let (ca, ra) = a.as_chunks::<2>();
+    let (cb, rb) = b.as_chunks::<2>();
     for (x, y) in ca.iter().zip(cb) {
-        for i in 0..4 {
+        for i in 0..2 {
             acc[i] += x[i] * y[i];
         }
     }
-    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+    let tail = ra.first().zip(rb.first()).map_or(0.0, |(x, y)| x * y);
+    acc[0] + acc[1] + tail
 }
 
 #[cfg(test)]
