@@ -150,7 +150,8 @@ impl Bone {
 #[require(Transform)]
 pub struct IkTarget {
     /// Weight of the orientation goal: one radian of rotation error counts like this many
-    /// reaches of position error. 0 (the default): position only.
+    /// reaches of position error. 0 (the default): position only. Negative or not finite is
+    /// reported as [`IkProblem::InvalidSettings`] on the chains aiming at this target.
     pub rotation_weight: f32,
 }
 
@@ -167,6 +168,14 @@ impl IkTarget {
     pub const fn with_rotation_weight(mut self, rotation_weight: f32) -> Self {
         self.rotation_weight = rotation_weight;
         self
+    }
+
+    /// Checks the orientation weight.
+    pub(crate) fn check(&self) -> Result<(), IkProblem> {
+        if !(self.rotation_weight.is_finite() && self.rotation_weight >= 0.0) {
+            return Err(IkProblem::InvalidSettings("the target's rotation_weight is negative or not finite"));
+        }
+        Ok(())
     }
 }
 
@@ -203,6 +212,8 @@ pub struct IkRoot;
 #[require(IkRoot, RootMotionState)]
 pub struct IkRootMotion {
     /// Gain of the pull back home per iteration (0: the root stays wherever IK moved it).
+    /// Negative or not finite is reported as [`IkProblem::InvalidSettings`] on the skeleton's
+    /// chains, which are then not solved.
     pub return_weight: f32,
 }
 
@@ -645,8 +656,11 @@ pub struct IkProblemReported {
 /// `"mixamorig:RightHand"`) and inserts an [`IkChain`] with [`chain`](Self::chain)'s settings on
 /// the same entity. A name that no descendant has is reported on [`IkStatus::problem`]
 /// ([`IkProblem::UnknownBoneName`]) with one warning that names it, and looked up again
-/// whenever a hierarchy changes (bones that come a frame later are found then). Changing the
-/// component resolves it again.
+/// whenever a hierarchy changes (bones that come a frame later are found then). A character
+/// that does not exist (despawned, or `Disabled`) is reported once as
+/// [`IkProblem::MissingEntity`] with [`ChainRole::Character`], and the [`IkChain`] made for it
+/// is removed; it is made again once the character exists again. Changing the component
+/// resolves it again.
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq)]
 #[require(IkStatus, ByNameResolved)]

@@ -19,7 +19,7 @@
 //!         .id();
 //!     let target = commands.spawn((Transform::from_xyz(0.4, 1.3, 0.3), IkTarget::default())).id();
 //!     // Resolved once the scene is ready; a missing name is reported on `IkStatus`.
-//!     commands.spawn(IkChainByName::new(character, "RightShoulder", "RightHand", target));
+//!     commands.spawn(IkChainByName::new(character, "RightUpperArm", "RightHand", target));
 //! }
 //! ```
 //!

@@ -157,6 +157,8 @@ pub(crate) struct IkFrame {
     pin_count: usize,
     /// Solvers reused across frames, one per parallel task.
     solvers: Vec<Solvers>,
+    /// While grouping: the pins that failed and were warned about (see `GroupJob::failed_pins`).
+    failed_pins: Vec<Entity>,
 }
 
 /// Plugin-wide options.
@@ -209,7 +211,7 @@ fn pending_scene(
 }
 
 /// Turns [`IkChainByName`]s into [`IkChain`]s once their character's bones exist.
-#[cfg_attr(feature = "gltf", expect(clippy::too_many_arguments, reason = "a system's queries"))]
+#[expect(clippy::too_many_arguments, reason = "a system's queries")]
 pub(crate) fn resolve_chains_by_name(
     mut named: Query<(Entity, Ref<IkChainByName>, &mut ByNameResolved, &mut IkStatus)>,
     pending: Query<(), PendingScene>,
@@ -238,11 +240,17 @@ pub(crate) fn resolve_chains_by_name(
                     | IkProblem::MissingEntity { role: ChainRole::Start | ChainRole::End, .. }
             )
         );
+        // And at once when the character goes (despawned or disabled: its chain is removed in
+        // the same frame, so that is the one problem reported) or comes back (enabled again).
+        let character_reported_missing =
+            matches!(status.problem, Some(IkProblem::MissingEntity { role: ChainRole::Character, .. }));
+        let character_toggled = exists.contains(by_name.character) == character_reported_missing;
         // A problem new since the last lookup is looked at at once: the bones may have gone in
         // the same frame as their replacements came.
         let new_problem = status.problem != resolved.1;
         if resolved.0
             && !by_name.is_changed()
+            && !character_toggled
             && !(waiting
                 && (new_problem || *hierarchy_changed.get_or_insert_with(|| !changed_children.is_empty())))
         {
@@ -256,6 +264,9 @@ pub(crate) fn resolve_chains_by_name(
                 reported.write(IkProblemReported { chain: entity, problem });
                 status.problem = Some(problem);
                 status.full_body = false;
+                // A chain made earlier would go on driving (or reporting) bones of the old
+                // character: the status says the character is missing until it exists again.
+                commands.entity(entity).remove::<IkChain>();
             }
             resolved.0 = true;
             continue;
@@ -294,6 +305,9 @@ pub(crate) fn resolve_chains_by_name(
                             reported.write(IkProblemReported { chain: entity, problem });
                             status.problem = Some(problem);
                             status.full_body = false;
+                            // A chain made for a model the failed one replaced would report
+                            // its missing bones instead.
+                            commands.entity(entity).remove::<IkChain>();
                         }
                         resolved.0 = true;
                     }
@@ -553,6 +567,7 @@ impl GroupJob {
         self.root = Some(root);
         self.chains.clear();
         self.pins.clear();
+        self.failed_pins.clear();
     }
 
     /// Clears what is read and solved each frame, keeping the chains and pins (in the parallel
@@ -819,6 +834,12 @@ pub(crate) fn gather_chains(
         }
         return;
     }
+    // A failing pin was warned about once: that is remembered by pin, whichever slot its
+    // skeleton gets now.
+    frame.failed_pins.clear();
+    for group in &mut frame.groups[..used] {
+        frame.failed_pins.append(&mut group.failed_pins);
+    }
     frame.used = 0;
     frame.problems.clear();
     frame.group_of.clear();
@@ -830,6 +851,9 @@ pub(crate) fn gather_chains(
         // The end's hierarchy and the target are checked when the bones are read.
         let grouped = (|| {
             chain.check()?;
+            if let Ok(target) = targets.get(chain.target) {
+                target.check()?;
+            }
             let root = root_of(chain.start, &joints, ChainRole::Start)?;
             if chain.start == chain.end {
                 return Err(IkProblem::StartIsEnd);
@@ -858,8 +882,8 @@ pub(crate) fn gather_chains(
                 g
             }
         };
+        // Checked above: finite and not negative.
         let rotation_weight = targets.get(chain.target).map_or(0.0, |t| t.rotation_weight);
-        let rotation_weight = if rotation_weight.is_finite() { rotation_weight.max(0.0) } else { 0.0 };
         frame.groups[g].chains.push(ChainJob {
             entity,
             order: chain.order,
@@ -887,7 +911,11 @@ pub(crate) fn gather_chains(
         if let Ok(root) = root_of(pin, &joints, ChainRole::Start)
             && let Some(&g) = frame.group_of.get(&root)
         {
-            frame.groups[g].pins.push(pin);
+            let group = &mut frame.groups[g];
+            group.pins.push(pin);
+            if frame.failed_pins.contains(&pin) {
+                group.failed_pins.push(pin);
+            }
         } else {
             pins_placed = false;
         }
@@ -969,7 +997,9 @@ fn body_problem(error: BodyError, entities: &[Entity]) -> IkProblem {
         }
         BodyError::TooDeep { .. } => IkProblem::HierarchyTooDeep,
         BodyError::NonFiniteJoint { joint } => IkProblem::NonFiniteTransform { entity: entity(joint) },
-        BodyError::NonFinitePlacement => IkProblem::NonFiniteTransform { entity: entity(0) },
+        BodyError::NonFinitePlacement | BodyError::InvalidRootHome => {
+            IkProblem::NonFiniteTransform { entity: entity(0) }
+        }
         BodyError::SingularScale { joint } => {
             IkProblem::NonFiniteTransform { entity: entity(joint.unwrap_or(0)) }
         }
@@ -1198,7 +1228,16 @@ impl GroupJob {
                 // The placement that puts the root at home: base · home · local⁻¹.
                 self.body.root_home =
                     Some(self.base * home.compute_affine() * root.local_transform().inverse());
-                settings.root_return = self.root_return.max(0.0);
+                if !(self.root_return.is_finite() && self.root_return >= 0.0) {
+                    let problem =
+                        IkProblem::InvalidSettings("IkRootMotion::return_weight is negative or not finite");
+                    for k in (c..chains.len()).filter(|&k| self.goal_of[k] != usize::MAX) {
+                        chains[k].full_body = true;
+                        chains[k].outcome = Some(Err(problem));
+                    }
+                    return;
+                }
+                settings.root_return = self.root_return;
             }
         }
         if !self.pin_joints.is_empty() {

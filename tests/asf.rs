@@ -35,7 +35,9 @@ fn cmu_files() -> Option<(String, String)> {
     ) {
         (Ok(asf), Ok(amc)) => Some((asf, amc)),
         _ => {
-            println!("skipped the CMU files: ../shared/assets/cmu-asf-amc/backflip.asf not found (optional)");
+            println!(
+                "skipped: ../shared/assets/cmu-asf-amc/backflip.asf not found (the CMU files are optional)"
+            );
             None
         }
     }

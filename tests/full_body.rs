@@ -665,6 +665,72 @@ fn a_floating_root_goes_home_in_the_freedom_the_goals_leave() {
 }
 
 #[test]
+fn a_floating_root_home_that_is_not_a_placement_is_an_error() {
+    // A home with a zero scale or a NaN has no rotation to turn back to: its way home would be
+    // NaN in every step (the steps dropped, the solve restarting from random poses). It is an
+    // error value, and nothing changes.
+    let (mut skeleton, index) = humanoid();
+    let (spine, hand) = (index("Spine"), index("RightHand"));
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, spine, hand).expect("connected");
+    problem.floating_root = true;
+    problem.goals.push(Goal::position(hand, position(&skeleton, hand) + Vec3::new(0.05, 0.1, 0.1)));
+    let mut solver = BodySolver::new();
+    let settings = BodySettings::default();
+    let before = skeleton.clone();
+    for home in [
+        Affine3A::from_scale(Vec3::ZERO),
+        Affine3A::from_scale(Vec3::new(1.0, 0.0, 1.0)) * skeleton.placement,
+        Affine3A::from_translation(Vec3::new(f32::NAN, 0.0, 0.0)),
+        Affine3A::from_translation(Vec3::new(0.0, f32::INFINITY, 0.0)),
+    ] {
+        problem.root_home = Some(home);
+        let error = solver.solve(&mut skeleton, &problem, &settings).expect_err("not a placement");
+        assert_eq!(error, BodyError::InvalidRootHome, "{home:?}");
+        assert!(!error.to_string().is_empty());
+        assert_eq!(skeleton, before, "nothing changed");
+    }
+    // Without a floating root the home is not used, and not looked at.
+    problem.floating_root = false;
+    solver.solve(&mut skeleton, &problem, &settings).expect("the home is ignored");
+}
+
+#[test]
+fn a_secondary_goal_does_not_lock_a_limited_angle_the_primary_needs() {
+    // A hinge at its upper limit; the primary goal (the end's position) needs it to come down,
+    // a secondary goal (the end's orientation, weighted strongly) pushes it further up. Which
+    // angles sit a step out at a limit is asked of the first level that is not met: before,
+    // the rows' summed push locked the hinge, no step could move, and the primary goal was
+    // not reached.
+    let mut skeleton = Skeleton::new(Affine3A::IDENTITY);
+    let top = skeleton.add(None, Joint::new(Vec3::ZERO, Dof::NONE)).expect("top");
+    let hinge = skeleton
+        .add(
+            Some(top),
+            Joint::new(Vec3::ZERO, Dof::Z)
+                .with_limits(Vec3::splat(-1.0), Vec3::splat(0.5))
+                .with_angles(Vec3::new(0.0, 0.0, 0.5)),
+        )
+        .expect("hinge");
+    let end = skeleton.add(Some(hinge), Joint::new(Vec3::X, Dof::NONE)).expect("end");
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, top, end).expect("connected");
+    problem.goals.push(Goal::position(end, Vec3::X).with_priority(Priority::Primary));
+    problem.goals.push(Goal::orientation(end, Quat::from_rotation_z(1.2)));
+    let settings = BodySettings { restarts: 0, ..BodySettings::default() };
+    // Measured: from weight 1 up the summed push locked the hinge (0 iterations, the primary
+    // 0.49 off); now the primary is met (1.8e-6 at weight 1, 8.5e-6 at 5).
+    for weight in [0.5f32, 1.0, 2.0, 5.0] {
+        let mut skeleton = skeleton.clone();
+        problem.goals[1].rotation_weight = weight;
+        let report = BodySolver::new().solve(&mut skeleton, &problem, &settings).expect("valid");
+        assert!(report.goals[0].reached, "weight {weight}: the primary goal is reached: {report:?}");
+        let angle = skeleton.joints()[hinge].angles.z;
+        assert!(angle.abs() < 1e-4, "weight {weight}: the hinge came down to 0: {angle}");
+    }
+}
+
+#[test]
 fn mirrored_and_non_uniformly_scaled_frames_solve() {
     // The skeleton placed through a mirroring frame (a glTF node with scale −1) and through a
     // non-uniform scale: the Euler axes turn the other way below a mirror, and a non-uniform

@@ -311,8 +311,9 @@ fn joint_solve_with_weight_zero_leaves_the_pose() {
     assert_eq!(*app.world().get::<Transform>(root).expect("root"), Transform::IDENTITY, "root unmoved");
 }
 
-/// The `full_body` example's scene on a test app: feet planted on a step and the ground
-/// (primary, with orientation and knee poles), both hands and a look-at, root motion. Returns
+/// A scene like the `full_body` example's on a test app: feet planted on a step and the ground
+/// (primary, with orientation and knee poles), both hands (their targets lower than the
+/// example's) and a look-at, root motion. Returns
 /// each chain with its target and kind ("foot", "hand" or "look").
 fn full_body_scene(app: &mut App) -> Vec<(Entity, Entity, &'static str)> {
     let (root, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
@@ -346,8 +347,9 @@ fn full_body_scene(app: &mut App) -> Vec<(Entity, Entity, &'static str)> {
     chains
 }
 
-/// The `full_body` example's scene: every goal is met every frame while the targets move, and a
-/// warm frame takes few iterations.
+/// The `full_body`-like scene: every goal is met every frame while the targets move, and a
+/// warm frame takes few iterations (measured: a median of 1, at most 5; 2 and 8 before a lower
+/// level stopped locking angles at a limit that a higher one needs).
 #[test]
 fn the_full_body_scene_holds_every_goal() {
     let mut app = test_app();
@@ -383,17 +385,23 @@ fn the_full_body_scene_holds_every_goal() {
 
 /// The `full_body` scene with still targets: once every goal is met and the pulls (rest pose,
 /// poles, root return) have settled, a frame takes 0 iterations and writes no transform
-/// (measured: 53, 18, 12, 14 and 42 iterations in frames 0-4, then 0, with at most
-/// `settle_iterations` (32) spent settling per frame; 71, 12, 16, 16 and 48 without that bound; before, 1 iteration and
-/// 19 bones changed every frame through frame 59).
+/// (measured: 54, 52, 32 and 24 iterations in frames 0-3, then 0, with at most
+/// `settle_iterations` (32) spent settling per frame; 100, 58, 32, 20 and 8 before a lower
+/// level stopped locking angles at a limit that a higher one needs; before the bound, 1
+/// iteration and 19 bones changed every frame through frame 59).
 #[test]
 fn a_still_full_body_scene_settles_and_stops_touching_transforms() {
     let mut app = test_app();
     let chains = full_body_scene(&mut app);
     track_changed_bones(&mut app);
+    let mut settling = Vec::new();
     for frame in 0..30 {
         app.update();
         if frame < 10 {
+            settling.push(chains.iter().map(|&(c, _, _)| status(&app, c).iterations).max().unwrap_or(0));
+            if frame == 9 {
+                println!("plugin: still full-body scene, iterations in frames 0-9: {settling:?}");
+            }
             continue;
         }
         for &(chain, _, kind) in &chains {

@@ -1173,3 +1173,97 @@ fn more_bad_input_is_reported_once() {
         .id();
     expect_problem(app, bad, good, good_target, &[], |p| matches!(p, IkProblem::InvalidSettings(_)));
 }
+
+#[test]
+fn a_chain_by_name_follows_its_character_going_and_coming_back() {
+    // The `IkChainByName` on an entity of its own outlives its character. Disabled or
+    // despawned, the character is reported missing once (the chain made for it is removed, so
+    // its missing bones are not reported too, frame after frame, while some hierarchy keeps
+    // changing); enabled again, the chain is made again.
+    let mut app = test_app();
+    let character = app.world_mut().spawn(Transform::default()).id();
+    let (hips, _, right) = body(app.world_mut());
+    app.world_mut().entity_mut(hips).insert((Name::new("Hips"), ChildOf(character)));
+    app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChainByName::new(character, "Hips", "RightHand", target)).id();
+    let elsewhere = app.world_mut().spawn(Transform::default()).id();
+    let made = |app: &App| app.world().get::<IkChain>(chain).map(|c| (c.start, c.end));
+    app.update();
+    app.update();
+    assert_eq!(made(&app), Some((hips, right)));
+    assert!(app.world().get::<IkStatus>(chain).expect("status").problem.is_none());
+    assert_eq!(take_reports(&mut app, chain), 0);
+
+    for leave in ["disabled", "despawned"] {
+        if leave == "disabled" {
+            app.world_mut().entity_mut(character).insert(bevy::ecs::entity_disabling::Disabled);
+        } else {
+            app.world_mut().entity_mut(character).despawn();
+        }
+        let mut reports = 0;
+        for frame in 0..5 {
+            // Some other hierarchy changes every frame (a lookup is made on each change).
+            app.world_mut().spawn((Transform::default(), ChildOf(elsewhere)));
+            app.update();
+            reports += take_reports(&mut app, chain);
+            let status = app.world().get::<IkStatus>(chain).expect("status");
+            assert_eq!(
+                status.problem,
+                Some(IkProblem::MissingEntity { entity: character, role: ChainRole::Character }),
+                "{leave}, frame {frame}"
+            );
+            assert_eq!(made(&app), None, "{leave}: the chain made for the character is removed");
+            assert!(all_transforms_finite(app.world_mut()));
+        }
+        assert_eq!(reports, 1, "{leave}: one report, not one per frame");
+        if leave == "disabled" {
+            app.world_mut().entity_mut(character).remove::<bevy::ecs::entity_disabling::Disabled>();
+            app.update();
+            app.update();
+            assert_eq!(made(&app), Some((hips, right)), "made again once the character is enabled");
+            let status = app.world().get::<IkStatus>(chain).expect("status");
+            assert!(status.problem.is_none() && status.reached, "{status:?}");
+            assert_eq!(take_reports(&mut app, chain), 0);
+        }
+    }
+}
+
+#[test]
+fn bad_orientation_and_return_weights_are_reported() {
+    // A NaN or negative `IkTarget::rotation_weight`, or `IkRootMotion::return_weight`, is an
+    // invalid setting, not a silent 0 (a position-only solve, a root that never goes home).
+    for weight in [f32::NAN, -1.0, f32::INFINITY] {
+        let mut app = test_app();
+        let (good, good_target) = good_chain(&mut app);
+        let (hips, _, right) = body(app.world_mut());
+        let target = app
+            .world_mut()
+            .spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::POSITION.with_rotation_weight(weight)))
+            .id();
+        let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
+        expect_problem(
+            app,
+            bad,
+            good,
+            good_target,
+            &[],
+            |p| matches!(p, IkProblem::InvalidSettings(what) if what.contains("rotation_weight")),
+        );
+
+        let mut app = test_app();
+        let (good, good_target) = good_chain(&mut app);
+        let (hips, _, right) = body(app.world_mut());
+        app.world_mut().entity_mut(hips).insert(IkRootMotion::default().with_return_weight(weight));
+        let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+        let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
+        expect_problem(
+            app,
+            bad,
+            good,
+            good_target,
+            &[],
+            |p| matches!(p, IkProblem::InvalidSettings(what) if what.contains("return_weight")),
+        );
+    }
+}

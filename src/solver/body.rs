@@ -523,6 +523,9 @@ pub enum BodyError {
     },
     /// No movable joint has a free angle (and the root does not float).
     NoFreeDof,
+    /// The [`root_home`](BodyProblem::root_home) of a floating root is not finite or has a zero
+    /// scale (its rotation, the way home, would be NaN).
+    InvalidRootHome,
     /// A setting is out of range.
     InvalidSettings(&'static str),
 }
@@ -554,6 +557,9 @@ impl fmt::Display for BodyError {
                 write!(f, "joint {joint} angle {axis} has a non-positive or NaN stiffness")
             }
             Self::NoFreeDof => write!(f, "no movable joint has a free angle"),
+            Self::InvalidRootHome => {
+                write!(f, "the floating root's home is NaN, infinite or has a zero scale")
+            }
             Self::InvalidSettings(what) => write!(f, "invalid settings: {what}"),
         }
     }
@@ -652,6 +658,9 @@ pub struct BodySolver {
     goal_reports: Vec<GoalReport>,
     /// The last step's way home: the root's motion over the gain (0 without one).
     home_motion: f64,
+    /// Whether every primary and every secondary goal was met at the last evaluation (the
+    /// pole level is never met): the active set asks the first level that is not.
+    levels_met: [bool; 3],
     /// Whether the placement and every relevant joint's scale make every frame a rotation
     /// times a positive uniform scale (the forward pass then skips the general frames).
     similar: bool,
@@ -801,9 +810,7 @@ impl BodySolver {
         let mut best_placement = skeleton.placement;
         let mut stall_reference = f64::INFINITY;
         let mut stall_since = 0;
-        let home = problem
-            .root_home
-            .filter(|h| problem.floating_root && settings.root_return > 0.0 && h.is_finite());
+        let home = problem.root_home.filter(|_| problem.floating_root && settings.root_return > 0.0);
         let has_null = !problem.poles.is_empty() || settings.rest_weight > 0.0 || home.is_some();
         let mut null_motion = if has_null { f64::INFINITY } else { 0.0 };
         // The iteration of this attempt's first pose that meets every goal.
@@ -1043,6 +1050,12 @@ impl BodySolver {
         if skeleton.placement.matrix3.determinant() == 0.0 {
             return Err(BodyError::SingularScale { joint: None });
         }
+        if problem.floating_root
+            && let Some(home) = problem.root_home
+            && !(home.is_finite() && home.matrix3.determinant() != 0.0)
+        {
+            return Err(BodyError::InvalidRootHome);
+        }
         for (i, j) in skeleton.joints().iter().enumerate() {
             if !j.is_finite() {
                 return Err(BodyError::NonFiniteJoint { joint: i });
@@ -1185,6 +1198,12 @@ impl BodySolver {
                     joint.angles[axis] = super::joint::unwound_within(joint.angles[axis], lo, hi);
                 }
             }
+        }
+        // A floating root turns about joint 0's pivot (its columns and its way home): that
+        // frame is computed even when no goal hangs below it (a second top joint, a prop), so
+        // the pivot is never a leftover of an earlier solve.
+        if problem.floating_root && len > 0 {
+            needed[0] = true;
         }
         self.relevant.clear();
         self.relevant.extend((0..len).filter(|&j| needed[j]));
@@ -1432,11 +1451,11 @@ impl BodySolver {
             }
         }
         let all = self.goal_reports.iter().all(|g| g.reached);
-        let secondary_met = problem
-            .goals
-            .iter()
-            .zip(&self.goal_reports)
-            .all(|(g, r)| r.reached || g.priority == Priority::Primary);
+        let met = |priority| {
+            problem.goals.iter().zip(&self.goal_reports).all(|(g, r)| r.reached || g.priority != priority)
+        };
+        let secondary_met = met(Priority::Secondary);
+        self.levels_met = [met(Priority::Primary), secondary_met, false];
         Evaluation { cost, merit, worst, all, secondary_met }
     }
 
@@ -1458,8 +1477,17 @@ impl BodySolver {
         let rows = self.err.len();
         let joints = skeleton.joints();
         self.home_motion = 0.0;
+        // Level boundaries (rows are sorted by level).
+        let mut bounds = [rows; 4];
+        bounds[0] = 0;
+        for level in 1..3u8 {
+            bounds[level as usize] = self.blocks.iter().find(|b| b.level >= level).map_or(rows, |b| b.row);
+        }
+        let levels = if pulls.is_some() { 3 } else { 2 };
         // Active set: an angle on a limit that the error (or the last step) pushes further out
-        // sits this step out.
+        // sits this step out. The push is that of the first level (primary, secondary, poles)
+        // that is not met and pulls on the angle, so a lower level never locks an angle a
+        // higher one needs; with every level met, that of all the levels this step solves.
         let mut any = false;
         for (k, u) in self.unknowns.iter().enumerate() {
             let mut w = u.weight;
@@ -1470,7 +1498,14 @@ impl BodySolver {
                 let at_max = theta >= j.max[axis] - LIMIT_TOLERANCE;
                 let at_min = theta <= j.min[axis] + LIMIT_TOLERANCE;
                 if at_max || at_min {
-                    let gradient: f64 = (0..rows).map(|r| self.jac[r * n + k] * self.err[r]).sum();
+                    let push = |rows: core::ops::Range<usize>| -> f64 {
+                        rows.map(|r| self.jac[r * n + k] * self.err[r]).sum()
+                    };
+                    let gradient = (0..levels)
+                        .filter(|&l| !self.levels_met[l])
+                        .map(|l| push(bounds[l]..bounds[l + 1]))
+                        .find(|&g| g != 0.0)
+                        .unwrap_or_else(|| push(0..bounds[levels]));
                     if (at_max && (u.clamped > 0 || gradient > 0.0))
                         || (at_min && (u.clamped < 0 || gradient < 0.0))
                     {
@@ -1484,19 +1519,12 @@ impl BodySolver {
         if !any {
             return None;
         }
-        // Level boundaries (rows are sorted by level).
-        let mut bounds = [rows; 4];
-        bounds[0] = 0;
-        for level in 1..3u8 {
-            bounds[level as usize] = self.blocks.iter().find(|b| b.level >= level).map_or(rows, |b| b.row);
-        }
         // Every level's step lies in the row space: Δθ = W·Jᵀ·z for a vector `z` of one entry
         // per row, so the whole task-priority solve runs on the R×R Gram matrix K = J·W·Jᵀ.
         self.gram_all(rows);
         self.z.clear();
         self.z.resize(rows, 0.0);
         let lambda2 = lambda * lambda;
-        let levels = if pulls.is_some() { 3 } else { 2 };
         // One Cholesky factor of K (regularised) serves every level and both pulls: its leading
         // block factors the rows above a level, and its rows below give that level's projected
         // Gram matrix (see `level_step`). The pulls need all of it, the levels the rows above
