@@ -731,6 +731,58 @@ fn a_secondary_goal_does_not_lock_a_limited_angle_the_primary_needs() {
 }
 
 #[test]
+fn a_broken_skeleton_is_reported_before_the_goals_made_from_it() {
+    // A pin below a zero scale has a NaN rotation: the error names the scale, not the pin.
+    let (mut skeleton, index) = humanoid();
+    let (forearm, left, right) = (index("LeftForearm"), index("LeftHand"), index("RightHand"));
+    skeleton.joints_mut()[forearm].scale = Vec3::new(1.0, 0.0, 1.0);
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, index("Spine"), right).expect("connected");
+    problem.goals.push(Goal::position(right, position(&skeleton, right) + Vec3::new(0.0, 0.1, 0.1)));
+    problem.goals.push(Goal::pin(&skeleton, left).expect("a joint"));
+    let before = skeleton.clone();
+    let error =
+        BodySolver::new().solve(&mut skeleton, &problem, &BodySettings::default()).expect_err("zero scale");
+    assert_eq!(error, BodyError::SingularScale { joint: Some(forearm) });
+    assert_eq!(skeleton, before, "nothing changed");
+}
+
+#[test]
+fn a_floating_root_over_two_top_joints_solves_alike_in_a_fresh_and_a_reused_solver() {
+    // Joint 0 is a prop at the top, the arm hangs from a second top joint: the floating root
+    // turns about joint 0, whose frame no goal needs. It is computed all the same (before, the
+    // pivot was what the solver's buffer held: the identity when fresh, an earlier skeleton's
+    // joint when reused, and the two solves differed).
+    let mut skeleton = Skeleton::new(Affine3A::from_translation(Vec3::new(0.0, 1.0, 0.0)));
+    skeleton.add(None, Joint::new(Vec3::new(0.5, 0.2, 0.0), Dof::NONE)).expect("prop");
+    let shoulder = skeleton.add(None, Joint::new(Vec3::ZERO, Dof::XYZ)).expect("shoulder");
+    let elbow = skeleton.add(Some(shoulder), Joint::new(Vec3::X * 0.3, Dof::Y)).expect("elbow");
+    let hand = skeleton.add(Some(elbow), Joint::new(Vec3::X * 0.3, Dof::NONE)).expect("hand");
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, shoulder, hand).expect("connected");
+    problem.floating_root = true;
+    problem.root_home = Some(skeleton.placement);
+    problem.goals.push(Goal::position(hand, Vec3::new(0.2, 1.9, 0.3)));
+    let settings = BodySettings::default();
+    let mut fresh = skeleton.clone();
+    let fresh_report = BodySolver::new().solve(&mut fresh, &problem, &settings).expect("valid");
+    // A solver that solved another skeleton first, whose joint 0 stood elsewhere.
+    let mut reused_solver = BodySolver::new();
+    let mut other = Skeleton::new(Affine3A::IDENTITY);
+    let top = other.add(None, Joint::new(Vec3::new(0.4, 0.5, 0.0), Dof::XYZ)).expect("top");
+    let tip = other.add(Some(top), Joint::new(Vec3::X * 0.3, Dof::NONE)).expect("tip");
+    let mut other_problem = BodyProblem::new(&other);
+    other_problem.add_chain(&other, top, tip).expect("connected");
+    other_problem.goals.push(Goal::position(tip, Vec3::new(0.5, 0.7, 0.1)));
+    reused_solver.solve(&mut other, &other_problem, &settings).expect("valid");
+    let mut reused = skeleton.clone();
+    let reused_report = reused_solver.solve(&mut reused, &problem, &settings).expect("valid");
+    assert_eq!(fresh, reused, "the same pose");
+    assert_eq!(fresh_report, reused_report, "the same report");
+    assert!(fresh_report.reached, "{fresh_report:?}");
+}
+
+#[test]
 fn mirrored_and_non_uniformly_scaled_frames_solve() {
     // The skeleton placed through a mirroring frame (a glTF node with scale −1) and through a
     // non-uniform scale: the Euler axes turn the other way below a mirror, and a non-uniform

@@ -1015,6 +1015,25 @@ impl BodySolver {
         if !skeleton.placement.is_finite() {
             return Err(BodyError::NonFinitePlacement);
         }
+        // The skeleton first: a goal made from a broken skeleton (a pin below a zero scale) has
+        // a NaN target, and the skeleton is what to fix.
+        if skeleton.placement.matrix3.determinant() == 0.0 {
+            return Err(BodyError::SingularScale { joint: None });
+        }
+        if problem.floating_root
+            && let Some(home) = problem.root_home
+            && !(home.is_finite() && home.matrix3.determinant() != 0.0)
+        {
+            return Err(BodyError::InvalidRootHome);
+        }
+        for (i, j) in skeleton.joints().iter().enumerate() {
+            if !j.is_finite() {
+                return Err(BodyError::NonFiniteJoint { joint: i });
+            }
+            if j.scale.cmpeq(Vec3::ZERO).any() {
+                return Err(BodyError::SingularScale { joint: Some(i) });
+            }
+        }
         for (i, g) in problem.goals.iter().enumerate() {
             if g.joint >= len {
                 return Err(BodyError::UnknownJoint { joint: g.joint });
@@ -1045,23 +1064,6 @@ impl BodySolver {
             }
             if !(p.weight.is_finite() && p.weight >= 0.0) {
                 return Err(BodyError::InvalidGoal { goal: problem.goals.len() + i });
-            }
-        }
-        if skeleton.placement.matrix3.determinant() == 0.0 {
-            return Err(BodyError::SingularScale { joint: None });
-        }
-        if problem.floating_root
-            && let Some(home) = problem.root_home
-            && !(home.is_finite() && home.matrix3.determinant() != 0.0)
-        {
-            return Err(BodyError::InvalidRootHome);
-        }
-        for (i, j) in skeleton.joints().iter().enumerate() {
-            if !j.is_finite() {
-                return Err(BodyError::NonFiniteJoint { joint: i });
-            }
-            if j.scale.cmpeq(Vec3::ZERO).any() {
-                return Err(BodyError::SingularScale { joint: Some(i) });
             }
         }
         self.unknowns.clear();
