@@ -26,13 +26,22 @@ fn files() -> (PathBuf, Option<PathBuf>) {
             args.next();
         } else if !a.starts_with("--") {
             positional.push(PathBuf::from(a));
+        } else if !a.starts_with("--screenshot=") {
+            eprintln!(
+                "error: unknown option {a} (usage: asf [SKELETON.asf [MOTION.amc]] [--screenshot PATH])"
+            );
+            std::process::exit(2);
         }
     }
     let mocap = support::repo_dir::repo_dir().join("assets/mocap");
     match positional.len() {
         0 => (mocap.join("sample.asf"), Some(mocap.join("wave.amc"))),
         1 => (positional.remove(0), None),
-        _ => (positional.remove(0), Some(positional.remove(0))),
+        2 => (positional.remove(0), Some(positional.remove(0))),
+        _ => {
+            eprintln!("error: at most two files, an ASF skeleton and an AMC motion");
+            std::process::exit(2);
+        }
     }
 }
 

@@ -31,7 +31,14 @@ struct Timings {
 struct Readout;
 
 fn main() {
-    let count: usize = support::arg("--count").and_then(|c| c.parse().ok()).unwrap_or(200);
+    let count: usize = match support::arg("--count").map(|c| c.parse::<usize>()) {
+        None => 200,
+        Some(Ok(count @ 1..=20_000)) => count,
+        Some(_) => {
+            eprintln!("error: --count takes a whole number of characters from 1 to 20000");
+            std::process::exit(2);
+        }
+    };
     let side = (count as f32).sqrt().ceil();
     App::new()
         .add_plugins(support::ExamplePlugin {

@@ -129,7 +129,11 @@ fn draw_chains(
                 let Some(frame) = Vec4::from(bone.frame).try_normalize().map(Quat::from_vec4) else {
                     continue;
                 };
-                let rest = parent_rotation * bone.rest.unwrap_or(Quat::IDENTITY) * frame;
+                // Normalised as the solver uses it; a rest that cannot be has no arc to draw.
+                let Some(rest) = bone.rest.map_or(Some(Vec4::W), |q| Vec4::from(q).try_normalize()) else {
+                    continue;
+                };
+                let rest = parent_rotation * Quat::from_vec4(rest) * frame;
                 let about =
                     euler_factors(bone.euler).into_iter().find(|f| f.angle == axis).map_or(axis, |f| f.axis);
                 let hinge = [Vec3::X, Vec3::Y, Vec3::Z][about];
@@ -147,8 +151,10 @@ fn draw_chains(
                     None => Vec3::ZERO,
                 };
                 let rotation = rest * arc_start(frame, hinge, along, lo);
+                // At most a full turn: the gizmo's resolution grows with the angle, and limits of
+                // ±1e30 would ask for billions of points every frame.
                 gizmos.arc_3d(
-                    hi - lo,
+                    (hi - lo).min(core::f32::consts::TAU),
                     size * 3.0,
                     Isometry3d::new(global.translation(), rotation),
                     css::WHITE,

@@ -160,8 +160,12 @@ pub fn bone_from_extras(extras: &str) -> Result<Option<Bone>, String> {
         if min[axis].is_nan() || max[axis].is_nan() || min[axis] > max[axis] {
             return Err(format!("`ik.min` > `ik.max` on angle {axis} ({} > {})", min[axis], max[axis]));
         }
-        if !(stiffness[axis] > 0.0 && stiffness[axis].is_finite()) {
-            return Err(format!("`ik.stiffness` must be positive, got {}", stiffness[axis]));
+        // Its reciprocal, the angle's weight, must be finite too (1e-39 is not a stiffness).
+        if !(stiffness[axis] > 0.0 && stiffness[axis].is_finite() && stiffness[axis].recip().is_finite()) {
+            return Err(format!(
+                "`ik.stiffness` must be positive and finite (with a finite reciprocal), got {}",
+                stiffness[axis]
+            ));
         }
     }
     let euler = match ik.get("euler") {

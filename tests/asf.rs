@@ -146,6 +146,11 @@ fn errors_name_the_line_and_what_was_expected() {
             ok.replace("axis XYZ", "axis XYQ"),
             "line 7: expected an axis order such as `XYZ` after `axis`, found `XYQ`",
         ),
+        // A second `dof` would put the limits given on other channels.
+        (
+            ok.replace("           (-30 30)\n", "           (-30 30)\n    dof rz ry rx\n"),
+            "line 21: a second `dof` line in one bone",
+        ),
     ];
     for (text, expected) in cases {
         let error: AsfError = AsfSkeleton::parse(&text).expect_err(expected);
@@ -564,6 +569,16 @@ fn spawn_settings_that_cannot_place_the_skeleton_are_errors() {
         world.flush();
         assert_eq!(world.query::<&Transform>().iter(&world).count(), 0, "{expected}: nothing spawned");
     }
+    // A skeleton of no bones whose root stands where the scale takes it beyond f32.
+    let far_root = asf_with("", "").replace("position 0 0 0", "position 1e20 0 0");
+    let skeleton = AsfSkeleton::parse(&far_root).expect("parses (finite in file units)");
+    let mut commands = world.commands();
+    let error =
+        spawn_asf_skeleton(&mut commands, &skeleton, AsfSpawnSettings { scale: Some(1e19), ..default() })
+            .expect_err("too far");
+    assert!(error.to_string().contains("the root would stand too far from the origin"), "{error}");
+    world.flush();
+    assert_eq!(world.query::<&Transform>().iter(&world).count(), 0, "nothing spawned");
 }
 
 #[test]

@@ -528,6 +528,8 @@ fn extras_errors_are_clear() {
         // Locked axes too: the panel can free them later.
         (r#"{"ik": {"dof": "x", "min": [0, 50, 0], "max": [0, 10, 0]}}"#, "`ik.min` > `ik.max` on angle 1"),
         (r#"{"ik": {"dof": "x", "stiffness": [1, -1, 1]}}"#, "must be positive"),
+        // Its reciprocal, the weight, would overflow: the solver would reject it later.
+        (r#"{"ik": {"dof": "x", "stiffness": 1e-39}}"#, "with a finite reciprocal"),
     ];
     for (json, expected) in cases {
         let err = bone_from_extras(json).expect_err(json);

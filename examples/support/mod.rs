@@ -19,13 +19,18 @@ pub mod repo_dir;
 /// Path of the bundled humanoid inside `assets/`.
 pub const HUMANOID: &str = "models/humanoid.glb";
 
-/// The value after `--name` on the command line.
+/// The value after `--name` on the command line (a flag given without a value stops the
+/// example with an error, rather than being ignored).
 #[must_use]
 pub fn arg(name: &str) -> Option<String> {
     let mut args = std::env::args();
     while let Some(a) = args.next() {
         if a == name {
-            return args.next();
+            let Some(value) = args.next() else {
+                eprintln!("error: {name} needs a value");
+                std::process::exit(2);
+            };
+            return Some(value);
         }
         if let Some(v) = a.strip_prefix(&format!("{name}=")) {
             return Some(v.to_owned());
@@ -91,7 +96,8 @@ impl Plugin for ExamplePlugin {
             if let Err(e) = std::fs::remove_file(&path)
                 && e.kind() != std::io::ErrorKind::NotFound
             {
-                warn!("cannot remove the old {}: {e}", path.display());
+                eprintln!("error: cannot remove the old {}: {e}", path.display());
+                std::process::exit(1);
             }
             app.insert_resource(ScreenshotMode { path, frame: 0, taken_at: None })
                 .add_systems(Update, screenshot);

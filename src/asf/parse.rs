@@ -833,6 +833,10 @@ fn parse_bonedata(c: &mut Cursor<'_>, angle: AngleUnit) -> Result<Vec<AsfBone>, 
                     })?;
                 }
                 "dof" => {
+                    if !bone.dof.is_empty() {
+                        // The `limits` already given would fall on the wrong channels.
+                        return Err(AsfError::new(t.line, "a second `dof` line in one bone"));
+                    }
                     bone.dof = c.channels("dof", "rx ry rz tx ty tz l")?;
                 }
                 "limits" => {

@@ -176,6 +176,13 @@ pub fn spawn_asf_skeleton(
     // The farthest any joint can be from the root's placement, in metres, in any pose.
     let mut distance = vec![0.0_f32; skeleton.bones().len()];
     let root_distance = (skeleton.root.position * scale).length();
+    // The root itself too (a skeleton of no bones has nothing else to check).
+    if !(root_distance.is_finite() && placement.transform_point(skeleton.root.position * scale).is_finite()) {
+        return Err(AsfError::new(
+            0,
+            format!("at scale {scale}, the root would stand too far from the origin"),
+        ));
+    }
     for index in skeleton.depth_first() {
         let bone = &skeleton.bones()[index];
         let base = bone.parent.map_or(root_distance, |p| distance[p]);
@@ -268,6 +275,8 @@ pub(crate) fn play_amc(
     time: Option<Res<Time>>,
     mut players: Query<(Entity, &mut AmcPlayback, &AsfSkeletonRoot)>,
     mut transforms: Query<&mut Transform>,
+    // Skeletons whose motion put the root out of range, warned about once.
+    mut out_of_range: Local<bevy::ecs::entity::EntityHashSet>,
 ) {
     let Some(time) = time else { return };
     for (root, mut playback, skeleton_root) in &mut players {
@@ -306,13 +315,18 @@ pub(crate) fn play_amc(
         let rotation = root_rotation(ra).slerp(root_rotation(rb), s);
         let placement = skeleton_root.placement;
         let translation = placement.transform_point(translation);
-        if !ra.is_empty()
-            && translation.is_finite()
-            && rotation.is_finite()
-            && let Ok(mut t) = transforms.get_mut(root)
-        {
-            t.translation = translation;
-            t.rotation = placement.rotation * rotation;
+        if !ra.is_empty() {
+            if !(translation.is_finite() && rotation.is_finite()) {
+                // In file units the value was finite; in metres, at this scale, it is not.
+                if out_of_range.insert(root) {
+                    warn!(
+                        "AMC motion on {root}: frame {i0} puts the root beyond f32 range at this scale; its root motion is skipped"
+                    );
+                }
+            } else if let Ok(mut t) = transforms.get_mut(root) {
+                t.translation = translation;
+                t.rotation = placement.rotation * rotation;
+            }
         }
 
         for (index, bone) in skeleton.bones().iter().enumerate() {
