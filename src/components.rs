@@ -565,9 +565,9 @@ pub enum IkProblem {
         /// The bone.
         bone: Entity,
     },
-    /// A bone's [`rest`](Bone::rest) or [`frame`](Bone::frame), or its `Transform`'s rotation,
-    /// is a zero or non-finite quaternion, so not a rotation. (Other quaternions are used
-    /// normalised.)
+    /// A bone's [`rest`](Bone::rest) or [`frame`](Bone::frame), or its (or a rigid joint's)
+    /// `Transform`'s rotation, is a zero or non-finite quaternion, so not a rotation. (Other
+    /// quaternions are used normalised.)
     InvalidRotation {
         /// The bone.
         bone: Entity,

@@ -443,26 +443,26 @@ fn wrap_unlimited(angles: Vec3, min: Vec3, max: Vec3) -> Vec3 {
 
 /// The solver joint for an entity: its `Transform`, and its `Bone` if it has one.
 ///
-/// A bone's rest rotation, axis frame and rotation are normalised (the solver and the written
-/// rotation then agree); one that is zero or not finite is an error.
+/// A bone's rest rotation, axis frame and rotation, and a rigid joint's rotation, are normalised
+/// (the solver and the written rotation then agree); one that is zero or not finite is an error.
 fn joint_of(
     entity: Entity,
     transform: &Transform,
     bone: Option<(&Bone, &BoneWritten)>,
 ) -> Result<Joint, IkProblem> {
     let mut joint = Joint::fixed(transform.translation).with_scale(transform.scale);
+    let unit = |q: Quat| {
+        let length_squared = q.length_squared();
+        if (length_squared - 1.0).abs() <= 1e-5 {
+            Ok(q)
+        } else if length_squared.is_finite() && length_squared > 1e-12 {
+            Ok(q / length_squared.sqrt())
+        } else {
+            Err(IkProblem::InvalidRotation { bone: entity })
+        }
+    };
     match bone {
         Some((bone, written)) => {
-            let unit = |q: Quat| {
-                let length_squared = q.length_squared();
-                if (length_squared - 1.0).abs() <= 1e-5 {
-                    Ok(q)
-                } else if length_squared.is_finite() && length_squared > 1e-12 {
-                    Ok(q / length_squared.sqrt())
-                } else {
-                    Err(IkProblem::InvalidRotation { bone: entity })
-                }
-            };
             let rotation = unit(transform.rotation)?;
             joint.rest = unit(bone.rest.unwrap_or(rotation))?;
             joint.frame = unit(bone.frame)?;
@@ -480,7 +480,8 @@ fn joint_of(
             joint.stiffness = bone.stiffness;
             joint.angles = angles;
         }
-        None => joint.rest = transform.rotation,
+        // A rigid joint's rotation too (the solver wants unit quaternions).
+        None => joint.rest = unit(transform.rotation)?,
     }
     Ok(joint)
 }
@@ -939,6 +940,7 @@ fn problem_of(error: SolveError, sc: &SkeletonChain, entities: &[Entity]) -> IkP
         }
         SolveError::InvalidLimits { link, .. } => IkProblem::InvalidLimits { bone: entity(link) },
         SolveError::InvalidStiffness { link, .. } => IkProblem::InvalidStiffness { bone: entity(link) },
+        SolveError::NonUnitRotation { link } => IkProblem::InvalidRotation { bone: entity(link) },
         SolveError::ZeroLengthBone { link } => IkProblem::ZeroLengthBone { bone: entity(link) },
         SolveError::InvalidSettings(what) => IkProblem::InvalidSettings(what),
         SolveError::NonFiniteBase => IkProblem::NonFiniteTransform { entity: entities[0] },

@@ -505,7 +505,8 @@ impl Batch {
         self.kin.pivots.resize(solver.kin.links_len(), V3x4::ZERO);
         solver.kin.lane_tables(&mut self.kin);
         self.base_scale = similarity_scale(self.template.base.matrix3).unwrap_or(1.0);
-        self.first_free = self.template.links.iter().position(|l| !l.joint.dof.is_none());
+        // As `Kinematics::reach` takes it: the first link with an unknown.
+        self.first_free = solver.prepared_unknowns().iter().position(|&unknown| unknown != 0);
         for (t, &theta) in self.kin.theta.iter_mut().zip(&solver.kin.theta) {
             t.as_mut()[0] = theta;
         }

@@ -810,7 +810,9 @@ impl Kinematics {
             acc += self.link_length(i);
             below[i] = acc;
         }
-        let first = chain.links.iter().position(|l| !l.joint.dof.is_none());
+        // The first link with an unknown: a free angle locked by an infinite stiffness cannot
+        // turn, so the chain above it is not part of the reach.
+        let first = self.dof_link.first().map(|&link| link as usize);
         let reach = first.map_or(0.0, |i| below[pivot_frame(&chain.links[i], i)]);
         (reach, first)
     }

@@ -562,11 +562,13 @@ impl Joint {
         sum.cmpeq(Vec4::ZERO).all()
     }
 
-    /// Clamps `angles` to the limits on free angles; locked angles are left as they are.
+    /// Clamps `angles` to the limits on free angles; locked angles are left as they are, and so
+    /// is an angle whose limits are invalid (`min > max` or NaN: the solvers report those).
     pub fn clamp_to_limits(&mut self) {
         for axis in 0..3 {
-            if self.dof.has(axis) {
-                self.angles[axis] = self.angles[axis].clamp(self.min[axis], self.max[axis]);
+            let (min, max) = (self.min[axis], self.max[axis]);
+            if self.dof.has(axis) && min <= max {
+                self.angles[axis] = self.angles[axis].clamp(min, max);
             }
         }
     }

@@ -388,6 +388,13 @@ pub enum SolveError {
         /// Index of the link.
         link: usize,
     },
+    /// A joint's rest rotation or axis frame is not a unit quaternion (its squared length off
+    /// 1 by more than 1e-4): the solve and [`Chain::effector_position`](super::Chain::effector_position)
+    /// would measure different poses. Normalise it.
+    NonUnitRotation {
+        /// Index of the link.
+        link: usize,
+    },
     /// A free angle has `min > max`, a NaN limit, or `min = +∞` or `max = −∞` (no angle at all).
     InvalidLimits {
         /// Index of the link.
@@ -428,6 +435,9 @@ impl fmt::Display for SolveError {
             }
             Self::SingularScale { link } => {
                 write!(f, "joint {link} has a zero scale and is walked in reverse, so it cannot be inverted")
+            }
+            Self::NonUnitRotation { link } => {
+                write!(f, "joint {link} has a rest or frame quaternion that is not of unit length")
             }
             Self::InvalidLimits { link, axis } => {
                 write!(f, "joint {link} angle {axis}: limits are NaN, min > max, or leave no finite angle")
@@ -623,7 +633,8 @@ impl Control {
         };
         self.errors.clear();
         if settings.record_errors {
-            self.errors.reserve(settings.max_iterations as usize + 1);
+            // Most solves stop early: a huge `max_iterations` must not reserve gigabytes.
+            self.errors.reserve(settings.max_iterations.min(256) as usize + 1);
         }
         self.epsilon = settings.epsilon.resolve(reach);
         self.max_error = settings.max_error_step * reach;
@@ -1055,6 +1066,10 @@ impl Solver {
             let j = &link.joint;
             if !j.is_finite() {
                 return Err(SolveError::NonFiniteJoint { link: i });
+            }
+            let unit = |q: glam::Quat| (q.length_squared() - 1.0).abs() <= 1e-4;
+            if !(unit(j.rest) && unit(j.frame)) {
+                return Err(SolveError::NonUnitRotation { link: i });
             }
             if link.direction == super::LinkDirection::Reversed && j.scale.cmpeq(Vec3::ZERO).any() {
                 return Err(SolveError::SingularScale { link: i });

@@ -485,6 +485,72 @@ fn zero_length_bones_are_errors() {
 }
 
 #[test]
+fn non_unit_rest_or_frame_rotations_are_errors() {
+    // A rest of length 2 is turned to a matrix 4 times too long by the forward pass, but
+    // composed as quaternions by `Joint::rotation`: the solve and `effector_position` would
+    // measure different poses (a "reached" report 4 units off). Slightly off is fine.
+    for (rest, frame) in [
+        (Quat::from_xyzw(0.0, 0.0, 0.0, 2.0), Quat::IDENTITY),
+        (Quat::IDENTITY, Quat::from_xyzw(0.0, 0.0, 0.1, 1.0)),
+    ] {
+        let mut chain = arm();
+        chain.links[1].joint.rest = rest;
+        chain.links[1].joint.frame = frame;
+        expect_error(chain, Vec3::new(0.5, 1.0, 0.2), SolveError::NonUnitRotation { link: 1 });
+    }
+    let mut chain = arm();
+    chain.links[1].joint.rest = Quat::from_xyzw(0.0, 0.0, 0.0, 1.0 + 2e-5);
+    solve(&mut chain, Vec3::new(0.5, 1.0, 0.2), &SolveSettings::default()).expect("within 1e-4 of unit");
+}
+
+#[test]
+fn a_free_angle_locked_by_stiffness_is_not_part_of_the_reach() {
+    // Link 0's angles are free but locked (infinite stiffness): the chain that can move starts
+    // at link 1, 1 long, not 11 (the relative epsilon and damping would be 11 times too loose).
+    let mut chain = Chain::new(Affine3A::IDENTITY)
+        .with_joint(Joint::new(Vec3::ZERO, Dof::XYZ).with_stiffness(Vec3::INFINITY))
+        .with_joint(Joint::new(Vec3::X * 10.0, Dof::Z))
+        .with_joint(Joint::fixed(Vec3::X));
+    let report = solve(&mut chain, Vec3::new(10.6, 0.8, 0.0), &SolveSettings::default()).expect("valid");
+    assert_eq!(report.reach, 1.0, "{report:?}");
+    assert!(report.reached && report.error <= 1e-3, "{report:?}");
+    // The batch takes the same reach.
+    let mut chains = vec![chain.clone(); 5];
+    for c in &mut chains {
+        c.links[1].joint.angles = Vec3::ZERO;
+    }
+    let mut reports = Vec::new();
+    Solver::new().solve_batch(
+        chains.iter_mut().map(|c| (c, Vec3::new(10.6, 0.8, 0.0))),
+        &SolveSettings::default(),
+        &mut reports,
+    );
+    for r in &reports {
+        assert_eq!(r.as_ref().expect("valid").reach, 1.0);
+    }
+}
+
+#[test]
+fn recording_errors_with_no_iteration_bound_reserves_little() {
+    let mut chain = arm();
+    let settings = SolveSettings::default().with_max_iterations(u32::MAX).with_recorded_errors(true);
+    let report = solve(&mut chain, Vec3::new(0.5, 1.0, 0.2), &settings).expect("valid");
+    assert!(report.reached && report.errors.len() == report.iterations as usize + 1, "{report:?}");
+    assert!(report.errors.capacity() <= 257, "reserved {}", report.errors.capacity());
+}
+
+#[test]
+fn clamping_to_invalid_limits_leaves_the_angle() {
+    // `Joint::clamp_to_limits` is public: min > max or NaN limits must not panic (`f32::clamp`
+    // would), the solvers report them.
+    let mut joint = Joint::new(Vec3::ZERO, Dof::XYZ)
+        .with_limits(Vec3::new(1.0, f32::NAN, -1.0), Vec3::new(0.0, 1.0, 1.0));
+    joint.angles = Vec3::new(0.5, 0.5, 2.0);
+    joint.clamp_to_limits();
+    assert_eq!(joint.angles, Vec3::new(0.5, 0.5, 1.0));
+}
+
+#[test]
 fn coincident_helper_joints_still_solve() {
     // A zero-length bone between two joints that both still reach the effector is fine: it is
     // how three-node shoulders are often rigged.
