@@ -364,7 +364,9 @@ pub struct SolveReport {
     /// The chain's reach, world units.
     pub reach: f32,
     /// The error before each iteration and after the last (`iterations + 1` values) when
-    /// [`SolveSettings::record_errors`] is set, else empty.
+    /// [`SolveSettings::record_errors`] is set, else empty. The last value is the error of the
+    /// pose returned, [`error`](Self::error) (when the solve ends on a step it does not keep,
+    /// the pose it returns is an earlier one).
     pub errors: Vec<f32>,
 }
 
@@ -911,6 +913,10 @@ impl Control {
                 poses.swap_saved();
             }
             error = self.best_error;
+        }
+        // The history ends at the pose returned.
+        if let Some(last) = self.errors.last_mut() {
+            *last = error;
         }
         let reached = error <= epsilon;
         SolveReport {

@@ -766,6 +766,37 @@ fn recorded_errors_describe_the_solve() {
 }
 
 #[test]
+fn recorded_errors_end_at_the_pose_returned() {
+    // A solve cut short (or stalled) on a step it does not keep returns an earlier pose: the
+    // history's last value is that pose's error, as the report's is.
+    let mut wrong_length = 0;
+    let mut state = 0x2545_f491_u32;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        (state >> 8) as f32 / (1u32 << 24) as f32 * 6.0 - 3.0
+    };
+    for case in 0..400 {
+        let mut chain = arm();
+        let target = Vec3::new(next(), next(), next());
+        let method = [Method::damped_least_squares(), Method::pseudo_inverse(), Method::selectively_damped()]
+            [case % 3];
+        let settings = SolveSettings::default()
+            .with_method(method)
+            .with_max_iterations(1 + (case as u32 % 7))
+            .with_recorded_errors(true);
+        let report = solve(&mut chain, target, &settings).expect("valid chain");
+        let last = *report.errors.last().expect("recorded");
+        assert_eq!(last.to_bits(), report.error.to_bits(), "case {case}: {report:?}");
+        let measured = chain.effector_position().distance(target);
+        assert!((measured - report.error).abs() <= 1e-4 * (1.0 + measured), "case {case}: the pose returned");
+        wrong_length += usize::from(report.errors.len() != report.iterations as usize + 1);
+    }
+    assert_eq!(wrong_length, 0, "one value per iteration plus the last");
+}
+
+#[test]
 fn limits_block_only_what_they_must() {
     // An elbow limited to [0, 2.5]: a target on the "wrong" side is reached by the shoulder
     // turning over instead.
