@@ -75,6 +75,8 @@ struct CameraSpot(Vec3, Vec3);
 
 impl Plugin for ExamplePlugin {
     fn build(&self, app: &mut App) {
+        // Read first: a bad flag stops the example before a window is opened.
+        let screenshot_path = arg("--screenshot");
         app.add_plugins(DefaultPlugins.set(WindowPlugin {
             primary_window: Some(Window {
                 title: self.title.into(),
@@ -90,7 +92,7 @@ impl Plugin for ExamplePlugin {
         if self.panel {
             app.add_plugins(IkEguiPlugin::default());
         }
-        if let Some(path) = arg("--screenshot") {
+        if let Some(path) = screenshot_path {
             // A picture left by an earlier run must not pass for this one's.
             let path = PathBuf::from(path);
             if let Err(e) = std::fs::remove_file(&path)
