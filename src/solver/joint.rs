@@ -275,11 +275,20 @@ fn sin_cos_reduced4(x: glam::Vec4, q: glam::Vec4) -> (glam::Vec4, glam::Vec4) {
 /// lost most of its fraction of a turn anyway.
 pub const WOUND: f32 = 1.0e4;
 
-/// `x` less its whole turns, computed in f64 (the same rotation); NaN for an infinite `x`.
+/// `x` less its whole turns, computed in f64 (the same rotation), in `[−π, π]`; NaN for an
+/// infinite `x`. The remainder is exact (an f64 `%`), so even 1e30 comes out within a turn.
 #[cold]
 pub(crate) fn unwind(x: f32) -> f32 {
-    let x = f64::from(x);
-    (x - (x / core::f64::consts::TAU).round() * core::f64::consts::TAU) as f32
+    use core::f64::consts::{PI, TAU};
+    let r = f64::from(x) % TAU;
+    let r = if r > PI {
+        r - TAU
+    } else if r < -PI {
+        r + TAU
+    } else {
+        r
+    };
+    r as f32
 }
 
 /// [`unwind`] of each angle beyond ±[`WOUND`].

@@ -397,7 +397,8 @@ pub enum SolveError {
         /// Index of the link.
         link: usize,
     },
-    /// A free angle has `min > max`, a NaN limit, or `min = +∞` or `max = −∞` (no angle at all).
+    /// A free angle has `min > max`, a NaN limit, or limits that leave no angle within
+    /// ±[`WOUND`](super::WOUND) radians (`min = +∞` or `max = −∞`: no angle at all).
     InvalidLimits {
         /// Index of the link.
         link: usize,
@@ -442,7 +443,10 @@ impl fmt::Display for SolveError {
                 write!(f, "joint {link} has a rest or frame quaternion that is not of unit length")
             }
             Self::InvalidLimits { link, axis } => {
-                write!(f, "joint {link} angle {axis}: limits are NaN, min > max, or leave no finite angle")
+                write!(
+                    f,
+                    "joint {link} angle {axis}: limits are NaN, min > max, or leave no angle within ±1e4 rad"
+                )
             }
             Self::InvalidStiffness { link, axis } => {
                 write!(
@@ -1088,7 +1092,10 @@ impl Solver {
             // `min <= max` is false for NaN limits too; `min = +∞` or `max = −∞` leaves no angle.
             let (min, max) = (Vec3A::from(j.min), Vec3A::from(j.max));
             let stiffness = Vec3A::from(j.stiffness);
-            let some_angle = min.cmple(max) & min.cmplt(Vec3A::INFINITY) & max.cmpgt(Vec3A::NEG_INFINITY);
+            // Limits wholly beyond ±WOUND would hold the angle where f32 has lost most of its
+            // fraction of a turn and the inner loop's sine is not accurate: not an angle either.
+            let wound = Vec3A::splat(super::joint::WOUND);
+            let some_angle = min.cmple(max) & min.cmple(wound) & max.cmpge(-wound);
             let bad_limits = free & !some_angle.bitmask();
             // A stiffness so small that its reciprocal (the angle's weight) overflows is as bad
             // as zero; an infinite one locks the angle (weight 0).

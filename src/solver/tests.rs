@@ -580,6 +580,13 @@ fn bad_limits_are_errors() {
         chain.links[1].joint.max.z = max;
         expect_error(chain, Vec3::ONE, SolveError::InvalidLimits { link: 1, axis: 2 });
     }
+    // Limits wholly beyond ±WOUND would keep the angle where f32 keeps no fraction of a turn.
+    for (min, max) in [(2.0e7, 3.0e7), (f32::NEG_INFINITY, -2.0e4)] {
+        let mut chain = arm();
+        chain.links[1].joint.min.z = min;
+        chain.links[1].joint.max.z = max;
+        expect_error(chain, Vec3::ONE, SolveError::InvalidLimits { link: 1, axis: 2 });
+    }
     // Limits of locked angles are not used and not checked.
     let mut chain = arm();
     chain.links[1].joint.min.x = 1.0;
@@ -633,6 +640,18 @@ fn wound_start_angles_are_unwound() {
         let mut reports = Vec::new();
         Solver::new().solve_batch(batched.iter_mut().zip([target]), &settings, &mut reports);
         assert_eq!(batched[0], chain, "{wound}: the batch agrees");
+    }
+    // Beyond about 1e14 no f64 reduction is exact (2π itself is rounded), but the whole turns
+    // still come off (the remainder is exact): the solve runs from an angle within a turn, and
+    // the pose it reports is the one `Joint::rotation` gives (before: a NaN forward pass, an
+    // error about the base).
+    for wound in [1.0e30_f32, -3.0e38] {
+        let mut chain = arm();
+        chain.links[0].joint.angles = Vec3::new(wound, 0.2, -wound);
+        let report = solve(&mut chain, target, &SolveSettings::default()).expect("valid");
+        assert!(report.reached, "{wound}: {report:?}");
+        assert!(chain.links[0].joint.angles.abs().max_element() < 1e3, "{wound}: unwound");
+        assert!(chain.effector_position().distance(target) <= report.epsilon * 1.01, "{wound}");
     }
 }
 
