@@ -210,6 +210,17 @@ fn pending_scene(
     core::iter::once(character).chain(children.iter_descendants(character)).find(|&e| pending.contains(e))
 }
 
+/// A by-name chain's status once it has no chain to solve: the problem, and nothing reached
+/// (as `write_back` reports a chain's problem; no system writes this status again until the
+/// chain is made).
+fn enter_problem(status: &mut IkStatus, problem: IkProblem) {
+    status.problem = Some(problem);
+    status.reached = false;
+    status.iterations = 0;
+    status.errors.clear();
+    status.full_body = false;
+}
+
 /// Turns [`IkChainByName`]s into [`IkChain`]s once their character's bones exist.
 #[expect(clippy::too_many_arguments, reason = "a system's queries")]
 pub(crate) fn resolve_chains_by_name(
@@ -262,8 +273,7 @@ pub(crate) fn resolve_chains_by_name(
             if status.problem != Some(problem) {
                 warn!("IK chain {entity}: the character {} does not exist", by_name.character);
                 reported.write(IkProblemReported { chain: entity, problem });
-                status.problem = Some(problem);
-                status.full_body = false;
+                enter_problem(&mut status, problem);
                 // A chain made earlier would go on driving (or reporting) bones of the old
                 // character: the status says the character is missing until it exists again.
                 commands.entity(entity).remove::<IkChain>();
@@ -303,8 +313,7 @@ pub(crate) fn resolve_chains_by_name(
                                 by_name.character
                             );
                             reported.write(IkProblemReported { chain: entity, problem });
-                            status.problem = Some(problem);
-                            status.full_body = false;
+                            enter_problem(&mut status, problem);
                             // A chain made for a model the failed one replaced would report
                             // its missing bones instead.
                             commands.entity(entity).remove::<IkChain>();
@@ -324,8 +333,7 @@ pub(crate) fn resolve_chains_by_name(
                 if status.problem != Some(problem) {
                     warn!("IK chain {entity}: character {} has no bone named {name:?}", by_name.character);
                     reported.write(IkProblemReported { chain: entity, problem });
-                    status.problem = Some(problem);
-                    status.full_body = false;
+                    enter_problem(&mut status, problem);
                     commands.entity(entity).remove::<IkChain>();
                 }
             }

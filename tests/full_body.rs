@@ -488,6 +488,14 @@ fn bad_input_is_an_error_value() {
         matches!(solver.solve(&mut bad, &p, &settings), Err(BodyError::InvalidLimits { .. })),
         "limits that leave no finite angle"
     );
+    // Limits wholly beyond ±WOUND leave no angle f32 can step, as in the chain solver.
+    let mut bad = skeleton.clone();
+    bad.joints_mut()[hand - 1].min.y = 2.0e7;
+    bad.joints_mut()[hand - 1].max.y = 3.0e7;
+    assert!(
+        matches!(solver.solve(&mut bad, &p, &settings), Err(BodyError::InvalidLimits { .. })),
+        "limits beyond WOUND"
+    );
     let mut bad = skeleton.clone();
     bad.joints_mut()[hand].translation.x = f32::INFINITY;
     assert!(matches!(solver.solve(&mut bad, &p, &settings), Err(BodyError::NonFiniteJoint { .. })), "inf");

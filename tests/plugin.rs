@@ -1214,6 +1214,10 @@ fn a_chain_by_name_follows_its_character_going_and_coming_back() {
                 "{leave}, frame {frame}"
             );
             assert_eq!(made(&app), None, "{leave}: the chain made for the character is removed");
+            assert!(
+                !status.reached && status.iterations == 0 && status.errors.is_empty(),
+                "{leave}: {status:?}"
+            );
             assert!(all_transforms_finite(app.world_mut()));
         }
         assert_eq!(reports, 1, "{leave}: one report, not one per frame");

@@ -506,8 +506,8 @@ pub enum BodyError {
         /// The joint index, `None` for the placement.
         joint: Option<usize>,
     },
-    /// A free angle of a movable joint has `min > max`, a NaN limit, or `min = +∞` or
-    /// `max = −∞` (no angle at all).
+    /// A free angle of a movable joint has `min > max`, a NaN limit, or limits that leave no
+    /// angle within ±[`WOUND`](super::WOUND) radians (`min = +∞` or `max = −∞`: none at all).
     InvalidLimits {
         /// The joint index.
         joint: usize,
@@ -550,7 +550,7 @@ impl fmt::Display for BodyError {
             Self::InvalidLimits { joint, axis } => {
                 write!(
                     f,
-                    "joint {joint} angle {axis} has min > max, NaN limits, or limits that leave no finite angle"
+                    "joint {joint} angle {axis} has min > max, NaN limits, or limits that leave no finite angle (or none within ±1e4 rad)"
                 )
             }
             Self::InvalidStiffness { joint, axis } => {
@@ -1076,8 +1076,10 @@ impl BodySolver {
                     continue;
                 }
                 let (lo, hi) = (joint.min[axis], joint.max[axis]);
-                // NaN fails every comparison; `min = +∞` or `max = −∞` leaves no angle.
-                if !(lo <= hi && lo < f32::INFINITY && hi > f32::NEG_INFINITY) {
+                // NaN fails every comparison; `min = +∞` or `max = −∞` leaves no angle, and
+                // limits wholly beyond ±WOUND none that f32 can step (as in the chain solver).
+                let wound = super::joint::WOUND;
+                if !(lo <= hi && lo <= wound && hi >= -wound) {
                     return Err(BodyError::InvalidLimits { joint: i, axis });
                 }
                 let s = joint.stiffness[axis];

@@ -146,11 +146,21 @@ impl Chain {
     }
 
     /// The reach: how far the effector can get from the pivot of the first joint that has a
-    /// free angle (the sum of the world lengths of the links after it, plus the effector
-    /// offset). Zero when no joint is free.
+    /// free angle that can move (not locked by an infinite stiffness): the sum of the world
+    /// lengths of the links after it, plus the effector offset. Zero when no joint is free. It
+    /// is the reach a solve reports and scales its defaults by.
     #[must_use]
     pub fn reach(&self) -> f32 {
-        self.kinematics().reach(self, &mut Vec::new()).0
+        // The unknowns a solve takes: the free angles with a finite stiffness.
+        let mut kin = Kinematics::default();
+        let movable = |_, link: &Link| {
+            let j = &link.joint;
+            let finite = Vec3A::from(j.stiffness).cmplt(Vec3A::INFINITY).bitmask() as u8;
+            Ok::<_, core::convert::Infallible>(Dof::from_bits(j.dof.bits() & finite))
+        };
+        let Ok(()) = kin.prepare(self, false, movable);
+        kin.forward();
+        kin.reach(self, &mut Vec::new()).0
     }
 
     /// Kinematics of the current pose, with every free angle as an unknown.
@@ -795,9 +805,10 @@ impl Kinematics {
         (self.end.matrix3 * self.effector_local).length()
     }
 
-    /// Reach: the length of the chain between the first free joint's pivot and the effector.
+    /// Reach: the length of the chain between the pivot of the first joint with an unknown and
+    /// the effector.
     ///
-    /// Returns `(reach, index of the first link with a free angle)`. `below` receives, for each
+    /// Returns `(reach, index of the first link with an unknown)`. `below` receives, for each
     /// frame `f` in `0..=links.len()`, the length of the chain from the origin of frame `f` to the
     /// effector; [`pivot_frame`] says which frame a link's pivot is.
     pub fn reach(&self, chain: &Chain, below: &mut Vec<f32>) -> (f32, Option<usize>) {

@@ -208,7 +208,8 @@ const C2: f32 = 2.443_315_7e-5;
 /// trigonometry the largest single cost of an iteration with `f32::sin_cos`.
 ///
 /// An angle beyond ±[`WOUND`] has its whole turns taken off first (in f64), so any finite angle
-/// gives a sine and cosine as exact as its f32 value allows.
+/// gives a finite sine and cosine, within 1e-7 of the exact ones up to 1e9 rad (beyond about
+/// 1e16 f64's rounded 2π makes them meaningless; see `unwind`).
 #[inline]
 #[must_use]
 pub fn fast_sin_cos(x: f32) -> (f32, f32) {
@@ -275,8 +276,11 @@ fn sin_cos_reduced4(x: glam::Vec4, q: glam::Vec4) -> (glam::Vec4, glam::Vec4) {
 /// lost most of its fraction of a turn anyway.
 pub const WOUND: f32 = 1.0e4;
 
-/// `x` less its whole turns, computed in f64 (the same rotation), in `[−π, π]`; NaN for an
-/// infinite `x`. The remainder is exact (an f64 `%`), so even 1e30 comes out within a turn.
+/// `x` less its whole turns, computed in f64, within a turn of zero (`[−π, π]` before the
+/// rounding to f32); NaN for an infinite `x`. The remainder by f64's 2π is exact (an f64 `%`),
+/// so any finite `x` comes out within a turn; as a rotation it is `x`'s to about `|x|·4e-17`
+/// rad (f64's 2π is off by 2.4e-16): within 1e-7 up to 1e9, but meaningless by 1e16, where an
+/// f32 angle keeps no fraction of a turn anyway.
 #[cold]
 pub(crate) fn unwind(x: f32) -> f32 {
     use core::f64::consts::{PI, TAU};

@@ -513,6 +513,7 @@ fn a_free_angle_locked_by_stiffness_is_not_part_of_the_reach() {
         .with_joint(Joint::fixed(Vec3::X));
     let report = solve(&mut chain, Vec3::new(10.6, 0.8, 0.0), &SolveSettings::default()).expect("valid");
     assert_eq!(report.reach, 1.0, "{report:?}");
+    assert!((chain.reach() - 1.0).abs() < 1e-6, "Chain::reach says the same: {}", chain.reach());
     assert!(report.reached && report.error <= 1e-3, "{report:?}");
     // The batch takes the same reach.
     let mut chains = vec![chain.clone(); 5];
