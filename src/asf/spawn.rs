@@ -279,6 +279,10 @@ pub(crate) fn play_amc(
     mut out_of_range: Local<bevy::ecs::entity::EntityHashSet>,
 ) {
     let Some(time) = time else { return };
+    // A skeleton gone (or no longer playing) is forgotten: back, it is warned about again.
+    if !out_of_range.is_empty() {
+        out_of_range.retain(|&root| players.contains(root));
+    }
     for (root, mut playback, skeleton_root) in &mut players {
         playback.advance(time.delta_secs());
         let frames = playback.motion.frames();
