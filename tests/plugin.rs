@@ -1233,41 +1233,35 @@ fn a_chain_by_name_follows_its_character_going_and_coming_back() {
     }
 }
 
+/// A hips-to-right-hand chain, next to a good chain, whose target or hips `spoil` gives a bad
+/// setting: reported as an invalid setting that names `what`.
+fn expect_invalid_setting(what: &str, spoil: impl FnOnce(&mut World, Entity, Entity)) {
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (hips, _, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    spoil(app.world_mut(), hips, target);
+    let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
+    expect_problem(
+        app,
+        bad,
+        good,
+        good_target,
+        &[],
+        |p| matches!(p, IkProblem::InvalidSettings(said) if said.contains(what)),
+    );
+}
+
 #[test]
 fn bad_orientation_and_return_weights_are_reported() {
     // A NaN or negative `IkTarget::rotation_weight`, or `IkRootMotion::return_weight`, is an
     // invalid setting, not a silent 0 (a position-only solve, a root that never goes home).
     for weight in [f32::NAN, -1.0, f32::INFINITY] {
-        let mut app = test_app();
-        let (good, good_target) = good_chain(&mut app);
-        let (hips, _, right) = body(app.world_mut());
-        let target = app
-            .world_mut()
-            .spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::POSITION.with_rotation_weight(weight)))
-            .id();
-        let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
-        expect_problem(
-            app,
-            bad,
-            good,
-            good_target,
-            &[],
-            |p| matches!(p, IkProblem::InvalidSettings(what) if what.contains("rotation_weight")),
-        );
-
-        let mut app = test_app();
-        let (good, good_target) = good_chain(&mut app);
-        let (hips, _, right) = body(app.world_mut());
-        app.world_mut().entity_mut(hips).insert(IkRootMotion::default().with_return_weight(weight));
-        let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
-        let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
-        expect_problem(
-            app,
-            bad,
-            good,
-            good_target,
-            &[],
-            |p| matches!(p, IkProblem::InvalidSettings(what) if what.contains("return_weight")),
-        );
+        expect_invalid_setting("rotation_weight", |world, _, target| {
+            world.entity_mut(target).insert(IkTarget::POSITION.with_rotation_weight(weight));
+        });
+        expect_invalid_setting("return_weight", |world, hips, _| {
+            world.entity_mut(hips).insert(IkRootMotion::default().with_return_weight(weight));
+        });
     }
 }

@@ -129,7 +129,7 @@ impl Chain {
     /// radian). Allocates; the solver uses the same code on its own buffers.
     #[must_use]
     pub fn jacobian(&self) -> Vec<Vec3> {
-        let kin = self.kinematics();
+        let kin = self.kinematics(false);
         (0..kin.dof_count()).map(|k| Vec3::from(kin.column(k))).collect()
     }
 
@@ -139,7 +139,7 @@ impl Chain {
     /// is the effector's distance from the last frame's origin.
     #[must_use]
     pub fn link_lengths(&self) -> Vec<f32> {
-        let kin = self.kinematics();
+        let kin = self.kinematics(false);
         let mut out: Vec<f32> = (0..self.links.len()).map(|i| kin.link_length(i)).collect();
         out.push(kin.effector_offset_length());
         out
@@ -151,23 +151,20 @@ impl Chain {
     /// is the reach a solve reports and scales its defaults by.
     #[must_use]
     pub fn reach(&self) -> f32 {
-        // The unknowns a solve takes: the free angles with a finite stiffness.
-        let mut kin = Kinematics::default();
-        let movable = |_, link: &Link| {
-            let j = &link.joint;
-            let finite = Vec3A::from(j.stiffness).cmplt(Vec3A::INFINITY).bitmask() as u8;
-            Ok::<_, core::convert::Infallible>(Dof::from_bits(j.dof.bits() & finite))
-        };
-        let Ok(()) = kin.prepare(self, false, movable);
-        kin.forward();
-        kin.reach(self, &mut Vec::new()).0
+        self.kinematics(true).reach(self, &mut Vec::new()).0
     }
 
-    /// Kinematics of the current pose, with every free angle as an unknown.
-    fn kinematics(&self) -> Kinematics {
+    /// Kinematics of the current pose, with every free angle as an unknown, or with
+    /// `movable_only` those a solve takes (a finite stiffness).
+    fn kinematics(&self, movable_only: bool) -> Kinematics {
         let mut kin = Kinematics::default();
-        let all_free = |_, link: &Link| Ok::<_, core::convert::Infallible>(link.joint.dof);
-        let Ok(()) = kin.prepare(self, false, all_free);
+        let unknowns = |_, link: &Link| {
+            let j = &link.joint;
+            let finite = Vec3A::from(j.stiffness).cmplt(Vec3A::INFINITY).bitmask() as u8;
+            let mask = if movable_only { finite } else { 0b111 };
+            Ok::<_, core::convert::Infallible>(Dof::from_bits(j.dof.bits() & mask))
+        };
+        let Ok(()) = kin.prepare(self, false, unknowns);
         kin.forward();
         kin
     }
