@@ -523,6 +523,38 @@ fn bone_rotations_are_normalised_and_zero_ones_reported() {
     expect_bad_shoulder(Bone::new(Dof::XYZ).with_frame(Quat::from_xyzw(0.0, 0.0, 0.0, 0.0)));
 }
 
+#[test]
+fn rigid_joint_rotations_are_normalised() {
+    // A joint without `Bone` on the path (say a twist helper) whose rotation has drifted from
+    // unit length, as blended animation leaves it: the solver is given the rotation it stands
+    // for (it refuses non-unit rotations) and the chain solves, without a problem.
+    let mut app = test_app();
+    let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
+    let elbow = app.world().get::<ChildOf>(hand).expect("hand").parent();
+    let drifted = Quat::from_rotation_y(0.4) * 1.001;
+    let helper = app
+        .world_mut()
+        .spawn((Transform::from_xyz(0.15, 0.0, 0.0).with_rotation(drifted), ChildOf(elbow)))
+        .id();
+    app.world_mut().entity_mut(hand).insert((Transform::from_xyz(0.15, 0.0, 0.0), ChildOf(helper)));
+    let at = Vec3::new(0.3, 1.7, 0.2);
+    let target = app.world_mut().spawn((Transform::from_translation(at), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4)).id();
+    for frame in 0..3 {
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status");
+        assert!(status.reached && status.problem.is_none(), "frame {frame}: {status:?}");
+        assert_eq!(app.world().get::<Transform>(helper).expect("helper").rotation, drifted, "left as it is");
+        // Bevy turns the hand by the drifted rotation as it is (0.2% longer): within 3e-4.
+        let reached = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
+        assert!(
+            reached.distance(at) < 1e-3,
+            "frame {frame}: the hand {} from the target",
+            reached.distance(at)
+        );
+    }
+}
+
 /// An arm whose shoulder gets `bone` (a zero rest or frame) next to a good chain: the arm's
 /// chain reports the shoulder's rotation, as [`expect_problem`] checks.
 fn expect_bad_shoulder(bone: Bone) {

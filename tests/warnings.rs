@@ -1,0 +1,159 @@
+//! The plugin logs each problem once, not once per frame: warnings captured by a global
+//! `tracing` subscriber while headless apps run.
+//!
+//! One test function runs every case in turn, so that no other test of this binary logs into
+//! the capture while a case counts its warnings.
+
+mod common;
+
+use std::sync::{Mutex, Once};
+
+use bevy::log::tracing::field::{Field, Visit};
+use bevy::log::tracing::{self, Event, Level, Subscriber};
+use bevy::log::tracing_subscriber::layer::{Context, SubscriberExt};
+use bevy::log::tracing_subscriber::{Layer, registry};
+use bevy::prelude::*;
+use bevy_jacobian_ik::prelude::*;
+use common::*;
+
+/// Every warning (or error) logged since the last [`take_warnings`].
+static WARNINGS: Mutex<Vec<String>> = Mutex::new(Vec::new());
+
+/// Records the message of every event at `WARN` or above into [`WARNINGS`].
+struct Capture;
+
+impl<S: Subscriber> Layer<S> for Capture {
+    fn on_event(&self, event: &Event<'_>, _: Context<'_, S>) {
+        // (More verbose levels compare greater: ERROR < WARN < INFO.)
+        if *event.metadata().level() > Level::WARN {
+            return;
+        }
+        struct Message(String);
+        impl Visit for Message {
+            fn record_debug(&mut self, field: &Field, value: &dyn core::fmt::Debug) {
+                if field.name() == "message" {
+                    self.0 = format!("{value:?}");
+                }
+            }
+        }
+        let mut message = Message(String::new());
+        event.record(&mut message);
+        WARNINGS.lock().unwrap_or_else(std::sync::PoisonError::into_inner).push(message.0);
+    }
+}
+
+/// Installs the capture as the global subscriber (systems log from the task pool's threads).
+fn capture_warnings() {
+    static INSTALL: Once = Once::new();
+    INSTALL.call_once(|| {
+        tracing::subscriber::set_global_default(registry().with(Capture))
+            .expect("no other global subscriber");
+    });
+    take_warnings();
+}
+
+/// The warnings logged since the last call that contain `what`.
+fn take_warnings_about(what: &str) -> Vec<String> {
+    take_warnings().into_iter().filter(|w| w.contains(what)).collect()
+}
+
+fn take_warnings() -> Vec<String> {
+    core::mem::take(&mut *WARNINGS.lock().unwrap_or_else(std::sync::PoisonError::into_inner))
+}
+
+/// hips → chest → {left, right} shoulder → hand. Returns (hips, left hand, right hand).
+fn body(world: &mut World) -> (Entity, Entity, Entity) {
+    let hips = world.spawn((Transform::from_xyz(0.0, 1.0, 0.0), Bone::new(Dof::XYZ))).id();
+    let chest = world.spawn((Transform::from_xyz(0.0, 0.4, 0.0), Bone::new(Dof::XYZ), ChildOf(hips))).id();
+    let mut hands = [Entity::PLACEHOLDER; 2];
+    for (side, hand) in [-1.0f32, 1.0].into_iter().zip(&mut hands) {
+        let shoulder = world
+            .spawn((Transform::from_xyz(0.2 * side, 0.1, 0.0), Bone::new(Dof::XYZ), ChildOf(chest)))
+            .id();
+        let elbow = world
+            .spawn((Transform::from_xyz(0.3 * side, 0.0, 0.0), Bone::new(Dof::XYZ), ChildOf(shoulder)))
+            .id();
+        *hand = world.spawn((Transform::from_xyz(0.28 * side, 0.0, 0.0), ChildOf(elbow))).id();
+    }
+    (hips, hands[0], hands[1])
+}
+
+#[test]
+fn each_problem_is_warned_about_once() {
+    capture_warnings();
+    a_failing_pin_is_warned_about_once_across_regrouping();
+    a_chain_problem_is_warned_about_once_per_occurrence();
+    a_chain_by_name_with_an_unknown_bone_is_warned_about_once();
+}
+
+/// A pin that cannot be read (a NaN in its `Transform`) is ignored with one warning, however
+/// often the grouping of the skeletons is made again; fixed and broken again, it is warned
+/// about again.
+fn a_failing_pin_is_warned_about_once_across_regrouping() {
+    let mut app = test_app();
+    let (hips, left, right) = body(app.world_mut());
+    let pin = app.world_mut().spawn((IkPin, Transform::from_xyz(f32::NAN, 0.0, 0.0), ChildOf(left))).id();
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
+    let frames = |app: &mut App, count: usize| {
+        for _ in 0..count {
+            // A new bone below the hips every frame: the grouping is made again.
+            app.world_mut().spawn((Transform::from_xyz(0.0, -0.1, 0.0), ChildOf(hips)));
+            app.update();
+            let status = app.world().get::<IkStatus>(chain).expect("status");
+            assert!(
+                status.problem.is_none() && status.reached,
+                "the chain solves without the pin: {status:?}"
+            );
+        }
+        take_warnings_about("IK pin")
+    };
+    let warned = frames(&mut app, 6);
+    assert_eq!(warned.len(), 1, "one warning over six regrouped frames: {warned:?}");
+    assert!(warned[0].contains(&pin.to_string()), "names the pin: {warned:?}");
+    app.world_mut().get_mut::<Transform>(pin).expect("pin").translation = Vec3::new(0.05, 0.0, 0.0);
+    let warned = frames(&mut app, 3);
+    assert!(warned.is_empty(), "a pin that can be read is not warned about: {warned:?}");
+    app.world_mut().get_mut::<Transform>(pin).expect("pin").translation.y = f32::INFINITY;
+    let warned = frames(&mut app, 4);
+    assert_eq!(warned.len(), 1, "broken again: warned again, once: {warned:?}");
+}
+
+/// A chain's problem is warned about when it appears, not every frame it lasts; once solved
+/// again, the same problem is a new occurrence.
+fn a_chain_problem_is_warned_about_once_per_occurrence() {
+    let mut app = test_app();
+    let (_, left, right) = body(app.world_mut());
+    let target = app.world_mut().spawn((Transform::from_xyz(f32::NAN, 1.4, 0.3), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(left, right, target)).id();
+    let frames = |app: &mut App, count: usize| {
+        for _ in 0..count {
+            app.update();
+        }
+        take_warnings_about("IK chain")
+    };
+    let warned = frames(&mut app, 5);
+    assert_eq!(warned.len(), 1, "one warning over five frames: {warned:?}");
+    assert!(warned[0].contains(&chain.to_string()), "names the chain: {warned:?}");
+    app.world_mut().get_mut::<Transform>(target).expect("target").translation = Vec3::new(0.3, 1.2, 0.3);
+    assert!(frames(&mut app, 2).is_empty(), "no warning while it solves");
+    assert!(app.world().get::<IkStatus>(chain).expect("status").problem.is_none());
+    app.world_mut().get_mut::<Transform>(target).expect("target").translation.z = f32::NEG_INFINITY;
+    let warned = frames(&mut app, 4);
+    assert_eq!(warned.len(), 1, "the problem again: warned again, once: {warned:?}");
+}
+
+/// A chain by name whose end bone the character does not have is warned about once while it
+/// waits for one.
+fn a_chain_by_name_with_an_unknown_bone_is_warned_about_once() {
+    let mut app = test_app();
+    let (hips, _, _) = body(app.world_mut());
+    app.world_mut().entity_mut(hips).insert(Name::new("hips"));
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    app.world_mut().spawn(IkChainByName::new(hips, "hips", "no such hand", target));
+    for _ in 0..5 {
+        app.update();
+    }
+    let warned = take_warnings_about("no such hand");
+    assert_eq!(warned.len(), 1, "one warning over five frames: {warned:?}");
+}
