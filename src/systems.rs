@@ -1007,6 +1007,7 @@ fn body_problem(error: BodyError, entities: &[Entity]) -> IkProblem {
         }
         BodyError::TooDeep { .. } => IkProblem::HierarchyTooDeep,
         BodyError::NonFiniteJoint { joint } => IkProblem::NonFiniteTransform { entity: entity(joint) },
+        BodyError::NonUnitRotation { joint } => IkProblem::InvalidRotation { bone: entity(joint) },
         BodyError::NonFinitePlacement | BodyError::InvalidRootHome => {
             IkProblem::NonFiniteTransform { entity: entity(0) }
         }

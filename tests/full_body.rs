@@ -427,6 +427,10 @@ fn a_pinned_hand_stays_while_the_other_reaches() {
     let after = skeleton.world_transform(left);
     let moved = after.translation.distance(before.translation);
     assert!(moved < 1e-5 * report.reach, "left hand moved {moved}");
+    // A pin holds the orientation too (within the primary angle tolerance, a tenth of the
+    // default quarter degree).
+    let turned = rotation(&skeleton, left).angle_between(before.to_scale_rotation_translation().1);
+    assert!(turned < 0.1 * BodySettings::DEFAULT_ANGLE_EPSILON, "left hand turned {turned} rad");
     assert!(skeleton.placement != Affine3A::IDENTITY, "the body moved about the pinned hand");
 }
 
@@ -474,6 +478,41 @@ fn bad_input_is_an_error_value() {
         );
     }
     p.goals[0] = Goal::position(hand, Vec3::ONE);
+    // Each bad skeleton below is left as it was, bit for bit.
+    let check = |solver: &mut BodySolver, mut bad: Skeleton, expected: BodyError, what: &str| {
+        let before = bad.clone();
+        assert_eq!(solver.solve(&mut bad, &p, &settings).err(), Some(expected), "{what}");
+        // (Compared as printed: a NaN placement is not equal to itself.)
+        assert!(format!("{bad:?}") == format!("{before:?}"), "{what}: the skeleton changed");
+    };
+    let mut bad = skeleton.clone();
+    bad.joints_mut()[hand - 1].rest = Quat::from_rotation_y(0.3) * 1.01;
+    check(&mut solver, bad, BodyError::NonUnitRotation { joint: hand - 1 }, "a non-unit rest");
+    let mut bad = skeleton.clone();
+    bad.joints_mut()[hand - 2].frame = Quat::from_xyzw(0.0, 0.0, 0.0, 0.0);
+    check(&mut solver, bad, BodyError::NonUnitRotation { joint: hand - 2 }, "a zero axis frame");
+    let mut bad = skeleton.clone();
+    bad.joints_mut()[hand - 1].stiffness.y = 0.0;
+    check(&mut solver, bad, BodyError::InvalidStiffness { joint: hand - 1, axis: 1 }, "zero stiffness");
+    let mut bad = skeleton.clone();
+    bad.placement.translation.x = f32::NAN;
+    check(&mut solver, bad, BodyError::NonFinitePlacement, "a NaN placement");
+    for (k, bad_settings) in [
+        BodySettings { step: f32::NAN, ..settings },
+        BodySettings { lambda: -1.0, ..settings },
+        BodySettings { rest_weight: f32::INFINITY, ..settings },
+        BodySettings { root_return: -0.5, ..settings },
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mut copy = skeleton.clone();
+        assert!(
+            matches!(solver.solve(&mut copy, &p, &bad_settings), Err(BodyError::InvalidSettings(_))),
+            "bad settings {k}"
+        );
+        assert_eq!(copy, skeleton, "bad settings {k}: the skeleton changed");
+    }
     let mut bad = skeleton.clone();
     bad.joints_mut()[hand - 1].min.y = 1.0;
     bad.joints_mut()[hand - 1].max.y = -1.0;
@@ -670,6 +709,36 @@ fn a_floating_root_goes_home_in_the_freedom_the_goals_leave() {
     assert!(*offsets.last().expect("ten") < 5e-3, "the root got home: {offsets:?}");
     assert!(turn.angle_between(Quat::IDENTITY) < 0.01, "and turned back");
     assert!(within_limits(&skeleton), "limits hold");
+}
+
+#[test]
+fn gains_above_one_act_as_one() {
+    // A floating root 0.35 m from home held by nothing but an orientation goal (rotation rows
+    // leave its translation free), the way home at a gain of 3: a gain above 2 would swing the
+    // root ever further from home (0.35·1.97³² ≈ 1e9 m after the settle iterations); taken as
+    // 1 it goes home. A rest pull of 3 likewise brings the free angles back to rest.
+    let (mut skeleton, index) = humanoid();
+    let (spine, hand) = (index("Spine"), index("RightHand"));
+    let home = skeleton.placement;
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, spine, hand).expect("connected");
+    problem.floating_root = true;
+    problem.root_home = Some(home);
+    problem.goals.push(Goal::orientation(hand, rotation(&skeleton, hand)));
+    skeleton.placement = Affine3A::from_translation(Vec3::new(0.25, 0.0, 0.245)) * home;
+    let settings = BodySettings { root_return: 3.0, rest_weight: 3.0, ..BodySettings::default() };
+    let mut solver = BodySolver::new();
+    for joint in skeleton.joints_mut() {
+        joint.angles = joint.angles.max(joint.min * 0.3).min(joint.max * 0.3);
+    }
+    for _ in 0..3 {
+        let report = solver.solve(&mut skeleton, &problem, &settings).expect("valid");
+        assert!(report.reached, "{report:?}");
+    }
+    let off = skeleton.placement.translation.distance(home.translation);
+    assert!(off < 5e-3, "the root went home: {off} m away");
+    let largest = skeleton.joints().iter().map(|j| j.angles.abs().max_element()).fold(0.0, f32::max);
+    assert!(largest < 0.05, "the angles went back to rest: largest {largest} rad");
 }
 
 #[test]

@@ -350,8 +350,12 @@ pub struct BodySettings {
     pub max_error_step: f32,
     /// Gain of the pull towards the rest pose, in the null space of everything else. A step
     /// taken while a secondary goal is unmet that grows the error with the damping at its
-    /// largest (weighted error above 1.01 × the accepted one, not every goal met) is undone and
-    /// this pull (and the root's way home) cut to a quarter, until a restart.
+    /// largest (a merit, the sum of the goals' squared errors over their tolerances, primary
+    /// goals ×10, above
+    /// 1.01 × the accepted one plus half a tolerance squared, not every goal met) is undone and
+    /// this pull (and the root's way home) cut to a quarter, until a restart. Above 1 it acts
+    /// as 1 (each step then aims at the whole way back to rest; a larger gain would overshoot
+    /// it).
     pub rest_weight: f32,
     /// Most iterations the null-space pulls (rest pose, poles, the root's way home) go on once
     /// every goal is met, counted from the first such pose of an attempt (as
@@ -363,7 +367,8 @@ pub struct BodySettings {
     /// the root aims to close this fraction of its way home, as a task below every goal (the
     /// joints move to keep the goals while the root goes). Settled when its motion over the
     /// gain is below 3e-3 of the reach (it then no longer keeps a solve going), near home or
-    /// where the goals hold it.
+    /// where the goals hold it. Above 1 it acts as 1 (the whole way home in one step; a larger
+    /// gain would overshoot home and, beyond 2, swing ever further from it).
     pub root_return: f32,
     /// Whether joint limits are enforced.
     pub use_limits: bool,
@@ -416,7 +421,8 @@ pub struct GoalReport {
     /// Distance of the effector from its target, world units (0 for an orientation-only goal;
     /// for a look-at, the distance of the aimed ray's point at the target's range).
     pub error: f32,
-    /// Orientation or aim error, radians (0 when the goal has neither).
+    /// Orientation or aim error, radians (a look-at with an orientation: the larger of the
+    /// two; 0 when the goal has neither).
     pub angle_error: f32,
 }
 
@@ -498,6 +504,12 @@ pub enum BodyError {
         /// The joint index.
         joint: usize,
     },
+    /// A joint's rest rotation or axis frame is not a unit quaternion (its squared length off
+    /// 1 by more than 1e-4): normalise it first.
+    NonUnitRotation {
+        /// The joint index.
+        joint: usize,
+    },
     /// The skeleton's placement is not finite.
     NonFinitePlacement,
     /// A joint's scale (or the placement's, `None`) has a zero: the frames below it collapse
@@ -544,6 +556,9 @@ impl fmt::Display for BodyError {
                 write!(f, "joint {joint} is too deep in the hierarchy (or in a cycle)")
             }
             Self::NonFiniteJoint { joint } => write!(f, "joint {joint} has a NaN or infinite transform"),
+            Self::NonUnitRotation { joint } => {
+                write!(f, "joint {joint} has a rest rotation or axis frame that is not a unit quaternion")
+            }
             Self::NonFinitePlacement => write!(f, "the skeleton's placement is NaN or infinite"),
             Self::SingularScale { joint: Some(joint) } => write!(f, "joint {joint} has a zero scale"),
             Self::SingularScale { joint: None } => write!(f, "the skeleton's placement has a zero scale"),
@@ -666,6 +681,45 @@ pub struct BodySolver {
     similar: bool,
     /// The problem being solved, relative to the placement's origin.
     local: BodyProblem,
+}
+
+/// What [`BodySolver::jacobian_for_test`] returns: each unknown as `(joint, axis)` (axis as in
+/// [`Unknown::axis`]), each block as `(goal or pole index, kind)` (0 position, 1 aim,
+/// 2 orientation, 3 pole), the rows (three per block, one entry per unknown, row scales
+/// included) and the reach.
+#[cfg(test)]
+pub(crate) type TestJacobian = (Vec<(usize, u8)>, Vec<(usize, u8)>, Vec<f64>, f32);
+
+#[cfg(test)]
+impl BodySolver {
+    /// The Jacobian a solve's first iteration builds for `problem` at the skeleton's pose
+    /// (which must lie within the limits: `prepare` would clamp it). The placement's
+    /// translation must be zero (the solve works relative to it).
+    pub(crate) fn jacobian_for_test(
+        &mut self,
+        skeleton: &mut Skeleton,
+        problem: &BodyProblem,
+        settings: &BodySettings,
+    ) -> Result<TestJacobian, BodyError> {
+        assert_eq!(skeleton.placement.translation, Vec3A::ZERO, "a placement at the origin");
+        validate(settings)?;
+        self.prepare(skeleton, problem, settings)?;
+        let reach = self.reach(skeleton, problem);
+        let tolerances = Tolerances::new(settings, reach);
+        self.rows(skeleton, problem, reach, &tolerances, settings);
+        let unknowns = self.unknowns.iter().map(|u| (u.joint as usize, u.axis)).collect();
+        let blocks = self
+            .blocks
+            .iter()
+            .map(|b| match b.kind {
+                BlockKind::Position(g) => (g, 0),
+                BlockKind::Aim(g) => (g, 1),
+                BlockKind::Orientation(g) => (g, 2),
+                BlockKind::Pole(i) => (i, 3),
+            })
+            .collect();
+        Ok((unknowns, blocks, self.jac[..3 * self.blocks.len() * self.unknowns.len()].to_vec(), reach))
+    }
 }
 
 /// The linear map of a joint's axis frame (its parent's world frame) when it is not a
@@ -1033,6 +1087,12 @@ impl BodySolver {
             if j.scale.cmpeq(Vec3::ZERO).any() {
                 return Err(BodyError::SingularScale { joint: Some(i) });
             }
+            // As the chain solver asks: a zero rest would hold the joint still whatever its
+            // angles, a scaled one shear the frames below.
+            let unit = |q: Quat| (q.length_squared() - 1.0).abs() <= 1e-4;
+            if !(unit(j.rest) && unit(j.frame)) {
+                return Err(BodyError::NonUnitRotation { joint: i });
+            }
         }
         for (i, g) in problem.goals.iter().enumerate() {
             if g.joint >= len {
@@ -1358,7 +1418,7 @@ impl BodySolver {
                     let angle = dir.cross(to_target).length().atan2(dir.dot(to_target));
                     let report = &mut self.goal_reports[g];
                     report.error = p.distance(Vec3A::from(goal.position));
-                    report.angle_error = angle;
+                    report.angle_error = report.angle_error.max(angle);
                     report.reached &= angle <= angle_epsilon;
                     let relative = f64::from(angle) / f64::from(angle_epsilon.max(f32::MIN_POSITIVE));
                     cost += goal_cost(block.level, relative);
@@ -1386,7 +1446,7 @@ impl BodySolver {
                     let sin_half = v.length();
                     let angle = 2.0 * sin_half.atan2(q.w);
                     let report = &mut self.goal_reports[g];
-                    report.angle_error = angle;
+                    report.angle_error = report.angle_error.max(angle);
                     report.reached &= angle <= angle_epsilon;
                     let relative = f64::from(angle) / f64::from(angle_epsilon.max(f32::MIN_POSITIVE));
                     cost += goal_cost(block.level, relative);
@@ -1576,7 +1636,8 @@ impl BodySolver {
         if let Some(pull) = pulls.filter(|_| settings.rest_weight > 0.0 || home.is_some()) {
             // Both pulls live in the null space of every row, which needs K⁻¹ (factored above).
             let factored = factored == rows;
-            let beta = f64::from(settings.rest_weight) * pull;
+            // (A gain above 1 overshoots, above 2 swings ever further: it acts as 1.)
+            let beta = f64::from(settings.rest_weight.min(1.0)) * pull;
             // The root motion the rest pull brings with it (its projection keeps the goals by
             // moving the root too), which the way home then takes into account.
             let mut rest_root = [0.0f64; 6];
@@ -1603,7 +1664,7 @@ impl BodySolver {
             if let Some(h) = home {
                 // The root's way home: translation in units of the reach, rotation as a vector
                 // about the root pivot, both scaled by the return gain.
-                let gain = settings.root_return * pull as f32;
+                let gain = settings.root_return.min(1.0) * pull as f32;
                 let current = skeleton.placement;
                 let pivot = self.world.first().map_or(Vec3A::ZERO, |w| w.translation);
                 // Where the pivot would be at home, and the turn from now to home.

@@ -202,6 +202,36 @@ impl Skeleton {
         self.parents.get(i).copied().flatten()
     }
 
+    /// Whether the pinned path from `end` up to the lowest common ancestor and down to `start`
+    /// (the ancestor itself left out) has a joint with a free angle; false when the two have no
+    /// common ancestor.
+    fn pinned_path_moves(&self, start: usize, end: usize) -> bool {
+        let mut free = false;
+        let mut at = Some(end);
+        let mut common = None;
+        for _ in 0..=self.joints.len() {
+            let Some(i) = at else { break };
+            if self.is_ancestor_or_self(i, start) {
+                common = Some(i);
+                break;
+            }
+            free |= !self.joints[i].dof.is_none();
+            at = self.parent(i);
+        }
+        let Some(common) = common else { return false };
+        let mut at = Some(start);
+        for _ in 0..=self.joints.len() {
+            match at {
+                Some(i) if i != common => {
+                    free |= !self.joints[i].dof.is_none();
+                    at = self.parent(i);
+                }
+                _ => break,
+            }
+        }
+        free
+    }
+
     /// Whether `ancestor` is `node` or one of its ancestors.
     #[must_use]
     pub fn is_ancestor_or_self(&self, ancestor: usize, node: usize) -> bool {
@@ -222,16 +252,17 @@ impl Skeleton {
     ///
     /// For a chain whose start is an ancestor of its end, that is when a joint on the path with
     /// a free angle is `node` or one of its ancestors. A pinned chain keeps its start's world
-    /// pose and moves the rest of the skeleton, so everything but the start's own subtree moves.
-    /// False when an index is not a joint's.
+    /// pose and moves the rest of the skeleton, so everything but the start's own subtree moves
+    /// (when some joint on the path has a free angle). False when there is no such chain: an
+    /// index that is not a joint's, `start == end`, or joints with no common ancestor.
     #[must_use]
     pub fn moves_with_chain(&self, start: usize, end: usize, node: usize) -> bool {
         let n = self.joints.len();
-        if start >= n || end >= n || node >= n {
+        if start >= n || end >= n || node >= n || start == end {
             return false;
         }
         if !self.is_ancestor_or_self(start, end) {
-            return !self.is_ancestor_or_self(start, node);
+            return self.pinned_path_moves(start, end) && !self.is_ancestor_or_self(start, node);
         }
         if !self.is_ancestor_or_self(start, node) {
             return false;

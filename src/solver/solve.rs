@@ -142,7 +142,8 @@ pub struct SolveSettings {
     /// next solve from the result. With damped least squares each step within epsilon that
     /// leaves the error within a quarter of epsilon doubles the pull's gain, up to 1 (a step
     /// then takes the whole null-space projection of the way back to rest; a `rest_weight`
-    /// above 1 keeps its own gain), and one that leaves it beyond half of epsilon halves it
+    /// above 1 acts as 1: a larger gain overshoots the rest pose, and beyond 2 swings ever
+    /// further from it), and one that leaves it beyond half of epsilon halves it
     /// again (not below `rest_weight`): the pose the pull settles to does not depend on the
     /// gain, only the number of steps to it does (with a gain of 0.05, the plugin tests' arm
     /// settles in 9 iterations instead of 50). A step that leaves epsilon from a pose
@@ -1015,9 +1016,13 @@ impl Solver {
             let step = match control.decide(error) {
                 Decision::Stop(reason) => break reason,
                 Decision::Skip => None,
-                Decision::Step { scale, lambda, keep_current, pull } => {
-                    self.step(e * scale, lambda, settings, keep_current, settings.rest_weight * pull)
-                }
+                Decision::Step { scale, lambda, keep_current, pull } => self.step(
+                    e * scale,
+                    lambda,
+                    settings,
+                    keep_current,
+                    (settings.rest_weight * pull).min(1.0),
+                ),
             };
             if let Some(reason) = control.after_step(step, error, self) {
                 break reason;

@@ -1113,8 +1113,183 @@ fn what_moves_with_a_chain() {
     for node in [hips, chest, left - 1, right] {
         assert!(s.moves_with_chain(left, right, node), "joint {node} moves with the body");
     }
+    // No chain, nothing moves with it: one joint as start and end, two separate trees, or a
+    // pinned path without a free angle.
+    assert!(!s.moves_with_chain(right, right, right), "start and end the same joint");
+    let mut two = Skeleton::default();
+    let a = two.add(None, Joint::new(Vec3::ZERO, Dof::XYZ)).expect("a top joint");
+    let b = two.add(None, Joint::new(Vec3::X, Dof::XYZ)).expect("another top joint");
+    assert!(!two.moves_with_chain(a, b, b), "no common ancestor");
+    let mut rigid = s.clone();
+    for j in rigid.joints_mut() {
+        j.dof = Dof::NONE;
+    }
+    assert!(!rigid.moves_with_chain(left, right, hips), "a pinned path with no free angle");
     assert!(s.is_ancestor_or_self(hips, right) && s.is_ancestor_or_self(right, right));
     assert!(!s.is_ancestor_or_self(right, hips) && !s.is_ancestor_or_self(left, right));
+}
+
+/// Forward kinematics of a skeleton in f64 (`DAffine3` products), written independently of
+/// the solvers: the world transform of every joint, with joint `moved`'s angle `axis` turned
+/// by `h` (none for `moved = usize::MAX`).
+fn skeleton_fk_f64(s: &Skeleton, placement: DAffine3, moved: usize, axis: usize, h: f64) -> Vec<DAffine3> {
+    let q = |q: Quat| DQuat::from_xyzw(q.x.into(), q.y.into(), q.z.into(), q.w.into());
+    let mut world: Vec<DAffine3> = Vec::with_capacity(s.len());
+    for (i, j) in s.joints().iter().enumerate() {
+        let mut a = j.angles.as_dvec3();
+        if i == moved {
+            a[axis] += h;
+        }
+        let rotation =
+            q(j.rest) * q(j.frame) * DQuat::from_euler(j.euler, a.x, a.y, a.z) * q(j.frame).conjugate();
+        let local =
+            DAffine3::from_scale_rotation_translation(j.scale.as_dvec3(), rotation, j.translation.as_dvec3());
+        world.push(s.parent(i).map_or(placement, |p| world[p]) * local);
+    }
+    world
+}
+
+fn daffine(a: Affine3A) -> DAffine3 {
+    let m = a.matrix3;
+    DAffine3::from_mat3_translation(
+        glam::DMat3::from_cols(
+            Vec3::from(m.x_axis).as_dvec3(),
+            Vec3::from(m.y_axis).as_dvec3(),
+            Vec3::from(m.z_axis).as_dvec3(),
+        ),
+        Vec3::from(a.translation).as_dvec3(),
+    )
+}
+
+/// The angular velocity `ω` with `dM/dt = [ω]× · M`, from central differences of a frame
+/// `M` (a rotation times a uniform scale, so the scale cancels).
+fn angular_velocity(plus: &DAffine3, minus: &DAffine3, at: &DAffine3, h: f64) -> DVec3 {
+    let omega = (plus.matrix3 - minus.matrix3) * (1.0 / (2.0 * h)) * at.matrix3.inverse();
+    DVec3::new(
+        omega.y_axis.z - omega.z_axis.y,
+        omega.z_axis.x - omega.x_axis.z,
+        omega.x_axis.y - omega.y_axis.x,
+    ) * 0.5
+}
+
+#[test]
+fn full_body_jacobian_matches_finite_differences() {
+    // Random trees of 10 joints (random rests, axis frames, Euler orders and masks), with and
+    // without a floating root; every position column of every goal against central differences
+    // of an independent f64 forward pass, and every orientation column against the angular
+    // velocity of the goal's joint. Half the trees have uniform scales (the similarity path),
+    // half non-uniform scales, a mirroring joint and a sheared placement (the general path;
+    // position goals only: a frame that is not a similarity has no orientation to aim at).
+    let mut runner = TestRunner::deterministic();
+    let unit = prop::array::uniform3(-1.0f32..1.0);
+    let mut columns = 0;
+    for case in 0..60 {
+        let similar = case % 2 == 0;
+        let r = |runner: &mut TestRunner| Vec3::from(sample(&unit, runner));
+        let placement = if similar {
+            Affine3A::from_scale_rotation_translation(
+                Vec3::splat(1.3),
+                Quat::from_scaled_axis(r(&mut runner)),
+                Vec3::ZERO,
+            )
+        } else {
+            Affine3A::from_scale_rotation_translation(
+                Vec3::new(1.2, 0.8, 1.0),
+                Quat::from_scaled_axis(r(&mut runner)),
+                Vec3::ZERO,
+            )
+        };
+        let mut s = Skeleton::new(placement);
+        for i in 0..10 {
+            let u = r(&mut runner);
+            let parent = (i > 0).then(|| ((u.x * 0.5 + 0.5) * i as f32) as usize % i);
+            let mut joint = Joint::new(r(&mut runner) * 0.4, Dof::from_bits(1 + (case + i) as u8 % 7))
+                .with_rest(Quat::from_scaled_axis(r(&mut runner) * 2.0))
+                .with_frame(Quat::from_scaled_axis(r(&mut runner)))
+                .with_euler(ORDERS[(case * 7 + i) % 6])
+                .with_limits(Vec3::splat(-3.0), Vec3::splat(3.0));
+            joint.angles = r(&mut runner) * 1.5;
+            if similar {
+                joint.scale = Vec3::splat(0.8 + 0.4 * (u.y * 0.5 + 0.5));
+            } else {
+                joint.scale = Vec3::new(1.0 + 0.3 * u.y, 0.9, 1.1 - 0.2 * u.z);
+                if i == 3 {
+                    joint.scale.x = -joint.scale.x;
+                }
+            }
+            s.add(parent, joint).expect("parents first");
+        }
+        let mut problem = BodyProblem::new(&s);
+        problem.movable = vec![true; s.len()];
+        problem.floating_root = case % 4 < 2;
+        for (k, joint) in [9, 7, 5].into_iter().enumerate() {
+            let goal = Goal::position(joint, Vec3::new(0.3, 1.0, 0.2)).with_offset(r(&mut runner) * 0.2);
+            problem.goals.push(if similar && k == 1 {
+                goal.with_orientation(Quat::from_rotation_y(0.4), 1.0)
+            } else {
+                goal
+            });
+        }
+        if similar {
+            problem.goals.push(Goal::orientation(4, Quat::from_rotation_x(-0.3)));
+        }
+        let settings = BodySettings::default();
+        let mut solver = BodySolver::new();
+        let (unknowns, blocks, jac, reach) =
+            solver.jacobian_for_test(&mut s, &problem, &settings).expect("a valid problem");
+        let n = unknowns.len();
+        let reach = f64::from(reach);
+        let at = daffine(s.placement);
+        let world = skeleton_fk_f64(&s, at, usize::MAX, 0, 0.0);
+        let h = 1e-6;
+        for (k, &(joint, axis)) in unknowns.iter().enumerate() {
+            // The world frames with unknown k moved by ±h.
+            let moved = |sign: f64| -> Vec<DAffine3> {
+                let d = sign * h;
+                match axis {
+                    0..3 => skeleton_fk_f64(&s, at, joint, usize::from(axis), d),
+                    // The root's translation, in units of the reach.
+                    3..6 => {
+                        let shift = DVec3::AXES[usize::from(axis - 3)] * (d * reach);
+                        skeleton_fk_f64(&s, DAffine3::from_translation(shift) * at, usize::MAX, 0, 0.0)
+                    }
+                    // The root's rotation about a world axis through joint 0's pivot.
+                    _ => {
+                        let pivot = world[0].translation;
+                        let turn = DAffine3::from_translation(pivot)
+                            * DAffine3::from_axis_angle(DVec3::AXES[usize::from(axis - 6)], d)
+                            * DAffine3::from_translation(-pivot);
+                        skeleton_fk_f64(&s, turn * at, usize::MAX, 0, 0.0)
+                    }
+                }
+            };
+            let (plus, minus) = (moved(1.0), moved(-1.0));
+            for (b, &(g, kind)) in blocks.iter().enumerate() {
+                let goal = &problem.goals[g];
+                let column =
+                    DVec3::new(jac[3 * b * n + k], jac[(3 * b + 1) * n + k], jac[(3 * b + 2) * n + k]);
+                let (fd, what) = match kind {
+                    0 => {
+                        let point = |w: &[DAffine3]| w[goal.joint].transform_point3(goal.offset.as_dvec3());
+                        ((point(&plus) - point(&minus)) / (2.0 * h) * f64::from(goal.weight), "position")
+                    }
+                    2 => {
+                        let omega =
+                            angular_velocity(&plus[goal.joint], &minus[goal.joint], &world[goal.joint], h);
+                        (omega * f64::from(goal.rotation_weight) * reach, "orientation")
+                    }
+                    _ => unreachable!("no aim or pole goal here"),
+                };
+                let scale = fd.length().max(0.01 * reach);
+                assert!(
+                    (column - fd).length() <= 1e-3 * scale,
+                    "case {case}, goal {g} {what} column of joint {joint} unknown {axis}: {column:?} vs finite difference {fd:?}"
+                );
+                columns += 1;
+            }
+        }
+    }
+    println!("full-body Jacobian: {columns} columns checked");
 }
 
 #[test]
