@@ -464,7 +464,14 @@ impl IkChain {
         if self.aim.is_some_and(|axis| !(axis.is_finite() && axis.length_squared() > 0.0)) {
             return Err(IkProblem::InvalidSettings("the look-at axis is zero or not finite"));
         }
-        Ok(())
+        // Checked here, on the chain that has them: a full-body set is solved with its first
+        // chain's settings, and would otherwise report them on every chain of the set (or,
+        // from a later chain, never).
+        match self.settings().validate() {
+            Err(crate::solver::SolveError::InvalidSettings(what)) => Err(IkProblem::InvalidSettings(what)),
+            Err(_) => Err(IkProblem::InvalidSettings("chain settings")),
+            Ok(()) => Ok(()),
+        }
     }
 
     /// The solver settings this chain asks for.
@@ -579,8 +586,10 @@ pub enum IkProblem {
         entity: Entity,
     },
     /// The target hangs from a bone that the chain itself moves (the end bone, or a bone below
-    /// a movable bone of the path; for a pinned chain anything but the start's own subtree), so
-    /// it would move away with every step that chases it. Parent the target elsewhere.
+    /// a movable bone of the path; for a pinned chain anything but the start's own subtree; on
+    /// a skeleton with [`IkRootMotion`] or an [`IkPin`], any bone but those below a pin, since
+    /// the whole skeleton moves), so it would move away with every step that chases it.
+    /// Parent the target elsewhere.
     TargetMovesWithChain,
     /// The chain's settings are out of range (a NaN blend weight, a non-finite effector offset,
     /// a zero or non-finite look-at axis) or the solver's settings made from them are.

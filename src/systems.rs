@@ -224,7 +224,7 @@ fn enter_problem(status: &mut IkStatus, problem: IkProblem) {
 /// Turns [`IkChainByName`]s into [`IkChain`]s once their character's bones exist.
 #[expect(clippy::too_many_arguments, reason = "a system's queries")]
 pub(crate) fn resolve_chains_by_name(
-    mut named: Query<(Entity, Ref<IkChainByName>, &mut ByNameResolved, &mut IkStatus)>,
+    mut named: Query<(Entity, Ref<IkChainByName>, &mut ByNameResolved, &mut IkStatus, Option<&IkChain>)>,
     pending: Query<(), PendingScene>,
     exists: Query<()>,
     children: Query<&Children>,
@@ -239,7 +239,7 @@ pub(crate) fn resolve_chains_by_name(
     // later, a scene without the `gltf` feature's tracking): checked once per frame, and only
     // while such a chain waits.
     let mut hierarchy_changed = None;
-    for (entity, by_name, mut resolved, mut status) in &mut named {
+    for (entity, by_name, mut resolved, mut status, current) in &mut named {
         // Looked up again when the hierarchy changes: a name not found yet, a scene that failed
         // to load (a fallback or a hot reload may spawn the bones), and a chain made earlier
         // whose bones are gone (the model was swapped for another with the same names).
@@ -286,8 +286,25 @@ pub(crate) fn resolve_chains_by_name(
         match (start, end) {
             (Some(start), Some(end)) => {
                 let chain = IkChain { start, end, target: by_name.target, ..by_name.chain.clone() };
-                commands.entity(entity).insert(chain);
-                status.problem = None;
+                // The same chain again (its template edited back and forth, a lookup after an
+                // unrelated hierarchy change) is not inserted again: that would make the
+                // grouping again, and clear a problem the chain still has (which would then
+                // be reported again).
+                if current != Some(&chain) {
+                    commands.entity(entity).insert(chain);
+                }
+                // A lookup problem is over; a problem of the chain's own is for the solve to
+                // report or clear.
+                if status.problem.is_some_and(|p| {
+                    matches!(
+                        p,
+                        IkProblem::UnknownBoneName { .. }
+                            | IkProblem::SceneFailedToLoad
+                            | IkProblem::MissingEntity { role: ChainRole::Character, .. }
+                    ) || current.is_none_or(|c| c.start != start || c.end != end)
+                }) {
+                    status.problem = None;
+                }
             }
             _ if let Some(scene) = pending_scene(by_name.character, &pending, &children) => {
                 // Still loading, unless loading failed: then the bones never come.
@@ -748,7 +765,13 @@ impl GroupJob {
         let start = self.add_line(known);
         // A target in the skeleton hangs from the deepest of its ancestors that was read.
         let attached = self.target_line.iter().find_map(|e| self.index.get(e).copied());
-        if attached.is_some_and(|k| self.skeleton.moves_with_chain(start, end, k)) {
+        // A target at or below a pin stays where the pin holds it.
+        let held = self.target_line.iter().any(|e| self.pins.contains(e));
+        // With root motion or a pin the solve moves the whole skeleton (the root floats, or the
+        // body pivots about the pin): a target anywhere on it moves with the solve that chases
+        // it.
+        let body_moves = self.floating_root || !self.pins.is_empty();
+        if !held && attached.is_some_and(|k| body_moves || self.skeleton.moves_with_chain(start, end, k)) {
             return Err(IkProblem::TargetMovesWithChain);
         }
         Ok(Gathered { start, end, target, rotation, pole })
@@ -1309,11 +1332,50 @@ impl GroupJob {
             }
             Err(error) => {
                 let problem = body_problem(error, &self.entities);
+                // A problem of some chains' own (a bad bone on their path, a bad target) is
+                // theirs: the set is solved again without them, and the other chains go on.
+                let culprits: Vec<usize> = (c..end)
+                    .filter(|&k| self.goal_of[k] != usize::MAX && self.caused(&chains[k], k, error))
+                    .collect();
+                let solved = (c..end).filter(|&k| self.goal_of[k] != usize::MAX).count();
+                let whole = culprits.is_empty() || culprits.len() == solved;
                 for k in (c..end).filter(|&k| self.goal_of[k] != usize::MAX) {
-                    chains[k].full_body = true;
-                    chains[k].outcome = Some(Err(problem));
+                    if whole || culprits.contains(&k) {
+                        chains[k].full_body = true;
+                        chains[k].outcome = Some(Err(problem));
+                        chains[k].gathered = None;
+                    }
+                }
+                if !whole {
+                    self.solve_body(solver, chains, c);
                 }
             }
+        }
+    }
+
+    /// Whether the full-body `error` is chain `k`'s own (a joint on its path, its goal or its
+    /// pole), after [`solve_body`](Self::solve_body) built the problem.
+    fn caused(&mut self, job: &ChainJob, k: usize, error: BodyError) -> bool {
+        let Some(g) = job.gathered else { return false };
+        match error {
+            BodyError::InvalidLimits { joint, .. }
+            | BodyError::InvalidStiffness { joint, .. }
+            | BodyError::NonFiniteJoint { joint }
+            | BodyError::NonUnitRotation { joint }
+            | BodyError::SingularScale { joint: Some(joint) } => {
+                find_path_into(g.start, g.end, |i| self.skeleton.parent(i), &mut self.scratch.path).is_ok()
+                    && self.scratch.path.links().any(|(j, _)| j == joint)
+            }
+            BodyError::NonFiniteTarget { goal } | BodyError::InvalidGoal { goal } => {
+                let goals = self.body.goals.len();
+                if goal < goals {
+                    self.goal_of[k] == goal
+                } else {
+                    // A pole, counted after the goals: the poles were added in chain order.
+                    g.pole.is_some() && self.body.poles.get(goal - goals).is_some_and(|p| p.joint == g.end)
+                }
+            }
+            _ => false,
         }
     }
 

@@ -349,6 +349,107 @@ fn expect_problem(
     assert_eq!(reports, 1, "one report when the chain enters the problem state, not one per frame");
 }
 
+/// The parent of `entity`.
+fn parent(app: &App, entity: Entity) -> Entity {
+    app.world().get::<ChildOf>(entity).expect("a child").parent()
+}
+
+#[test]
+fn a_bad_bone_on_one_chain_of_a_full_body_set_leaves_the_others_solving() {
+    // Both hands from the hips share the spine: one full-body problem. `min > max` on the left
+    // elbow is the left chain's problem alone: the set is solved again without it, and the
+    // right chain keeps solving (it used to report the left elbow too, and stop).
+    let mut app = test_app();
+    let (hips, left, right) = body(app.world_mut());
+    let elbow = parent(&app, left);
+    app.world_mut()
+        .entity_mut(elbow)
+        .insert(Bone::new(Dof::Y).with_limits(Vec3::splat(1.0), Vec3::splat(-1.0)));
+    let good_target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let good = app.world_mut().spawn(IkChain::new(hips, right, good_target)).id();
+    let bad_target = app.world_mut().spawn((Transform::from_xyz(-0.4, 1.4, 0.3), IkTarget::default())).id();
+    let bad = app.world_mut().spawn(IkChain::new(hips, left, bad_target)).id();
+    expect_problem(app, bad, good, good_target, &[elbow], |p| *p == IkProblem::InvalidLimits { bone: elbow });
+}
+
+#[test]
+fn bad_settings_are_reported_on_their_own_chain() {
+    // A zero step on one of two chains solved together: reported on that chain whichever comes
+    // first (the set used to be solved with the first chain's settings: all chains reported it,
+    // or, the bad chain second, it was solved with the other's).
+    for bad_first in [true, false] {
+        let mut app = test_app();
+        let (hips, left, right) = body(app.world_mut());
+        let good_target =
+            app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+        let bad_target =
+            app.world_mut().spawn((Transform::from_xyz(-0.4, 1.4, 0.3), IkTarget::default())).id();
+        let bad_chain = IkChain::new(hips, left, bad_target).with_step(0.0);
+        let (bad, good) = if bad_first {
+            let bad = app.world_mut().spawn(bad_chain).id();
+            (bad, app.world_mut().spawn(IkChain::new(hips, right, good_target)).id())
+        } else {
+            let good = app.world_mut().spawn(IkChain::new(hips, right, good_target)).id();
+            (app.world_mut().spawn(bad_chain).id(), good)
+        };
+        expect_problem(app, bad, good, good_target, &[], |p| matches!(p, IkProblem::InvalidSettings(_)));
+    }
+}
+
+#[test]
+fn a_target_on_a_skeleton_whose_root_moves_is_a_problem() {
+    // With `IkRootMotion` the solve may move the whole skeleton: a target hanging from the
+    // hips would move with every step that chases it (the character slid away, unreported),
+    // though the chest-to-hand chain does not move the hips itself.
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (hips, _, right) = body(app.world_mut());
+    let chest = parent(&app, parent(&app, parent(&app, right)));
+    app.world_mut().entity_mut(hips).insert(IkRootMotion::default());
+    let target =
+        app.world_mut().spawn((Transform::from_xyz(0.9, 0.4, 0.3), IkTarget::default(), ChildOf(hips))).id();
+    let bad = app.world_mut().spawn(IkChain::new(chest, right, target)).id();
+    expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::TargetMovesWithChain);
+}
+
+#[test]
+fn with_a_pin_only_a_target_below_the_pin_stays_put() {
+    // A pin on the left hand: the body pivots about it, so a target on the hips moves with the
+    // solve, and one held by the pin (below it: it keeps its world pose) does not.
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (hips, left, right) = body(app.world_mut());
+    let chest = parent(&app, parent(&app, parent(&app, right)));
+    app.world_mut().spawn((IkPin, Transform::default(), ChildOf(left)));
+    let on_hips =
+        app.world_mut().spawn((Transform::from_xyz(0.5, 0.5, 0.3), IkTarget::default(), ChildOf(hips))).id();
+    let bad = app.world_mut().spawn(IkChain::new(chest, right, on_hips)).id();
+    expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::TargetMovesWithChain);
+
+    let mut app = test_app();
+    let (_, left, right) = body(app.world_mut());
+    let chest = parent(&app, parent(&app, parent(&app, right)));
+    let pin = app.world_mut().spawn((IkPin, Transform::default(), ChildOf(left))).id();
+    // (On the pin itself: the left hand's own bone can still turn about the pin.)
+    let in_hand =
+        app.world_mut().spawn((Transform::from_xyz(0.45, 0.0, 0.3), IkTarget::default(), ChildOf(pin))).id();
+    let chain = app.world_mut().spawn(IkChain::new(chest, right, in_hand).with_epsilon(1e-4)).id();
+    for frame in 0..3 {
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        assert!(status.problem.is_none() && status.reached, "frame {frame}: {status:?}");
+        let (hand, at) = (
+            app.world().get::<GlobalTransform>(right).expect("hand").translation(),
+            app.world().get::<GlobalTransform>(in_hand).expect("target").translation(),
+        );
+        assert!(
+            hand.distance(at) <= 1.01e-4,
+            "frame {frame}: the hand {} from the target",
+            hand.distance(at)
+        );
+    }
+}
+
 #[test]
 fn missing_or_despawned_target() {
     let mut app = test_app();
@@ -1113,6 +1214,35 @@ fn a_chain_by_name_finds_bones_spawned_later() {
     assert_eq!((made.start, made.end), (hips, right), "found by name (the first after a namespace prefix)");
     let status = app.world().get::<IkStatus>(chain).expect("status");
     assert!(status.problem.is_none() && status.reached, "{status:?}");
+}
+
+#[test]
+fn a_chain_by_name_edited_every_frame_reports_its_problem_once() {
+    // A game fading a by-name chain's weight in through its template every frame, while the
+    // target is NaN: the chain is looked up again each time, but it is the same chain, so the
+    // problem is reported once (it used to be cleared by each lookup and reported again).
+    let mut app = test_app();
+    let (hips, _, right) = body(app.world_mut());
+    app.world_mut().entity_mut(hips).insert(Name::new("Hips"));
+    app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
+    let target = app.world_mut().spawn((Transform::from_xyz(f32::NAN, 1.4, 0.3), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
+    let mut reports = 0;
+    for frame in 0..6 {
+        app.world_mut().get_mut::<IkChainByName>(chain).expect("by name").chain.weight =
+            0.5 + 0.1 * frame as f32;
+        app.update();
+        reports += take_reports(&mut app, chain);
+        let status = app.world().get::<IkStatus>(chain).expect("status");
+        assert_eq!(status.problem, Some(IkProblem::NonFiniteTarget), "frame {frame}");
+    }
+    assert_eq!(reports, 1, "reported once");
+    // Fixed, it solves.
+    app.world_mut().get_mut::<Transform>(target).expect("target").translation.x = 0.4;
+    app.update();
+    app.update();
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.problem.is_none(), "{status:?}");
 }
 
 #[test]
