@@ -18,7 +18,8 @@ use crate::systems;
 ///    bones without a rest rotation take their `Transform`'s;
 /// 2. [`IkSystems::Solve`]: every [`IkChain`] is read into plain data, grouped by skeleton
 ///    (hierarchy root), and solved: skeletons in parallel on the compute task pool. On one
-///    skeleton, chains whose paths share a movable bone (two hands from the spine), all chains of
+///    skeleton, chains whose paths share a movable bone (two hands from the spine) or where one
+///    moves a bone above the other's start (hips to hand beside thigh to foot), all chains of
 ///    a skeleton with [`IkPin`]s or [`IkRootMotion`], and a chain with an orientation goal, a
 ///    look-at or a pole, are solved as full-body problems ([`solver::body`](crate::solver::body));
 ///    the other chains one after the other in increasing [`IkChain::order`], then entity order;

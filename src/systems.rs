@@ -1167,9 +1167,10 @@ impl GroupJob {
         }
     }
 
-    /// Sorts the chains into sets solved together: chains whose paths share a movable joint
-    /// (union-find, each set named by its first chain), or all of them when the skeleton has
-    /// pins (the floating root moves every chain).
+    /// Sorts the chains into sets solved together: chains whose paths share a movable joint,
+    /// or where one moves a joint above the other's start (union-find, each set named by its
+    /// first chain), or all of them when the skeleton has pins (the floating root moves every
+    /// chain).
     fn components(&mut self, chains: &[ChainJob]) {
         let n = chains.len();
         self.component.clear();
@@ -1197,6 +1198,20 @@ impl GroupJob {
                     usize::MAX => self.owner[j] = k,
                     other => union(&mut self.component, other, k),
                 }
+            }
+        }
+        // A chain that moves a bone above another chain's start (hips to hand beside thigh to
+        // foot) would carry the other's end off its target once that was solved, the other's
+        // status still saying it reached: they are solved together.
+        for (k, job) in chains.iter().enumerate() {
+            let Some(g) = job.gathered else { continue };
+            let mut at = self.skeleton.parent(g.start);
+            for _ in 0..self.skeleton.len() {
+                let Some(a) = at else { break };
+                if self.owner[a] != usize::MAX && self.owner[a] != k {
+                    union(&mut self.component, self.owner[a], k);
+                }
+                at = self.skeleton.parent(a);
             }
         }
         for k in 0..n {

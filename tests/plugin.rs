@@ -373,6 +373,48 @@ fn a_bad_bone_on_one_chain_of_a_full_body_set_leaves_the_others_solving() {
 }
 
 #[test]
+fn a_chain_that_moves_the_start_of_another_is_solved_with_it() {
+    // The left arm's chain (shoulder to hand) and a chain from the hips to the right hand,
+    // which turns the hips, the spine and the chest above the left shoulder: solved one after
+    // the other, the hips chain solved second carried the left hand off its target while its
+    // status said it had reached. Solved together (in either order), both hands are on their
+    // targets.
+    for hips_chain_first in [false, true] {
+        let mut app = test_app();
+        let (hips, left, right) = body(app.world_mut());
+        let shoulder = parent(&app, parent(&app, left));
+        let (left_at, right_at) = (Vec3::new(-0.6, 1.45, 0.25), Vec3::new(0.55, 1.2, 0.45));
+        let left_target =
+            app.world_mut().spawn((Transform::from_translation(left_at), IkTarget::default())).id();
+        let right_target =
+            app.world_mut().spawn((Transform::from_translation(right_at), IkTarget::default())).id();
+        let arm = IkChain::new(shoulder, left, left_target).with_epsilon(1e-4);
+        let from_hips = IkChain::new(hips, right, right_target).with_epsilon(1e-4);
+        let (left_chain, right_chain) = if hips_chain_first {
+            let right_chain = app.world_mut().spawn(from_hips).id();
+            (app.world_mut().spawn(arm).id(), right_chain)
+        } else {
+            let left_chain = app.world_mut().spawn(arm).id();
+            (left_chain, app.world_mut().spawn(from_hips).id())
+        };
+        for frame in 0..3 {
+            app.update();
+            for (chain, hand, at) in [(left_chain, left, left_at), (right_chain, right, right_at)] {
+                let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+                assert!(status.problem.is_none() && status.reached, "frame {frame}: {status:?}");
+                assert!(status.full_body, "solved together");
+                let reached = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
+                assert!(
+                    reached.distance(at) <= 1.01e-4,
+                    "hips chain first: {hips_chain_first}, frame {frame}: hand {} from its target",
+                    reached.distance(at)
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn bad_settings_are_reported_on_their_own_chain() {
     // A zero step on one of two chains solved together: reported on that chain whichever comes
     // first (the set used to be solved with the first chain's settings: all chains reported it,
