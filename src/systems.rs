@@ -61,6 +61,11 @@ struct Gathered {
     rotation: Quat,
     /// World position of the pole entity.
     pole: Option<Vec3>,
+    /// A target hanging from the skeleton: the joint, and its world transform when the target
+    /// was read. A chain solved earlier in the frame that moves that joint (a hand holding a
+    /// rifle the other hand reaches for) moves the target with it: see
+    /// [`GroupJob::follow_target`].
+    attached: Option<(usize, Affine3A)>,
 }
 
 /// A joint read on an ancestor walk, before it is added to the skeleton.
@@ -774,7 +779,8 @@ impl GroupJob {
         if !held && attached.is_some_and(|k| body_moves || self.skeleton.moves_with_chain(start, end, k)) {
             return Err(IkProblem::TargetMovesWithChain);
         }
-        Ok(Gathered { start, end, target, rotation, pole })
+        let attached = attached.map(|k| (k, self.skeleton.world_transform(k)));
+        Ok(Gathered { start, end, target, rotation, pole, attached })
     }
 }
 
@@ -1110,6 +1116,11 @@ impl GroupJob {
             if chains[c].gathered.is_none() || self.component[c] != c {
                 continue;
             }
+            for k in c..chains.len() {
+                if self.component[k] == c {
+                    self.follow_target(&mut chains[k]);
+                }
+            }
             let alone = (c + 1..chains.len()).all(|k| self.component[k] != c);
             if alone && !self.floating_root && self.pin_joints.is_empty() && !chains[c].needs_body {
                 match self.build_one(&chains[c]) {
@@ -1432,6 +1443,26 @@ impl GroupJob {
 
     /// Builds chain `job` from the skeleton into `scratch` (and keeps the incoming pose for
     /// blending).
+    /// Moves a target that hangs from the skeleton with the joint it hangs from, if a chain
+    /// solved before in this frame moved that joint (chains solve in order, the targets were
+    /// read before the first).
+    fn follow_target(&self, job: &mut ChainJob) {
+        let Some(g) = job.gathered.as_mut() else { return };
+        let Some((k, then)) = g.attached else { return };
+        let now = self.skeleton.world_transform(k);
+        if now == then {
+            return;
+        }
+        let moved = now * then.inverse();
+        let (target, rotation) =
+            (moved.transform_point3(g.target), Quat::from_mat3a(&moved.matrix3) * g.rotation);
+        if target.is_finite() && rotation.is_finite() {
+            g.target = target;
+            g.rotation = rotation.normalize();
+            g.attached = Some((k, now));
+        }
+    }
+
     fn build_one(&mut self, job: &ChainJob) -> Result<(), IkProblem> {
         let g = job.gathered.as_ref().expect("only gathered chains are built");
         let sc = &mut self.scratch;

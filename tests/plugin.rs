@@ -415,6 +415,49 @@ fn a_chain_that_moves_the_start_of_another_is_solved_with_it() {
 }
 
 #[test]
+fn a_target_held_by_a_hand_that_an_earlier_chain_moves_is_followed() {
+    // The right arm's chain moves the right hand, which holds a rifle; the left hand reaches
+    // for the rifle's grip, a target hanging from it. Chains solve in order and the targets are
+    // read before the first: the left chain used to reach for where the grip was before the
+    // right arm moved (in the first frame out of the left arm's reach: 0.098 m short), now for
+    // where it is.
+    let mut app = test_app();
+    let (_, left, right) = body(app.world_mut());
+    let (left_shoulder, right_shoulder) =
+        (parent(&app, parent(&app, left)), parent(&app, parent(&app, right)));
+    let rifle = app.world_mut().spawn((Transform::from_xyz(-0.1, 0.0, 0.15), ChildOf(right))).id();
+    let grip = app
+        .world_mut()
+        .spawn((Transform::from_xyz(-0.25, 0.0, 0.1), IkTarget::default(), ChildOf(rifle)))
+        .id();
+    let aim = app.world_mut().spawn((Transform::from_xyz(0.45, 1.45, 0.35), IkTarget::default())).id();
+    let right_chain = app.world_mut().spawn(IkChain::new(right_shoulder, right, aim).with_epsilon(1e-4)).id();
+    let left_chain =
+        app.world_mut().spawn(IkChain::new(left_shoulder, left, grip).with_epsilon(1e-4).with_order(1)).id();
+    for (frame, at) in [Vec3::new(0.45, 1.45, 0.35), Vec3::new(0.4, 1.35, 0.45), Vec3::new(0.5, 1.5, 0.3)]
+        .into_iter()
+        .enumerate()
+    {
+        app.world_mut().get_mut::<Transform>(aim).expect("aim").translation = at;
+        app.update();
+        for chain in [right_chain, left_chain] {
+            let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+            assert!(
+                status.problem.is_none() && status.reached && !status.full_body,
+                "frame {frame}: {status:?}"
+            );
+        }
+        let hand = app.world().get::<GlobalTransform>(left).expect("hand").translation();
+        let grip_at = app.world().get::<GlobalTransform>(grip).expect("grip").translation();
+        assert!(
+            hand.distance(grip_at) <= 1.01e-4,
+            "frame {frame}: the left hand {} from the grip",
+            hand.distance(grip_at)
+        );
+    }
+}
+
+#[test]
 fn bad_settings_are_reported_on_their_own_chain() {
     // A zero step on one of two chains solved together: reported on that chain whichever comes
     // first (the set used to be solved with the first chain's settings: all chains reported it,
