@@ -226,10 +226,19 @@ fn enter_problem(status: &mut IkStatus, problem: IkProblem) {
     status.full_body = false;
 }
 
+/// What [`resolve_chains_by_name`] reads of each by-name chain (and the chain made from it).
+type NamedChain = (
+    Entity,
+    Ref<'static, IkChainByName>,
+    &'static mut ByNameResolved,
+    &'static mut IkStatus,
+    Option<&'static IkChain>,
+);
+
 /// Turns [`IkChainByName`]s into [`IkChain`]s once their character's bones exist.
 #[expect(clippy::too_many_arguments, reason = "a system's queries")]
 pub(crate) fn resolve_chains_by_name(
-    mut named: Query<(Entity, Ref<IkChainByName>, &mut ByNameResolved, &mut IkStatus, Option<&IkChain>)>,
+    mut named: Query<NamedChain>,
     pending: Query<(), PendingScene>,
     exists: Query<()>,
     children: Query<&Children>,
@@ -1116,9 +1125,9 @@ impl GroupJob {
             if chains[c].gathered.is_none() || self.component[c] != c {
                 continue;
             }
-            for k in c..chains.len() {
+            for (k, job) in chains.iter_mut().enumerate().skip(c) {
                 if self.component[k] == c {
-                    self.follow_target(&mut chains[k]);
+                    self.follow_target(job);
                 }
             }
             let alone = (c + 1..chains.len()).all(|k| self.component[k] != c);

@@ -26,8 +26,8 @@ use bevy::prelude::*;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPostUpdateSet, EguiPrimaryContextPass, egui};
 use egui_plot::{Line, Plot, PlotPoints, Points};
 
-use crate::components::{Bone, IkChain, IkChainByName, IkPriority, IkSolver, IkStatus, IkTarget};
-use crate::solver::{Dof, euler_factors};
+use crate::components::{Bone, IkChain, IkChainByName, IkPriority, IkRoot, IkSolver, IkStatus, IkTarget};
+use crate::solver::{Dof, euler_factors, find_path};
 
 /// Adds the tuning panel (and `bevy_egui`'s `EguiPlugin` when the app has none yet: add yours
 /// before this plugin, since adding it twice panics).
@@ -71,22 +71,33 @@ pub struct IkPanel {
     pub collapsed: bool,
 }
 
-/// Named joints of the hierarchy that holds `entity`, depth first from its root.
+/// The joints of the skeleton that holds `entity`, depth first from its root: up to an
+/// [`IkRoot`] (a character under a level lists its own bones, not the level's) or to `top` (a
+/// by-name chain's character). Named ones by name; with `unnamed`, the others by entity id (a
+/// procedural rig; a by-name chain can only take names).
 fn skeleton_bones(
     entity: Entity,
+    top: Option<Entity>,
+    unnamed: bool,
     parents: &Query<&ChildOf>,
     children: &Query<&Children>,
     names: &Query<&Name>,
+    roots: &Query<(), With<IkRoot>>,
 ) -> Vec<(Entity, String)> {
     let mut root = entity;
-    while let Ok(p) = parents.get(root) {
+    while Some(root) != top
+        && !roots.contains(root)
+        && let Ok(p) = parents.get(root)
+    {
         root = p.parent();
     }
     let mut out = Vec::new();
     let mut stack = vec![root];
     while let Some(e) = stack.pop() {
-        if let Ok(name) = names.get(e) {
-            out.push((e, name.to_string()));
+        match names.get(e) {
+            Ok(name) => out.push((e, name.to_string())),
+            Err(_) if unnamed => out.push((e, e.to_string())),
+            Err(_) => {}
         }
         if let Ok(c) = children.get(e) {
             stack.extend(c.iter().rev());
@@ -152,6 +163,8 @@ fn panel(
     parents: Query<&ChildOf>,
     children: Query<&Children>,
     names: Query<&Name>,
+    roots: Query<(), With<IkRoot>>,
+    globals: Query<&GlobalTransform>,
     #[cfg(feature = "gizmos")] mut gizmos: Option<ResMut<GizmoConfigStore>>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
@@ -188,12 +201,30 @@ fn panel(
             }
             recording.0 = None;
         }
-        let Ok((_, mut chain, status, _, by_name)) = chains.get_mut(selected) else { return };
+        let Ok((_, mut chain, status, _, mut by_name)) = chains.get_mut(selected) else { return };
         if !chain.record_errors {
             chain.record_errors = true;
             recording.0 = Some(selected);
         }
-        let skeleton = skeleton_bones(chain.start, &parents, &children, &names);
+        let top = by_name.as_ref().map(|b| b.character);
+        let skeleton = skeleton_bones(chain.start, top, top.is_none(), &parents, &children, &names, &roots);
+        // The chain's world length (start to end through the common ancestor): what an epsilon
+        // set by hand starts from, as the solver's default is relative to it.
+        let length = find_path(chain.start, chain.end, |e| parents.get(e).ok().map(ChildOf::parent)).map_or(
+            1.0,
+            |path| {
+                let points: Vec<Vec3> = path
+                    .up
+                    .iter()
+                    .chain([&path.common_ancestor])
+                    .chain(&path.down)
+                    .filter_map(|&e| globals.get(e).ok().map(GlobalTransform::translation))
+                    .collect();
+                let length: f32 = points.windows(2).map(|w| w[0].distance(w[1])).sum();
+                if length.is_finite() && length > 0.0 { length } else { 1.0 }
+            },
+        );
+        let template_before = by_name.as_ref().map(|b| b.chain.clone());
 
         egui::Grid::new("ik_chain_grid").num_columns(2).show(ui, |ui| {
             ui.label("start bone");
@@ -208,10 +239,9 @@ fn panel(
                 chain.start = start;
                 chain.end = end;
                 state.bone = None;
-                if let Some(mut by_name) = by_name {
+                if let Some(by_name) = by_name.as_mut() {
                     by_name.start = label_of(start, &skeleton);
                     by_name.end = label_of(end, &skeleton);
-                    by_name.chain = chain.clone();
                 }
             }
             ui.label("target");
@@ -322,10 +352,11 @@ fn panel(
             ui.horizontal(|ui| {
                 let mut auto = chain.epsilon.is_none();
                 if ui.checkbox(&mut auto, "auto").changed() {
-                    chain.epsilon = if auto { None } else { Some(1e-3) };
+                    // From the default, 1e-3 of the chain's length (a ×100 rig's arm is 42 m).
+                    chain.epsilon = if auto { None } else { Some(1e-3 * length) };
                 }
                 if let Some(e) = chain.epsilon
-                    && let Some(e) = slider(ui, e, 1e-5..=0.05, |s| s.logarithmic(true)).1
+                    && let Some(e) = slider(ui, e, 1e-5 * length..=0.05 * length, |s| s.logarithmic(true)).1
                 {
                     chain.epsilon = Some(e);
                 }
@@ -362,6 +393,15 @@ fn panel(
             }
             ui.end_row();
         });
+        // A by-name chain is made again from its template (the character disabled and enabled,
+        // the model swapped): every edit goes into the template too, without the panel's own
+        // error recording.
+        if let (Some(by_name), Some(before)) = (by_name.as_mut(), template_before) {
+            let template = IkChain { record_errors: before.record_errors, ..chain.clone() };
+            if template != before {
+                by_name.chain = template;
+            }
+        }
 
         ui.separator();
         let colour =
@@ -405,7 +445,13 @@ fn panel(
         // The bone inspector.
         let movable: Vec<(Entity, String)> =
             skeleton.iter().filter(|(e, _)| bones.contains(*e)).cloned().collect();
-        let mut bone = state.bone.filter(|b| bones.contains(*b)).unwrap_or(chain.end);
+        // By default the bone nearest the end that has a `Bone` (the end itself often has none).
+        let nearest = core::iter::successors(Some(chain.end), |&e| parents.get(e).ok().map(ChildOf::parent))
+            .take_while(|&e| e != chain.start)
+            .chain([chain.start])
+            .find(|&e| bones.contains(e))
+            .unwrap_or(chain.end);
+        let mut bone = state.bone.filter(|b| bones.contains(*b)).unwrap_or(nearest);
         ui.horizontal(|ui| {
             ui.label("bone");
             if bone_combo(ui, "bone", &mut bone, &movable) {
@@ -473,8 +519,9 @@ fn panel(
                 }
             }
         }
+        // (Passed as the `ResMut`: only an edit marks the store changed.)
         #[cfg(feature = "gizmos")]
-        if let Some(store) = gizmos.as_deref_mut() {
+        if let Some(store) = gizmos.take() {
             gizmo_toggles(ui, store);
         }
     });
@@ -483,7 +530,7 @@ fn panel(
 
 /// Checkboxes for what [`IkGizmos`](crate::debug::IkGizmos) draws (when its drawing is added).
 #[cfg(feature = "gizmos")]
-fn gizmo_toggles(ui: &mut egui::Ui, store: &mut GizmoConfigStore) {
+fn gizmo_toggles(ui: &mut egui::Ui, mut store: impl core::ops::DerefMut<Target = GizmoConfigStore>) {
     // Absent unless the debug drawing was added.
     let Some((config, ik)) = store.get_config::<crate::debug::IkGizmos>() else { return };
     let mut edited = (config.enabled, ik.clone());
@@ -508,15 +555,17 @@ fn gizmo_toggles(ui: &mut egui::Ui, store: &mut GizmoConfigStore) {
 
 /// A limit pair after the user moved its min slider to `lo` or its max slider to `hi`
 /// (radians): only the side moved changes, so an unlimited other side (shown as ±180°) stays
-/// unlimited, and a side dragged past the other pushes it along.
+/// unlimited, and a side dragged past the other pushes it along. A side dragged to its end of
+/// the slider (−180° for min, 180° for max) is unlimited again.
 fn edit_limits((mut min, mut max): (f32, f32), lo: Option<f32>, hi: Option<f32>) -> (f32, f32) {
+    use core::f32::consts::PI;
     if let Some(lo) = lo {
-        min = lo;
-        max = max.max(lo);
+        min = if lo <= -PI { f32::NEG_INFINITY } else { lo };
+        max = max.max(min);
     }
     if let Some(hi) = hi {
-        max = hi;
-        min = min.min(hi);
+        max = if hi >= PI { f32::INFINITY } else { hi };
+        min = min.min(max);
     }
     (min, max)
 }
@@ -614,6 +663,11 @@ mod tests {
         assert_eq!(edit_limits((-1.0, 1.0), Some(1.5), None), (1.5, 1.5), "min pushes max");
         assert_eq!(edit_limits((-1.0, 1.0), None, Some(-2.0)), (-2.0, -2.0), "max pushes min");
         assert_eq!(edit_limits((-1.0, 1.0), None, None), (-1.0, 1.0), "no edit, no change");
+        // Dragged to the slider's end (±180°, as an unlimited side is shown): unlimited again.
+        let pi = core::f32::consts::PI;
+        assert_eq!(edit_limits((-1.0, 1.0), Some(-pi), None), (-inf, 1.0), "min unlimited again");
+        assert_eq!(edit_limits((-1.0, 1.0), None, Some(pi)), (-1.0, inf), "max unlimited again");
+        assert_eq!(edit_limits((-1.0, 1.0), Some(pi), None), (pi, pi), "min at +180 pushes max along");
     }
 
     #[test]

@@ -146,6 +146,10 @@ fn errors_name_the_line_and_what_was_expected() {
             ok.replace("axis XYZ", "axis XYQ"),
             "line 7: expected an axis order such as `XYZ` after `axis`, found `XYQ`",
         ),
+        (
+            ok.replace("order TX TY TZ RX RY RZ", "order TX TY TZ RX RY RZ L"),
+            "line 6: `L` is not a root channel (TX TY TZ RX RY RZ)",
+        ),
         // A second `dof` would put the limits given on other channels.
         (
             ok.replace("           (-30 30)\n", "           (-30 30)\n    dof rz ry rx\n"),
@@ -293,10 +297,12 @@ fn spawned_bones_carry_the_files_dof_and_limits() {
                     assert_eq!((b.min[slot], b.max[slot]), (*lo, *hi), "{} slot {slot}", bone.name);
                 }
                 assert!(small_angle(b.frame, bone.frame()) < 1e-6, "{} frame", bone.name);
+                // The angles in the file's order: slot k is the k-th rotation of the `dof` line.
+                assert_eq!(b.euler, bone.rotation_order().euler(), "{} order", bone.name);
             }
         }
     }
-    // The wrist lists `ry` alone: its one angle turns about the frame's Y axis.
+    // The left hand lists `rz` before `rx`: Z is applied first.
     let lhand = skeleton.bone("lhand").expect("lhand");
     assert_eq!(lhand.rotation_order().euler(), EulerRot::ZXYEx, "`dof rz rx` applies Z first, then X");
 }
@@ -523,6 +529,12 @@ fn playback_time_wraps_and_survives_a_bad_speed() {
     playback.speed = -1.0;
     playback.advance(0.02);
     assert!((playback.time - (duration - 0.01)).abs() < 1e-5, "backwards: {}", playback.time);
+    // An infinite frame rate (or one whose product with the time overflows) has no frame to
+    // show: the first, not a NaN position.
+    for rate in [f32::INFINITY, f32::MAX] {
+        let fast = playback.clone().with_frame_rate(rate);
+        assert_eq!(fast.frame_position(), 0.0, "frame rate {rate}");
+    }
     for speed in [f32::NAN, f32::INFINITY] {
         playback.speed = speed;
         let before = playback.time;

@@ -3,7 +3,7 @@
 //! Everything in the file comes from the tables and formulas here, deterministically: the
 //! skeleton (names, bind pose, IK extras), one skinned mesh built from capsules with smooth
 //! weights across every joint, one material with vertex colours, and two clips (`Idle`, `Wave`).
-//! `cargo run --example generate_humanoid` writes the file; `tests/humanoid.rs` regenerates it and
+//! `cargo run --example generate_humanoid` writes the file; `tests/humanoid_asset.rs` regenerates it and
 //! checks it is byte-identical to the committed one.
 //!
 //! Conventions: metres, Y up, the character faces +Z (glTF's front), so its left is +X.

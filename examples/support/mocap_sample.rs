@@ -249,7 +249,7 @@ pub fn amc() -> String {
         let t = (frame - 1) as f32 / 120.0;
         let w = core::f32::consts::TAU * t / 2.0;
         let _ = writeln!(out, "{frame}");
-        // Hips 0.95 m up, swaying 1 cm sideways.
+        // Hips 0.93 m up, swaying 1 cm sideways.
         let _ = writeln!(
             out,
             "root {} {} {} {} {} {}",

@@ -749,7 +749,12 @@ fn parse_root(c: &mut Cursor<'_>, angle: AngleUnit) -> Result<AsfRoot, AsfError>
         c.next();
         match t.text.to_ascii_lowercase().as_str() {
             "order" => {
+                let line = t.line;
                 root.order = c.channels("order", "TX TY TZ RX RY RZ")?;
+                // A root has no bone to stretch: its channels are translations and rotations.
+                if root.order.contains(&AsfChannel::L) {
+                    return Err(AsfError::new(line, "`L` is not a root channel (TX TY TZ RX RY RZ)"));
+                }
             }
             "axis" => {
                 let v = c.word("axis")?;

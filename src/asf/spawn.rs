@@ -130,11 +130,12 @@ impl AmcPlayback {
     #[must_use]
     pub fn frame_position(&self) -> f32 {
         let count = self.motion.frames().len();
-        if count < 2 || !(self.frame_rate > 0.0) || !self.time.is_finite() {
+        // (An infinite rate, or a product that overflows, has no frame: `inf % n` is NaN.)
+        let f = (self.time * self.frame_rate).max(0.0);
+        if count < 2 || !(self.frame_rate > 0.0) || !f.is_finite() {
             return 0.0;
         }
         let last = (count - 1) as f32;
-        let f = (self.time * self.frame_rate).max(0.0);
         if self.looping { f % (last + 1.0) } else { f.min(last) }
     }
 }

@@ -6,7 +6,7 @@
 //!
 //! ```
 //! use bevy_jacobian_ik::solver::{Chain, Dof, Joint, SolveSettings, Solver};
-//! use glam::{Affine3A, Vec3};
+//! use bevy_jacobian_ik::solver::glam::{Affine3A, Vec3};
 //!
 //! // A three-bone arm along +X: shoulder (ball joint), elbow (hinge about its Z axis), hand.
 //! let mut chain = Chain::new(Affine3A::IDENTITY)
@@ -110,6 +110,10 @@ pub use body::{
     BodyError, BodyProblem, BodyReport, BodySettings, BodySolver, Goal, GoalReport, PoleHint, Priority,
 };
 pub use chain::{Chain, Link, LinkDirection};
+/// The glam the solver is written in: the version `bevy::math` re-exports, so its `Vec3`,
+/// `Quat` and `Affine3A` are Bevy's (`bevy::math::Vec3` works as well in a Bevy project). Here
+/// for tools and servers that use the solver without naming glam themselves.
+pub use glam;
 pub use glam::EulerRot;
 pub use joint::{
     ALL_EULER_ORDERS, Dof, EulerFactor, Joint, WOUND, euler_factors, fast_sin_cos, fast_sin_cos3,
