@@ -500,7 +500,8 @@ pub struct IkStatus {
     /// [`weight`](IkChain::weight) below 1, the solve's pose blended with the incoming one (so
     /// a chain fading in reports `false` until its weight brings the effector there).
     pub reached: bool,
-    /// Distance from effector to target in the pose applied (after blending), world units.
+    /// Distance from effector to target in the pose applied (after blending), world units;
+    /// infinite with a [`problem`](Self::problem) (nothing was solved or measured).
     pub error: f32,
     /// Iterations this frame.
     pub iterations: u32,
@@ -512,9 +513,11 @@ pub struct IkStatus {
     /// is that of the last pose tried; when the solver keeps an earlier, better pose, `error`
     /// is that pose's.
     pub errors: Vec<f32>,
-    /// Whether the chain was solved (or, with a [`problem`](Self::problem), was to be solved)
-    /// as part of a full-body problem this frame: with other chains sharing a movable bone, or
-    /// alone for an orientation, look-at, pole, pin or root motion. Such a problem always
+    /// Whether the chain was solved (or, with a [`problem`](Self::problem) that the full-body
+    /// solve found, was to be solved) as part of a full-body problem this frame: with other
+    /// chains sharing a movable bone, or alone for an orientation, look-at, pole, pin or root
+    /// motion. False with a problem found before the chain got to a solver (a missing or NaN
+    /// target, a bad bone read). Such a problem always
     /// damps and takes the settings of its first chain (its `lambda` when that chain's
     /// [`solver`](IkChain::solver) is damped least squares, else the default); the other
     /// chains' solver settings do not apply.

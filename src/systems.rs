@@ -221,6 +221,7 @@ fn pending_scene(
 fn enter_problem(status: &mut IkStatus, problem: IkProblem) {
     status.problem = Some(problem);
     status.reached = false;
+    status.error = f32::INFINITY;
     status.iterations = 0;
     status.errors.clear();
     status.full_body = false;
@@ -1634,11 +1635,11 @@ pub(crate) fn write_back(
                 }
                 IkStatus {
                     reached: false,
+                    error: f32::INFINITY,
                     iterations: 0,
                     problem: Some(problem),
                     errors: Vec::new(),
                     full_body,
-                    ..*status
                 }
             }
         };

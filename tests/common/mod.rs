@@ -24,12 +24,13 @@ pub fn test_app() -> App {
 pub struct ChangedBones(pub usize);
 
 /// Counts, at the end of every frame, the bones whose `Transform` changed (in
-/// [`ChangedBones`]).
+/// [`ChangedBones`]), and a skeleton root with [`IkRootMotion`] (which IK writes too).
 pub fn track_changed_bones(app: &mut App) {
     app.init_resource::<ChangedBones>();
     app.add_systems(
         Last,
-        |q: Query<(), (Changed<Transform>, With<Bone>)>, mut changed: ResMut<ChangedBones>| {
+        |q: Query<(), (Changed<Transform>, Or<(With<Bone>, With<IkRootMotion>)>)>,
+         mut changed: ResMut<ChangedBones>| {
             changed.0 = q.iter().count();
         },
     );
