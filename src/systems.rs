@@ -410,17 +410,22 @@ pub(crate) fn capture_rest(
         }
         true
     };
-    let mut seen = |(entity, item)| {
+    let mut seen = |(entity, item): (Entity, (Mut<Bone>, Mut<BoneWritten>, &Transform))| {
         if capture(item) {
             waiting.remove(&entity);
         } else {
             waiting.insert(entity);
         }
     };
-    if drained(&mut enabled) {
-        // Entities were enabled again: theirs may be among any of the bones.
-        bones.p1().iter_mut().for_each(&mut seen);
-        return;
+    // Bones enabled again (changed while disabled, which no query saw): only those, so an
+    // object pool enabling entities every frame does not make every bone be read again.
+    if !enabled.is_empty() {
+        let mut all = bones.p1();
+        for entity in enabled.read() {
+            if let Ok(item) = all.get_mut(entity) {
+                seen(item);
+            }
+        }
     }
     bones.p0().iter_mut().for_each(&mut seen);
     if waiting.is_empty() {
