@@ -339,6 +339,9 @@ fn attach_bones(
             }
         }
     }
+    // Nodes whose extras are malformed: skipped, not rigged by the preset instead (their author
+    // meant to set them up, and the warning says how).
+    let mut invalid = Vec::new();
     for entity in children.iter_descendants(root) {
         let Ok((_, extra, name)) = extras.get(entity) else { continue };
         match bone_from_extras(&extra.value) {
@@ -350,6 +353,7 @@ fn attach_bones(
                 let name = name.map_or_else(|| entity.to_string(), |n| n.to_string());
                 warn!("glTF node {name:?}: ignoring its IK extras: {reason}");
                 report.invalid_extras.push((name, reason));
+                invalid.push(entity);
             }
         }
     }
@@ -362,7 +366,9 @@ fn attach_bones(
             parents: &parents,
         };
         for (entity, bone) in preset_bones(&input) {
-            chosen.entry(entity).or_insert((bone, BoneSource::Preset));
+            if !invalid.contains(&entity) {
+                chosen.entry(entity).or_insert((bone, BoneSource::Preset));
+            }
         }
     }
     for (entity, (mut bone, source)) in chosen {

@@ -467,5 +467,15 @@ mod tests {
         let frame = preset_frame(BoneClass { part: BodyPart::Forearm, side: Side::Left }, &geometry);
         let axis = frame * Vec3::X;
         assert!(axis.dot(Vec3::Z).abs() > 0.99, "hinge axis {axis} must be normal to the bend plane");
+        // And signed so that a positive angle (the preset's limits are 0 to 150°) bends the
+        // arm further the way it is bent, away from the upper arm's line, not back through it.
+        let bend = |d: Vec3| d.angle_between(Vec3::NEG_Y);
+        let flexed = Quat::from_axis_angle(axis, 0.2) * geometry.direction;
+        assert!(
+            bend(flexed) > bend(geometry.direction) + 0.19,
+            "a positive angle must bend further: {} -> {}",
+            bend(geometry.direction),
+            bend(flexed)
+        );
     }
 }

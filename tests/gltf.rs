@@ -506,7 +506,8 @@ fn chain_by_name_reports_a_missing_name_once() {
     app.world_mut().get_mut::<IkChainByName>(chain).expect("by name").end = "RightHand".into();
     app.update();
     assert!(app.world().get::<IkChain>(chain).is_some(), "the fixed name makes the chain");
-    // A namespace prefix is looked through: "Humanoid" is matched exactly; "mixamorig:X" by "X".
+    // (A namespace prefix looked through, "mixamorig:Hips" found by "Hips", is tested in
+    // tests/plugin.rs: a_chain_by_name_finds_bones_spawned_later.)
 }
 
 #[test]
