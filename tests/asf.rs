@@ -118,6 +118,34 @@ fn asf_with(bonedata: &str, hierarchy: &str) -> String {
 const BONE_B: &str = "  begin\n    id 1\n    name b\n    direction 1 0 0\n    length 2\n    axis 0 0 0 XYZ\n    dof rx ry rz\n    limits (-10 10)\n           (-20 20)\n           (-30 30)\n  end\n";
 
 #[test]
+fn parentheses_and_commas_are_whitespace() {
+    // The Acclaim spec reads commas and parentheses as whitespace: limits without them, a
+    // direction in them with commas, and AMC values with commas are the same file.
+    let ok = asf_with(BONE_B, "    root b\n");
+    let reference = AsfSkeleton::parse(&ok).expect("the base case parses");
+    let variants = [
+        ok.replace(
+            "    limits (-10 10)\n           (-20 20)\n           (-30 30)\n",
+            "    limits -10 10\n -20 20 -30 30\n",
+        ),
+        ok.replace("(-20 20)", "(-20, 20)"),
+        ok.replace("direction 1 0 0", "direction (1, 0, 0)"),
+        ok.replace("direction 1 0 0", "direction 1,0,0"),
+    ];
+    for text in variants {
+        let parsed = AsfSkeleton::parse(&text).unwrap_or_else(|e| panic!("{e}\n{text}"));
+        assert_eq!(parsed.bones(), reference.bones(), "{text}");
+    }
+    let amc = ":FULLY-SPECIFIED\n:DEGREES\n1\nroot 1 2 3 4 5 6\nb 10 -5 7\n";
+    let with_commas = ":FULLY-SPECIFIED\n:DEGREES\n1\nroot 1, 2, 3, 4, 5, 6\nb 10,-5,7\n";
+    let (a, b) = (
+        AmcMotion::parse(amc, &reference).expect("the AMC parses"),
+        AmcMotion::parse(with_commas, &reference).expect("with commas"),
+    );
+    assert_eq!(a.frames(), b.frames(), "commas are whitespace in an AMC line");
+}
+
+#[test]
 fn errors_name_the_line_and_what_was_expected() {
     let ok = asf_with(BONE_B, "    root b\n");
     AsfSkeleton::parse(&ok).expect("the base case parses");

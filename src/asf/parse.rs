@@ -476,10 +476,19 @@ impl<'a> Cursor<'a> {
         Ok(channels)
     }
 
+    /// Three numbers, optionally in parentheses (`(0.34, -0.94, 0)`: the spec takes them and
+    /// commas as whitespace).
     fn vec3(&mut self, keyword: Token<'_>) -> Result<Vec3, AsfError> {
+        let open = self.peek().is_some_and(|v| v.text == "(");
+        if open {
+            self.next();
+        }
         let mut v = Vec3::ZERO;
         for i in 0..3 {
             v[i] = self.number(keyword, 3, i, false)?;
+        }
+        if open && self.peek().is_some_and(|v| v.text == ")") {
+            self.next();
         }
         Ok(v)
     }
@@ -852,17 +861,22 @@ fn parse_bonedata(c: &mut Cursor<'_>, angle: AngleUnit) -> Result<Vec<AsfBone>, 
                     bone.limits.clear();
                     for found in 0..n {
                         let line = c.line();
-                        let open = c.peek().filter(|v| v.text == "(");
-                        if open.is_none() {
+                        // The spec takes parentheses (and commas) as whitespace: `(-160 20)` is
+                        // usual, `-160 20` and `(-160, 20)` are the same.
+                        let open = c.peek().is_some_and(|v| v.text == "(");
+                        let number_next = c.peek().is_some_and(|v| parse_number(v.text).is_some());
+                        if !(open || number_next) {
                             return Err(AsfError::new(
                                 t.line,
                                 format!("expected {n} values after `limits`, found {found}"),
                             ));
                         }
-                        c.next();
+                        if open {
+                            c.next();
+                        }
                         let lo = c.number(t, 2, 0, true)?;
                         let hi = c.number(t, 2, 1, true)?;
-                        if c.next().is_none_or(|v| v.text != ")") {
+                        if open && c.next().is_none_or(|v| v.text != ")") {
                             return Err(AsfError::new(line, "expected `)` after the 2 values of a limit"));
                         }
                         if lo > hi {
@@ -1103,7 +1117,8 @@ impl AmcMotion {
                 }
                 continue;
             }
-            let mut words = content.split_whitespace();
+            // (Commas are whitespace, as in the ASF.)
+            let mut words = content.split(|c: char| c.is_whitespace() || c == ',').filter(|w| !w.is_empty());
             let first = words.next().unwrap_or("");
             if first.bytes().all(|b| b.is_ascii_digit()) {
                 if words.next().is_some() {
