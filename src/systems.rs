@@ -66,6 +66,8 @@ struct Gathered {
     /// rifle the other hand reaches for) moves the target with it: see
     /// [`GroupJob::follow_target`].
     attached: Option<(usize, Affine3A)>,
+    /// Whether the target is at or below a pin (which keeps its world pose, and the target's).
+    held: bool,
 }
 
 /// A joint read on an ancestor walk, before it is added to the skeleton.
@@ -300,7 +302,10 @@ pub(crate) fn resolve_chains_by_name(
         let end = find_named(by_name.character, &by_name.end, &children, &names);
         match (start, end) {
             (Some(start), Some(end)) => {
-                let chain = IkChain { start, end, target: by_name.target, ..by_name.chain.clone() };
+                // (An error recording turned on for the chain itself, by the panel, stays on.)
+                let record_errors = by_name.chain.record_errors || current.is_some_and(|c| c.record_errors);
+                let chain =
+                    IkChain { start, end, target: by_name.target, record_errors, ..by_name.chain.clone() };
                 // The same chain again (its template edited back and forth, a lookup after an
                 // unrelated hierarchy change) is not inserted again: that would make the
                 // grouping again, and clear a problem the chain still has (which would then
@@ -787,15 +792,11 @@ impl GroupJob {
         let attached = self.target_line.iter().find_map(|e| self.index.get(e).copied());
         // A target at or below a pin stays where the pin holds it.
         let held = self.target_line.iter().any(|e| self.pins.contains(e));
-        // With root motion or a pin the solve moves the whole skeleton (the root floats, or the
-        // body pivots about the pin): a target anywhere on it moves with the solve that chases
-        // it.
-        let body_moves = self.floating_root || !self.pins.is_empty();
-        if !held && attached.is_some_and(|k| body_moves || self.skeleton.moves_with_chain(start, end, k)) {
+        if !held && attached.is_some_and(|k| self.skeleton.moves_with_chain(start, end, k)) {
             return Err(IkProblem::TargetMovesWithChain);
         }
         let attached = attached.map(|k| (k, self.skeleton.world_transform(k)));
-        Ok(Gathered { start, end, target, rotation, pole, attached })
+        Ok(Gathered { start, end, target, rotation, pole, attached, held })
     }
 }
 
@@ -1107,6 +1108,17 @@ impl GroupJob {
                 Err(_) => {}
             }
         }
+        // With root motion or a pin that could be read, the solve moves the whole skeleton (the
+        // root floats, or the body pivots about the pin): a target anywhere on it but below a
+        // pin moves with the solve that chases it.
+        if self.floating_root || !self.pin_joints.is_empty() {
+            for job in &mut chains {
+                if job.gathered.is_some_and(|g| g.attached.is_some() && !g.held) {
+                    job.gathered = None;
+                    job.outcome = Some(Err(IkProblem::TargetMovesWithChain));
+                }
+            }
+        }
         // A pin removed while it failed is forgotten: added back and still failing, it is
         // warned about again.
         let pins = &self.pins;
@@ -1229,13 +1241,23 @@ impl GroupJob {
         // A chain that moves a bone above another chain's start (hips to hand beside thigh to
         // foot) would carry the other's end off its target once that was solved, the other's
         // status still saying it reached: they are solved together.
+        // (Not when the other chain carries this one's target, the left hand reaching for a
+        // rifle the right hand holds: solved after it, this one follows the target; solved
+        // together, the target would stay where it was read.)
         for (k, job) in chains.iter().enumerate() {
             let Some(g) = job.gathered else { continue };
             let mut at = self.skeleton.parent(g.start);
             for _ in 0..self.skeleton.len() {
                 let Some(a) = at else { break };
-                if self.owner[a] != usize::MAX && self.owner[a] != k {
-                    union(&mut self.component, self.owner[a], k);
+                let other = self.owner[a];
+                if other != usize::MAX && other != k {
+                    let carries = chains[other]
+                        .gathered
+                        .zip(g.attached)
+                        .is_some_and(|(o, (t, _))| self.skeleton.moves_with_chain(o.start, o.end, t));
+                    if !carries {
+                        union(&mut self.component, other, k);
+                    }
                 }
                 at = self.skeleton.parent(a);
             }
@@ -1456,8 +1478,6 @@ impl GroupJob {
         changed
     }
 
-    /// Builds chain `job` from the skeleton into `scratch` (and keeps the incoming pose for
-    /// blending).
     /// Moves a target that hangs from the skeleton with the joint it hangs from, if a chain
     /// solved before in this frame moved that joint (chains solve in order, the targets were
     /// read before the first).
@@ -1478,6 +1498,8 @@ impl GroupJob {
         }
     }
 
+    /// Builds chain `job` from the skeleton into `scratch` (and keeps the incoming pose for
+    /// blending).
     fn build_one(&mut self, job: &ChainJob) -> Result<(), IkProblem> {
         let g = job.gathered.as_ref().expect("only gathered chains are built");
         let sc = &mut self.scratch;

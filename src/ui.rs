@@ -397,7 +397,14 @@ fn panel(
         // the model swapped): every edit goes into the template too, without the panel's own
         // error recording.
         if let (Some(by_name), Some(before)) = (by_name.as_mut(), template_before) {
-            let template = IkChain { record_errors: before.record_errors, ..chain.clone() };
+            // (Its bones and target are found by name, and recording is the panel's own.)
+            let template = IkChain {
+                start: before.start,
+                end: before.end,
+                target: before.target,
+                record_errors: before.record_errors,
+                ..chain.clone()
+            };
             if template != before {
                 by_name.chain = template;
             }

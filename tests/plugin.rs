@@ -370,6 +370,19 @@ fn a_bad_bone_on_one_chain_of_a_full_body_set_leaves_the_others_solving() {
     let bad_target = app.world_mut().spawn((Transform::from_xyz(-0.4, 1.4, 0.3), IkTarget::default())).id();
     let bad = app.world_mut().spawn(IkChain::new(hips, left, bad_target)).id();
     expect_problem(app, bad, good, good_target, &[elbow], |p| *p == IkProblem::InvalidLimits { bone: elbow });
+    // A zero scale on the left elbow (checked by the full-body solve on the joints it reads):
+    // the left chain's too, and the set without it no longer reads the elbow.
+    let mut app = test_app();
+    let (hips, left, right) = body(app.world_mut());
+    let elbow = parent(&app, left);
+    app.world_mut().get_mut::<Transform>(elbow).expect("elbow").scale = Vec3::ZERO;
+    let good_target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let good = app.world_mut().spawn(IkChain::new(hips, right, good_target)).id();
+    let bad_target = app.world_mut().spawn((Transform::from_xyz(-0.4, 1.4, 0.3), IkTarget::default())).id();
+    let bad = app.world_mut().spawn(IkChain::new(hips, left, bad_target)).id();
+    expect_problem(app, bad, good, good_target, &[elbow, left], |p| {
+        *p == IkProblem::NonFiniteTransform { entity: elbow }
+    });
 }
 
 #[test]
@@ -420,40 +433,50 @@ fn a_target_held_by_a_hand_that_an_earlier_chain_moves_is_followed() {
     // for the rifle's grip, a target hanging from it. Chains solve in order and the targets are
     // read before the first: the left chain used to reach for where the grip was before the
     // right arm moved (in the first frame out of the left arm's reach: 0.098 m short), now for
-    // where it is.
-    let mut app = test_app();
-    let (_, left, right) = body(app.world_mut());
-    let (left_shoulder, right_shoulder) =
-        (parent(&app, parent(&app, left)), parent(&app, parent(&app, right)));
-    let rifle = app.world_mut().spawn((Transform::from_xyz(-0.1, 0.0, 0.15), ChildOf(right))).id();
-    let grip = app
-        .world_mut()
-        .spawn((Transform::from_xyz(-0.25, 0.0, 0.1), IkTarget::default(), ChildOf(rifle)))
-        .id();
-    let aim = app.world_mut().spawn((Transform::from_xyz(0.45, 1.45, 0.35), IkTarget::default())).id();
-    let right_chain = app.world_mut().spawn(IkChain::new(right_shoulder, right, aim).with_epsilon(1e-4)).id();
-    let left_chain =
-        app.world_mut().spawn(IkChain::new(left_shoulder, left, grip).with_epsilon(1e-4).with_order(1)).id();
-    for (frame, at) in [Vec3::new(0.45, 1.45, 0.35), Vec3::new(0.4, 1.35, 0.45), Vec3::new(0.5, 1.5, 0.3)]
-        .into_iter()
-        .enumerate()
-    {
-        app.world_mut().get_mut::<Transform>(aim).expect("aim").translation = at;
-        app.update();
-        for chain in [right_chain, left_chain] {
-            let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+    // where it is. From the chest too, whose chain turns the chest above the left shoulder: the
+    // two are then still solved one after the other (together, the grip would stay where it
+    // was read).
+    for from_chest in [false, true] {
+        let mut app = test_app();
+        let (_, left, right) = body(app.world_mut());
+        let (left_shoulder, mut right_shoulder) =
+            (parent(&app, parent(&app, left)), parent(&app, parent(&app, right)));
+        if from_chest {
+            right_shoulder = parent(&app, right_shoulder);
+        }
+        let rifle = app.world_mut().spawn((Transform::from_xyz(-0.1, 0.0, 0.15), ChildOf(right))).id();
+        let grip = app
+            .world_mut()
+            .spawn((Transform::from_xyz(-0.25, 0.0, 0.1), IkTarget::default(), ChildOf(rifle)))
+            .id();
+        let aim = app.world_mut().spawn((Transform::from_xyz(0.45, 1.45, 0.35), IkTarget::default())).id();
+        let right_chain =
+            app.world_mut().spawn(IkChain::new(right_shoulder, right, aim).with_epsilon(1e-4)).id();
+        let left_chain = app
+            .world_mut()
+            .spawn(IkChain::new(left_shoulder, left, grip).with_epsilon(1e-4).with_order(1))
+            .id();
+        for (frame, at) in [Vec3::new(0.45, 1.45, 0.35), Vec3::new(0.4, 1.35, 0.45), Vec3::new(0.5, 1.5, 0.3)]
+            .into_iter()
+            .enumerate()
+        {
+            app.world_mut().get_mut::<Transform>(aim).expect("aim").translation = at;
+            app.update();
+            for chain in [right_chain, left_chain] {
+                let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+                assert!(
+                    status.problem.is_none() && status.reached && !status.full_body,
+                    "frame {frame}: {status:?}"
+                );
+            }
+            let hand = app.world().get::<GlobalTransform>(left).expect("hand").translation();
+            let grip_at = app.world().get::<GlobalTransform>(grip).expect("grip").translation();
             assert!(
-                status.problem.is_none() && status.reached && !status.full_body,
-                "frame {frame}: {status:?}"
+                hand.distance(grip_at) <= 1.01e-4,
+                "frame {frame}: the left hand {} from the grip",
+                hand.distance(grip_at)
             );
         }
-        let hand = app.world().get::<GlobalTransform>(left).expect("hand").translation();
-        let grip_at = app.world().get::<GlobalTransform>(grip).expect("grip").translation();
-        assert!(
-            hand.distance(grip_at) <= 1.01e-4,
-            "frame {frame}: the left hand {} from the grip",
-            hand.distance(grip_at)
-        );
     }
 }
 
@@ -510,6 +533,19 @@ fn with_a_pin_only_a_target_below_the_pin_stays_put() {
         app.world_mut().spawn((Transform::from_xyz(0.5, 0.5, 0.3), IkTarget::default(), ChildOf(hips))).id();
     let bad = app.world_mut().spawn(IkChain::new(chest, right, on_hips)).id();
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::TargetMovesWithChain);
+
+    // A pin that cannot be read (a NaN) is left out: nothing pivots, and a target on the hips
+    // is fine again.
+    let mut app = test_app();
+    let (hips, left, right) = body(app.world_mut());
+    let chest = parent(&app, parent(&app, parent(&app, right)));
+    app.world_mut().spawn((IkPin, Transform::from_xyz(f32::NAN, 0.0, 0.0), ChildOf(left)));
+    let on_hips =
+        app.world_mut().spawn((Transform::from_xyz(0.5, 0.5, 0.3), IkTarget::default(), ChildOf(hips))).id();
+    let chain = app.world_mut().spawn(IkChain::new(chest, right, on_hips)).id();
+    app.update();
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.problem.is_none() && status.reached, "with the pin left out: {status:?}");
 
     let mut app = test_app();
     let (_, left, right) = body(app.world_mut());
@@ -731,10 +767,11 @@ fn rigid_joint_rotations_are_normalised() {
         let status = app.world().get::<IkStatus>(chain).expect("status");
         assert!(status.reached && status.problem.is_none(), "frame {frame}: {status:?}");
         assert_eq!(app.world().get::<Transform>(helper).expect("helper").rotation, drifted, "left as it is");
-        // Bevy turns the hand by the drifted rotation as it is (0.2% longer): within 3e-4.
+        // Bevy turns the hand by the drifted rotation as it is (0.2% longer), so the hand lands
+        // off by the drift (about 3e-4, beyond the epsilon the solver met: documented).
         let reached = app.world().get::<GlobalTransform>(hand).expect("hand").translation();
         assert!(
-            reached.distance(at) < 1e-3,
+            reached.distance(at) < 4e-4,
             "frame {frame}: the hand {} from the target",
             reached.distance(at)
         );
@@ -1314,8 +1351,10 @@ fn a_chain_by_name_edited_every_frame_reports_its_problem_once() {
     let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
     let mut reports = 0;
     for frame in 0..6 {
-        app.world_mut().get_mut::<IkChainByName>(chain).expect("by name").chain.weight =
-            0.5 + 0.1 * frame as f32;
+        // Every other frame the same value again: the template is changed, the chain it makes
+        // is the one there already.
+        let weight = if frame % 2 == 0 { 0.5 + 0.1 * frame as f32 } else { 0.5 + 0.1 * (frame - 1) as f32 };
+        app.world_mut().get_mut::<IkChainByName>(chain).expect("by name").chain.weight = weight;
         app.update();
         reports += take_reports(&mut app, chain);
         let status = app.world().get::<IkStatus>(chain).expect("status");

@@ -468,6 +468,10 @@ impl BodyReport {
 }
 
 /// Why a full-body solve could not run. The skeleton is left exactly as it was.
+///
+/// The errors about one joint's transform (not finite, a zero scale, a non-unit rotation)
+/// concern the joints the solve reads: those of the goals and poles, the movable ones, and
+/// their ancestors; a broken joint elsewhere in the skeleton does not stop it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[non_exhaustive]
 pub enum BodyError {
@@ -1080,7 +1084,28 @@ impl BodySolver {
         {
             return Err(BodyError::InvalidRootHome);
         }
-        for (i, j) in skeleton.joints().iter().enumerate() {
+        // The joints the solve reads: those of the goals and poles, the movable ones, and their
+        // ancestors. A broken joint elsewhere (a limb no goal uses) is not this solve's concern.
+        let mut read = core::mem::take(&mut self.needed);
+        read.clear();
+        read.resize(len, false);
+        let goal_joints = problem.goals.iter().map(|g| g.joint).chain(problem.poles.iter().map(|p| p.joint));
+        let movable = problem.movable.iter().enumerate().filter(|(_, m)| **m).map(|(i, _)| i);
+        for joint in goal_joints.chain(movable) {
+            let mut at = Some(joint);
+            for _ in 0..len {
+                match at {
+                    // (Ancestors of a joint already marked are marked.)
+                    Some(i) if i < len && !read[i] => {
+                        read[i] = true;
+                        at = skeleton.parent(i);
+                    }
+                    _ => break,
+                }
+            }
+        }
+        let reads = |i: &usize| read[*i];
+        for (i, j) in skeleton.joints().iter().enumerate().filter(|(i, _)| reads(i)) {
             if !j.is_finite() {
                 return Err(BodyError::NonFiniteJoint { joint: i });
             }
@@ -1094,6 +1119,7 @@ impl BodySolver {
                 return Err(BodyError::NonUnitRotation { joint: i });
             }
         }
+        self.needed = read;
         for (i, g) in problem.goals.iter().enumerate() {
             if g.joint >= len {
                 return Err(BodyError::UnknownJoint { joint: g.joint });

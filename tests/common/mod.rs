@@ -23,14 +23,16 @@ pub fn test_app() -> App {
 #[derive(Resource, Default)]
 pub struct ChangedBones(pub usize);
 
+/// What IK writes the `Transform` of: bones, and a skeleton root with [`IkRootMotion`].
+type WrittenByIk = Or<(With<Bone>, With<IkRootMotion>)>;
+
 /// Counts, at the end of every frame, the bones whose `Transform` changed (in
 /// [`ChangedBones`]), and a skeleton root with [`IkRootMotion`] (which IK writes too).
 pub fn track_changed_bones(app: &mut App) {
     app.init_resource::<ChangedBones>();
     app.add_systems(
         Last,
-        |q: Query<(), (Changed<Transform>, Or<(With<Bone>, With<IkRootMotion>)>)>,
-         mut changed: ResMut<ChangedBones>| {
+        |q: Query<(), (Changed<Transform>, WrittenByIk)>, mut changed: ResMut<ChangedBones>| {
             changed.0 = q.iter().count();
         },
     );
