@@ -693,10 +693,12 @@ pub struct IkChainByName {
 }
 
 /// The plugin's bookkeeping for an [`IkChainByName`] (kept out of it, like [`BoneWritten`]):
-/// whether the names were looked up (successfully or not) since the last change, and the
-/// chain's problem when they last were.
+/// whether the names were looked up (successfully or not) since the last change, the chain's
+/// problem when they last were, and the template's `record_errors` the chain was last made
+/// with (a recording turned on on the chain itself, by the panel, is kept; one the template
+/// turned on goes with it).
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
-pub(crate) struct ByNameResolved(pub(crate) bool, pub(crate) Option<IkProblem>);
+pub(crate) struct ByNameResolved(pub(crate) bool, pub(crate) Option<IkProblem>, pub(crate) bool);
 
 /// The entities a chain names, for copies of it (a cloned prefab, a scene): `#[entities]` on an
 /// [`IkChainByName::chain`] maps them like the component's own.

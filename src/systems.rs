@@ -302,8 +302,11 @@ pub(crate) fn resolve_chains_by_name(
         let end = find_named(by_name.character, &by_name.end, &children, &names);
         match (start, end) {
             (Some(start), Some(end)) => {
-                // (An error recording turned on for the chain itself, by the panel, stays on.)
-                let record_errors = by_name.chain.record_errors || current.is_some_and(|c| c.record_errors);
+                // (An error recording turned on for the chain itself, by the panel, stays on; one
+                // the template had turned on goes when the template turns it off.)
+                let own_recording = current.is_some_and(|c| c.record_errors) && !resolved.2;
+                let record_errors = by_name.chain.record_errors || own_recording;
+                resolved.2 = by_name.chain.record_errors;
                 let chain =
                     IkChain { start, end, target: by_name.target, record_errors, ..by_name.chain.clone() };
                 // The same chain again (its template edited back and forth, a lookup after an
@@ -1241,9 +1244,9 @@ impl GroupJob {
         // A chain that moves a bone above another chain's start (hips to hand beside thigh to
         // foot) would carry the other's end off its target once that was solved, the other's
         // status still saying it reached: they are solved together.
-        // (Not when the other chain carries this one's target, the left hand reaching for a
-        // rifle the right hand holds: solved after it, this one follows the target; solved
-        // together, the target would stay where it was read.)
+        // (Not when the other chain, solved first, carries this one's target, the left hand
+        // reaching for a rifle the right hand holds: solved after it, this one follows the
+        // target; solved together, the target would stay where it was read.)
         for (k, job) in chains.iter().enumerate() {
             let Some(g) = job.gathered else { continue };
             let mut at = self.skeleton.parent(g.start);
@@ -1251,10 +1254,13 @@ impl GroupJob {
                 let Some(a) = at else { break };
                 let other = self.owner[a];
                 if other != usize::MAX && other != k {
-                    let carries = chains[other]
-                        .gathered
-                        .zip(g.attached)
-                        .is_some_and(|(o, (t, _))| self.skeleton.moves_with_chain(o.start, o.end, t));
+                    // (Only when that chain solves first: solved after, it would carry the
+                    // target, and this chain's end, away.)
+                    let carries = other < k
+                        && chains[other]
+                            .gathered
+                            .zip(g.attached)
+                            .is_some_and(|(o, (t, _))| self.skeleton.moves_with_chain(o.start, o.end, t));
                     if !carries {
                         union(&mut self.component, other, k);
                     }

@@ -1370,6 +1370,33 @@ fn a_chain_by_name_edited_every_frame_reports_its_problem_once() {
 }
 
 #[test]
+fn a_chain_by_name_follows_its_templates_error_recording() {
+    // Turned on in the template, the chain records; turned off again, it stops (a recording
+    // the chain itself turned on, as the panel does, is what a rebuild keeps).
+    let mut app = test_app();
+    let (hips, _, right) = body(app.world_mut());
+    app.world_mut().entity_mut(hips).insert(Name::new("Hips"));
+    app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
+    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
+    app.update();
+    let recording = |app: &App| app.world().get::<IkChain>(chain).expect("made").record_errors;
+    assert!(!recording(&app), "off by default");
+    app.world_mut().get_mut::<IkChainByName>(chain).expect("by name").chain.record_errors = true;
+    app.update();
+    assert!(recording(&app), "turned on in the template");
+    app.world_mut().get_mut::<IkChainByName>(chain).expect("by name").chain.record_errors = false;
+    app.update();
+    assert!(!recording(&app), "turned off in the template");
+    // Turned on on the chain itself, it stays on through a rebuild from an edited template.
+    app.world_mut().get_mut::<IkChain>(chain).expect("made").record_errors = true;
+    app.world_mut().get_mut::<IkChainByName>(chain).expect("by name").chain.step = 0.9;
+    app.update();
+    assert!(recording(&app), "the chain's own recording is kept");
+    assert_eq!(app.world().get::<IkChain>(chain).expect("made").step, 0.9, "the edit is taken");
+}
+
+#[test]
 fn reflection_keeps_every_chain_setting() {
     // Inspectors, reflection-based cloning and scene round-trips see the whole chain (the
     // priority was left out of reflection before: a copied planted foot became secondary).

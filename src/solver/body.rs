@@ -1104,6 +1104,10 @@ impl BodySolver {
                 }
             }
         }
+        // A floating root turns about joint 0's pivot.
+        if problem.floating_root && len > 0 {
+            read[0] = true;
+        }
         let reads = |i: &usize| read[*i];
         for (i, j) in skeleton.joints().iter().enumerate().filter(|(i, _)| reads(i)) {
             if !j.is_finite() {
