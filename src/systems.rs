@@ -221,12 +221,19 @@ fn pending_scene(
 /// (as `write_back` reports a chain's problem; no system writes this status again until the
 /// chain is made).
 fn enter_problem(status: &mut IkStatus, problem: IkProblem) {
-    status.problem = Some(problem);
-    status.reached = false;
-    status.error = f32::INFINITY;
-    status.iterations = 0;
-    status.errors.clear();
-    status.full_body = false;
+    *status = problem_status(problem, false);
+}
+
+/// The status of a chain with `problem`: nothing reached, solved or measured.
+fn problem_status(problem: IkProblem, full_body: bool) -> IkStatus {
+    IkStatus {
+        reached: false,
+        error: f32::INFINITY,
+        iterations: 0,
+        problem: Some(problem),
+        errors: Vec::new(),
+        full_body,
+    }
 }
 
 /// What [`resolve_chains_by_name`] reads of each by-name chain (and the chain made from it).
@@ -1666,14 +1673,7 @@ pub(crate) fn write_back(
                     warn!("IK chain {entity}: {problem}");
                     reported.write(IkProblemReported { chain: entity, problem });
                 }
-                IkStatus {
-                    reached: false,
-                    error: f32::INFINITY,
-                    iterations: 0,
-                    problem: Some(problem),
-                    errors: Vec::new(),
-                    full_body,
-                }
+                problem_status(problem, full_body)
             }
         };
         status.set_if_neq(new);

@@ -671,6 +671,18 @@ fn wound_start_angles_are_unwound() {
     assert!(reached >= 48, "{reached} of 50 reached");
 }
 
+/// The humanoid with a floating root whose home is where it stands, and the spine-to-right-hand
+/// chain (no goal yet): the skeleton, the problem and the hand.
+fn floating_spine_to_hand() -> (Skeleton, BodyProblem, usize) {
+    let (skeleton, index) = humanoid();
+    let (spine, hand) = (index("Spine"), index("RightHand"));
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, spine, hand).expect("connected");
+    problem.floating_root = true;
+    problem.root_home = Some(skeleton.placement);
+    (skeleton, problem, hand)
+}
+
 #[test]
 fn a_floating_root_goes_home_in_the_freedom_the_goals_leave() {
     // The root starts 0.35 m and 0.3 rad away from its home with a hand goal that the arm
@@ -680,13 +692,8 @@ fn a_floating_root_goes_home_in_the_freedom_the_goals_leave() {
     // left no longer keeps a solve going, 0.18° turn).
     // Before, the pull was a projected gradient, which the hand goal cancelled almost entirely:
     // the root stayed 73 mm away, turned 1.2°.
-    let (mut skeleton, index) = humanoid();
-    let (spine, hand) = (index("Spine"), index("RightHand"));
+    let (mut skeleton, mut problem, hand) = floating_spine_to_hand();
     let home = skeleton.placement;
-    let mut problem = BodyProblem::new(&skeleton);
-    problem.add_chain(&skeleton, spine, hand).expect("connected");
-    problem.floating_root = true;
-    problem.root_home = Some(home);
     let target = position(&skeleton, hand) + Vec3::new(0.05, 0.1, 0.1);
     problem.goals.push(Goal::position(hand, target));
     skeleton.placement =
@@ -717,13 +724,8 @@ fn gains_above_one_act_as_one() {
     // leave its translation free), the way home at a gain of 3: a gain above 2 would swing the
     // root ever further from home (0.35·1.97³² ≈ 1e9 m after the settle iterations); taken as
     // 1 it goes home. A rest pull of 3 likewise brings the free angles back to rest.
-    let (mut skeleton, index) = humanoid();
-    let (spine, hand) = (index("Spine"), index("RightHand"));
+    let (mut skeleton, mut problem, hand) = floating_spine_to_hand();
     let home = skeleton.placement;
-    let mut problem = BodyProblem::new(&skeleton);
-    problem.add_chain(&skeleton, spine, hand).expect("connected");
-    problem.floating_root = true;
-    problem.root_home = Some(home);
     problem.goals.push(Goal::orientation(hand, rotation(&skeleton, hand)));
     skeleton.placement = Affine3A::from_translation(Vec3::new(0.25, 0.0, 0.245)) * home;
     let settings = BodySettings { root_return: 3.0, rest_weight: 3.0, ..BodySettings::default() };

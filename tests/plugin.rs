@@ -69,7 +69,7 @@ fn same_frame_as_the_movement() {
         .spawn((Transform::from_xyz(0.3, 0.0, 0.0), Bone::new(Dof::Z), ChildOf(shoulder)))
         .id();
     let hand = app.world_mut().spawn((Transform::from_xyz(0.3, 0.0, 0.0), ChildOf(elbow))).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.7, 0.2), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.3, 1.7, 0.2));
     app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4));
     app.insert_resource(Moving { root, target, frame: 0 });
     app.add_systems(Update, |mut moving: ResMut<Moving>, mut transforms: Query<&mut Transform>| {
@@ -94,43 +94,13 @@ fn same_frame_as_the_movement() {
     }
 }
 
-/// hips → spine → chest → {left, right} shoulder → elbow → hand.
-fn body(world: &mut World) -> (Entity, Entity, Entity) {
-    let hips = world.spawn((Transform::from_xyz(0.0, 1.0, 0.0), Bone::new(Dof::XYZ))).id();
-    let spine = world
-        .spawn((
-            Transform::from_xyz(0.0, 0.25, 0.0),
-            Bone::new(Dof::XYZ).with_stiffness(Vec3::splat(3.0)),
-            ChildOf(hips),
-        ))
-        .id();
-    let chest = world.spawn((Transform::from_xyz(0.0, 0.25, 0.0), Bone::new(Dof::XYZ), ChildOf(spine))).id();
-    let mut hands = [Entity::PLACEHOLDER; 2];
-    for (side, hand) in [-1.0f32, 1.0].into_iter().zip(&mut hands) {
-        let shoulder = world
-            .spawn((Transform::from_xyz(0.2 * side, 0.1, 0.0), Bone::new(Dof::XYZ), ChildOf(chest)))
-            .id();
-        let elbow = world
-            .spawn((
-                Transform::from_xyz(0.3 * side, 0.0, 0.0),
-                Bone::new(Dof::Y).with_limits(Vec3::splat(-2.5), Vec3::splat(2.5)),
-                ChildOf(shoulder),
-            ))
-            .id();
-        *hand = world
-            .spawn((Transform::from_xyz(0.28 * side, 0.0, 0.0), Bone::new(Dof::XYZ), ChildOf(elbow)))
-            .id();
-    }
-    (hips, hands[0], hands[1])
-}
-
 #[test]
 fn pinned_start_keeps_its_world_pose() {
     let mut app = test_app();
     let (_, left, right) = body(app.world_mut());
     app.update();
     let before = *app.world().get::<GlobalTransform>(left).expect("left hand");
-    let target = app.world_mut().spawn((Transform::from_xyz(0.25, 1.1, 0.35), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.25, 1.1, 0.35));
     let chain = app.world_mut().spawn(IkChain::new(left, right, target).with_epsilon(1e-4)).id();
     for _ in 0..3 {
         app.update();
@@ -230,7 +200,7 @@ fn root_motion_under_a_level_moves_the_character_not_the_level() {
 fn a_chain_at_its_target_does_not_touch_transforms() {
     let mut app = test_app();
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.5, 1.5, 0.3));
     let chain = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     app.update();
     app.update();
@@ -254,7 +224,7 @@ fn a_reached_chain_with_a_rest_pull_settles_and_stops_touching_transforms() {
     // and 5 every frame from the ninth on, each undoing the pull's step four times).
     let mut app = test_app();
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.5, 1.5, 0.3));
     let chain = app.world_mut().spawn(IkChain::new(hips, right, target).with_rest_weight(0.05)).id();
     let mut iterations = Vec::new();
     for _ in 0..30 {
@@ -281,7 +251,7 @@ fn no_schedule_ambiguities() {
         });
     });
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.5, 1.5, 0.3));
     app.world_mut().spawn(IkChain::new(hips, right, target));
     // Building the schedule with ambiguity detection set to error panics on any ambiguity.
     app.update();
@@ -290,7 +260,7 @@ fn no_schedule_ambiguities() {
 /// A good chain that must keep solving while another chain has a problem.
 fn good_chain(app: &mut App) -> (Entity, Entity) {
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(app, Vec3::new(0.4, 1.4, 0.3));
     (app.world_mut().spawn(IkChain::new(hips, right, target)).id(), target)
 }
 
@@ -354,33 +324,51 @@ fn parent(app: &App, entity: Entity) -> Entity {
     app.world().get::<ChildOf>(entity).expect("a child").parent()
 }
 
+/// Both hands of [`body`] from the hips (sharing the hips: one full-body set): the right chain to
+/// a target it reaches, the left one made by `left` from its plain chain, spawned before the
+/// right one with `left_first`. Returns (right chain, its target, left chain).
+fn hands_from_hips(
+    app: &mut App,
+    (hips, left, right): (Entity, Entity, Entity),
+    left_first: bool,
+    left_chain: impl FnOnce(IkChain) -> IkChain,
+) -> (Entity, Entity, Entity) {
+    let good_target = spawn_target(app, Vec3::new(0.4, 1.4, 0.3));
+    let bad_target = spawn_target(app, Vec3::new(-0.4, 1.4, 0.3));
+    let (bad_chain, good_chain) =
+        (left_chain(IkChain::new(hips, left, bad_target)), IkChain::new(hips, right, good_target));
+    let mut spawn = |chain: IkChain| app.world_mut().spawn(chain).id();
+    let (good, bad) = if left_first {
+        let bad = spawn(bad_chain);
+        (spawn(good_chain), bad)
+    } else {
+        let good = spawn(good_chain);
+        (good, spawn(bad_chain))
+    };
+    (good, good_target, bad)
+}
+
 #[test]
 fn a_bad_bone_on_one_chain_of_a_full_body_set_leaves_the_others_solving() {
     // Both hands from the hips share the spine: one full-body problem. `min > max` on the left
     // elbow is the left chain's problem alone: the set is solved again without it, and the
     // right chain keeps solving (it used to report the left elbow too, and stop).
     let mut app = test_app();
-    let (hips, left, right) = body(app.world_mut());
-    let elbow = parent(&app, left);
+    let bones = body(app.world_mut());
+    let elbow = parent(&app, bones.1);
     app.world_mut()
         .entity_mut(elbow)
         .insert(Bone::new(Dof::Y).with_limits(Vec3::splat(1.0), Vec3::splat(-1.0)));
-    let good_target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
-    let good = app.world_mut().spawn(IkChain::new(hips, right, good_target)).id();
-    let bad_target = app.world_mut().spawn((Transform::from_xyz(-0.4, 1.4, 0.3), IkTarget::default())).id();
-    let bad = app.world_mut().spawn(IkChain::new(hips, left, bad_target)).id();
+    let (good, good_target, bad) = hands_from_hips(&mut app, bones, false, |c| c);
     expect_problem(app, bad, good, good_target, &[elbow], |p| *p == IkProblem::InvalidLimits { bone: elbow });
     // A zero scale on the left elbow (checked by the full-body solve on the joints it reads):
     // the left chain's too, and the set without it no longer reads the elbow.
     let mut app = test_app();
-    let (hips, left, right) = body(app.world_mut());
-    let elbow = parent(&app, left);
+    let bones = body(app.world_mut());
+    let elbow = parent(&app, bones.1);
     app.world_mut().get_mut::<Transform>(elbow).expect("elbow").scale = Vec3::ZERO;
-    let good_target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
-    let good = app.world_mut().spawn(IkChain::new(hips, right, good_target)).id();
-    let bad_target = app.world_mut().spawn((Transform::from_xyz(-0.4, 1.4, 0.3), IkTarget::default())).id();
-    let bad = app.world_mut().spawn(IkChain::new(hips, left, bad_target)).id();
-    expect_problem(app, bad, good, good_target, &[elbow, left], |p| {
+    let (good, good_target, bad) = hands_from_hips(&mut app, bones, false, |c| c);
+    expect_problem(app, bad, good, good_target, &[elbow, bones.1], |p| {
         *p == IkProblem::NonFiniteTransform { entity: elbow }
     });
 }
@@ -449,7 +437,7 @@ fn a_target_held_by_a_hand_that_an_earlier_chain_moves_is_followed() {
             .world_mut()
             .spawn((Transform::from_xyz(-0.25, 0.0, 0.1), IkTarget::default(), ChildOf(rifle)))
             .id();
-        let aim = app.world_mut().spawn((Transform::from_xyz(0.45, 1.45, 0.35), IkTarget::default())).id();
+        let aim = spawn_target(&mut app, Vec3::new(0.45, 1.45, 0.35));
         let right_chain =
             app.world_mut().spawn(IkChain::new(right_shoulder, right, aim).with_epsilon(1e-4)).id();
         let left_chain = app
@@ -487,19 +475,8 @@ fn bad_settings_are_reported_on_their_own_chain() {
     // or, the bad chain second, it was solved with the other's).
     for bad_first in [true, false] {
         let mut app = test_app();
-        let (hips, left, right) = body(app.world_mut());
-        let good_target =
-            app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
-        let bad_target =
-            app.world_mut().spawn((Transform::from_xyz(-0.4, 1.4, 0.3), IkTarget::default())).id();
-        let bad_chain = IkChain::new(hips, left, bad_target).with_step(0.0);
-        let (bad, good) = if bad_first {
-            let bad = app.world_mut().spawn(bad_chain).id();
-            (bad, app.world_mut().spawn(IkChain::new(hips, right, good_target)).id())
-        } else {
-            let good = app.world_mut().spawn(IkChain::new(hips, right, good_target)).id();
-            (app.world_mut().spawn(bad_chain).id(), good)
-        };
+        let bones = body(app.world_mut());
+        let (good, good_target, bad) = hands_from_hips(&mut app, bones, bad_first, |c| c.with_step(0.0));
         expect_problem(app, bad, good, good_target, &[], |p| matches!(p, IkProblem::InvalidSettings(_)));
     }
 }
@@ -576,7 +553,7 @@ fn missing_or_despawned_target() {
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     app.update();
     app.world_mut().despawn(target);
@@ -591,8 +568,7 @@ fn non_finite_target() {
         let mut app = test_app();
         let (good, good_target) = good_chain(&mut app);
         let (hips, _, right) = body(app.world_mut());
-        let target =
-            app.world_mut().spawn((Transform::from_xyz(bad_value, 1.4, 0.3), IkTarget::default())).id();
+        let target = spawn_target(&mut app, Vec3::new(bad_value, 1.4, 0.3));
         let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
         expect_problem(app, bad, good, good_target, &[target], |p| *p == IkProblem::NonFiniteTarget);
     }
@@ -604,7 +580,7 @@ fn start_and_end_in_different_hierarchies() {
     let (good, good_target) = good_chain(&mut app);
     let (a, _, _) = body(app.world_mut());
     let (_, _, b) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let bad = app.world_mut().spawn(IkChain::new(a, b, target)).id();
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::Disconnected);
 }
@@ -614,7 +590,7 @@ fn start_equals_end() {
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);
     let (_, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let bad = app.world_mut().spawn(IkChain::new(right, right, target)).id();
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::StartIsEnd);
 }
@@ -626,7 +602,7 @@ fn no_movable_joint_on_the_path() {
     let a = app.world_mut().spawn(Transform::default()).id();
     let b = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(a))).id();
     let c = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(b))).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let bad = app.world_mut().spawn(IkChain::new(a, c, target)).id();
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::NoMovableJoint);
 }
@@ -639,7 +615,7 @@ fn zero_length_bone() {
     let b = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), Bone::new(Dof::XYZ), ChildOf(a))).id();
     // The end sits exactly on its parent.
     let c = app.world_mut().spawn((Transform::default(), ChildOf(b))).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let bad = app.world_mut().spawn(IkChain::new(a, c, target)).id();
     expect_problem(
         app,
@@ -662,7 +638,7 @@ fn bad_limits() {
         let (good, good_target) = good_chain(&mut app);
         let a = app.world_mut().spawn((Transform::default(), Bone::new(Dof::XYZ).with_limits(min, max))).id();
         let b = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(a))).id();
-        let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+        let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
         let bad = app.world_mut().spawn(IkChain::new(a, b, target)).id();
         expect_problem(app, bad, good, good_target, &[], |p| matches!(p, IkProblem::InvalidLimits { .. }));
     }
@@ -716,7 +692,7 @@ fn chain_settings_the_solver_does_not_see() {
         let mut app = test_app();
         let (good, good_target) = good_chain(&mut app);
         let (hips, _, right) = body(app.world_mut());
-        let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+        let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
         let bad = app.world_mut().spawn(configure(IkChain::new(hips, right, target))).id();
         expect_problem(app, bad, good, good_target, &[], |p| matches!(p, IkProblem::InvalidSettings(_)));
     }
@@ -732,7 +708,7 @@ fn bone_rotations_are_normalised_and_zero_ones_reported() {
     app.world_mut()
         .entity_mut(shoulder)
         .insert(Bone::new(Dof::XYZ).with_rest(turn * 2.0).with_frame(Quat::from_rotation_x(0.5) * 2.0));
-    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.7, 0.2), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.3, 1.7, 0.2));
     let chain = app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4)).id();
     app.update();
     let status = app.world().get::<IkStatus>(chain).expect("status");
@@ -785,7 +761,7 @@ fn expect_bad_shoulder(bone: Bone) {
     let (good, good_target) = good_chain(&mut app);
     let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::new(5.0, 0.0, 0.0));
     app.world_mut().entity_mut(shoulder).insert(bone);
-    let target = app.world_mut().spawn((Transform::from_xyz(5.3, 1.7, 0.2), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(5.3, 1.7, 0.2));
     let bad = app.world_mut().spawn(IkChain::new(shoulder, hand, target)).id();
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::InvalidRotation { bone: shoulder });
 }
@@ -832,7 +808,7 @@ fn nan_in_a_bone_transform() {
         .spawn((Transform::from_xyz(0.0, f32::NAN, 0.0), Bone::new(Dof::XYZ), ChildOf(a)))
         .id();
     let c = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), ChildOf(b))).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let bad = app.world_mut().spawn(IkChain::new(a, c, target)).id();
     // The NaN is the user's own; IK must not spread it, nor write any other non-finite value.
     let mut reports = 0;
@@ -853,7 +829,7 @@ fn chain_or_bones_despawned() {
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     let doomed = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     app.update();
@@ -870,7 +846,7 @@ fn chain_or_bones_despawned() {
 fn weight_blends_with_the_incoming_pose() {
     let mut app = test_app();
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.6, 0.4), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.3, 1.6, 0.4));
     let chain = app.world_mut().spawn(IkChain::new(hips, right, target).with_weight(0.0)).id();
     app.update();
     let rest_hand = app.world().get::<GlobalTransform>(right).expect("hand").translation();
@@ -1149,7 +1125,7 @@ fn unlimited_angles_do_not_wind_up() {
 fn rest_rotation_is_captured_again_when_cleared() {
     let mut app = test_app();
     let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
-    let target = app.world_mut().spawn((Transform::from_xyz(0.3, 1.7, 0.2), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.3, 1.7, 0.2));
     app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4));
     app.update();
     let rest = app.world().get::<Bone>(shoulder).expect("bone").rest;
@@ -1191,7 +1167,7 @@ fn a_pin_without_transform_takes_hold_when_it_gets_one() {
     let mut app = test_app();
     let (hips, left, right) = body(app.world_mut());
     let pin = app.world_mut().spawn((IkPin, ChildOf(left))).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.7, 1.5, 0.2), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.7, 1.5, 0.2));
     let chain = app.world_mut().spawn(IkChain::new(hips, right, target).with_epsilon(1e-4)).id();
     for _ in 0..3 {
         app.update();
@@ -1304,7 +1280,7 @@ fn the_plugin_runs_without_time() {
     app.finish();
     app.cleanup();
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.5, 1.5, 0.3));
     let chain = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     app.update();
     let status = app.world().get::<IkStatus>(chain).expect("status");
@@ -1317,7 +1293,7 @@ fn a_chain_by_name_finds_bones_spawned_later() {
     // load tracking): reported once as unknown, then found when the hierarchy changes.
     let mut app = test_app();
     let character = app.world_mut().spawn(Transform::default()).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.5, 1.5, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.5, 1.5, 0.3));
     let chain = app.world_mut().spawn(IkChainByName::new(character, "Hips", "RightHand", target)).id();
     let mut reports = 0;
     for _ in 0..3 {
@@ -1347,7 +1323,7 @@ fn a_chain_by_name_edited_every_frame_reports_its_problem_once() {
     let (hips, _, right) = body(app.world_mut());
     app.world_mut().entity_mut(hips).insert(Name::new("Hips"));
     app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
-    let target = app.world_mut().spawn((Transform::from_xyz(f32::NAN, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(f32::NAN, 1.4, 0.3));
     let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
     let mut reports = 0;
     for frame in 0..6 {
@@ -1377,7 +1353,7 @@ fn a_chain_by_name_follows_its_templates_error_recording() {
     let (hips, _, right) = body(app.world_mut());
     app.world_mut().entity_mut(hips).insert(Name::new("Hips"));
     app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
     app.update();
     let recording = |app: &App| app.world().get::<IkChain>(chain).expect("made").record_errors;
@@ -1437,7 +1413,7 @@ fn components_can_be_written_as_struct_literals() {
         .id();
     let hand =
         app.world_mut().spawn((Transform::from_xyz(0.3, 0.0, 0.0), Name::new("Hand"), ChildOf(elbow))).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.35, 1.7, 0.2), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.35, 1.7, 0.2));
     let chain = app
         .world_mut()
         .spawn(IkChainByName {
@@ -1465,7 +1441,7 @@ fn more_bad_input_is_reported_once() {
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let gone = app.world_mut().spawn(Transform::default()).id();
     app.world_mut().despawn(gone);
     let bad = app.world_mut().spawn(IkChain::new(gone, right, target)).id();
@@ -1479,7 +1455,7 @@ fn more_bad_input_is_reported_once() {
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let bad = app
         .world_mut()
         .spawn(IkChain::new(hips, right, target).with_look_at(Vec3::new(f32::NAN, 0.0, 1.0)))
@@ -1498,7 +1474,7 @@ fn a_chain_by_name_follows_its_character_going_and_coming_back() {
     let (hips, _, right) = body(app.world_mut());
     app.world_mut().entity_mut(hips).insert((Name::new("Hips"), ChildOf(character)));
     app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let chain = app.world_mut().spawn(IkChainByName::new(character, "Hips", "RightHand", target)).id();
     let elsewhere = app.world_mut().spawn(Transform::default()).id();
     let made = |app: &App| app.world().get::<IkChain>(chain).map(|c| (c.start, c.end));
@@ -1552,7 +1528,7 @@ fn expect_invalid_setting(what: &str, spoil: impl FnOnce(&mut World, Entity, Ent
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);
     let (hips, _, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     spoil(app.world_mut(), hips, target);
     let bad = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     expect_problem(

@@ -61,23 +61,6 @@ fn take_warnings() -> Vec<String> {
     core::mem::take(&mut *WARNINGS.lock().unwrap_or_else(std::sync::PoisonError::into_inner))
 }
 
-/// hips → chest → {left, right} shoulder → hand. Returns (hips, left hand, right hand).
-fn body(world: &mut World) -> (Entity, Entity, Entity) {
-    let hips = world.spawn((Transform::from_xyz(0.0, 1.0, 0.0), Bone::new(Dof::XYZ))).id();
-    let chest = world.spawn((Transform::from_xyz(0.0, 0.4, 0.0), Bone::new(Dof::XYZ), ChildOf(hips))).id();
-    let mut hands = [Entity::PLACEHOLDER; 2];
-    for (side, hand) in [-1.0f32, 1.0].into_iter().zip(&mut hands) {
-        let shoulder = world
-            .spawn((Transform::from_xyz(0.2 * side, 0.1, 0.0), Bone::new(Dof::XYZ), ChildOf(chest)))
-            .id();
-        let elbow = world
-            .spawn((Transform::from_xyz(0.3 * side, 0.0, 0.0), Bone::new(Dof::XYZ), ChildOf(shoulder)))
-            .id();
-        *hand = world.spawn((Transform::from_xyz(0.28 * side, 0.0, 0.0), ChildOf(elbow))).id();
-    }
-    (hips, hands[0], hands[1])
-}
-
 #[test]
 fn each_problem_is_warned_about_once() {
     capture_warnings();
@@ -93,7 +76,7 @@ fn a_failing_pin_is_warned_about_once_across_regrouping() {
     let mut app = test_app();
     let (hips, left, right) = body(app.world_mut());
     let pin = app.world_mut().spawn((IkPin, Transform::from_xyz(f32::NAN, 0.0, 0.0), ChildOf(left))).id();
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let chain = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     let frames = |app: &mut App, count: usize| {
         for _ in 0..count {
@@ -124,7 +107,7 @@ fn a_failing_pin_is_warned_about_once_across_regrouping() {
 fn a_chain_problem_is_warned_about_once_per_occurrence() {
     let mut app = test_app();
     let (_, left, right) = body(app.world_mut());
-    let target = app.world_mut().spawn((Transform::from_xyz(f32::NAN, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(f32::NAN, 1.4, 0.3));
     let chain = app.world_mut().spawn(IkChain::new(left, right, target)).id();
     let frames = |app: &mut App, count: usize| {
         for _ in 0..count {
@@ -149,7 +132,7 @@ fn a_chain_by_name_with_an_unknown_bone_is_warned_about_once() {
     let mut app = test_app();
     let (hips, _, _) = body(app.world_mut());
     app.world_mut().entity_mut(hips).insert(Name::new("hips"));
-    let target = app.world_mut().spawn((Transform::from_xyz(0.4, 1.4, 0.3), IkTarget::default())).id();
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     app.world_mut().spawn(IkChainByName::new(hips, "hips", "no such hand", target));
     for _ in 0..5 {
         app.update();

@@ -240,3 +240,38 @@ pub fn take_reports(app: &mut App, chain: Entity) -> usize {
     app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
     count
 }
+
+/// hips → spine → chest → {left, right} shoulder → elbow → hand.
+pub fn body(world: &mut World) -> (Entity, Entity, Entity) {
+    let hips = world.spawn((Transform::from_xyz(0.0, 1.0, 0.0), Bone::new(Dof::XYZ))).id();
+    let spine = world
+        .spawn((
+            Transform::from_xyz(0.0, 0.25, 0.0),
+            Bone::new(Dof::XYZ).with_stiffness(Vec3::splat(3.0)),
+            ChildOf(hips),
+        ))
+        .id();
+    let chest = world.spawn((Transform::from_xyz(0.0, 0.25, 0.0), Bone::new(Dof::XYZ), ChildOf(spine))).id();
+    let mut hands = [Entity::PLACEHOLDER; 2];
+    for (side, hand) in [-1.0f32, 1.0].into_iter().zip(&mut hands) {
+        let shoulder = world
+            .spawn((Transform::from_xyz(0.2 * side, 0.1, 0.0), Bone::new(Dof::XYZ), ChildOf(chest)))
+            .id();
+        let elbow = world
+            .spawn((
+                Transform::from_xyz(0.3 * side, 0.0, 0.0),
+                Bone::new(Dof::Y).with_limits(Vec3::splat(-2.5), Vec3::splat(2.5)),
+                ChildOf(shoulder),
+            ))
+            .id();
+        *hand = world
+            .spawn((Transform::from_xyz(0.28 * side, 0.0, 0.0), Bone::new(Dof::XYZ), ChildOf(elbow)))
+            .id();
+    }
+    (hips, hands[0], hands[1])
+}
+
+/// An [`IkTarget`] at `at` (world).
+pub fn spawn_target(app: &mut App, at: Vec3) -> Entity {
+    app.world_mut().spawn((Transform::from_translation(at), IkTarget::default())).id()
+}
