@@ -308,7 +308,9 @@ pub struct IkChain {
     pub use_limits: bool,
     /// Chains on one skeleton that are solved separately (they share no movable bone) are
     /// solved in increasing `order`, then by entity; a set solved together comes at the place of
-    /// its first chain.
+    /// its first chain. A chain whose target hangs from bones another chain moves (the left
+    /// hand on a rifle the right hand holds) follows that chain's result only when it solves
+    /// after it: give the carrying chain the lower `order`.
     pub order: i32,
     /// Whether to keep the error after each iteration in [`IkStatus::errors`].
     pub record_errors: bool,

@@ -292,12 +292,17 @@ pub fn preset_frame(class: BoneClass, geometry: &BoneGeometry) -> Quat {
     };
     let e1 = match straight {
         Some(straight) => {
-            // A bent rest pose shows the bend plane; flexing goes on bending the same way.
+            // A bent rest pose shows the bend plane; flexing goes on bending the same way. Not
+            // for a finger bent sideways: its first joint's parent direction is the hand's (the
+            // mean over its fingers), so a finger spread in the palm seems bent in the palm's
+            // plane; only a bend across the palm (within 60° of the straight hinge's plane) is
+            // a curl.
             let bent = geometry
                 .parent_direction
                 .map(|a| a.cross(d))
                 .filter(|n| n.length() > 0.1)
-                .map(Vec3::normalize);
+                .map(Vec3::normalize)
+                .filter(|n| part != BodyPart::Finger || n.dot(straight).abs() >= 0.5);
             match bent {
                 // `a × d` turns `d` further from the parent: more of the bend the rest pose shows.
                 // Flip it only when that bend clearly goes against the anatomical way.
@@ -453,6 +458,33 @@ mod tests {
                     "{side:?} finger along {direction}: curled to {curled}, palm {palm}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn spread_fingers_curl_towards_the_palm() {
+        // A left hand in a T-pose (along +X, palm down, forward +Z) whose fingers fan out in the
+        // palm: the first joint's parent direction is the hand's, the mean towards all its
+        // children, thumb included. The pinky, 14° off it in the palm's plane, still curls
+        // down (it used to get the palm's normal as its hinge and swing sideways, level).
+        let here = Vec3::ZERO;
+        let kids = [
+            Vec3::new(0.09, 0.0, 0.025),
+            Vec3::new(0.095, 0.0, 0.005),
+            Vec3::new(0.09, 0.0, -0.015),
+            Vec3::new(0.08, 0.0, -0.035),
+            Vec3::new(0.025, -0.01, 0.03),
+        ];
+        let hand = kids.iter().map(|k| *k - here).sum::<Vec3>().normalize();
+        for finger in &kids[..4] {
+            let geometry = BoneGeometry {
+                direction: finger.normalize(),
+                parent_direction: Some(hand),
+                forward: Vec3::Z,
+            };
+            let frame = preset_frame(BoneClass { part: BodyPart::Finger, side: Side::Left }, &geometry);
+            let curled = Quat::from_axis_angle(frame * Vec3::X, 1.2) * geometry.direction;
+            assert!(curled.dot(Vec3::NEG_Y) > 0.85, "finger along {finger}: curled to {curled}, not down");
         }
     }
 

@@ -22,7 +22,7 @@ use crate::components::{
 use crate::solver::{
     BodyError, BodyProblem, BodySettings, BodySolver, Chain, Goal, Joint, MAX_DEPTH, Method, PathError,
     PoleHint, Priority, Skeleton, SkeletonChain, SolveError, SolveReport, SolveSettings, Solver, StopReason,
-    find_path_into,
+    ZERO_LENGTH, find_path_into,
 };
 
 /// One chain to solve this frame.
@@ -144,6 +144,10 @@ struct GroupJob {
     line_joints: Vec<LineJoint>,
     scratch: SkeletonChain,
     incoming: Vec<Joint>,
+    /// World transform of every joint, and the frame origins along a chain (joint, or
+    /// `usize::MAX` for a frame that is no link's pivot), for the zero-length check.
+    worlds: Vec<Affine3A>,
+    origins: Vec<(usize, Vec3)>,
 }
 
 /// This frame's work, passed from gathering and solving to writing back.
@@ -174,6 +178,25 @@ pub(crate) struct IkConfig {
     pub parallel: bool,
 }
 
+/// Visits `root` and its descendants breadth first until `visit` returns true, each entity once
+/// (a cyclic hierarchy, which Bevy does not rule out, ends instead of hanging); whether one did.
+fn find_descendant(root: Entity, children: &Query<&Children>, mut visit: impl FnMut(Entity) -> bool) -> bool {
+    let mut queue = std::collections::VecDeque::from([root]);
+    let mut seen = EntityHashSet::default();
+    while let Some(e) = queue.pop_front() {
+        if !seen.insert(e) {
+            continue;
+        }
+        if visit(e) {
+            return true;
+        }
+        if let Ok(c) = children.get(e) {
+            queue.extend(c.iter());
+        }
+    }
+    false
+}
+
 /// The first descendant of `root` (breadth first, `root` included) named `name`, or else the
 /// first whose name after a `namespace:` prefix is `name`.
 pub(crate) fn find_named(
@@ -182,22 +205,19 @@ pub(crate) fn find_named(
     children: &Query<&Children>,
     names: &Query<&Name>,
 ) -> Option<Entity> {
-    let mut queue = std::collections::VecDeque::from([root]);
-    let mut suffix_match = None;
-    while let Some(e) = queue.pop_front() {
-        if let Ok(n) = names.get(e) {
-            if n.as_str() == name {
-                return Some(e);
-            }
-            if suffix_match.is_none() && n.as_str().rsplit(':').next() == Some(name) {
-                suffix_match = Some(e);
-            }
+    let (mut exact, mut suffix_match) = (None, None);
+    find_descendant(root, children, |e| {
+        let Ok(n) = names.get(e) else { return false };
+        if n.as_str() == name {
+            exact = Some(e);
+            return true;
         }
-        if let Ok(c) = children.get(e) {
-            queue.extend(c.iter());
+        if suffix_match.is_none() && n.as_str().rsplit(':').next() == Some(name) {
+            suffix_match = Some(e);
         }
-    }
-    suffix_match
+        false
+    });
+    exact.or(suffix_match)
 }
 
 /// Whether the character's bones may not have been spawned yet (a glTF scene still loading).
@@ -214,7 +234,13 @@ fn pending_scene(
     pending: &Query<(), PendingScene>,
     children: &Query<&Children>,
 ) -> Option<Entity> {
-    core::iter::once(character).chain(children.iter_descendants(character)).find(|&e| pending.contains(e))
+    let mut found = None;
+    find_descendant(character, children, |e| {
+        found = Some(e);
+        pending.contains(e)
+    })
+    .then_some(found)
+    .flatten()
 }
 
 /// A by-name chain's status once it has no chain to solve: the problem, and nothing reached
@@ -254,14 +280,18 @@ pub(crate) fn resolve_chains_by_name(
     children: Query<&Children>,
     names: Query<&Name>,
     changed_children: Query<(), Changed<Children>>,
+    changed_names: Query<(), Changed<Name>>,
+    mut enabled: RemovedComponents<Disabled>,
     #[cfg(feature = "gltf")] scenes: Query<&WorldAssetRoot>,
     #[cfg(feature = "gltf")] server: Option<Res<AssetServer>>,
     mut reported: MessageWriter<IkProblemReported>,
     mut commands: Commands,
 ) {
-    // A name not found is looked up again whenever a hierarchy changes (bones spawned a frame
-    // later, a scene without the `gltf` feature's tracking): checked once per frame, and only
-    // while such a chain waits.
+    // A name not found is looked up again whenever a hierarchy or a name changes or an entity
+    // is enabled again (bones spawned a frame later, a scene without the `gltf` feature's
+    // tracking, a bone named later): checked once per frame, and only while such a chain waits.
+    let reenabled = !enabled.is_empty();
+    enabled.clear();
     let mut hierarchy_changed = None;
     for (entity, by_name, mut resolved, mut status, current) in &mut named {
         // Looked up again when the hierarchy changes: a name not found yet, a scene that failed
@@ -283,11 +313,19 @@ pub(crate) fn resolve_chains_by_name(
         // A problem new since the last lookup is looked at at once: the bones may have gone in
         // the same frame as their replacements came.
         let new_problem = status.problem != resolved.1;
+        // Bones of the chain made earlier that are gone (despawned or disabled) are looked up
+        // before the chain is solved without them: one problem reported, the lookup's, or a
+        // replacement of the same name solved in the same frame.
+        let bones_gone = current.is_some_and(|c| !(exists.contains(c.start) && exists.contains(c.end)));
         if resolved.0
             && !by_name.is_changed()
             && !character_toggled
+            && !bones_gone
             && !(waiting
-                && (new_problem || *hierarchy_changed.get_or_insert_with(|| !changed_children.is_empty())))
+                && (new_problem
+                    || *hierarchy_changed.get_or_insert_with(|| {
+                        reenabled || !changed_children.is_empty() || !changed_names.is_empty()
+                    })))
         {
             continue;
         }
@@ -300,7 +338,7 @@ pub(crate) fn resolve_chains_by_name(
                 enter_problem(&mut status, problem);
                 // A chain made earlier would go on driving (or reporting) bones of the old
                 // character: the status says the character is missing until it exists again.
-                commands.entity(entity).remove::<IkChain>();
+                commands.entity(entity).try_remove::<IkChain>();
             }
             resolved.0 = true;
             continue;
@@ -321,17 +359,25 @@ pub(crate) fn resolve_chains_by_name(
                 // grouping again, and clear a problem the chain still has (which would then
                 // be reported again).
                 if current != Some(&chain) {
-                    commands.entity(entity).insert(chain);
+                    // (`try_`: the entity may be despawned by commands applied before these.)
+                    commands.entity(entity).try_insert(chain);
                 }
                 // A lookup problem is over; a problem of the chain's own is for the solve to
-                // report or clear.
+                // report or clear: it is new with new bones, except a problem of the target or
+                // the settings, which the bones do not change (it would be reported again).
                 if status.problem.is_some_and(|p| {
                     matches!(
                         p,
                         IkProblem::UnknownBoneName { .. }
                             | IkProblem::SceneFailedToLoad
                             | IkProblem::MissingEntity { role: ChainRole::Character, .. }
-                    ) || current.is_none_or(|c| c.start != start || c.end != end)
+                    ) || (current.is_none_or(|c| c.start != start || c.end != end)
+                        && !matches!(
+                            p,
+                            IkProblem::NonFiniteTarget
+                                | IkProblem::MissingEntity { role: ChainRole::Target, .. }
+                                | IkProblem::InvalidSettings(_)
+                        ))
                 }) {
                     status.problem = None;
                 }
@@ -363,7 +409,7 @@ pub(crate) fn resolve_chains_by_name(
                             enter_problem(&mut status, problem);
                             // A chain made for a model the failed one replaced would report
                             // its missing bones instead.
-                            commands.entity(entity).remove::<IkChain>();
+                            commands.entity(entity).try_remove::<IkChain>();
                         }
                         resolved.0 = true;
                     }
@@ -381,7 +427,7 @@ pub(crate) fn resolve_chains_by_name(
                     warn!("IK chain {entity}: character {} has no bone named {name:?}", by_name.character);
                     reported.write(IkProblemReported { chain: entity, problem });
                     enter_problem(&mut status, problem);
-                    commands.entity(entity).remove::<IkChain>();
+                    commands.entity(entity).try_remove::<IkChain>();
                 }
             }
         }
@@ -1289,8 +1335,18 @@ impl GroupJob {
         self.weights.resize(self.skeleton.len(), 0.0);
         let mut settings = None;
         let mut root_weight = 0.0f32;
+        self.skeleton.world_transforms_into(&mut self.worlds);
         for (k, job) in chains.iter_mut().enumerate().skip(c) {
             let Some(g) = job.gathered.filter(|_| self.component[k] == c) else { continue };
+            // As the chain solver checks a position chain alone: a movable bone on the effector.
+            if job.aim.is_none()
+                && job.rotation_weight <= 0.0
+                && let Some(bone) = self.zero_length_bone(&g, job.effector)
+            {
+                job.full_body = true;
+                job.outcome = Some(Err(IkProblem::ZeroLengthBone { bone: self.entities[bone] }));
+                continue;
+            }
             let weight = job.weight.clamp(0.0, 1.0);
             match self.body.add_chain(&self.skeleton, g.start, g.end) {
                 Ok(pinned) => {
@@ -1427,6 +1483,56 @@ impl GroupJob {
                 }
             }
         }
+    }
+
+    /// The first joint with a free angle on chain `g`'s path that sits on the effector (at a
+    /// distance along the chain below [`ZERO_LENGTH`] of its length), as the chain solver finds
+    /// it (its `ZeroLengthBone`): the end itself only with an effector offset. Needs `worlds`.
+    fn zero_length_bone(&mut self, g: &Gathered, effector: Vec3) -> Option<usize> {
+        find_path_into(g.start, g.end, |i| self.skeleton.parent(i), &mut self.scratch.path).ok()?;
+        let (worlds, joints, path) = (&self.worlds, self.skeleton.joints(), &self.scratch.path);
+        // A collapsed (zero-scaled) or broken joint on the path is the problem the solve
+        // reports, not the lengths it collapses.
+        if path.links().any(|(j, _)| !(joints[j].is_finite() && joints[j].scale.recip().is_finite())) {
+            return None;
+        }
+        let origin = |j: usize| Vec3::from(worlds[j].translation);
+        self.origins.clear();
+        // The frames of the chain the solver would build, in order: its base (the start's
+        // parent, or the start itself when pinned), each link's frame, the common ancestor's
+        // between the reversed and the forward links.
+        if path.is_pinned() {
+            self.origins.extend(path.up.iter().map(|&u| (u, origin(u))));
+            self.origins.push((usize::MAX, origin(path.common_ancestor)));
+            self.origins.extend(path.down.iter().map(|&d| (d, origin(d))));
+        } else {
+            let base =
+                self.skeleton.parent(g.start).map_or(self.skeleton.placement.translation.into(), origin);
+            self.origins.push((usize::MAX, base));
+            self.origins.extend(path.links().map(|(j, _)| (j, origin(j))));
+        }
+        let tip = worlds[g.end].transform_point3(effector);
+        let mut total = self.origins.last().map_or(0.0, |&(_, p)| p.distance(tip));
+        for pair in self.origins.windows(2) {
+            total += pair[0].1.distance(pair[1].1);
+        }
+        let mut below = 0.0f32;
+        let mut next = tip;
+        for &(j, at) in self.origins.iter().rev() {
+            below += at.distance(next);
+            next = at;
+            if j == usize::MAX {
+                continue;
+            }
+            let joint = &joints[j];
+            let free = self.movable[j]
+                && (0..3).any(|axis| joint.dof.has(axis) && joint.stiffness[axis] < f32::INFINITY);
+            let on_effector = !(below > ZERO_LENGTH * total && below > 0.0);
+            if free && on_effector && !(j == g.end && effector == Vec3::ZERO) {
+                return Some(j);
+            }
+        }
+        None
     }
 
     /// Whether the full-body `error` is chain `k`'s own (a joint on its path, its goal or its

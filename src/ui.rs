@@ -405,7 +405,9 @@ fn panel(
                 record_errors: before.record_errors,
                 ..chain.clone()
             };
-            if template != before {
+            // (Compared as text too: a NaN in the template, which never equals itself, would
+            // otherwise write it every frame and make the chain be looked up again.)
+            if template != before && format!("{template:?}") != format!("{before:?}") {
                 by_name.chain = template;
             }
         }

@@ -118,6 +118,21 @@ fn asf_with(bonedata: &str, hierarchy: &str) -> String {
 const BONE_B: &str = "  begin\n    id 1\n    name b\n    direction 1 0 0\n    length 2\n    axis 0 0 0 XYZ\n    dof rx ry rz\n    limits (-10 10)\n           (-20 20)\n           (-30 30)\n  end\n";
 
 #[test]
+fn documentation_may_start_on_its_keyword_line() {
+    // `:documentation Example skeleton` is documentation text, not an unknown section.
+    let text = asf_with(BONE_B, "    root b\n")
+        .replace(":units", ":documentation Example skeleton\n  from a test\n:units");
+    let parsed = AsfSkeleton::parse(&text).unwrap_or_else(|e| panic!("{e}\n{text}"));
+    assert_eq!(parsed.documentation, "Example skeleton\nfrom a test");
+    assert_eq!(parsed.bones().len(), 1);
+    // A word that only starts like the keyword is still not one.
+    let other = asf_with(BONE_B, "    root b\n").replace(":units", ":documentations\n:units");
+    assert!(
+        AsfSkeleton::parse(&other).is_ok_and(|s| s.skipped_sections.iter().any(|n| n == ":documentations"))
+    );
+}
+
+#[test]
 fn parentheses_and_commas_are_whitespace() {
     // The Acclaim spec reads commas and parentheses as whitespace: limits without them, a
     // direction in them with commas, and AMC values with commas are the same file.
@@ -157,6 +172,8 @@ fn errors_name_the_line_and_what_was_expected() {
         ),
         (ok.replace("length 2", "length two"), "line 15: expected a number after `length`, found `two`"),
         (ok.replace("length 2", "length 1e40"), "line 15: `1e40` after `length` is not a finite number"),
+        // A limit too large for f32 is an error, not an unlimited side (only `inf` is one).
+        (ok.replace("(-20 20)", "(-20 1e39)"), "line 19: `1e39` after `limits` is not a finite number"),
         (ok.replace("(-20 20)", "(20 -20)"), "line 19: limit min 20 is greater than max -20"),
         (ok.replace("(-20 20)", "(inf inf)"), "line 19: limit (inf inf) leaves no finite value"),
         (ok.replace("(-20 20)", "(-inf -inf)"), "line 19: limit (-inf -inf) leaves no finite value"),
@@ -177,6 +194,11 @@ fn errors_name_the_line_and_what_was_expected() {
         (
             ok.replace("order TX TY TZ RX RY RZ", "order TX TY TZ RX RY RZ L"),
             "line 6: `L` is not a root channel (TX TY TZ RX RY RZ)",
+        ),
+        // A missing value: the line is the one of what came instead.
+        (
+            ok.replace(":version 1.10\n", ":version\n:name VICON\n"),
+            "line 2: expected a value after `:version`, found `:name`",
         ),
         // A second `dof` would put the limits given on other channels.
         (

@@ -374,6 +374,22 @@ fn a_bad_bone_on_one_chain_of_a_full_body_set_leaves_the_others_solving() {
 }
 
 #[test]
+fn a_zero_length_bone_on_one_chain_of_a_full_body_set_is_its_problem() {
+    // The left chain ends on a tip that sits on the left hand (a zero-length bone): as a chain
+    // solved alone, that is `ZeroLengthBone` for the hand; in a full-body set too (it used to
+    // go unreported there, the hand's columns zero), and the right chain keeps solving.
+    let mut app = test_app();
+    let bones = body(app.world_mut());
+    let tip = app.world_mut().spawn((Transform::default(), ChildOf(bones.1))).id();
+    let (good, good_target, bad) = hands_from_hips(&mut app, bones, false, |mut c| {
+        c.end = tip;
+        c
+    });
+    let hand = bones.1;
+    expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::ZeroLengthBone { bone: hand });
+}
+
+#[test]
 fn a_chain_that_moves_the_start_of_another_is_solved_with_it() {
     // The left arm's chain (shoulder to hand) and a chain from the hips to the right hand,
     // which turns the hips, the spine and the chest above the left shoulder: solved one after
@@ -1343,6 +1359,103 @@ fn a_chain_by_name_edited_every_frame_reports_its_problem_once() {
     app.update();
     let status = app.world().get::<IkStatus>(chain).expect("status");
     assert!(status.problem.is_none(), "{status:?}");
+}
+
+#[test]
+fn a_chain_by_name_whose_bone_goes_reports_it_once() {
+    // The end bone despawned: looked up by name before the chain is solved without it, so one
+    // problem is reported (the missing bone used to be reported by the solve, then the unknown
+    // name by the lookup a frame later).
+    let mut app = test_app();
+    let (hips, _, right) = body(app.world_mut());
+    app.world_mut().entity_mut(hips).insert(Name::new("Hips"));
+    app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
+    let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
+    app.update();
+    app.update();
+    assert_eq!(take_reports(&mut app, chain), 0);
+    let elbow = parent(&app, right);
+    app.world_mut().entity_mut(right).despawn();
+    let mut reports = 0;
+    for _ in 0..3 {
+        app.update();
+        reports += take_reports(&mut app, chain);
+    }
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert_eq!(status.problem, Some(IkProblem::UnknownBoneName { role: ChainRole::End }), "{status:?}");
+    assert_eq!(reports, 1, "one problem, reported once");
+    // A bone named later (no hierarchy change: the name is all that comes) is found.
+    let hand = app
+        .world_mut()
+        .spawn((Transform::from_xyz(0.28, 0.0, 0.0), Bone::new(Dof::XYZ), ChildOf(elbow)))
+        .id();
+    app.update();
+    app.update();
+    assert!(app.world().get::<IkChain>(chain).is_none(), "no bone of that name yet");
+    app.world_mut().entity_mut(hand).insert(Name::new("RightHand"));
+    app.update();
+    app.update();
+    let made = app.world().get::<IkChain>(chain).expect("made once the name came");
+    assert_eq!(made.end, hand);
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.problem.is_none() && status.reached, "{status:?}");
+    // Replaced in one frame by a bone of the same name: solved in that frame, nothing reported.
+    let elbow = parent(&app, hand);
+    app.world_mut().entity_mut(hand).despawn();
+    let again = app
+        .world_mut()
+        .spawn((
+            Transform::from_xyz(0.28, 0.0, 0.0),
+            Bone::new(Dof::XYZ),
+            ChildOf(elbow),
+            Name::new("RightHand"),
+        ))
+        .id();
+    app.world_mut().get_mut::<Transform>(target).expect("target").translation.y = 1.3;
+    app.update();
+    assert_eq!(take_reports(&mut app, chain), 0, "a replacement is no problem");
+    assert_eq!(app.world().get::<IkChain>(chain).expect("made").end, again);
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.problem.is_none() && status.reached, "solved in the same frame: {status:?}");
+}
+
+#[test]
+fn a_chain_by_name_keeps_its_target_problem_when_its_bones_change() {
+    // The template's end edited to another bone while the target is NaN: the target's problem
+    // is the same, so it is not reported again.
+    let mut app = test_app();
+    let (hips, left, right) = body(app.world_mut());
+    app.world_mut().entity_mut(hips).insert(Name::new("Hips"));
+    app.world_mut().entity_mut(left).insert(Name::new("LeftHand"));
+    app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
+    let target = spawn_target(&mut app, Vec3::new(f32::NAN, 1.4, 0.3));
+    let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
+    app.update();
+    app.update();
+    assert_eq!(take_reports(&mut app, chain), 1);
+    app.world_mut().get_mut::<IkChainByName>(chain).expect("by name").end = "LeftHand".into();
+    app.update();
+    app.update();
+    assert_eq!(app.world().get::<IkChain>(chain).expect("made").end, left, "the new end is taken");
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert_eq!(status.problem, Some(IkProblem::NonFiniteTarget));
+    assert_eq!(take_reports(&mut app, chain), 0, "the same problem, not reported again");
+}
+
+#[test]
+fn a_chain_by_name_on_a_cyclic_hierarchy_does_not_hang() {
+    // Bevy does not rule out a cycle of `ChildOf`s; the name lookup visits each entity once.
+    let mut app = test_app();
+    let a = app.world_mut().spawn((Transform::default(), Name::new("A"))).id();
+    let b = app.world_mut().spawn((Transform::default(), Name::new("B"), ChildOf(a))).id();
+    app.world_mut().entity_mut(a).insert(ChildOf(b));
+    let target = spawn_target(&mut app, Vec3::ONE);
+    let chain = app.world_mut().spawn(IkChainByName::new(a, "A", "Hand", target)).id();
+    app.update();
+    app.update();
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert_eq!(status.problem, Some(IkProblem::UnknownBoneName { role: ChainRole::End }), "{status:?}");
 }
 
 #[test]

@@ -129,9 +129,10 @@ impl AsfChannel {
 /// The order in which three rotations about X, Y and Z are applied (`axis XYZ`: X first).
 ///
 /// Acclaim applies the first-named rotation first, so in column-vector form `XYZ` is
-/// `Rz · Ry · Rx`: glam's extrinsic [`EulerRot::XYZEx`].
+/// `Rz · Ry · Rx`: glam's extrinsic [`EulerRot::XYZEx`]. Always a permutation of the three
+/// axes (made by [`from_axes`](Self::from_axes), which checks it, or read from a file).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub struct AxisOrder(pub [usize; 3]);
+pub struct AxisOrder([usize; 3]);
 
 impl Default for AxisOrder {
     fn default() -> Self {
@@ -140,6 +141,21 @@ impl Default for AxisOrder {
 }
 
 impl AxisOrder {
+    /// The order applying the rotations about `axes` (0 = x, 1 = y, 2 = z) first to last;
+    /// `None` unless it names each axis once.
+    #[must_use]
+    pub fn from_axes(axes: [usize; 3]) -> Option<Self> {
+        let mut sorted = axes;
+        sorted.sort_unstable();
+        (sorted == [0, 1, 2]).then_some(Self(axes))
+    }
+
+    /// The axes (0 = x, 1 = y, 2 = z) in the order their rotations apply.
+    #[must_use]
+    pub const fn axes(self) -> [usize; 3] {
+        self.0
+    }
+
     fn parse(token: &str) -> Option<Self> {
         let bytes = token.as_bytes();
         if bytes.len() != 3 {
@@ -356,9 +372,18 @@ fn tokenize(text: &str) -> (Vec<Token<'_>>, String) {
                 continue;
             }
         }
-        if trimmed.eq_ignore_ascii_case(":documentation") {
+        // The keyword alone on its line, or followed by the first line of text.
+        let keyword = ":documentation";
+        if trimmed.get(..keyword.len()).is_some_and(|k| k.eq_ignore_ascii_case(keyword))
+            && trimmed[keyword.len()..].chars().next().is_none_or(char::is_whitespace)
+        {
             in_doc = true;
-            tokens.push(Token { line, text: trimmed });
+            tokens.push(Token { line, text: &trimmed[..keyword.len()] });
+            let first = trimmed[keyword.len()..].trim();
+            if !first.is_empty() {
+                documentation.push_str(first);
+                documentation.push('\n');
+            }
             continue;
         }
         let mut rest = content;
@@ -405,20 +430,18 @@ impl<'a> Cursor<'a> {
         self.peek().or_else(|| self.tokens.last().copied()).map_or(0, |t| t.line)
     }
 
+    /// The value after the keyword `after`: the next token, unless it is a section or the file
+    /// ends (the error's line is the one of what was found instead).
     fn word(&mut self, after: &str) -> Result<Token<'a>, AsfError> {
         match self.next() {
             Some(t) if !t.text.starts_with(':') => Ok(t),
-            _ => Err(AsfError::new(
+            Some(t) => {
+                Err(AsfError::new(t.line, format!("expected a value after `{after}`, found `{}`", t.text)))
+            }
+            None => Err(AsfError::new(
                 self.line(),
-                format!("expected a value after `{after}`, found {}", self.describe_last()),
+                format!("expected a value after `{after}`, found the end of the file"),
             )),
-        }
-    }
-
-    fn describe_last(&self) -> String {
-        match self.tokens.get(self.at.wrapping_sub(1)) {
-            Some(t) if self.at > 0 && self.at <= self.tokens.len() => format!("`{}`", t.text),
-            _ => "the end of the file".to_owned(),
         }
     }
 
@@ -443,7 +466,11 @@ impl<'a> Cursor<'a> {
         let value = parse_number(t.text).ok_or_else(|| {
             AsfError::new(t.line, format!("expected a number after `{keyword}`, found `{}`", t.text))
         })?;
-        if value.is_nan() || (!allow_infinite && value.is_infinite()) {
+        // Only a written infinity is one: a number too large for f32 (`1e39`) is an error, not
+        // an unlimited side of a limit.
+        let written_infinity =
+            matches!(t.text.to_ascii_lowercase().trim_start_matches(['+', '-']), "inf" | "infinity");
+        if value.is_nan() || (value.is_infinite() && !(allow_infinite && written_infinity)) {
             return Err(AsfError::new(
                 t.line,
                 format!("`{}` after `{keyword}` is not a finite number", t.text),
@@ -576,6 +603,9 @@ impl AsfSkeleton {
 
     /// The offset of `bone`'s joint from its parent's joint at rest (file units, world axes): the
     /// parent's `direction · length`; zero for children of the root, which start at the root.
+    ///
+    /// # Panics
+    /// If `bone` is not an index into [`bones`](Self::bones), like indexing a slice.
     #[must_use]
     pub fn offset(&self, bone: usize) -> Vec3 {
         match self.bones[bone].parent {
@@ -1093,6 +1123,7 @@ impl AmcMotion {
         let index: std::collections::HashMap<&str, usize> =
             skeleton.bones.iter().enumerate().map(|(i, b)| (b.name.as_str(), i)).collect();
         let mut seen_in = vec![0_usize; skeleton.bones.len()];
+        let with_dof = skeleton.bones.iter().filter(|b| !b.dof.is_empty()).count();
         let mut root_seen_in = 0;
         let mut frame_line = 0;
         let text = text.strip_prefix('\u{feff}').unwrap_or(text);
@@ -1132,7 +1163,7 @@ impl AmcMotion {
                     .map_err(|_| AsfError::new(line, format!("frame number `{first}` is too large")))?;
                 if let Some(frame) = current.take() {
                     let previous = frame.number;
-                    motion.finish_frame(frame, skeleton, frame_line)?;
+                    motion.finish_frame(frame, skeleton, frame_line, with_dof)?;
                     if previous.checked_add(1) != Some(number) {
                         return Err(AsfError::new(
                             line,
@@ -1204,25 +1235,33 @@ impl AmcMotion {
             }
         }
         match current {
-            Some(frame) => motion.finish_frame(frame, skeleton, frame_line)?,
+            Some(frame) => motion.finish_frame(frame, skeleton, frame_line, with_dof)?,
             None => return Err(AsfError::new(0, "the motion has no frames")),
         }
         Ok(motion)
     }
 
     /// Sorts a frame's bones by index, checks it against `:FULLY-SPECIFIED` and keeps it
-    /// (`line`: where its number is).
+    /// (`line`: where its number is; `with_dof`: how many of the skeleton's bones have a `dof`).
     fn finish_frame(
         &mut self,
         mut frame: AmcFrame,
         skeleton: &AsfSkeleton,
         line: usize,
+        with_dof: usize,
     ) -> Result<(), AsfError> {
         frame.entries.sort_unstable_by_key(|&(bone, ..)| bone);
         if self.fully_specified {
             let missing_root = !skeleton.root.order.is_empty() && frame.root.is_empty();
+            // Each bone is in a frame at most once: the frame is complete when it has as many
+            // bones with a `dof` as the skeleton (counted in the frame's time, not the
+            // skeleton's); the skeleton is searched for the missing one only to name it.
+            let given_with_dof =
+                frame.entries.iter().filter(|&&(bone, ..)| !skeleton.bones[bone].dof.is_empty()).count();
             let given = |i: usize| frame.entries.binary_search_by_key(&i, |&(bone, ..)| bone).is_ok();
-            let missing = skeleton.bones.iter().enumerate().find(|(i, b)| !b.dof.is_empty() && !given(*i));
+            let missing = (given_with_dof < with_dof)
+                .then(|| skeleton.bones.iter().enumerate().find(|(i, b)| !b.dof.is_empty() && !given(*i)))
+                .flatten();
             let name = if missing_root { Some("root") } else { missing.map(|(_, b)| b.name.as_str()) };
             if let Some(name) = name {
                 return Err(AsfError::new(
@@ -1267,6 +1306,11 @@ mod tests {
         }
         assert_eq!(AxisOrder::parse("XXY"), None);
         assert_eq!(AxisOrder::parse("XY"), None);
+        // Built from axes: only permutations (an axis 3 would index past a Vec3).
+        assert_eq!(AxisOrder::from_axes([2, 0, 1]), AxisOrder::parse("ZXY"));
+        assert_eq!(AxisOrder::from_axes([2, 0, 1]).map(AxisOrder::axes), Some([2, 0, 1]));
+        assert_eq!(AxisOrder::from_axes([0, 1, 3]), None);
+        assert_eq!(AxisOrder::from_axes([0, 0, 1]), None);
     }
 
     #[test]

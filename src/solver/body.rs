@@ -344,7 +344,7 @@ pub struct BodySettings {
     pub primary_epsilon: Tolerance,
     /// Most iterations.
     pub max_iterations: u32,
-    /// Largest change of one angle per iteration, radians.
+    /// Largest change of one angle per iteration, radians (finite).
     pub max_angle_step: f32,
     /// Largest position error one iteration aims to remove, fraction of the reach.
     pub max_error_step: f32,
@@ -516,8 +516,8 @@ pub enum BodyError {
     },
     /// The skeleton's placement is not finite.
     NonFinitePlacement,
-    /// A joint's scale (or the placement's, `None`) has a zero: the frames below it collapse
-    /// and cannot be inverted.
+    /// A joint's scale (or the placement's, `None`) has a zero (a joint's: or a subnormal
+    /// component): the frames below it collapse and cannot be inverted.
     SingularScale {
         /// The joint index, `None` for the placement.
         joint: Option<usize>,
@@ -1113,7 +1113,8 @@ impl BodySolver {
             if !j.is_finite() {
                 return Err(BodyError::NonFiniteJoint { joint: i });
             }
-            if j.scale.cmpeq(Vec3::ZERO).any() {
+            // Zero or subnormal: the frames below could not be undone in f32.
+            if !j.scale.recip().is_finite() {
                 return Err(BodyError::SingularScale { joint: Some(i) });
             }
             // As the chain solver asks: a zero rest would hold the joint still whatever its
@@ -2143,8 +2144,11 @@ fn validate(settings: &BodySettings) -> Result<(), BodyError> {
     if !(settings.angle_epsilon.is_finite() && settings.angle_epsilon >= 0.0) {
         return bad("angle_epsilon must be finite and not negative");
     }
-    if !(settings.max_angle_step > 0.0 && settings.max_error_step > 0.0) {
-        return bad("max_angle_step and max_error_step must be positive");
+    if !(settings.max_angle_step.is_finite()
+        && settings.max_angle_step > 0.0
+        && settings.max_error_step > 0.0)
+    {
+        return bad("max_angle_step must be finite and positive, max_error_step positive");
     }
     if !(settings.rest_weight.is_finite() && settings.rest_weight >= 0.0) {
         return bad("rest_weight must be finite and not negative");

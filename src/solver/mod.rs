@@ -120,6 +120,7 @@ pub use joint::{
     fast_sin_cos4, sin_cos_slices,
 };
 pub use skeleton::{JointPath, MAX_DEPTH, PathError, Skeleton, SkeletonChain, find_path, find_path_into};
+pub(crate) use solve::ZERO_LENGTH;
 pub use solve::{Method, SolveError, SolveReport, SolveSettings, Solver, StopReason, Tolerance, solve};
 
 #[cfg(test)]

@@ -202,34 +202,61 @@ impl Skeleton {
         self.parents.get(i).copied().flatten()
     }
 
-    /// Whether the pinned path from `end` up to the lowest common ancestor and down to `start`
-    /// (the ancestor itself left out) has a joint with a free angle; false when the two have no
-    /// common ancestor.
-    fn pinned_path_moves(&self, start: usize, end: usize) -> bool {
-        let mut free = false;
-        let mut at = Some(end);
+    /// Whether a point fixed to `node` moves when the pinned chain from `start` to `end` changes
+    /// its angles (`start` not an ancestor of `end`). The start keeps its world pose, so its own
+    /// subtree never moves. A joint `a` above the start (up to the common ancestor) is placed by
+    /// the reversed joints below it, from the start up to `a` itself left out, and so are its
+    /// other subtrees; everything hanging from or above the common ancestor (the root's
+    /// placement included) by all the reversed joints; a node on the end's side by those and by
+    /// the joints of the path above it. False when the two have no common ancestor.
+    fn pinned_moves(&self, start: usize, end: usize, node: usize) -> bool {
+        let n = self.joints.len();
+        let free = |i: usize| !self.joints[i].dof.is_none();
+        // The lowest common ancestor.
         let mut common = None;
-        for _ in 0..=self.joints.len() {
+        let mut at = Some(end);
+        for _ in 0..=n {
             let Some(i) = at else { break };
             if self.is_ancestor_or_self(i, start) {
                 common = Some(i);
                 break;
             }
-            free |= !self.joints[i].dof.is_none();
             at = self.parent(i);
         }
         let Some(common) = common else { return false };
-        let mut at = Some(start);
-        for _ in 0..=self.joints.len() {
-            match at {
-                Some(i) if i != common => {
-                    free |= !self.joints[i].dof.is_none();
-                    at = self.parent(i);
-                }
-                _ => break,
-            }
+        if self.is_ancestor_or_self(start, node) {
+            return false;
         }
-        free
+        // Whether a reversed joint from the start up to `top` (left out, and never past the
+        // common ancestor) has a free angle.
+        let up_free = |top: usize| {
+            let mut at = Some(start);
+            for _ in 0..=n {
+                match at {
+                    Some(i) if i != top && i != common => {
+                        if free(i) {
+                            return true;
+                        }
+                        at = self.parent(i);
+                    }
+                    _ => break,
+                }
+            }
+            false
+        };
+        let mut at = Some(node);
+        for _ in 0..=n {
+            let Some(i) = at else { break };
+            if self.is_ancestor_or_self(i, start) {
+                return up_free(i);
+            }
+            if self.is_ancestor_or_self(i, end) && free(i) {
+                return true;
+            }
+            at = self.parent(i);
+        }
+        // Another tree: placed by the root's placement, which the reversed joints move.
+        up_free(common)
     }
 
     /// Whether `ancestor` is `node` or one of its ancestors.
@@ -252,9 +279,11 @@ impl Skeleton {
     ///
     /// For a chain whose start is an ancestor of its end, that is when a joint on the path with
     /// a free angle is `node` or one of its ancestors. A pinned chain keeps its start's world
-    /// pose and moves the rest of the skeleton, so everything but the start's own subtree moves
-    /// (when some joint on the path has a free angle). False when there is no such chain: an
-    /// index that is not a joint's, `start == end`, or joints with no common ancestor.
+    /// pose and moves the rest of the skeleton: the start's own subtree stays; a node hanging
+    /// from the reversed joints (start up to the common ancestor) moves when one of those below
+    /// its attachment has a free angle; one on the end's side also when a joint of the path
+    /// above it has one. False when there is no such chain: an index that is not a joint's,
+    /// `start == end`, or joints with no common ancestor.
     #[must_use]
     pub fn moves_with_chain(&self, start: usize, end: usize, node: usize) -> bool {
         let n = self.joints.len();
@@ -262,7 +291,7 @@ impl Skeleton {
             return false;
         }
         if !self.is_ancestor_or_self(start, end) {
-            return self.pinned_path_moves(start, end) && !self.is_ancestor_or_self(start, node);
+            return self.pinned_moves(start, end, node);
         }
         if !self.is_ancestor_or_self(start, node) {
             return false;
@@ -286,12 +315,18 @@ impl Skeleton {
     /// World transform of every joint.
     #[must_use]
     pub fn world_transforms(&self) -> Vec<Affine3A> {
-        let mut out: Vec<Affine3A> = Vec::with_capacity(self.joints.len());
+        let mut out = Vec::with_capacity(self.joints.len());
+        self.world_transforms_into(&mut out);
+        out
+    }
+
+    /// [`world_transforms`](Self::world_transforms) into an existing vector, reusing its buffer.
+    pub fn world_transforms_into(&self, out: &mut Vec<Affine3A>) {
+        out.clear();
         for (joint, parent) in self.joints.iter().zip(&self.parents) {
             let base = parent.map_or(self.placement, |p| out[p]);
             out.push(base * joint.local_transform());
         }
-        out
     }
 
     /// World transform of joint `i`, walking up its ancestors only.
@@ -300,8 +335,16 @@ impl Skeleton {
     /// If `i` is not a joint index (`i >= len()`), like indexing a slice.
     #[must_use]
     pub fn world_transform(&self, i: usize) -> Affine3A {
-        let local = self.joints[i].local_transform();
-        self.parent(i).map_or(self.placement, |p| self.world_transform(p)) * local
+        // The ancestors listed first (a deep hierarchy must not overflow the stack, as a
+        // recursion would), then multiplied from the top down in the order of
+        // `world_transforms`, so that both round alike.
+        let mut line = vec![i];
+        let mut at = self.parent(i);
+        while let Some(p) = at {
+            line.push(p);
+            at = self.parent(p);
+        }
+        line.iter().rev().fold(self.placement, |world, &j| world * self.joints[j].local_transform())
     }
 
     /// The chain from `start` to `end` with the effector at `effector` in the end joint's frame.

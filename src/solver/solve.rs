@@ -125,8 +125,8 @@ pub struct SolveSettings {
     pub epsilon: Tolerance,
     /// Most iterations per solve.
     pub max_iterations: u32,
-    /// Largest change of any one angle per iteration, radians. The whole step is scaled down to
-    /// respect it, so its direction is kept.
+    /// Largest change of any one angle per iteration, radians (finite). The whole step is scaled
+    /// down to respect it, so its direction is kept.
     pub max_angle_step: f32,
     /// Largest error the linearised step aims to remove per iteration, as a fraction of the
     /// reach: the error vector is shortened to this length first (Buss' target clamping). Keeps
@@ -290,8 +290,8 @@ impl SolveSettings {
         if !self.epsilon.is_valid() {
             return bad("epsilon must be finite and not negative");
         }
-        if !(self.max_angle_step > 0.0) {
-            return bad("max_angle_step must be positive");
+        if !(self.max_angle_step.is_finite() && self.max_angle_step > 0.0) {
+            return bad("max_angle_step must be finite and positive");
         }
         if !(self.max_error_step > 0.0) {
             return bad("max_error_step must be positive");
@@ -386,7 +386,7 @@ pub enum SolveError {
         /// Index of the link.
         link: usize,
     },
-    /// A reversed link has a zero scale, so its inverse does not exist.
+    /// A reversed link has a zero (or subnormal) scale, so its inverse does not exist in f32.
     SingularScale {
         /// Index of the link.
         link: usize,
@@ -438,7 +438,10 @@ impl fmt::Display for SolveError {
                 write!(f, "joint {link} has a NaN or infinite translation, rotation, scale or angle")
             }
             Self::SingularScale { link } => {
-                write!(f, "joint {link} has a zero scale and is walked in reverse, so it cannot be inverted")
+                write!(
+                    f,
+                    "joint {link} has a zero or subnormal scale and is walked in reverse, so it cannot be inverted"
+                )
             }
             Self::NonUnitRotation { link } => {
                 write!(f, "joint {link} has a rest or frame quaternion that is not of unit length")
@@ -976,7 +979,7 @@ const SLOW_PROGRESS: f32 = 0.95;
 pub(crate) const LIMIT_TOLERANCE: f32 = 1e-6;
 /// A joint whose pivot is closer to the effector than this fraction of the chain's length is
 /// on the effector.
-const ZERO_LENGTH: f32 = 1e-6;
+pub(crate) const ZERO_LENGTH: f32 = 1e-6;
 
 impl Solver {
     /// A solver with empty buffers.
@@ -1086,7 +1089,9 @@ impl Solver {
             if !(unit(j.rest) && unit(j.frame)) {
                 return Err(SolveError::NonUnitRotation { link: i });
             }
-            if link.direction == super::LinkDirection::Reversed && j.scale.cmpeq(Vec3::ZERO).any() {
+            // A reversed link divides by its scale: one whose reciprocal overflows (zero or
+            // subnormal) cannot be undone.
+            if link.direction == super::LinkDirection::Reversed && !j.scale.recip().is_finite() {
                 return Err(SolveError::SingularScale { link: i });
             }
             let free = u32::from(j.dof.bits());
@@ -1453,11 +1458,15 @@ fn sym_columns(diag: Vec3A, off: Vec3A) -> [Vec3A; 3] {
 
 /// The damping `λ²` (floored at `trace·1e-12`, which keeps an undamped solve defined at singular
 /// poses) when it keeps `A` (of the given trace) well conditioned enough for an f32 solve, the
-/// usual case with the default damping; `None` when the solve needs f64.
+/// usual case with the default damping; `None` when the solve needs f64. The f32 solve also
+/// needs its determinant (about `(trace + 3·damping)³ / 27`, at least `damping³`) to be a normal
+/// f32: between 1e-8 and 1e12 for the trace plus the damping (a chain's reach of about 1e-4 to
+/// 1e6 units, where `A` is about the reach squared), else f64 too.
 #[inline]
 pub(crate) fn f32_damping(trace: f64, lambda: f64) -> Option<f32> {
     let damping = (lambda * lambda).max(trace * 1e-12);
-    (damping >= 1e-4 * trace).then_some(damping as f32)
+    let size = trace + damping;
+    (damping >= 1e-4 * trace && (1e-8..=1e12).contains(&size)).then_some(damping as f32)
 }
 
 /// A deterministic pseudo-random value for every free angle (`set(index, angle)`), within its

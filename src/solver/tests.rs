@@ -732,10 +732,20 @@ fn non_finite_joints_and_settings_are_errors() {
     let mut chain = arm();
     chain.links[0].joint.stiffness.y = 1e-39;
     expect_error(chain, Vec3::ONE, SolveError::InvalidStiffness { link: 0, axis: 1 });
+    // A reversed link divides by its scale: zero, or subnormal (its reciprocal overflows; the
+    // forward pass used to turn NaN and the solve to blame the base).
+    for scale in [0.0, 1e-39] {
+        let mut chain = arm();
+        chain.links[1].direction = LinkDirection::Reversed;
+        chain.links[1].joint.scale = Vec3::new(1.0, scale, 1.0);
+        expect_error(chain, Vec3::ONE, SolveError::SingularScale { link: 1 });
+    }
     let mut chain = arm();
     for settings in [
         SolveSettings::default().with_step(f32::NAN),
         SolveSettings::default().with_step(0.0),
+        // The cap keeps angles where the forward pass's sines are exact.
+        SolveSettings::default().with_max_angle_step(f32::INFINITY),
         SolveSettings::default().with_epsilon(Tolerance::Absolute(-1.0)),
         SolveSettings::default().with_method(Method::DampedLeastSquares { lambda: f32::NAN }),
         // Every singular value dropped: the chain could never move.
@@ -991,6 +1001,31 @@ fn far_from_the_origin_solves_as_at_it() {
     }
 }
 
+/// Far outside the usual scales (bones of a micrometre, a chain a thousand kilometres long) the
+/// damped 3×3 solve goes to f64, whose range holds `J·Jᵀ`'s determinant (in f32 it overflowed
+/// to infinity and every step came out zero): targets are reached as at unit scale.
+#[test]
+fn extreme_scales_still_reach() {
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(3..=12, false);
+    for _ in 0..30 {
+        let case = sample(&strategy, &mut runner);
+        let target = case.target();
+        let mut unit = case.chain.clone();
+        let reference = solve(&mut unit, target, &SolveSettings::default()).expect("valid");
+        for scale in [1e-6f32, 1e7] {
+            let mut scaled = case.chain.clone();
+            for link in &mut scaled.links {
+                link.joint.translation *= scale;
+            }
+            let r = solve(&mut scaled, target * scale, &SolveSettings::default()).expect("valid");
+            assert!(r.error.is_finite() && scaled.links.iter().all(|l| l.joint.angles.is_finite()));
+            assert_eq!(r.reached, reference.reached, "×{scale}: {r:?} against {reference:?}");
+            assert!(r.iterations <= reference.iterations + 3, "×{scale}: {r:?} against {reference:?}");
+        }
+    }
+}
+
 #[test]
 fn scale_invariance() {
     let mut runner = TestRunner::deterministic();
@@ -1087,6 +1122,63 @@ fn path_through_common_ancestor() {
     };
     assert_eq!(find_path(1, 2, parent), Err(PathError::Disconnected), "no common ancestor");
     assert_eq!(find_path(3, 1, parent), Err(PathError::TooDeep), "cycles do not hang");
+}
+
+/// `moves_with_chain` against what a solve does: for chains plain and pinned, on skeletons with
+/// parts made rigid, every joint whose world transform changes when the chain's angles change
+/// (and the pinned start is kept in place) is one the function says moves, and no other.
+#[test]
+fn what_moves_with_a_chain_matches_apply() {
+    let (body, hips, left, right) = upper_body();
+    let (spine, chest) = (1, 2);
+    let rigid_sets: [&[usize]; 6] = [
+        &[],
+        &[left, left - 1, left - 2],
+        &[left],
+        &[right - 2, right - 1, right],
+        &[spine, chest],
+        &[left - 1, left - 2],
+    ];
+    let chains = [
+        (left, right),
+        (right, hips),
+        (spine, right),
+        (chest, right),
+        (right - 2, right),
+        (hips, right),
+        (right, left - 1),
+    ];
+    for rigid in rigid_sets {
+        let mut s = body.clone();
+        for &i in rigid {
+            s.joints_mut()[i].dof = Dof::NONE;
+        }
+        let before = s.world_transforms();
+        for (start, end) in chains {
+            let mut solved = s.chain(start, end, Vec3::ZERO).expect("connected");
+            for (k, link) in solved.chain.links.iter_mut().enumerate() {
+                let dof = link.joint.dof;
+                let a = Vec3::new(0.3, -0.25, 0.4) + Vec3::splat(0.05 * k as f32);
+                link.joint.angles = Vec3::new(
+                    if dof.has(0) { a.x } else { 0.0 },
+                    if dof.has(1) { a.y } else { 0.0 },
+                    if dof.has(2) { a.z } else { 0.0 },
+                );
+            }
+            let mut moved = s.clone();
+            moved.apply(&solved);
+            let after = moved.world_transforms();
+            for node in 0..s.len() {
+                let same = (after[node].matrix3 - before[node].matrix3).abs_diff_eq(glam::Mat3A::ZERO, 1e-5)
+                    && after[node].translation.abs_diff_eq(before[node].translation, 1e-5);
+                assert_eq!(
+                    s.moves_with_chain(start, end, node),
+                    !same,
+                    "chain {start} -> {end}, joint {node}, rigid {rigid:?}"
+                );
+            }
+        }
+    }
 }
 
 #[test]
