@@ -144,10 +144,10 @@ struct GroupJob {
     line_joints: Vec<LineJoint>,
     scratch: SkeletonChain,
     incoming: Vec<Joint>,
-    /// World transform of every joint, and the frame origins along a chain (joint, or
-    /// `usize::MAX` for a frame that is no link's pivot), for the zero-length check.
+    /// World transform of every joint, and the frames along a chain (joint or `usize::MAX`,
+    /// whether it is a link's pivot, its length to the effector), for the zero-length check.
     worlds: Vec<Affine3A>,
-    origins: Vec<(usize, Vec3)>,
+    origins: Vec<(usize, bool, f32)>,
 }
 
 /// This frame's work, passed from gathering and solving to writing back.
@@ -1485,9 +1485,10 @@ impl GroupJob {
         }
     }
 
-    /// The first joint with a free angle on chain `g`'s path that sits on the effector (at a
-    /// distance along the chain below [`ZERO_LENGTH`] of its length), as the chain solver finds
-    /// it (its `ZeroLengthBone`): the end itself only with an effector offset. Needs `worlds`.
+    /// The first joint with a free angle on chain `g`'s path (from its start) that sits on the
+    /// effector: the length of the chain from it to the effector is at most [`ZERO_LENGTH`] of
+    /// the chain's, as the chain solver finds it (its `ZeroLengthBone`; the end's own angles,
+    /// which cannot move a point at its origin, are not asked). Needs `worlds`.
     fn zero_length_bone(&mut self, g: &Gathered, effector: Vec3) -> Option<usize> {
         find_path_into(g.start, g.end, |i| self.skeleton.parent(i), &mut self.scratch.path).ok()?;
         let (worlds, joints, path) = (&self.worlds, self.skeleton.joints(), &self.scratch.path);
@@ -1496,43 +1497,42 @@ impl GroupJob {
         if path.links().any(|(j, _)| !(joints[j].is_finite() && joints[j].scale.recip().is_finite())) {
             return None;
         }
-        let origin = |j: usize| Vec3::from(worlds[j].translation);
+        // The frames of the chain the solver would build, in order (joint, whether it is a
+        // link's pivot): its base (the start's parent, `usize::MAX` for the placement, or the
+        // start itself when pinned), each link's, the common ancestor's between the reversed and
+        // the forward links.
         self.origins.clear();
-        // The frames of the chain the solver would build, in order: its base (the start's
-        // parent, or the start itself when pinned), each link's frame, the common ancestor's
-        // between the reversed and the forward links.
         if path.is_pinned() {
-            self.origins.extend(path.up.iter().map(|&u| (u, origin(u))));
-            self.origins.push((usize::MAX, origin(path.common_ancestor)));
-            self.origins.extend(path.down.iter().map(|&d| (d, origin(d))));
+            self.origins.extend(path.up.iter().map(|&u| (u, true, 0.0)));
+            self.origins.push((path.common_ancestor, false, 0.0));
+            self.origins.extend(path.down.iter().map(|&d| (d, true, 0.0)));
         } else {
-            let base =
-                self.skeleton.parent(g.start).map_or(self.skeleton.placement.translation.into(), origin);
-            self.origins.push((usize::MAX, base));
-            self.origins.extend(path.links().map(|(j, _)| (j, origin(j))));
+            self.origins.push((self.skeleton.parent(g.start).unwrap_or(usize::MAX), false, 0.0));
+            self.origins.extend(path.links().map(|(j, _)| (j, true, 0.0)));
         }
-        let tip = worlds[g.end].transform_point3(effector);
-        let mut total = self.origins.last().map_or(0.0, |&(_, p)| p.distance(tip));
-        for pair in self.origins.windows(2) {
-            total += pair[0].1.distance(pair[1].1);
-        }
-        let mut below = 0.0f32;
-        let mut next = tip;
-        for &(j, at) in self.origins.iter().rev() {
-            below += at.distance(next);
-            next = at;
-            if j == usize::MAX {
-                continue;
+        // Each frame's length to the effector, summed from the effector: a link between two
+        // frames is the child's translation in its parent's world frame (never a difference of
+        // world positions, which loses a short bone far from the origin).
+        let matrix =
+            |parent: Option<usize>| parent.map_or(self.skeleton.placement.matrix3, |p| worlds[p].matrix3);
+        let mut below = (worlds[g.end].matrix3 * Vec3A::from(effector)).length();
+        for i in (0..self.origins.len()).rev() {
+            if let Some(&(b, ..)) = self.origins.get(i + 1) {
+                let a = self.origins[i].0;
+                let child = if a == usize::MAX || self.skeleton.parent(b) == Some(a) { b } else { a };
+                below +=
+                    (matrix(self.skeleton.parent(child)) * Vec3A::from(joints[child].translation)).length();
             }
-            let joint = &joints[j];
-            let free = self.movable[j]
-                && (0..3).any(|axis| joint.dof.has(axis) && joint.stiffness[axis] < f32::INFINITY);
-            let on_effector = !(below > ZERO_LENGTH * total && below > 0.0);
-            if free && on_effector && !(j == g.end && effector == Vec3::ZERO) {
-                return Some(j);
-            }
+            self.origins[i].2 = below;
         }
-        None
+        let total = below;
+        self.origins.iter().find_map(|&(j, link, below)| {
+            let free = link
+                && j != g.end
+                && self.movable[j]
+                && (0..3).any(|axis| joints[j].dof.has(axis) && joints[j].stiffness[axis] < f32::INFINITY);
+            (free && !(below > ZERO_LENGTH * total && below > 0.0)).then_some(j)
+        })
     }
 
     /// Whether the full-body `error` is chain `k`'s own (a joint on its path, its goal or its

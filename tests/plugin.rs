@@ -387,6 +387,27 @@ fn a_zero_length_bone_on_one_chain_of_a_full_body_set_is_its_problem() {
     });
     let hand = bones.1;
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::ZeroLengthBone { bone: hand });
+
+    // A short tip (half a millimetre) is not a zero-length bone, also ten kilometres from the
+    // origin, where world positions are a millimetre apart (lengths come from the bones'
+    // translations, not from differences of world positions).
+    let mut app = test_app();
+    let far = Vec3::new(1e4, 0.0, 0.0);
+    let level = app.world_mut().spawn(Transform::from_translation(far)).id();
+    let (hips, left, right) = body(app.world_mut());
+    app.world_mut().entity_mut(hips).insert(ChildOf(level));
+    let tip = app.world_mut().spawn((Transform::from_xyz(-5e-4, 0.0, 0.0), ChildOf(left))).id();
+    let left_target = spawn_target(&mut app, far + Vec3::new(-0.4, 1.4, 0.3));
+    let right_target = spawn_target(&mut app, far + Vec3::new(0.4, 1.4, 0.3));
+    let tip_chain = app.world_mut().spawn(IkChain::new(hips, tip, left_target).with_epsilon(0.01)).id();
+    let other = app.world_mut().spawn(IkChain::new(hips, right, right_target).with_epsilon(0.01)).id();
+    for _ in 0..3 {
+        app.update();
+    }
+    for chain in [tip_chain, other] {
+        let status = app.world().get::<IkStatus>(chain).expect("status");
+        assert!(status.problem.is_none() && status.full_body && status.reached, "{status:?}");
+    }
 }
 
 #[test]
@@ -1446,6 +1467,8 @@ fn a_chain_by_name_keeps_its_target_problem_when_its_bones_change() {
 #[test]
 fn a_chain_by_name_on_a_cyclic_hierarchy_does_not_hang() {
     // Bevy does not rule out a cycle of `ChildOf`s; the name lookup visits each entity once.
+    // (Bevy's own transform systems stop on it only with its `multi_threaded` feature, which
+    // the dev-dependencies turn on: without it this app would hang in `mark_dirty_trees`.)
     let mut app = test_app();
     let a = app.world_mut().spawn((Transform::default(), Name::new("A"))).id();
     let b = app.world_mut().spawn((Transform::default(), Name::new("B"), ChildOf(a))).id();

@@ -516,8 +516,9 @@ pub enum BodyError {
     },
     /// The skeleton's placement is not finite.
     NonFinitePlacement,
-    /// A joint's scale (or the placement's, `None`) has a zero (a joint's: or a subnormal
-    /// component): the frames below it collapse and cannot be inverted.
+    /// A joint's scale (or the placement's, `None`) has a zero (a joint's: or a component so
+    /// small, below about 3e-39, that its reciprocal overflows): the frames below it collapse
+    /// and cannot be inverted.
     SingularScale {
         /// The joint index, `None` for the placement.
         joint: Option<usize>,
@@ -1113,7 +1114,8 @@ impl BodySolver {
             if !j.is_finite() {
                 return Err(BodyError::NonFiniteJoint { joint: i });
             }
-            // Zero or subnormal: the frames below could not be undone in f32.
+            // Zero, or so small that its reciprocal overflows: the frames below could not be
+            // undone in f32.
             if !j.scale.recip().is_finite() {
                 return Err(BodyError::SingularScale { joint: Some(i) });
             }

@@ -335,16 +335,25 @@ impl Skeleton {
     /// If `i` is not a joint index (`i >= len()`), like indexing a slice.
     #[must_use]
     pub fn world_transform(&self, i: usize) -> Affine3A {
+        // (An index past the end panics in the fold, as `self.joints[i]`.)
         // The ancestors listed first (a deep hierarchy must not overflow the stack, as a
-        // recursion would), then multiplied from the top down in the order of
-        // `world_transforms`, so that both round alike.
-        let mut line = vec![i];
-        let mut at = self.parent(i);
-        while let Some(p) = at {
-            line.push(p);
-            at = self.parent(p);
+        // recursion would), the nearest 64 without allocating, then multiplied from the top down
+        // in the order of `world_transforms`, so that both round alike.
+        let (mut near, mut n, mut far) = ([0usize; 64], 0, Vec::new());
+        let mut at = Some(i);
+        while let Some(j) = at {
+            if n < near.len() {
+                near[n] = j;
+                n += 1;
+            } else {
+                far.push(j);
+            }
+            at = self.parent(j);
         }
-        line.iter().rev().fold(self.placement, |world, &j| world * self.joints[j].local_transform())
+        far.iter()
+            .rev()
+            .chain(near[..n].iter().rev())
+            .fold(self.placement, |world, &j| world * self.joints[j].local_transform())
     }
 
     /// The chain from `start` to `end` with the effector at `effector` in the end joint's frame.

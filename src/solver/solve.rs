@@ -386,7 +386,8 @@ pub enum SolveError {
         /// Index of the link.
         link: usize,
     },
-    /// A reversed link has a zero (or subnormal) scale, so its inverse does not exist in f32.
+    /// A reversed link has a zero scale (or one so small, below about 3e-39, that its
+    /// reciprocal overflows), so its inverse does not exist in f32.
     SingularScale {
         /// Index of the link.
         link: usize,
@@ -440,7 +441,7 @@ impl fmt::Display for SolveError {
             Self::SingularScale { link } => {
                 write!(
                     f,
-                    "joint {link} has a zero or subnormal scale and is walked in reverse, so it cannot be inverted"
+                    "joint {link} has a zero scale (or one whose reciprocal overflows) and is walked in reverse, so it cannot be inverted"
                 )
             }
             Self::NonUnitRotation { link } => {

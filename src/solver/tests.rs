@@ -732,8 +732,8 @@ fn non_finite_joints_and_settings_are_errors() {
     let mut chain = arm();
     chain.links[0].joint.stiffness.y = 1e-39;
     expect_error(chain, Vec3::ONE, SolveError::InvalidStiffness { link: 0, axis: 1 });
-    // A reversed link divides by its scale: zero, or subnormal (its reciprocal overflows; the
-    // forward pass used to turn NaN and the solve to blame the base).
+    // A reversed link divides by its scale: zero, or so small that its reciprocal overflows
+    // (the forward pass used to turn NaN and the solve to blame the base).
     for scale in [0.0, 1e-39] {
         let mut chain = arm();
         chain.links[1].direction = LinkDirection::Reversed;
