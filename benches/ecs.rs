@@ -89,8 +89,13 @@ fn run(characters: usize, threads: usize, frames: usize) -> (f64, f64, f64) {
             spawn_character(&mut commands, Vec3::new((i % 40) as f32 * 2.0, 0.0, (i / 40) as f32 * 2.0), i);
         }
     });
-    app.add_systems(Update, |time: Res<Time>, mut targets: Query<(&mut Transform, &Orbit)>| {
-        let t = time.elapsed_secs() * 2.0;
+    // Driven by the frame count (`ECS_BENCH_FPS` frames per second of the orbit, 60 by
+    // default), not the clock: every configuration moves its targets alike, however long its
+    // frames take.
+    let fps: f32 = std::env::var("ECS_BENCH_FPS").ok().and_then(|s| s.parse().ok()).unwrap_or(60.0);
+    app.add_systems(Update, move |mut frame: Local<u32>, mut targets: Query<(&mut Transform, &Orbit)>| {
+        *frame += 1;
+        let t = *frame as f32 / fps * 2.0;
         for (mut transform, orbit) in &mut targets {
             let a = t + orbit.phase;
             transform.translation =

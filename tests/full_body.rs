@@ -567,6 +567,29 @@ fn bad_input_is_an_error_value() {
         "nothing moves"
     );
     let p = p.with_pole(PoleHint::new(0, Vec3::ONE).with_weight(2.0));
+    // Only angles locked by an infinite stiffness: nothing can move either.
+    let mut locked = Skeleton::new(Affine3A::IDENTITY);
+    let a =
+        locked.add(None, Joint::new(Vec3::ZERO, Dof::Z).with_stiffness(Vec3::INFINITY)).expect("a top joint");
+    let b = locked.add(Some(a), Joint::fixed(Vec3::X)).expect("a child");
+    locked.joints_mut()[a].angles.z = 0.3;
+    let mut only_locked = BodyProblem::new(&locked);
+    only_locked.add_chain(&locked, a, b).expect("connected");
+    only_locked.goals.push(Goal::position(b, Vec3::Y));
+    let before = locked.clone();
+    assert_eq!(solver.solve(&mut locked, &only_locked, &settings).err(), Some(BodyError::NoFreeDof));
+    assert_eq!(locked, before, "a locked angle is not moved");
+    // Beside free angles, through restarts (a target out of reach): it keeps its value (restarts
+    // used to give it a random one).
+    let c = locked.add(Some(b), Joint::fixed(Vec3::X)).expect("a child");
+    locked.joints_mut()[b] = Joint::new(Vec3::X, Dof::Z);
+    let mut with_free = BodyProblem::new(&locked);
+    with_free.add_chain(&locked, a, c).expect("connected");
+    with_free.goals.push(Goal::position(c, Vec3::new(0.0, 5.0, 0.0)));
+    let report = solver.solve(&mut locked, &with_free, &settings).expect("valid");
+    assert!(!report.goals[0].reached && report.restarts > 0, "{report:?}");
+    assert_eq!(locked.joints()[a].angles.z, 0.3, "the locked angle kept its value");
+    assert!(locked.joints()[b].angles.z != 0.0, "the free one moved");
     assert!(
         matches!(solver.solve(&mut skeleton, &p, &settings), Err(BodyError::UnknownJoint { joint: 0 })),
         "pole"

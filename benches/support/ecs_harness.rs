@@ -57,7 +57,9 @@ pub fn app(threads: usize) -> App {
                     timing.frames.push(start.elapsed());
                 }
             })
-            .after(IkSystems::Writeback),
+            .after(IkSystems::Writeback)
+            // (Before propagation, which also follows the IK: its time is not the IK's.)
+            .before(TransformSystems::Propagate),
         ),
     );
     app

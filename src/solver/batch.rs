@@ -308,15 +308,16 @@ impl Solver {
     /// Chains with the same joints as the first valid one (the same rig: translations, rest
     /// rotations, limits, stiffness, Euler orders and locked angles; any start angles; any base
     /// of the first chain's uniform scale: turned and moved anywhere) are solved four at a time
-    /// in SIMD lanes, which for short chains does about twice the work per second of one solve
-    /// at a time (see the README's benchmark). Any other chain, every chain when the method is
+    /// in SIMD lanes, which does 1.3× to 1.6× the work per second of one solve at a time, the
+    /// most on short chains (see the README's benchmark). Any other chain, every chain when the method is
     /// not [`Method::DampedLeastSquares`] or a rest-pose pull is set, and a batch of fewer than
     /// three chains are solved one by one.
     /// Each lane runs its own chain's forward kinematics from its own base, with the operations
     /// of `Solver::solve` in the same order, relative to its base's origin: a chain whose start
     /// pose and base rotation give the reach the first chain gives (the same pose and rotation
     /// do, wherever the base stands) gets bit for bit the result of `Solver::solve`; any other,
-    /// the same up to the rounding of the reach (a length, here the first chain's).
+    /// the same up to the reach (a length, here the first chain's: its rounding, and a base
+    /// scale admitted within 1e-6 of the first chain's).
     ///
     /// On `Err` the chain was not changed.
     pub fn solve_batch<'a>(

@@ -538,7 +538,8 @@ pub enum BodyError {
         /// The angle.
         axis: usize,
     },
-    /// No movable joint has a free angle (and the root does not float).
+    /// No movable joint has a free angle not locked by an infinite stiffness (and the root does
+    /// not float).
     NoFreeDof,
     /// The [`root_home`](BodyProblem::root_home) of a floating root is not finite or has a zero
     /// scale (its rotation, the way home, would be NaN).
@@ -576,7 +577,9 @@ impl fmt::Display for BodyError {
             Self::InvalidStiffness { joint, axis } => {
                 write!(f, "joint {joint} angle {axis} has a non-positive or NaN stiffness")
             }
-            Self::NoFreeDof => write!(f, "no movable joint has a free angle"),
+            Self::NoFreeDof => {
+                write!(f, "no movable joint has a free angle (one not locked by an infinite stiffness)")
+            }
             Self::InvalidRootHome => {
                 write!(f, "the floating root's home is NaN, infinite or has a zero scale")
             }
@@ -1178,6 +1181,11 @@ impl BodySolver {
                 let s = joint.stiffness[axis];
                 if !(s > 0.0) {
                     return Err(BodyError::InvalidStiffness { joint: i, axis });
+                }
+                // An infinite stiffness locks the angle (as in the chain solver): not an unknown,
+                // so no step and no restart moves it.
+                if s == f32::INFINITY {
+                    continue;
                 }
                 self.unknowns.push(Unknown {
                     joint: i as u32,
