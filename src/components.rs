@@ -322,7 +322,11 @@ pub struct IkChain {
     #[entities]
     pub pole: Option<Entity>,
     /// Look-at: instead of touching the target, this axis of the end bone (in its own frame)
-    /// points at it, e.g. a head's forward axis.
+    /// points at it, e.g. a head's forward axis. The axis starts at the end bone's origin (the
+    /// [`effector`](Self::effector) offset is not used), and [`IkStatus::reached`] means the
+    /// angle between the axis and the target is within the orientation tolerance (0.25°, a
+    /// tenth of that for a primary chain), while [`IkStatus::error`] is the distance of the
+    /// aimed point (on the axis, at the target's range) from the target.
     pub aim: Option<Vec3>,
 }
 
@@ -498,7 +502,8 @@ impl IkChain {
 #[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkStatus {
-    /// Whether the effector is within epsilon of the target in the pose applied: with a
+    /// Whether the effector is within epsilon of the target in the pose applied (for a look-at
+    /// chain, the aim within its angle tolerance: see [`IkChain::aim`]): with a
     /// [`weight`](IkChain::weight) below 1, the solve's pose blended with the incoming one (so
     /// a chain fading in reports `false` until its weight brings the effector there).
     pub reached: bool,

@@ -22,7 +22,7 @@ use crate::components::{
 use crate::solver::{
     BodyError, BodyProblem, BodySettings, BodySolver, Chain, Goal, Joint, MAX_DEPTH, Method, PathError,
     PoleHint, Priority, Skeleton, SkeletonChain, SolveError, SolveReport, SolveSettings, Solver, StopReason,
-    ZERO_LENGTH, find_path_into,
+    WOUND, ZERO_LENGTH, find_path_into,
 };
 
 /// One chain to solve this frame.
@@ -1153,6 +1153,15 @@ impl GroupJob {
             match self.walk_line(pin, joints, ChainRole::Start) {
                 Ok(known) => {
                     let joint = self.add_line(known);
+                    // The bones a pin makes movable must be fit to solve: a bad one would fail
+                    // every chain of the skeleton (no chain's own), so the pin is left out.
+                    if let Some(problem) = self.bad_bone_above(joint) {
+                        if !self.failed_pins.contains(&pin) {
+                            warn!("IK pin {pin} is ignored: {problem}");
+                            self.failed_pins.push(pin);
+                        }
+                        continue;
+                    }
                     self.pin_joints.push(joint);
                     self.failed_pins.retain(|&p| p != pin);
                 }
@@ -1180,6 +1189,11 @@ impl GroupJob {
         let pins = &self.pins;
         self.failed_pins.retain(|p| pins.contains(p));
         self.components(&chains);
+        // A pinned chain solved together with others floats the root of their full-body set:
+        // a target on the body that the pinned chain moves would run away from its own chain.
+        if self.carried_by_pinned(&mut chains) {
+            self.components(&chains);
+        }
         self.chains = chains;
         self.next = 0;
         self.pending = None;
@@ -1324,6 +1338,55 @@ impl GroupJob {
         for k in 0..n {
             self.component[k] = find(&mut self.component, k);
         }
+    }
+
+    /// The first bone at or above `joint` whose limits or stiffness the full-body solver would
+    /// refuse (as it checks its movable joints: per free angle `min <= max` within ±`WOUND`, a
+    /// positive stiffness), as the problem to report.
+    fn bad_bone_above(&self, joint: usize) -> Option<IkProblem> {
+        let mut at = Some(joint);
+        for _ in 0..=self.skeleton.len() {
+            let i = at?;
+            let j = &self.skeleton.joints()[i];
+            if self.movable[i] {
+                for axis in (0..3).filter(|&a| j.dof.has(a)) {
+                    let (lo, hi) = (j.min[axis], j.max[axis]);
+                    if !(lo <= hi && lo <= WOUND && hi >= -WOUND) {
+                        return Some(IkProblem::InvalidLimits { bone: self.entities[i] });
+                    }
+                    if !(j.stiffness[axis] > 0.0) {
+                        return Some(IkProblem::InvalidStiffness { bone: self.entities[i] });
+                    }
+                }
+            }
+            at = self.skeleton.parent(i);
+        }
+        None
+    }
+
+    /// Marks `TargetMovesWithChain` on every chain whose target hangs from a part of the body
+    /// that a pinned chain of the same set moves (solved together, the set's root floats: the
+    /// pinned chain moves all but its start's subtree). Returns whether it marked one.
+    fn carried_by_pinned(&self, chains: &mut [ChainJob]) -> bool {
+        let mut marked = false;
+        for k in 0..chains.len() {
+            let Some(g) = chains[k].gathered else { continue };
+            let Some((t, _)) = g.attached.filter(|_| !g.held) else { continue };
+            let carried = chains.iter().enumerate().any(|(p, other)| {
+                p != k
+                    && self.component[p] == self.component[k]
+                    && other.gathered.is_some_and(|o| {
+                        !self.skeleton.is_ancestor_or_self(o.start, o.end)
+                            && self.skeleton.moves_with_chain(o.start, o.end, t)
+                    })
+            });
+            if carried {
+                chains[k].gathered = None;
+                chains[k].outcome = Some(Err(IkProblem::TargetMovesWithChain));
+                marked = true;
+            }
+        }
+        marked
     }
 
     /// Solves the chains of set `c` (and the skeleton's pins) as one full-body problem.

@@ -411,6 +411,47 @@ fn a_zero_length_bone_on_one_chain_of_a_full_body_set_is_its_problem() {
 }
 
 #[test]
+fn a_pin_over_a_bad_bone_is_left_out() {
+    // A pin on the left hand makes the left arm movable; `min > max` on the left elbow, which no
+    // chain uses, used to fail every chain of the skeleton (no chain's own problem). The pin is
+    // left out (with one warning) and the chain solves.
+    let mut app = test_app();
+    let (_, left, right) = body(app.world_mut());
+    let chest = parent(&app, parent(&app, parent(&app, right)));
+    let elbow = parent(&app, left);
+    app.world_mut()
+        .entity_mut(elbow)
+        .insert(Bone::new(Dof::Y).with_limits(Vec3::splat(1.0), Vec3::splat(-1.0)));
+    app.world_mut().spawn((IkPin, Transform::default(), ChildOf(left)));
+    let target = spawn_target(&mut app, Vec3::new(0.5, 1.5, 0.3));
+    let chain = app.world_mut().spawn(IkChain::new(chest, right, target)).id();
+    for frame in 0..3 {
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status");
+        assert!(status.problem.is_none() && status.reached, "frame {frame}: {status:?}");
+    }
+    assert!(all_transforms_finite(app.world_mut()));
+}
+
+#[test]
+fn a_target_on_the_body_of_a_set_with_a_pinned_chain_is_a_problem() {
+    // A pinned chain (left hand to right hand) and a chain from the spine to the chest, solved
+    // together (the spine chain turns the chest above the pinned chain's start): the set's root
+    // floats, so a target on the hips, which the spine chain alone would leave in place, moves
+    // with the solve chasing it.
+    let mut app = test_app();
+    let (hips, left, right) = body(app.world_mut());
+    let chest = parent(&app, parent(&app, parent(&app, right)));
+    let spine = parent(&app, chest);
+    let good_target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
+    let good = app.world_mut().spawn(IkChain::new(left, right, good_target)).id();
+    let on_hips =
+        app.world_mut().spawn((Transform::from_xyz(0.1, 0.6, 0.2), IkTarget::default(), ChildOf(hips))).id();
+    let bad = app.world_mut().spawn(IkChain::new(spine, chest, on_hips)).id();
+    expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::TargetMovesWithChain);
+}
+
+#[test]
 fn a_chain_that_moves_the_start_of_another_is_solved_with_it() {
     // The left arm's chain (shoulder to hand) and a chain from the hips to the right hand,
     // which turns the hips, the spine and the chest above the left shoulder: solved one after
