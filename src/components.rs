@@ -323,7 +323,7 @@ pub struct IkChain {
     pub pole: Option<Entity>,
     /// Look-at: instead of touching the target, this axis of the end bone (in its own frame)
     /// points at it, e.g. a head's forward axis. The axis starts at the end bone's origin (the
-    /// [`effector`](Self::effector) offset is not used), and [`IkStatus::reached`] means the
+    /// [`effector_offset`](Self::effector_offset) is not used), and [`IkStatus::reached`] means the
     /// angle between the axis and the target is within the orientation tolerance (0.25°, a
     /// tenth of that for a primary chain), while [`IkStatus::error`] is the distance of the
     /// aimed point (on the axis, at the target's range) from the target.
