@@ -1392,17 +1392,25 @@ fn a_chain_by_name_finds_bones_spawned_later() {
     assert!(status.problem.is_none() && status.reached, "{status:?}");
 }
 
+/// [`body`] with its hips and hands named `Hips`, `LeftHand` and `RightHand`, a target at `at`
+/// and a chain by name from the hips to the right hand. Returns (chain, target, bones).
+fn named_body_chain(app: &mut App, at: Vec3) -> (Entity, Entity, (Entity, Entity, Entity)) {
+    let (hips, left, right) = body(app.world_mut());
+    for (bone, name) in [(hips, "Hips"), (left, "LeftHand"), (right, "RightHand")] {
+        app.world_mut().entity_mut(bone).insert(Name::new(name));
+    }
+    let target = spawn_target(app, at);
+    let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
+    (chain, target, (hips, left, right))
+}
+
 #[test]
 fn a_chain_by_name_edited_every_frame_reports_its_problem_once() {
     // A game fading a by-name chain's weight in through its template every frame, while the
     // target is NaN: the chain is looked up again each time, but it is the same chain, so the
     // problem is reported once (it used to be cleared by each lookup and reported again).
     let mut app = test_app();
-    let (hips, _, right) = body(app.world_mut());
-    app.world_mut().entity_mut(hips).insert(Name::new("Hips"));
-    app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
-    let target = spawn_target(&mut app, Vec3::new(f32::NAN, 1.4, 0.3));
-    let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
+    let (chain, target, _) = named_body_chain(&mut app, Vec3::new(f32::NAN, 1.4, 0.3));
     let mut reports = 0;
     for frame in 0..6 {
         // Every other frame the same value again: the template is changed, the chain it makes
@@ -1429,11 +1437,7 @@ fn a_chain_by_name_whose_bone_goes_reports_it_once() {
     // problem is reported (the missing bone used to be reported by the solve, then the unknown
     // name by the lookup a frame later).
     let mut app = test_app();
-    let (hips, _, right) = body(app.world_mut());
-    app.world_mut().entity_mut(hips).insert(Name::new("Hips"));
-    app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
-    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
-    let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
+    let (chain, target, (_, _, right)) = named_body_chain(&mut app, Vec3::new(0.4, 1.4, 0.3));
     app.update();
     app.update();
     assert_eq!(take_reports(&mut app, chain), 0);
@@ -1487,12 +1491,7 @@ fn a_chain_by_name_keeps_its_target_problem_when_its_bones_change() {
     // The template's end edited to another bone while the target is NaN: the target's problem
     // is the same, so it is not reported again.
     let mut app = test_app();
-    let (hips, left, right) = body(app.world_mut());
-    app.world_mut().entity_mut(hips).insert(Name::new("Hips"));
-    app.world_mut().entity_mut(left).insert(Name::new("LeftHand"));
-    app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
-    let target = spawn_target(&mut app, Vec3::new(f32::NAN, 1.4, 0.3));
-    let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
+    let (chain, _, (_, left, _)) = named_body_chain(&mut app, Vec3::new(f32::NAN, 1.4, 0.3));
     app.update();
     app.update();
     assert_eq!(take_reports(&mut app, chain), 1);
@@ -1527,11 +1526,7 @@ fn a_chain_by_name_follows_its_templates_error_recording() {
     // Turned on in the template, the chain records; turned off again, it stops (a recording
     // the chain itself turned on, as the panel does, is what a rebuild keeps).
     let mut app = test_app();
-    let (hips, _, right) = body(app.world_mut());
-    app.world_mut().entity_mut(hips).insert(Name::new("Hips"));
-    app.world_mut().entity_mut(right).insert(Name::new("RightHand"));
-    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
-    let chain = app.world_mut().spawn(IkChainByName::new(hips, "Hips", "RightHand", target)).id();
+    let (chain, _, _) = named_body_chain(&mut app, Vec3::new(0.4, 1.4, 0.3));
     app.update();
     let recording = |app: &App| app.world().get::<IkChain>(chain).expect("made").record_errors;
     assert!(!recording(&app), "off by default");
