@@ -20,9 +20,9 @@ use crate::components::{
     IkProblemReported, IkRoot, IkRootMotion, IkStatus, IkTarget, RootMotionState,
 };
 use crate::solver::{
-    BodyError, BodyProblem, BodySettings, BodySolver, Chain, Goal, Joint, MAX_DEPTH, Method, PathError,
-    PoleHint, Priority, Skeleton, SkeletonChain, SolveError, SolveReport, SolveSettings, Solver, StopReason,
-    WOUND, ZERO_LENGTH, find_path_into,
+    AxisFault, BodyError, BodyProblem, BodySettings, BodySolver, Chain, Goal, Joint, MAX_DEPTH, Method,
+    PathError, PoleHint, Priority, Skeleton, SkeletonChain, SolveError, SolveReport, SolveSettings, Solver,
+    StopReason, ZERO_LENGTH, find_path_into,
 };
 
 /// One chain to solve this frame.
@@ -1341,8 +1341,7 @@ impl GroupJob {
     }
 
     /// The first bone at or above `joint` whose limits or stiffness the full-body solver would
-    /// refuse (as it checks its movable joints: per free angle `min <= max` within ±`WOUND`, a
-    /// positive stiffness), as the problem to report.
+    /// refuse (`Joint::axis_fault` on a free angle), as the problem to report.
     fn bad_bone_above(&self, joint: usize) -> Option<IkProblem> {
         let mut at = Some(joint);
         for _ in 0..=self.skeleton.len() {
@@ -1350,12 +1349,11 @@ impl GroupJob {
             let j = &self.skeleton.joints()[i];
             if self.movable[i] {
                 for axis in (0..3).filter(|&a| j.dof.has(a)) {
-                    let (lo, hi) = (j.min[axis], j.max[axis]);
-                    if !(lo <= hi && lo <= WOUND && hi >= -WOUND) {
-                        return Some(IkProblem::InvalidLimits { bone: self.entities[i] });
-                    }
-                    if !(j.stiffness[axis] > 0.0) {
-                        return Some(IkProblem::InvalidStiffness { bone: self.entities[i] });
+                    let bone = self.entities[i];
+                    match j.axis_fault(axis) {
+                        Some(AxisFault::Limits) => return Some(IkProblem::InvalidLimits { bone }),
+                        Some(AxisFault::Stiffness) => return Some(IkProblem::InvalidStiffness { bone }),
+                        None => {}
                     }
                 }
             }

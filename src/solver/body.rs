@@ -47,6 +47,7 @@ use core::fmt;
 use glam::{Affine3A, Mat3A, Quat, Vec3, Vec3A};
 
 use super::chain::{is_similarity, uniform_scale};
+use super::joint::AxisFault;
 use super::linalg::{
     cholesky_columns, cholesky_in_place, cholesky_solve, dot, solve_lower_6, solve_lower_transposed,
 };
@@ -1171,17 +1172,13 @@ impl BodySolver {
                 if !joint.dof.has(axis) {
                     continue;
                 }
-                let (lo, hi) = (joint.min[axis], joint.max[axis]);
-                // NaN fails every comparison; `min = +∞` or `max = −∞` leaves no angle, and
-                // limits wholly beyond ±WOUND none that f32 can step (as in the chain solver).
-                let wound = super::joint::WOUND;
-                if !(lo <= hi && lo <= wound && hi >= -wound) {
-                    return Err(BodyError::InvalidLimits { joint: i, axis });
+                // (As in the chain solver.)
+                match joint.axis_fault(axis) {
+                    Some(AxisFault::Limits) => return Err(BodyError::InvalidLimits { joint: i, axis }),
+                    Some(AxisFault::Stiffness) => return Err(BodyError::InvalidStiffness { joint: i, axis }),
+                    None => {}
                 }
                 let s = joint.stiffness[axis];
-                if !(s > 0.0) {
-                    return Err(BodyError::InvalidStiffness { joint: i, axis });
-                }
                 // An infinite stiffness locks the angle (as in the chain solver): not an unknown,
                 // so no step and no restart moves it.
                 if s == f32::INFINITY {

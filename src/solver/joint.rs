@@ -276,6 +276,15 @@ fn sin_cos_reduced4(x: glam::Vec4, q: glam::Vec4) -> (glam::Vec4, glam::Vec4) {
 /// lost most of its fraction of a turn anyway.
 pub const WOUND: f32 = 1.0e4;
 
+/// What [`Joint::axis_fault`] finds wrong with a free angle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum AxisFault {
+    /// Its limits leave no angle to solve for.
+    Limits,
+    /// Its stiffness is not positive.
+    Stiffness,
+}
+
 /// `x` less its whole turns, computed in f64, within a turn of zero (`[−π, π]` before the
 /// rounding to f32); NaN for an infinite `x`. The remainder by f64's 2π is exact (an f64 `%`),
 /// so any finite `x` comes out within a turn; as a rotation it is `x`'s to about `|x|·4e-17`
@@ -573,6 +582,21 @@ impl Joint {
             + zero(Vec4::from((self.scale, 0.0)))
             + zero(Vec4::from((self.angles, 0.0)));
         sum.cmpeq(Vec4::ZERO).all()
+    }
+
+    /// What makes angle `axis`, if free, unfit to solve: its limits (NaN fails every comparison;
+    /// `min > max`, `min = +∞` or `max = −∞` leave no angle, and limits wholly beyond
+    /// ±[`WOUND`] none that f32 can step) or its stiffness (not positive). The full-body solver
+    /// checks its movable joints with it, the plugin the bones a pin would make movable.
+    pub(crate) fn axis_fault(&self, axis: usize) -> Option<AxisFault> {
+        let (lo, hi) = (self.min[axis], self.max[axis]);
+        if !(lo <= hi && lo <= WOUND && hi >= -WOUND) {
+            Some(AxisFault::Limits)
+        } else if !(self.stiffness[axis] > 0.0) {
+            Some(AxisFault::Stiffness)
+        } else {
+            None
+        }
     }
 
     /// Clamps `angles` to the limits on free angles; locked angles are left as they are, and so

@@ -115,6 +115,7 @@ pub use chain::{Chain, Link, LinkDirection};
 /// for tools and servers that use the solver without naming glam themselves.
 pub use glam;
 pub use glam::EulerRot;
+pub(crate) use joint::AxisFault;
 pub use joint::{
     ALL_EULER_ORDERS, Dof, EulerFactor, Joint, WOUND, euler_factors, fast_sin_cos, fast_sin_cos3,
     fast_sin_cos4, sin_cos_slices,
