@@ -8,7 +8,9 @@
 //! robin, and the floor the least of its measurements. On the 7-DOF arm a last row is a
 //! reference, not a solver: the same iteration written out by hand for that arm alone
 //! ([`UnrolledArm::solve`]), which shows how close to the floor one solve at a time can come.
-//! `BENCH_TARGETS=N` uses fewer targets; `BENCH_SKIP_K=1` leaves `k` out.
+//! `BENCH_TARGETS=N` uses fewer targets; `BENCH_SKIP_K=1` leaves `k` out; `BENCH_CHAIN=text`
+//! keeps only the chains whose name contains `text` (`7-DOF`, `10 joints`, `30 joints`), and
+//! `BENCH_SOLVER=name` only the table's row of that solver (`ours DLS`, for a profile of it).
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -459,6 +461,7 @@ fn floor_ns_per_iteration(dofs: usize) -> f64 {
 
 fn benches() -> Vec<Bench> {
     let n: usize = std::env::var("BENCH_TARGETS").ok().and_then(|s| s.parse().ok()).unwrap_or(10_000);
+    let only = std::env::var("BENCH_CHAIN").ok();
     let mut rng = StdRng::seed_from_u64(SEED);
     let mut out = Vec::new();
     for (name, chain) in [
@@ -467,7 +470,10 @@ fn benches() -> Vec<Bench> {
         ("30 joints × 3 DOF", snake(30, &mut rng)),
     ] {
         let targets = random_targets(&chain, n, &mut rng);
-        out.push(Bench { name, chain, targets });
+        // (The targets of every chain are drawn, so a chain left out changes no other's.)
+        if only.as_deref().is_none_or(|only| name.contains(only)) {
+            out.push(Bench { name, chain, targets });
+        }
     }
     out
 }
@@ -509,10 +515,12 @@ fn print_table(benches: &[Bench]) {
         let passes: usize = std::env::var("BENCH_PASSES").ok().and_then(|s| s.parse().ok()).unwrap_or(5);
         let dofs = bench.chain.dof_count();
         let skip_k = std::env::var_os("BENCH_SKIP_K").is_some();
+        let solver = std::env::var("BENCH_SOLVER").ok();
         let contenders: Vec<Contender> = CONTENDERS
             .into_iter()
             .filter(|c| !skip_k || !matches!(c, Contender::KDefault | Contender::KTuned))
             .filter(|c| !matches!(c, Contender::UnrolledArm) || UnrolledArm::new(&bench.chain).is_some())
+            .filter(|c| solver.as_deref().is_none_or(|only| c.name() == only))
             .collect();
         let mut floor = f64::INFINITY;
         let mut best: Vec<Option<Row>> = contenders.iter().map(|_| None).collect();
