@@ -65,7 +65,9 @@ impl IkRig {
     }
 }
 
-/// Written on the root of every spawned scene once its bones are attached.
+/// Written on the root of every spawned scene once its bones are attached: the entity with the
+/// `WorldAssetRoot`, or the parent it was spawned under. A scene spawned without one
+/// (`WorldInstanceSpawner::spawn`) has no root: its nodes get no bones and no report.
 #[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkRigReady {
@@ -316,6 +318,12 @@ fn attach_bones(
     mut commands: Commands,
 ) {
     let root = ready.entity;
+    if root == Entity::PLACEHOLDER {
+        // An instance spawned without an entity to hold it (`WorldInstanceSpawner::spawn`, not
+        // a `WorldAssetRoot`): there is no root to rig below or to report on.
+        debug!("a world instance spawned without a parent entity: its IK extras are not read");
+        return;
+    }
     let rig = rigs.get(root).ok();
     // Each node's bone and where it came from; the first source wins (rig, extras, preset).
     let mut chosen: EntityHashMap<(Bone, BoneSource)> = EntityHashMap::default();
@@ -383,9 +391,10 @@ fn attach_bones(
         if bone.rest.is_none() {
             bone.rest = transforms.get(entity).ok().map(|t| t.rotation);
         }
-        commands.entity(entity).insert(bone);
+        // (Another observer of the same event may have despawned the scene.)
+        commands.entity(entity).try_insert(bone);
     }
-    commands.entity(root).insert(report);
+    commands.entity(root).try_insert(report);
 }
 
 /// Registers the rig types and the observer.

@@ -354,6 +354,35 @@ fn humanoid_extras_become_bones() {
 }
 
 #[test]
+fn a_scene_spawned_without_a_parent_is_left_alone() {
+    // `WorldInstanceSpawner::spawn` gives the instance no entity to hold it: its ready event is
+    // for `Entity::PLACEHOLDER`, and rigging it used to insert `IkRigReady` there, a command
+    // that panics. The instance spawns, nothing is rigged in it, and a scene spawned the usual
+    // way in the same app is rigged as before.
+    use bevy::world_serialization::WorldInstanceSpawner;
+    let mut app = gltf_app(repo_assets());
+    let (scenes, _) = load_gltf(&mut app, "models/humanoid.glb");
+    let instance = app.world_mut().resource_mut::<WorldInstanceSpawner>().spawn(scenes[0].clone());
+    assert!(
+        update_until(&mut app, |app| app
+            .world()
+            .resource::<WorldInstanceSpawner>()
+            .instance_is_ready(instance)),
+        "instance not spawned within {LOAD_WAIT:?}"
+    );
+    for _ in 0..3 {
+        app.update();
+    }
+    let spawner = app.world().resource::<WorldInstanceSpawner>();
+    let spawned: Vec<Entity> = spawner.iter_instance_entities(instance).collect();
+    assert!(spawned.len() > 20, "the humanoid's nodes: {}", spawned.len());
+    assert!(spawned.iter().all(|&e| app.world().get::<Bone>(e).is_none()), "nothing rigged without a root");
+    let character = app.world_mut().spawn(WorldAssetRoot(scenes[0].clone())).id();
+    let ready = wait_ready(&mut app, character);
+    assert!(ready.from_extras > 0, "{ready:?}");
+}
+
+#[test]
 fn humanoid_hand_chain_reaches_fk_targets() {
     let mut app = gltf_app(repo_assets());
     let (character, _) = spawn_humanoid(&mut app);
