@@ -22,12 +22,13 @@
 //!     .run();
 //! ```
 
+use bevy::ecs::entity::EntityHashSet;
 use bevy::prelude::*;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPostUpdateSet, EguiPrimaryContextPass, egui};
 use egui_plot::{Line, Plot, PlotPoints, Points};
 
 use crate::components::{Bone, IkChain, IkChainByName, IkPriority, IkRoot, IkSolver, IkStatus, IkTarget};
-use crate::solver::{Dof, euler_factors, find_path};
+use crate::solver::{Dof, MAX_DEPTH, euler_factors, find_path};
 
 /// Adds the tuning panel (and `bevy_egui`'s `EguiPlugin` when the app has none yet: add yours
 /// before this plugin, since adding it twice panics).
@@ -84,16 +85,23 @@ fn skeleton_bones(
     names: &Query<&Name>,
     roots: &Query<(), With<IkRoot>>,
 ) -> Vec<(Entity, String)> {
+    // (Bounded, and each entity listed once: a `ChildOf` cycle, which the solver reports, must
+    // not hang the panel.)
     let mut root = entity;
-    while Some(root) != top
-        && !roots.contains(root)
-        && let Ok(p) = parents.get(root)
-    {
+    for _ in 0..MAX_DEPTH {
+        if Some(root) == top || roots.contains(root) {
+            break;
+        }
+        let Ok(p) = parents.get(root) else { break };
         root = p.parent();
     }
     let mut out = Vec::new();
+    let mut seen = EntityHashSet::default();
     let mut stack = vec![root];
     while let Some(e) = stack.pop() {
+        if !seen.insert(e) {
+            continue;
+        }
         match names.get(e) {
             Ok(name) => out.push((e, name.to_string())),
             Err(_) if unnamed => out.push((e, e.to_string())),
@@ -104,6 +112,22 @@ fn skeleton_bones(
         }
     }
     out
+}
+
+/// The bone nearest a chain's end that has a `Bone` (`is_bone`), up to its start (the end itself
+/// often has none); the end when there is none. At most [`MAX_DEPTH`] steps up (a `ChildOf` cycle
+/// above the end need not hold the start).
+fn nearest_bone(
+    chain: &IkChain,
+    parent_of: impl Fn(Entity) -> Option<Entity>,
+    is_bone: impl Fn(Entity) -> bool,
+) -> Entity {
+    core::iter::successors(Some(chain.end), |&e| parent_of(e))
+        .take(MAX_DEPTH)
+        .take_while(|&e| e != chain.start)
+        .chain([chain.start])
+        .find(|&e| is_bone(e))
+        .unwrap_or(chain.end)
 }
 
 fn label_of(entity: Entity, bones: &[(Entity, String)]) -> String {
@@ -455,11 +479,8 @@ fn panel(
         let movable: Vec<(Entity, String)> =
             skeleton.iter().filter(|(e, _)| bones.contains(*e)).cloned().collect();
         // By default the bone nearest the end that has a `Bone` (the end itself often has none).
-        let nearest = core::iter::successors(Some(chain.end), |&e| parents.get(e).ok().map(ChildOf::parent))
-            .take_while(|&e| e != chain.start)
-            .chain([chain.start])
-            .find(|&e| bones.contains(e))
-            .unwrap_or(chain.end);
+        let nearest =
+            nearest_bone(&chain, |e| parents.get(e).ok().map(ChildOf::parent), |e| bones.contains(e));
         let mut bone = state.bone.filter(|b| bones.contains(*b)).unwrap_or(nearest);
         ui.horizontal(|ui| {
             ui.label("bone");
@@ -698,5 +719,37 @@ mod tests {
             output.textures_delta.clear();
             assert_eq!(out, None, "{value}");
         }
+    }
+
+    #[test]
+    fn a_childof_cycle_does_not_hang_the_bone_lists() {
+        use super::{IkChain, IkRoot, nearest_bone, skeleton_bones};
+        use bevy::ecs::system::RunSystemOnce;
+        use bevy::prelude::*;
+        // a ↔ b, a cycle with no `IkRoot` on it, and c below b; a chain from c up to a bone `d`
+        // that is not on the way (the upward walk from c never meets it).
+        let mut world = World::new();
+        let a = world.spawn(Name::new("a")).id();
+        let b = world.spawn((Name::new("b"), ChildOf(a))).id();
+        world.entity_mut(a).insert(ChildOf(b));
+        let c = world.spawn((Name::new("c"), ChildOf(b))).id();
+        let d = world.spawn(Name::new("d")).id();
+        let listed = world
+            .run_system_once(
+                move |parents: Query<&ChildOf>,
+                      children: Query<&Children>,
+                      names: Query<&Name>,
+                      roots: Query<(), With<IkRoot>>| {
+                    skeleton_bones(c, None, true, &parents, &children, &names, &roots)
+                },
+            )
+            .expect("runs");
+        let mut names: Vec<&str> = listed.iter().map(|(_, n)| n.as_str()).collect();
+        names.sort_unstable();
+        assert_eq!(names, ["a", "b", "c"], "each entity of the cycle once");
+        let parent_of = |e: Entity| world.get::<ChildOf>(e).map(ChildOf::parent);
+        let chain = IkChain::new(d, c, Entity::PLACEHOLDER);
+        assert_eq!(nearest_bone(&chain, parent_of, |e| e == d), d, "the start when no bone is met");
+        assert_eq!(nearest_bone(&chain, parent_of, |e| e == a), a);
     }
 }
