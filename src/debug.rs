@@ -133,10 +133,11 @@ fn draw_chains(
                 let Some(rest) = bone.rest.map_or(Some(Vec4::W), |q| Vec4::from(q).try_normalize()) else {
                     continue;
                 };
-                let rest = parent_rotation * Quat::from_vec4(rest) * frame;
-                let about =
-                    euler_factors(bone.euler).into_iter().find(|f| f.angle == axis).map_or(axis, |f| f.axis);
-                let hinge = [Vec3::X, Vec3::Y, Vec3::Z][about];
+                // The bone's other two angles are locked but need not be zero (they are read
+                // from the animated pose): the factors before the hinge's turn its axis, those
+                // after it turn the bone.
+                let (before, hinge, after) = hinge_factors(bone.euler, bone.angles, axis);
+                let rest = parent_rotation * Quat::from_vec4(rest) * frame * before;
                 // Isometry whose local Y is the hinge axis and whose local X, angle 0, is the
                 // bone's rest direction (towards its child on the chain, or the effector offset
                 // at the end) in the hinge's plane: the arc starts at angle `lo` from it, so it
@@ -150,7 +151,7 @@ fn draw_chains(
                     None if joint == chain.end => chain.effector_offset,
                     None => Vec3::ZERO,
                 };
-                let rotation = rest * arc_start(frame, hinge, along, lo);
+                let rotation = rest * arc_start(hinge, after * frame.inverse() * along, lo);
                 // At most a full turn: the gizmo's resolution grows with the angle, and limits of
                 // ±1e30 would ask for billions of points every frame.
                 gizmos.arc_3d(
@@ -164,14 +165,28 @@ fn draw_chains(
     }
 }
 
-/// The rotation, in the bone's `rest · frame` coordinates, of a hinge's limit arc: local Y the
-/// hinge axis (a coordinate axis of the frame), local X the bone's direction at angle `lo`
-/// (`along`, the child's offset in the bone's frame, turned about the hinge; the frame's own
-/// axis when `along` is on the hinge).
-fn arc_start(frame: Quat, hinge: Vec3, along: Vec3, lo: f32) -> Quat {
+/// A hinge's Euler product `before · R(hinge, θ) · after`: the hinge's unit axis and the
+/// rotations of the factors on either side of it, at the bone's (locked) `angles`, for the free
+/// angle number `free`.
+fn hinge_factors(euler: EulerRot, angles: Vec3, free: usize) -> (Quat, Vec3, Quat) {
+    let factors = euler_factors(euler);
+    let at = factors.iter().position(|f| f.angle == free).unwrap_or(free);
+    let unit = |axis: usize| [Vec3::X, Vec3::Y, Vec3::Z][axis];
+    let turn = |f: &crate::solver::EulerFactor| Quat::from_axis_angle(unit(f.axis), angles[f.angle]);
+    let before = factors[..at].iter().fold(Quat::IDENTITY, |q, f| q * turn(f));
+    let after = factors[at + 1..].iter().fold(Quat::IDENTITY, |q, f| q * turn(f));
+    (before, unit(factors[at].axis), after)
+}
+
+/// The rotation of a hinge's limit arc in the coordinates the hinge turns in (the bone's
+/// `rest · frame`, turned by the factors before the hinge): local Y the hinge axis (a
+/// coordinate axis there), local X the bone's direction at angle `lo` (`along`, the child's
+/// offset in those coordinates at angle 0, turned about the hinge; that frame's own axis when
+/// `along` is on the hinge).
+fn arc_start(hinge: Vec3, along: Vec3, lo: f32) -> Quat {
     let to_y = Quat::from_rotation_arc(Vec3::Y, hinge);
-    // In the hinge's own coordinates (the frame's, turned so the hinge is Y).
-    let local = (frame * to_y).inverse() * along;
+    // In the hinge's own coordinates (turned so the hinge is Y).
+    let local = to_y.inverse() * along;
     let zero = if local.x.hypot(local.z) > 1e-6 { (-local.z).atan2(local.x) } else { 0.0 };
     to_y * Quat::from_rotation_y(zero + lo)
 }
@@ -189,7 +204,8 @@ mod tests {
             for frame in frames {
                 for lo in [0.0f32, -0.5, 1.2] {
                     let hinge = [Vec3::X, Vec3::Y, Vec3::Z][axis];
-                    let start = frame * arc_start(frame, hinge, along, lo) * Vec3::X;
+                    let arc = arc_start(hinge, frame.inverse() * along, lo);
+                    let start = frame * arc * Vec3::X;
                     // The bone at angle `lo`: frame · R(hinge, lo) · frame⁻¹ · along.
                     let bone = frame * Quat::from_axis_angle(hinge, lo) * frame.inverse() * along;
                     let (plane_normal, bone) = (frame * hinge, bone.normalize());
@@ -198,10 +214,49 @@ mod tests {
                         start.distance(expected) < 1e-5,
                         "along {along}, axis {axis}, frame {frame}, lo {lo}: {start} vs {expected}"
                     );
-                    assert!(
-                        (frame * arc_start(frame, hinge, along, lo) * Vec3::Y).distance(frame * hinge) < 1e-5
-                    );
+                    assert!((frame * arc * Vec3::Y).distance(frame * hinge) < 1e-5);
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn a_limit_arc_follows_the_locked_angles_of_its_hinge() {
+        // A knee (free angle about X) whose two locked angles are not zero, in orders where the
+        // hinge's factor comes first, in the middle and last, intrinsic and extrinsic, with and
+        // without a rest rotation and an axis frame: the arc's first point is where the solver's
+        // own joint rotation puts the bone at the lower limit, projected on the arc's plane, and
+        // the plane is normal to the hinge's axis as that rotation turns it.
+        use crate::solver::{Dof, Joint};
+        let along = Vec3::new(0.1, -1.0, 0.2);
+        let (lo, locked) = (-0.7f32, Vec3::new(0.3, -0.45, 0.25));
+        for euler in
+            [EulerRot::XYZ, EulerRot::YXZ, EulerRot::ZYX, EulerRot::YZX, EulerRot::XZYEx, EulerRot::ZXZ]
+        {
+            for (rest, frame) in [
+                (Quat::IDENTITY, Quat::IDENTITY),
+                (Quat::from_rotation_y(0.6), Quat::from_rotation_z(0.4) * Quat::from_rotation_x(-0.2)),
+            ] {
+                let free = 0;
+                let angles = Vec3::new(lo, locked.y, locked.z);
+                let joint = Joint { rest, frame, euler, angles, ..Joint::new(Vec3::ZERO, Dof::X) };
+                let bone = (joint.rotation() * along).normalize();
+                let (before, hinge, after) = hinge_factors(euler, angles, free);
+                let arc = rest * frame * before * arc_start(hinge, after * frame.inverse() * along, lo);
+                let normal = arc * Vec3::Y;
+                // The hinge's axis in the parent: the normal of the circle the bone's tip runs on
+                // as the free angle turns.
+                let tip =
+                    |a: f32| Joint { angles: Vec3::new(a, locked.y, locked.z), ..joint }.rotation() * along;
+                let (p0, p1, p2) = (tip(lo), tip(lo + 0.5), tip(lo + 1.0));
+                let axis = (p1 - p0).cross(p2 - p1).normalize();
+                assert!(
+                    normal.cross(axis).length() < 1e-4,
+                    "{euler:?}: plane normal {normal} vs axis {axis}"
+                );
+                let expected = (bone - normal * bone.dot(normal)).normalize();
+                let start = arc * Vec3::X;
+                assert!(start.distance(expected) < 1e-4, "{euler:?}, rest {rest}: {start} vs {expected}");
             }
         }
     }
