@@ -705,10 +705,17 @@ impl GroupJob {
             match ancestor_line(parent.parent(), joints, ChainRole::Start, &mut self.line) {
                 Ok(()) => {
                     let base = world_of(&self.line, joints);
-                    if base.is_finite() {
+                    if base.is_finite() && base.matrix3.determinant() != 0.0 {
                         self.base = base;
                     } else {
-                        self.base_problem = Some(IkProblem::NonFiniteTransform { entity: parent.parent() });
+                        // A zero scale above the skeleton collapses it (the solvers refuse it):
+                        // the entity to blame is the first ancestor with a zero scale, not the
+                        // skeleton's root.
+                        let singular = self.line.iter().rev().find(|&&e| {
+                            joints.get(e).is_ok_and(|(t, ..)| t.compute_affine().matrix3.determinant() == 0.0)
+                        });
+                        let entity = singular.copied().unwrap_or(parent.parent());
+                        self.base_problem = Some(IkProblem::NonFiniteTransform { entity });
                     }
                 }
                 // A parent without `Transform` is not part of the hierarchy.

@@ -903,6 +903,47 @@ fn nan_in_a_bone_transform() {
 }
 
 #[test]
+fn a_zero_scale_above_the_skeleton_is_blamed_on_its_entity() {
+    // A level with a zero scale, a platform on it and an arm (its root an `IkRoot`) on that:
+    // the skeleton is collapsed, and the problem names the level, not the skeleton's root (a
+    // chain with a look-at, solved by the full-body solver, used to name the root), for the
+    // chain solver and the full-body solver alike. Once the scale is mended both reach.
+    for look_at in [false, true] {
+        let mut app = test_app();
+        let level = app.world_mut().spawn(Transform::from_scale(Vec3::ZERO)).id();
+        let platform = app.world_mut().spawn((Transform::from_xyz(0.0, 0.2, 0.0), ChildOf(level))).id();
+        let (root, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
+        app.world_mut().entity_mut(root).insert((IkRoot, ChildOf(platform)));
+        let goal = Vec3::new(0.3, 1.9, 0.2);
+        let target = spawn_target(&mut app, goal);
+        let settings = IkChain::new(shoulder, hand, target);
+        let chain =
+            app.world_mut().spawn(if look_at { settings.with_look_at(Vec3::X) } else { settings }).id();
+        let rest = *app.world().get::<Transform>(shoulder).expect("shoulder");
+        let mut reports = 0;
+        for frame in 0..3 {
+            app.update();
+            reports += take_reports(&mut app, chain);
+            let problem = app.world().get::<IkStatus>(chain).expect("status").problem;
+            assert_eq!(
+                problem,
+                Some(IkProblem::NonFiniteTransform { entity: level }),
+                "look-at {look_at}, frame {frame}"
+            );
+            assert_eq!(*app.world().get::<Transform>(shoulder).expect("shoulder"), rest, "pose kept");
+            assert!(all_transforms_finite_except(app.world_mut(), &[]), "look-at {look_at}");
+        }
+        assert_eq!(reports, 1, "look-at {look_at}: reported once");
+        app.world_mut().get_mut::<Transform>(level).expect("level").scale = Vec3::ONE;
+        for _ in 0..3 {
+            app.update();
+        }
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        assert!(status.problem.is_none() && status.reached, "look-at {look_at}, mended: {status:?}");
+    }
+}
+
+#[test]
 fn chain_or_bones_despawned() {
     let mut app = test_app();
     let (good, good_target) = good_chain(&mut app);
