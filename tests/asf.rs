@@ -235,6 +235,8 @@ fn errors_name_the_line_and_what_was_expected() {
         (":FULLY-SPECIFIED\n1\nb 0 x 2\n", "line 3: expected a finite number for `b`, found `x`"),
         ("1\nroot 0 0 0 0 0 1e39\n", "line 2: expected a finite number for `root`, found `1e39`"),
         ("99999999999999999999999\n", "line 1: frame number `99999999999999999999999` is too large"),
+        // (A line of separators only was "frame number `` is too large".)
+        ("1\n, ,\n", "line 2: expected a frame number or a bone name, found `, ,`"),
         ("1\nb 0 1 2\nb 0 1 2\n", "line 3: `b` appears twice in frame 1"),
         ("1\nroot 0 0 0 0 0 0\nroot 0 0 0 0 0 0\n", "line 3: `root` appears twice in frame 1"),
         ("1\n2\n1\n", "line 3: frame 1 follows frame 2: frames are numbered one by one"),

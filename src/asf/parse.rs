@@ -1151,6 +1151,13 @@ impl AmcMotion {
             // (Commas are whitespace, as in the ASF.)
             let mut words = content.split(|c: char| c.is_whitespace() || c == ',').filter(|w| !w.is_empty());
             let first = words.next().unwrap_or("");
+            if first.is_empty() {
+                // Only separators.
+                return Err(AsfError::new(
+                    line,
+                    format!("expected a frame number or a bone name, found `{content}`"),
+                ));
+            }
             if first.bytes().all(|b| b.is_ascii_digit()) {
                 if words.next().is_some() {
                     return Err(AsfError::new(
