@@ -29,8 +29,8 @@
 //! - `Δθ += W·Ĵₗᵀ·(Ĵₗ·W·Ĵₗᵀ + λ²·I)⁻¹·(eₗ − Jₗ·Δθ)`: damped least squares on the small
 //!   `(rₗ×rₗ)` system, correcting for what the higher levels' step already does to level `l`.
 //!
-//! Each level's system is at most `3m×3m` for `m` goals (6 rows for a goal with orientation),
-//! solved by Cholesky. Everything runs in row space on the Gram matrix `K = J·W·Jᵀ`, factored
+//! Each level's system is at most `r×r` for the `r` rows of its goals (3 per position goal, 6
+//! for a goal with an orientation: at most `6m×6m` for `m` goals), solved by Cholesky. Everything runs in row space on the Gram matrix `K = J·W·Jᵀ`, factored
 //! once per step: the factor's leading block serves the levels above, its rows below a level
 //! give that level's projected system. Each goal's rows depend only on the unknowns above its
 //! joint, so they are stored and multiplied over that support alone (what two goals share, the

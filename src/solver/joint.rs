@@ -200,8 +200,8 @@ const C1: f32 = -1.388_731_6e-3;
 const C2: f32 = 2.443_315_7e-5;
 
 /// `(sin x, cos x)` to within 2.5e-7 for `|x| ≤ 10⁴`, several times faster than the libm
-/// calls. (Largest error against f64 over 2·10⁶ points: 7.7e-8 up to 10⁴, 9.6e-7 up to 10⁵,
-/// 3e-2 up to 10⁶: the reduction by π/2 loses its exactness; joint angles are far inside.)
+/// calls (largest error against f64 over 2·10⁶ points: 7.7e-8). Beyond 10⁴ the reduction by
+/// π/2 alone would lose its exactness, so such angles are unwound first (below).
 ///
 /// Cody-Waite reduction by multiples of π/2, then the Cephes minimax polynomials on
 /// [-π/4, π/4]. The solver evaluates three of these per joint per iteration, which made

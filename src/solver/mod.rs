@@ -70,7 +70,8 @@
 //! **Natural pose.** With `rest_weight = β > 0` a pull `z = −β·θ` towards the rest pose is
 //! added through the null-space projector: `Δθ = W·Jᵀ·M·e + z − W·Jᵀ·A⁺·J·z`, where `M` is the
 //! method's 3×3 inverse and `A⁺` the undamped pseudo-inverse of `A` (singular values below
-//! 10⁻³·σmax dropped), so that the pull's part is an exact projection whatever the damping.
+//! `threshold·σmax` dropped: the pseudo-inverse's own threshold, 10⁻³ for the other methods),
+//! so that the pull's part is an exact projection whatever the damping.
 //! To first order it does not move the effector; to second order it does, a
 //! little, so the trust region keeps any step that stays within epsilon, and undoes one that
 //! leaves it from a pose within it, cutting the pull to a quarter. Outside epsilon the drift

@@ -484,7 +484,8 @@ pub(crate) struct FreeDof {
 }
 
 /// Reusable solver state. Keep one per thread and call [`Solver::solve`] as often as needed:
-/// after the first solve of a given chain size it allocates nothing. A chain with the same
+/// after the first solve of a given chain size it allocates nothing (except, with
+/// [`SolveSettings::record_errors`], the report's error history). A chain with the same
 /// joints as the last one it prepared (the same rig: any start angles, any base of the same
 /// kind, the same `use_limits`) skips the validation and set-up of the joints, which on short
 /// chains is a good part of a solve; the results are bit for bit those of a fresh solver.
