@@ -126,22 +126,8 @@ fn draw_chains(
                     .ok()
                     .and_then(|p| globals.get(p.parent()).ok())
                     .map_or(Quat::IDENTITY, |g| g.compute_transform().rotation);
-                let Some(frame) = Vec4::from(bone.frame).try_normalize().map(Quat::from_vec4) else {
-                    continue;
-                };
-                // Normalised as the solver uses it; a rest that cannot be has no arc to draw.
-                let Some(rest) = bone.rest.map_or(Some(Vec4::W), |q| Vec4::from(q).try_normalize()) else {
-                    continue;
-                };
-                // The bone's other two angles are locked but need not be zero (they are read
-                // from the animated pose): the factors before the hinge's turn its axis, those
-                // after it turn the bone.
-                let (before, hinge, after) = hinge_factors(bone.euler, bone.angles, axis);
-                let rest = parent_rotation * Quat::from_vec4(rest) * frame * before;
-                // Isometry whose local Y is the hinge axis and whose local X, angle 0, is the
-                // bone's rest direction (towards its child on the chain, or the effector offset
-                // at the end) in the hinge's plane: the arc starts at angle `lo` from it, so it
-                // spans where the bone can point (a right arm's bone along −X too).
+                // The bone's direction: towards its child on the chain, or the effector offset at
+                // the end.
                 let child = [k + 1, k.wrapping_sub(1)]
                     .into_iter()
                     .filter_map(|c| joints.get(c))
@@ -151,7 +137,8 @@ fn draw_chains(
                     None if joint == chain.end => chain.effector_offset,
                     None => Vec3::ZERO,
                 };
-                let rotation = rest * arc_start(hinge, after * frame.inverse() * along, lo);
+                let Some(arc) = limit_arc(bone, axis, along) else { continue };
+                let rotation = parent_rotation * arc;
                 // At most a full turn: the gizmo's resolution grows with the angle, and limits of
                 // ±1e30 would ask for billions of points every frame.
                 gizmos.arc_3d(
@@ -163,6 +150,24 @@ fn draw_chains(
             }
         }
     }
+}
+
+/// The rotation, in the bone's parent, of the limit arc of the hinge whose free angle is number
+/// `free`, for a bone whose offset to the next joint is `along` (in its own frame): local Y the
+/// hinge's axis, local X the bone's direction at the lower limit projected on the plane the
+/// hinge turns it in (so the arc spans where the bone can point; a right arm's bone along −X
+/// too). `None` when the bone's rest, frame or locked angles cannot make a rotation.
+fn limit_arc(bone: &Bone, free: usize, along: Vec3) -> Option<Quat> {
+    // Normalised as the solver uses them.
+    let frame = Vec4::from(bone.frame).try_normalize().map(Quat::from_vec4)?;
+    let rest = Quat::from_vec4(bone.rest.map_or(Some(Vec4::W), |q| Vec4::from(q).try_normalize())?);
+    // The bone's other two angles are locked but need not be zero (they are read from the
+    // animated pose): the factors before the hinge's turn its axis, those after it turn the bone.
+    let (before, hinge, after) = hinge_factors(bone.euler, bone.angles, free);
+    if !(before.is_finite() && after.is_finite()) {
+        return None;
+    }
+    Some(rest * frame * before * arc_start(hinge, after * frame.inverse() * along, bone.min[free]))
 }
 
 /// A hinge's Euler product `before · R(hinge, θ) · after`: the hinge's unit axis and the
@@ -222,42 +227,53 @@ mod tests {
 
     #[test]
     fn a_limit_arc_follows_the_locked_angles_of_its_hinge() {
-        // A knee (free angle about X) whose two locked angles are not zero, in orders where the
-        // hinge's factor comes first, in the middle and last, intrinsic and extrinsic, with and
-        // without a rest rotation and an axis frame: the arc's first point is where the solver's
-        // own joint rotation puts the bone at the lower limit, projected on the arc's plane, and
-        // the plane is normal to the hinge's axis as that rotation turns it.
+        // A hinge whose two locked angles are not zero, free on each of the three angles (so its
+        // factor comes first, in the middle and last of the product), in intrinsic, extrinsic
+        // and proper Euler orders, with and without a rest rotation and an axis frame: the
+        // arc's plane is normal to the hinge's axis as the solver's own joint rotation turns it
+        // (the same way round: the arc sweeps by +angle about it), and its first point is where
+        // that rotation puts the bone at the lower limit, projected on the plane.
         use crate::solver::{Dof, Joint};
         let along = Vec3::new(0.1, -1.0, 0.2);
-        let (lo, locked) = (-0.7f32, Vec3::new(0.3, -0.45, 0.25));
-        for euler in
-            [EulerRot::XYZ, EulerRot::YXZ, EulerRot::ZYX, EulerRot::YZX, EulerRot::XZYEx, EulerRot::ZXZ]
-        {
+        let lo = -0.7f32;
+        for euler in [EulerRot::XYZ, EulerRot::YXZ, EulerRot::ZYX, EulerRot::XZYEx, EulerRot::ZXZ] {
             for (rest, frame) in [
                 (Quat::IDENTITY, Quat::IDENTITY),
                 (Quat::from_rotation_y(0.6), Quat::from_rotation_z(0.4) * Quat::from_rotation_x(-0.2)),
             ] {
-                let free = 0;
-                let angles = Vec3::new(lo, locked.y, locked.z);
-                let joint = Joint { rest, frame, euler, angles, ..Joint::new(Vec3::ZERO, Dof::X) };
-                let bone = (joint.rotation() * along).normalize();
-                let (before, hinge, after) = hinge_factors(euler, angles, free);
-                let arc = rest * frame * before * arc_start(hinge, after * frame.inverse() * along, lo);
-                let normal = arc * Vec3::Y;
-                // The hinge's axis in the parent: the normal of the circle the bone's tip runs on
-                // as the free angle turns.
-                let tip =
-                    |a: f32| Joint { angles: Vec3::new(a, locked.y, locked.z), ..joint }.rotation() * along;
-                let (p0, p1, p2) = (tip(lo), tip(lo + 0.5), tip(lo + 1.0));
-                let axis = (p1 - p0).cross(p2 - p1).normalize();
-                assert!(
-                    normal.cross(axis).length() < 1e-4,
-                    "{euler:?}: plane normal {normal} vs axis {axis}"
-                );
-                let expected = (bone - normal * bone.dot(normal)).normalize();
-                let start = arc * Vec3::X;
-                assert!(start.distance(expected) < 1e-4, "{euler:?}, rest {rest}: {start} vs {expected}");
+                for free in 0..3 {
+                    let dof = [Dof::X, Dof::Y, Dof::Z][free];
+                    let mut angles = Vec3::new(0.3, -0.45, 0.25);
+                    angles[free] = 0.0;
+                    let bone = Bone {
+                        rest: Some(rest),
+                        frame,
+                        angles,
+                        ..Bone::new(dof).with_euler(euler).with_limits(Vec3::splat(lo), Vec3::splat(1.0))
+                    };
+                    let arc = limit_arc(&bone, free, along).expect("a rotation");
+                    // The bone's tip as the solver turns it.
+                    let tip = |a: f32| {
+                        let mut posed = angles;
+                        posed[free] = a;
+                        Joint { rest, frame, euler, angles: posed, ..Joint::new(Vec3::ZERO, dof) }.rotation()
+                            * along
+                    };
+                    // The hinge's axis: the normal of the circle the tip runs on as the angle grows.
+                    let (p0, p1, p2) = (tip(lo), tip(lo + 0.5), tip(lo + 1.0));
+                    let axis = (p1 - p0).cross(p2 - p1).normalize();
+                    let normal = arc * Vec3::Y;
+                    let what = format!("{euler:?}, free {free}, rest {rest}");
+                    assert!(normal.distance(axis) < 1e-4, "{what}: plane normal {normal} vs axis {axis}");
+                    let bone_dir = tip(lo).normalize();
+                    let expected = (bone_dir - normal * bone_dir.dot(normal)).normalize();
+                    let start = arc * Vec3::X;
+                    assert!(start.distance(expected) < 1e-4, "{what}: {start} vs {expected}");
+                }
             }
         }
+        // NaN locked angles (an inspector's edit) draw no arc.
+        let bone = Bone { angles: Vec3::new(0.0, f32::NAN, 0.0), ..Bone::new(Dof::X) };
+        assert_eq!(limit_arc(&bone, 0, along), None);
     }
 }
