@@ -705,17 +705,22 @@ impl GroupJob {
             match ancestor_line(parent.parent(), joints, ChainRole::Start, &mut self.line) {
                 Ok(()) => {
                     let base = world_of(&self.line, joints);
-                    if base.is_finite() && base.matrix3.determinant() != 0.0 {
+                    // A zero scale above the skeleton (on any axis) collapses it: the entity to
+                    // blame is the topmost ancestor with one (found on the entities themselves,
+                    // not from the product's determinant, which f32 rounding need not leave at
+                    // exactly 0), not the skeleton's root; a product that underflows to 0
+                    // (scales nested to below about 1e-15), the root's parent.
+                    let singular = self
+                        .line
+                        .iter()
+                        .rev()
+                        .find(|&&e| joints.get(e).is_ok_and(|(t, ..)| t.scale.cmpeq(Vec3::ZERO).any()));
+                    if let Some(&entity) = singular {
+                        self.base_problem = Some(IkProblem::NonFiniteTransform { entity });
+                    } else if base.is_finite() && base.matrix3.determinant() != 0.0 {
                         self.base = base;
                     } else {
-                        // A zero scale above the skeleton collapses it (the solvers refuse it):
-                        // the entity to blame is the first ancestor with a zero scale, not the
-                        // skeleton's root.
-                        let singular = self.line.iter().rev().find(|&&e| {
-                            joints.get(e).is_ok_and(|(t, ..)| t.compute_affine().matrix3.determinant() == 0.0)
-                        });
-                        let entity = singular.copied().unwrap_or(parent.parent());
-                        self.base_problem = Some(IkProblem::NonFiniteTransform { entity });
+                        self.base_problem = Some(IkProblem::NonFiniteTransform { entity: parent.parent() });
                     }
                 }
                 // A parent without `Transform` is not part of the hierarchy.

@@ -907,11 +907,19 @@ fn a_zero_scale_above_the_skeleton_is_blamed_on_its_entity() {
     // A level with a zero scale, a platform on it and an arm (its root an `IkRoot`) on that:
     // the skeleton is collapsed, and the problem names the level, not the skeleton's root (a
     // chain with a look-at, solved by the full-body solver, used to name the root), for the
-    // chain solver and the full-body solver alike. Once the scale is mended both reach.
-    for look_at in [false, true] {
+    // chain solver and the full-body solver alike; also a zero on one axis of a turned level
+    // with a turned platform on it. Once the scale is mended both reach.
+    let turned = Transform::from_xyz(0.0, 0.2, 0.0).with_rotation(Quat::from_rotation_z(0.5));
+    for (look_at, scale, platform) in [
+        (false, Vec3::ZERO, Transform::from_xyz(0.0, 0.2, 0.0)),
+        (true, Vec3::ZERO, Transform::from_xyz(0.0, 0.2, 0.0)),
+        (false, Vec3::new(1.0, 0.0, 1.0), turned),
+        (true, Vec3::new(1.0, 0.0, 1.0), turned),
+    ] {
         let mut app = test_app();
-        let level = app.world_mut().spawn(Transform::from_scale(Vec3::ZERO)).id();
-        let platform = app.world_mut().spawn((Transform::from_xyz(0.0, 0.2, 0.0), ChildOf(level))).id();
+        let tilt = Quat::from_rotation_x(if scale == Vec3::ZERO { 0.0 } else { 0.3 });
+        let level = app.world_mut().spawn(Transform::from_scale(scale).with_rotation(tilt)).id();
+        let platform = app.world_mut().spawn((platform, ChildOf(level))).id();
         let (root, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
         app.world_mut().entity_mut(root).insert((IkRoot, ChildOf(platform)));
         let goal = Vec3::new(0.3, 1.9, 0.2);
@@ -928,13 +936,18 @@ fn a_zero_scale_above_the_skeleton_is_blamed_on_its_entity() {
             assert_eq!(
                 problem,
                 Some(IkProblem::NonFiniteTransform { entity: level }),
-                "look-at {look_at}, frame {frame}"
+                "look-at {look_at}, scale {scale}, frame {frame}"
             );
             assert_eq!(*app.world().get::<Transform>(shoulder).expect("shoulder"), rest, "pose kept");
             assert!(all_transforms_finite_except(app.world_mut(), &[]), "look-at {look_at}");
         }
         assert_eq!(reports, 1, "look-at {look_at}: reported once");
         app.world_mut().get_mut::<Transform>(level).expect("level").scale = Vec3::ONE;
+        app.update();
+        // Within reach of the shoulder wherever the platform turned it.
+        let shoulder_at = app.world().get::<GlobalTransform>(shoulder).expect("shoulder").translation();
+        app.world_mut().get_mut::<Transform>(target).expect("target").translation =
+            shoulder_at + Vec3::new(0.3, 0.3, 0.2);
         for _ in 0..3 {
             app.update();
         }
