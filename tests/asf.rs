@@ -235,8 +235,6 @@ fn errors_name_the_line_and_what_was_expected() {
         (":FULLY-SPECIFIED\n1\nb 0 x 2\n", "line 3: expected a finite number for `b`, found `x`"),
         ("1\nroot 0 0 0 0 0 1e39\n", "line 2: expected a finite number for `root`, found `1e39`"),
         ("99999999999999999999999\n", "line 1: frame number `99999999999999999999999` is too large"),
-        // (A line of separators only was "frame number `` is too large".)
-        ("1\n, ,\n", "line 2: expected a frame number or a bone name, found `, ,`"),
         ("1\nb 0 1 2\nb 0 1 2\n", "line 3: `b` appears twice in frame 1"),
         ("1\nroot 0 0 0 0 0 0\nroot 0 0 0 0 0 0\n", "line 3: `root` appears twice in frame 1"),
         ("1\n2\n1\n", "line 3: frame 1 follows frame 2: frames are numbered one by one"),
@@ -262,6 +260,10 @@ fn errors_name_the_line_and_what_was_expected() {
     assert_eq!(motion.frames()[0].bone(0), &[] as &[f32], "read through `bone`");
     assert_eq!(motion.frames()[1].bone(0).len(), 3, "the second frame's values");
     assert_eq!(motion.frames()[1].bones().map(|(i, v)| (i, v.len())).collect::<Vec<_>>(), [(0, 3)]);
+    // A line of separators only is blank, as in the ASF (it was "frame number `` is too large").
+    let motion = AmcMotion::parse("1\n, ,\nb 0 1 2\n,\n2\n", &skeleton).expect("parses");
+    assert_eq!(motion.frames().len(), 2);
+    assert_eq!(motion.frames()[0].bone(0).len(), 3, "the bone line after it");
     // A complete `:FULLY-SPECIFIED` file parses.
     AmcMotion::parse(
         ":FULLY-SPECIFIED\n7\nroot 0 0 0 0 0 0\nb 0 1 2\n8\nb 0 1 2\nroot 1 0 0 0 0 0\n",

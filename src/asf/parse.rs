@@ -1152,11 +1152,8 @@ impl AmcMotion {
             let mut words = content.split(|c: char| c.is_whitespace() || c == ',').filter(|w| !w.is_empty());
             let first = words.next().unwrap_or("");
             if first.is_empty() {
-                // Only separators.
-                return Err(AsfError::new(
-                    line,
-                    format!("expected a frame number or a bone name, found `{content}`"),
-                ));
+                // Only separators: a blank line, as in the ASF.
+                continue;
             }
             if first.bytes().all(|b| b.is_ascii_digit()) {
                 if words.next().is_some() {
