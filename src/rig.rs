@@ -8,9 +8,11 @@
 //! |---|---|
 //! | Mixamo | `mixamorig:LeftArm`, `mixamorig:LeftForeArm`, `mixamorig:RightUpLeg`, `mixamorig:Spine1` |
 //! | VRM humanoid | `leftUpperArm`, `leftLowerArm`, `rightUpperLeg`, `upperChest`, `leftThumbProximal` |
-//! | Blender (`.L`/`.R`) | `upper_arm.L`, `forearm.R`, `thigh.L`, `shin.R`, `spine.001`, `toe.L` |
+//! | Blender (`.L`/`.R`) | `upper_arm.L`, `forearm.R`, `thigh.L`, `shin.R`, `spine.001`, `toe.L`; Rigify's `spine.003` (chest) to `spine.006` (head) |
 //! | CMU mocap (ASF) | `lhumerus`, `rradius`, `lwrist`, `rfemur`, `ltibia`, `lowerback`, `thorax` |
-//! | 3ds Max Biped | `Bip01 L UpperArm`, `Bip01 R Forearm`, `Bip01 L Calf`, `Bip001 R Hand`, `Bip01 L Finger0` (thumb) |
+//! | 3ds Max Biped | `Bip01 L UpperArm`, `Bip01 R Forearm`, `Bip01 L Calf`, `Bip001 R Hand`, `Bip01 L Finger0` (thumb), `Bip01_L_Forearm` |
+//! | Unreal mannequin | `upperarm_l`, `lowerarm_r`, `thigh_l`, `calf_r`, `ball_r` (toes), `neck_01` |
+//! | Mixamo without the colon, Autodesk's Human IK | `mixamorigLeftForeArm`, `Character1_LeftForeArm` |
 //! | the bundled humanoid | `LeftUpperArm`, `LeftForearm`, `RightThigh`, `RightShin`, `Chest` |
 //!
 //! [`preset_bone`] turns a classified bone into a [`Bone`]. Local bone axes differ between
@@ -109,6 +111,29 @@ pub fn classify(name: &str) -> Option<BoneClass> {
     // Namespaces (`mixamorig:`, `Armature|`), then exporter prefixes and numeric suffixes.
     let name = name.rsplit([':', '|']).next().unwrap_or(name);
     let mut lower = name.to_ascii_lowercase();
+    // Mixamo's namespace without its colon (`mixamorigLeftArm`, as three.js-style exports write
+    // it) and Autodesk's Human IK character prefix (`Character1_LeftForeArm`).
+    if let Some(rest) = lower.strip_prefix("mixamorig") {
+        lower = rest.trim_start_matches(['_', '.']).to_owned();
+    } else if let Some(rest) = lower.strip_prefix("character")
+        && let Some(rest) = rest.trim_start_matches(|c: char| c.is_ascii_digit()).strip_prefix('_')
+    {
+        lower = rest.to_owned();
+    }
+    // Blender's Rigify metarig numbers its whole trunk `spine`: `.003` is the chest, `.004` and
+    // `.005` the neck, `.006` the head (plain `spine`, its hips, stays a spine bone: most
+    // conventions use that name for the lower back).
+    if let Some(number) = lower.trim_start_matches("def-").strip_prefix("spine.")
+        && let Ok(number) = number.parse::<u32>()
+    {
+        let part = match number {
+            0..=2 => BodyPart::Spine,
+            3 => BodyPart::Chest,
+            4 | 5 => BodyPart::Neck,
+            _ => BodyPart::Head,
+        };
+        return Some(BoneClass { part, side: Side::Center });
+    }
     let mut biped = false;
     for prefix in ["b_", "def-", "def_", "bip01_", "bip01 ", "bip001_", "bip001 ", "j_bip_"] {
         if let Some(rest) = lower.strip_prefix(prefix) {
@@ -122,7 +147,7 @@ pub fn classify(name: &str) -> Option<BoneClass> {
     // 3ds Max Biped: `Bip01 L UpperArm`, and its first finger (`Finger0`, `Finger01`, …) is
     // the thumb.
     if biped {
-        for (prefix, side) in [("l ", "left"), ("r ", "right")] {
+        for (prefix, side) in [("l ", "left"), ("r ", "right"), ("l_", "left"), ("r_", "right")] {
             if let Some(rest) = lower.strip_prefix(prefix) {
                 let class = classify(&format!("{side}{rest}"))?;
                 let thumb = rest.starts_with("finger0");
@@ -176,11 +201,13 @@ pub fn classify(name: &str) -> Option<BoneClass> {
         BodyPart::Clavicle
     } else if has(&["hand", "wrist"]) {
         BodyPart::Hand
-    } else if has(&["upleg", "upperleg", "thigh", "femur"]) {
+    } else if has(&["upleg", "upperleg", "thigh", "femur"]) || core == "hip" {
+        // (`LeftHip` in BVH and Kinect skeletons is the thigh's joint.)
         BodyPart::Thigh
     } else if has(&["lowerleg", "shin", "calf", "tibia", "knee"]) || core == "leg" {
         BodyPart::Shin
-    } else if has(&["toe"]) {
+    } else if has(&["toe"]) || core == "ball" {
+        // (`ball_l`: the Unreal mannequin's toes.)
         BodyPart::Toes
     } else if has(&["foot", "ankle"]) {
         BodyPart::Foot
@@ -407,6 +434,44 @@ mod tests {
             ("Bip01 Head", class(P::Head, C)),
             ("Bip01 L Finger0Nub", None),
             ("Bip01 HeadNub", None),
+            ("Bip01_L_Finger0", class(P::Thumb, L)),
+            ("Bip01_R_Forearm", class(P::Forearm, R)),
+            // Mixamo without the namespace's colon, and Autodesk's Human IK.
+            ("mixamorigLeftForeArm", class(P::Forearm, L)),
+            ("mixamorigRightHand", class(P::Hand, R)),
+            ("mixamorig_LeftUpLeg", class(P::Thigh, L)),
+            ("mixamorigHips", class(P::Hips, C)),
+            ("Character1_LeftForeArm", class(P::Forearm, L)),
+            ("Character1_Spine", class(P::Spine, C)),
+            // The Unreal mannequin.
+            ("upperarm_l", class(P::UpperArm, L)),
+            ("lowerarm_r", class(P::Forearm, R)),
+            ("hand_r", class(P::Hand, R)),
+            ("thigh_l", class(P::Thigh, L)),
+            ("calf_r", class(P::Shin, R)),
+            ("foot_l", class(P::Foot, L)),
+            ("ball_r", class(P::Toes, R)),
+            ("clavicle_l", class(P::Clavicle, L)),
+            ("neck_01", class(P::Neck, C)),
+            ("spine_03", class(P::Spine, C)),
+            ("lowerarm_twist_01_l", None),
+            // VRM's `J_Bip` names, more Mixamo, end bones.
+            ("J_Bip_L_LowerArm", class(P::Forearm, L)),
+            ("J_Bip_R_Foot", class(P::Foot, R)),
+            ("mixamorig:LeftShoulder", class(P::Clavicle, L)),
+            ("mixamorig:LeftToe_End", None),
+            ("head_end", None),
+            // Rigify's metarig trunk.
+            ("spine", class(P::Spine, C)),
+            ("spine.003", class(P::Chest, C)),
+            ("spine.004", class(P::Neck, C)),
+            ("spine.005", class(P::Neck, C)),
+            ("spine.006", class(P::Head, C)),
+            ("DEF-spine.006", class(P::Head, C)),
+            ("f_index.01.L", class(P::Finger, L)),
+            // BVH and Kinect hips.
+            ("LeftHip", class(P::Thigh, L)),
+            ("Hips", class(P::Hips, C)),
         ];
         for (name, expected) in cases {
             assert_eq!(classify(name), expected, "classify({name:?})");
