@@ -313,8 +313,20 @@ pub fn preset_frame(class: BoneClass, geometry: &BoneGeometry) -> Quat {
             let sign = if class.side == Side::Right { 1.0 } else { -1.0 };
             Some(perpendicular(d, f, Vec3::Z) * sign)
         }
-        // `f × d` turns `d` towards `−f`: backwards.
-        (_, Some(forward)) => Some(perpendicular(d, f.cross(d), Vec3::X) * if forward { -1.0 } else { 1.0 }),
+        // `f × d` turns `d` towards `−f`: backwards. For a bone along the forward (toes) that
+        // cross product is tiny and its sign follows the slightest tilt (a toe 2° up got the
+        // axis of one 2° down, reversed: positive `x` lifted it); there the side axis comes
+        // from the parent (the foot, forward and down), whose `f × a` has the sign of a toe
+        // tilted down, for which positive `x` curls it down.
+        (_, Some(forward)) => {
+            let side = f.cross(d);
+            let side = if side.length() >= 0.3 {
+                side
+            } else {
+                geometry.parent_direction.map(|a| f.cross(a)).filter(|s| s.length() >= 0.3).unwrap_or(side)
+            };
+            Some(perpendicular(d, side, Vec3::X) * if forward { -1.0 } else { 1.0 })
+        }
         (_, None) => None,
     };
     let e1 = match straight {
@@ -498,6 +510,28 @@ mod tests {
                 |frame: Quat| local * (Quat::from_axis_angle(frame * Vec3::X, 1.5) * geometry.direction);
             assert!(bend(elbow).dot(Vec3::Z) > 0.9, "elbow flexion must go forwards: {}", bend(elbow));
             assert!(bend(knee).dot(Vec3::NEG_Z) > 0.9, "knee flexion must go backwards: {}", bend(knee));
+        }
+    }
+
+    #[test]
+    fn toes_along_the_forward_curl_down_whatever_their_tilt() {
+        // A foot going forward and down, its toes along the forward tilted 2° up, level and
+        // 2° down, in a twisted local frame: positive x curls each toe down (a toe 2° up used
+        // to get the reversed axis and lift).
+        let local = Quat::from_euler(EulerRot::YXZ, 0.4, 2.0, -1.0);
+        let to_local = |v: Vec3| local.inverse() * v;
+        for tilt in [0.035f32, 0.0, -0.035] {
+            let toe = Vec3::new(0.0, tilt, 1.0).normalize();
+            let geometry = BoneGeometry {
+                direction: to_local(toe),
+                parent_direction: Some(to_local(Vec3::new(0.0, -0.7, 0.7).normalize())),
+                forward: to_local(Vec3::Z),
+            };
+            for side in [Side::Left, Side::Right] {
+                let frame = preset_frame(BoneClass { part: BodyPart::Toes, side }, &geometry);
+                let curled = local * (Quat::from_axis_angle(frame * Vec3::X, 0.5) * geometry.direction);
+                assert!(curled.y < toe.y - 0.3, "{side:?} toe tilted {tilt}: curled to {curled}");
+            }
         }
     }
 
