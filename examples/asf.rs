@@ -20,12 +20,14 @@ use bevy_jacobian_ik::prelude::*;
 /// The files to load: positional arguments, or the repo's sample pair.
 fn files() -> (PathBuf, Option<PathBuf>) {
     let mut positional = Vec::new();
-    let mut args = std::env::args().skip(1);
-    while let Some(a) = args.next() {
+    // (As `OsString`s: a path need not be UTF-8.)
+    let mut args = std::env::args_os().skip(1);
+    while let Some(arg) = args.next() {
+        let a = arg.to_string_lossy();
         if a == "--screenshot" {
             args.next();
         } else if !a.starts_with("--") {
-            positional.push(PathBuf::from(a));
+            positional.push(PathBuf::from(arg));
         } else if !a.starts_with("--screenshot=") {
             eprintln!(
                 "error: unknown option {a} (usage: asf [SKELETON.asf [MOTION.amc]] [--screenshot PATH])"

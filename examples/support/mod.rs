@@ -19,21 +19,29 @@ pub mod repo_dir;
 /// Path of the bundled humanoid inside `assets/`.
 pub const HUMANOID: &str = "models/humanoid.glb";
 
-/// The value after `--name` on the command line (a flag given without a value stops the
-/// example with an error, rather than being ignored).
+/// The value after `--name` on the command line (a flag given without a value, or with one
+/// that is not UTF-8, stops the example with an error, rather than being ignored or panicking).
 #[must_use]
 pub fn arg(name: &str) -> Option<String> {
-    let mut args = std::env::args();
+    let utf8 = |value: std::ffi::OsString| {
+        value.into_string().unwrap_or_else(|value| {
+            eprintln!("error: the value of {name} is not UTF-8: {}", value.to_string_lossy());
+            std::process::exit(2);
+        })
+    };
+    // (Arguments that are not UTF-8 are compared lossily: they are never `name`.)
+    let mut args = std::env::args_os();
     while let Some(a) = args.next() {
-        if a == name {
+        let text = a.to_string_lossy();
+        if text == name {
             let Some(value) = args.next() else {
                 eprintln!("error: {name} needs a value");
                 std::process::exit(2);
             };
-            return Some(value);
+            return Some(utf8(value));
         }
-        if let Some(v) = a.strip_prefix(&format!("{name}=")) {
-            return Some(v.to_owned());
+        if text.strip_prefix(name).is_some_and(|rest| rest.starts_with('=')) {
+            return Some(utf8(a)[name.len() + 1..].to_owned());
         }
     }
     None
