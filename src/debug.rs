@@ -11,7 +11,7 @@ use bevy::prelude::*;
 use bevy::transform::TransformSystems;
 
 use crate::components::{Bone, IkChain, IkStatus};
-use crate::solver::{euler_factors, find_path};
+use crate::solver::{Joint, find_path};
 
 /// Gizmo config group of IK debug drawing; toggle it with
 /// `GizmoConfigStore::config_mut::<IkGizmos>().0.enabled`.
@@ -156,49 +156,33 @@ fn draw_chains(
 /// `free`, for a bone whose offset to the next joint is `along` (in its own frame): local Y the
 /// hinge's axis, local X the bone's direction at the lower limit projected on the plane the
 /// hinge turns it in (so the arc spans where the bone can point; a right arm's bone along −X
-/// too). `None` when the bone's rest, frame or locked angles cannot make a rotation.
+/// too). The bone's other two angles are locked but need not be zero (they are read from the
+/// animated pose): the axis and the direction are the solver's own, from the joint at the lower
+/// limit. `None` when the bone's rest, frame or locked angles cannot make a rotation.
 fn limit_arc(bone: &Bone, free: usize, along: Vec3) -> Option<Quat> {
     // Normalised as the solver uses them.
     let frame = Vec4::from(bone.frame).try_normalize().map(Quat::from_vec4)?;
     let rest = Quat::from_vec4(bone.rest.map_or(Some(Vec4::W), |q| Vec4::from(q).try_normalize())?);
-    // The bone's other two angles are locked but need not be zero (they are read from the
-    // animated pose): the factors before the hinge's turn its axis, those after it turn the bone.
-    let (before, hinge, after) = hinge_factors(bone.euler, bone.angles, free);
-    if !(before.is_finite() && after.is_finite()) {
+    if !bone.angles.is_finite() {
         return None;
     }
-    Some(rest * frame * before * arc_start(hinge, after * frame.inverse() * along, bone.min[free]))
-}
-
-/// A hinge's Euler product `before · R(hinge, θ) · after`: the hinge's unit axis and the
-/// rotations of the factors on either side of it, at the bone's (locked) `angles`, for the free
-/// angle number `free`.
-fn hinge_factors(euler: EulerRot, angles: Vec3, free: usize) -> (Quat, Vec3, Quat) {
-    let factors = euler_factors(euler);
-    let at = factors.iter().position(|f| f.angle == free).unwrap_or(free);
-    let unit = |axis: usize| [Vec3::X, Vec3::Y, Vec3::Z][axis];
-    let turn = |f: &crate::solver::EulerFactor| Quat::from_axis_angle(unit(f.axis), angles[f.angle]);
-    let before = factors[..at].iter().fold(Quat::IDENTITY, |q, f| q * turn(f));
-    let after = factors[at + 1..].iter().fold(Quat::IDENTITY, |q, f| q * turn(f));
-    (before, unit(factors[at].axis), after)
-}
-
-/// The rotation of a hinge's limit arc in the coordinates the hinge turns in (the bone's
-/// `rest · frame`, turned by the factors before the hinge): local Y the hinge axis (a
-/// coordinate axis there), local X the bone's direction at angle `lo` (`along`, the child's
-/// offset in those coordinates at angle 0, turned about the hinge; that frame's own axis when
-/// `along` is on the hinge).
-fn arc_start(hinge: Vec3, along: Vec3, lo: f32) -> Quat {
-    let to_y = Quat::from_rotation_arc(Vec3::Y, hinge);
-    // In the hinge's own coordinates (turned so the hinge is Y).
-    let local = to_y.inverse() * along;
-    let zero = if local.x.hypot(local.z) > 1e-6 { (-local.z).atan2(local.x) } else { 0.0 };
-    to_y * Quat::from_rotation_y(zero + lo)
+    let mut angles = bone.angles;
+    angles[free] = bone.min[free];
+    let joint = Joint { rest, frame, euler: bone.euler, angles, ..Joint::new(Vec3::ZERO, bone.dof) };
+    let (rotation, axes) = joint.rotation_and_axes();
+    let hinge = Vec3::from(axes[free]);
+    let direction = rotation * along;
+    let start = (direction - hinge * direction.dot(hinge))
+        .try_normalize()
+        .unwrap_or_else(|| hinge.any_orthonormal_vector());
+    let arc = Quat::from_mat3(&Mat3::from_cols(start, hinge, start.cross(hinge)));
+    arc.is_finite().then_some(arc)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::solver::Dof;
 
     #[test]
     fn a_limit_arc_starts_where_the_bone_points_at_its_lower_limit() {
@@ -209,8 +193,11 @@ mod tests {
             for frame in frames {
                 for lo in [0.0f32, -0.5, 1.2] {
                     let hinge = [Vec3::X, Vec3::Y, Vec3::Z][axis];
-                    let arc = arc_start(hinge, frame.inverse() * along, lo);
-                    let start = frame * arc * Vec3::X;
+                    let dof = [Dof::X, Dof::Y, Dof::Z][axis];
+                    let bone =
+                        Bone { frame, ..Bone::new(dof).with_limits(Vec3::splat(lo), Vec3::splat(2.0)) };
+                    let arc = limit_arc(&bone, axis, along).expect("a rotation");
+                    let start = arc * Vec3::X;
                     // The bone at angle `lo`: frame · R(hinge, lo) · frame⁻¹ · along.
                     let bone = frame * Quat::from_axis_angle(hinge, lo) * frame.inverse() * along;
                     let (plane_normal, bone) = (frame * hinge, bone.normalize());
@@ -219,7 +206,7 @@ mod tests {
                         start.distance(expected) < 1e-5,
                         "along {along}, axis {axis}, frame {frame}, lo {lo}: {start} vs {expected}"
                     );
-                    assert!((frame * arc * Vec3::Y).distance(frame * hinge) < 1e-5);
+                    assert!((arc * Vec3::Y).distance(frame * hinge) < 1e-5);
                 }
             }
         }
@@ -233,7 +220,6 @@ mod tests {
         // arc's plane is normal to the hinge's axis as the solver's own joint rotation turns it
         // (the same way round: the arc sweeps by +angle about it), and its first point is where
         // that rotation puts the bone at the lower limit, projected on the plane.
-        use crate::solver::{Dof, Joint};
         let along = Vec3::new(0.1, -1.0, 0.2);
         let lo = -0.7f32;
         for euler in [EulerRot::XYZ, EulerRot::YXZ, EulerRot::ZYX, EulerRot::XZYEx, EulerRot::ZXZ] {
