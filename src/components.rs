@@ -74,10 +74,20 @@ pub struct Bone {
 }
 
 /// The plugin's bookkeeping for a [`Bone`] (kept out of it so that `Bone { dof, ..default() }`
-/// works): the rotation the plugin last wrote to the `Transform`. While the `Transform` still
-/// holds it, `Bone::angles` are used as they are instead of being recovered from the rotation.
+/// works).
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
-pub(crate) struct BoneWritten(pub(crate) Option<Quat>);
+pub(crate) struct BoneWritten {
+    /// The local rotation the plugin last wrote to the `Transform` (or read back from it).
+    /// While the `Transform` still holds it, `Bone::angles` are used as they are instead of
+    /// being recovered from the rotation.
+    pub(crate) rotation: Option<Quat>,
+    /// On a skeleton's root that IK re-placed (root motion, pins, a pinned chain): the
+    /// `Transform` it wrote, and within it the bone's own local transform (the rest is the
+    /// skeleton's placement). While the `Transform` still holds what was written, the bone is
+    /// read as that local transform and the placement as the remainder, so that the turn IK
+    /// gave the whole skeleton is not read back as the bone's angles (and cut by its limits).
+    pub(crate) placed: Option<(Transform, Transform)>,
+}
 
 impl Default for Bone {
     fn default() -> Self {
@@ -207,6 +217,10 @@ pub struct IkRoot;
 /// `IkRootMotion` on the model's root below it: IK's offset then lives in the model root's
 /// local `Transform`, which the controller never touches (the parent is the skeleton's base,
 /// like a level above an [`IkRoot`]).
+///
+/// The root may itself be a [`Bone`]: the move and turn IK gives the whole skeleton stay the
+/// skeleton's placement in the root's `Transform` (until something else writes it), apart from
+/// the bone's own angles, which keep within its limits.
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 #[require(IkRoot, RootMotionState)]
@@ -467,7 +481,7 @@ impl IkChain {
         if !self.effector_offset.is_finite() {
             return Err(IkProblem::InvalidSettings("effector_offset is not finite"));
         }
-        if self.aim.is_some_and(|axis| !(axis.is_finite() && axis.length_squared() > 0.0)) {
+        if self.aim.is_some_and(|axis| crate::solver::body::unit_direction(axis) == Vec3A::ZERO) {
             return Err(IkProblem::InvalidSettings("the look-at axis is zero or not finite"));
         }
         // Checked here, on the chain that has them: a full-body set is solved with its first

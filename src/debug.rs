@@ -97,6 +97,7 @@ fn draw_chains(
                 // A look-at: the aimed ray, as long as the distance to the target.
                 (Some(axis), Ok(end)) => {
                     let from = end.translation();
+                    let axis = Vec3::from(crate::solver::body::unit_direction(axis));
                     let ray = (end.rotation() * axis).normalize_or_zero() * from.distance(t);
                     gizmos.line(from, from + ray, css::YELLOW);
                     gizmos.line(from + ray, t, css::MAGENTA);

@@ -97,6 +97,9 @@ struct GroupJob {
     /// World transform of the root's parent (identity at the top of a hierarchy): the skeleton's
     /// placement before IK moves it.
     base: Affine3A,
+    /// The skeleton's placement as read: the base, or where IK last placed a root that is a
+    /// bone (see [`BoneWritten::placed`]).
+    placement_read: Affine3A,
     /// Why the base could not be read this frame (a NaN above the root), for every chain.
     base_problem: Option<IkProblem>,
     skeleton: Skeleton,
@@ -461,7 +464,9 @@ pub(crate) fn capture_rest(
     let capture = |(mut bone, mut written, transform): (Mut<Bone>, Mut<BoneWritten>, &Transform)| {
         // A bone changed by anyone but the plugin (its rest, frame or Euler order may be new)
         // has its angles recovered from the rotation again, not reused as the plugin wrote them.
-        written.bypass_change_detection().0 = None;
+        let written = written.bypass_change_detection();
+        written.rotation = None;
+        written.placed = None;
         if bone.rest.is_none() {
             let q = transform.rotation;
             if !(q.is_finite() && q.length_squared() > 1e-12) {
@@ -569,10 +574,12 @@ fn joint_of(
     };
     match bone {
         Some((bone, written)) => {
+            let transform = bone_transform(transform, written);
+            joint = Joint::fixed(transform.translation).with_scale(transform.scale);
             let rotation = unit(transform.rotation)?;
             joint.rest = unit(bone.rest.unwrap_or(rotation))?;
             joint.frame = unit(bone.frame)?;
-            let angles = if written.0 == Some(transform.rotation) {
+            let angles = if written.rotation == Some(transform.rotation) {
                 // Unchanged since the plugin wrote it: keep the exact angles.
                 bone.angles
             } else {
@@ -590,6 +597,15 @@ fn joint_of(
         None => joint.rest = unit(transform.rotation)?,
     }
     Ok(joint)
+}
+
+/// The bone's own local transform: its `Transform`, except on a root that IK re-placed and that
+/// is unchanged since, where it is the part of it that is the bone's (see [`BoneWritten`]).
+fn bone_transform<'a>(transform: &'a Transform, written: &'a BoneWritten) -> &'a Transform {
+    match &written.placed {
+        Some((placed, local)) if placed == transform => local,
+        _ => transform,
+    }
 }
 
 /// A bone and the plugin's bookkeeping for it (which every `Bone` has).
@@ -729,6 +745,18 @@ impl GroupJob {
             }
         }
         self.skeleton.placement = self.base;
+        // A root IK re-placed (and a bone, read as its own part of the transform): the rest of
+        // the transform is where IK placed the skeleton.
+        if let Some((transform, _, Some((_, written)), _)) = self.root.and_then(|r| joints.get(r).ok())
+            && let Some((placed, local)) = &written.placed
+            && placed == transform
+        {
+            let offset = placed.compute_affine() * local.compute_affine().inverse();
+            if offset.is_finite() {
+                self.skeleton.placement = self.base * offset;
+            }
+        }
+        self.placement_read = self.skeleton.placement;
     }
 
     /// Reads the root's `IkRootMotion` (if any) for this frame.
@@ -782,7 +810,9 @@ impl GroupJob {
                 movable: bone.is_some(),
                 // Angles recovered from the rotation (not the ones IK wrote): store them and
                 // the rotation once, so later frames skip the Euler recovery.
-                stale: bone.is_some_and(|(b, w)| b.angles != joint.angles || w.0 != Some(transform.rotation)),
+                stale: bone.is_some_and(|(b, w)| {
+                    b.angles != joint.angles || w.rotation != Some(bone_transform(transform, w).rotation)
+                }),
             });
             // An `IkRoot` is the top of its skeleton: what is above it is the skeleton's base.
             match parent.filter(|_| !is_root) {
@@ -1869,24 +1899,45 @@ pub(crate) fn write_back(
                 if let Some((mut bone, mut written)) = bone {
                     // The plugin's bookkeeping: not a change other systems need to see.
                     bone.bypass_change_detection().angles = joint.angles;
-                    written.bypass_change_detection().0 = Some(rotation);
+                    written.bypass_change_detection().rotation = Some(rotation);
                 }
             }
         }
         for &i in &group.refreshed {
             if let Ok((transform, Some((mut bone, mut written)))) = transforms.get_mut(group.entities[i]) {
                 bone.bypass_change_detection().angles = group.gathered[i];
-                written.bypass_change_detection().0 = Some(transform.rotation);
+                let rotation = bone_transform(&transform, &written).rotation;
+                written.bypass_change_detection().rotation = Some(rotation);
             }
         }
-        // A pinned chain or root motion re-placed the skeleton: move its root.
-        if group.skeleton.placement != group.base && !joints.is_empty() {
-            let root = group.base.inverse() * group.skeleton.placement * joints[0].local_transform();
+        // A pinned chain, a pin or root motion re-placed the skeleton: move its root (again
+        // when the root is a bone whose own rotation was just written, which its transform
+        // also holds the placement in).
+        let placement = group.skeleton.placement;
+        let root_changed = group.changed.first().is_some_and(|&(i, _)| i == 0);
+        if placement != group.base
+            && (placement != group.placement_read || root_changed)
+            && !joints.is_empty()
+        {
+            let joint = &joints[0];
+            let root = group.base.inverse() * group.skeleton.placement * joint.local_transform();
             let new = Transform::from_matrix(Mat4::from(root));
-            if let Some(Ok((mut transform, _))) = group.root.map(|r| transforms.get_mut(r))
+            if let Some(Ok((mut transform, bone))) = group.root.map(|r| transforms.get_mut(r))
                 && transform_is_finite(&new)
             {
                 transform.set_if_neq(new);
+                // A root that is a bone: which part of the transform is its own.
+                if let Some((mut bone, mut written)) = bone {
+                    let local = Transform {
+                        translation: joint.translation,
+                        rotation: joint.rotation(),
+                        scale: joint.scale,
+                    };
+                    bone.bypass_change_detection().angles = joint.angles;
+                    let written = written.bypass_change_detection();
+                    written.rotation = Some(local.rotation);
+                    written.placed = Some((new, local));
+                }
             }
         }
         if let (Some(root), Some(home)) = (group.root, group.root_home)

@@ -613,6 +613,15 @@ fn bad_input_is_an_error_value() {
         "too deep"
     );
     assert_eq!(deep, before, "the out-of-limit angles are not clamped on an error");
+    // A pole hint as deep: the error names the pole's joint (its rows act on the joint's parent).
+    let mut deep_pole = BodyProblem::new(&deep);
+    deep_pole.movable = vec![true; deep.len()];
+    let deep_pole = deep_pole.with_goal(Goal::position(5, Vec3::ONE)).with_pole(PoleHint::new(tip, Vec3::X));
+    assert_eq!(
+        solver.solve(&mut deep, &deep_pole, &settings).err(),
+        Some(BodyError::TooDeep { joint: tip }),
+        "a pole too deep"
+    );
     // Far out of reach: finite, within limits, as close as it gets.
     let far = problem.with_goal(Goal::position(hand, Vec3::new(-5.0, 1.0, 0.0)));
     let report = solver.solve(&mut skeleton, &far, &settings).expect("valid");
@@ -941,4 +950,39 @@ fn pins_are_added_whole_or_not_at_all() {
     problem.add_pin(&skeleton, hand).expect("a pin");
     assert_eq!(problem.goals.len(), 2, "the pin is added beside the orientation-only goal");
     assert!(problem.goals[1].weight > 0.0, "and holds the position");
+}
+
+/// A look-at's axis is a direction whatever its length: one too long or too short for its
+/// squared length to be a normal `f32` aims as the unit axis does (the long one was taken for
+/// aimed at once, with a zero angle error), and the offset a look-at does not use leaves the
+/// reach, and with it the tolerances, as they were.
+#[test]
+fn a_look_at_axis_of_any_length_aims_and_its_offset_is_not_counted() {
+    let (skeleton, index) = humanoid();
+    let (neck, head) = (index("Neck"), index("Head"));
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, neck, head).expect("connected");
+    let target = position(&skeleton, head) + Vec3::new(0.6, 0.3, 1.0);
+    let settings = BodySettings::default();
+    let mut solver = BodySolver::new();
+    let solve = |solver: &mut BodySolver, goal: Goal| {
+        let mut posed = skeleton.clone();
+        let report = solver.solve(&mut posed, &problem.clone().with_goal(goal), &settings).expect("valid");
+        (report, rotation(&posed, head), position(&posed, head))
+    };
+    // (By components: `angle_between` resolves no better than about 1e-3 rad in f32.)
+    let same = |a: Quat, b: Quat| a.abs_diff_eq(b, 1e-6) || a.abs_diff_eq(-b, 1e-6);
+    let (unit, turned, from) = solve(&mut solver, Goal::look_at(head, Vec3::Z, target));
+    assert!(unit.reached && unit.iterations > 0, "the unit axis aims: {unit:?}");
+    let aimed = (turned * Vec3::Z).angle_between(target - from);
+    assert!(aimed < 1e-2, "the head looks at the target ({aimed} rad off)");
+    for axis in [Vec3::Z * 1e20, Vec3::Z * 3e-23, Vec3::Z * 1e-40] {
+        let (report, q, _) = solve(&mut solver, Goal::look_at(head, axis, target));
+        assert!(report.reached && report.iterations == unit.iterations, "axis {axis}: {report:?}");
+        assert!(same(q, turned), "axis {axis} aims as the unit axis does: {q} vs {turned}");
+    }
+    let (offset, q, _) = solve(&mut solver, Goal::look_at(head, Vec3::Z, target).with_offset(Vec3::X * 10.0));
+    assert_eq!(offset.reach, unit.reach, "a look-at's offset is not part of the reach");
+    assert_eq!(offset.epsilon, unit.epsilon, "nor of the tolerances");
+    assert!(same(q, turned), "and the solve is the same: {q} vs {turned}");
 }

@@ -447,3 +447,61 @@ fn a_full_body_chain_records_its_own_errors() {
         "a chain that does not ask records nothing: {foot:?}"
     );
 }
+
+/// A skeleton root that is itself a limited bone, and that IK re-places (here by root motion;
+/// pins and pinned chains write the root the same way): the turn IK gives the whole skeleton
+/// is the root's placement, not its bone's angles. Before, each frame read that turn back into
+/// the bone's angles and cut it at the limits, so the solve rebuilt it every frame and the
+/// root's `Transform` was written every frame, and a blend (weight below 1) left the bone's
+/// angles beyond their limits.
+#[test]
+fn a_limited_bone_on_a_re_placed_root_keeps_the_turn_ik_gave_the_skeleton() {
+    for (case, weight) in [("root motion", 1.0), ("root motion, weight 0.5", 0.5)] {
+        let mut app = test_app();
+        let limit = 0.2;
+        let root = app
+            .world_mut()
+            .spawn((
+                Transform::default(),
+                Bone::new(Dof::Y).with_limits(Vec3::splat(-limit), Vec3::splat(limit)),
+            ))
+            .id();
+        let arm = app.world_mut().spawn((Transform::from_xyz(1.0, 0.0, 0.0), ChildOf(root))).id();
+        let hand = app.world_mut().spawn((Transform::from_xyz(0.0, 0.0, 0.5), ChildOf(arm))).id();
+        app.world_mut().entity_mut(root).insert(IkRootMotion::default().with_return_weight(0.0));
+        // The end must turn 1 rad about Y: the root's bone gives 0.2 at most, the placement
+        // the rest.
+        let turn = Quat::from_rotation_y(1.0);
+        let goal = Transform::from_translation(turn * Vec3::new(1.0, 0.0, 0.5)).with_rotation(turn);
+        let t = target(&mut app, goal, IkTarget::WITH_ROTATION);
+        let chain = app.world_mut().spawn(IkChain::new(root, hand, t).with_weight(weight)).id();
+        track_changed_bones(&mut app);
+        let mut iterations = Vec::new();
+        let mut changed = Vec::new();
+        for frame in 0..10 {
+            app.update();
+            let s = status(&app, chain);
+            iterations.push(s.iterations);
+            changed.push(changed_bones(&app));
+            let bone = app.world().get::<Bone>(root).expect("root bone");
+            assert!(
+                bone.angles.y.abs() <= limit,
+                "{case}, frame {frame}: the root's bone within its limits: {}",
+                bone.angles
+            );
+            if weight == 1.0 {
+                assert!(s.reached && s.problem.is_none(), "{case}, frame {frame}: {s:?}");
+                let r = global(&app, hand).rotation();
+                assert!(r.angle_between(turn) < 1e-2, "{case}, frame {frame}: the hand turned {r}");
+            }
+        }
+        println!("plugin: {case}: iterations per frame {iterations:?}, changed {changed:?}");
+        if weight == 1.0 {
+            assert!(iterations[2..].iter().all(|&n| n == 0), "{case}: settles: {iterations:?}");
+            assert!(
+                changed[2..].iter().all(|&n| n == 0),
+                "{case}: a settled root is not written: {changed:?}"
+            );
+        }
+    }
+}

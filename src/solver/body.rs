@@ -498,10 +498,10 @@ pub enum BodyError {
         /// Index of the goal.
         goal: usize,
     },
-    /// A goal's joint is more than [`MAX_DEPTH`](super::MAX_DEPTH) joints below the top (or the
-    /// skeleton's parents form a cycle).
+    /// A goal's or a pole hint's joint is more than [`MAX_DEPTH`](super::MAX_DEPTH) joints
+    /// below the top (or the skeleton's parents form a cycle).
     TooDeep {
-        /// The goal's joint.
+        /// The goal's or the pole hint's joint.
         joint: usize,
     },
     /// A joint's transform or angles are not finite.
@@ -539,8 +539,9 @@ pub enum BodyError {
         /// The angle.
         axis: usize,
     },
-    /// No movable joint has a free angle not locked by an infinite stiffness (and the root does
-    /// not float).
+    /// No movable joint has a free angle not locked by an infinite stiffness, and the root
+    /// does not float (or floats with a [`root_weight`](BodySettings::root_weight) of 0, which
+    /// adds no unknowns either).
     NoFreeDof,
     /// The [`root_home`](BodyProblem::root_home) of a floating root is not finite or has a zero
     /// scale (its rotation, the way home, would be NaN).
@@ -1143,7 +1144,7 @@ impl BodySolver {
             let valid = g.offset.is_finite()
                 && (0.0..f32::INFINITY).contains(&g.weight)
                 && (0.0..f32::INFINITY).contains(&g.rotation_weight)
-                && g.aim.is_none_or(|a| a.is_finite() && a.length_squared() > 0.0 && g.weight > 0.0)
+                && g.aim.is_none_or(|a| unit_direction(a) != Vec3A::ZERO && g.weight > 0.0)
                 && g.orientation.is_none_or(|q| q.length_squared() > 1e-12)
                 && (g.weight > 0.0 || g.has_orientation());
             if !valid {
@@ -1238,14 +1239,19 @@ impl BodySolver {
         needed.resize(len, false);
         for (b, block) in self.blocks.iter().enumerate() {
             let mut node = Some(block.joint);
-            let mut depth = 0;
+            // A pole's rows act on its joint's parent: its depth counts from the pole's joint,
+            // which is the one an error names.
+            let (named, mut depth) = match block.kind {
+                BlockKind::Pole(i) => (problem.poles[i].joint, 1),
+                _ => (block.joint, 0),
+            };
             while let Some(j) = node {
                 self.ancestors[b * len + j] = true;
                 needed[j] = true;
                 node = skeleton.parent(j);
                 depth += 1;
                 if depth > super::MAX_DEPTH {
-                    return Err(BodyError::TooDeep { joint: block.joint });
+                    return Err(BodyError::TooDeep { joint: named });
                 }
             }
         }
@@ -1347,7 +1353,9 @@ impl BodySolver {
         self.forward(skeleton);
         let mut reach = 0.0f32;
         for g in &problem.goals {
-            let mut length = self.world[g.joint].matrix3.mul_vec3a(Vec3A::from(g.offset)).length();
+            // (A look-at does not use its offset.)
+            let offset = if g.aim.is_some() { Vec3A::ZERO } else { Vec3A::from(g.offset) };
+            let mut length = self.world[g.joint].matrix3.mul_vec3a(offset).length();
             let mut node = g.joint;
             // The goal's own joint swings its offset.
             let mut top_length =
@@ -1449,11 +1457,19 @@ impl BodySolver {
                     let origin = world.translation;
                     let to_target = Vec3A::from(goal.position) - origin;
                     let range = to_target.length().max(1e-3 * reach);
-                    let dir = (world.matrix3 * Vec3A::from(goal.aim.unwrap_or(Vec3::X))).normalize_or_zero();
+                    // (The axis made a unit vector first: one of any finite length is a
+                    // direction, and the frame's scale alone then sets the product's size.)
+                    let axis = unit_direction(goal.aim.unwrap_or(Vec3::X));
+                    let dir = (world.matrix3 * axis).normalize_or_zero();
                     let p = origin + dir * range;
                     // atan2 resolves small angles (acos of a dot product does not, below about
-                    // 6e-4 rad in f32: more than a primary look-at's tolerance).
-                    let angle = dir.cross(to_target).length().atan2(dir.dot(to_target));
+                    // 6e-4 rad in f32: more than a primary look-at's tolerance). An axis the
+                    // frame collapses to nothing aims nowhere: not met.
+                    let angle = if dir == Vec3A::ZERO {
+                        core::f32::consts::PI
+                    } else {
+                        dir.cross(to_target).length().atan2(dir.dot(to_target))
+                    };
                     let report = &mut self.goal_reports[g];
                     report.error = p.distance(Vec3A::from(goal.position));
                     report.angle_error = report.angle_error.max(angle);
@@ -2078,6 +2094,17 @@ struct Evaluation {
 /// (angles): about what f32 resolves. A zero tolerance is met by an exact hit only, and the
 /// solve keeps the closest pose it finds.
 const MIN_TOLERANCE: f32 = 1e-7;
+
+/// The direction of `v` as a unit vector, computed without overflow or underflow for any
+/// finite `v` (scaled by its largest component first); zero for a zero or non-finite `v`.
+pub(crate) fn unit_direction(v: Vec3) -> Vec3A {
+    let v = Vec3A::from(v);
+    let largest = v.abs().max_element();
+    if !(largest > 0.0 && largest.is_finite()) {
+        return Vec3A::ZERO;
+    }
+    (v / largest).normalize_or_zero()
+}
 
 /// A goal's share of the merit, from its error relative to the secondary tolerance.
 fn merit_of(level: u8, relative: f32) -> f64 {

@@ -964,6 +964,8 @@ impl Poses for Solver {
     }
 }
 
+/// The eigen-decomposition a solve starts from: the eigenvectors of the identity.
+const IDENTITY_EIGEN: ([f64; 3], [DVec3; 3]) = ([0.0; 3], [DVec3::X, DVec3::Y, DVec3::Z]);
 /// An error that does not fall below this fraction of the best so far is no progress.
 const STALL_FACTOR: f32 = 0.999;
 /// With a rest-pose pull, a reached solve goes on while the pull still turns some angle by more
@@ -1170,7 +1172,7 @@ impl Solver {
         }
         self.best.fill(0.0);
         self.saved.fill(0.0);
-        self.last_eigen = ([0.0; 3], [DVec3::X, DVec3::Y, DVec3::Z]);
+        self.last_eigen = IDENTITY_EIGEN;
     }
 
     /// The bitmask of each link's unknowns in the chain prepared last.
@@ -1368,7 +1370,11 @@ impl Solver {
     /// changes little between iterations, so one Jacobi sweep usually suffices).
     fn eigen(&mut self, a: Sym3) -> ([f64; 3], [DVec3; 3]) {
         let eig = a.eigen_near(self.last_eigen.1);
-        self.last_eigen = eig;
+        // A matrix that is not finite (whose step is then refused) must not leave its broken
+        // eigenvectors (NaN, or zero: a zero guess stays zero) as the start of every later
+        // decomposition of the solve.
+        let unit = |v: &DVec3| (v.length_squared() - 1.0).abs() < 1e-6;
+        self.last_eigen = if eig.1.iter().all(unit) { eig } else { IDENTITY_EIGEN };
         eig
     }
 
@@ -1499,4 +1505,42 @@ pub(crate) fn random_angle(min: f32, max: f32, t: f32) -> f32 {
 /// Solves with a temporary [`Solver`]. Prefer keeping a `Solver` to reuse its buffers.
 pub fn solve(chain: &mut Chain, target: Vec3, settings: &SolveSettings) -> Result<SolveReport, SolveError> {
     Solver::new().solve(chain, target, settings)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_matrix_that_is_not_finite_does_not_poison_later_decompositions() {
+        let good = Sym3::from_cols_f32(
+            Vec3A::new(4.0, 1.0, 0.0),
+            Vec3A::new(1.0, 3.0, 0.5),
+            Vec3A::new(0.0, 0.5, 2.0),
+        );
+        let expected = good.eigen();
+        // (An infinite off-diagonal entry: from the identity, the Jacobi rotations turn the
+        // vectors to zero. A NaN or infinite diagonal stops the sweep at once.)
+        let bad = Sym3::from_cols_f32(
+            Vec3A::new(1.0, f32::INFINITY, 0.0),
+            Vec3A::new(f32::INFINITY, 1.0, 0.0),
+            Vec3A::Z,
+        );
+        let mut solver = Solver::new();
+        let (_, vectors) = solver.eigen(bad);
+        assert!(
+            vectors.iter().any(|v| !(v.length() > 0.5)),
+            "the test needs a decomposition that fails: {vectors:?}"
+        );
+        let (values, vectors) = solver.eigen(good);
+        for (got, want) in values.iter().zip(expected.0) {
+            assert!(
+                (got - want).abs() < 1e-9,
+                "eigenvalue {got} after a broken matrix, {want} from the identity"
+            );
+        }
+        for (got, want) in vectors.iter().zip(expected.1) {
+            assert!(got.is_finite() && got.dot(want).abs() > 1.0 - 1e-9, "eigenvector {got} vs {want}");
+        }
+    }
 }
