@@ -73,6 +73,7 @@ fn main() -> AppExit {
     App::new()
         .add_plugins(support::ExamplePlugin {
             title: "bevy_jacobian_ik: ASF/AMC",
+            positional: true,
             camera: (Vec3::new(-0.9, 1.5, 2.6), Vec3::new(0.0, 1.0, 0.0)),
             ..default()
         })

@@ -31,6 +31,7 @@ struct Timings {
 struct Readout;
 
 fn main() {
+    support::check_args(&["--count"], false);
     let count: usize = match support::arg("--count").map(|c| c.parse::<usize>()) {
         None => 200,
         Some(Ok(count @ 1..=20_000)) => count,
@@ -44,10 +45,12 @@ fn main() {
         .add_plugins(support::ExamplePlugin {
             title: "bevy_jacobian_ik: crowd",
             panel: false,
+            flags: &["--count"],
             camera: (
                 Vec3::new(side * 0.45, side * 0.5 + 2.0, side * 1.3 + 2.5),
                 Vec3::new(0.0, 0.6, side * 0.2),
             ),
+            positional: false,
         })
         .insert_resource(Count(count))
         .init_resource::<Timings>()

@@ -13,6 +13,7 @@ fn main() {
             title: "bevy_jacobian_ik: minimal",
             panel: false,
             camera: (Vec3::new(0.0, 1.0, 2.6), Vec3::new(0.0, 0.8, 0.0)),
+            ..default()
         })
         .add_systems(Startup, setup)
         .run();

@@ -47,6 +47,44 @@ pub fn arg(name: &str) -> Option<String> {
     None
 }
 
+/// Stops the example with an error and its usage if the command line holds anything but
+/// `--screenshot PATH` and the value flags `flags` (each as `--name VALUE` or `--name=VALUE`),
+/// and, with `positional`, arguments that are not flags: a mistyped flag (`--cuont 500`) is
+/// not silently ignored.
+pub fn check_args(flags: &[&str], positional: bool) {
+    let known = |a: &str| {
+        std::iter::once("--screenshot")
+            .chain(flags.iter().copied())
+            .find(|&f| a == f || a.strip_prefix(f).is_some_and(|rest| rest.starts_with('=')))
+    };
+    let mut args = std::env::args_os();
+    let program = args.next().map(PathBuf::from);
+    let name = program.as_ref().and_then(|p| p.file_stem()).map_or("example".into(), |n| n.to_string_lossy());
+    let mut usage = format!("usage: cargo run --release --example {name} --");
+    if positional {
+        usage.push_str(" [FILE...]");
+    }
+    for flag in std::iter::once("--screenshot").chain(flags.iter().copied()) {
+        let value = if flag == "--screenshot" { "PATH" } else { "VALUE" };
+        usage.push_str(&format!(" [{flag} {value}]"));
+    }
+    while let Some(a) = args.next() {
+        let text = a.to_string_lossy();
+        match known(&text) {
+            // The value is checked by `arg` (there, a missing one is an error too).
+            Some(flag) if text == flag => {
+                args.next();
+            }
+            Some(_) => {}
+            None if positional && !text.starts_with("--") => {}
+            None => {
+                eprintln!("error: unknown argument {text}\n{usage}");
+                std::process::exit(2);
+            }
+        }
+    }
+}
+
 /// Window, renderer, picking, IK, gizmos and (optionally) the panel; the stage; and the
 /// screenshot mode.
 pub struct ExamplePlugin {
@@ -56,6 +94,10 @@ pub struct ExamplePlugin {
     pub panel: bool,
     /// Where the camera looks from and at.
     pub camera: (Vec3, Vec3),
+    /// The example's own value flags besides `--screenshot` (see [`check_args`]).
+    pub flags: &'static [&'static str],
+    /// Whether the example takes arguments that are not flags (file paths).
+    pub positional: bool,
 }
 
 impl Default for ExamplePlugin {
@@ -64,6 +106,8 @@ impl Default for ExamplePlugin {
             title: "bevy_jacobian_ik",
             panel: true,
             camera: (Vec3::new(-1.0, 1.55, 2.4), Vec3::new(-0.15, 1.1, 0.0)),
+            flags: &[],
+            positional: false,
         }
     }
 }
@@ -84,6 +128,7 @@ struct CameraSpot(Vec3, Vec3);
 impl Plugin for ExamplePlugin {
     fn build(&self, app: &mut App) {
         // Read first: a bad flag stops the example before a window is opened.
+        check_args(self.flags, self.positional);
         let screenshot_path = arg("--screenshot");
         app.add_plugins(DefaultPlugins.set(WindowPlugin {
             primary_window: Some(Window {
