@@ -10,8 +10,9 @@ use bevy::gizmos::config::{GizmoConfigGroup, GizmoConfigStore};
 use bevy::prelude::*;
 use bevy::transform::TransformSystems;
 
-use crate::components::{Bone, IkChain, IkStatus};
+use crate::components::{Bone, BoneWritten, IkChain, IkStatus};
 use crate::solver::{Joint, find_path};
+use crate::systems::placed_root;
 
 /// Gizmo config group of IK debug drawing; toggle it with
 /// `GizmoConfigStore::config_mut::<IkGizmos>().0.enabled`.
@@ -59,7 +60,7 @@ fn draw_chains(
     parents: Query<&ChildOf>,
     globals: Query<&GlobalTransform>,
     transforms: Query<&Transform>,
-    bones: Query<&Bone>,
+    bones: Query<(&Bone, &BoneWritten)>,
 ) {
     let config = store.config::<IkGizmos>().1.clone();
     for (chain, status) in &chains {
@@ -110,7 +111,9 @@ fn draw_chains(
         }
         if config.limits {
             for (k, &joint) in joints.iter().enumerate() {
-                let (Ok(bone), Ok(global)) = (bones.get(joint), globals.get(joint)) else { continue };
+                let (Ok((bone, written)), Ok(global)) = (bones.get(joint), globals.get(joint)) else {
+                    continue;
+                };
                 if bone.dof.count() != 1 {
                     continue;
                 }
@@ -122,11 +125,17 @@ fn draw_chains(
                 // The arc lies in the plane normal to the hinge's rest axis, through the joint:
                 // the angle turns about the coordinate axis its Euler order gives it, in the
                 // bone's axis frame.
-                let parent_rotation = parents
-                    .get(joint)
-                    .ok()
-                    .and_then(|p| globals.get(p.parent()).ok())
-                    .map_or(Quat::IDENTITY, |g| g.compute_transform().rotation);
+                // (A skeleton root that IK re-placed turns in its placement, the rest of its
+                // `Transform`.)
+                let placed = transforms.get(joint).ok().and_then(|t| placed_root(t, written));
+                let parent_rotation = match placed {
+                    Some((local, _)) => global.compute_transform().rotation * local.rotation.inverse(),
+                    None => parents
+                        .get(joint)
+                        .ok()
+                        .and_then(|p| globals.get(p.parent()).ok())
+                        .map_or(Quat::IDENTITY, |g| g.compute_transform().rotation),
+                };
                 // The bone's direction: towards its child on the chain, or the effector offset at
                 // the end.
                 let child = [k + 1, k.wrapping_sub(1)]

@@ -464,9 +464,8 @@ pub(crate) fn capture_rest(
     let capture = |(mut bone, mut written, transform): (Mut<Bone>, Mut<BoneWritten>, &Transform)| {
         // A bone changed by anyone but the plugin (its rest, frame or Euler order may be new)
         // has its angles recovered from the rotation again, not reused as the plugin wrote them.
-        let written = written.bypass_change_detection();
-        written.rotation = None;
-        written.placed = None;
+        // (Not `placed`: it holds transforms, which the bone's settings do not change.)
+        written.bypass_change_detection().rotation = None;
         if bone.rest.is_none() {
             let q = transform.rotation;
             if !(q.is_finite() && q.length_squared() > 1e-12) {
@@ -552,7 +551,8 @@ fn wrap_unlimited(angles: Vec3, min: Vec3, max: Vec3) -> Vec3 {
     if wound.any() { Vec3::select(wound, angles - (angles / TAU).round() * TAU, angles) } else { angles }
 }
 
-/// The solver joint for an entity: its `Transform`, and its `Bone` if it has one.
+/// The solver joint for an entity: its `Transform`, and its `Bone` if it has one (on the
+/// skeleton's `root`, the bone's own part of a `Transform` IK re-placed).
 ///
 /// A bone's rest rotation, axis frame and rotation, and a rigid joint's rotation, are normalised
 /// (the solver and the written rotation then agree); one that is zero or not finite is an error.
@@ -560,6 +560,7 @@ fn joint_of(
     entity: Entity,
     transform: &Transform,
     bone: Option<(&Bone, &BoneWritten)>,
+    root: bool,
 ) -> Result<Joint, IkProblem> {
     let mut joint = Joint::fixed(transform.translation).with_scale(transform.scale);
     let unit = |q: Quat| {
@@ -574,7 +575,7 @@ fn joint_of(
     };
     match bone {
         Some((bone, written)) => {
-            let transform = bone_transform(transform, written);
+            let transform = bone_transform(transform, written, root);
             joint = Joint::fixed(transform.translation).with_scale(transform.scale);
             let rotation = unit(transform.rotation)?;
             joint.rest = unit(bone.rest.unwrap_or(rotation))?;
@@ -599,11 +600,23 @@ fn joint_of(
     Ok(joint)
 }
 
-/// The bone's own local transform: its `Transform`, except on a root that IK re-placed and that
-/// is unchanged since, where it is the part of it that is the bone's (see [`BoneWritten`]).
-fn bone_transform<'a>(transform: &'a Transform, written: &'a BoneWritten) -> &'a Transform {
-    match &written.placed {
-        Some((placed, local)) if placed == transform => local,
+/// On a skeleton's root that IK re-placed and that is unchanged since (see
+/// [`BoneWritten::placed`]): the bone's own local transform, and the rest of the `Transform`
+/// (where IK placed the skeleton, relative to its base).
+pub(crate) fn placed_root<'a>(
+    transform: &Transform,
+    written: &'a BoneWritten,
+) -> Option<(&'a Transform, Affine3A)> {
+    let (placed, local) = written.placed.as_ref()?;
+    let offset = placed.compute_affine() * local.compute_affine().inverse();
+    (placed == transform && offset.is_finite()).then_some((local, offset))
+}
+
+/// A bone's own local transform: its `Transform`, or on the skeleton's `root` its own part of
+/// it (see [`placed_root`]).
+fn bone_transform<'a>(transform: &'a Transform, written: &'a BoneWritten, root: bool) -> &'a Transform {
+    match placed_root(transform, written) {
+        Some((local, _)) if root => local,
         _ => transform,
     }
 }
@@ -748,13 +761,9 @@ impl GroupJob {
         // A root IK re-placed (and a bone, read as its own part of the transform): the rest of
         // the transform is where IK placed the skeleton.
         if let Some((transform, _, Some((_, written)), _)) = self.root.and_then(|r| joints.get(r).ok())
-            && let Some((placed, local)) = &written.placed
-            && placed == transform
+            && let Some((_, offset)) = placed_root(transform, written)
         {
-            let offset = placed.compute_affine() * local.compute_affine().inverse();
-            if offset.is_finite() {
-                self.skeleton.placement = self.base * offset;
-            }
+            self.skeleton.placement = self.base * offset;
         }
         self.placement_read = self.skeleton.placement;
     }
@@ -804,14 +813,16 @@ impl GroupJob {
             if !transform_is_finite(transform) {
                 return Err(IkProblem::NonFiniteTransform { entity: node });
             }
-            let joint = joint_of(node, transform, bone)?;
+            let root = Some(node) == self.root;
+            let joint = joint_of(node, transform, bone, root)?;
             self.line_joints.push(LineJoint {
                 joint,
                 movable: bone.is_some(),
                 // Angles recovered from the rotation (not the ones IK wrote): store them and
                 // the rotation once, so later frames skip the Euler recovery.
                 stale: bone.is_some_and(|(b, w)| {
-                    b.angles != joint.angles || w.rotation != Some(bone_transform(transform, w).rotation)
+                    b.angles != joint.angles
+                        || w.rotation != Some(bone_transform(transform, w, root).rotation)
                 }),
             });
             // An `IkRoot` is the top of its skeleton: what is above it is the skeleton's base.
@@ -1899,14 +1910,17 @@ pub(crate) fn write_back(
                 if let Some((mut bone, mut written)) = bone {
                     // The plugin's bookkeeping: not a change other systems need to see.
                     bone.bypass_change_detection().angles = joint.angles;
-                    written.bypass_change_detection().rotation = Some(rotation);
+                    // (A root's placement, if any, is recorded again when the root is written.)
+                    let written = written.bypass_change_detection();
+                    written.rotation = Some(rotation);
+                    written.placed = None;
                 }
             }
         }
         for &i in &group.refreshed {
             if let Ok((transform, Some((mut bone, mut written)))) = transforms.get_mut(group.entities[i]) {
                 bone.bypass_change_detection().angles = group.gathered[i];
-                let rotation = bone_transform(&transform, &written).rotation;
+                let rotation = bone_transform(&transform, &written, i == 0).rotation;
                 written.bypass_change_detection().rotation = Some(rotation);
             }
         }
@@ -1915,8 +1929,7 @@ pub(crate) fn write_back(
         // also holds the placement in).
         let placement = group.skeleton.placement;
         let root_changed = group.changed.first().is_some_and(|&(i, _)| i == 0);
-        if placement != group.base
-            && (placement != group.placement_read || root_changed)
+        if (placement != group.placement_read || (root_changed && placement != group.base))
             && !joints.is_empty()
         {
             let joint = &joints[0];

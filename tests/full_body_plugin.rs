@@ -502,6 +502,46 @@ fn a_limited_bone_on_a_re_placed_root_keeps_the_turn_ik_gave_the_skeleton() {
                 changed[2..].iter().all(|&n| n == 0),
                 "{case}: a settled root is not written: {changed:?}"
             );
+            // The bone's settings edited (a panel slider): its angles are read again from its
+            // own part of the transform, and the turn stays the placement.
+            app.world_mut().get_mut::<Bone>(root).expect("root bone").stiffness = Vec3::splat(2.0);
+            app.update();
+            let s = status(&app, chain);
+            let bone = app.world().get::<Bone>(root).expect("root bone");
+            assert!(s.reached && s.iterations == 0, "{case}: after an edit of the bone: {s:?}");
+            assert!(bone.angles.y.abs() <= limit, "{case}: after an edit, within limits: {}", bone.angles);
         }
     }
+}
+
+/// A root bone IK re-placed that then stops being the skeleton's root (its root motion removed
+/// and the character parented under another entity) is read as its whole `Transform` again:
+/// the pose the solver sees is the one on screen, so a hand on its target stays there with no
+/// iteration (read as the bone's own part only, the placement would be lost and the hand jump).
+#[test]
+fn a_re_placed_root_bone_that_is_no_longer_the_root_is_read_whole() {
+    let mut app = test_app();
+    let motion = IkRootMotion::default().with_return_weight(0.0);
+    let root = app.world_mut().spawn((Transform::default(), Bone::new(Dof::Y), motion)).id();
+    let arm = app.world_mut().spawn((Transform::from_xyz(1.0, 0.0, 0.0), ChildOf(root))).id();
+    let hand = app.world_mut().spawn((Transform::from_xyz(0.0, 0.0, 0.5), ChildOf(arm))).id();
+    let turn = Quat::from_rotation_y(1.0);
+    let goal = Transform::from_translation(turn * Vec3::new(1.0, 0.0, 0.5)).with_rotation(turn);
+    let t = target(&mut app, goal, IkTarget::WITH_ROTATION);
+    let chain = app.world_mut().spawn(IkChain::new(root, hand, t)).id();
+    for _ in 0..3 {
+        app.update();
+    }
+    let s = status(&app, chain);
+    assert!(s.reached && s.iterations == 0, "settled: {s:?}");
+    let bone = app.world().get::<Bone>(root).expect("root bone").angles.y;
+    assert!((bone - 1.0).abs() > 0.05, "the test needs a turn shared with the placement (bone {bone})");
+    let before = global(&app, hand);
+    let level = app.world_mut().spawn(Transform::default()).id();
+    app.world_mut().entity_mut(root).remove::<(IkRootMotion, IkRoot)>().insert(ChildOf(level));
+    app.update();
+    let s = status(&app, chain);
+    assert!(s.reached && s.iterations == 0, "read as it is on screen: {s:?}");
+    let after = global(&app, hand);
+    assert!(after.translation().distance(before.translation()) < 1e-4, "the hand stays: {after:?}");
 }

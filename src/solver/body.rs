@@ -678,6 +678,10 @@ pub struct BodySolver {
     x: Vec<f64>,
     col: Vec<f64>,
     rhs: Vec<f64>,
+    /// The joints that have an angle among the unknowns, each once, in order: the only ones a
+    /// solve changes, so the poses it keeps (`best_angles`, `accepted_angles`: their angles, in
+    /// this order) cost nothing for the rest of a large hierarchy.
+    moved: Vec<u32>,
     best_angles: Vec<Vec3>,
     accepted_angles: Vec<Vec3>,
     goal_reports: Vec<GoalReport>,
@@ -905,8 +909,9 @@ impl BodySolver {
                 let cut_pull = pulled_unmet && boost >= max_boost && pull > MIN_PULL && null_motion > 0.0;
                 if worse && (boost < max_boost || cut_pull) {
                     skeleton.placement = accepted_placement;
-                    for (j, a) in skeleton.joints_mut().iter_mut().zip(&self.accepted_angles) {
-                        j.angles = *a;
+                    let joints = skeleton.joints_mut();
+                    for (&j, a) in self.moved.iter().zip(&self.accepted_angles) {
+                        joints[j as usize].angles = *a;
                     }
                     self.forward(skeleton);
                     eval = self.rows(skeleton, problem, reach, &tolerances, settings);
@@ -924,8 +929,9 @@ impl BodySolver {
             if merit <= accepted_merit || all {
                 accepted_merit = merit;
                 accepted_placement = skeleton.placement;
-                for (a, j) in self.accepted_angles.iter_mut().zip(skeleton.joints()) {
-                    *a = j.angles;
+                let joints = skeleton.joints();
+                for (a, &j) in self.accepted_angles.iter_mut().zip(&self.moved) {
+                    *a = joints[j as usize].angles;
                 }
             }
             if settings.record_errors {
@@ -938,8 +944,9 @@ impl BodySolver {
                 best_all = all;
                 best_cost = cost;
                 best_placement = skeleton.placement;
-                for (b, j) in self.best_angles.iter_mut().zip(skeleton.joints()) {
-                    *b = j.angles;
+                let joints = skeleton.joints();
+                for (b, &j) in self.best_angles.iter_mut().zip(&self.moved) {
+                    *b = joints[j as usize].angles;
                 }
             }
             if all && all_since.is_none() {
@@ -1011,8 +1018,9 @@ impl BodySolver {
         let (cost, all) = last;
         if !all && (best_all || best_cost < cost) {
             skeleton.placement = best_placement;
-            for (j, b) in skeleton.joints_mut().iter_mut().zip(&self.best_angles) {
-                j.angles = *b;
+            let joints = skeleton.joints_mut();
+            for (&j, b) in self.moved.iter().zip(&self.best_angles) {
+                joints[j as usize].angles = *b;
             }
             self.forward(skeleton);
             let restored = self.rows(skeleton, problem, reach, &tolerances, settings);
@@ -1328,8 +1336,16 @@ impl BodySolver {
         self.general.clear();
         self.general.resize(len, None);
         self.similar = self.frames_similar(skeleton);
+        // (The unknowns are listed joint by joint.)
+        self.moved.clear();
+        for u in self.unknowns.iter().filter(|u| u.axis < 3) {
+            if self.moved.last() != Some(&u.joint) {
+                self.moved.push(u.joint);
+            }
+        }
+        let joints = skeleton.joints();
         self.best_angles.clear();
-        self.best_angles.extend(skeleton.joints().iter().map(|j| j.angles));
+        self.best_angles.extend(self.moved.iter().map(|&j| joints[j as usize].angles));
         self.accepted_angles.clone_from(&self.best_angles);
         self.goal_reports.clear();
         self.goal_reports.resize(problem.goals.len(), GoalReport::default());
