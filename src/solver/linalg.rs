@@ -174,6 +174,21 @@ impl Sym3 {
         y.is_finite().then_some(y)
     }
 
+    /// `A⁻¹·r` when every eigenvalue of `A` is above `cut` times the largest, as a bound shows
+    /// without the eigen-decomposition (`λ_min ≥ det / trace²`, since the other two are at most
+    /// the trace, and `λ_max ≤ trace`): then the pseudo-inverse that drops eigenvalues below
+    /// `cut · λ_max` drops none, and is the inverse. `None` when the bound cannot tell (the
+    /// matrix may have an eigenvalue to drop), or for input that is not finite.
+    #[must_use]
+    pub fn solve_if_conditioned(self, cut: f64, r: DVec3) -> Option<DVec3> {
+        let trace = self.trace();
+        let det = self.to_mat().determinant();
+        if !(det > cut * trace * trace * trace && cut >= 0.0) {
+            return None;
+        }
+        self.solve_damped_adjugate(0.0, r)
+    }
+
     /// Symmetric eigen-decomposition by cyclic Jacobi rotations.
     ///
     /// Returns eigenvalues in decreasing order and the matching orthonormal eigenvectors.
@@ -409,6 +424,69 @@ mod tests {
             let diff = (r - m.to_mat()).abs().to_cols_array().into_iter().fold(0.0, f64::max);
             assert!(diff < 1e-9 * m.trace().max(1.0), "reconstruction error {diff} at seed {seed}");
         }
+    }
+
+    /// The inverse taken when a bound shows no eigenvalue below the cut: it is the
+    /// pseudo-inverse from the eigen-decomposition, and it is never taken for a matrix with an
+    /// eigenvalue to drop.
+    #[test]
+    fn the_direct_solve_is_the_pseudo_inverse_where_nothing_is_dropped() {
+        let from_eigen = |m: Sym3, cut: f64, r: DVec3| {
+            let (vals, vecs) = m.eigen();
+            let mut y = DVec3::ZERO;
+            for (s2, u) in vals.into_iter().zip(vecs) {
+                if s2 > vals[0] * cut && s2 > 0.0 {
+                    y += u * (u.dot(r) / s2);
+                }
+            }
+            (y, vals[2] > vals[0] * cut)
+        };
+        let r = DVec3::new(0.3, -0.7, 0.5);
+        let mut taken = 0;
+        for seed in 0..300 {
+            // Full rank, rank 2 and rank 1 (four, two and one outer products), and one with
+            // eigenvalues 1, 1e-2 and 1e-7 of the largest in random directions.
+            let mut m = random_sym(seed);
+            if seed % 4 == 1 || seed % 4 == 2 {
+                let rank = (seed % 4) as usize;
+                let full = random_sym(seed + 7);
+                m = Sym3::default();
+                let (_, vecs) = full.eigen();
+                for u in vecs.iter().take(rank) {
+                    m.add_outer([u.x as f32, u.y as f32, u.z as f32], 2.0);
+                }
+            } else if seed % 4 == 3 {
+                let (_, u) = random_sym(seed + 11).eigen();
+                let mut d = DMat3::ZERO;
+                for (u, l) in u.into_iter().zip([1.0, 1e-2, 1e-7]) {
+                    d += DMat3::from_cols(u * u.x, u * u.y, u * u.z) * l;
+                }
+                m = Sym3 {
+                    xx: d.x_axis.x,
+                    xy: d.y_axis.x,
+                    xz: d.z_axis.x,
+                    yy: d.y_axis.y,
+                    yz: d.z_axis.y,
+                    zz: d.z_axis.z,
+                };
+            }
+            for cut in [1e-6, 1e-3] {
+                let (want, nothing_dropped) = from_eigen(m, cut, r);
+                match m.solve_if_conditioned(cut, r) {
+                    Some(y) => {
+                        taken += 1;
+                        assert!(nothing_dropped, "seed {seed}, cut {cut}: taken with an eigenvalue to drop");
+                        let error = (y - want).length() / want.length();
+                        assert!(error < 1e-9, "seed {seed}, cut {cut}: {y} vs {want} ({error:e})");
+                    }
+                    None => assert!(seed % 4 != 0 || cut > 1e-6, "seed {seed}: a random full-rank matrix"),
+                }
+            }
+        }
+        assert!(taken >= 75, "the direct solve is the usual case ({taken} of 600)");
+        assert_eq!(Sym3::default().solve_if_conditioned(1e-6, r), None, "zero");
+        let nan = Sym3 { xx: f64::NAN, ..random_sym(1) };
+        assert_eq!(nan.solve_if_conditioned(1e-6, r), None, "NaN");
     }
 
     #[test]

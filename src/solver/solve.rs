@@ -1278,7 +1278,14 @@ impl Solver {
         // Task part: Δθ_task = W·Jᵀ·y.
         let y = match settings.method {
             Method::DampedLeastSquares { .. } => damped_solve(diag, off, lambda, e)?,
-            Method::PseudoInverse { threshold } => to_f32(pseudo_inverse(self.eigen(a), threshold, e64)),
+            Method::PseudoInverse { threshold } => {
+                // With no singular value below the threshold (as a bound on `A` shows, the
+                // usual case away from singular poses) the pseudo-inverse is the inverse: no
+                // eigen-decomposition, unless the null-space part needs it.
+                let cut = f64::from(threshold) * f64::from(threshold);
+                let direct = if null_space { None } else { a.solve_if_conditioned(cut, e64) };
+                to_f32(direct.unwrap_or_else(|| pseudo_inverse(self.eigen(a), threshold, e64)))
+            }
             Method::SelectivelyDamped { gamma_max } => {
                 cap = cap.min(gamma_max);
                 let eig = self.eigen(a);
