@@ -203,7 +203,6 @@ impl Sym3 {
     /// typically the previous iteration's: the matrix is rotated into that basis first, where it
     /// is nearly diagonal, so one Jacobi sweep usually finishes the job.
     #[must_use]
-    #[expect(clippy::needless_range_loop, reason = "a Jacobi rotation updates two rows in step")]
     pub fn eigen_near(self, guess: [DVec3; 3]) -> ([f64; 3], [DVec3; 3]) {
         let m = self.to_mat();
         let mut a = [[0.0; 3]; 3];
@@ -226,7 +225,10 @@ impl Sym3 {
             if !(off > 1e-15 * scale) {
                 break;
             }
-            for (p, q) in [(0, 1), (0, 2), (1, 2)] {
+            // Each rotation zeroes a[p][q]; `r` is the third index. Only the entries it changes
+            // are updated, kept symmetric (the rotation of the whole rows and columns does the
+            // same arithmetic three times over).
+            for (p, q, r) in [(0, 1, 2), (0, 2, 1), (1, 2, 0)] {
                 let apq = a[p][q];
                 if apq == 0.0 {
                     continue;
@@ -236,16 +238,15 @@ impl Sym3 {
                 let t = if theta == 0.0 { 1.0 } else { t };
                 let c = 1.0 / (t * t + 1.0).sqrt();
                 let s = t * c;
-                for row in &mut a {
-                    let (akp, akq) = (row[p], row[q]);
-                    row[p] = c * akp - s * akq;
-                    row[q] = s * akp + c * akq;
-                }
-                for k in 0..3 {
-                    let (apk, aqk) = (a[p][k], a[q][k]);
-                    a[p][k] = c * apk - s * aqk;
-                    a[q][k] = s * apk + c * aqk;
-                }
+                a[p][p] -= t * apq;
+                a[q][q] += t * apq;
+                a[p][q] = 0.0;
+                a[q][p] = 0.0;
+                let (arp, arq) = (a[r][p], a[r][q]);
+                a[r][p] = c * arp - s * arq;
+                a[r][q] = s * arp + c * arq;
+                a[p][r] = a[r][p];
+                a[q][r] = a[r][q];
                 for row in &mut v {
                     let (vkp, vkq) = (row[p], row[q]);
                     row[p] = c * vkp - s * vkq;

@@ -1395,25 +1395,25 @@ impl Solver {
         if !(vals[0] > 0.0) {
             return DVec3::ZERO;
         }
-        // Per direction: Σₖ |ĉₖ·uᵢ|·‖ĉₖ‖ and maxₖ |ĉₖ·uᵢ|.
-        let mut sum = [0.0f64; 3];
-        let mut max = [0.0f64; 3];
-        let lanes = self
-            .chunks
-            .iter()
-            .flat_map(|chunk| chunk.col.to_lanes().into_iter().zip(chunk.active.to_array()));
-        for (c, w) in lanes {
-            if w <= 0.0 {
-                continue;
-            }
-            let c = DVec3::from(Vec3::from(c)) * f64::from(w).sqrt();
-            let norm = c.length();
+        // Per direction: Σₖ |ĉₖ·uᵢ|·‖ĉₖ‖ and maxₖ |ĉₖ·uᵢ|, with ĉₖ = cₖ·√wₖ, four angles at a
+        // time in f32 lanes (these only size the clamp; an angle left out has w = 0 and adds
+        // nothing, as do the zero columns past the last angle).
+        let u = vecs.map(|u| V3x4::splat(Vec3A::from(u.as_vec3())));
+        let (mut sums, mut maxes) = ([Vec4::ZERO; 3], [Vec4::ZERO; 3]);
+        for chunk in &self.chunks {
+            let (c, w) = (chunk.col, chunk.active);
+            let norm_w = c.dot(c).sqrt() * w;
+            let root_w = w.sqrt();
             for i in 0..3 {
-                let p = c.dot(vecs[i]).abs();
-                sum[i] += p * norm;
-                max[i] = max[i].max(p);
+                let p = c.dot(u[i]).abs();
+                sums[i] += p * norm_w;
+                // (`select`, not `max`: a NaN never wins.)
+                let scaled = p * root_w;
+                maxes[i] = Vec4::select(scaled.cmpgt(maxes[i]), scaled, maxes[i]);
             }
         }
+        let sum = sums.map(|s| f64::from(s.element_sum()));
+        let max = maxes.map(|m| f64::from(m.max_element()));
         let gamma_max = f64::from(gamma_max);
         let mut y = DVec3::ZERO;
         for i in 0..3 {
