@@ -201,7 +201,8 @@ impl Sym3 {
 
     /// [`eigen`](Self::eigen) started from a guess of the eigenvectors (orthonormal columns),
     /// typically the previous iteration's: the matrix is rotated into that basis first, where it
-    /// is nearly diagonal, so one Jacobi sweep usually finishes the job.
+    /// is nearly diagonal, so one or two Jacobi sweeps usually finish the job (two on average
+    /// over the solves of the 7-DOF arm benchmark).
     #[must_use]
     pub fn eigen_near(self, guess: [DVec3; 3]) -> ([f64; 3], [DVec3; 3]) {
         let m = self.to_mat();
