@@ -17,7 +17,7 @@ use glam::{Affine3A, BVec4A, Mat3A, Mat4, Vec3, Vec3A, Vec4};
 use super::chain::{Chain, same_joints, similarity_scale, start_angles};
 use super::solve::{
     Control, Decision, FreeDof, LIMIT_TOLERANCE, Method, Poses, SolveError, SolveReport, SolveSettings,
-    Solver, damped_solve, f32_damping, random_pose,
+    Solver, damped_solve, error_length, f32_damping, random_pose,
 };
 
 /// Solves in flight at once (the lanes of a 128-bit register).
@@ -32,6 +32,17 @@ const BATCH_MIN: usize = 3;
 #[inline]
 fn put(v: &mut Vec4, i: usize, x: f32) {
     *v = Vec4::select(LANE[i], Vec4::splat(x), *v);
+}
+
+/// The error of each lane, `‖e‖` as [`error_length`] computes it for one solve (the same
+/// arithmetic: bit for bit the single solve's error).
+#[inline]
+fn lane_errors(e: V3x4) -> [f32; LANES] {
+    let d = e.dot(e).sqrt();
+    if d.is_finite() {
+        return d.to_array();
+    }
+    core::array::from_fn(|i| error_length(e.lane(i)))
 }
 
 /// The mask of each single lane.
@@ -402,7 +413,7 @@ impl Solver {
             self.kin.forward_lanes(&mut batch.kin);
             // The error of each lane, as `Solver::solve` computes it (empty lanes: garbage).
             let mut e = batch.targets.sub(batch.kin.effector);
-            let mut error = e.dot(e).sqrt().to_array();
+            let mut error = lane_errors(e);
             let mut live: [bool; LANES] = core::array::from_fn(|i| chains[i].is_some());
             for i in 0..LANES {
                 if !fresh[i] {
@@ -440,7 +451,7 @@ impl Solver {
                 // compute the same pose again).
                 self.kin.forward_lanes(&mut batch.kin);
                 e = batch.targets.sub(batch.kin.effector);
-                error = e.dot(e).sqrt().to_array();
+                error = lane_errors(e);
             }
             let mut stop = [None; LANES];
             let mut request = StepLanes::default();

@@ -94,7 +94,8 @@ impl Chain {
         self.links.iter().map(|l| l.joint.angles)
     }
 
-    /// Sets the angles of every link from `angles` (extra values are ignored).
+    /// Sets the angles of the links from `angles`, in order: extra values are ignored, and with
+    /// fewer values than links the links past them keep their angles.
     pub fn set_angles(&mut self, angles: &[Vec3]) {
         for (link, a) in self.links.iter_mut().zip(angles) {
             link.joint.angles = *a;
@@ -165,6 +166,9 @@ impl Chain {
             Ok::<_, core::convert::Infallible>(Dof::from_bits(j.dof.bits() & mask))
         };
         let Ok(()) = kin.prepare(self, false, unknowns);
+        // Relative to the base's origin, as a solve works: lengths and columns do not depend on
+        // where the chain stands, and f32 keeps its precision there.
+        kin.recenter();
         kin.forward();
         kin
     }

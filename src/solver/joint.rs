@@ -208,8 +208,9 @@ const C2: f32 = 2.443_315_7e-5;
 /// trigonometry the largest single cost of an iteration with `f32::sin_cos`.
 ///
 /// An angle beyond ±[`WOUND`] has its whole turns taken off first (in f64), so any finite angle
-/// gives a finite sine and cosine, within 1e-7 of the exact ones up to 1e9 rad (beyond about
-/// 1e16 f64's rounded 2π makes them meaningless; see `unwind`).
+/// gives a finite sine and cosine, within 2.5e-7 of the exact ones (of the f32 angle) up to
+/// 1e9 rad, as the tests check (beyond about 1e16 f64's rounded 2π makes them meaningless; see
+/// `unwind`).
 #[inline]
 #[must_use]
 pub fn fast_sin_cos(x: f32) -> (f32, f32) {
@@ -288,8 +289,9 @@ pub(crate) enum AxisFault {
 /// `x` less its whole turns, computed in f64, within a turn of zero (`[−π, π]` before the
 /// rounding to f32); NaN for an infinite `x`. The remainder by f64's 2π is exact (an f64 `%`),
 /// so any finite `x` comes out within a turn; as a rotation it is `x`'s to about `|x|·4e-17`
-/// rad (f64's 2π is off by 2.4e-16): within 1e-7 up to 1e9, but meaningless by 1e16, where an
-/// f32 angle keeps no fraction of a turn anyway.
+/// rad (f64's 2π is off by 2.4e-16): within 1e-7 up to 1e9 (the remainder's rounding to f32
+/// adds up to 1.2e-7), but meaningless by 1e16, where an f32 angle keeps no fraction of a turn
+/// anyway.
 #[cold]
 pub(crate) fn unwind(x: f32) -> f32 {
     use core::f64::consts::{PI, TAU};
@@ -570,7 +572,8 @@ impl Joint {
         Affine3A::from_scale_rotation_translation(self.scale, self.rotation(), self.translation)
     }
 
-    /// Whether every field is finite.
+    /// Whether the translation, rest rotation, axis frame, scale and angles are finite (the
+    /// limits and the stiffness may be infinite: they are checked per free angle when solved).
     #[must_use]
     pub fn is_finite(&self) -> bool {
         use glam::Vec4;
@@ -670,6 +673,20 @@ mod tests {
             worst = worst.max((f64::from(s) - s0).abs() as f32).max((f64::from(c) - c0).abs() as f32);
         }
         assert!(worst < 2.5e-7, "fast_sin_cos error {worst} on [-20, 20]");
+        // Wound angles, up to 1e9: against the exact sine of the f32 angle itself.
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut wound = 0.0f32;
+        for _ in 0..100_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let u = (state >> 40) as f64 / (1u64 << 24) as f64;
+            let x = 10f64.powf(4.0 + 5.0 * u) as f32 * if state & 1 == 0 { 1.0 } else { -1.0 };
+            let (s, c) = fast_sin_cos(x);
+            let (s0, c0) = f64::from(x).sin_cos();
+            wound = wound.max((f64::from(s) - s0).abs() as f32).max((f64::from(c) - c0).abs() as f32);
+        }
+        assert!(wound < 2.5e-7, "fast_sin_cos error {wound} on ±[1e4, 1e9]");
         let (s, c) = fast_sin_cos(f32::NAN);
         assert!(s.is_nan() && c.is_nan(), "NaN stays NaN");
         for i in -2000..=2000 {

@@ -1012,13 +1012,13 @@ impl Solver {
         let mut control = Control::new(settings, reach, pivot.distance(target));
         let stop = loop {
             let mut e = target - self.kin.effector;
-            let mut error = e.length();
+            let mut error = error_length(e);
             if control.undo_step(error) {
                 // Back to the accepted pose, kept in `saved` since the step.
                 self.swap_saved();
                 self.kin.forward();
                 e = target - self.kin.effector;
-                error = e.length();
+                error = error_length(e);
             }
             let step = match control.decide(error) {
                 Decision::Stop(reason) => break reason,
@@ -1036,7 +1036,7 @@ impl Solver {
             }
             self.kin.forward();
         };
-        let report = control.finish((target - self.kin.effector).length(), stop, reach, self);
+        let report = control.finish(error_length(target - self.kin.effector), stop, reach, self);
         // The only write to the chain: the result, and a locked angle that started out of its
         // limits clamped into them.
         self.kin.write_angles(self.kin.theta.iter().copied(), chain, settings.use_limits);
@@ -1446,6 +1446,25 @@ fn pseudo_inverse((vals, vecs): ([f64; 3], [DVec3; 3]), threshold: f32, r: DVec3
         }
     }
     y
+}
+
+/// `‖e‖`, also where its square overflows f32 (a target about 1.8e19 or more from the base): the
+/// error is then the distance, not infinity, and a far target is stretched for like a nearer
+/// one (its step aims at `max_error_step` of the way, as any far target's does).
+#[inline]
+pub(crate) fn error_length(e: Vec3A) -> f32 {
+    let d = e.length();
+    if d.is_finite() { d } else { scaled_length(e) }
+}
+
+/// `‖e‖` computed from `e` over its largest component (infinite or NaN only for such an `e`).
+#[cold]
+fn scaled_length(e: Vec3A) -> f32 {
+    let largest = e.abs().max_element();
+    if !(largest.is_finite() && largest > 0.0) {
+        return e.length();
+    }
+    (e / largest).length() * largest
 }
 
 /// The damped least-squares solve of one step: `y` with `(A + λ²·I)·y = e`, `A = J·W·Jᵀ` given

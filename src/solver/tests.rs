@@ -1750,6 +1750,43 @@ fn batches_report_bad_input_like_single_solves() {
     assert!(reports.is_empty(), "an empty batch clears the reports");
 }
 
+/// A target so far that the square of its distance overflows f32 (2e19 from the base): the
+/// error is that distance, not infinity, and the chain turns towards it exactly as towards one
+/// at 1e19 in the same direction, one at a time and in a batch alike (both stop as stalled
+/// after 12 iterations: at that distance f32 cannot tell the error's progress). Before, the
+/// error was infinite and its step's aim (`max_error_step` over the error) zero: the chain did
+/// not move.
+#[test]
+fn a_target_whose_squared_distance_overflows_is_stretched_for() {
+    let mut bent = arm();
+    bent.links[0].joint.angles = Vec3::new(0.2, 0.5, 1.0);
+    bent.links[1].joint.angles.z = 1.2;
+    let before = bent.effector_position();
+    let targets = [Vec3::new(2e19, 0.0, 0.0), Vec3::new(-3e38, 1e38, 0.0), Vec3::new(1e19, 0.0, 0.0)];
+    let jobs: Vec<(Chain, Vec3)> = targets.iter().map(|&t| (bent.clone(), t)).collect();
+    let (batched, reports, alone, expected) = batch_and_single(&jobs, &SolveSettings::default());
+    for (k, &target) in targets.iter().enumerate() {
+        assert_eq!(reports[k], expected[k], "target {target}: batch and single alike");
+        assert_eq!(format!("{:?}", batched[k]), format!("{:?}", alone[k]), "target {target}: angles");
+        let report = reports[k].clone().expect("a finite target is valid");
+        let end = alone[k].effector_position();
+        // (In f64: the f32 length of such a target overflows too.)
+        let (t64, e64) = (target.as_dvec3(), end.as_dvec3());
+        let toward = e64.normalize().dot(t64.normalize());
+        let distance = t64.distance(e64);
+        assert!(
+            report.error.is_finite() && (f64::from(report.error) - distance).abs() <= 1e-6 * distance,
+            "target {target}: the error is the distance: {report:?}"
+        );
+        assert!(
+            report.iterations > 0 && toward > 0.9 && end.distance(before) > 0.1,
+            "target {target}: the arm stretches for it ({toward} along it, from {before} to {end})"
+        );
+        assert!(all_finite(&alone[k]) && within_limits(&alone[k]), "target {target}: finite, within limits");
+    }
+    assert_eq!(format!("{:?}", alone[0]), format!("{:?}", alone[2]), "2e19 as 1e19");
+}
+
 #[test]
 fn a_reused_preparation_gives_bit_for_bit_fresh_solves() {
     // One solver for a stream of chains: runs of the same rig (new start poses, bases turned,
@@ -1867,5 +1904,29 @@ fn rest_pull_works_within_epsilon_and_settles() {
         let again = solve(&mut chain, target, &pulled).expect("valid chain");
         assert!(again.reached && again.iterations == 0, "frame {frame}: {again:?}");
         assert_eq!(chain.angles().collect::<Vec<_>>(), settled.angles().collect::<Vec<_>>(), "frame {frame}");
+    }
+}
+
+/// `Chain::reach`, `link_lengths` and `jacobian` do not depend on where the chain stands: they
+/// work relative to the base's origin, as a solve does (before, at 1e6 from the world's origin
+/// the reach was 0.8% off and a Jacobian column 5%).
+#[test]
+fn chain_measures_are_the_same_far_from_the_origin() {
+    let mut near = arm();
+    near.links[0].joint.angles = Vec3::new(0.3, -0.4, 0.8);
+    near.links[1].joint.angles.z = 0.9;
+    for offset in [Vec3::new(5e4, -3.5e4, 1.5e4), Vec3::new(1e6, 2e5, -7e5)] {
+        let mut far = near.clone();
+        far.base.translation = offset.into();
+        assert!((far.reach() - near.reach()).abs() <= 1e-6 * near.reach(), "reach at {offset}");
+        for (a, b) in far.link_lengths().into_iter().zip(near.link_lengths()) {
+            assert!((a - b).abs() <= 1e-6 * near.reach(), "link length at {offset}: {a} vs {b}");
+        }
+        for (a, b) in far.jacobian().into_iter().zip(near.jacobian()) {
+            assert!(a.distance(b) <= 1e-6 * near.reach(), "Jacobian column at {offset}: {a} vs {b}");
+        }
+        let report =
+            solve(&mut far, offset + Vec3::new(0.5, 0.8, 0.3), &SolveSettings::default()).expect("valid");
+        assert_eq!(report.reach, near.reach(), "the reach a solve reports, at {offset}");
     }
 }
