@@ -986,3 +986,48 @@ fn a_look_at_axis_of_any_length_aims_and_its_offset_is_not_counted() {
     assert_eq!(offset.epsilon, unit.epsilon, "nor of the tolerances");
     assert!(same(q, turned), "and the solve is the same: {q} vs {turned}");
 }
+
+/// Goals so far that their squared distance overflows f32: a hand reaching for a point 2e19
+/// away and a head looking at one about 2e19 away (each alone) report finite errors (the
+/// hand's is the distance) and turn towards them exactly as towards points at 1e19 in the same
+/// directions (before: an infinite error whose step was zero, and a NaN error for the look-at).
+#[test]
+fn goals_whose_squared_distance_overflows_are_reported_and_turned_to() {
+    let (skeleton, index) = humanoid();
+    let (hand, head) = (index("RightHand"), index("Head"));
+    let settings = BodySettings::default();
+    let mut solver = BodySolver::new();
+    for (start, end, look) in [(index("RightUpperArm"), hand, false), (index("Neck"), head, true)] {
+        let goal = |far: f32| {
+            if look {
+                Goal::look_at(head, Vec3::Z, Vec3::new(0.3 * far, 0.0, far))
+            } else {
+                Goal::position(hand, Vec3::new(-far, 0.0, 0.0))
+            }
+        };
+        let mut problem = BodyProblem::new(&skeleton);
+        problem.add_chain(&skeleton, start, end).expect("connected");
+        let mut solve = |far: f32| {
+            let mut posed = skeleton.clone();
+            let report =
+                solver.solve(&mut posed, &problem.clone().with_goal(goal(far)), &settings).expect("valid");
+            (report, posed)
+        };
+        let (near, near_pose) = solve(1e19);
+        let (far, far_pose) = solve(2e19);
+        for (report, distance) in [(&near, 1e19f32), (&far, 2e19)] {
+            let g = report.goals[0];
+            assert!(g.error.is_finite() && g.angle_error.is_finite(), "finite errors: {report:?}");
+            if !look {
+                assert!((g.error - distance).abs() <= 1e-5 * distance, "the distance: {report:?}");
+            }
+        }
+        let (a, b) = (far.goals[0].angle_error, near.goals[0].angle_error);
+        assert!((a - b).abs() <= 1e-6, "the same aim: {a} and {b}");
+        assert!(far.iterations > 0, "a step was taken: {far:?}");
+        assert_eq!(far_pose, near_pose, "2e19 as 1e19");
+        let moved =
+            far_pose.joints().iter().zip(skeleton.joints()).filter(|(a, b)| a.angles != b.angles).count();
+        assert!(moved >= 2, "the limb turned ({moved} joints)");
+    }
+}

@@ -52,7 +52,7 @@ use super::linalg::{
     cholesky_columns, cholesky_in_place, cholesky_solve, dot, solve_lower_6, solve_lower_transposed,
 };
 use super::skeleton::{PathError, Skeleton, find_path};
-use super::solve::{SolveSettings, StopReason, Tolerance, random_angle};
+use super::solve::{SolveSettings, StopReason, Tolerance, error_length, random_angle};
 
 /// Which goals win when not all can be met.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -1457,7 +1457,7 @@ impl BodySolver {
                     let goal = &problem.goals[g];
                     let p = self.world[goal.joint].transform_point3a(Vec3A::from(goal.offset));
                     let e = Vec3A::from(goal.position) - p;
-                    let d = e.length();
+                    let d = error_length(e);
                     let report = &mut self.goal_reports[g];
                     report.error = d;
                     report.reached &= d <= epsilon;
@@ -1472,7 +1472,7 @@ impl BodySolver {
                     let world = self.world[goal.joint];
                     let origin = world.translation;
                     let to_target = Vec3A::from(goal.position) - origin;
-                    let range = to_target.length().max(1e-3 * reach);
+                    let range = error_length(to_target).max(1e-3 * reach);
                     // (The axis made a unit vector first: one of any finite length is a
                     // direction, and the frame's scale alone then sets the product's size.)
                     let axis = unit_direction(goal.aim.unwrap_or(Vec3::X));
@@ -1484,10 +1484,16 @@ impl BodySolver {
                     let angle = if dir == Vec3A::ZERO {
                         core::f32::consts::PI
                     } else {
-                        dir.cross(to_target).length().atan2(dir.dot(to_target))
+                        // (A target so far that its squared distance overflows: its direction.)
+                        let toward = if to_target.length_squared().is_finite() {
+                            to_target
+                        } else {
+                            unit_direction(Vec3::from(to_target))
+                        };
+                        dir.cross(toward).length().atan2(dir.dot(toward))
                     };
                     let report = &mut self.goal_reports[g];
-                    report.error = p.distance(Vec3A::from(goal.position));
+                    report.error = error_length(Vec3A::from(goal.position) - p);
                     report.angle_error = report.angle_error.max(angle);
                     report.reached &= angle <= angle_epsilon;
                     let relative = f64::from(angle) / f64::from(angle_epsilon.max(f32::MIN_POSITIVE));
@@ -1495,7 +1501,7 @@ impl BodySolver {
                     merit += merit_of(block.level, angle / tolerances.merit_angle);
                     worst = worst.max(f64::from(report.error));
                     let e = Vec3A::from(goal.position) - p;
-                    let d = e.length();
+                    let d = error_length(e);
                     let s = goal.weight.max(0.0) * reach / range;
                     (
                         p,
