@@ -991,6 +991,9 @@ fn a_look_at_axis_of_any_length_aims_and_its_offset_is_not_counted() {
 /// away and a head looking at one about 2e19 away (each alone) report finite errors (the
 /// hand's is the distance) and turn towards them exactly as towards points at 1e19 in the same
 /// directions (before: an infinite error whose step was zero, and a NaN error for the look-at).
+/// A look-at is reached however far its target: 1e2 to 1e15 away (before, its rows' aim was
+/// capped on the aimed point's error with a floored scale: a crawl past about 1e6, a stall at
+/// 0.21 rad from 1e10).
 #[test]
 fn goals_whose_squared_distance_overflows_are_reported_and_turned_to() {
     let (skeleton, index) = humanoid();
@@ -1013,6 +1016,13 @@ fn goals_whose_squared_distance_overflows_are_reported_and_turned_to() {
                 solver.solve(&mut posed, &problem.clone().with_goal(goal(far)), &settings).expect("valid");
             (report, posed)
         };
+        if look {
+            // Reached however far: the rows' aim is capped, not the aimed point's error.
+            for d in [1e2f32, 1e6, 1e10, 1e15] {
+                let (report, _) = solve(d);
+                assert!(report.reached, "a look-at {d:e} away: {report:?}");
+            }
+        }
         let (near, near_pose) = solve(1e19);
         let (far, far_pose) = solve(2e19);
         for (report, distance) in [(&near, 1e19f32), (&far, 2e19)] {
@@ -1025,7 +1035,13 @@ fn goals_whose_squared_distance_overflows_are_reported_and_turned_to() {
         let (a, b) = (far.goals[0].angle_error, near.goals[0].angle_error);
         assert!((a - b).abs() <= 1e-6, "the same aim: {a} and {b}");
         assert!(far.iterations > 0, "a step was taken: {far:?}");
-        assert_eq!(far_pose, near_pose, "2e19 as 1e19");
+        let apart = far_pose
+            .joints()
+            .iter()
+            .zip(near_pose.joints())
+            .map(|(a, b)| (a.angles - b.angles).abs().max_element())
+            .fold(0.0f32, f32::max);
+        assert!(apart <= 1e-6, "2e19 as 1e19 (angles {apart} rad apart)");
         let moved =
             far_pose.joints().iter().zip(skeleton.joints()).filter(|(a, b)| a.angles != b.angles).count();
         assert!(moved >= 2, "the limb turned ({moved} joints)");

@@ -1503,12 +1503,11 @@ impl BodySolver {
                     let e = Vec3A::from(goal.position) - p;
                     let d = error_length(e);
                     let s = goal.weight.max(0.0) * reach / range;
-                    (
-                        p,
-                        s,
-                        if d > max_error / s.max(1e-6) { e * (max_error / s.max(1e-6) / d) } else { e },
-                        false,
-                    )
+                    // The rows' error is `s·e`: that is what one iteration's aim is capped at,
+                    // whatever the range (a cap on `e` itself, with `s` floored, held a target
+                    // farther than about 1e6 reaches to a crawl, and past 1e10 to a stall).
+                    let ds = d * s;
+                    (p, s, if ds > max_error { e * (max_error / ds) } else { e }, false)
                 }
                 BlockKind::Orientation(g) => {
                     let goal = &problem.goals[g];
