@@ -1484,12 +1484,9 @@ impl BodySolver {
                     let angle = if dir == Vec3A::ZERO {
                         core::f32::consts::PI
                     } else {
-                        // (A target so far that its squared distance overflows: its direction.)
-                        let toward = if to_target.length_squared().is_finite() {
-                            to_target
-                        } else {
-                            unit_direction(Vec3::from(to_target))
-                        };
+                        // (Of the target's direction: a distance whose square overflows, or
+                        // underflows (1e-20), would make the angle infinite or lose small ones.)
+                        let toward = unit_direction(Vec3::from(to_target));
                         dir.cross(toward).length().atan2(dir.dot(toward))
                     };
                     let report = &mut self.goal_reports[g];

@@ -175,15 +175,18 @@ impl Sym3 {
     }
 
     /// `A⁻¹·r` when every eigenvalue of `A` is above `cut` times the largest, as a bound shows
-    /// without the eigen-decomposition (`λ_min ≥ det / trace²`, since the other two are at most
-    /// the trace, and `λ_max ≤ trace`): then the pseudo-inverse that drops eigenvalues below
-    /// `cut · λ_max` drops none, and is the inverse. `None` when the bound cannot tell (the
-    /// matrix may have an eigenvalue to drop), or for input that is not finite.
+    /// without the eigen-decomposition: `A` positive definite (its leading principal minors
+    /// positive), and then `λ_min ≥ det / trace²` (the other two are at most the trace) and
+    /// `λ_max ≤ trace`. The pseudo-inverse that drops eigenvalues below `cut · λ_max` (and any
+    /// not positive) then drops none, and is the inverse. `None` when the bound cannot tell
+    /// (the matrix may have an eigenvalue to drop: a negative one from rounding too), or for
+    /// input that is not finite.
     #[must_use]
     pub fn solve_if_conditioned(self, cut: f64, r: DVec3) -> Option<DVec3> {
         let trace = self.trace();
         let det = self.to_mat().determinant();
-        if !(det > cut * trace * trace * trace && cut >= 0.0) {
+        let definite = self.xx > 0.0 && self.xx * self.yy - self.xy * self.xy > 0.0 && det > 0.0;
+        if !(definite && det > cut * trace * trace * trace && cut >= 0.0) {
             return None;
         }
         self.solve_damped_adjugate(0.0, r)
@@ -487,6 +490,12 @@ mod tests {
         }
         assert!(taken >= 75, "the direct solve is the usual case ({taken} of 600)");
         assert_eq!(Sym3::default().solve_if_conditioned(1e-6, r), None, "zero");
+        // Indefinite, with a positive determinant (two negative rounding eigenvalues): the
+        // pseudo-inverse drops them, even with no threshold.
+        let indefinite = Sym3 { xx: 1.0, yy: -1e-6, zz: -1e-6, ..Sym3::default() };
+        assert_eq!(indefinite.solve_if_conditioned(0.0, r), None, "indefinite");
+        let negative = Sym3 { xx: -1.0, yy: -1.0, zz: 0.5, ..Sym3::default() };
+        assert_eq!(negative.solve_if_conditioned(0.0, r), None, "negative definite part");
         let nan = Sym3 { xx: f64::NAN, ..random_sym(1) };
         assert_eq!(nan.solve_if_conditioned(1e-6, r), None, "NaN");
     }

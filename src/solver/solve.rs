@@ -1402,11 +1402,14 @@ impl Solver {
         let (mut sums, mut maxes) = ([Vec4::ZERO; 3], [Vec4::ZERO; 3]);
         for chunk in &self.chunks {
             let (c, w) = (chunk.col, chunk.active);
+            // (Masked, not only weighted: an angle left out adds nothing even where its column
+            // is so large that its square overflows, and ∞·0 would be NaN.)
+            let active = w.cmpgt(Vec4::ZERO);
             let norm_w = c.dot(c).sqrt() * w;
             let root_w = w.sqrt();
             for i in 0..3 {
-                let p = c.dot(u[i]).abs();
-                sums[i] += p * norm_w;
+                let p = Vec4::select(active, c.dot(u[i]).abs(), Vec4::ZERO);
+                sums[i] += Vec4::select(active, p * norm_w, Vec4::ZERO);
                 // (`select`, not `max`: a NaN never wins.)
                 let scaled = p * root_w;
                 maxes[i] = Vec4::select(scaled.cmpgt(maxes[i]), scaled, maxes[i]);
@@ -1457,7 +1460,8 @@ pub(crate) fn error_length(e: Vec3A) -> f32 {
     if d.is_finite() { d } else { scaled_length(e) }
 }
 
-/// `‖e‖` computed from `e` over its largest component (infinite or NaN only for such an `e`).
+/// `‖e‖` computed from `e` over its largest component: infinite only where the length itself is
+/// beyond `f32::MAX`, NaN for a NaN `e`.
 #[cold]
 fn scaled_length(e: Vec3A) -> f32 {
     let largest = e.abs().max_element();
