@@ -1631,6 +1631,64 @@ fn batches_give_bit_for_bit_the_single_solves() {
     assert!(lanes_used > 900, "the batches ran ({lanes_used} solves)");
 }
 
+/// As [`batches_give_bit_for_bit_the_single_solves`], on rigs with what the random chains there
+/// lack: reversed (pinned) links, joint scales (uniform, and on one rig in four non-uniform:
+/// the general path), axis frames, angles locked by an infinite stiffness, and the solve
+/// without limits; targets reachable and beyond reach (restarts).
+#[test]
+fn batches_of_rigs_with_reversed_links_scales_frames_and_locked_angles_give_the_single_solves() {
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(3..=9, false);
+    let mut solved = 0;
+    for rig in 0..24 {
+        let mut case = sample(&strategy, &mut runner);
+        for (i, link) in case.chain.links.iter_mut().enumerate() {
+            let j = &mut link.joint;
+            if i % 3 == 1 {
+                link.direction = LinkDirection::Reversed;
+            }
+            if i % 2 == 0 {
+                let s = 0.5 + 0.25 * (i % 5) as f32;
+                j.scale = if rig % 4 == 3 { Vec3::new(s, 1.0, 1.3) } else { Vec3::splat(s) };
+            }
+            if i % 3 == 2 {
+                j.frame = Quat::from_euler(EulerRot::ZXY, 0.3 * i as f32, -0.7, 1.1).normalize();
+            }
+            if i % 4 == 0 && j.dof.has(0) && j.dof.count() > 1 {
+                j.stiffness.x = f32::INFINITY;
+                j.angles.x = 0.2;
+            }
+        }
+        let settings = SolveSettings::default().with_limits(rig % 3 != 0);
+        let mut jobs = Vec::new();
+        for k in 0..12 {
+            let mut other = sample(&strategy, &mut runner);
+            other.chain = case.chain.clone();
+            other.pose.resize(case.pose.len(), Vec3::ZERO);
+            // (A locked angle keeps its value in the target's pose too.)
+            for (pose, link) in other.pose.iter_mut().zip(&case.chain.links) {
+                if link.joint.stiffness.x == f32::INFINITY {
+                    pose.x = link.joint.angles.x;
+                }
+            }
+            let mut target = other.target();
+            if k >= 10 {
+                target *= 3.0 * case.chain.reach() / target.length().max(1e-3);
+            }
+            jobs.push((case.chain.clone(), target));
+        }
+        let (batched, reports, alone, expected) = batch_and_single(&jobs, &settings);
+        for k in 0..jobs.len() {
+            assert_eq!(reports[k], expected[k], "rig {rig}, job {k}: report");
+            assert_eq!(format!("{:?}", batched[k]), format!("{:?}", alone[k]), "rig {rig}, job {k}: angles");
+        }
+        solved += reports.iter().filter(|r| r.as_ref().is_ok_and(|r| r.reached)).count();
+    }
+    // (The targets come from other random poses, not all within this rig's limits: what counts
+    // is that many solves took steps and reached, 163 of 288 when written.)
+    assert!(solved > 120, "the batches solved ({solved} of 288 reached)");
+}
+
 #[test]
 fn batches_of_one_rig_posed_anywhere_reach_like_single_solves() {
     // One rig, many characters: random start poses, bases turned and moved (as characters in a
