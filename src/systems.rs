@@ -562,6 +562,10 @@ fn joint_of(
     bone: Option<(&Bone, &BoneWritten)>,
     root: bool,
 ) -> Result<Joint, IkProblem> {
+    let transform = match bone {
+        Some((_, written)) => bone_transform(transform, written, root),
+        None => transform,
+    };
     let mut joint = Joint::fixed(transform.translation).with_scale(transform.scale);
     let unit = |q: Quat| {
         let length_squared = q.length_squared();
@@ -575,8 +579,6 @@ fn joint_of(
     };
     match bone {
         Some((bone, written)) => {
-            let transform = bone_transform(transform, written, root);
-            joint = Joint::fixed(transform.translation).with_scale(transform.scale);
             let rotation = unit(transform.rotation)?;
             joint.rest = unit(bone.rest.unwrap_or(rotation))?;
             joint.frame = unit(bone.frame)?;
@@ -607,9 +609,9 @@ pub(crate) fn placed_root<'a>(
     transform: &Transform,
     written: &'a BoneWritten,
 ) -> Option<(&'a Transform, Affine3A)> {
-    let (placed, local) = written.placed.as_ref()?;
+    let (placed, local) = written.placed.as_ref().filter(|(placed, _)| placed == transform)?;
     let offset = placed.compute_affine() * local.compute_affine().inverse();
-    (placed == transform && offset.is_finite()).then_some((local, offset))
+    offset.is_finite().then_some((local, offset))
 }
 
 /// A bone's own local transform: its `Transform`, or on the skeleton's `root` its own part of
@@ -1933,7 +1935,9 @@ pub(crate) fn write_back(
             && !joints.is_empty()
         {
             let joint = &joints[0];
-            let root = group.base.inverse() * group.skeleton.placement * joint.local_transform();
+            let local =
+                Transform { translation: joint.translation, rotation: joint.rotation(), scale: joint.scale };
+            let root = group.base.inverse() * placement * local.compute_affine();
             let new = Transform::from_matrix(Mat4::from(root));
             if let Some(Ok((mut transform, bone))) = group.root.map(|r| transforms.get_mut(r))
                 && transform_is_finite(&new)
@@ -1941,11 +1945,6 @@ pub(crate) fn write_back(
                 transform.set_if_neq(new);
                 // A root that is a bone: which part of the transform is its own.
                 if let Some((mut bone, mut written)) = bone {
-                    let local = Transform {
-                        translation: joint.translation,
-                        rotation: joint.rotation(),
-                        scale: joint.scale,
-                    };
                     bone.bypass_change_detection().angles = joint.angles;
                     let written = written.bypass_change_detection();
                     written.rotation = Some(local.rotation);

@@ -52,7 +52,7 @@ use super::linalg::{
     cholesky_columns, cholesky_in_place, cholesky_solve, dot, solve_lower_6, solve_lower_transposed,
 };
 use super::skeleton::{PathError, Skeleton, find_path};
-use super::solve::{SolveSettings, StopReason, Tolerance, error_length, random_angle};
+use super::solve::{SolveSettings, StopReason, Tolerance, by_largest, error_length, random_angle};
 
 /// Which goals win when not all can be met.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -2116,12 +2116,7 @@ const MIN_TOLERANCE: f32 = 1e-7;
 /// The direction of `v` as a unit vector, computed without overflow or underflow for any
 /// finite `v` (scaled by its largest component first); zero for a zero or non-finite `v`.
 pub(crate) fn unit_direction(v: Vec3) -> Vec3A {
-    let v = Vec3A::from(v);
-    let largest = v.abs().max_element();
-    if !(largest > 0.0 && largest.is_finite()) {
-        return Vec3A::ZERO;
-    }
-    (v / largest).normalize_or_zero()
+    by_largest(Vec3A::from(v)).map_or(Vec3A::ZERO, |(scaled, _)| scaled.normalize_or_zero())
 }
 
 /// A goal's share of the merit, from its error relative to the secondary tolerance.

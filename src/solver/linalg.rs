@@ -151,27 +151,12 @@ impl Sym3 {
     /// returns `None` when the determinant is not clearly positive.
     #[must_use]
     pub fn solve_damped_adjugate(self, damping: f64, r: DVec3) -> Option<DVec3> {
-        let (a, b, c) = (self.xx + damping, self.xy, self.xz);
-        let (d, e, f) = (self.yy + damping, self.yz, self.zz + damping);
-        // Cofactors of the symmetric matrix [[a b c] [b d e] [c e f]].
-        let c00 = d * f - e * e;
-        let c01 = c * e - b * f;
-        let c02 = b * e - c * d;
-        let c11 = a * f - c * c;
-        let c12 = b * c - a * e;
-        let c22 = a * d - b * b;
-        let det = a * c00 + b * c01 + c * c02;
-        let scale = a + d + f;
-        if !(det > 1e-13 * scale * scale * scale) {
+        let adjugate = Adjugate::of(self, damping);
+        let scale = adjugate.trace;
+        if !(adjugate.det > 1e-13 * scale * scale * scale) {
             return self.solve_damped(damping, r);
         }
-        let inv = 1.0 / det;
-        let y = DVec3::new(
-            (c00 * r.x + c01 * r.y + c02 * r.z) * inv,
-            (c01 * r.x + c11 * r.y + c12 * r.z) * inv,
-            (c02 * r.x + c12 * r.y + c22 * r.z) * inv,
-        );
-        y.is_finite().then_some(y)
+        adjugate.solve(r)
     }
 
     /// `A⁻¹·r` when every eigenvalue of `A` is above `cut` times the largest, as a bound shows
@@ -183,13 +168,16 @@ impl Sym3 {
     /// input that is not finite.
     #[must_use]
     pub fn solve_if_conditioned(self, cut: f64, r: DVec3) -> Option<DVec3> {
-        let trace = self.trace();
-        let det = self.to_mat().determinant();
-        let definite = self.xx > 0.0 && self.xx * self.yy - self.xy * self.xy > 0.0 && det > 0.0;
-        if !(definite && det > cut * trace * trace * trace && cut >= 0.0) {
+        let adjugate = Adjugate::of(self, 0.0);
+        // `c22` is the second leading minor. (A determinant below 1e-13 of the trace cubed,
+        // which only a cut below that lets through, is left to the eigen-decomposition, as
+        // `solve_damped_adjugate` leaves it to Cholesky.)
+        let trace = adjugate.trace;
+        let floor = cut.max(1e-13) * trace * trace * trace;
+        if !(self.xx > 0.0 && adjugate.cof[5] > 0.0 && adjugate.det > floor && cut >= 0.0) {
             return None;
         }
-        self.solve_damped_adjugate(0.0, r)
+        adjugate.solve(r)
     }
 
     /// Symmetric eigen-decomposition by cyclic Jacobi rotations.
@@ -263,6 +251,35 @@ impl Sym3 {
         let values = order.map(|i| a[i][i]);
         let vectors = order.map(|i| DVec3::new(v[0][i], v[1][i], v[2][i]));
         (values, vectors)
+    }
+}
+
+/// The adjugate of a symmetric 3×3 matrix `[[a b c] [b d e] [c e f]]` plus `damping·I`: its
+/// cofactors (00, 01, 02, 11, 12, 22), determinant and trace.
+struct Adjugate {
+    cof: [f64; 6],
+    det: f64,
+    trace: f64,
+}
+
+impl Adjugate {
+    fn of(m: Sym3, damping: f64) -> Self {
+        let (a, b, c) = (m.xx + damping, m.xy, m.xz);
+        let (d, e, f) = (m.yy + damping, m.yz, m.zz + damping);
+        let cof = [d * f - e * e, c * e - b * f, b * e - c * d, a * f - c * c, b * c - a * e, a * d - b * b];
+        Self { cof, det: a * cof[0] + b * cof[1] + c * cof[2], trace: a + d + f }
+    }
+
+    /// `M⁻¹·r`, `None` when not finite.
+    fn solve(&self, r: DVec3) -> Option<DVec3> {
+        let [c00, c01, c02, c11, c12, c22] = self.cof;
+        let inv = 1.0 / self.det;
+        let y = DVec3::new(
+            (c00 * r.x + c01 * r.y + c02 * r.z) * inv,
+            (c01 * r.x + c11 * r.y + c12 * r.z) * inv,
+            (c02 * r.x + c12 * r.y + c22 * r.z) * inv,
+        );
+        y.is_finite().then_some(y)
     }
 }
 

@@ -1464,11 +1464,15 @@ pub(crate) fn error_length(e: Vec3A) -> f32 {
 /// beyond `f32::MAX`, NaN for a NaN `e`.
 #[cold]
 fn scaled_length(e: Vec3A) -> f32 {
-    let largest = e.abs().max_element();
-    if !(largest.is_finite() && largest > 0.0) {
-        return e.length();
-    }
-    (e / largest).length() * largest
+    by_largest(e).map_or_else(|| e.length(), |(scaled, largest)| scaled.length() * largest)
+}
+
+/// `v` over the magnitude of its largest component, and that magnitude: a vector of any finite
+/// length brought to where its length and direction are computed without overflow or underflow.
+/// `None` for a zero or non-finite `v`.
+pub(crate) fn by_largest(v: Vec3A) -> Option<(Vec3A, f32)> {
+    let largest = v.abs().max_element();
+    (largest > 0.0 && largest.is_finite()).then(|| (v / largest, largest))
 }
 
 /// The damped least-squares solve of one step: `y` with `(A + λ²·I)·y = e`, `A = J·W·Jᵀ` given

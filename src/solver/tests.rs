@@ -1596,6 +1596,37 @@ fn batches_of_characters_standing_anywhere_give_bit_for_bit_the_single_solves() 
     }
 }
 
+/// Jobs for one batch of `chain`: `reachable` targets made by its forward kinematics in the
+/// poses of other random cases, then `beyond` of them pushed out to three times the reach. A
+/// locked angle (infinite stiffness) keeps its value in those poses.
+fn batch_jobs(
+    chain: &Chain,
+    strategy: &impl Strategy<Value = Case>,
+    runner: &mut TestRunner,
+    reachable: usize,
+    beyond: usize,
+) -> Vec<(Chain, Vec3)> {
+    (0..reachable + beyond)
+        .map(|k| {
+            let mut other = sample(strategy, runner);
+            other.chain = chain.clone();
+            other.pose.resize(chain.links.len(), Vec3::ZERO);
+            for (pose, link) in other.pose.iter_mut().zip(&chain.links) {
+                for axis in 0..3 {
+                    if link.joint.stiffness[axis] == f32::INFINITY {
+                        pose[axis] = link.joint.angles[axis];
+                    }
+                }
+            }
+            let mut target = other.target();
+            if k >= reachable {
+                target *= 3.0 * chain.reach() / target.length().max(1e-3);
+            }
+            (chain.clone(), target)
+        })
+        .collect()
+}
+
 #[test]
 fn batches_give_bit_for_bit_the_single_solves() {
     // Random rigs (2-12 joints, random DOF masks, limits, Euler orders, rest rotations), each
@@ -1605,17 +1636,7 @@ fn batches_give_bit_for_bit_the_single_solves() {
     let mut lanes_used = 0;
     for rig in 0..40 {
         let case = sample(&strategy, &mut runner);
-        let mut jobs = Vec::new();
-        for k in 0..26 {
-            let mut other = sample(&strategy, &mut runner);
-            other.chain = case.chain.clone();
-            other.pose.resize(case.pose.len(), Vec3::ZERO);
-            let mut target = other.target();
-            if k >= 23 {
-                target *= 3.0 * case.chain.reach() / target.length().max(1e-3);
-            }
-            jobs.push((case.chain.clone(), target));
-        }
+        let jobs = batch_jobs(&case.chain, &strategy, &mut runner, 23, 3);
         let settings = if rig % 2 == 0 {
             SolveSettings::default()
         } else {
@@ -1660,23 +1681,7 @@ fn batches_of_rigs_with_reversed_links_scales_frames_and_locked_angles_give_the_
             }
         }
         let settings = SolveSettings::default().with_limits(rig % 3 != 0);
-        let mut jobs = Vec::new();
-        for k in 0..12 {
-            let mut other = sample(&strategy, &mut runner);
-            other.chain = case.chain.clone();
-            other.pose.resize(case.pose.len(), Vec3::ZERO);
-            // (A locked angle keeps its value in the target's pose too.)
-            for (pose, link) in other.pose.iter_mut().zip(&case.chain.links) {
-                if link.joint.stiffness.x == f32::INFINITY {
-                    pose.x = link.joint.angles.x;
-                }
-            }
-            let mut target = other.target();
-            if k >= 10 {
-                target *= 3.0 * case.chain.reach() / target.length().max(1e-3);
-            }
-            jobs.push((case.chain.clone(), target));
-        }
+        let jobs = batch_jobs(&case.chain, &strategy, &mut runner, 10, 2);
         let (batched, reports, alone, expected) = batch_and_single(&jobs, &settings);
         for k in 0..jobs.len() {
             assert_eq!(reports[k], expected[k], "rig {rig}, job {k}: report");
