@@ -11,15 +11,18 @@
 //! `BENCH_TARGETS=N` uses fewer targets; `BENCH_SKIP_K=1` leaves `k` out; `BENCH_CHAIN=text`
 //! keeps only the chains whose name contains `text` (`7-DOF`, `10 joints`, `30 joints`), and
 //! `BENCH_SOLVER=name` only the table's row of that solver (`ours DLS`, for a profile of it).
+//! With the 7-DOF arm, a line after the table times the 3×3 eigen-decomposition (SDLS's, and the
+//! pseudo-inverse's near singular poses) on that arm's matrices, closed form against Jacobi.
 
 use std::hint::black_box;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
+use bevy_jacobian_ik::solver::linalg::Sym3;
 use bevy_jacobian_ik::solver::{Chain, Dof, Joint, Method, SolveSettings, Solver, fast_sin_cos4};
 use criterion::Criterion;
-use glam::{Affine3A, Mat3A, Vec3, Vec3A, Vec4};
+use glam::{Affine3A, DVec3, Mat3A, Vec3, Vec3A, Vec4};
 use k::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use k::{InverseKinematicsSolver, JointType, NodeBuilder, SerialChain};
 use rand::rngs::StdRng;
@@ -628,10 +631,83 @@ fn criterion_benches(c: &mut Criterion, benches: &[Bench]) {
     }
 }
 
+/// The matrices `A = J·Jᵀ` of the 7-DOF arm at `n` random poses, each with the eigenvectors of
+/// `A` at a pose 0.1 rad away on every angle (what one iteration before would give Jacobi as its
+/// start).
+fn arm_matrices(n: usize) -> Vec<(Sym3, [DVec3; 3])> {
+    let mut rng = StdRng::seed_from_u64(SEED ^ 0xe16e);
+    let matrix = |chain: &Chain| {
+        let mut a = Sym3::ZERO;
+        for c in chain.jacobian() {
+            a.add_outer(c.to_array(), 1.0);
+        }
+        a
+    };
+    (0..n)
+        .map(|_| {
+            let mut chain = arm7();
+            let angles: Vec<Vec3> = chain
+                .angles()
+                .map(|_| Vec3::from_array([(); 3].map(|()| rng.random_range(-1.5..1.5))))
+                .collect();
+            chain.set_angles(&angles);
+            let a = matrix(&chain);
+            chain.set_angles(&angles.iter().map(|a| *a + 0.1).collect::<Vec<_>>());
+            (a, matrix(&chain).eigen().1)
+        })
+        .collect()
+}
+
+/// ns per 3×3 eigen-decomposition on the arm's matrices: Jacobi from the nearby pose's
+/// eigenvectors (what the solver did before 2026-12-24) and the closed form it uses now, the
+/// least of five passes each, taken in turn.
+fn print_eigen_timings() {
+    let matrices = arm_matrices(1000);
+    let pass = |closed: bool| {
+        let start = Instant::now();
+        for _ in 0..20 {
+            for &(a, guess) in &matrices {
+                let a = black_box(a);
+                black_box(if closed { a.eigen_closed_form() } else { a.eigen_near(guess) });
+            }
+        }
+        start.elapsed().as_secs_f64() * 1e9 / (20 * matrices.len()) as f64
+    };
+    let (mut jacobi, mut closed) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..5 {
+        jacobi = jacobi.min(pass(false));
+        closed = closed.min(pass(true));
+    }
+    println!(
+        "\n3×3 eigen-decomposition of the 7-DOF arm's A (1,000 poses): Jacobi from the eigenvectors \
+         0.1 rad away {jacobi:.0} ns, closed form {closed:.0} ns ({:.1}× faster)",
+        jacobi / closed
+    );
+}
+
 fn main() {
     let benches = benches();
     print_table(&benches);
+    if benches.iter().any(|b| b.name.contains("7-DOF")) {
+        print_eigen_timings();
+    }
     let mut c = Criterion::default().configure_from_args();
     criterion_benches(&mut c, &benches);
+    let mut group = c.benchmark_group("eigen (7-DOF arm's A)");
+    let matrices = arm_matrices(1000);
+    let mut i = 0;
+    group.bench_function("Jacobi from a nearby pose's eigenvectors", |b| {
+        b.iter(|| {
+            i = (i + 1) % matrices.len();
+            black_box(black_box(matrices[i].0).eigen_near(matrices[i].1))
+        });
+    });
+    group.bench_function("closed form", |b| {
+        b.iter(|| {
+            i = (i + 1) % matrices.len();
+            black_box(black_box(matrices[i].0).eigen_closed_form())
+        });
+    });
+    group.finish();
     c.final_summary();
 }

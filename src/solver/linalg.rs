@@ -183,17 +183,137 @@ impl Sym3 {
     /// Symmetric eigen-decomposition by cyclic Jacobi rotations.
     ///
     /// Returns eigenvalues in decreasing order and the matching orthonormal eigenvectors.
-    /// Jacobi is slower than a closed form but exact to rounding even for repeated or tiny
-    /// eigenvalues, which is where a pseudo-inverse lives.
+    /// Jacobi is slower than [`eigen_closed_form`](Self::eigen_closed_form) (which the solver
+    /// uses, and which is tested against this) but exact to rounding relative to each
+    /// eigenvalue, even a tiny one.
     #[must_use]
     pub fn eigen(self) -> ([f64; 3], [DVec3; 3]) {
         self.eigen_near([DVec3::X, DVec3::Y, DVec3::Z])
     }
 
+    /// Symmetric eigen-decomposition in closed form, with no loop: the eigenvalue farthest
+    /// from the other two by the trigonometric formula for the characteristic cubic (Eberly's
+    /// robust non-iterative solver), its eigenvector as the longest cross product of two rows of
+    /// `A − λ·I`, and the other two from one Jacobi rotation of `A` in the plane orthogonal to
+    /// it.
+    ///
+    /// Same contract as [`eigen`](Self::eigen): eigenvalues in decreasing order, orthonormal
+    /// eigenvectors (a right-handed set). The eigenvalues are exact to about 10⁻¹⁵ of the
+    /// largest in magnitude, repeated ones too (the trigonometric formula alone splits a
+    /// repeated pair by about 10⁻⁸: only the far eigenvalue, which it gives to rounding, is
+    /// taken from it); Jacobi's are exact relative to each eigenvalue, so a tiny eigenvalue has
+    /// fewer correct digits here, below any pseudo-inverse threshold. About a third of the time
+    /// of [`eigen_near`](Self::eigen_near) from a good guess. A matrix that is not finite
+    /// gives NaN.
+    #[must_use]
+    pub fn eigen_closed_form(self) -> ([f64; 3], [DVec3; 3]) {
+        let largest = self.xx.abs().max(self.xy.abs()).max(self.xz.abs()).max(self.yy.abs());
+        let largest = largest.max(self.yz.abs()).max(self.zz.abs());
+        // (`max` passes over a NaN: x·0 is 0 only for a finite x.)
+        let finite =
+            self.xx * 0.0 + self.xy * 0.0 + self.xz * 0.0 + self.yy * 0.0 + self.yz * 0.0 + self.zz * 0.0
+                == 0.0;
+        if !(largest > 0.0 && finite) {
+            let nan = if finite { 0.0 } else { f64::NAN };
+            return ([nan; 3], [DVec3::X, DVec3::Y, DVec3::Z].map(|v| v + nan));
+        }
+        // Scaled by a power of two so that the largest entry is about 1 (exact, no division):
+        // nothing below overflows or underflows.
+        let exponent = ((largest.max(f64::MIN_POSITIVE).to_bits() >> 52) as i64 - 1023).clamp(-1022, 1022);
+        let pow2 = |k: i64| f64::from_bits(((k + 1023) as u64) << 52);
+        let (scale, unscale) = (pow2(-exponent), pow2(exponent));
+        let m = Self {
+            xx: self.xx * scale,
+            xy: self.xy * scale,
+            xz: self.xz * scale,
+            yy: self.yy * scale,
+            yz: self.yz * scale,
+            zz: self.zz * scale,
+        };
+        let off = m.xy * m.xy + m.xz * m.xz + m.yz * m.yz;
+        let (far, u_far) = if off == 0.0 {
+            // Diagonal: the first axis will do, the plane below holds the other two.
+            (m.xx, DVec3::X)
+        } else {
+            // B = (A − q·I)/p has the eigenvalues 2·cos(φ + 2πk/3), with cos(3φ) = det(B)/2.
+            let q = m.trace() / 3.0;
+            let (b00, b11, b22) = (m.xx - q, m.yy - q, m.zz - q);
+            let p = ((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off) / 6.0).sqrt();
+            let c00 = b11 * b22 - m.yz * m.yz;
+            let c01 = m.xy * b22 - m.yz * m.xz;
+            let c02 = m.xy * m.yz - b11 * m.xz;
+            let half_det = ((b00 * c00 - m.xy * c01 + m.xz * c02) / (2.0 * p * p * p)).clamp(-1.0, 1.0);
+            let (sin, cos) = (half_det.acos() / 3.0).sin_cos();
+            // With det(B) ≥ 0 the highest eigenvalue is the far one, else the lowest, at
+            // 2·cos(φ + 2π/3) = −cos φ − √3·sin φ: at least √3·p from the other two either way.
+            let beta = if half_det >= 0.0 { 2.0 * cos } else { -cos - SQRT_3 * sin };
+            let far = q + p * beta;
+            match m.far_eigenvector(far) {
+                Some(u) => (far, u),
+                // Only for a matrix within about 10⁻¹⁰⁰ of a multiple of I, whose rows of
+                // A − λ·I are all too small: Jacobi is exact there.
+                None => return self.eigen(),
+            }
+        };
+        // The other two eigenvectors lie in the plane orthogonal to u_far, spanned by u and
+        // v = u_far × u (orthogonal, of the same length n, n² between 1/2 and 1: left
+        // unnormalized, the 2×2 matrix of A in that plane is n²·M).
+        let (u, n2) = if u_far.x.abs() > u_far.y.abs() {
+            (DVec3::new(-u_far.z, 0.0, u_far.x), u_far.x * u_far.x + u_far.z * u_far.z)
+        } else {
+            (DVec3::new(0.0, u_far.z, -u_far.y), u_far.y * u_far.y + u_far.z * u_far.z)
+        };
+        let v = u_far.cross(u);
+        let (au, av) = (m.mul_vec(u), m.mul_vec(v));
+        let (m00, m01, m11) = (u.dot(au), u.dot(av), v.dot(av));
+        // M's eigenvalues are mean ± r; the higher one's eigenvector (x, y) in the basis (u, v)
+        // from the row of M − (mean + r)·I that has no cancellation.
+        let (half, mean) = ((m00 - m11) * 0.5, (m00 + m11) * 0.5);
+        let r = (half * half + m01 * m01).sqrt();
+        let (x, y) = if half >= 0.0 { (half + r, m01) } else { (m01, r - half) };
+        // (Both zero only where M is a multiple of I: any direction is then an eigenvector.)
+        let (x, y) = if x == 0.0 && y == 0.0 { (1.0, 0.0) } else { (x, y) };
+        let u_high = (u * x + v * y) / ((x * x + y * y) * n2).sqrt();
+        let inv_n2 = 1.0 / n2;
+        let mut pairs = [
+            (far * unscale, u_far),
+            ((mean + r) * inv_n2 * unscale, u_high),
+            ((mean - r) * inv_n2 * unscale, u_far.cross(u_high)),
+        ];
+        // Sorted by three compare-and-swaps, then made right-handed.
+        let swap_if = |pairs: &mut [(f64, DVec3); 3], i: usize, j: usize| {
+            if pairs[j].0 > pairs[i].0 {
+                pairs.swap(i, j);
+            }
+        };
+        swap_if(&mut pairs, 0, 1);
+        swap_if(&mut pairs, 1, 2);
+        swap_if(&mut pairs, 0, 1);
+        pairs[2].1 = pairs[0].1.cross(pairs[1].1);
+        (pairs.map(|p| p.0), pairs.map(|p| p.1))
+    }
+
+    /// The unit eigenvector of an eigenvalue `lambda` of multiplicity one: the longest cross
+    /// product of two rows of `A − λ·I` (`None` if it is too short to normalize accurately).
+    fn far_eigenvector(self, lambda: f64) -> Option<DVec3> {
+        let r0 = DVec3::new(self.xx - lambda, self.xy, self.xz);
+        let r1 = DVec3::new(self.xy, self.yy - lambda, self.yz);
+        let r2 = DVec3::new(self.xz, self.yz, self.zz - lambda);
+        let (c01, c02, c12) = (r0.cross(r1), r0.cross(r2), r1.cross(r2));
+        let (d01, d02, d12) = (c01.length_squared(), c02.length_squared(), c12.length_squared());
+        let (c, d) = if d01 >= d02 && d01 >= d12 {
+            (c01, d01)
+        } else if d02 >= d12 {
+            (c02, d02)
+        } else {
+            (c12, d12)
+        };
+        (d > 1e-200).then(|| c / d.sqrt())
+    }
+
     /// [`eigen`](Self::eigen) started from a guess of the eigenvectors (orthonormal columns),
     /// typically the previous iteration's: the matrix is rotated into that basis first, where it
-    /// is nearly diagonal, so one or two Jacobi sweeps usually finish the job (two on average
-    /// over the solves of the 7-DOF arm benchmark).
+    /// is nearly diagonal, so one or two Jacobi sweeps usually finish the job.
     #[must_use]
     pub fn eigen_near(self, guess: [DVec3; 3]) -> ([f64; 3], [DVec3; 3]) {
         let m = self.to_mat();
@@ -253,6 +373,9 @@ impl Sym3 {
         (values, vectors)
     }
 }
+
+/// √3.
+const SQRT_3: f64 = 1.732_050_807_568_877_2;
 
 /// The adjugate of a symmetric 3×3 matrix `[[a b c] [b d e] [c e f]]` plus `damping·I`: its
 /// cofactors (00, 01, 02, 11, 12, 22), determinant and trace.
@@ -554,6 +677,75 @@ mod tests {
         assert!((vals[0] - 25.0).abs() < 1e-9, "rank-one eigenvalue is |c|^2");
         assert!(vals[1].abs() < 1e-9 && vals[2].abs() < 1e-9, "other eigenvalues vanish");
         assert!((vecs[0].dot(DVec3::new(0.0, 0.6, 0.8)).abs() - 1.0).abs() < 1e-9, "direction of c");
+    }
+
+    /// The closed form against Jacobi on random matrices and on the hard cases: repeated and
+    /// nearly repeated eigenvalues, rank one and two, graded, diagonal, negative, zero, and
+    /// scales from 1e-300 to 1e300, and nearly multiples of I.
+    #[test]
+    fn the_closed_form_eigen_decomposition_agrees_with_jacobi() {
+        let rotation = DMat3::from_quat(glam::DQuat::from_euler(glam::EulerRot::XYZ, 0.3, -1.1, 0.7));
+        let rotated = |d: [f64; 3]| {
+            let m = rotation * DMat3::from_diagonal(DVec3::from_array(d)) * rotation.transpose();
+            Sym3 {
+                xx: m.x_axis.x,
+                xy: m.y_axis.x,
+                xz: m.z_axis.x,
+                yy: m.y_axis.y,
+                yz: m.z_axis.y,
+                zz: m.z_axis.z,
+            }
+        };
+        let mut cases: Vec<Sym3> = (0..2000).map(random_sym).collect();
+        for d in [
+            [1.0, 1.0, 2.0],
+            [1.0, 2.0, 2.0],
+            [1.0, 1.0 + 1e-9, 2.0],
+            [1.0, 2.0 - 1e-12, 2.0],
+            [3.0, 3.0, 3.0],
+            [3.0, 3.0 + 1e-13, 3.0 - 1e-13],
+            [5.0, 0.0, 0.0],
+            [5.0, 2.0, 0.0],
+            [1.0, 1e-6, 1e-12],
+            [-1.0, 2.0, 0.5],
+            [-4.0, -4.0, -1.0],
+        ] {
+            for scale in [1e-300, 1e-20, 1.0, 1e20, 1e300] {
+                cases.push(rotated(d.map(|x| x * scale)));
+            }
+        }
+        cases.push(Sym3 { xx: 2.0, yy: -1.0, zz: 7.0, ..Sym3::ZERO });
+        cases.push(Sym3 { xx: 2.0, xy: 1e-200, yy: 2.0, zz: 7.0, ..Sym3::ZERO });
+        // Within 1e-60 and 1e-110 of a multiple of I (where the closed form hands over to
+        // Jacobi), and within 1e-30 (where it does not).
+        for off in [1e-30, 1e-60, 1e-110] {
+            cases.push(Sym3 { xx: 1.0, xy: off, xz: 0.3 * off, yy: 1.0, yz: -0.7 * off, zz: 1.0 });
+        }
+        cases.push(Sym3::ZERO);
+        for (n, m) in cases.into_iter().enumerate() {
+            let (vals, vecs) = m.eigen_closed_form();
+            let (expected, _) = m.eigen();
+            let size = expected[0].abs().max(expected[2].abs());
+            assert!(vals[0] >= vals[1] && vals[1] >= vals[2], "case {n}: not sorted: {vals:?}");
+            let mut r = DMat3::ZERO;
+            for i in 0..3 {
+                let u = vecs[i];
+                assert!((u.length() - 1.0).abs() < 1e-12, "case {n}: eigenvector {i} not unit: {u}");
+                assert!(u.dot(vecs[(i + 1) % 3]).abs() < 1e-12, "case {n}: eigenvectors not orthogonal");
+                assert!(
+                    (vals[i] - expected[i]).abs() <= 1e-14 * size,
+                    "case {n}: {vals:?} against {expected:?}"
+                );
+                r += DMat3::from_cols(u * u.x, u * u.y, u * u.z) * vals[i];
+            }
+            assert!(vecs[0].cross(vecs[1]).dot(vecs[2]) > 0.0, "case {n}: not right-handed");
+            let diff = (r - m.to_mat()).abs().to_cols_array().into_iter().fold(0.0, f64::max);
+            assert!(diff <= 1e-14 * size, "case {n}: reconstruction error {diff} of {size}");
+        }
+        let (vals, vecs) = Sym3 { xx: f64::NAN, ..Sym3::ZERO }.eigen_closed_form();
+        assert!(vals.iter().all(|v| v.is_nan()) && vecs.iter().all(|v| v.is_nan()), "NaN in, NaN out");
+        let (vals, _) = Sym3 { xy: f64::INFINITY, ..Sym3::ZERO }.eigen_closed_form();
+        assert!(vals.iter().all(|v| v.is_nan()), "an infinite entry is not an eigenvalue");
     }
 
     #[test]

@@ -56,7 +56,8 @@
 //! (3×3, symmetric). Every method computes a 3-vector `y` and sets `Δθ = W·Jᵀ·y`:
 //! - damped least squares: `y = (A + λ²I)⁻¹·e` (Cholesky);
 //! - pseudo-inverse: `y = A⁺·e` from the eigen-decomposition `A = U·Σ²·Uᵀ` (the SVD of
-//!   `J·W^½`), dropping `σᵢ < threshold·σ_max`; where a bound on `A` shows that none would be
+//!   `J·W^½`, in closed form: [`linalg::Sym3::eigen_closed_form`]), dropping
+//!   `σᵢ < threshold·σ_max`; where a bound on `A` shows that none would be
 //!   dropped (`det A / (tr A)³ > threshold²`, the usual case away from singular poses), by
 //!   the adjugate instead, which is the same `A⁻¹·e` without the decomposition;
 //! - selectively damped: per singular direction, clamped by how far it would turn the joints;

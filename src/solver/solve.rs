@@ -498,8 +498,6 @@ pub struct Solver {
     chunks: Vec<DofChunk>,
     /// The unknowns of the best pose so far.
     best: Vec<f32>,
-    /// The latest eigen-decomposition of `A`, the start of the next one.
-    last_eigen: ([f64; 3], [DVec3; 3]),
     /// The pose to keep while the current one is tried: the last accepted pose of the damped
     /// least-squares trust region, or the best pose so far for the other methods.
     saved: Vec<f32>,
@@ -964,8 +962,6 @@ impl Poses for Solver {
     }
 }
 
-/// The eigen-decomposition a solve starts from: the eigenvectors of the identity.
-const IDENTITY_EIGEN: ([f64; 3], [DVec3; 3]) = ([0.0; 3], [DVec3::X, DVec3::Y, DVec3::Z]);
 /// An error that does not fall below this fraction of the best so far is no progress.
 const STALL_FACTOR: f32 = 0.999;
 /// With a rest-pose pull, a reached solve goes on while the pull still turns some angle by more
@@ -1165,14 +1161,13 @@ impl Solver {
     }
 
     /// The state a solve starts from, besides the start pose: no saved or best pose, no clamped
-    /// angle, the eigenvectors of the identity.
+    /// angle.
     fn clear_poses(&mut self) {
         for chunk in &mut self.chunks {
             chunk.clamped = Vec4::ZERO;
         }
         self.best.fill(0.0);
         self.saved.fill(0.0);
-        self.last_eigen = IDENTITY_EIGEN;
     }
 
     /// The bitmask of each link's unknowns in the chain prepared last.
@@ -1275,6 +1270,9 @@ impl Solver {
         let null_space = beta > 0.0 && settings.method != Method::Transpose;
         let mut cap = settings.max_angle_step;
         let to_f32 = |v: DVec3| Vec3A::from(v.as_vec3());
+        // A's eigen-decomposition, computed at most once per step, where it is needed.
+        let mut eigen = None;
+        let mut eigen = || *eigen.get_or_insert_with(|| a.eigen_closed_form());
         // Task part: Δθ_task = W·Jᵀ·y.
         let y = match settings.method {
             Method::DampedLeastSquares { .. } => damped_solve(diag, off, lambda, e)?,
@@ -1284,12 +1282,11 @@ impl Solver {
                 // eigen-decomposition, unless the null-space part needs it.
                 let cut = f64::from(threshold) * f64::from(threshold);
                 let direct = if null_space { None } else { a.solve_if_conditioned(cut, e64) };
-                to_f32(direct.unwrap_or_else(|| pseudo_inverse(self.eigen(a), threshold, e64)))
+                to_f32(direct.unwrap_or_else(|| pseudo_inverse(eigen(), threshold, e64)))
             }
             Method::SelectivelyDamped { gamma_max } => {
                 cap = cap.min(gamma_max);
-                let eig = self.eigen(a);
-                to_f32(self.sdls(eig, e64, gamma_max))
+                to_f32(self.sdls(eigen(), e64, gamma_max))
             }
             Method::Transpose => {
                 let ae = a.mul_vec(e64);
@@ -1307,11 +1304,7 @@ impl Solver {
                 Method::PseudoInverse { threshold } => threshold,
                 _ => Method::DEFAULT_THRESHOLD,
             };
-            let eig = match settings.method {
-                Method::PseudoInverse { .. } | Method::SelectivelyDamped { .. } => self.last_eigen,
-                _ => self.eigen(a),
-            };
-            to_f32(pseudo_inverse(eig, threshold, jz64))
+            to_f32(pseudo_inverse(eigen(), threshold, jz64))
         } else {
             Vec3A::ZERO
         };
@@ -1371,18 +1364,6 @@ impl Solver {
             }
         }
         Some(null_largest * scale)
-    }
-
-    /// Eigen-decomposition of `A`, started from the previous iteration's eigenvectors (`A`
-    /// changes little between iterations, so one Jacobi sweep usually suffices).
-    fn eigen(&mut self, a: Sym3) -> ([f64; 3], [DVec3; 3]) {
-        let eig = a.eigen_near(self.last_eigen.1);
-        // A matrix that is not finite (whose step is then refused) must not leave its broken
-        // eigenvectors (NaN, or zero: a zero guess stays zero) as the start of every later
-        // decomposition of the solve.
-        let unit = |v: &DVec3| (v.length_squared() - 1.0).abs() < 1e-6;
-        self.last_eigen = if eig.1.iter().all(unit) { eig } else { IDENTITY_EIGEN };
-        eig
     }
 
     /// Selectively damped least squares (Buss & Kim 2005) in the form `Δθ = W·Jᵀ·y`.
@@ -1539,42 +1520,4 @@ pub(crate) fn random_angle(min: f32, max: f32, t: f32) -> f32 {
 /// Solves with a temporary [`Solver`]. Prefer keeping a `Solver` to reuse its buffers.
 pub fn solve(chain: &mut Chain, target: Vec3, settings: &SolveSettings) -> Result<SolveReport, SolveError> {
     Solver::new().solve(chain, target, settings)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_matrix_that_is_not_finite_does_not_poison_later_decompositions() {
-        let good = Sym3::from_cols_f32(
-            Vec3A::new(4.0, 1.0, 0.0),
-            Vec3A::new(1.0, 3.0, 0.5),
-            Vec3A::new(0.0, 0.5, 2.0),
-        );
-        let expected = good.eigen();
-        // (An infinite off-diagonal entry: from the identity, the Jacobi rotations turn the
-        // vectors to zero. A NaN or infinite diagonal stops the sweep at once.)
-        let bad = Sym3::from_cols_f32(
-            Vec3A::new(1.0, f32::INFINITY, 0.0),
-            Vec3A::new(f32::INFINITY, 1.0, 0.0),
-            Vec3A::Z,
-        );
-        let mut solver = Solver::new();
-        let (_, vectors) = solver.eigen(bad);
-        assert!(
-            vectors.iter().any(|v| !(v.length() > 0.5)),
-            "the test needs a decomposition that fails: {vectors:?}"
-        );
-        let (values, vectors) = solver.eigen(good);
-        for (got, want) in values.iter().zip(expected.0) {
-            assert!(
-                (got - want).abs() < 1e-9,
-                "eigenvalue {got} after a broken matrix, {want} from the identity"
-            );
-        }
-        for (got, want) in vectors.iter().zip(expected.1) {
-            assert!(got.is_finite() && got.dot(want).abs() > 1.0 - 1e-9, "eigenvector {got} vs {want}");
-        }
-    }
 }
