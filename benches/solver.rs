@@ -632,8 +632,9 @@ fn criterion_benches(c: &mut Criterion, benches: &[Bench]) {
 }
 
 /// The matrices `A = J·Jᵀ` of the 7-DOF arm at `n` random poses, each with the eigenvectors of
-/// `A` at a pose 0.1 rad away on every angle (what one iteration before would give Jacobi as its
-/// start).
+/// `A` at a pose 0.1 rad away on every angle: a stand-in for the previous step's, which the
+/// solver started Jacobi from before it took the closed form (its early steps are larger, its
+/// late ones smaller).
 fn arm_matrices(n: usize) -> Vec<(Sym3, [DVec3; 3])> {
     let mut rng = StdRng::seed_from_u64(SEED ^ 0xe16e);
     let matrix = |chain: &Chain| {
@@ -659,8 +660,8 @@ fn arm_matrices(n: usize) -> Vec<(Sym3, [DVec3; 3])> {
 }
 
 /// ns per 3×3 eigen-decomposition on the arm's matrices: Jacobi from the nearby pose's
-/// eigenvectors (what the solver did before 2026-12-24) and the closed form it uses now, the
-/// least of five passes each, taken in turn.
+/// eigenvectors and the closed form the solver uses, the least of five passes each, taken in
+/// turn.
 fn print_eigen_timings() {
     let matrices = arm_matrices(1000);
     let pass = |closed: bool| {

@@ -134,6 +134,45 @@ fn two_hands_with_a_shared_spine_beat_sequential_chains() {
     assert!(joint_ok > sequential_ok, "joint solve must beat sequential chains");
 }
 
+/// Weights trade goals off only where they conflict: two hands whose targets the body can reach
+/// together (a random pose's) are both reached whatever the ratio of their weights, up to f32's
+/// largest, though a ratio beyond about 10² can take more iterations (the heavier goal's steps
+/// are barely damped). The regulariser of the least-squares system used to be a fraction of its
+/// whole trace: one goal 10⁵ times heavier than the other swamped the lighter one's rows, and
+/// from 10⁵ on most of these cases reached neither hand in 100 iterations.
+#[test]
+fn goals_weighted_far_apart_that_do_not_conflict_are_reached() {
+    let (mut skeleton, mut problem, [_, left, right]) = two_hands();
+    let movable = problem.movable.clone();
+    let settings = BodySettings::default();
+    let mut solver = BodySolver::new();
+    let mut rng = Rng(11);
+    let weights = [1.0, 1e2, 1e5, 1e10, 1e20, 1e38];
+    let mut reached = [0; 6];
+    let cases = 40;
+    for _ in 0..cases {
+        random_pose(&mut skeleton, &movable, &mut rng);
+        let targets = [position(&skeleton, left), position(&skeleton, right)];
+        for (weight, reached) in weights.into_iter().zip(&mut reached) {
+            rest_pose(&mut skeleton);
+            problem.goals.clear();
+            problem.goals.push(Goal::position(left, targets[0]).with_weight(weight));
+            problem.goals.push(Goal::position(right, targets[1]));
+            let report = solver.solve(&mut skeleton, &problem, &settings).expect("valid problem");
+            let both = [(left, targets[0]), (right, targets[1])]
+                .iter()
+                .all(|&(hand, target)| position(&skeleton, hand).distance(target) <= report.epsilon * 1.001);
+            assert_eq!(both, report.reached, "the report tells the truth: {report:?}");
+            *reached += usize::from(both);
+        }
+    }
+    println!("two hands reached, of {cases}, with the left hand weighted {weights:?}: {reached:?}");
+    assert_eq!(reached[0], cases, "with equal weights every case is reached");
+    for (weight, reached) in weights.into_iter().zip(reached) {
+        assert!(reached * 10 >= cases * 9, "weight {weight:e}: {reached} of {cases} reached");
+    }
+}
+
 #[test]
 fn each_goal_keeps_its_own_error_history() {
     let (mut skeleton, mut problem, [_, left, right]) = two_hands();

@@ -73,7 +73,10 @@ pub struct Goal {
     pub offset: Vec3,
     /// Where the effector should be (world), or, with [`aim`](Self::aim), the point to look at.
     pub position: Vec3,
-    /// Weight of the position rows (0: no position goal, for an orientation-only goal).
+    /// Weight of the position rows (0: no position goal, for an orientation-only goal). Weights
+    /// trade goals off where they conflict; goals the body can meet together are met whatever
+    /// their ratio, though beyond about 10² the heavier goal's barely damped steps can take
+    /// more iterations. For strict precedence use [`Priority`].
     pub weight: f32,
     /// The world rotation the bone should have, if any.
     pub orientation: Option<Quat>,
@@ -1900,9 +1903,10 @@ impl BodySolver {
                 self.gram[j * r + i] = g;
             }
         }
-        let floor = regulariser(&self.gram, r);
+        let diagonal = |i: usize| self.k[(a + i) * rows + a + i];
+        let floor = regulariser(&self.gram, r, diagonal);
         for i in 0..r {
-            self.gram[i * r + i] += lambda2 + floor;
+            self.gram[i * r + i] += lambda2 + floor * diagonal(i) + 1e-30;
         }
         if !cholesky_in_place(&mut self.gram, r) {
             return None;
@@ -2166,10 +2170,17 @@ fn goal_cost(level: u8, relative: f64) -> f64 {
 }
 
 /// A tiny diagonal term that keeps a rank-deficient system (a goal no movable joint can
-/// affect) defined without changing a well-posed one.
-fn regulariser(gram: &[f64], n: usize) -> f64 {
-    let trace: f64 = (0..n).map(|i| gram[i * n + i]).sum();
-    1e-9 * trace / n.max(1) as f64 + 1e-30
+/// affect) defined without changing a well-posed one: this times each row's own scale (its
+/// diagonal entry in `K`, given by `scale`), a 10⁻⁹ of the mean of the diagonal relative to
+/// those scales. Relative to each row, so that a goal weighted 10⁵ times another does not drown
+/// the other's rows in it (as a fraction of the whole trace did).
+fn regulariser(gram: &[f64], n: usize, scale: impl Fn(usize) -> f64) -> f64 {
+    let (mut sum, mut count) = (0.0, 0usize);
+    for i in (0..n).filter(|&i| scale(i) > 0.0) {
+        sum += gram[i * n + i] / scale(i);
+        count += 1;
+    }
+    1e-9 * sum / count.max(1) as f64
 }
 
 fn validate(settings: &BodySettings) -> Result<(), BodyError> {

@@ -184,8 +184,8 @@ impl Sym3 {
     ///
     /// Returns eigenvalues in decreasing order and the matching orthonormal eigenvectors.
     /// Jacobi is slower than [`eigen_closed_form`](Self::eigen_closed_form) (which the solver
-    /// uses, and which is tested against this) but exact to rounding relative to each
-    /// eigenvalue, even a tiny one.
+    /// uses, and which is tested against this); both are accurate to about 10⁻¹⁵ of the
+    /// largest eigenvalue.
     #[must_use]
     pub fn eigen(self) -> ([f64; 3], [DVec3; 3]) {
         self.eigen_near([DVec3::X, DVec3::Y, DVec3::Z])
@@ -198,13 +198,12 @@ impl Sym3 {
     /// it.
     ///
     /// Same contract as [`eigen`](Self::eigen): eigenvalues in decreasing order, orthonormal
-    /// eigenvectors (a right-handed set). The eigenvalues are exact to about 10⁻¹⁵ of the
+    /// eigenvectors (a right-handed set). The eigenvalues are accurate to about 10⁻¹⁵ of the
     /// largest in magnitude, repeated ones too (the trigonometric formula alone splits a
     /// repeated pair by about 10⁻⁸: only the far eigenvalue, which it gives to rounding, is
-    /// taken from it); Jacobi's are exact relative to each eigenvalue, so a tiny eigenvalue has
-    /// fewer correct digits here, below any pseudo-inverse threshold. About a third of the time
-    /// of [`eigen_near`](Self::eigen_near) from a good guess. A matrix that is not finite
-    /// gives NaN.
+    /// taken from it), so, as with Jacobi, an eigenvalue below about 10⁻¹⁵ of the largest is
+    /// rounding. About a third of the time of [`eigen_near`](Self::eigen_near) from a nearby
+    /// guess (`cargo bench --bench solver` prints both). A matrix that is not finite gives NaN.
     #[must_use]
     pub fn eigen_closed_form(self) -> ([f64; 3], [DVec3; 3]) {
         let largest = self.xx.abs().max(self.xy.abs()).max(self.xz.abs()).max(self.yy.abs());
@@ -250,8 +249,9 @@ impl Sym3 {
             let far = q + p * beta;
             match m.far_eigenvector(far) {
                 Some(u) => (far, u),
-                // Only for a matrix within about 10⁻¹⁰⁰ of a multiple of I, whose rows of
-                // A − λ·I are all too small: Jacobi is exact there.
+                // Only for a matrix within about 10⁻⁵⁰ (relative) of a multiple of I, whose rows of
+                // A − λ·I are all too small (or whose p³ underflows, making `far` NaN and the
+                // cross products NaN too): Jacobi is accurate there.
                 None => return self.eigen(),
             }
         };
@@ -269,10 +269,13 @@ impl Sym3 {
         // M's eigenvalues are mean ± r; the higher one's eigenvector (x, y) in the basis (u, v)
         // from the row of M − (mean + r)·I that has no cancellation.
         let (half, mean) = ((m00 - m11) * 0.5, (m00 + m11) * 0.5);
-        let r = (half * half + m01 * m01).sqrt();
+        let square = half * half + m01 * m01;
+        // Where M is within about 10⁻¹⁴⁵ of a multiple of I (its squares underflow, or it is
+        // one), any direction of the plane is an eigenvector to far better than rounding.
+        // Otherwise x² + y² ≥ r² = `square`: the normalization below cannot underflow.
+        let r = square.sqrt();
         let (x, y) = if half >= 0.0 { (half + r, m01) } else { (m01, r - half) };
-        // (Both zero only where M is a multiple of I: any direction is then an eigenvector.)
-        let (x, y) = if x == 0.0 && y == 0.0 { (1.0, 0.0) } else { (x, y) };
+        let (r, x, y) = if square > 1e-290 { (r, x, y) } else { (0.0, 1.0, 0.0) };
         let u_high = (u * x + v * y) / ((x * x + y * y) * n2).sqrt();
         let inv_n2 = 1.0 / n2;
         let mut pairs = [
@@ -720,6 +723,12 @@ mod tests {
         // Jacobi), and within 1e-30 (where it does not).
         for off in [1e-30, 1e-60, 1e-110] {
             cases.push(Sym3 { xx: 1.0, xy: off, xz: 0.3 * off, yy: 1.0, yz: -0.7 * off, zz: 1.0 });
+        }
+        // A pair within 1e-156 to 1e-170 of a multiple of I in its plane (squares that underflow;
+        // a reviewer's cases).
+        cases.push(Sym3 { xx: 1.0, yy: 1.0, zz: 1.0, yz: 1e-170, ..Sym3::ZERO });
+        for off in [1e-156, 1e-158, 1e-160] {
+            cases.push(Sym3 { xx: 1.0, xy: off, yy: 1.0, zz: 0.5, ..Sym3::ZERO });
         }
         cases.push(Sym3::ZERO);
         for (n, m) in cases.into_iter().enumerate() {
