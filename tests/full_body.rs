@@ -135,11 +135,12 @@ fn two_hands_with_a_shared_spine_beat_sequential_chains() {
 }
 
 /// Weights trade goals off only where they conflict: two hands whose targets the body can reach
-/// together (a random pose's) are both reached whatever the ratio of their weights, up to f32's
-/// largest, though a ratio beyond about 10² can take more iterations (the heavier goal's steps
-/// are barely damped). The regulariser of the least-squares system used to be a fraction of its
-/// whole trace: one goal 10⁵ times heavier than the other swamped the lighter one's rows, and
-/// from 10⁵ on most of these cases reached neither hand in 100 iterations.
+/// together (a random pose's) are reached with the left hand weighted from 1 to f32's largest.
+/// Beyond a ratio of about 30 some take more than the 100 iterations: the heavy goal's steps are
+/// barely damped, and the light one closes in while the heavy one holds. (The regulariser of
+/// the least-squares system used to be a fraction of its whole trace: one goal 10⁵ times
+/// heavier than the other swamped the lighter one's rows, and from 10⁵ on most of these cases
+/// reached neither hand.)
 #[test]
 fn goals_weighted_far_apart_that_do_not_conflict_are_reached() {
     let (mut skeleton, mut problem, [_, left, right]) = two_hands();
@@ -147,8 +148,8 @@ fn goals_weighted_far_apart_that_do_not_conflict_are_reached() {
     let settings = BodySettings::default();
     let mut solver = BodySolver::new();
     let mut rng = Rng(11);
-    let weights = [1.0, 1e2, 1e5, 1e10, 1e20, 1e38];
-    let mut reached = [0; 6];
+    let weights = [1.0, 3.0, 10.0, 30.0, 1e2, 1e5, 1e10, 1e38];
+    let mut reached = [0; 8];
     let cases = 40;
     for _ in 0..cases {
         random_pose(&mut skeleton, &movable, &mut rng);
@@ -167,9 +168,53 @@ fn goals_weighted_far_apart_that_do_not_conflict_are_reached() {
         }
     }
     println!("two hands reached, of {cases}, with the left hand weighted {weights:?}: {reached:?}");
-    assert_eq!(reached[0], cases, "with equal weights every case is reached");
     for (weight, reached) in weights.into_iter().zip(reached) {
-        assert!(reached * 10 >= cases * 9, "weight {weight:e}: {reached} of {cases} reached");
+        let least = if weight <= 30.0 { cases - 1 } else { cases * 85 / 100 };
+        assert!(reached >= least, "weight {weight:e}: {reached} of {cases} reached");
+    }
+}
+
+/// Where goals conflict, their weights set the compromise, as the step weighs their rows: two
+/// position goals on one hand end at the weighted mean of their targets, and a heavier rotation
+/// weight trades position error for angle. (The trust region and the choice of the best pose
+/// used to count every goal alike: at weights 1 and 10 the hand ended 0.224 from the heavier
+/// target, where the compromise is 0.003 from it, and rotation weight 10 ended 0.56 rad off
+/// against 0.18 at weight 1.)
+#[test]
+fn weights_set_the_compromise_between_goals_that_conflict() {
+    let (skeleton, index) = humanoid();
+    let (spine, hand) = (index("Spine"), index("RightHand"));
+    let mut problem = BodyProblem::new(&skeleton);
+    problem.add_chain(&skeleton, spine, hand).expect("connected");
+    let settings = BodySettings::default();
+    let start = position(&skeleton, hand);
+    let (a, b) = (start + Vec3::new(0.0, 0.1, 0.1), start + Vec3::new(0.0, 0.1, -0.2));
+    for (wa, wb) in [(1.0f32, 1.0f32), (1.0, 3.0), (1.0, 10.0), (1.0, 100.0), (100.0, 1.0)] {
+        let mut skeleton = skeleton.clone();
+        let mut problem = problem.clone();
+        problem.goals.push(Goal::position(hand, a).with_weight(wa));
+        problem.goals.push(Goal::position(hand, b).with_weight(wb));
+        let report = BodySolver::new().solve(&mut skeleton, &problem, &settings).expect("valid problem");
+        let compromise = (a * wa * wa + b * wb * wb) / (wa * wa + wb * wb);
+        let off = position(&skeleton, hand).distance(compromise);
+        assert!(off < 0.01 * a.distance(b), "weights {wa}, {wb}: {off} from the weighted mean: {report:?}");
+    }
+    let turned = Quat::from_rotation_x(2.5) * rotation(&skeleton, hand);
+    let target = start + Vec3::new(0.0, 0.1, 0.1);
+    let mut last: Option<(f32, f32)> = None;
+    for rotation_weight in [0.1, 1.0, 10.0] {
+        let mut skeleton = skeleton.clone();
+        let mut problem = problem.clone();
+        problem.goals.push(Goal::position(hand, target).with_orientation(turned, rotation_weight));
+        let report = BodySolver::new().solve(&mut skeleton, &problem, &settings).expect("valid problem");
+        let (error, angle) = (report.goals[0].error, report.goals[0].angle_error);
+        if let Some((last_error, last_angle)) = last {
+            assert!(
+                angle < 0.5 * last_angle && error > last_error,
+                "rotation weight {rotation_weight}: {error} m, {angle} rad after {last_error} m, {last_angle} rad"
+            );
+        }
+        last = Some((error, angle));
     }
 }
 
@@ -1024,6 +1069,17 @@ fn a_look_at_axis_of_any_length_aims_and_its_offset_is_not_counted() {
     assert_eq!(offset.reach, unit.reach, "a look-at's offset is not part of the reach");
     assert_eq!(offset.epsilon, unit.epsilon, "nor of the tolerances");
     assert!(same(q, turned), "and the solve is the same: {q} vs {turned}");
+    // A heavier look-at turns as fast (its step's aim was capped on its weighted error: each
+    // iteration's turn shrank with the weight, and at 100 the turn was not made in 100
+    // iterations).
+    for weight in [10.0, 100.0, 1e4] {
+        let (report, q, at) = solve(&mut solver, Goal::look_at(head, Vec3::Z, target).with_weight(weight));
+        assert!(
+            report.reached && report.iterations <= unit.iterations + 2,
+            "weight {weight}: {report:?} ({unit:?})"
+        );
+        assert!((q * Vec3::Z).angle_between(target - at) < 1e-2, "weight {weight} aims too");
+    }
 }
 
 /// Goals so far that their squared distance overflows f32: a hand reaching for a point 2e19

@@ -81,7 +81,7 @@ pub struct Goal {
     /// The world rotation the bone should have, if any.
     pub orientation: Option<Quat>,
     /// Weight of the orientation rows: one radian of orientation error counts like
-    /// `rotation_weight × reach` of position error.
+    /// `rotation_weight × reach` of position error at position weight 1.
     pub rotation_weight: f32,
     /// Look-at: this axis of the bone (its own frame) should point at
     /// [`position`](Self::position). Replaces the position goal; `offset` is not used.
@@ -106,7 +106,9 @@ impl Goal {
         }
     }
 
-    /// `joint`'s world rotation should be `orientation` (no position goal).
+    /// `joint`'s world rotation should be `orientation` (no position goal: its `weight` is 0;
+    /// weigh it with [`rotation_weight`](Self::rotation_weight), not
+    /// [`with_weight`](Self::with_weight), which would add a position goal at the origin).
     #[must_use]
     pub const fn orientation(joint: usize, orientation: Quat) -> Self {
         let mut goal = Self::position(joint, Vec3::ZERO);
@@ -153,7 +155,10 @@ impl Goal {
         self
     }
 
-    /// Sets the position weight.
+    /// Sets the position weight (of the look-at, on a look-at goal). On a goal made by
+    /// [`orientation`](Self::orientation) a positive weight adds a position goal at
+    /// [`position`](Self::position), the world origin unless set: use
+    /// [`with_orientation`](Self::with_orientation) to weigh the rotation.
     #[must_use]
     pub const fn with_weight(mut self, weight: f32) -> Self {
         self.weight = weight;
@@ -334,7 +339,9 @@ impl BodyProblem {
 /// goal chain), so the defaults work at any scale.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BodySettings {
-    /// Damping `λ` as a fraction of the reach.
+    /// Damping `λ` as a fraction of the reach, for goals of weight 1: it is scaled by the
+    /// lightest goal weight (position, look-at and rotation weights), so that only the ratios
+    /// of the weights matter (a lone goal of weight 100 solves as one of weight 1 does).
     pub lambda: f32,
     /// Fraction of each step applied.
     pub step: f32,
@@ -864,13 +871,24 @@ impl BodySolver {
         self.prepare(skeleton, problem, settings)?;
         let reach = self.reach(skeleton, problem);
         let tolerances = Tolerances::new(settings, reach);
-        let lambda = f64::from(settings.lambda * reach);
+        // Scaled by the lightest weight: every weight times c is the same problem.
+        let lightest = problem
+            .goals
+            .iter()
+            .flat_map(|g| {
+                [(g.weight > 0.0).then_some(g.weight), g.has_orientation().then_some(g.rotation_weight)]
+            })
+            .flatten()
+            .fold(f32::INFINITY, f32::min);
+        let lightest = if lightest.is_finite() { f64::from(lightest) } else { 1.0 };
+        let lambda = f64::from(settings.lambda) * f64::from(reach) * lightest;
         // Levenberg-Marquardt trust region as in the single-chain solver: a step that makes the
         // weighted error grow is undone and the damping raised.
-        let max_boost = if lambda > 0.0 { f64::from(reach) * 2.0 / lambda } else { 1.0 };
+        let max_boost = if lambda > 0.0 { f64::from(reach) * lightest * 2.0 / lambda } else { 1.0 };
         let mut boost = 1.0f64;
         let initial_placement = skeleton.placement;
         let mut accepted_merit = f64::INFINITY;
+        let mut accepted_plain = f64::INFINITY;
         let mut accepted_placement = skeleton.placement;
         let mut errors = Vec::new();
         let mut goal_errors = Vec::new();
@@ -880,6 +898,7 @@ impl BodySolver {
         let mut best_all = false;
         let mut best_placement = skeleton.placement;
         let mut stall_reference = f64::INFINITY;
+        let mut plain_reference = f64::INFINITY;
         let mut stall_since = 0;
         let home = problem.root_home.filter(|_| problem.floating_root && settings.root_return > 0.0);
         let has_null = !problem.poles.is_empty() || settings.rest_weight > 0.0 || home.is_some();
@@ -903,7 +922,11 @@ impl BodySolver {
             if iterations > 0 && lambda > 0.0 {
                 // A step is undone only when it clearly made things worse: the null-space pulls
                 // may cost a fraction of a tolerance, which the next step gives back.
-                let worse = !eval.all && eval.merit > accepted_merit * 1.01 + 0.5;
+                // (By the weighted merit and the plain one both: a step that brings a light goal
+                // much closer while a heavy one slips by a few tolerances, which the next step
+                // puts back, is kept.)
+                let grew = |merit: f64, accepted: f64| merit > accepted * 1.01 + 0.5;
+                let worse = !eval.all && grew(eval.merit, accepted_merit) && grew(eval.plain, accepted_plain);
                 // A step that pulled while a secondary goal was unmet and still makes things
                 // worse with the damping at its largest: what is left of it is mostly the
                 // undamped pulls' second-order drift, so they are cut. (A step from a pose that
@@ -927,10 +950,11 @@ impl BodySolver {
                     boost = (boost * 0.5).max(1.0);
                 }
             }
-            let Evaluation { cost, merit, worst, all, secondary_met } = eval;
+            let Evaluation { cost, merit, plain, worst, all, secondary_met } = eval;
             last = (cost, all);
-            if merit <= accepted_merit || all {
+            if merit <= accepted_merit || plain <= accepted_plain || all {
                 accepted_merit = merit;
+                accepted_plain = plain;
                 accepted_placement = skeleton.placement;
                 let joints = skeleton.joints();
                 for (a, &j) in self.accepted_angles.iter_mut().zip(&self.moved) {
@@ -962,8 +986,15 @@ impl BodySolver {
             if iterations >= settings.max_iterations {
                 break StopReason::MaxIterations;
             }
-            let stalled = if merit < stall_reference * STALL_FACTOR {
+            let (weighted_progress, plain_progress) =
+                (merit < stall_reference * STALL_FACTOR, plain < plain_reference * STALL_FACTOR);
+            if weighted_progress {
                 stall_reference = merit;
+            }
+            if plain_progress {
+                plain_reference = plain;
+            }
+            let stalled = if weighted_progress || plain_progress {
                 stall_since = iterations;
                 false
             } else {
@@ -1006,8 +1037,10 @@ impl BodySolver {
                     self.random_pose(skeleton, restarts);
                     skeleton.placement = initial_placement;
                     accepted_merit = f64::INFINITY;
+                    accepted_plain = f64::INFINITY;
                     boost = 1.0;
                     stall_reference = f64::INFINITY;
+                    plain_reference = f64::INFINITY;
                     stall_since = iterations;
                     null_motion = if has_null { f64::INFINITY } else { 0.0 };
                     all_since = None;
@@ -1444,9 +1477,26 @@ impl BodySolver {
         for r in self.goal_reports.iter_mut() {
             *r = GoalReport { reached: true, error: 0.0, angle_error: 0.0 };
         }
-        let mut cost = 0.0f64;
-        let mut merit = 0.0f64;
+        let mut sums = Sums::default();
         let mut worst = 0.0f64;
+        // The heaviest goal weight of each level (position and look-at `weight`, orientation
+        // `rotation_weight`): the merit and the cost count each goal's rows as the step weighs
+        // them, relative to it (so that the trust region's slack keeps its meaning).
+        let mut heaviest = [0.0f64; 3];
+        for block in &self.blocks {
+            let weight = match block.kind {
+                BlockKind::Position(g) | BlockKind::Aim(g) => problem.goals[g].weight,
+                BlockKind::Orientation(g) => problem.goals[g].rotation_weight,
+                BlockKind::Pole(_) => continue,
+            };
+            let level = &mut heaviest[usize::from(block.level)];
+            *level = level.max(f64::from(weight));
+        }
+        let reach64 = f64::from(reach);
+        let share = |level: u8, weight: f32| {
+            let top = heaviest[usize::from(level)];
+            if top > 0.0 { f64::from(weight) / top } else { 0.0 }
+        };
         for b in 0..self.blocks.len() {
             let block = self.blocks[b];
             let (epsilon, angle_epsilon) = if block.level == 0 {
@@ -1465,10 +1515,10 @@ impl BodySolver {
                     report.error = d;
                     report.reached &= d <= epsilon;
                     let relative = f64::from(d) / f64::from(epsilon.max(f32::MIN_POSITIVE));
-                    cost += goal_cost(block.level, relative);
-                    merit += merit_of(block.level, d / tolerances.merit_epsilon);
+                    let merit_relative = f64::from(d / tolerances.merit_epsilon);
+                    sums.add(block.level, relative, merit_relative, share(block.level, goal.weight));
                     worst = worst.max(f64::from(d));
-                    (p, goal.weight, if d > max_error { e * (max_error / d) } else { e }, false)
+                    (p, f64::from(goal.weight), if d > max_error { e * (max_error / d) } else { e }, false)
                 }
                 BlockKind::Aim(g) => {
                     let goal = &problem.goals[g];
@@ -1497,16 +1547,18 @@ impl BodySolver {
                     report.angle_error = report.angle_error.max(angle);
                     report.reached &= angle <= angle_epsilon;
                     let relative = f64::from(angle) / f64::from(angle_epsilon.max(f32::MIN_POSITIVE));
-                    cost += goal_cost(block.level, relative);
-                    merit += merit_of(block.level, angle / tolerances.merit_angle);
+                    let merit_relative = f64::from(angle / tolerances.merit_angle);
+                    sums.add(block.level, relative, merit_relative, share(block.level, goal.weight));
                     worst = worst.max(f64::from(report.error));
                     let e = Vec3A::from(goal.position) - p;
                     let d = error_length(e);
-                    let s = goal.weight.max(0.0) * reach / range;
-                    // The rows' error is `s·e`: that is what one iteration's aim is capped at,
-                    // whatever the range (a cap on `e` itself, with `s` floored, held a target
-                    // farther than about 1e6 reaches to a crawl, and past 1e10 to a stall).
-                    let ds = d * s;
+                    // The rows' error is `s·e`. One iteration's aim is capped on `e·reach/range`,
+                    // the aimed point's error at one reach, without the weight (as a position
+                    // goal's is: a heavier look-at turned slower), whatever the range (a cap on
+                    // `e` itself held a target farther than about 1e6 reaches to a crawl, and
+                    // past 1e10 to a stall).
+                    let ds = d * (reach / range);
+                    let s = f64::from(goal.weight.max(0.0)) * reach64 / f64::from(range);
                     (p, s, if ds > max_error { e * (max_error / ds) } else { e }, false)
                 }
                 BlockKind::Orientation(g) => {
@@ -1524,11 +1576,11 @@ impl BodySolver {
                     report.angle_error = report.angle_error.max(angle);
                     report.reached &= angle <= angle_epsilon;
                     let relative = f64::from(angle) / f64::from(angle_epsilon.max(f32::MIN_POSITIVE));
-                    cost += goal_cost(block.level, relative);
-                    merit += merit_of(block.level, angle / tolerances.merit_angle);
+                    let s = f64::from(goal.rotation_weight) * reach64;
+                    let merit_relative = f64::from(angle / tolerances.merit_angle);
+                    sums.add(block.level, relative, merit_relative, share(block.level, goal.rotation_weight));
                     let step_angle = angle.min(MAX_ANGLE_ERROR_STEP);
                     let e = if sin_half > 0.0 { v * (step_angle / sin_half) } else { Vec3A::ZERO };
-                    let s = goal.rotation_weight * reach;
                     (Vec3A::ZERO, s, e, true)
                 }
                 BlockKind::Pole(i) => {
@@ -1551,12 +1603,18 @@ impl BodySolver {
                         Vec3A::ZERO
                     };
                     let d = error.length();
-                    (m, pole.weight, if d > max_error { error * (max_error / d) } else { error }, false)
+                    (
+                        m,
+                        f64::from(pole.weight),
+                        if d > max_error { error * (max_error / d) } else { error },
+                        false,
+                    )
                 }
             };
             let row = block.row;
+            // (In f64: a weight times a reach can overflow f32.)
             for r in 0..3 {
-                self.err[row + r] = f64::from(error[r] * scale);
+                self.err[row + r] = f64::from(error[r]) * scale;
             }
             let rows = &mut self.jac[row * n..(row + 3) * n];
             let (from, to) = self.support_of[b];
@@ -1585,7 +1643,7 @@ impl BodySolver {
                     }
                 };
                 for r in 0..3 {
-                    rows[r * n + k] = f64::from(c[r] * scale);
+                    rows[r * n + k] = f64::from(c[r]) * scale;
                 }
             }
         }
@@ -1595,7 +1653,8 @@ impl BodySolver {
         };
         let secondary_met = met(Priority::Secondary);
         self.levels_met = [met(Priority::Primary), secondary_met, false];
-        Evaluation { cost, merit, worst, all, secondary_met }
+        let Sums { cost, merit, plain } = sums;
+        Evaluation { cost, merit, plain, worst, all, secondary_met }
     }
 
     /// One task-priority damped least-squares step into `delta`, with the null-space levels
@@ -2100,10 +2159,13 @@ struct Evaluation {
     /// Picks the best pose: primary goals beyond their tolerance weigh far more.
     cost: f64,
     /// Drives the trust region and the stall test: every goal's error relative to the
-    /// secondary tolerance, primary ones ×10. A planted foot's second-order slip of a few
-    /// tenths of a millimetre (corrected by the next step) does not reject a step that brings
-    /// a hand centimetres closer.
+    /// secondary tolerance, times its weight over the heaviest of its level, primary ones ×10.
+    /// A planted foot's second-order slip of a few tenths of a millimetre (corrected by the next
+    /// step) does not reject a step that brings a hand centimetres closer.
     merit: f64,
+    /// The merit without the weights: progress in it also counts against a stall (a light goal
+    /// closing in while a heavy one sits within its tolerance).
+    plain: f64,
     /// Largest position error of the position and look-at goals, world units.
     worst: f64,
     /// Whether every goal is within tolerance.
@@ -2124,9 +2186,30 @@ pub(crate) fn unit_direction(v: Vec3) -> Vec3A {
 }
 
 /// A goal's share of the merit, from its error relative to the secondary tolerance.
-fn merit_of(level: u8, relative: f32) -> f64 {
-    let r = f64::from(relative);
-    if level == 0 { 10.0 * r * r } else { r * r }
+fn merit_of(level: u8, relative: f64) -> f64 {
+    if level == 0 { 10.0 * relative * relative } else { relative * relative }
+}
+
+/// The cost and the merits summed over the goals.
+#[derive(Default)]
+struct Sums {
+    cost: f64,
+    merit: f64,
+    plain: f64,
+}
+
+impl Sums {
+    /// Adds a goal: `relative` is its error over its own tolerance, `merit_relative` over the
+    /// merit's, and `share` its weight over the heaviest of its level (position and look-at
+    /// `weight`, orientation `rotation_weight`). The merit and a secondary goal's cost count
+    /// the error times the share, as the step weighs the goals against each other (a primary
+    /// goal's cost is its excess over its tolerance, whatever its weight); the plain merit
+    /// counts it without.
+    fn add(&mut self, level: u8, relative: f64, merit_relative: f64, share: f64) {
+        self.merit += merit_of(level, share * merit_relative);
+        self.plain += merit_of(level, merit_relative);
+        self.cost += if level == 0 { goal_cost(0, relative) } else { goal_cost(level, share * relative) };
+    }
 }
 
 impl Tolerances {
