@@ -265,9 +265,24 @@ pub(crate) struct RootMotionState {
 /// [`IkRoot`], or else the top of its hierarchy, and its `Transform` is written back: without
 /// [`IkRootMotion`] it stays wherever the pins last needed it (as with a pinned chain), with it
 /// the root is also pulled back towards where the game put it, as far as the pins allow.
+///
+/// A pin that cannot be used (a NaN or infinite `Transform` on its line, or a bone above it
+/// that cannot be solved) is left out of the solve with one warning, and its
+/// [`IkPinStatus::problem`] says why until it can be used again.
 #[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
+#[require(IkPinStatus)]
 pub struct IkPin;
+
+/// Whether an [`IkPin`] is in use: added with it, and updated each frame its skeleton is solved
+/// (a skeleton with at least one [`IkChain`]).
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq, Reflect)]
+#[reflect(Component, Debug, PartialEq, Default)]
+pub struct IkPinStatus {
+    /// Why the pin is left out of the solve, if it is: the problem of the bone that could not
+    /// be read (the pin itself, or a bone above it), as a chain would report it.
+    pub problem: Option<IkProblem>,
+}
 
 /// A chain from `start` to `end` reaching for `target`.
 ///

@@ -5,8 +5,8 @@ use bevy::prelude::*;
 use bevy::transform::TransformSystems;
 
 use crate::components::{
-    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPriority, IkProblem, IkProblemReported, IkRoot,
-    IkRootMotion, IkStatus, IkTarget,
+    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPinStatus, IkPriority, IkProblem, IkProblemReported,
+    IkRoot, IkRootMotion, IkStatus, IkTarget,
 };
 use crate::systems;
 
@@ -59,6 +59,7 @@ impl Plugin for IkPlugin {
             .register_type::<IkChainByName>()
             .register_type::<IkTarget>()
             .register_type::<IkPin>()
+            .register_type::<IkPinStatus>()
             .register_type::<IkRoot>()
             .register_type::<IkRootMotion>()
             .register_type::<IkStatus>()

@@ -2,8 +2,8 @@
 //! Bevy user needs.
 
 pub use crate::components::{
-    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPriority, IkProblem, IkProblemReported, IkRoot,
-    IkRootMotion, IkSolver, IkStatus, IkTarget,
+    Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPinStatus, IkPriority, IkProblem, IkProblemReported,
+    IkRoot, IkRootMotion, IkSolver, IkStatus, IkTarget,
 };
 #[cfg(feature = "gizmos")]
 pub use crate::debug::{IkGizmos, IkGizmosPlugin};

@@ -16,8 +16,8 @@ use bevy::tasks::{ComputeTaskPool, TaskPool};
 use bevy::world_serialization::WorldAssetRoot;
 
 use crate::components::{
-    Bone, BoneWritten, ByNameResolved, ChainRole, IkChain, IkChainByName, IkPin, IkPriority, IkProblem,
-    IkProblemReported, IkRoot, IkRootMotion, IkStatus, IkTarget, RootMotionState,
+    Bone, BoneWritten, ByNameResolved, ChainRole, IkChain, IkChainByName, IkPin, IkPinStatus, IkPriority,
+    IkProblem, IkProblemReported, IkRoot, IkRootMotion, IkStatus, IkTarget, RootMotionState,
 };
 use crate::solver::{
     AxisFault, BodyError, BodyProblem, BodySettings, BodySolver, Chain, Goal, Joint, MAX_DEPTH, Method,
@@ -121,8 +121,9 @@ struct GroupJob {
     /// Pinned bones (`IkPin`) of this skeleton, and their joint indices once read.
     pins: Vec<Entity>,
     pin_joints: Vec<usize>,
-    /// Pins that could not be read (a NaN `Transform` on their line), warned about once.
-    failed_pins: Vec<Entity>,
+    /// Pins that could not be read (a NaN `Transform` on their line), warned about once, and
+    /// why.
+    failed_pins: Vec<(Entity, IkProblem)>,
     /// Whether the root has `IkRootMotion`, its home (world transform of the root) and gain.
     floating_root: bool,
     root_home: Option<Transform>,
@@ -172,7 +173,7 @@ pub(crate) struct IkFrame {
     /// Solvers reused across frames, one per parallel task.
     solvers: Vec<Solvers>,
     /// While grouping: the pins that failed and were warned about (see `GroupJob::failed_pins`).
-    failed_pins: Vec<Entity>,
+    failed_pins: Vec<(Entity, IkProblem)>,
 }
 
 /// Plugin-wide options.
@@ -1078,8 +1079,8 @@ pub(crate) fn gather_chains(
         {
             let group = &mut frame.groups[g];
             group.pins.push(pin);
-            if frame.failed_pins.contains(&pin) {
-                group.failed_pins.push(pin);
+            if let Some(&failed) = frame.failed_pins.iter().find(|(p, _)| *p == pin) {
+                group.failed_pins.push(failed);
             }
         } else {
             pins_placed = false;
@@ -1211,21 +1212,14 @@ impl GroupJob {
                     // The bones a pin makes movable must be fit to solve: a bad one would fail
                     // every chain of the skeleton (no chain's own), so the pin is left out.
                     if let Some(problem) = self.bad_bone_above(joint) {
-                        if !self.failed_pins.contains(&pin) {
-                            warn!("IK pin {pin} is ignored: {problem}");
-                            self.failed_pins.push(pin);
-                        }
+                        self.pin_failed(pin, problem);
                         continue;
                     }
                     self.pin_joints.push(joint);
-                    self.failed_pins.retain(|&p| p != pin);
+                    self.failed_pins.retain(|&(p, _)| p != pin);
                 }
                 // The skeleton is solved without it; one warning until it can be read again.
-                Err(problem) if !self.failed_pins.contains(&pin) => {
-                    warn!("IK pin {pin} is ignored: {problem}");
-                    self.failed_pins.push(pin);
-                }
-                Err(_) => {}
+                Err(problem) => self.pin_failed(pin, problem),
             }
         }
         // With root motion or a pin that could be read, the solve moves the whole skeleton (the
@@ -1242,7 +1236,7 @@ impl GroupJob {
         // A pin removed while it failed is forgotten: added back and still failing, it is
         // warned about again.
         let pins = &self.pins;
-        self.failed_pins.retain(|p| pins.contains(p));
+        self.failed_pins.retain(|(p, _)| pins.contains(p));
         self.components(&chains);
         // A pinned chain solved together with others floats the root of their full-body set:
         // a target on the body that the pinned chain moves would run away from its own chain.
@@ -1397,6 +1391,18 @@ impl GroupJob {
 
     /// The first bone at or above `joint` whose limits or stiffness the full-body solver would
     /// refuse (`Joint::axis_fault` on a free angle), as the problem to report.
+    /// Records that `pin` cannot be used, with one warning while it stays so (its problem
+    /// updated if it changes).
+    fn pin_failed(&mut self, pin: Entity, problem: IkProblem) {
+        match self.failed_pins.iter_mut().find(|(p, _)| *p == pin) {
+            Some((_, known)) => *known = problem,
+            None => {
+                warn!("IK pin {pin} is ignored: {problem}");
+                self.failed_pins.push((pin, problem));
+            }
+        }
+    }
+
     fn bad_bone_above(&self, joint: usize) -> Option<IkProblem> {
         let mut at = Some(joint);
         for _ in 0..=self.skeleton.len() {
@@ -1875,6 +1881,7 @@ pub(crate) fn write_back(
     mut frame: ResMut<IkFrame>,
     mut transforms: Query<(&mut Transform, Option<(&mut Bone, &mut BoneWritten)>)>,
     mut statuses: Query<&mut IkStatus>,
+    mut pin_statuses: Query<&mut IkPinStatus>,
     mut root_motion: Query<&mut RootMotionState>,
     mut reported: MessageWriter<IkProblemReported>,
 ) {
@@ -1904,6 +1911,12 @@ pub(crate) fn write_back(
         set_status(entity, Err(problem), false);
     }
     for group in &mut frame.groups[..frame.used] {
+        for &pin in &group.pins {
+            if let Ok(mut status) = pin_statuses.get_mut(pin) {
+                let problem = group.failed_pins.iter().find(|(p, _)| *p == pin).map(|&(_, problem)| problem);
+                status.set_if_neq(IkPinStatus { problem });
+            }
+        }
         let joints = group.skeleton.joints();
         for &(i, rotation) in &group.changed {
             let joint = &joints[i];

@@ -70,8 +70,8 @@ fn each_problem_is_warned_about_once() {
 }
 
 /// A pin that cannot be read (a NaN in its `Transform`) is ignored with one warning, however
-/// often the grouping of the skeletons is made again; fixed and broken again, it is warned
-/// about again.
+/// often the grouping of the skeletons is made again, and its `IkPinStatus` says why while it
+/// lasts; fixed and broken again, it is warned about again.
 fn a_failing_pin_is_warned_about_once_across_regrouping() {
     let mut app = test_app();
     let (hips, left, right) = body(app.world_mut());
@@ -91,15 +91,20 @@ fn a_failing_pin_is_warned_about_once_across_regrouping() {
         }
         take_warnings_about("IK pin")
     };
+    let pin_problem = |app: &App| app.world().get::<IkPinStatus>(pin).expect("a pin has a status").problem;
     let warned = frames(&mut app, 6);
     assert_eq!(warned.len(), 1, "one warning over six regrouped frames: {warned:?}");
     assert!(warned[0].contains(&pin.to_string()), "names the pin: {warned:?}");
+    let unreadable = Some(IkProblem::NonFiniteTransform { entity: pin });
+    assert_eq!(pin_problem(&app), unreadable, "the pin's status says why it is ignored");
     app.world_mut().get_mut::<Transform>(pin).expect("pin").translation = Vec3::new(0.05, 0.0, 0.0);
     let warned = frames(&mut app, 3);
     assert!(warned.is_empty(), "a pin that can be read is not warned about: {warned:?}");
+    assert_eq!(pin_problem(&app), None, "and its status is clear");
     app.world_mut().get_mut::<Transform>(pin).expect("pin").translation.y = f32::INFINITY;
     let warned = frames(&mut app, 4);
     assert_eq!(warned.len(), 1, "broken again: warned again, once: {warned:?}");
+    assert_eq!(pin_problem(&app), unreadable, "and reported again");
 }
 
 /// A chain's problem is warned about when it appears, not every frame it lasts; once solved
