@@ -180,6 +180,34 @@ impl Sym3 {
         adjugate.solve(r)
     }
 
+    /// `A⁻¹·e` where a bound shows that selectively damped least squares with `gamma_max`
+    /// would clamp none of the singular directions of `A = Ĵ·Ĵᵀ` (any `Ĵ`), so that its step is
+    /// the inverse's; `None` when the bound cannot tell, or for input that is not finite.
+    ///
+    /// Direction `i` (eigenvalue `σᵢ²`, eigenvector `uᵢ`) is clamped when
+    /// `|uᵢ·e|/σᵢ² · maxₖ |ĉₖ·uᵢ|` exceeds `γᵢ = γ_max · min(1, 1/Mᵢ)`, with
+    /// `Mᵢ = Σₖ |ĉₖ·uᵢ|·‖ĉₖ‖ / σᵢ²` over the columns `ĉₖ` of `Ĵ`. Since `Σₖ (ĉₖ·uᵢ)² = σᵢ²` and
+    /// `Σₖ ‖ĉₖ‖² = tr A`, the largest `|ĉₖ·uᵢ|` is at most `σᵢ` and (Cauchy-Schwarz)
+    /// `Mᵢ ≤ √(tr A)/σᵢ`: no direction is clamped when `‖e‖·√(tr A) ≤ γ_max·σ_min²`. With `A`
+    /// positive definite (leading minors), `σ_min² ≥ det A / (sum of the 2×2 principal minors)`.
+    /// That bound also keeps every eigenvalue above `10⁻¹²` of the largest, the ones SDLS keeps.
+    #[must_use]
+    pub fn solve_if_unclamped(self, e: DVec3, gamma_max: f64) -> Option<DVec3> {
+        let adjugate = Adjugate::of(self, 0.0);
+        let trace = adjugate.trace;
+        let minors = adjugate.cof[0] + adjugate.cof[3] + adjugate.cof[5];
+        if !(self.xx > 0.0 && adjugate.cof[5] > 0.0 && adjugate.det > 1e-12 * trace * trace * trace) {
+            return None;
+        }
+        // (A margin of 0.1% for the rounding of the bound.)
+        let lowest = adjugate.det / minors;
+        let bound = 0.999 * gamma_max * lowest;
+        if !(e.length_squared() * trace <= bound * bound) {
+            return None;
+        }
+        adjugate.solve(e)
+    }
+
     /// Symmetric eigen-decomposition by cyclic Jacobi rotations.
     ///
     /// Returns eigenvalues in decreasing order and the matching orthonormal eigenvectors.
@@ -755,6 +783,66 @@ mod tests {
         assert!(vals.iter().all(|v| v.is_nan()) && vecs.iter().all(|v| v.is_nan()), "NaN in, NaN out");
         let (vals, _) = Sym3 { xy: f64::INFINITY, ..Sym3::ZERO }.eigen_closed_form();
         assert!(vals.iter().all(|v| v.is_nan()), "an infinite entry is not an eigenvalue");
+    }
+
+    /// Where `solve_if_unclamped` answers, selectively damped least squares computed in full
+    /// (eigen-decomposition, per-direction clamps) clamps nothing and gives the same step; and it
+    /// answers for a good share of the small errors (near a target, where SDLS spends its last
+    /// iterations).
+    #[test]
+    fn the_unclamped_shortcut_is_sdls_where_it_answers() {
+        let mut state = 0x5eed_u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 33) as f64 / (1u64 << 31) as f64) * 2.0 - 1.0
+        };
+        let gamma_max = core::f64::consts::FRAC_PI_4;
+        let (mut answered, mut small) = (0, 0);
+        for case in 0..4000 {
+            let count = 3 + case % 28;
+            let columns: Vec<DVec3> =
+                (0..count).map(|_| DVec3::new(next(), next(), next()) * (0.2 + next().abs()) * 0.3).collect();
+            let mut a = Sym3::ZERO;
+            for c in &columns {
+                a.xx += c.x * c.x;
+                a.xy += c.x * c.y;
+                a.xz += c.x * c.z;
+                a.yy += c.y * c.y;
+                a.yz += c.y * c.z;
+                a.zz += c.z * c.z;
+            }
+            let size = 10f64.powf(-4.0 * next().abs());
+            let e = DVec3::new(next(), next(), next()) * size * a.trace().sqrt();
+            // SDLS in full, as `Solver::sdls` does it.
+            let (vals, vecs) = a.eigen();
+            let (mut y, mut clamped) = (DVec3::ZERO, false);
+            for i in 0..3 {
+                if !(vals[i] > vals[0] * 1e-12) {
+                    clamped = true; // (a direction SDLS leaves out: not the inverse)
+                    continue;
+                }
+                let p: Vec<f64> = columns.iter().map(|c| c.dot(vecs[i]).abs()).collect();
+                let m = p.iter().zip(&columns).map(|(p, c)| p * c.length()).sum::<f64>() / vals[i];
+                let gamma = if m > 1.0 { gamma_max / m } else { gamma_max };
+                let mut step = vecs[i].dot(e) / vals[i];
+                let largest = (step * p.iter().copied().fold(0.0, f64::max)).abs();
+                if largest > gamma {
+                    clamped = true;
+                    step *= gamma / largest;
+                }
+                y += vecs[i] * step;
+            }
+            small += usize::from(size < 1e-2);
+            if let Some(direct) = a.solve_if_unclamped(e, gamma_max) {
+                answered += usize::from(size < 1e-2);
+                assert!(!clamped, "case {case}: answered where SDLS clamps");
+                assert!(
+                    (direct - y).length() <= 1e-9 * y.length(),
+                    "case {case}: {direct} against SDLS's {y}"
+                );
+            }
+        }
+        assert!(answered * 3 >= small, "answered {answered} of {small} errors below 1% of the size");
     }
 
     #[test]

@@ -1286,7 +1286,11 @@ impl Solver {
             }
             Method::SelectivelyDamped { gamma_max } => {
                 cap = cap.min(gamma_max);
-                to_f32(self.sdls(eigen(), e64, gamma_max))
+                // Where a bound on `A` shows that no direction would be clamped (near the
+                // target, at a pose away from singular ones), SDLS is the inverse: no
+                // eigen-decomposition, unless the null-space part needs it.
+                let direct = if null_space { None } else { a.solve_if_unclamped(e64, f64::from(gamma_max)) };
+                to_f32(direct.unwrap_or_else(|| self.sdls(eigen(), e64, gamma_max)))
             }
             Method::Transpose => {
                 let ae = a.mul_vec(e64);
