@@ -588,7 +588,8 @@ pub enum IkProblem {
     },
     /// The target's world position is NaN or infinite.
     NonFiniteTarget,
-    /// Start and end are in different hierarchies.
+    /// Start and end are in different hierarchies, or in different characters: an
+    /// [`IkRoot`] (or [`IkRootMotion`]) lies between them, as on hips below the chain's start.
     Disconnected,
     /// Start and end are the same bone.
     StartIsEnd,
@@ -650,7 +651,10 @@ impl fmt::Display for IkProblem {
                 write!(f, "the {role:?} entity {entity} does not exist or has no Transform")
             }
             Self::NonFiniteTarget => write!(f, "the target's position is NaN or infinite"),
-            Self::Disconnected => write!(f, "start and end bones are in different hierarchies"),
+            Self::Disconnected => write!(
+                f,
+                "start and end bones are in different hierarchies, or an IkRoot (or IkRootMotion) lies between them"
+            ),
             Self::StartIsEnd => write!(f, "start and end are the same bone: start at one of its ancestors"),
             Self::HierarchyTooDeep => write!(f, "the hierarchy is cyclic or too deep"),
             Self::NoMovableJoint => {

@@ -799,6 +799,34 @@ fn floating_spine_to_hand() -> (Skeleton, BodyProblem, usize) {
     (skeleton, problem, hand)
 }
 
+/// A goal on the floating root alone moves the skeleton at any scale: its reach is the
+/// skeleton's size (it was one world unit, whatever the scale: at ×100, a step capped at 0.3
+/// units did not move the root 50 in 100 iterations, and at ×0.01 the tolerance was a fifth of
+/// the body).
+#[test]
+fn a_goal_on_the_root_alone_scales_with_the_skeleton() {
+    for scale in [0.01f32, 1.0, 100.0] {
+        let (mut skeleton, _) = humanoid();
+        skeleton.placement = Affine3A::from_scale(Vec3::splat(scale));
+        let mut problem = BodyProblem::new(&skeleton);
+        problem.floating_root = true;
+        let target = position(&skeleton, 0) + Vec3::new(0.5, 0.0, 0.2) * scale;
+        problem.goals.push(Goal::position(0, target));
+        let report =
+            BodySolver::new().solve(&mut skeleton, &problem, &BodySettings::default()).expect("valid");
+        assert!(report.reached, "scale {scale}: {report:?}");
+        assert!(
+            report.epsilon < 1e-2 * scale,
+            "scale {scale}: the tolerance is the body's: {}",
+            report.epsilon
+        );
+        assert!(
+            position(&skeleton, 0).distance(target) <= report.epsilon,
+            "scale {scale}: the root is there"
+        );
+    }
+}
+
 #[test]
 fn a_floating_root_goes_home_in_the_freedom_the_goals_leave() {
     // The root starts 0.35 m and 0.3 rad away from its home with a hand goal that the arm

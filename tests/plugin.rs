@@ -663,6 +663,21 @@ fn start_and_end_in_different_hierarchies() {
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::Disconnected);
 }
 
+/// A chain that starts above a character's `IkRoot` and ends below it spans two skeletons: the
+/// problem is `Disconnected`, and its message says that an `IkRoot` may be the cause.
+#[test]
+fn a_chain_across_an_ik_root_is_disconnected() {
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let (hips, _, right) = body(app.world_mut());
+    let top = app.world_mut().spawn(Transform::default()).id();
+    app.world_mut().entity_mut(hips).insert((ChildOf(top), IkRoot));
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
+    let bad = app.world_mut().spawn(IkChain::new(top, right, target)).id();
+    assert!(IkProblem::Disconnected.to_string().contains("IkRoot"), "the message names the cause");
+    expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::Disconnected);
+}
+
 #[test]
 fn start_equals_end() {
     let mut app = test_app();

@@ -1425,7 +1425,7 @@ impl BodySolver {
             return reach;
         }
         // No goal chain has a length (a goal on a joint at its movable parent's pivot, say): the
-        // size of the skeleton's part the goals read, else one unit.
+        // size of the skeleton's part the goals read, else of the whole skeleton, else one unit.
         let size: f32 = self
             .relevant
             .iter()
@@ -1433,7 +1433,22 @@ impl BodySolver {
                 skeleton.parent(j).map(|p| self.world[j].translation.distance(self.world[p].translation))
             })
             .sum();
-        if size > 0.0 && size.is_finite() { size } else { 1.0 }
+        if size > 0.0 && size.is_finite() {
+            return size;
+        }
+        // A goal on the root alone (of a floating root): the whole skeleton's size.
+        let whole: f32 = (0..skeleton.len())
+            .filter_map(|j| {
+                let parent = skeleton.parent(j)?;
+                Some(
+                    skeleton
+                        .world_transform(j)
+                        .translation
+                        .distance(skeleton.world_transform(parent).translation),
+                )
+            })
+            .sum();
+        if whole > 0.0 && whole.is_finite() { whole } else { 1.0 }
     }
 
     /// World transforms and world Euler axes of the relevant joints.
