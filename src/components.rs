@@ -56,7 +56,9 @@ pub struct Bone {
     /// Resistance per angle (default 1): an angle of stiffness 10 moves a tenth as readily.
     pub stiffness: Vec3,
     /// The rest rotation (local). `None` until the plugin captures the `Transform`'s rotation
-    /// at the first frame it sees the bone; setting it back to `None` captures it again. Used
+    /// at the first frame it sees the bone (in the frame the `Bone` is added, before
+    /// animation: the pose the scene or the game set, not a clip's first frame); setting it
+    /// back to `None` captures it again (then after that frame's animation). Used
     /// normalised; a zero or non-finite quaternion is reported as [`IkProblem::InvalidRotation`].
     pub rest: Option<Quat>,
     /// Orientation of the frame whose X, Y and Z axes the Euler angles turn about, relative to

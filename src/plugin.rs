@@ -76,6 +76,7 @@ impl Plugin for IkPlugin {
                     .after(AnimationSystems)
                     .before(TransformSystems::Propagate),
             )
+            .add_systems(PostUpdate, systems::capture_rest_before_animation.before(AnimationSystems))
             .add_systems(
                 PostUpdate,
                 (

@@ -456,6 +456,20 @@ type NewOrChanged = Or<(Changed<Bone>, Added<Transform>)>;
 /// A rotation that is zero or not finite is not a rest: the bone is looked at again every frame
 /// (from `waiting`) until its `Transform` holds one, and its chain reports the bad rotation
 /// meanwhile.
+/// Rest rotations of bones added this frame, taken before animation: the `Transform` the scene
+/// or the game gave the bone, not a clip's first pose (an animation playing from the frame the
+/// `Bone` is added would otherwise become its rest, and shift its limits). [`capture_rest`]
+/// still takes those it could not (a rotation that is not one, or a bone added later in the
+/// frame).
+pub(crate) fn capture_rest_before_animation(mut bones: Query<(&mut Bone, &Transform), Added<Bone>>) {
+    for (mut bone, transform) in &mut bones {
+        let q = transform.rotation;
+        if bone.rest.is_none() && q.is_finite() && q.length_squared() > 1e-12 {
+            bone.rest = Some(q);
+        }
+    }
+}
+
 pub(crate) fn capture_rest(
     mut bones: ParamSet<(Query<RestItem, NewOrChanged>, Query<RestItem>)>,
     mut enabled: RemovedComponents<Disabled>,

@@ -678,6 +678,28 @@ fn a_chain_across_an_ik_root_is_disconnected() {
     expect_problem(app, bad, good, good_target, &[], |p| *p == IkProblem::Disconnected);
 }
 
+/// A bone added without a rest rotation takes the `Transform` it was given, not the pose an
+/// animation puts it in that frame (before, the rest was captured after animation: a clip
+/// starting bent by 0.7 rad shifted the bone's limits by that much).
+#[test]
+fn a_bone_rest_is_captured_before_animation() {
+    let mut app = test_app();
+    let given = Quat::from_rotation_x(0.2);
+    let bone = app.world_mut().spawn((Transform::from_rotation(given), Bone::new(Dof::X))).id();
+    app.add_systems(
+        PostUpdate,
+        (move |mut transforms: Query<&mut Transform>| {
+            if let Ok(mut t) = transforms.get_mut(bone) {
+                t.rotation = Quat::from_rotation_x(0.9);
+            }
+        })
+        .in_set(bevy::app::AnimationSystems),
+    );
+    app.update();
+    let rest = app.world().get::<Bone>(bone).expect("bone").rest;
+    assert_eq!(rest, Some(given), "the rest is the pose the bone was given");
+}
+
 #[test]
 fn start_equals_end() {
     let mut app = test_app();
