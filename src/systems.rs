@@ -446,6 +446,30 @@ type RestItem = (Entity, RestOf);
 /// The bones that can lack a rest rotation when no entity was enabled again.
 type NewOrChanged = Or<(Changed<Bone>, Added<Transform>)>;
 
+/// Gives a bone without a rest rotation its `Transform`'s rotation, if that is one (finite and
+/// not zero). Returns whether the bone has a rest now.
+fn take_rest(bone: &mut Mut<Bone>, transform: &Transform) -> bool {
+    if bone.rest.is_none() {
+        let q = transform.rotation;
+        if !(q.is_finite() && q.length_squared() > 1e-12) {
+            return false;
+        }
+        bone.rest = Some(q);
+    }
+    true
+}
+
+/// Rest rotations of bones added this frame, taken before animation: the `Transform` the scene
+/// or the game gave the bone, not a clip's first pose (an animation playing from the frame the
+/// `Bone` is added would otherwise become its rest, and shift its limits). [`capture_rest`]
+/// still takes those it could not (a rotation that is not one, or a bone added later in the
+/// frame).
+pub(crate) fn capture_rest_before_animation(mut bones: Query<(&mut Bone, &Transform), Added<Bone>>) {
+    for (mut bone, transform) in &mut bones {
+        take_rest(&mut bone, transform);
+    }
+}
+
 /// Captures the rest rotation of bones that have none yet, from their current `Transform`, and
 /// makes the solver read the angles of changed bones afresh from their rotation.
 ///
@@ -456,20 +480,6 @@ type NewOrChanged = Or<(Changed<Bone>, Added<Transform>)>;
 /// A rotation that is zero or not finite is not a rest: the bone is looked at again every frame
 /// (from `waiting`) until its `Transform` holds one, and its chain reports the bad rotation
 /// meanwhile.
-/// Rest rotations of bones added this frame, taken before animation: the `Transform` the scene
-/// or the game gave the bone, not a clip's first pose (an animation playing from the frame the
-/// `Bone` is added would otherwise become its rest, and shift its limits). [`capture_rest`]
-/// still takes those it could not (a rotation that is not one, or a bone added later in the
-/// frame).
-pub(crate) fn capture_rest_before_animation(mut bones: Query<(&mut Bone, &Transform), Added<Bone>>) {
-    for (mut bone, transform) in &mut bones {
-        let q = transform.rotation;
-        if bone.rest.is_none() && q.is_finite() && q.length_squared() > 1e-12 {
-            bone.rest = Some(q);
-        }
-    }
-}
-
 pub(crate) fn capture_rest(
     mut bones: ParamSet<(Query<RestItem, NewOrChanged>, Query<RestItem>)>,
     mut enabled: RemovedComponents<Disabled>,
@@ -481,14 +491,7 @@ pub(crate) fn capture_rest(
         // has its angles recovered from the rotation again, not reused as the plugin wrote them.
         // (Not `placed`: it holds transforms, which the bone's settings do not change.)
         written.bypass_change_detection().rotation = None;
-        if bone.rest.is_none() {
-            let q = transform.rotation;
-            if !(q.is_finite() && q.length_squared() > 1e-12) {
-                return false;
-            }
-            bone.rest = Some(q);
-        }
-        true
+        take_rest(&mut bone, transform)
     };
     let mut seen = |(entity, item): (Entity, (Mut<Bone>, Mut<BoneWritten>, &Transform))| {
         if capture(item) {

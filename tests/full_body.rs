@@ -80,6 +80,11 @@ fn two_hands() -> (Skeleton, BodyProblem, [usize; 3]) {
     (skeleton, problem, [spine, left, right])
 }
 
+/// Whether both hands are within `eps` of their targets.
+fn hands_within(skeleton: &Skeleton, hands: [usize; 2], targets: [Vec3; 2], eps: f32) -> bool {
+    hands.into_iter().zip(targets).all(|(hand, target)| position(skeleton, hand).distance(target) <= eps)
+}
+
 #[test]
 fn two_hands_with_a_shared_spine_beat_sequential_chains() {
     let (mut skeleton, mut problem, [spine, left, right]) = two_hands();
@@ -102,8 +107,7 @@ fn two_hands_with_a_shared_spine_beat_sequential_chains() {
         let report = body.solve(&mut skeleton, &problem, &settings).expect("valid problem");
         assert!(within_limits(&skeleton), "limits hold");
         let eps = report.epsilon * 1.001;
-        let both = position(&skeleton, left).distance(targets[0]) <= eps
-            && position(&skeleton, right).distance(targets[1]) <= eps;
+        let both = hands_within(&skeleton, [left, right], targets, eps);
         assert_eq!(both, report.reached, "the report tells the truth: {report:?}");
         joint_ok += usize::from(both);
         iterations.push(report.iterations);
@@ -116,8 +120,7 @@ fn two_hands_with_a_shared_spine_beat_sequential_chains() {
             single.solve(&mut chain.chain, target, &s).expect("valid chain");
             skeleton.apply(&chain);
         }
-        let both = position(&skeleton, left).distance(targets[0]) <= eps
-            && position(&skeleton, right).distance(targets[1]) <= eps;
+        let both = hands_within(&skeleton, [left, right], targets, eps);
         sequential_ok += usize::from(both);
     }
     iterations.sort_unstable();
@@ -160,9 +163,7 @@ fn goals_weighted_far_apart_that_do_not_conflict_are_reached() {
             problem.goals.push(Goal::position(left, targets[0]).with_weight(weight));
             problem.goals.push(Goal::position(right, targets[1]));
             let report = solver.solve(&mut skeleton, &problem, &settings).expect("valid problem");
-            let both = [(left, targets[0]), (right, targets[1])]
-                .iter()
-                .all(|&(hand, target)| position(&skeleton, hand).distance(target) <= report.epsilon * 1.001);
+            let both = hands_within(&skeleton, [left, right], targets, report.epsilon * 1.001);
             assert_eq!(both, report.reached, "the report tells the truth: {report:?}");
             *reached += usize::from(both);
         }

@@ -75,8 +75,8 @@ pub struct Goal {
     pub position: Vec3,
     /// Weight of the position rows (0: no position goal, for an orientation-only goal). Weights
     /// trade goals off where they conflict; goals the body can meet together are met whatever
-    /// their ratio, though beyond about 10² the heavier goal's barely damped steps can take
-    /// more iterations. For strict precedence use [`Priority`].
+    /// their ratio, though beyond about 30 the lighter goal can take more iterations (the
+    /// heavier one's steps are barely damped). For strict precedence use [`Priority`].
     pub weight: f32,
     /// The world rotation the bone should have, if any.
     pub orientation: Option<Quat>,

@@ -174,7 +174,7 @@ impl Sym3 {
         // `solve_damped_adjugate` leaves it to Cholesky.)
         let trace = adjugate.trace;
         let floor = cut.max(1e-13) * trace * trace * trace;
-        if !(self.xx > 0.0 && adjugate.cof[5] > 0.0 && adjugate.det > floor && cut >= 0.0) {
+        if !(adjugate.definite_above(self, floor) && cut >= 0.0) {
             return None;
         }
         adjugate.solve(r)
@@ -196,7 +196,7 @@ impl Sym3 {
         let adjugate = Adjugate::of(self, 0.0);
         let trace = adjugate.trace;
         let minors = adjugate.cof[0] + adjugate.cof[3] + adjugate.cof[5];
-        if !(self.xx > 0.0 && adjugate.cof[5] > 0.0 && adjugate.det > 1e-12 * trace * trace * trace) {
+        if !adjugate.definite_above(self, 1e-12 * trace * trace * trace) {
             return None;
         }
         // (A margin of 0.1% for the rounding of the bound.)
@@ -422,6 +422,12 @@ impl Adjugate {
         let (d, e, f) = (m.yy + damping, m.yz, m.zz + damping);
         let cof = [d * f - e * e, c * e - b * f, b * e - c * d, a * f - c * c, b * c - a * e, a * d - b * b];
         Self { cof, det: a * cof[0] + b * cof[1] + c * cof[2], trace: a + d + f }
+    }
+
+    /// Whether `m` (the matrix this is the adjugate of, undamped) is positive definite by its
+    /// leading principal minors, with a determinant above `floor`.
+    fn definite_above(&self, m: Sym3, floor: f64) -> bool {
+        m.xx > 0.0 && self.cof[5] > 0.0 && self.det > floor
     }
 
     /// `M⁻¹·r`, `None` when not finite.
