@@ -199,6 +199,11 @@ pub use crate::solver::Priority as IkPriority;
 /// skeleton of its own (solved in parallel with the others), and what a pin, root motion or a
 /// pinned chain moves is this entity, never its parent. Without it a skeleton is the whole
 /// hierarchy up to its top entity. [`IkRootMotion`] implies it.
+///
+/// With the `gltf` feature the root of a glTF scene that gets bones when it spawns (from node
+/// extras or an [`IkRig`](crate::gltf::IkRig)) is made an `IkRoot`, unless the game put one on
+/// it or on an entity above it; an `IkRoot` the game adds above it later (`IkRootMotion` on the
+/// player entity holding the model) takes over, and the automatic one is removed.
 #[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkRoot;

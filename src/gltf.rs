@@ -33,7 +33,7 @@ use bevy::prelude::*;
 use bevy::world_serialization::WorldInstanceReady;
 use serde_json::Value;
 
-use crate::components::Bone;
+use crate::components::{Bone, IkRoot, IkRootMotion};
 use crate::rig::{self, BodyPart, BoneGeometry, Side};
 use crate::solver::Dof;
 
@@ -305,6 +305,15 @@ enum BoneSource {
     Preset,
 }
 
+/// On a rigged scene's root made an [`IkRoot`] by [`attach_bones`] (not by the game): an
+/// `IkRoot` the game adds to one of its ancestors later replaces it (see [`replace_auto_roots`]).
+#[derive(Component, Clone, Copy, Debug, Default)]
+pub(crate) struct AutoIkRoot;
+
+/// The entities with an [`IkRoot`] that the game put there (not an [`AutoIkRoot`], unless the
+/// game gave it [`IkRootMotion`]).
+type GameRoots<'w, 's> = Query<'w, 's, (), (With<IkRoot>, Or<(Without<AutoIkRoot>, With<IkRootMotion>)>)>;
+
 #[expect(clippy::too_many_arguments, reason = "an observer's queries")]
 fn attach_bones(
     ready: On<WorldInstanceReady>,
@@ -315,6 +324,7 @@ fn attach_bones(
     parents: Query<&'static ChildOf>,
     extras: Query<(Entity, &GltfExtras, Option<&Name>)>,
     existing: Query<(), With<Bone>>,
+    game_roots: GameRoots,
     mut commands: Commands,
 ) {
     let root = ready.entity;
@@ -379,6 +389,17 @@ fn attach_bones(
             }
         }
     }
+    // A scene with bones is a character: its root becomes its skeleton's root, so that a level
+    // (or a player entity) it is spawned under is not part of its skeleton, and a pin or a
+    // pinned chain moves the character, not the level. Not where the game chose a root
+    // itself, on this entity or above it (`IkRootMotion` on the player entity holding the
+    // model).
+    let rigged = !chosen.is_empty() || children.iter_descendants(root).any(|e| existing.contains(e));
+    let game_root_above =
+        core::iter::once(root).chain(parents.iter_ancestors(root)).any(|e| game_roots.contains(e));
+    if rigged && !game_root_above {
+        commands.entity(root).try_insert((IkRoot, AutoIkRoot));
+    }
     for (entity, (mut bone, source)) in chosen {
         if existing.contains(entity) {
             continue;
@@ -397,7 +418,32 @@ fn attach_bones(
     commands.entity(root).try_insert(report);
 }
 
-/// Registers the rig types and the observer.
+/// An [`IkRoot`] the game adds takes over from the automatic ones ([`AutoIkRoot`]) below it:
+/// the character's root is then the entity the game chose (`IkRootMotion` added to the player
+/// entity that holds the model, after the model spawned), as if the scene had never been given
+/// one.
+fn replace_auto_roots(
+    added: On<Add, IkRoot>,
+    auto: Query<(), (With<AutoIkRoot>, Without<IkRootMotion>)>,
+    children: Query<&'static Children>,
+    mut commands: Commands,
+) {
+    let root = added.entity;
+    // (A scene root that the game gave `IkRootMotion` is the game's root, and stays one.)
+    if auto.contains(root) {
+        return;
+    }
+    for entity in children.iter_descendants(root) {
+        if auto.contains(entity) {
+            commands.entity(entity).try_remove::<(IkRoot, AutoIkRoot)>();
+        }
+    }
+}
+
+/// Registers the rig types and the observers.
 pub(crate) fn plugin(app: &mut App) {
-    app.register_type::<IkRig>().register_type::<IkRigReady>().add_observer(attach_bones);
+    app.register_type::<IkRig>()
+        .register_type::<IkRigReady>()
+        .add_observer(attach_bones)
+        .add_observer(replace_auto_roots);
 }

@@ -513,6 +513,82 @@ fn chain_by_name_follows_a_swapped_model_and_a_scene_that_loads_later() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
+/// A rigged scene under a level is a skeleton of its own: its root is made an `IkRoot`, so a
+/// pinned chain moves the character, not the level (and not what else stands on the level).
+#[test]
+fn a_rigged_scene_under_a_level_is_its_own_skeleton() {
+    let mut app = gltf_app(repo_assets());
+    let (scenes, _) = load_gltf(&mut app, "models/humanoid.glb");
+    let level_pose = Transform::from_xyz(2.0, 0.0, -1.0).with_rotation(Quat::from_rotation_y(0.4));
+    let level = app.world_mut().spawn(level_pose).id();
+    let prop = app.world_mut().spawn((Transform::from_xyz(0.5, 0.0, 0.0), ChildOf(level))).id();
+    let scene = app.world_mut().spawn((WorldAssetRoot(scenes[0].clone()), ChildOf(level))).id();
+    wait_ready(&mut app, scene);
+    app.update();
+    assert!(app.world().get::<IkRoot>(scene).is_some(), "the scene root is the character's root");
+    assert!(app.world().get::<IkRoot>(level).is_none());
+    // The left foot stays put while the right hand reaches past where the arm alone can: the
+    // body moves about the foot (a pinned chain), and what it moves is the character.
+    let foot = named(&mut app, scene, "LeftFoot");
+    let hand = named(&mut app, scene, "RightHand");
+    let global = |app: &App, e: Entity| *app.world().get::<GlobalTransform>(e).expect("global");
+    let (foot_before, prop_before) = (global(&app, foot), global(&app, prop));
+    let hand_at = global(&app, hand).translation();
+    let goal = hand_at + level_pose.rotation * Vec3::new(0.0, -0.25, 0.35);
+    let target = app.world_mut().spawn((Transform::from_translation(goal), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(foot, hand, target)).id();
+    for _ in 0..5 {
+        app.update();
+    }
+    let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+    assert!(status.reached && status.problem.is_none(), "{status:?}");
+    assert_eq!(*app.world().get::<Transform>(level).expect("level"), level_pose, "the level stays");
+    assert_eq!(global(&app, prop), prop_before, "what stands on the level stays");
+    assert_ne!(
+        *app.world().get::<Transform>(scene).expect("scene"),
+        Transform::IDENTITY,
+        "the character moved"
+    );
+    let foot_after = global(&app, foot).translation();
+    assert!(foot_after.distance(foot_before.translation()) < 1e-3, "the foot stays: {foot_after}");
+}
+
+/// The root the game chose wins over the automatic one: `IkRootMotion` on the player entity
+/// holding the model, put there before the model spawns (the scene root is then not made an
+/// `IkRoot`) or after (the automatic one is removed); on the scene root itself it stays.
+#[test]
+fn a_root_the_game_chose_wins_over_the_automatic_one() {
+    let mut app = gltf_app(repo_assets());
+    let (scenes, _) = load_gltf(&mut app, "models/humanoid.glb");
+    let spawn = |app: &mut App, player: Entity| {
+        let scene = app.world_mut().spawn((WorldAssetRoot(scenes[0].clone()), ChildOf(player))).id();
+        wait_ready(app, scene);
+        app.update();
+        scene
+    };
+    let roots = |app: &App, player: Entity, scene: Entity| {
+        (app.world().get::<IkRoot>(player).is_some(), app.world().get::<IkRoot>(scene).is_some())
+    };
+    // Before the model spawns.
+    let player = app.world_mut().spawn((Transform::default(), IkRootMotion::default())).id();
+    let scene = spawn(&mut app, player);
+    assert_eq!(roots(&app, player, scene), (true, false), "the player entity is the root");
+    // After.
+    let player = app.world_mut().spawn(Transform::default()).id();
+    let scene = spawn(&mut app, player);
+    assert_eq!(roots(&app, player, scene), (false, true), "the scene root, until the game chooses");
+    app.world_mut().entity_mut(player).insert(IkRootMotion::default());
+    app.update();
+    assert_eq!(roots(&app, player, scene), (true, false), "the game's root took over");
+    // On the scene root itself, root motion keeps its root when another is added above.
+    let level = app.world_mut().spawn(Transform::default()).id();
+    let scene = spawn(&mut app, level);
+    app.world_mut().entity_mut(scene).insert(IkRootMotion::default());
+    app.world_mut().entity_mut(level).insert(IkRoot);
+    app.update();
+    assert_eq!(roots(&app, level, scene), (true, true), "both stay roots");
+}
+
 #[test]
 fn chain_by_name_reports_a_missing_name_once() {
     let mut app = gltf_app(repo_assets());
