@@ -593,7 +593,9 @@ pub enum IkProblem {
         /// Its role in the chain.
         role: ChainRole,
     },
-    /// The target's world position is NaN or infinite.
+    /// The target's world position is NaN or infinite, or (with an orientation goal,
+    /// [`IkTarget::rotation_weight`] above 0) its world rotation is not defined: a NaN, or a
+    /// zero scale on the target or an entity above it.
     NonFiniteTarget,
     /// Start and end are in different hierarchies, or in different characters: an
     /// [`IkRoot`] (or [`IkRootMotion`]) lies between them, as on hips below the chain's start.
@@ -638,6 +640,11 @@ pub enum IkProblem {
     /// the whole skeleton moves), so it would move away with every step that chases it.
     /// Parent the target elsewhere.
     TargetMovesWithChain,
+    /// The chain's pole hangs from a bone that the chain itself moves (as for
+    /// [`TargetMovesWithChain`](Self::TargetMovesWithChain), but a pole may hang from a
+    /// skeleton that root motion or a pin moves as a whole), so it would turn with the bend it
+    /// asks for. Parent it to the body above the chain's start, or elsewhere.
+    PoleMovesWithChain,
     /// The chain's settings are out of range (a NaN blend weight, a non-finite effector offset,
     /// a zero or non-finite look-at axis) or the solver's settings made from them are.
     InvalidSettings(&'static str),
@@ -657,7 +664,10 @@ impl fmt::Display for IkProblem {
             Self::MissingEntity { entity, role } => {
                 write!(f, "the {role:?} entity {entity} does not exist or has no Transform")
             }
-            Self::NonFiniteTarget => write!(f, "the target's position is NaN or infinite"),
+            Self::NonFiniteTarget => write!(
+                f,
+                "the target's position is NaN or infinite, or its rotation (asked for by IkTarget::rotation_weight) is undefined: NaN, or a zero scale on it or above it"
+            ),
             Self::Disconnected => write!(
                 f,
                 "start and end bones are in different hierarchies, or an IkRoot (or IkRootMotion) lies between them"
@@ -689,6 +699,10 @@ impl fmt::Display for IkProblem {
             Self::TargetMovesWithChain => write!(
                 f,
                 "the target hangs from a bone the chain moves, so it would move with the solve: parent it elsewhere"
+            ),
+            Self::PoleMovesWithChain => write!(
+                f,
+                "the pole hangs from a bone the chain moves, so it would turn with the bend: parent it above the chain's start"
             ),
             Self::InvalidSettings(what) => write!(f, "invalid chain settings: {what}"),
             Self::SceneFailedToLoad => write!(f, "the character's glTF scene failed to load"),

@@ -61,6 +61,9 @@ struct Gathered {
     rotation: Quat,
     /// World position of the pole entity.
     pole: Option<Vec3>,
+    /// A pole hanging from the skeleton: the joint, and its world transform when the pole was
+    /// read (followed as the target is, see [`GroupJob::follow_target`]).
+    pole_attached: Option<(usize, Affine3A)>,
     /// A target hanging from the skeleton: the joint, and its world transform when the target
     /// was read. A chain solved earlier in the frame that moves that joint (a hand holding a
     /// rifle the other hand reaches for) moves the target with it: see
@@ -145,6 +148,7 @@ struct GroupJob {
     /// Scratch buffers.
     line: Vec<Entity>,
     target_line: Vec<Entity>,
+    pole_line: Vec<Entity>,
     line_joints: Vec<LineJoint>,
     scratch: SkeletonChain,
     incoming: Vec<Joint>,
@@ -897,12 +901,16 @@ impl GroupJob {
         } else {
             Quat::IDENTITY
         };
+        self.pole_line.clear();
         let pole = match job.pole {
             Some(pole) => {
                 ancestor_line(pole, joints, ChainRole::Pole, &mut self.line)?;
                 let at = Vec3::from(world_of(&self.line, joints).translation);
                 if !at.is_finite() {
                     return Err(IkProblem::NonFiniteTransform { entity: pole });
+                }
+                if let Some(k) = self.root.and_then(|root| self.line.iter().position(|&e| e == root)) {
+                    self.pole_line.extend_from_slice(&self.line[..=k]);
                 }
                 Some(at)
             }
@@ -925,7 +933,18 @@ impl GroupJob {
             return Err(IkProblem::TargetMovesWithChain);
         }
         let attached = attached.map(|k| (k, self.skeleton.world_transform(k)));
-        Ok(Gathered { start, end, target, rotation, pole, attached, held })
+        // A pole that the chain's own bones carry turns with the bend it asks for: the limb
+        // twists after it as far as its limits go (an upper arm's pole: the arm turned to its
+        // limit, the elbow 66° from the pole, reported as reached). (One carried only by the whole skeleton's
+        // move, with root motion or a pin, keeps its place on the body: it is read again next
+        // frame, and the bend follows.)
+        let pole_attached = self.pole_line.iter().find_map(|e| self.index.get(e).copied());
+        let pole_held = self.pole_line.iter().any(|e| self.pins.contains(e));
+        if !pole_held && pole_attached.is_some_and(|k| self.skeleton.moves_with_chain(start, end, k)) {
+            return Err(IkProblem::PoleMovesWithChain);
+        }
+        let pole_attached = pole_attached.map(|k| (k, self.skeleton.world_transform(k)));
+        Ok(Gathered { start, end, target, rotation, pole, pole_attached, attached, held })
     }
 }
 
@@ -1736,11 +1755,19 @@ impl GroupJob {
         changed
     }
 
-    /// Moves a target that hangs from the skeleton with the joint it hangs from, if a chain
-    /// solved before in this frame moved that joint (chains solve in order, the targets were
-    /// read before the first).
+    /// Moves a target (and a pole) that hangs from the skeleton with the joint it hangs from, if
+    /// a chain solved before in this frame moved that joint (chains solve in order, the targets
+    /// were read before the first).
     fn follow_target(&self, job: &mut ChainJob) {
         let Some(g) = job.gathered.as_mut() else { return };
+        if let (Some(pole), Some((k, then))) = (g.pole, g.pole_attached) {
+            let now = self.skeleton.world_transform(k);
+            let moved = (now * then.inverse()).transform_point3(pole);
+            if now != then && moved.is_finite() {
+                g.pole = Some(moved);
+                g.pole_attached = Some((k, now));
+            }
+        }
         let Some((k, then)) = g.attached else { return };
         let now = self.skeleton.world_transform(k);
         if now == then {

@@ -266,6 +266,126 @@ fn pole_entities_choose_the_bend_plane() {
     assert!(positions[0].y < positions[1].y - 0.05, "the low pole's elbow is lower than the high pole's");
 }
 
+/// The angle at the shoulder–hand line between the elbow's offset from it and `pole`'s, degrees.
+fn right_bend_angle(app: &App, bones: &HashMap<&'static str, Entity>, pole: Vec3) -> f32 {
+    let shoulder = global(app, bones["RightUpperArm"]).translation();
+    let axis = (global(app, bones["RightHand"]).translation() - shoulder).normalize();
+    let off = |p: Vec3| (p - shoulder).reject_from_normalized(axis);
+    off(global(app, bones["RightForearm"]).translation()).angle_between(off(pole)).to_degrees()
+}
+
+/// A pole that the chain's own bones carry (a child of the upper arm) turns with the bend it
+/// asks for (before: the arm turned to its limit, the elbow 66° from the pole, and the chain
+/// said it had reached): it is a problem, reported once, and the other chains go on. A pole on
+/// the body above the chain's start is used.
+#[test]
+fn a_pole_the_chain_moves_is_a_problem() {
+    let mut app = test_app();
+    let (_, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+    let pole_at = Transform::from_xyz(-0.3, -0.5, -0.1);
+    let carried = app.world_mut().spawn((pole_at, ChildOf(bones["RightUpperArm"]))).id();
+    let t = target(&mut app, Transform::from_xyz(-0.35, 1.15, 0.35), IkTarget::POSITION);
+    let chain = app
+        .world_mut()
+        .spawn(IkChain::new(bones["RightUpperArm"], bones["RightHand"], t).with_pole(carried))
+        .id();
+    let other_t = target(&mut app, Transform::from_xyz(0.35, 1.15, 0.35), IkTarget::POSITION);
+    let other = app.world_mut().spawn(IkChain::new(bones["LeftUpperArm"], bones["LeftHand"], other_t)).id();
+    let arm = *app.world().get::<Transform>(bones["RightUpperArm"]).expect("arm");
+    let mut reports = 0;
+    for _ in 0..4 {
+        app.update();
+        reports += take_reports(&mut app, chain);
+    }
+    let s = status(&app, chain);
+    assert_eq!(s.problem, Some(IkProblem::PoleMovesWithChain), "{s:?}");
+    assert!(IkProblem::PoleMovesWithChain.to_string().contains("pole"), "the message says what");
+    assert_eq!(reports, 1, "reported once");
+    assert_eq!(
+        *app.world().get::<Transform>(bones["RightUpperArm"]).expect("arm"),
+        arm,
+        "the arm keeps its pose"
+    );
+    assert!(status(&app, other).reached, "the other chain keeps solving");
+    // The same pole on the chest, above the chain's start: used.
+    let chest = app.world().get::<ChildOf>(bones["RightUpperArm"]).expect("parent").parent();
+    app.world_mut().entity_mut(carried).insert(ChildOf(chest));
+    app.update();
+    app.update();
+    let s = status(&app, chain);
+    assert!(s.reached && s.problem.is_none(), "a pole on the body above the start: {s:?}");
+}
+
+/// A pole hanging from bones that a chain solved earlier in the frame moved (the left hand,
+/// which the left arm's chain moves first) is where that chain put it when the right arm is
+/// solved, as a target there would be: the elbow bends as it does for a pole that stood there
+/// all along (a second character, the same frame's solve from the same pose).
+#[test]
+fn a_pole_follows_the_bones_an_earlier_chain_moved() {
+    let mut app = test_app();
+    let (_, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+    let pole = app.world_mut().spawn((Transform::from_xyz(0.0, -0.4, 0.0), ChildOf(bones["LeftHand"]))).id();
+    app.update();
+    let left_t = target(&mut app, Transform::from_xyz(0.05, 1.45, 0.45), IkTarget::POSITION);
+    app.world_mut().spawn(IkChain::new(bones["LeftUpperArm"], bones["LeftHand"], left_t).with_order(0));
+    let right = |app: &mut App, at: Vec3, bones: &HashMap<&'static str, Entity>, pole: Entity| {
+        let t = target(app, Transform::from_translation(at + Vec3::new(-0.3, 1.2, 0.4)), IkTarget::POSITION);
+        app.world_mut()
+            .spawn(IkChain::new(bones["RightUpperArm"], bones["RightHand"], t).with_pole(pole).with_order(1))
+            .id()
+    };
+    let chain = right(&mut app, Vec3::ZERO, &bones, pole);
+    let read_at = global(&app, pole).translation();
+    app.update();
+    let s = status(&app, chain);
+    assert!(s.reached && s.problem.is_none(), "{s:?}");
+    let now = global(&app, pole).translation();
+    let (followed, stale) = (right_bend_angle(&app, &bones, now), right_bend_angle(&app, &bones, read_at));
+    // The same right arm on a second character, its pole standing where the first one's ended.
+    let at = Vec3::new(3.0, 0.0, 0.0);
+    let (_, other) = spawn_humanoid(app.world_mut(), at);
+    let standing = app.world_mut().spawn(Transform::from_translation(now + at)).id();
+    let control = right(&mut app, at, &other, standing);
+    app.update();
+    assert!(status(&app, control).reached);
+    let expected = right_bend_angle(&app, &other, now + at);
+    println!(
+        "plugin: the pole moved {:.3} m; the elbow is {followed:.2}° from it ({stale:.2}° from where it was read), with a pole there all along {expected:.2}°",
+        now.distance(read_at)
+    );
+    assert!(now.distance(read_at) > 0.2, "the left hand carried the pole away");
+    assert!(
+        (followed - expected).abs() < 0.1,
+        "bent for the pole where it is: {followed}° against {expected}°"
+    );
+}
+
+/// A target with a zero scale has a position but no rotation: with an orientation goal it is
+/// `NonFiniteTarget` (reported once, and the message says that a zero scale can be the cause);
+/// a position-only chain on the same target reaches it.
+#[test]
+fn a_zero_scaled_target_has_no_rotation_to_match() {
+    let mut app = test_app();
+    let (_, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+    let at = Transform::from_xyz(-0.35, 1.15, 0.35).with_scale(Vec3::ZERO);
+    let t = target(&mut app, at, IkTarget::WITH_ROTATION);
+    let chain = app.world_mut().spawn(IkChain::new(bones["RightUpperArm"], bones["RightHand"], t)).id();
+    let mut reports = 0;
+    for _ in 0..3 {
+        app.update();
+        reports += take_reports(&mut app, chain);
+    }
+    let s = status(&app, chain);
+    assert_eq!(s.problem, Some(IkProblem::NonFiniteTarget), "{s:?}");
+    assert!(IkProblem::NonFiniteTarget.to_string().contains("zero scale"), "the message names the cause");
+    assert_eq!(reports, 1, "reported once");
+    assert!(all_transforms_finite(app.world_mut()));
+    app.world_mut().entity_mut(t).insert(IkTarget::POSITION);
+    app.update();
+    let s = status(&app, chain);
+    assert!(s.reached && s.problem.is_none(), "position only: {s:?}");
+}
+
 #[test]
 fn a_missing_pole_is_one_problem() {
     let mut app = test_app();
