@@ -328,7 +328,10 @@ pub struct IkChain {
     /// the bones hold when IK starts the frame: under an animation that writes them every frame,
     /// the animated pose; with nothing writing them, last frame's result, so a weight below 1
     /// then closes a share of the remaining distance each frame (it fades in, and does not fade
-    /// out: lowering it leaves the pose where IK put it).
+    /// out: lowering it leaves the pose where IK put it). At 0 the chain is not solved: its
+    /// [`IkStatus`] is measured on the pose applied (with no iteration), and it takes no part
+    /// in the full-body solve of the chains it shares bones with (it moves neither those bones
+    /// nor the root).
     pub weight: f32,
     /// Null-space pull towards the rest pose (0 disables it).
     pub rest_weight: f32,

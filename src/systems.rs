@@ -1094,7 +1094,12 @@ pub(crate) fn gather_chains(
             target: chain.target,
             effector: chain.effector_offset,
             weight: chain.weight,
-            settings: chain.settings(),
+            // A chain at weight 0 leaves the incoming pose: it is only measured there.
+            settings: if chain.weight <= 0.0 {
+                chain.settings().with_max_iterations(0)
+            } else {
+                chain.settings()
+            },
             priority: chain.priority,
             pole: chain.pole,
             aim: chain.aim,
@@ -1484,8 +1489,23 @@ impl GroupJob {
         marked
     }
 
-    /// Solves the chains of set `c` (and the skeleton's pins) as one full-body problem.
+    /// Solves the chains of set `c` (and the skeleton's pins) as one full-body problem. The
+    /// chains at weight 0 are left out of it (a chain faded out moves neither the bones it
+    /// shares with the others nor the root): they are measured on the pose applied.
     fn solve_body(&mut self, solver: &mut BodySolver, chains: &mut [ChainJob], c: usize) {
+        self.solve_set(solver, chains, c, false);
+        let faded = |k: usize, job: &ChainJob| {
+            self.component[k] == c && job.gathered.is_some() && job.outcome.is_none() && job.weight <= 0.0
+        };
+        if chains.iter().enumerate().skip(c).any(|(k, job)| faded(k, job)) {
+            self.solve_set(solver, chains, c, true);
+        }
+    }
+
+    /// [`solve_body`](Self::solve_body) of the chains of set `c` at a weight above 0, or (with
+    /// `faded`) the measure of those at weight 0 on the skeleton's pose: their goals alone, no
+    /// iteration, the pose left as it was.
+    fn solve_set(&mut self, solver: &mut BodySolver, chains: &mut [ChainJob], c: usize, faded: bool) {
         self.body.clear(&self.skeleton);
         self.goal_of.clear();
         self.goal_of.resize(chains.len(), usize::MAX);
@@ -1496,6 +1516,9 @@ impl GroupJob {
         self.skeleton.world_transforms_into(&mut self.worlds);
         for (k, job) in chains.iter_mut().enumerate().skip(c) {
             let Some(g) = job.gathered.filter(|_| self.component[k] == c) else { continue };
+            if (job.weight <= 0.0) != faded {
+                continue;
+            }
             // As the chain solver checks a position chain alone: a movable bone on the effector.
             if job.aim.is_none()
                 && job.rotation_weight <= 0.0
@@ -1533,7 +1556,7 @@ impl GroupJob {
             }
             self.goal_of[k] = self.body.goals.len();
             self.body.goals.push(goal);
-            if let Some(pole) = g.pole
+            if let Some(pole) = g.pole.filter(|_| !faded)
                 && self.skeleton.parent(g.end).and_then(|m| self.skeleton.parent(m)).is_some()
             {
                 self.body.poles.push(PoleHint::new(g.end, pole));
@@ -1545,7 +1568,10 @@ impl GroupJob {
         // The first chain gives the settings; every chain that records errors gets its own.
         settings.record_errors =
             (c..chains.len()).any(|k| self.goal_of[k] != usize::MAX && chains[k].settings.record_errors);
-        if self.floating_root {
+        if faded {
+            settings.max_iterations = 0;
+        }
+        if self.floating_root && !faded {
             self.body.floating_root = true;
             root_weight = self.weights.iter().copied().fold(root_weight, f32::max);
             if let (Some(home), Some(root)) = (self.root_home, self.skeleton.joints().first()) {
@@ -1564,7 +1590,7 @@ impl GroupJob {
                 settings.root_return = self.root_return;
             }
         }
-        if !self.pin_joints.is_empty() {
+        if !self.pin_joints.is_empty() && !faded {
             // The joints a pin makes movable blend like the strongest chain.
             self.was_movable.clone_from(&self.body.movable);
             for &p in &self.pin_joints {
@@ -1587,8 +1613,13 @@ impl GroupJob {
         match solver.solve(&mut self.skeleton, &self.body, &settings) {
             Ok(mut report) => {
                 // A blend moves the effectors off the solved pose: the status describes the pose
-                // applied, so its goals are measured again there.
-                if self.blend(placement, root_weight) {
+                // applied, so its goals are measured again there. (A measure leaves the pose
+                // as it was: with no iteration, only angles outside their limits could have
+                // been clamped.)
+                if faded {
+                    self.skeleton.joints_mut().copy_from_slice(&self.incoming);
+                    self.skeleton.placement = placement;
+                } else if self.blend(placement, root_weight) {
                     report.goals.clear();
                     report.goals.extend_from_slice(solver.measure(&mut self.skeleton, &self.body, &settings));
                 }
@@ -1637,7 +1668,7 @@ impl GroupJob {
                     }
                 }
                 if !whole {
-                    self.solve_body(solver, chains, c);
+                    self.solve_set(solver, chains, c, faded);
                 }
             }
         }

@@ -431,6 +431,65 @@ fn joint_solve_with_weight_zero_leaves_the_pose() {
     assert_eq!(*app.world().get::<Transform>(root).expect("root"), Transform::IDENTITY, "root unmoved");
 }
 
+/// A chain faded out (weight 0) solved with others that are not (the feet, primary, with root
+/// motion) moves nothing: not the root, not the bones it shares with them. The pose is the one
+/// the other chains give alone, bit for bit, and its status is measured there with no
+/// iteration. (Before, its goal took part in the solve: the hips dropped towards its target.)
+#[test]
+fn a_chain_at_weight_zero_moves_nothing_in_a_full_body_solve() {
+    let mut app = test_app();
+    let mut characters = Vec::new();
+    for (k, faded_hand) in [true, false].into_iter().enumerate() {
+        let at = Vec3::new(k as f32 * 3.0, 0.0, 0.0);
+        let (root, bones) = spawn_humanoid(app.world_mut(), at);
+        app.world_mut().entity_mut(root).insert(IkRootMotion::default());
+        app.update();
+        for (thigh, foot) in [("LeftThigh", "LeftFoot"), ("RightThigh", "RightFoot")] {
+            let standing = global(&app, bones[foot]);
+            let t = target(&mut app, Transform::from_matrix(standing.to_matrix()), IkTarget::WITH_ROTATION);
+            let chain = IkChain::new(bones[thigh], bones[foot], t).with_priority(IkPriority::Primary);
+            app.world_mut().spawn(chain);
+        }
+        // A low target ahead, which the hand reaches only if the hips drop and turn.
+        let t = target(
+            &mut app,
+            Transform::from_translation(at + Vec3::new(-0.3, 0.45, 0.55)),
+            IkTarget::POSITION,
+        );
+        let hand = faded_hand.then(|| {
+            app.world_mut().spawn(IkChain::new(bones["Spine"], bones["RightHand"], t).with_weight(0.0)).id()
+        });
+        characters.push((root, bones, at, hand, t));
+    }
+    for _ in 0..3 {
+        app.update();
+    }
+    let (faded, alone) = (&characters[0], &characters[1]);
+    let local = |app: &App, e: Entity| *app.world().get::<Transform>(e).expect("transform");
+    let mut root = local(&app, faded.0);
+    root.translation += alone.2 - faded.2;
+    assert_eq!(root, local(&app, alone.0), "the root is where the feet alone put it");
+    for (name, &e) in &faded.1 {
+        assert_eq!(local(&app, e), local(&app, alone.1[name]), "{name} is as the feet alone put it");
+    }
+    let hand = faded.3.expect("the faded chain");
+    let s = status(&app, hand);
+    let distance =
+        global(&app, faded.1["RightHand"]).translation().distance(global(&app, faded.4).translation());
+    assert!(s.problem.is_none() && !s.reached && s.iterations == 0, "{s:?}");
+    assert!((s.error - distance).abs() < 1e-4, "measured where the hand is: {} against {distance}", s.error);
+    // Faded in, the hand reaches, the hips moving for it.
+    app.world_mut().get_mut::<IkChain>(hand).expect("chain").weight = 1.0;
+    app.update();
+    let s = status(&app, hand);
+    assert!(s.reached, "weight 1: {s:?}");
+    assert_ne!(
+        local(&app, faded.0).translation + alone.2 - faded.2,
+        local(&app, alone.0).translation,
+        "the root moved for the hand"
+    );
+}
+
 /// A scene like the `full_body` example's on a test app: feet planted on a step and the ground
 /// (primary, with orientation and knee poles), both hands (their targets lower than the
 /// example's) and a look-at, root motion. Returns

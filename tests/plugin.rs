@@ -1030,6 +1030,7 @@ fn weight_blends_with_the_incoming_pose() {
 
 /// `IkStatus` describes the pose applied: under a weight below 1 the hand is not on the target,
 /// and `reached` must not say it is (a game that starts a grab on `reached` while fading IK in).
+/// At weight 0 it takes no iteration.
 #[test]
 fn status_describes_the_blended_pose() {
     let goal = Vec3::new(0.3, 1.6, 0.4);
@@ -1057,6 +1058,8 @@ fn status_describes_the_blended_pose() {
                     format!("both {both}, weight {weight}: {status:?}, hand {distance} from its target");
                 assert!((status.error - distance).abs() < 1e-4, "{what}");
                 assert_eq!(status.reached, weight == 1.0, "{what}");
+                // At weight 0 the chain is measured where it stands, not solved.
+                assert!(weight > 0.0 || status.iterations == 0, "{what}");
             }
         }
     }
