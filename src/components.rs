@@ -201,9 +201,11 @@ pub use crate::solver::Priority as IkPriority;
 /// hierarchy up to its top entity. [`IkRootMotion`] implies it.
 ///
 /// With the `gltf` feature the root of a glTF scene that gets bones when it spawns (from node
-/// extras or an [`IkRig`](crate::gltf::IkRig)) is made an `IkRoot`, unless the game put one on
-/// it or on an entity above it; an `IkRoot` the game adds above it later (`IkRootMotion` on the
-/// player entity holding the model) takes over, and the automatic one is removed.
+/// extras or an [`IkRig`](crate::gltf::IkRig)) is made an `IkRoot`, so a character spawned
+/// under a level, a vehicle or a player entity (an `IkRoot` of its own or not) is a skeleton
+/// of its own. Not below an entity with [`IkRootMotion`]: that one is the skeleton's root, and
+/// root motion added above the scene later (or the scene moved below it) takes over from the
+/// automatic root.
 #[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkRoot;
@@ -357,7 +359,10 @@ pub struct IkChain {
     /// freedom they leave. Matters when chains of one skeleton are solved together.
     pub priority: IkPriority,
     /// An entity whose position sets the bend plane of the limb that ends at `end`: the end
-    /// bone's parent (elbow, knee) points towards it. Applied below every goal.
+    /// bone's parent (elbow, knee) points towards it. Applied below every goal. It may hang
+    /// from the body above the chain's start (it follows bones a chain solved earlier in the
+    /// frame moved, as a target does), not from bones the chain moves
+    /// ([`IkProblem::PoleMovesWithChain`]).
     #[entities]
     pub pole: Option<Entity>,
     /// Look-at: instead of touching the target, this axis of the end bone (in its own frame)

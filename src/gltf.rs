@@ -305,14 +305,10 @@ enum BoneSource {
     Preset,
 }
 
-/// On a rigged scene's root made an [`IkRoot`] by [`attach_bones`] (not by the game): an
-/// `IkRoot` the game adds to one of its ancestors later replaces it (see [`replace_auto_roots`]).
+/// On a rigged scene's root made an [`IkRoot`] by [`attach_bones`] (not by the game): root
+/// motion on one of its ancestors takes over (see [`replace_auto_roots`]).
 #[derive(Component, Clone, Copy, Debug, Default)]
 pub(crate) struct AutoIkRoot;
-
-/// The entities with an [`IkRoot`] that the game put there (not an [`AutoIkRoot`], unless the
-/// game gave it [`IkRootMotion`]).
-type GameRoots<'w, 's> = Query<'w, 's, (), (With<IkRoot>, Or<(Without<AutoIkRoot>, With<IkRootMotion>)>)>;
 
 #[expect(clippy::too_many_arguments, reason = "an observer's queries")]
 fn attach_bones(
@@ -324,7 +320,8 @@ fn attach_bones(
     parents: Query<&'static ChildOf>,
     extras: Query<(Entity, &GltfExtras, Option<&Name>)>,
     existing: Query<(), With<Bone>>,
-    game_roots: GameRoots,
+    roots: Query<Has<AutoIkRoot>, With<IkRoot>>,
+    motion: Query<(), With<IkRootMotion>>,
     mut commands: Commands,
 ) {
     let root = ready.entity;
@@ -389,16 +386,19 @@ fn attach_bones(
             }
         }
     }
-    // A scene with bones is a character: its root becomes its skeleton's root, so that a level
-    // (or a player entity) it is spawned under is not part of its skeleton, and a pin or a
-    // pinned chain moves the character, not the level. Not where the game chose a root
-    // itself, on this entity or above it (`IkRootMotion` on the player entity holding the
-    // model).
+    // A scene with bones is a character: its root becomes its skeleton's root, so that a level,
+    // a vehicle or a player entity it is spawned under (an `IkRoot` of its own or not) is the
+    // base it hangs from, not part of its skeleton, and a pin or a pinned chain moves the
+    // character, not what carries it. Not where the game made the scene root an `IkRoot`
+    // itself, nor below an entity with `IkRootMotion` (the whole skeleton's root, which the
+    // solve moves). A respawn as a scene without bones takes an automatic root away.
     let rigged = !chosen.is_empty() || children.iter_descendants(root).any(|e| existing.contains(e));
-    let game_root_above =
-        core::iter::once(root).chain(parents.iter_ancestors(root)).any(|e| game_roots.contains(e));
-    if rigged && !game_root_above {
+    let game_root = roots.get(root) == Ok(false);
+    let motion_above = parents.iter_ancestors(root).any(|e| motion.contains(e));
+    if rigged && !game_root && !motion_above {
         commands.entity(root).try_insert((IkRoot, AutoIkRoot));
+    } else if roots.get(root) == Ok(true) {
+        commands.entity(root).try_remove::<(IkRoot, AutoIkRoot)>();
     }
     for (entity, (mut bone, source)) in chosen {
         if existing.contains(entity) {
@@ -418,20 +418,18 @@ fn attach_bones(
     commands.entity(root).try_insert(report);
 }
 
-/// An [`IkRoot`] the game adds takes over from the automatic ones ([`AutoIkRoot`]) below it:
-/// the character's root is then the entity the game chose (`IkRootMotion` added to the player
-/// entity that holds the model, after the model spawned), as if the scene had never been given
-/// one.
+/// `IkRootMotion` the game adds takes over from the automatic roots ([`AutoIkRoot`]) below it:
+/// the character's root is then the entity the game gave root motion (the model's holder), as
+/// if the scene had never been given one. On an automatic root itself, it makes it the game's.
 fn replace_auto_roots(
-    added: On<Add, IkRoot>,
-    auto: Query<(), (With<AutoIkRoot>, Without<IkRootMotion>)>,
+    added: On<Add, IkRootMotion>,
+    auto: Query<(), With<AutoIkRoot>>,
     children: Query<&'static Children>,
     mut commands: Commands,
 ) {
     let root = added.entity;
-    // (A scene root that the game gave `IkRootMotion` is the game's root, and stays one.)
     if auto.contains(root) {
-        return;
+        commands.entity(root).try_remove::<AutoIkRoot>();
     }
     for entity in children.iter_descendants(root) {
         if auto.contains(entity) {
@@ -440,10 +438,26 @@ fn replace_auto_roots(
     }
 }
 
+/// An automatic root moved under an entity with `IkRootMotion` gives way to it, as when the
+/// root motion is added above it (see [`replace_auto_roots`]).
+fn reparented_auto_root(
+    moved: On<Insert, ChildOf>,
+    auto: Query<(), With<AutoIkRoot>>,
+    parents: Query<&'static ChildOf>,
+    motion: Query<(), With<IkRootMotion>>,
+    mut commands: Commands,
+) {
+    let entity = moved.entity;
+    if auto.contains(entity) && parents.iter_ancestors(entity).any(|e| motion.contains(e)) {
+        commands.entity(entity).try_remove::<(IkRoot, AutoIkRoot)>();
+    }
+}
+
 /// Registers the rig types and the observers.
 pub(crate) fn plugin(app: &mut App) {
     app.register_type::<IkRig>()
         .register_type::<IkRigReady>()
         .add_observer(attach_bones)
-        .add_observer(replace_auto_roots);
+        .add_observer(replace_auto_roots)
+        .add_observer(reparented_auto_root);
 }

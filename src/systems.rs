@@ -1383,8 +1383,9 @@ impl GroupJob {
         }
         self.owner.clear();
         self.owner.resize(self.skeleton.len(), usize::MAX);
+        // A chain at weight 0 moves nothing: it is measured on its own (see `solve_body`).
         for (k, job) in chains.iter().enumerate() {
-            let Some(g) = job.gathered else { continue };
+            let Some(g) = job.gathered.filter(|_| job.weight > 0.0) else { continue };
             if find_path_into(g.start, g.end, |i| self.skeleton.parent(i), &mut self.scratch.path).is_err() {
                 continue;
             }
@@ -1405,7 +1406,7 @@ impl GroupJob {
         // reaching for a rifle the right hand holds: solved after it, this one follows the
         // target; solved together, the target would stay where it was read.)
         for (k, job) in chains.iter().enumerate() {
-            let Some(g) = job.gathered else { continue };
+            let Some(g) = job.gathered.filter(|_| job.weight > 0.0) else { continue };
             let mut at = self.skeleton.parent(g.start);
             for _ in 0..self.skeleton.len() {
                 let Some(a) = at else { break };
@@ -1475,6 +1476,7 @@ impl GroupJob {
             let carried = chains.iter().enumerate().any(|(p, other)| {
                 p != k
                     && self.component[p] == self.component[k]
+                    && other.weight > 0.0
                     && other.gathered.is_some_and(|o| {
                         !self.skeleton.is_ancestor_or_self(o.start, o.end)
                             && self.skeleton.moves_with_chain(o.start, o.end, t)
@@ -1571,6 +1573,18 @@ impl GroupJob {
         if faded {
             settings.max_iterations = 0;
         }
+        // (Also for the chains at weight 0: the skeleton's settings are theirs too.)
+        if self.floating_root
+            && self.root_home.is_some()
+            && !(self.root_return.is_finite() && self.root_return >= 0.0)
+        {
+            let problem = IkProblem::InvalidSettings("IkRootMotion::return_weight is negative or not finite");
+            for k in (c..chains.len()).filter(|&k| self.goal_of[k] != usize::MAX) {
+                chains[k].full_body = true;
+                chains[k].outcome = Some(Err(problem));
+            }
+            return;
+        }
         if self.floating_root && !faded {
             self.body.floating_root = true;
             root_weight = self.weights.iter().copied().fold(root_weight, f32::max);
@@ -1578,15 +1592,6 @@ impl GroupJob {
                 // The placement that puts the root at home: base · home · local⁻¹.
                 self.body.root_home =
                     Some(self.base * home.compute_affine() * root.local_transform().inverse());
-                if !(self.root_return.is_finite() && self.root_return >= 0.0) {
-                    let problem =
-                        IkProblem::InvalidSettings("IkRootMotion::return_weight is negative or not finite");
-                    for k in (c..chains.len()).filter(|&k| self.goal_of[k] != usize::MAX) {
-                        chains[k].full_body = true;
-                        chains[k].outcome = Some(Err(problem));
-                    }
-                    return;
-                }
                 settings.root_return = self.root_return;
             }
         }
@@ -1613,12 +1618,14 @@ impl GroupJob {
         match solver.solve(&mut self.skeleton, &self.body, &settings) {
             Ok(mut report) => {
                 // A blend moves the effectors off the solved pose: the status describes the pose
-                // applied, so its goals are measured again there. (A measure leaves the pose
-                // as it was: with no iteration, only angles outside their limits could have
-                // been clamped.)
+                // applied, so its goals are measured again there. So are those of a measure
+                // with no iteration, whose pose is put back as it was (its start clamped
+                // angles outside their limits into them).
                 if faded {
                     self.skeleton.joints_mut().copy_from_slice(&self.incoming);
                     self.skeleton.placement = placement;
+                    report.goals.clear();
+                    report.goals.extend_from_slice(solver.measure(&mut self.skeleton, &self.body, &settings));
                 } else if self.blend(placement, root_weight) {
                     report.goals.clear();
                     report.goals.extend_from_slice(solver.measure(&mut self.skeleton, &self.body, &settings));

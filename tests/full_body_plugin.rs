@@ -434,7 +434,9 @@ fn joint_solve_with_weight_zero_leaves_the_pose() {
 /// A chain faded out (weight 0) solved with others that are not (the feet, primary, with root
 /// motion) moves nothing: not the root, not the bones it shares with them. The pose is the one
 /// the other chains give alone, bit for bit, and its status is measured there with no
-/// iteration. (Before, its goal took part in the solve: the hips dropped towards its target.)
+/// iteration, also where the incoming pose has an angle outside its limits (the right elbow
+/// here), which a solve would clamp. (Before, its goal took part in the solve: the hips dropped
+/// towards its target.)
 #[test]
 fn a_chain_at_weight_zero_moves_nothing_in_a_full_body_solve() {
     let mut app = test_app();
@@ -444,6 +446,11 @@ fn a_chain_at_weight_zero_moves_nothing_in_a_full_body_solve() {
         let (root, bones) = spawn_humanoid(app.world_mut(), at);
         app.world_mut().entity_mut(root).insert(IkRootMotion::default());
         app.update();
+        // (After the bone took its rest.)
+        let elbow = bones["RightForearm"];
+        let max = app.world().get::<Bone>(elbow).map(|b| b.max.y).expect("elbow bone");
+        app.world_mut().get_mut::<Transform>(elbow).expect("forearm").rotation *=
+            Quat::from_rotation_y(max + 0.4);
         for (thigh, foot) in [("LeftThigh", "LeftFoot"), ("RightThigh", "RightFoot")] {
             let standing = global(&app, bones[foot]);
             let t = target(&mut app, Transform::from_matrix(standing.to_matrix()), IkTarget::WITH_ROTATION);
@@ -488,6 +495,32 @@ fn a_chain_at_weight_zero_moves_nothing_in_a_full_body_solve() {
         local(&app, alone.0).translation,
         "the root moved for the hand"
     );
+}
+
+/// A chain at weight 0 joins no set: two leg chains beside a chain from the hips (above both
+/// thighs) faded out are each solved alone by their own method, as without it (before, the three
+/// were one full-body set).
+#[test]
+fn a_chain_at_weight_zero_joins_no_set() {
+    let mut app = test_app();
+    let (_, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+    app.world_mut().entity_mut(bones["Hips"]).insert(Bone::new(Dof::XYZ));
+    app.update();
+    let mut legs = Vec::new();
+    for (thigh, foot) in [("LeftThigh", "LeftFoot"), ("RightThigh", "RightFoot")] {
+        let at = global(&app, bones[foot]).translation() + Vec3::new(0.0, 0.1, 0.1);
+        let t = target(&mut app, Transform::from_translation(at), IkTarget::POSITION);
+        legs.push(app.world_mut().spawn(IkChain::new(bones[thigh], bones[foot], t)).id());
+    }
+    let t = target(&mut app, Transform::from_xyz(0.2, 1.4, 0.5), IkTarget::POSITION);
+    let faded = app.world_mut().spawn(IkChain::new(bones["Hips"], bones["Head"], t).with_weight(0.0)).id();
+    app.update();
+    for &leg in &legs {
+        let s = status(&app, leg);
+        assert!(s.reached && !s.full_body, "a leg solved alone: {s:?}");
+    }
+    let s = status(&app, faded);
+    assert!(s.problem.is_none() && s.iterations == 0 && !s.full_body, "{s:?}");
 }
 
 /// A scene like the `full_body` example's on a test app: feet planted on a step and the ground

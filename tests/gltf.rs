@@ -553,38 +553,56 @@ fn a_rigged_scene_under_a_level_is_its_own_skeleton() {
     assert!(foot_after.distance(foot_before.translation()) < 1e-3, "the foot stays: {foot_after}");
 }
 
-/// The root the game chose wins over the automatic one: `IkRootMotion` on the player entity
-/// holding the model, put there before the model spawns (the scene root is then not made an
-/// `IkRoot`) or after (the automatic one is removed); on the scene root itself it stays.
+/// Root motion on the entity holding the model wins over the automatic root: put there before
+/// the model spawns (the scene root is then not made an `IkRoot`), after it (the automatic one is
+/// removed), or with the model moved below it later. A vehicle's own `IkRoot` above the model
+/// does not make the character part of the vehicle's skeleton, and root motion on the scene
+/// root itself keeps it a root.
 #[test]
-fn a_root_the_game_chose_wins_over_the_automatic_one() {
+fn root_motion_above_wins_over_the_automatic_root() {
     let mut app = gltf_app(repo_assets());
     let (scenes, _) = load_gltf(&mut app, "models/humanoid.glb");
-    let spawn = |app: &mut App, player: Entity| {
-        let scene = app.world_mut().spawn((WorldAssetRoot(scenes[0].clone()), ChildOf(player))).id();
+    let spawn = |app: &mut App, holder: Option<Entity>| {
+        let mut scene = app.world_mut().spawn(WorldAssetRoot(scenes[0].clone()));
+        if let Some(holder) = holder {
+            scene.insert(ChildOf(holder));
+        }
+        let scene = scene.id();
         wait_ready(app, scene);
         app.update();
         scene
     };
-    let roots = |app: &App, player: Entity, scene: Entity| {
-        (app.world().get::<IkRoot>(player).is_some(), app.world().get::<IkRoot>(scene).is_some())
+    let roots = |app: &App, holder: Entity, scene: Entity| {
+        (app.world().get::<IkRoot>(holder).is_some(), app.world().get::<IkRoot>(scene).is_some())
     };
-    // Before the model spawns.
+    // Root motion put there before the model spawns.
     let player = app.world_mut().spawn((Transform::default(), IkRootMotion::default())).id();
-    let scene = spawn(&mut app, player);
+    let scene = spawn(&mut app, Some(player));
     assert_eq!(roots(&app, player, scene), (true, false), "the player entity is the root");
     // After.
     let player = app.world_mut().spawn(Transform::default()).id();
-    let scene = spawn(&mut app, player);
+    let scene = spawn(&mut app, Some(player));
     assert_eq!(roots(&app, player, scene), (false, true), "the scene root, until the game chooses");
     app.world_mut().entity_mut(player).insert(IkRootMotion::default());
     app.update();
-    assert_eq!(roots(&app, player, scene), (true, false), "the game's root took over");
-    // On the scene root itself, root motion keeps its root when another is added above.
+    assert_eq!(roots(&app, player, scene), (true, false), "root motion took over");
+    // The model moved below an entity with root motion.
+    let scene = spawn(&mut app, None);
+    let player = app.world_mut().spawn((Transform::default(), IkRootMotion::default())).id();
+    assert_eq!(roots(&app, player, scene), (true, true));
+    app.world_mut().entity_mut(scene).insert(ChildOf(player));
+    app.update();
+    assert_eq!(roots(&app, player, scene), (true, false), "moved below root motion");
+    // A vehicle that is an `IkRoot` of its own carries the character as its base.
+    let vehicle = app.world_mut().spawn((Transform::default(), IkRoot)).id();
+    let scene = spawn(&mut app, Some(vehicle));
+    assert_eq!(roots(&app, vehicle, scene), (true, true), "a skeleton of its own on the vehicle");
+    // Root motion on the scene root itself keeps its root when root motion is added above.
     let level = app.world_mut().spawn(Transform::default()).id();
-    let scene = spawn(&mut app, level);
+    let scene = spawn(&mut app, Some(level));
     app.world_mut().entity_mut(scene).insert(IkRootMotion::default());
-    app.world_mut().entity_mut(level).insert(IkRoot);
+    app.update();
+    app.world_mut().entity_mut(level).insert(IkRootMotion::default());
     app.update();
     assert_eq!(roots(&app, level, scene), (true, true), "both stay roots");
 }
