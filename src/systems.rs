@@ -174,6 +174,12 @@ pub(crate) struct IkFrame {
     /// The chains and pins that grouping saw (a disabled one is not seen).
     chain_count: usize,
     pin_count: usize,
+    /// The entities on the lines from each chain's start and each pin up to its skeleton's
+    /// root, as that grouping walked them: a change to the hierarchy elsewhere (an entity
+    /// spawned, despawned or parented anywhere else in the world) leaves the grouping as it is.
+    seen: EntityHashSet,
+    /// Where that grouping put each chain: its group and its place in the group's chains.
+    slot_of: EntityHashMap<(usize, usize)>,
     /// Solvers reused across frames, one per parallel task.
     solvers: Vec<Solvers>,
     /// While grouping: the pins that failed and were warned about (see `GroupJob::failed_pins`).
@@ -949,15 +955,15 @@ impl GroupJob {
 }
 
 /// What the grouping of chains into skeletons depends on, beyond the bones' poses: the chains,
-/// their targets' `IkTarget`s, the pins and the hierarchy (`ChildOf`, which entities have a
-/// `Transform`, which are disabled).
+/// their targets' `IkTarget`s, the pins and the hierarchy (`ChildOf` and which entities have a
+/// `Transform`, on the lines the grouping walked; which entities are disabled).
 #[derive(SystemParam)]
 pub(crate) struct GroupingChanges<'w, 's> {
-    chains: Query<'w, 's, (), Changed<IkChain>>,
+    chains: Query<'w, 's, Entity, Changed<IkChain>>,
     targets: Query<'w, 's, (), Changed<IkTarget>>,
     pins: Query<'w, 's, (), Added<IkPin>>,
     roots: Query<'w, 's, (), Added<IkRoot>>,
-    parents: Query<'w, 's, (), Changed<ChildOf>>,
+    parents: Query<'w, 's, Entity, Changed<ChildOf>>,
     disabled: Query<'w, 's, (), Added<Disabled>>,
     enabled: RemovedComponents<'w, 's, Disabled>,
     removed_chains: RemovedComponents<'w, 's, IkChain>,
@@ -969,23 +975,24 @@ pub(crate) struct GroupingChanges<'w, 's> {
 }
 
 impl GroupingChanges<'_, '_> {
-    /// Whether anything the grouping depends on changed since the last frame. Reads every
-    /// removal list to the end, so each removal is seen once.
-    fn any(&mut self) -> bool {
+    /// Whether anything the grouping depends on changed since the last frame, other than the
+    /// settings of chains it placed (see [`refresh_chains`]): a change to the hierarchy counts
+    /// only on the lines it walked (`seen`). Reads every removal list to the end, so each
+    /// removal is seen once.
+    fn any(&mut self, seen: &EntityHashSet) -> bool {
         // `|`, not `||`: every list is read to its end.
         let removed = drained(&mut self.enabled)
             | drained(&mut self.removed_chains)
             | drained(&mut self.removed_targets)
             | drained(&mut self.removed_pins)
             | drained(&mut self.removed_roots)
-            | drained(&mut self.removed_parents)
-            | drained(&mut self.removed_transforms);
+            | self.removed_parents.read().fold(false, |any, e| any | seen.contains(&e))
+            | self.removed_transforms.read().fold(false, |any, e| any | seen.contains(&e));
         removed
-            || !self.chains.is_empty()
             || !self.targets.is_empty()
             || !self.pins.is_empty()
             || !self.roots.is_empty()
-            || !self.parents.is_empty()
+            || self.parents.iter().any(|e| seen.contains(&e))
             || !self.disabled.is_empty()
     }
 }
@@ -995,6 +1002,82 @@ fn drained<C: Component>(removed: &mut RemovedComponents<C>) -> bool {
     let any = !removed.is_empty();
     removed.clear();
     any
+}
+
+/// Updates the jobs of the chains whose `IkChain` changed since last frame's grouping (a weight
+/// faded, a setting tuned) in place. Returns `false`, with nothing to rely on, when one needs
+/// the grouping made again: a chain it did not place, a new start or order, or a problem.
+fn refresh_chains(
+    changed: &Query<Entity, Changed<IkChain>>,
+    chains: &Query<(Entity, &IkChain)>,
+    targets: &Query<&IkTarget>,
+    frame: &mut IkFrame,
+) -> bool {
+    for entity in changed {
+        let (Some(&(g, i)), Ok((_, chain))) = (frame.slot_of.get(&entity), chains.get(entity)) else {
+            return false;
+        };
+        let Some(job) = frame.groups.get_mut(g).and_then(|group| group.chains.get_mut(i)) else {
+            return false;
+        };
+        let target = targets.get(chain.target).ok();
+        if job.entity != entity
+            || job.start != chain.start
+            || job.order != chain.order
+            || chain.check().is_err()
+            || target.is_some_and(|t| t.check().is_err())
+        {
+            return false;
+        }
+        *job = ChainJob::new(entity, chain, target);
+    }
+    true
+}
+
+/// Marks the entities from `entity` up to `root` (its [`root_of`]) as seen by the grouping.
+fn mark_line(entity: Entity, root: Entity, joints: &JointQuery, seen: &mut EntityHashSet) {
+    let mut node = entity;
+    for _ in 0..=MAX_DEPTH {
+        seen.insert(node);
+        if node == root {
+            return;
+        }
+        match joints.get(node).ok().and_then(|(_, parent, _, _)| parent) {
+            Some(parent) => node = parent.parent(),
+            None => return,
+        }
+    }
+}
+
+impl ChainJob {
+    /// The job of chain `entity`, aiming at a target with `target` (if it has one).
+    fn new(entity: Entity, chain: &IkChain, target: Option<&IkTarget>) -> Self {
+        // Checked by the caller: finite and not negative.
+        let rotation_weight = target.map_or(0.0, |t| t.rotation_weight);
+        Self {
+            entity,
+            order: chain.order,
+            start: chain.start,
+            end: chain.end,
+            target: chain.target,
+            effector: chain.effector_offset,
+            weight: chain.weight,
+            // A chain at weight 0 leaves the incoming pose: it is only measured there.
+            settings: if chain.weight <= 0.0 {
+                chain.settings().with_max_iterations(0)
+            } else {
+                chain.settings()
+            },
+            priority: chain.priority,
+            pole: chain.pole,
+            aim: chain.aim,
+            rotation_weight,
+            needs_body: chain.needs_body_solver() || rotation_weight > 0.0,
+            gathered: None,
+            outcome: None,
+            full_body: false,
+        }
+    }
 }
 
 /// Whether `root` is still the top of its hierarchy as [`root_of`] finds it: it exists with a
@@ -1023,13 +1106,14 @@ pub(crate) fn gather_chains(
     mut frame: ResMut<IkFrame>,
 ) {
     let frame = &mut *frame;
-    let changed = changes.any();
+    let changed = changes.any(&frame.seen);
     let used = frame.used;
     if frame.reusable
         && !changed
         && chains.iter().len() == frame.chain_count
         && pins.iter().len() == frame.pin_count
         && frame.groups[..used].iter().all(|g| still_root(g.root, &joints))
+        && refresh_chains(&changes.chains, &chains, &targets, frame)
     {
         for group in &mut frame.groups[..used] {
             group.read_root_motion(&root_motion);
@@ -1047,6 +1131,8 @@ pub(crate) fn gather_chains(
     frame.group_of.clear();
     frame.chain_count = 0;
     frame.pin_count = 0;
+    frame.seen.clear();
+    frame.slot_of.clear();
     let mut pins_placed = true;
     for (entity, chain) in &chains {
         frame.chain_count += 1;
@@ -1084,31 +1170,8 @@ pub(crate) fn gather_chains(
                 g
             }
         };
-        // Checked above: finite and not negative.
-        let rotation_weight = targets.get(chain.target).map_or(0.0, |t| t.rotation_weight);
-        frame.groups[g].chains.push(ChainJob {
-            entity,
-            order: chain.order,
-            start: chain.start,
-            end: chain.end,
-            target: chain.target,
-            effector: chain.effector_offset,
-            weight: chain.weight,
-            // A chain at weight 0 leaves the incoming pose: it is only measured there.
-            settings: if chain.weight <= 0.0 {
-                chain.settings().with_max_iterations(0)
-            } else {
-                chain.settings()
-            },
-            priority: chain.priority,
-            pole: chain.pole,
-            aim: chain.aim,
-            rotation_weight,
-            needs_body: chain.needs_body_solver() || rotation_weight > 0.0,
-            gathered: None,
-            outcome: None,
-            full_body: false,
-        });
+        mark_line(chain.start, root, &joints, &mut frame.seen);
+        frame.groups[g].chains.push(ChainJob::new(entity, chain, targets.get(chain.target).ok()));
     }
     // Pins act on skeletons that have chains. One that finds none (not in the hierarchy yet, or
     // on a skeleton without chains) may find one later without any change the grouping watches
@@ -1118,6 +1181,7 @@ pub(crate) fn gather_chains(
         if let Ok(root) = root_of(pin, &joints, ChainRole::Start)
             && let Some(&g) = frame.group_of.get(&root)
         {
+            mark_line(pin, root, &joints, &mut frame.seen);
             let group = &mut frame.groups[g];
             group.pins.push(pin);
             if let Some(&failed) = frame.failed_pins.iter().find(|(p, _)| *p == pin) {
@@ -1128,10 +1192,11 @@ pub(crate) fn gather_chains(
         }
     }
     // The documented order within a skeleton: `IkChain::order`, then entity.
-    for group in &mut frame.groups[..frame.used] {
+    for (g, group) in frame.groups[..frame.used].iter_mut().enumerate() {
         if !group.chains.is_sorted_by_key(|job| (job.order, job.entity)) {
             group.chains.sort_by_key(|job| (job.order, job.entity));
         }
+        frame.slot_of.extend(group.chains.iter().enumerate().map(|(i, job)| (job.entity, (g, i))));
     }
     frame.reusable = frame.problems.is_empty() && pins_placed;
 }

@@ -1271,6 +1271,70 @@ fn grouping_follows_hierarchy_chain_and_pin_changes() {
     reaches_for_frames(&mut app, chain_c, hand_c, fourth, "after the first chain was despawned");
 }
 
+/// While an entity elsewhere in the world is spawned under a prop and despawned every frame (a
+/// projectile: before, that made the grouping again each frame), edits to a chain apply in the
+/// next frame: weight 0 (measured, not solved, the hand left where it is), weight 1 with an
+/// effector offset and a new epsilon, and a new start and end on another skeleton (which needs
+/// the grouping made again).
+#[test]
+fn chain_edits_apply_while_unrelated_entities_come_and_go() {
+    let mut app = test_app();
+    let prop = app.world_mut().spawn(Transform::default()).id();
+    app.add_systems(Update, move |mut commands: Commands, mut last: Local<Option<Entity>>| {
+        if let Some(e) = last.take() {
+            commands.entity(e).despawn();
+        }
+        *last = Some(commands.spawn((Transform::default(), ChildOf(prop))).id());
+    });
+    let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
+    let (_, shoulder_b, hand_b) = spawn_arm(app.world_mut(), Vec3::new(5.0, 0.0, 0.0));
+    let first = Vec3::new(0.3, 1.7, 0.2);
+    let target = app.world_mut().spawn((Transform::from_translation(first), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(shoulder, hand, target).with_epsilon(1e-4)).id();
+    reaches_for_frames(&mut app, chain, hand, first, "at the start");
+    let hand_at = |app: &App, hand: Entity| *app.world().get::<GlobalTransform>(hand).expect("hand");
+    let edit = |app: &mut App, f: &dyn Fn(&mut IkChain)| {
+        f(&mut app.world_mut().get_mut::<IkChain>(chain).expect("chain"));
+    };
+    // Weight 0: the hand stays while the target moves.
+    let held = hand_at(&app, hand).translation();
+    edit(&mut app, &|c| c.weight = 0.0);
+    let second = Vec3::new(0.25, 1.6, 0.3);
+    app.world_mut().get_mut::<Transform>(target).expect("target").translation = second;
+    for frame in 0..3 {
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        assert!(status.problem.is_none() && status.iterations == 0, "weight 0, frame {frame}: {status:?}");
+        let now = hand_at(&app, hand).translation();
+        assert!((status.error - now.distance(second)).abs() < 1e-5, "measured where the hand is: {status:?}");
+        assert_eq!(now, held, "weight 0, frame {frame}: the hand stays");
+    }
+    // Weight 1, a point 5 cm along the hand, and a looser epsilon.
+    let offset = Vec3::new(0.05, 0.0, 0.0);
+    edit(&mut app, &|c| {
+        c.weight = 1.0;
+        c.effector_offset = offset;
+        c.epsilon = Some(2e-4);
+    });
+    for frame in 0..3 {
+        app.update();
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        let point = hand_at(&app, hand).transform_point(offset);
+        assert!(status.reached, "offset, frame {frame}: {status:?}");
+        assert!(point.distance(second) <= 2.01e-4, "offset, frame {frame}: {}", point.distance(second));
+    }
+    // A new start and end, on the other arm.
+    let third = Vec3::new(5.3, 1.6, 0.25);
+    app.world_mut().get_mut::<Transform>(target).expect("target").translation = third;
+    edit(&mut app, &|c| {
+        c.start = shoulder_b;
+        c.end = hand_b;
+        c.effector_offset = Vec3::ZERO;
+        c.epsilon = Some(1e-4);
+    });
+    reaches_for_frames(&mut app, chain, hand_b, third, "on the other arm");
+}
+
 #[test]
 fn unlimited_angles_do_not_wind_up() {
     // A target circling the shoulder three times: the shoulder's unlimited angles follow it

@@ -80,8 +80,8 @@ fn a_failing_pin_is_warned_about_once_across_regrouping() {
     let chain = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
     let frames = |app: &mut App, count: usize| {
         for _ in 0..count {
-            // A new bone below the hips every frame: the grouping is made again.
-            app.world_mut().spawn((Transform::from_xyz(0.0, -0.1, 0.0), ChildOf(hips)));
+            // The target's `IkTarget` written every frame: the grouping is made again.
+            app.world_mut().entity_mut(target).insert(IkTarget::default());
             app.update();
             let status = app.world().get::<IkStatus>(chain).expect("status");
             assert!(
