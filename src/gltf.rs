@@ -306,9 +306,25 @@ enum BoneSource {
 }
 
 /// On a rigged scene's root made an [`IkRoot`] by [`attach_bones`] (not by the game): root
-/// motion on one of its ancestors takes over (see [`replace_auto_roots`]).
+/// motion above it takes over (see [`replace_auto_roots`]).
 #[derive(Component, Clone, Copy, Debug, Default)]
 pub(crate) struct AutoIkRoot;
+
+/// On the root of a scene that got bones when it spawned: where it is moved, whether it is an
+/// automatic root is decided again (see [`reparented_scene`]).
+#[derive(Component, Clone, Copy, Debug, Default)]
+pub(crate) struct RiggedScene;
+
+/// Whether the nearest [`IkRoot`] above `entity` has [`IkRootMotion`]: the skeleton's root
+/// that the solve moves, whose skeleton a scene below it belongs to.
+fn motion_above(
+    entity: Entity,
+    parents: &Query<&'static ChildOf>,
+    roots: &Query<Has<AutoIkRoot>, With<IkRoot>>,
+    motion: &Query<(), With<IkRootMotion>>,
+) -> bool {
+    parents.iter_ancestors(entity).find(|&e| roots.contains(e)).is_some_and(|e| motion.contains(e))
+}
 
 #[expect(clippy::too_many_arguments, reason = "an observer's queries")]
 fn attach_bones(
@@ -390,12 +406,16 @@ fn attach_bones(
     // a vehicle or a player entity it is spawned under (an `IkRoot` of its own or not) is the
     // base it hangs from, not part of its skeleton, and a pin or a pinned chain moves the
     // character, not what carries it. Not where the game made the scene root an `IkRoot`
-    // itself, nor below an entity with `IkRootMotion` (the whole skeleton's root, which the
-    // solve moves). A respawn as a scene without bones takes an automatic root away.
+    // itself, nor where the nearest root above has `IkRootMotion` (the whole skeleton's root,
+    // which the solve moves). A respawn as a scene without bones takes an automatic root away.
     let rigged = !chosen.is_empty() || children.iter_descendants(root).any(|e| existing.contains(e));
     let game_root = roots.get(root) == Ok(false);
-    let motion_above = parents.iter_ancestors(root).any(|e| motion.contains(e));
-    if rigged && !game_root && !motion_above {
+    if rigged {
+        commands.entity(root).try_insert(RiggedScene);
+    } else {
+        commands.entity(root).try_remove::<RiggedScene>();
+    }
+    if rigged && !game_root && !motion_above(root, &parents, &roots, &motion) {
         commands.entity(root).try_insert((IkRoot, AutoIkRoot));
     } else if roots.get(root) == Ok(true) {
         commands.entity(root).try_remove::<(IkRoot, AutoIkRoot)>();
@@ -418,38 +438,55 @@ fn attach_bones(
     commands.entity(root).try_insert(report);
 }
 
-/// `IkRootMotion` the game adds takes over from the automatic roots ([`AutoIkRoot`]) below it:
-/// the character's root is then the entity the game gave root motion (the model's holder), as
-/// if the scene had never been given one. On an automatic root itself, it makes it the game's.
+/// `IkRootMotion` the game adds takes over from the automatic roots ([`AutoIkRoot`]) below it
+/// that have no other root between (a root of the game's own below it keeps its subtree): the
+/// character's root is then the entity the game gave root motion (the model's holder), as if
+/// the scene had never been given one. On an automatic root itself, it makes it the game's.
 fn replace_auto_roots(
     added: On<Add, IkRootMotion>,
-    auto: Query<(), With<AutoIkRoot>>,
+    roots: Query<Has<AutoIkRoot>, With<IkRoot>>,
     children: Query<&'static Children>,
     mut commands: Commands,
 ) {
     let root = added.entity;
-    if auto.contains(root) {
+    if roots.get(root) == Ok(true) {
         commands.entity(root).try_remove::<AutoIkRoot>();
     }
-    for entity in children.iter_descendants(root) {
-        if auto.contains(entity) {
-            commands.entity(entity).try_remove::<(IkRoot, AutoIkRoot)>();
+    let mut stack: Vec<Entity> = children.get(root).map(|c| c.to_vec()).unwrap_or_default();
+    while let Some(entity) = stack.pop() {
+        match roots.get(entity) {
+            // The game's root: what is below it is its skeleton, not this one's.
+            Ok(false) => continue,
+            Ok(true) => {
+                commands.entity(entity).try_remove::<(IkRoot, AutoIkRoot)>();
+            }
+            Err(_) => {}
         }
+        stack.extend(children.get(entity).into_iter().flatten());
     }
 }
 
-/// An automatic root moved under an entity with `IkRootMotion` gives way to it, as when the
-/// root motion is added above it (see [`replace_auto_roots`]).
-fn reparented_auto_root(
+/// A rigged scene's root moved ([`RiggedScene`]): below root motion (the nearest root above
+/// has it) its automatic root gives way, elsewhere it has one again. (Only the scene root's own
+/// moves are seen, not those of an entity above it.)
+fn reparented_scene(
     moved: On<Insert, ChildOf>,
-    auto: Query<(), With<AutoIkRoot>>,
+    scenes: Query<(), With<RiggedScene>>,
+    roots: Query<Has<AutoIkRoot>, With<IkRoot>>,
     parents: Query<&'static ChildOf>,
     motion: Query<(), With<IkRootMotion>>,
     mut commands: Commands,
 ) {
     let entity = moved.entity;
-    if auto.contains(entity) && parents.iter_ancestors(entity).any(|e| motion.contains(e)) {
+    if !scenes.contains(entity) || roots.get(entity) == Ok(false) {
+        return;
+    }
+    let auto = roots.get(entity) == Ok(true);
+    let below_motion = motion_above(entity, &parents, &roots, &motion);
+    if auto && below_motion {
         commands.entity(entity).try_remove::<(IkRoot, AutoIkRoot)>();
+    } else if !auto && !below_motion {
+        commands.entity(entity).try_insert((IkRoot, AutoIkRoot));
     }
 }
 
@@ -459,5 +496,5 @@ pub(crate) fn plugin(app: &mut App) {
         .register_type::<IkRigReady>()
         .add_observer(attach_bones)
         .add_observer(replace_auto_roots)
-        .add_observer(reparented_auto_root);
+        .add_observer(reparented_scene);
 }

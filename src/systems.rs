@@ -1024,6 +1024,8 @@ fn refresh_chains(
         if job.entity != entity
             || job.start != chain.start
             || job.order != chain.order
+            || (job.weight <= 0.0) != (chain.weight <= 0.0)
+            || chain.start == chain.end
             || chain.check().is_err()
             || target.is_some_and(|t| t.check().is_err())
         {
@@ -1191,10 +1193,13 @@ pub(crate) fn gather_chains(
             pins_placed = false;
         }
     }
-    // The documented order within a skeleton: `IkChain::order`, then entity.
+    // The documented order within a skeleton: `IkChain::order`, then entity; the chains at
+    // weight 0, which move nothing, last, so that they are measured on the pose the others
+    // leave.
+    let key = |job: &ChainJob| (job.weight <= 0.0, job.order, job.entity);
     for (g, group) in frame.groups[..frame.used].iter_mut().enumerate() {
-        if !group.chains.is_sorted_by_key(|job| (job.order, job.entity)) {
-            group.chains.sort_by_key(|job| (job.order, job.entity));
+        if !group.chains.is_sorted_by_key(key) {
+            group.chains.sort_by_key(key);
         }
         frame.slot_of.extend(group.chains.iter().enumerate().map(|(i, job)| (job.entity, (g, i))));
     }

@@ -555,9 +555,10 @@ fn a_rigged_scene_under_a_level_is_its_own_skeleton() {
 
 /// Root motion on the entity holding the model wins over the automatic root: put there before
 /// the model spawns (the scene root is then not made an `IkRoot`), after it (the automatic one is
-/// removed), or with the model moved below it later. A vehicle's own `IkRoot` above the model
-/// does not make the character part of the vehicle's skeleton, and root motion on the scene
-/// root itself keeps it a root.
+/// removed), or with the model moved below it later (and a root again once moved out). A
+/// vehicle's own `IkRoot` above the model does not make the character part of the vehicle's
+/// skeleton, even with root motion above the vehicle, and root motion on the scene root itself
+/// keeps it a root.
 #[test]
 fn root_motion_above_wins_over_the_automatic_root() {
     let mut app = gltf_app(repo_assets());
@@ -593,10 +594,22 @@ fn root_motion_above_wins_over_the_automatic_root() {
     app.world_mut().entity_mut(scene).insert(ChildOf(player));
     app.update();
     assert_eq!(roots(&app, player, scene), (true, false), "moved below root motion");
-    // A vehicle that is an `IkRoot` of its own carries the character as its base.
-    let vehicle = app.world_mut().spawn((Transform::default(), IkRoot)).id();
+    let level = app.world_mut().spawn(Transform::default()).id();
+    app.world_mut().entity_mut(scene).insert(ChildOf(level));
+    app.update();
+    assert_eq!(roots(&app, level, scene), (false, true), "moved out again: a root again");
+    // A vehicle that is an `IkRoot` of its own carries the character as its base, also on a
+    // ship with root motion, before the character spawns or after.
+    let ship = app.world_mut().spawn((Transform::default(), IkRootMotion::default())).id();
+    let vehicle = app.world_mut().spawn((Transform::default(), IkRoot, ChildOf(ship))).id();
     let scene = spawn(&mut app, Some(vehicle));
     assert_eq!(roots(&app, vehicle, scene), (true, true), "a skeleton of its own on the vehicle");
+    let other_ship = app.world_mut().spawn(Transform::default()).id();
+    let other_vehicle = app.world_mut().spawn((Transform::default(), IkRoot, ChildOf(other_ship))).id();
+    let other = spawn(&mut app, Some(other_vehicle));
+    app.world_mut().entity_mut(other_ship).insert(IkRootMotion::default());
+    app.update();
+    assert_eq!(roots(&app, other_vehicle, other), (true, true), "root motion above the vehicle");
     // Root motion on the scene root itself keeps its root when root motion is added above.
     let level = app.world_mut().spawn(Transform::default()).id();
     let scene = spawn(&mut app, Some(level));

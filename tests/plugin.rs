@@ -1065,6 +1065,38 @@ fn status_describes_the_blended_pose() {
     }
 }
 
+/// A chain at weight 0 is measured on the pose applied, also when a chain after it in order
+/// moves the bones it hangs from (the spine bending under the faded arm): it is measured after
+/// the chains that move something.
+#[test]
+fn a_faded_chain_is_measured_after_the_chains_that_move() {
+    let mut app = test_app();
+    let (hips, _, right) = body(app.world_mut());
+    let chest = parent(&app, parent(&app, parent(&app, right)));
+    let shoulder = parent(&app, parent(&app, right));
+    let goal = Vec3::new(0.3, 1.6, 0.4);
+    let faded_target = app.world_mut().spawn((Transform::from_translation(goal), IkTarget::default())).id();
+    let faded = app
+        .world_mut()
+        .spawn(IkChain::new(shoulder, right, faded_target).with_weight(0.0).with_order(0))
+        .id();
+    let bend = spawn_target(&mut app, Vec3::new(0.15, 1.45, 0.1));
+    let spine = app.world_mut().spawn(IkChain::new(hips, chest, bend).with_order(1)).id();
+    for frame in 0..3 {
+        app.update();
+        assert!(app.world().get::<IkStatus>(spine).expect("status").reached, "frame {frame}");
+        let status = app.world().get::<IkStatus>(faded).expect("status").clone();
+        let hand = app.world().get::<GlobalTransform>(right).expect("hand").translation();
+        assert!(status.iterations == 0 && status.problem.is_none(), "frame {frame}: {status:?}");
+        assert!(
+            (status.error - hand.distance(goal)).abs() < 1e-4,
+            "frame {frame}: measured {} where the hand is {} away",
+            status.error,
+            hand.distance(goal)
+        );
+    }
+}
+
 /// A Mixamo-style character: the armature node is scaled ×0.01 and the bones are in
 /// centimetres; and the opposite (×100 over bones in hundredths). Default settings reach on both.
 #[test]
