@@ -203,9 +203,11 @@ pub use crate::solver::Priority as IkPriority;
 /// With the `gltf` feature the root of a glTF scene that gets bones when it spawns (from node
 /// extras or an [`IkRig`](crate::gltf::IkRig)) is made an `IkRoot`, so a character spawned
 /// under a level, a vehicle or a player entity (an `IkRoot` of its own or not) is a skeleton
-/// of its own. Not where the nearest `IkRoot` above it has [`IkRootMotion`]: that entity is
-/// then the skeleton's root. Root motion added there later, or the scene root moved below it,
-/// takes over from the automatic root; moved out again, the scene root is one again.
+/// of its own. Not where the entity holding the scene root (its parent) has [`IkRootMotion`]:
+/// that entity is then the character's root. Root motion added to the holder later, or the
+/// scene root moved below such a holder, takes over from the automatic root; with the root
+/// motion removed, or the scene root moved elsewhere, it is one again. An automatic root the
+/// game removes stays removed.
 #[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkRoot;
@@ -349,9 +351,10 @@ pub struct IkChain {
     pub use_limits: bool,
     /// Chains on one skeleton that are solved separately (they share no movable bone) are
     /// solved in increasing `order`, then by entity; a set solved together comes at the place of
-    /// its first chain. Chains at weight 0, which move nothing, are measured after the others. A chain whose target hangs from bones another chain moves (the left
-    /// hand on a rifle the right hand holds) follows that chain's result only when it solves
-    /// after it: give the carrying chain the lower `order`.
+    /// its first chain. Chains at weight 0, which move nothing, are measured after the others.
+    /// A chain whose target hangs from bones another chain moves (the left hand on a rifle the
+    /// right hand holds) follows that chain's result only when it solves after it: give the
+    /// carrying chain the lower `order`.
     pub order: i32,
     /// Whether to keep the error after each iteration in [`IkStatus::errors`].
     pub record_errors: bool,

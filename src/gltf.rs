@@ -305,25 +305,42 @@ enum BoneSource {
     Preset,
 }
 
-/// On a rigged scene's root made an [`IkRoot`] by [`attach_bones`] (not by the game): root
-/// motion above it takes over (see [`replace_auto_roots`]).
+/// On a rigged scene's root made an [`IkRoot`] by [`attach_bones`] (not by the game).
 #[derive(Component, Clone, Copy, Debug, Default)]
 pub(crate) struct AutoIkRoot;
 
-/// On the root of a scene that got bones when it spawned: where it is moved, whether it is an
-/// automatic root is decided again (see [`reparented_scene`]).
+/// On the root of a scene that got bones when it spawned (and that the game has not taken its
+/// automatic root from): whether it is an automatic root follows whether the entity holding it
+/// has [`IkRootMotion`] (see [`holder_has_motion`]).
 #[derive(Component, Clone, Copy, Debug, Default)]
 pub(crate) struct RiggedScene;
 
-/// Whether the nearest [`IkRoot`] above `entity` has [`IkRootMotion`]: the skeleton's root
-/// that the solve moves, whose skeleton a scene below it belongs to.
-fn motion_above(
-    entity: Entity,
+/// On a [`RiggedScene`] root whose automatic root gave way to root motion on its holder: it
+/// is one again when the holder loses root motion or the scene root is moved elsewhere.
+#[derive(Component, Clone, Copy, Debug, Default)]
+pub(crate) struct GaveWay;
+
+/// Whether the entity holding `scene` (its parent) has [`IkRootMotion`]: that entity is then
+/// the character's root, the model inside it (the documented way to combine root motion with a
+/// character controller).
+fn holder_has_motion(
+    scene: Entity,
     parents: &Query<&'static ChildOf>,
-    roots: &Query<Has<AutoIkRoot>, With<IkRoot>>,
     motion: &Query<(), With<IkRootMotion>>,
 ) -> bool {
-    parents.iter_ancestors(entity).find(|&e| roots.contains(e)).is_some_and(|e| motion.contains(e))
+    parents.get(scene).is_ok_and(|p| motion.contains(p.parent()))
+}
+
+/// Makes `scene` an automatic root.
+fn make_auto_root(commands: &mut Commands, scene: Entity) {
+    commands.entity(scene).try_remove::<GaveWay>().try_insert((IkRoot, AutoIkRoot));
+}
+
+/// Takes `scene`'s automatic root away in favour of its holder's root motion (the marker first,
+/// so that [`game_removed_root`] sees that the crate removes it).
+fn give_way(commands: &mut Commands, scene: Entity) {
+    commands.entity(scene).try_remove::<AutoIkRoot>();
+    commands.entity(scene).try_remove::<IkRoot>().try_insert(GaveWay);
 }
 
 #[expect(clippy::too_many_arguments, reason = "an observer's queries")]
@@ -338,6 +355,7 @@ fn attach_bones(
     existing: Query<(), With<Bone>>,
     roots: Query<Has<AutoIkRoot>, With<IkRoot>>,
     motion: Query<(), With<IkRootMotion>>,
+    gave_way: Query<(), With<GaveWay>>,
     mut commands: Commands,
 ) {
     let root = ready.entity;
@@ -406,19 +424,26 @@ fn attach_bones(
     // a vehicle or a player entity it is spawned under (an `IkRoot` of its own or not) is the
     // base it hangs from, not part of its skeleton, and a pin or a pinned chain moves the
     // character, not what carries it. Not where the game made the scene root an `IkRoot`
-    // itself, nor where the nearest root above has `IkRootMotion` (the whole skeleton's root,
-    // which the solve moves). A respawn as a scene without bones takes an automatic root away.
+    // itself, nor where the entity holding it has `IkRootMotion` (that one is then the
+    // character's root). A respawn as a scene without bones takes an automatic root away.
     let rigged = !chosen.is_empty() || children.iter_descendants(root).any(|e| existing.contains(e));
+    let auto = roots.get(root) == Ok(true);
     let game_root = roots.get(root) == Ok(false);
-    if rigged {
+    if !rigged {
+        commands.entity(root).try_remove::<(RiggedScene, GaveWay)>();
+        if auto {
+            commands.entity(root).try_remove::<AutoIkRoot>();
+            commands.entity(root).try_remove::<IkRoot>();
+        }
+    } else if !game_root {
         commands.entity(root).try_insert(RiggedScene);
-    } else {
-        commands.entity(root).try_remove::<RiggedScene>();
-    }
-    if rigged && !game_root && !motion_above(root, &parents, &roots, &motion) {
-        commands.entity(root).try_insert((IkRoot, AutoIkRoot));
-    } else if roots.get(root) == Ok(true) {
-        commands.entity(root).try_remove::<(IkRoot, AutoIkRoot)>();
+        if holder_has_motion(root, &parents, &motion) {
+            if auto || !gave_way.contains(root) {
+                give_way(&mut commands, root);
+            }
+        } else if !auto {
+            make_auto_root(&mut commands, root);
+        }
     }
     for (entity, (mut bone, source)) in chosen {
         if existing.contains(entity) {
@@ -438,55 +463,65 @@ fn attach_bones(
     commands.entity(root).try_insert(report);
 }
 
-/// `IkRootMotion` the game adds takes over from the automatic roots ([`AutoIkRoot`]) below it
-/// that have no other root between (a root of the game's own below it keeps its subtree): the
-/// character's root is then the entity the game gave root motion (the model's holder), as if
-/// the scene had never been given one. On an automatic root itself, it makes it the game's.
+/// `IkRootMotion` the game adds to the entity holding a rigged scene takes over from the scene's
+/// automatic root: the character's root is then that entity, as if the scene had never been
+/// given one. On an automatic root itself, it makes it the game's.
 fn replace_auto_roots(
     added: On<Add, IkRootMotion>,
-    roots: Query<Has<AutoIkRoot>, With<IkRoot>>,
+    auto: Query<(), With<AutoIkRoot>>,
     children: Query<&'static Children>,
     mut commands: Commands,
 ) {
-    let root = added.entity;
-    if roots.get(root) == Ok(true) {
-        commands.entity(root).try_remove::<AutoIkRoot>();
+    let holder = added.entity;
+    if auto.contains(holder) {
+        commands.entity(holder).try_remove::<AutoIkRoot>();
     }
-    let mut stack: Vec<Entity> = children.get(root).map(|c| c.to_vec()).unwrap_or_default();
-    while let Some(entity) = stack.pop() {
-        match roots.get(entity) {
-            // The game's root: what is below it is its skeleton, not this one's.
-            Ok(false) => continue,
-            Ok(true) => {
-                commands.entity(entity).try_remove::<(IkRoot, AutoIkRoot)>();
-            }
-            Err(_) => {}
+    for &scene in children.get(holder).into_iter().flatten() {
+        if auto.contains(scene) {
+            give_way(&mut commands, scene);
         }
-        stack.extend(children.get(entity).into_iter().flatten());
     }
 }
 
-/// A rigged scene's root moved ([`RiggedScene`]): below root motion (the nearest root above
-/// has it) its automatic root gives way, elsewhere it has one again. (Only the scene root's own
-/// moves are seen, not those of an entity above it.)
+/// The holder of a rigged scene losing its `IkRootMotion`: the scene root is an automatic root
+/// again.
+fn restore_auto_roots(
+    removed: On<Remove, IkRootMotion>,
+    gave_way: Query<(), (With<GaveWay>, With<RiggedScene>)>,
+    children: Query<&'static Children>,
+    mut commands: Commands,
+) {
+    for &scene in children.get(removed.entity).into_iter().flatten() {
+        if gave_way.contains(scene) {
+            make_auto_root(&mut commands, scene);
+        }
+    }
+}
+
+/// A rigged scene's root moved: below a holder with root motion its automatic root gives way,
+/// elsewhere it has one again.
 fn reparented_scene(
     moved: On<Insert, ChildOf>,
-    scenes: Query<(), With<RiggedScene>>,
-    roots: Query<Has<AutoIkRoot>, With<IkRoot>>,
+    scenes: Query<(Has<AutoIkRoot>, Has<GaveWay>), With<RiggedScene>>,
     parents: Query<&'static ChildOf>,
     motion: Query<(), With<IkRootMotion>>,
     mut commands: Commands,
 ) {
-    let entity = moved.entity;
-    if !scenes.contains(entity) || roots.get(entity) == Ok(false) {
-        return;
+    let scene = moved.entity;
+    let Ok((auto, gave_way)) = scenes.get(scene) else { return };
+    let held = holder_has_motion(scene, &parents, &motion);
+    if auto && held {
+        give_way(&mut commands, scene);
+    } else if gave_way && !held {
+        make_auto_root(&mut commands, scene);
     }
-    let auto = roots.get(entity) == Ok(true);
-    let below_motion = motion_above(entity, &parents, &roots, &motion);
-    if auto && below_motion {
-        commands.entity(entity).try_remove::<(IkRoot, AutoIkRoot)>();
-    } else if !auto && !below_motion {
-        commands.entity(entity).try_insert((IkRoot, AutoIkRoot));
+}
+
+/// The game removing a scene's automatic root: it is its choice, and the crate leaves that
+/// scene root alone from then on. (The crate's own removals take the marker off first.)
+fn game_removed_root(removed: On<Remove, IkRoot>, auto: Query<(), With<AutoIkRoot>>, mut commands: Commands) {
+    if auto.contains(removed.entity) {
+        commands.entity(removed.entity).try_remove::<(AutoIkRoot, RiggedScene, GaveWay)>();
     }
 }
 
@@ -496,5 +531,7 @@ pub(crate) fn plugin(app: &mut App) {
         .register_type::<IkRigReady>()
         .add_observer(attach_bones)
         .add_observer(replace_auto_roots)
-        .add_observer(reparented_scene);
+        .add_observer(restore_auto_roots)
+        .add_observer(reparented_scene)
+        .add_observer(game_removed_root);
 }

@@ -555,7 +555,8 @@ fn a_rigged_scene_under_a_level_is_its_own_skeleton() {
 
 /// Root motion on the entity holding the model wins over the automatic root: put there before
 /// the model spawns (the scene root is then not made an `IkRoot`), after it (the automatic one is
-/// removed), or with the model moved below it later (and a root again once moved out). A
+/// removed, and back once the root motion is removed), or with the model moved below it later
+/// (and a root again once moved out). An automatic root the game removes stays removed. A
 /// vehicle's own `IkRoot` above the model does not make the character part of the vehicle's
 /// skeleton, even with root motion above the vehicle, and root motion on the scene root itself
 /// keeps it a root.
@@ -587,6 +588,9 @@ fn root_motion_above_wins_over_the_automatic_root() {
     app.world_mut().entity_mut(player).insert(IkRootMotion::default());
     app.update();
     assert_eq!(roots(&app, player, scene), (true, false), "root motion took over");
+    app.world_mut().entity_mut(player).remove::<IkRootMotion>();
+    app.update();
+    assert_eq!(roots(&app, player, scene), (true, true), "root motion removed: a root again");
     // The model moved below an entity with root motion.
     let scene = spawn(&mut app, None);
     let player = app.world_mut().spawn((Transform::default(), IkRootMotion::default())).id();
@@ -610,6 +614,15 @@ fn root_motion_above_wins_over_the_automatic_root() {
     app.world_mut().entity_mut(other_ship).insert(IkRootMotion::default());
     app.update();
     assert_eq!(roots(&app, other_vehicle, other), (true, true), "root motion above the vehicle");
+    // An automatic root the game removes stays removed, wherever the scene root goes.
+    app.world_mut().entity_mut(other).remove::<IkRoot>();
+    app.update();
+    let player = app.world_mut().spawn((Transform::default(), IkRootMotion::default())).id();
+    app.world_mut().entity_mut(other).insert(ChildOf(player));
+    app.update();
+    app.world_mut().entity_mut(other).insert(ChildOf(level));
+    app.update();
+    assert_eq!(roots(&app, level, other), (false, false), "the game's choice is kept");
     // Root motion on the scene root itself keeps its root when root motion is added above.
     let level = app.world_mut().spawn(Transform::default()).id();
     let scene = spawn(&mut app, Some(level));
