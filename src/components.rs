@@ -207,7 +207,7 @@ pub use crate::solver::Priority as IkPriority;
 /// that entity is then the character's root. Root motion added to the holder later, or the
 /// scene root moved below such a holder, takes over from the automatic root; with the root
 /// motion removed, or the scene root moved elsewhere, it is one again. An automatic root the
-/// game removes stays removed.
+/// game removes, or inserts an `IkRoot` over, is the game's to decide from then on.
 #[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkRoot;

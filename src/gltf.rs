@@ -320,9 +320,19 @@ pub(crate) struct RiggedScene;
 #[derive(Component, Clone, Copy, Debug, Default)]
 pub(crate) struct GaveWay;
 
+/// On a scene root whose automatic root the game removed: the crate leaves it alone, also
+/// when the scene respawns.
+#[derive(Component, Clone, Copy, Debug, Default)]
+pub(crate) struct NoAutoRoot;
+
+/// The rigged scene roots whose automatic root gave way, and that have no `IkRoot` now.
+type GaveWayScenes<'w, 's> = Query<'w, 's, (), (With<GaveWay>, With<RiggedScene>, Without<IkRoot>)>;
+
+/// Of a rigged scene root: whether it is an automatic root, has given way, has an `IkRoot`.
+type SceneState = (Has<AutoIkRoot>, Has<GaveWay>, Has<IkRoot>);
+
 /// Whether the entity holding `scene` (its parent) has [`IkRootMotion`]: that entity is then
-/// the character's root, the model inside it (the documented way to combine root motion with a
-/// character controller).
+/// the character's root (a player entity holding the model).
 fn holder_has_motion(
     scene: Entity,
     parents: &Query<&'static ChildOf>,
@@ -337,7 +347,7 @@ fn make_auto_root(commands: &mut Commands, scene: Entity) {
 }
 
 /// Takes `scene`'s automatic root away in favour of its holder's root motion (the marker first,
-/// so that [`game_removed_root`] sees that the crate removes it).
+/// so that [`game_took_root`] sees that the crate removes it).
 fn give_way(commands: &mut Commands, scene: Entity) {
     commands.entity(scene).try_remove::<AutoIkRoot>();
     commands.entity(scene).try_remove::<IkRoot>().try_insert(GaveWay);
@@ -356,6 +366,7 @@ fn attach_bones(
     roots: Query<Has<AutoIkRoot>, With<IkRoot>>,
     motion: Query<(), With<IkRootMotion>>,
     gave_way: Query<(), With<GaveWay>>,
+    opted_out: Query<(), With<NoAutoRoot>>,
     mut commands: Commands,
 ) {
     let root = ready.entity;
@@ -429,13 +440,17 @@ fn attach_bones(
     let rigged = !chosen.is_empty() || children.iter_descendants(root).any(|e| existing.contains(e));
     let auto = roots.get(root) == Ok(true);
     let game_root = roots.get(root) == Ok(false);
-    if !rigged {
+    if opted_out.contains(root) {
+        // The game took the automatic root away: its choice.
+    } else if game_root {
+        commands.entity(root).try_remove::<(RiggedScene, GaveWay)>();
+    } else if !rigged {
         commands.entity(root).try_remove::<(RiggedScene, GaveWay)>();
         if auto {
             commands.entity(root).try_remove::<AutoIkRoot>();
             commands.entity(root).try_remove::<IkRoot>();
         }
-    } else if !game_root {
+    } else {
         commands.entity(root).try_insert(RiggedScene);
         if holder_has_motion(root, &parents, &motion) {
             if auto || !gave_way.contains(root) {
@@ -474,7 +489,7 @@ fn replace_auto_roots(
 ) {
     let holder = added.entity;
     if auto.contains(holder) {
-        commands.entity(holder).try_remove::<AutoIkRoot>();
+        commands.entity(holder).try_remove::<(AutoIkRoot, RiggedScene, GaveWay)>();
     }
     for &scene in children.get(holder).into_iter().flatten() {
         if auto.contains(scene) {
@@ -487,7 +502,7 @@ fn replace_auto_roots(
 /// again.
 fn restore_auto_roots(
     removed: On<Remove, IkRootMotion>,
-    gave_way: Query<(), (With<GaveWay>, With<RiggedScene>)>,
+    gave_way: GaveWayScenes,
     children: Query<&'static Children>,
     mut commands: Commands,
 ) {
@@ -498,17 +513,30 @@ fn restore_auto_roots(
     }
 }
 
+/// A rigged scene's root that gave way detached from its holder: a root again (at the top of
+/// its hierarchy it is one anyway, and one under whatever it is put below later).
+fn detached_scene(detached: On<Remove, ChildOf>, gave_way: GaveWayScenes, mut commands: Commands) {
+    if gave_way.contains(detached.entity) {
+        make_auto_root(&mut commands, detached.entity);
+    }
+}
+
 /// A rigged scene's root moved: below a holder with root motion its automatic root gives way,
 /// elsewhere it has one again.
 fn reparented_scene(
     moved: On<Insert, ChildOf>,
-    scenes: Query<(Has<AutoIkRoot>, Has<GaveWay>), With<RiggedScene>>,
+    scenes: Query<SceneState, With<RiggedScene>>,
     parents: Query<&'static ChildOf>,
     motion: Query<(), With<IkRootMotion>>,
     mut commands: Commands,
 ) {
     let scene = moved.entity;
-    let Ok((auto, gave_way)) = scenes.get(scene) else { return };
+    let Ok((auto, gave_way, root)) = scenes.get(scene) else { return };
+    if root && !auto {
+        // The game made it a root of its own: its choice.
+        commands.entity(scene).try_remove::<(RiggedScene, GaveWay)>();
+        return;
+    }
     let held = holder_has_motion(scene, &parents, &motion);
     if auto && held {
         give_way(&mut commands, scene);
@@ -517,11 +545,16 @@ fn reparented_scene(
     }
 }
 
-/// The game removing a scene's automatic root: it is its choice, and the crate leaves that
-/// scene root alone from then on. (The crate's own removals take the marker off first.)
-fn game_removed_root(removed: On<Remove, IkRoot>, auto: Query<(), With<AutoIkRoot>>, mut commands: Commands) {
-    if auto.contains(removed.entity) {
-        commands.entity(removed.entity).try_remove::<(AutoIkRoot, RiggedScene, GaveWay)>();
+/// The game removing a scene's automatic root, or inserting an `IkRoot` of its own over it: it
+/// is its choice, and the crate leaves that scene root alone from then on, also when it
+/// respawns. (The crate's own removals take the marker off first, and it never inserts over an
+/// `IkRoot`.)
+fn game_took_root(taken: On<Discard, IkRoot>, auto: Query<(), With<AutoIkRoot>>, mut commands: Commands) {
+    if auto.contains(taken.entity) {
+        commands
+            .entity(taken.entity)
+            .try_remove::<(AutoIkRoot, RiggedScene, GaveWay)>()
+            .try_insert(NoAutoRoot);
     }
 }
 
@@ -533,5 +566,6 @@ pub(crate) fn plugin(app: &mut App) {
         .add_observer(replace_auto_roots)
         .add_observer(restore_auto_roots)
         .add_observer(reparented_scene)
-        .add_observer(game_removed_root);
+        .add_observer(detached_scene)
+        .add_observer(game_took_root);
 }

@@ -591,6 +591,23 @@ fn root_motion_above_wins_over_the_automatic_root() {
     app.world_mut().entity_mut(player).remove::<IkRootMotion>();
     app.update();
     assert_eq!(roots(&app, player, scene), (true, true), "root motion removed: a root again");
+    // Given way again, then detached from the holder: a root again.
+    app.world_mut().entity_mut(player).insert(IkRootMotion::default());
+    app.update();
+    assert_eq!(roots(&app, player, scene), (true, false));
+    app.world_mut().entity_mut(scene).remove::<ChildOf>();
+    app.update();
+    assert_eq!(roots(&app, player, scene), (true, true), "detached: a root again");
+    // A root the game gives a scene that gave way is the game's: kept whatever the holder does.
+    app.world_mut().entity_mut(scene).insert(ChildOf(player));
+    app.update();
+    assert_eq!(roots(&app, player, scene), (true, false));
+    app.world_mut().entity_mut(scene).insert(IkRoot);
+    app.world_mut().entity_mut(player).remove::<IkRootMotion>();
+    app.update();
+    app.world_mut().entity_mut(player).insert(IkRootMotion::default());
+    app.update();
+    assert_eq!(roots(&app, player, scene), (true, true), "the game's own root stays");
     // The model moved below an entity with root motion.
     let scene = spawn(&mut app, None);
     let player = app.world_mut().spawn((Transform::default(), IkRootMotion::default())).id();
@@ -602,6 +619,12 @@ fn root_motion_above_wins_over_the_automatic_root() {
     app.world_mut().entity_mut(scene).insert(ChildOf(level));
     app.update();
     assert_eq!(roots(&app, level, scene), (false, true), "moved out again: a root again");
+    // An `IkRoot` the game inserts over the automatic one is the game's: kept below root motion.
+    app.world_mut().entity_mut(scene).insert(IkRoot);
+    app.update();
+    app.world_mut().entity_mut(scene).insert(ChildOf(player));
+    app.update();
+    assert_eq!(roots(&app, player, scene), (true, true), "the game's root, inserted over ours, stays");
     // A vehicle that is an `IkRoot` of its own carries the character as its base, also on a
     // ship with root motion, before the character spawns or after.
     let ship = app.world_mut().spawn((Transform::default(), IkRootMotion::default())).id();
@@ -623,6 +646,11 @@ fn root_motion_above_wins_over_the_automatic_root() {
     app.world_mut().entity_mut(other).insert(ChildOf(level));
     app.update();
     assert_eq!(roots(&app, level, other), (false, false), "the game's choice is kept");
+    // Also when the scene spawns again into the same root.
+    app.world_mut().entity_mut(other).remove::<IkRigReady>().insert(WorldAssetRoot(scenes[0].clone()));
+    wait_ready(&mut app, other);
+    app.update();
+    assert_eq!(roots(&app, level, other), (false, false), "the game's choice is kept on a respawn");
     // Root motion on the scene root itself keeps its root when root motion is added above.
     let level = app.world_mut().spawn(Transform::default()).id();
     let scene = spawn(&mut app, Some(level));
