@@ -214,13 +214,24 @@ fn rest_world(
     let mut world = EntityHashMap::default();
     let mut stack = vec![(root, Affine3A::IDENTITY)];
     while let Some((e, parent)) = stack.pop() {
-        let here = parent * transforms.get(e).map_or(Affine3A::IDENTITY, |t| t.compute_affine());
+        let here = parent
+            * transforms.get(e).map_or(Affine3A::IDENTITY, |t| {
+                Transform { rotation: unit_rotation(t.rotation), ..*t }.compute_affine()
+            });
         world.insert(e, here);
         if let Ok(c) = children.get(e) {
             stack.extend(c.iter().map(|child| (child, here)));
         }
     }
     world
+}
+
+/// `rotation` normalised, as the solver reads it (a file's rotation that is not a unit
+/// quaternion would scale the frames the presets measure in), or the identity for a zero or
+/// non-finite one (the solver reports that bone's rotation when it is used).
+fn unit_rotation(rotation: Quat) -> Quat {
+    let length = rotation.length();
+    if length.is_finite() && length > 0.0 { rotation / length } else { Quat::IDENTITY }
 }
 
 /// World rotation of an affine frame (scale removed).
@@ -280,7 +291,7 @@ fn preset_bones(input: &PresetInput<'_, '_, '_>) -> Vec<(Entity, Bone)> {
         let Some(dir) = direction(e).or(parent_dir) else { continue };
         // The frame the bone's axes live in: parent world rotation · rest rotation.
         let parent_rot = parent.and_then(|p| world.get(&p)).map_or(Quat::IDENTITY, rotation_of);
-        let rest = input.transforms.get(e).map_or(Quat::IDENTITY, |t| t.rotation);
+        let rest = input.transforms.get(e).map_or(Quat::IDENTITY, |t| unit_rotation(t.rotation));
         let to_local = (parent_rot * rest).inverse();
         let geometry = BoneGeometry {
             direction: (to_local * dir).normalize(),

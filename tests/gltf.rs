@@ -661,6 +661,60 @@ fn root_motion_above_wins_over_the_automatic_root() {
     assert_eq!(roots(&app, level, scene), (true, true), "both stay roots");
 }
 
+/// The bundled humanoid's skeleton as a scene made in code (no extras: the humanoid presets
+/// rig it), its rotations multiplied by `scale` (1: unit quaternions). Returns the rig's root
+/// once its bones are attached.
+fn spawn_preset_rig(app: &mut App, scale: f32) -> Entity {
+    let mut world = World::new();
+    let mut entities: Vec<Entity> = Vec::new();
+    for spec in humanoid_glb::skeleton() {
+        let rotation = Quat::from_vec4(Vec4::from(spec.rotation) * scale);
+        let transform = Transform { translation: spec.translation, rotation, scale: Vec3::ONE };
+        let mut entity = world.spawn((Name::new(spec.name), transform));
+        if let Some(p) = spec.parent {
+            entity.insert(ChildOf(entities[p]));
+        }
+        entities.push(entity.id());
+    }
+    let scene = app.world_mut().resource_mut::<Assets<WorldAsset>>().add(WorldAsset::new(world));
+    let root = app.world_mut().spawn((WorldAssetRoot(scene), IkRig::humanoid())).id();
+    wait_ready(app, root);
+    root
+}
+
+/// A scene whose node rotations are not unit quaternions (a malformed file; glTF asks for unit
+/// ones) gets the same preset bones as with unit ones: the presets read each rotation
+/// normalised, as the solver does (before, a rotation of length 1.5 scaled the frames the
+/// presets measure bone directions in, and with `bevy/debug_glam_assert` it would assert).
+#[test]
+fn presets_read_rotations_normalised() {
+    let mut app = gltf_app(repo_assets());
+    let unit = spawn_preset_rig(&mut app, 1.0);
+    let scaled = spawn_preset_rig(&mut app, 1.5);
+    let mut compared = 0;
+    for spec in humanoid_glb::skeleton() {
+        let (a, b) = (named(&mut app, unit, spec.name), named(&mut app, scaled, spec.name));
+        let (Some(a), Some(b)) = (app.world().get::<Bone>(a), app.world().get::<Bone>(b)) else {
+            assert!(app.world().get::<Bone>(b).is_none(), "{}: a bone on one rig only", spec.name);
+            continue;
+        };
+        compared += 1;
+        assert_eq!(a.dof, b.dof, "{}", spec.name);
+        assert!(
+            a.frame.angle_between(b.frame) < 1e-4,
+            "{}: frame {} against {}",
+            spec.name,
+            a.frame,
+            b.frame
+        );
+        assert!(a.min.abs_diff_eq(b.min, 1e-4) && a.max.abs_diff_eq(b.max, 1e-4), "{}: limits", spec.name);
+        let rest = b.rest.expect("rest").normalize();
+        assert!(a.rest.expect("rest").angle_between(rest) < 1e-5, "{}: rest", spec.name);
+    }
+    println!("presets on unit and scaled rotations: {compared} bones compared");
+    assert!(compared >= 15, "the presets rig the humanoid: {compared} bones");
+}
+
 #[test]
 fn chain_by_name_reports_a_missing_name_once() {
     let mut app = gltf_app(repo_assets());
