@@ -955,8 +955,9 @@ impl GroupJob {
 }
 
 /// What the grouping of chains into skeletons depends on, beyond the bones' poses: the chains,
-/// their targets' `IkTarget`s, the pins and the hierarchy (`ChildOf` and which entities have a
-/// `Transform`, on the lines the grouping walked; which entities are disabled).
+/// their targets' `IkTarget`s, the pins and the hierarchy (`ChildOf`, which entities have a
+/// `Transform` and which are disabled, on the lines the grouping walked and of the chains and
+/// pins).
 #[derive(SystemParam)]
 pub(crate) struct GroupingChanges<'w, 's> {
     chains: Query<'w, 's, Entity, Changed<IkChain>>,
@@ -964,7 +965,7 @@ pub(crate) struct GroupingChanges<'w, 's> {
     pins: Query<'w, 's, (), Added<IkPin>>,
     roots: Query<'w, 's, (), Added<IkRoot>>,
     parents: Query<'w, 's, Entity, Changed<ChildOf>>,
-    disabled: Query<'w, 's, (), Added<Disabled>>,
+    disabled: Query<'w, 's, Entity, Added<Disabled>>,
     enabled: RemovedComponents<'w, 's, Disabled>,
     removed_chains: RemovedComponents<'w, 's, IkChain>,
     removed_targets: RemovedComponents<'w, 's, IkTarget>,
@@ -979,9 +980,17 @@ impl GroupingChanges<'_, '_> {
     /// settings of chains it placed (see [`refresh_chains`]): a change to the hierarchy counts
     /// only on the lines it walked (`seen`). Reads every removal list to the end, so each
     /// removal is seen once.
-    fn any(&mut self, seen: &EntityHashSet) -> bool {
+    fn any(
+        &mut self,
+        seen: &EntityHashSet,
+        chains: &Query<(Entity, &IkChain)>,
+        pins: &Query<Entity, With<IkPin>>,
+    ) -> bool {
+        // (An entity enabled again counts where the grouping walked up to it, and when it is a
+        // chain or a pin, which the grouping did not see while it was disabled.)
+        let enabled = |e: Entity| seen.contains(&e) || chains.contains(e) || pins.contains(e);
         // `|`, not `||`: every list is read to its end.
-        let removed = drained(&mut self.enabled)
+        let removed = self.enabled.read().fold(false, |any, e| any | enabled(e))
             | drained(&mut self.removed_chains)
             | drained(&mut self.removed_targets)
             | drained(&mut self.removed_pins)
@@ -993,7 +1002,7 @@ impl GroupingChanges<'_, '_> {
             || !self.pins.is_empty()
             || !self.roots.is_empty()
             || self.parents.iter().any(|e| seen.contains(&e))
-            || !self.disabled.is_empty()
+            || self.disabled.iter().any(|e| seen.contains(&e))
     }
 }
 
@@ -1036,12 +1045,17 @@ fn refresh_chains(
     true
 }
 
-/// Marks the entities from `entity` up to `root` (its [`root_of`]) as seen by the grouping.
+/// Marks the entities from `entity` up to `root` (its [`root_of`]) as seen by the grouping, and
+/// the root's parent (where the walk stopped: an entity above an `IkRoot`, or one without a
+/// `Transform` or disabled, which may gain it or be enabled).
 fn mark_line(entity: Entity, root: Entity, joints: &JointQuery, seen: &mut EntityHashSet) {
     let mut node = entity;
     for _ in 0..=MAX_DEPTH {
         seen.insert(node);
         if node == root {
+            if let Some(parent) = joints.get(root).ok().and_then(|(_, parent, _, _)| parent) {
+                seen.insert(parent.parent());
+            }
             return;
         }
         match joints.get(node).ok().and_then(|(_, parent, _, _)| parent) {
@@ -1108,7 +1122,7 @@ pub(crate) fn gather_chains(
     mut frame: ResMut<IkFrame>,
 ) {
     let frame = &mut *frame;
-    let changed = changes.any(&frame.seen);
+    let changed = changes.any(&frame.seen, &chains, &pins);
     let used = frame.used;
     if frame.reusable
         && !changed
@@ -1173,6 +1187,7 @@ pub(crate) fn gather_chains(
             }
         };
         mark_line(chain.start, root, &joints, &mut frame.seen);
+        frame.seen.insert(entity);
         frame.groups[g].chains.push(ChainJob::new(entity, chain, targets.get(chain.target).ok()));
     }
     // Pins act on skeletons that have chains. One that finds none (not in the hierarchy yet, or

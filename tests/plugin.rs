@@ -1256,6 +1256,11 @@ fn grouping_follows_hierarchy_chain_and_pin_changes() {
     reaches_for_frames(&mut app, chain, hand, second, "under a parent without Transform");
     app.world_mut().entity_mut(bare).insert(Transform::from_xyz(0.0, 0.0, 0.0));
     reaches_for_frames(&mut app, chain, hand, second, "after the parent gained a Transform");
+    // That parent disabled, and enabled again: the root changes each time.
+    app.world_mut().entity_mut(bare).insert(bevy::ecs::entity_disabling::Disabled);
+    reaches_for_frames(&mut app, chain, hand, second, "under a disabled parent");
+    app.world_mut().entity_mut(bare).remove::<bevy::ecs::entity_disabling::Disabled>();
+    reaches_for_frames(&mut app, chain, hand, second, "the parent enabled again");
 
     // The chain is pointed at another target.
     let third = Vec3::new(5.25, 1.75, -0.2);
@@ -1304,7 +1309,8 @@ fn grouping_follows_hierarchy_chain_and_pin_changes() {
 }
 
 /// While an entity elsewhere in the world is spawned under a prop and despawned every frame (a
-/// projectile: before, that made the grouping again each frame), edits to a chain apply in the
+/// projectile: before, that made the grouping again each frame), and another is disabled and
+/// enabled in turn (a pool), edits to a chain apply in the
 /// next frame: weight 0 (measured, not solved, the hand left where it is), weight 1 with an
 /// effector offset and a new epsilon, and a new start and end on another skeleton (which needs
 /// the grouping made again).
@@ -1312,12 +1318,23 @@ fn grouping_follows_hierarchy_chain_and_pin_changes() {
 fn chain_edits_apply_while_unrelated_entities_come_and_go() {
     let mut app = test_app();
     let prop = app.world_mut().spawn(Transform::default()).id();
-    app.add_systems(Update, move |mut commands: Commands, mut last: Local<Option<Entity>>| {
-        if let Some(e) = last.take() {
-            commands.entity(e).despawn();
-        }
-        *last = Some(commands.spawn((Transform::default(), ChildOf(prop))).id());
-    });
+    let pooled = app.world_mut().spawn((Transform::default(), ChildOf(prop))).id();
+    app.add_systems(
+        Update,
+        move |mut commands: Commands, mut last: Local<Option<Entity>>, mut frame: Local<u32>| {
+            if let Some(e) = last.take() {
+                commands.entity(e).despawn();
+            }
+            *last = Some(commands.spawn((Transform::default(), ChildOf(prop))).id());
+            // And a pooled entity disabled and enabled in turn.
+            *frame += 1;
+            if frame.is_multiple_of(2) {
+                commands.entity(pooled).insert(bevy::ecs::entity_disabling::Disabled);
+            } else {
+                commands.entity(pooled).remove::<bevy::ecs::entity_disabling::Disabled>();
+            }
+        },
+    );
     let (_, shoulder, hand) = spawn_arm(app.world_mut(), Vec3::ZERO);
     let (_, shoulder_b, hand_b) = spawn_arm(app.world_mut(), Vec3::new(5.0, 0.0, 0.0));
     let first = Vec3::new(0.3, 1.7, 0.2);
