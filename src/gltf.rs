@@ -357,11 +357,29 @@ fn make_auto_root(commands: &mut Commands, scene: Entity) {
     commands.entity(scene).try_remove::<GaveWay>().try_insert((IkRoot, AutoIkRoot));
 }
 
-/// Takes `scene`'s automatic root away in favour of its holder's root motion (the marker first,
-/// so that [`game_took_root`] sees that the crate removes it).
-fn give_way(commands: &mut Commands, scene: Entity) {
+/// Takes `scene`'s automatic root away (the marker first, so that [`game_took_root`] sees that
+/// the crate removes it).
+fn drop_auto_root(commands: &mut Commands, scene: Entity) {
     commands.entity(scene).try_remove::<AutoIkRoot>();
-    commands.entity(scene).try_remove::<IkRoot>().try_insert(GaveWay);
+    commands.entity(scene).try_remove::<IkRoot>();
+}
+
+/// Takes `scene`'s automatic root away in favour of its holder's root motion.
+fn give_way(commands: &mut Commands, scene: Entity) {
+    drop_auto_root(commands, scene);
+    commands.entity(scene).try_insert(GaveWay);
+}
+
+/// Puts a rigged scene root (`auto`: an automatic root now; `gave_way`: given way) in the state
+/// its holder asks for: given way below root motion (`held`), else an automatic root.
+fn settle(commands: &mut Commands, scene: Entity, auto: bool, gave_way: bool, held: bool) {
+    if held {
+        if auto || !gave_way {
+            give_way(commands, scene);
+        }
+    } else if !auto {
+        make_auto_root(commands, scene);
+    }
 }
 
 #[expect(clippy::too_many_arguments, reason = "an observer's queries")]
@@ -453,23 +471,15 @@ fn attach_bones(
     let game_root = roots.get(root) == Ok(false);
     if opted_out.contains(root) {
         // The game took the automatic root away: its choice.
-    } else if game_root {
-        commands.entity(root).try_remove::<(RiggedScene, GaveWay)>();
-    } else if !rigged {
+    } else if game_root || !rigged {
         commands.entity(root).try_remove::<(RiggedScene, GaveWay)>();
         if auto {
-            commands.entity(root).try_remove::<AutoIkRoot>();
-            commands.entity(root).try_remove::<IkRoot>();
+            drop_auto_root(&mut commands, root);
         }
     } else {
         commands.entity(root).try_insert(RiggedScene);
-        if holder_has_motion(root, &parents, &motion) {
-            if auto || !gave_way.contains(root) {
-                give_way(&mut commands, root);
-            }
-        } else if !auto {
-            make_auto_root(&mut commands, root);
-        }
+        let held = holder_has_motion(root, &parents, &motion);
+        settle(&mut commands, root, auto, gave_way.contains(root), held);
     }
     for (entity, (mut bone, source)) in chosen {
         if existing.contains(entity) {
@@ -548,12 +558,7 @@ fn reparented_scene(
         commands.entity(scene).try_remove::<(RiggedScene, GaveWay)>();
         return;
     }
-    let held = holder_has_motion(scene, &parents, &motion);
-    if auto && held {
-        give_way(&mut commands, scene);
-    } else if gave_way && !held {
-        make_auto_root(&mut commands, scene);
-    }
+    settle(&mut commands, scene, auto, gave_way, holder_has_motion(scene, &parents, &motion));
 }
 
 /// The game removing a scene's automatic root, or inserting an `IkRoot` of its own over it: it

@@ -720,6 +720,15 @@ fn root_of(entity: Entity, joints: &JointQuery, role: ChainRole) -> Result<Entit
     Err(IkProblem::HierarchyTooDeep)
 }
 
+/// The part of an ancestor `line` (root last) within the skeleton of `root`, into `out`: empty
+/// when the line does not reach that root.
+fn in_skeleton(line: &[Entity], root: Option<Entity>, out: &mut Vec<Entity>) {
+    out.clear();
+    if let Some(k) = root.and_then(|root| line.iter().position(|&e| e == root)) {
+        out.extend_from_slice(&line[..=k]);
+    }
+}
+
 /// World transform of the entity at the head of `line` (root last), from current `Transform`s.
 fn world_of(line: &[Entity], joints: &JointQuery) -> Affine3A {
     line.iter().rev().fold(Affine3A::IDENTITY, |world, &e| {
@@ -886,14 +895,29 @@ impl GroupJob {
         parent.expect("a line has at least one entity")
     }
 
+    /// Where an entity whose ancestor line within the skeleton is `line` (a target, a pole)
+    /// hangs from the skeleton: the deepest of its ancestors that was read, with that joint's
+    /// world transform now, and whether it is at or below a pin (which holds it where it is).
+    /// `None` when the chain from `start` to `end` would carry it with every step.
+    fn hanging(
+        &self,
+        line: &[Entity],
+        start: usize,
+        end: usize,
+    ) -> Option<(Option<(usize, Affine3A)>, bool)> {
+        let attached = line.iter().find_map(|e| self.index.get(e).copied());
+        let held = line.iter().any(|e| self.pins.contains(e));
+        if !held && attached.is_some_and(|k| self.skeleton.moves_with_chain(start, end, k)) {
+            return None;
+        }
+        Some((attached.map(|k| (k, self.skeleton.world_transform(k))), held))
+    }
+
     /// Reads the joints of one chain into the skeleton, with its target (and pole).
     fn gather(&mut self, job: &ChainJob, joints: &JointQuery) -> Result<Gathered, IkProblem> {
         ancestor_line(job.target, joints, ChainRole::Target, &mut self.line)?;
         let target_world = world_of(&self.line, joints);
-        self.target_line.clear();
-        if let Some(k) = self.root.and_then(|root| self.line.iter().position(|&e| e == root)) {
-            self.target_line.extend_from_slice(&self.line[..=k]);
-        }
+        in_skeleton(&self.line, self.root, &mut self.target_line);
         let target = Vec3::from(target_world.translation);
         if !target.is_finite() {
             return Err(IkProblem::NonFiniteTarget);
@@ -915,9 +939,7 @@ impl GroupJob {
                 if !at.is_finite() {
                     return Err(IkProblem::NonFiniteTransform { entity: pole });
                 }
-                if let Some(k) = self.root.and_then(|root| self.line.iter().position(|&e| e == root)) {
-                    self.pole_line.extend_from_slice(&self.line[..=k]);
-                }
+                in_skeleton(&self.line, self.root, &mut self.pole_line);
                 Some(at)
             }
             None => None,
@@ -931,25 +953,17 @@ impl GroupJob {
         let end = self.add_line(known);
         let known = self.walk_line(job.start, joints, ChainRole::Start)?;
         let start = self.add_line(known);
-        // A target in the skeleton hangs from the deepest of its ancestors that was read.
-        let attached = self.target_line.iter().find_map(|e| self.index.get(e).copied());
-        // A target at or below a pin stays where the pin holds it.
-        let held = self.target_line.iter().any(|e| self.pins.contains(e));
-        if !held && attached.is_some_and(|k| self.skeleton.moves_with_chain(start, end, k)) {
+        let Some((attached, held)) = self.hanging(&self.target_line, start, end) else {
             return Err(IkProblem::TargetMovesWithChain);
-        }
-        let attached = attached.map(|k| (k, self.skeleton.world_transform(k)));
+        };
         // A pole that the chain's own bones carry turns with the bend it asks for: the limb
         // twists after it as far as its limits go (an upper arm's pole: the arm turned to its
-        // limit, the elbow 66° from the pole, reported as reached). (One carried only by the whole skeleton's
-        // move, with root motion or a pin, keeps its place on the body: it is read again next
-        // frame, and the bend follows.)
-        let pole_attached = self.pole_line.iter().find_map(|e| self.index.get(e).copied());
-        let pole_held = self.pole_line.iter().any(|e| self.pins.contains(e));
-        if !pole_held && pole_attached.is_some_and(|k| self.skeleton.moves_with_chain(start, end, k)) {
+        // limit, the elbow 66° from the pole, reported as reached). (One carried only by the
+        // whole skeleton's move, with root motion or a pin, keeps its place on the body: it is
+        // read again next frame, and the bend follows.)
+        let Some((pole_attached, _)) = self.hanging(&self.pole_line, start, end) else {
             return Err(IkProblem::PoleMovesWithChain);
-        }
-        let pole_attached = pole_attached.map(|k| (k, self.skeleton.world_transform(k)));
+        };
         Ok(Gathered { start, end, target, rotation, pole, pole_attached, attached, held })
     }
 }
@@ -1035,14 +1049,19 @@ fn refresh_chains(
             || job.order != chain.order
             || (job.weight <= 0.0) != (chain.weight <= 0.0)
             || chain.start == chain.end
-            || chain.check().is_err()
-            || target.is_some_and(|t| t.check().is_err())
+            || check_settings(chain, target).is_err()
         {
             return false;
         }
         *job = ChainJob::new(entity, chain, target);
     }
     true
+}
+
+/// The checks the grouping makes of a chain's settings and of its target's `IkTarget`.
+fn check_settings(chain: &IkChain, target: Option<&IkTarget>) -> Result<(), IkProblem> {
+    chain.check()?;
+    target.map_or(Ok(()), IkTarget::check)
 }
 
 /// Marks the entities from `entity` up to `root` (its [`root_of`]) as seen by the grouping, and
@@ -1154,10 +1173,7 @@ pub(crate) fn gather_chains(
         frame.chain_count += 1;
         // The end's hierarchy and the target are checked when the bones are read.
         let grouped = (|| {
-            chain.check()?;
-            if let Ok(target) = targets.get(chain.target) {
-                target.check()?;
-            }
+            check_settings(chain, targets.get(chain.target).ok())?;
             let root = root_of(chain.start, &joints, ChainRole::Start)?;
             if chain.start == chain.end {
                 return Err(IkProblem::StartIsEnd);
@@ -1516,8 +1532,6 @@ impl GroupJob {
         }
     }
 
-    /// The first bone at or above `joint` whose limits or stiffness the full-body solver would
-    /// refuse (`Joint::axis_fault` on a free angle), as the problem to report.
     /// Records that `pin` cannot be used, with one warning while it stays so (its problem
     /// updated if it changes).
     fn pin_failed(&mut self, pin: Entity, problem: IkProblem) {
@@ -1530,6 +1544,8 @@ impl GroupJob {
         }
     }
 
+    /// The first bone at or above `joint` whose limits or stiffness the full-body solver would
+    /// refuse (`Joint::axis_fault` on a free angle), as the problem to report.
     fn bad_bone_above(&self, joint: usize) -> Option<IkProblem> {
         let mut at = Some(joint);
         for _ in 0..=self.skeleton.len() {
@@ -1706,12 +1722,14 @@ impl GroupJob {
                 // applied, so its goals are measured again there. So are those of a measure
                 // with no iteration, whose pose is put back as it was (its start clamped
                 // angles outside their limits into them).
-                if faded {
+                let moved = if faded {
                     self.skeleton.joints_mut().copy_from_slice(&self.incoming);
                     self.skeleton.placement = placement;
-                    report.goals.clear();
-                    report.goals.extend_from_slice(solver.measure(&mut self.skeleton, &self.body, &settings));
-                } else if self.blend(placement, root_weight) {
+                    true
+                } else {
+                    self.blend(placement, root_weight)
+                };
+                if moved {
                     report.goals.clear();
                     report.goals.extend_from_slice(solver.measure(&mut self.skeleton, &self.body, &settings));
                 }
@@ -1883,27 +1901,30 @@ impl GroupJob {
     /// were read before the first).
     fn follow_target(&self, job: &mut ChainJob) {
         let Some(g) = job.gathered.as_mut() else { return };
-        if let (Some(pole), Some((k, then))) = (g.pole, g.pole_attached) {
-            let now = self.skeleton.world_transform(k);
-            let moved = (now * then.inverse()).transform_point3(pole);
-            if now != then && moved.is_finite() {
-                g.pole = Some(moved);
-                g.pole_attached = Some((k, now));
+        if let (Some(pole), Some((moved, now))) = (g.pole, self.carried(g.pole_attached)) {
+            let pole = moved.transform_point3(pole);
+            if pole.is_finite() {
+                g.pole = Some(pole);
+                g.pole_attached = Some(now);
             }
         }
-        let Some((k, then)) = g.attached else { return };
-        let now = self.skeleton.world_transform(k);
-        if now == then {
-            return;
-        }
-        let moved = now * then.inverse();
+        let Some((moved, now)) = self.carried(g.attached) else { return };
         let (target, rotation) =
             (moved.transform_point3(g.target), Quat::from_mat3a(&moved.matrix3) * g.rotation);
         if target.is_finite() && rotation.is_finite() {
             g.target = target;
             g.rotation = rotation.normalize();
-            g.attached = Some((k, now));
+            g.attached = Some(now);
         }
+    }
+
+    /// How the joint something hangs from (`attached`: the joint and its world transform when
+    /// that was read) has moved since: the motion, and the joint with its world transform now.
+    /// `None` when it has not moved.
+    fn carried(&self, attached: Option<(usize, Affine3A)>) -> Option<(Affine3A, (usize, Affine3A))> {
+        let (k, then) = attached?;
+        let now = self.skeleton.world_transform(k);
+        (now != then).then(|| (now * then.inverse(), (k, now)))
     }
 
     /// Builds chain `job` from the skeleton into `scratch` (and keeps the incoming pose for
