@@ -16,8 +16,8 @@ use glam::{Affine3A, BVec4A, Mat3A, Mat4, Vec3, Vec3A, Vec4};
 
 use super::chain::{Chain, same_joints, similarity_scale, start_angles};
 use super::solve::{
-    Control, Decision, FreeDof, LIMIT_TOLERANCE, Method, Poses, SolveError, SolveReport, SolveSettings,
-    Solver, damped_solve, error_length, f32_damping, random_pose,
+    Control, Decision, Floor, FreeDof, LIMIT_TOLERANCE, Method, Poses, SolveError, SolveReport,
+    SolveSettings, Solver, damped_solve, error_length, f32_damping, random_pose,
 };
 
 /// Solves in flight at once (the lanes of a 128-bit register).
@@ -352,6 +352,8 @@ impl Solver {
         let mut batch = core::mem::take(&mut self.batch);
         let mut chains: [Option<&'a mut Chain>; LANES] = Default::default();
         let mut controls: [Control; LANES] = Default::default();
+        // Each lane's floor, set with its restarts (before its first `decide`).
+        let mut floors = [Floor::default(); LANES];
         let mut index = [0usize; LANES];
         let reach = loop {
             let Some((chain, target)) = jobs.next() else {
@@ -366,6 +368,7 @@ impl Solver {
                     // Relative to the lane's base origin, as `Solver::solve` does.
                     let target = Vec3A::from(target) - self.origin;
                     controls[0].reset(settings, prepared.0, prepared.1.distance(target));
+                    floors[0] = Floor::new(target, prepared.1, prepared.0);
                     batch.targets.set_lane(0, target);
                     index[0] = reports.len();
                     chains[0] = Some(chain);
@@ -378,7 +381,8 @@ impl Solver {
             }
         };
         // Fills lane `slot` with the next chain that fits, solving the others on their own. (The
-        // restart test needs the lane's first free pivot: set after its first forward pass.)
+        // restart test and the error floor need the lane's first free pivot: set after its first
+        // forward pass.)
         let mut next = |batch: &mut Batch, reports: &mut Vec<_>, slot: usize, control: &mut Control| loop {
             let (chain, target) = jobs.next()?;
             if target.is_finite() && batch.admit(chain, slot, settings) {
@@ -420,14 +424,15 @@ impl Solver {
                     continue;
                 }
                 // A lane's first pass, as `prepare_reach` checks it: the effector must be finite
-                // (a finite but huge base can overflow), and restarts only help a target within
-                // the reach sphere about the first free pivot.
+                // (a finite but huge base can overflow); restarts only help a target within the
+                // reach sphere about the first free pivot, and beyond it the error has a floor.
                 fresh[i] = false;
                 let effector = batch.kin.effector.lane(i);
                 let origin = chains[i].as_ref().map_or(Vec3A::ZERO, |c| c.base.translation);
                 if effector.is_finite() && (origin + effector).is_finite() {
                     let pivot = batch.first_free.map_or(effector, |f| batch.kin.pivots[f].lane(i));
                     controls[i].allow_restarts(settings, reach, pivot.distance(batch.targets.lane(i)));
+                    floors[i] = Floor::new(batch.targets.lane(i), pivot, reach);
                     continue;
                 }
                 // The chain is left as it was; the lane takes the next one (first pass next time).
@@ -460,7 +465,8 @@ impl Solver {
                 if !live[i] {
                     continue;
                 }
-                match control.decide(error[i]) {
+                let excess = floors[i].excess(e.lane(i), error[i], batch.kin.effector.lane(i));
+                match control.decide(error[i], excess) {
                     Decision::Stop(reason) => stop[i] = Some(reason),
                     Decision::Skip => {}
                     // (No rest-pose pull in the lanes: `pull` is unused.)

@@ -98,9 +98,11 @@
 //! stiff spine moves less than a supple arm.
 //!
 //! **Stopping.** When the error is below epsilon (with a pull: and the pull has settled, or
-//! `settle_iterations` have gone by since the first pose within epsilon), at
-//! `max_iterations`, or when the error has not dropped by 0.1% for `stall_iterations`. The
-//! best pose seen is kept.
+//! `settle_iterations` have gone by since the first pose within epsilon), for a target beyond
+//! reach when the error is within epsilon of the least any pose can have (the distance from the
+//! first free pivot to the target less the reach: `StopReason::OutOfReach`, with a pull on the
+//! same terms), at `max_iterations`, or when the error has not dropped by 0.1% for
+//! `stall_iterations`. The best pose seen is kept.
 
 mod batch;
 pub mod body;

@@ -343,6 +343,11 @@ pub enum StopReason {
     MaxIterations,
     /// The error stopped improving (typically: the target is out of reach or blocked by limits).
     Stalled,
+    /// The target is beyond the chain's reach and the effector is within epsilon of the nearest
+    /// any pose can come: the distance from the first free joint's pivot to the target less the
+    /// reach. No step could gain more than epsilon (a reached solve's margin too), so the solve
+    /// ends there rather than on the slow last stretch to a straight, singular pose.
+    OutOfReach,
 }
 
 /// The outcome of a solve that ran.
@@ -591,6 +596,9 @@ pub(crate) struct Control {
     boost: f64,
     accepted_error: f32,
     restarts_allowed: u32,
+    /// The iteration of the first pose within epsilon of the least error any pose can have, for
+    /// a target beyond reach (see [`Floor`]; `u32::MAX` until there is one).
+    near_floor_since: u32,
     /// Iterations (angle updates) so far.
     iterations: u32,
     restarts: u32,
@@ -654,6 +662,7 @@ impl Control {
         self.boost = 1.0;
         self.accepted_error = f32::INFINITY;
         self.allow_restarts(settings, reach, pivot_distance);
+        self.near_floor_since = u32::MAX;
         self.iterations = 0;
         self.restarts = 0;
         self.best_error = f32::INFINITY;
@@ -785,9 +794,10 @@ impl Control {
         self.pull_undone = false;
     }
 
-    /// What to do with the current pose, whose error (distance to the target) is `error`.
+    /// What to do with the current pose, whose error (distance to the target) is `error`, that
+    /// error less the least any pose can have being `excess` (see [`Floor::excess`]).
     #[inline]
-    pub fn decide(&mut self, error: f32) -> Decision {
+    pub fn decide(&mut self, error: f32, excess: f32) -> Decision {
         // The trust region accepts a pose that lowers the error, and any pose within epsilon
         // (see `undo_step`): a later step leaving epsilon goes back to the latest such pose.
         if self.adaptive && (error <= self.accepted_error || error <= self.epsilon) {
@@ -816,6 +826,18 @@ impl Control {
                 || self.iterations - self.inside_since >= self.settle_iterations)
         {
             return Decision::Stop(StopReason::Reached);
+        }
+        // Beyond reach, within epsilon of the least error any pose can have: no step can gain
+        // more than epsilon. With a pull, as within epsilon, once it has settled or had its
+        // `settle_iterations`. (No restart can come after: beyond reach none is allowed.)
+        if excess <= self.epsilon {
+            self.near_floor_since = self.near_floor_since.min(self.iterations);
+            if self.null_motion <= NULL_SPACE_SETTLED
+                || self.iterations >= self.max_iterations
+                || self.iterations - self.near_floor_since >= self.settle_iterations
+            {
+                return Decision::Stop(StopReason::OutOfReach);
+            }
         }
         if self.iterations >= self.max_iterations {
             return Decision::Stop(StopReason::MaxIterations);
@@ -940,6 +962,50 @@ impl Control {
     }
 }
 
+/// The least error any pose can have, for a target beyond the reach sphere about the first free
+/// pivot: the effector is never farther from that pivot than the reach (the sum of the link
+/// lengths below it; the joints above it do not move), so never nearer the target than the
+/// pivot's distance to it less the reach.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Floor {
+    /// The target less the pivot (`b`); zero for a target within reach.
+    to_target: Vec3A,
+    /// `‖b‖`.
+    distance: f32,
+    pivot: Vec3A,
+    reach: f32,
+    beyond: bool,
+}
+
+impl Floor {
+    /// The floor of a target relative to the first free pivot (both relative to the same origin).
+    pub fn new(target: Vec3A, pivot: Vec3A, reach: f32) -> Self {
+        let to_target = target - pivot;
+        let distance = error_length(to_target);
+        // (Not beyond for a NaN distance: no floor.)
+        Self { to_target, distance, pivot, reach, beyond: distance > reach }
+    }
+
+    /// How far the error `error` (of the error vector `e`, with the effector at `effector`) is
+    /// above the floor; +∞ for a target within reach. Computed from the identity
+    /// `‖b‖ − ‖a‖ = (b − a)·(a + b) / (‖a‖ + ‖b‖)` with `a = e` and `b − a` the effector less the
+    /// pivot, not as the difference of two distances: at a distance where f32 cannot tell the
+    /// reach from rounding (a target 10⁷ reaches out) that difference would be noise (0 at once,
+    /// ending the solve before the chain turned towards the target); this is accurate to about
+    /// 10⁻⁷ of the reach. (In halves, and normalized before the lever multiplies it: nothing
+    /// overflows.)
+    #[inline]
+    pub fn excess(&self, e: Vec3A, error: f32, effector: Vec3A) -> f32 {
+        if !self.beyond {
+            return f32::INFINITY;
+        }
+        // (a + b) / (‖a‖ + ‖b‖) is at most 1 long: its product with the effector's lever cannot
+        // overflow.
+        let toward = (e * 0.5 + self.to_target * 0.5) / (error * 0.5 + self.distance * 0.5);
+        self.reach - (effector - self.pivot).dot(toward)
+    }
+}
+
 impl Poses for Solver {
     fn swap_saved(&mut self) {
         core::mem::swap(&mut self.kin.theta, &mut self.saved);
@@ -1006,6 +1072,7 @@ impl Solver {
         let target = Vec3A::from(target) - self.origin;
         let (reach, pivot) = self.prepare_reach(chain)?;
         let mut control = Control::new(settings, reach, pivot.distance(target));
+        let floor = Floor::new(target, pivot, reach);
         let stop = loop {
             let mut e = target - self.kin.effector;
             let mut error = error_length(e);
@@ -1016,7 +1083,7 @@ impl Solver {
                 e = target - self.kin.effector;
                 error = error_length(e);
             }
-            let step = match control.decide(error) {
+            let step = match control.decide(error, floor.excess(e, error, self.kin.effector)) {
                 Decision::Stop(reason) => break reason,
                 Decision::Skip => None,
                 Decision::Step { scale, lambda, keep_current, pull } => self.step(

@@ -1813,6 +1813,72 @@ fn batches_report_bad_input_like_single_solves() {
     assert!(reports.is_empty(), "an empty batch clears the reports");
 }
 
+/// A target beyond reach has a floor no pose goes below: the distance from the first free pivot
+/// to it less the reach. Within epsilon of it the solve stops (`OutOfReach`) instead of crawling
+/// on towards the straight, singular pose; the floor is never undercut, and limits that keep a
+/// chain from it leave the other stops to end the solve. (Before, with damped least squares, the
+/// 300 ball-jointed chains below took a median 39 iterations and a 95th percentile of 73.)
+#[test]
+fn a_target_beyond_reach_stops_within_epsilon_of_the_floor() {
+    let mut solver = Solver::new();
+    for (unlimited_ball, method) in [
+        (true, Method::damped_least_squares()),
+        (true, Method::pseudo_inverse()),
+        (true, Method::selectively_damped()),
+        (false, Method::damped_least_squares()),
+    ] {
+        let mut runner = TestRunner::deterministic();
+        let strategy = case_strategy(2..=12, unlimited_ball);
+        let settings = SolveSettings::default().with_method(method);
+        let (mut at_floor, mut iterations) = (0, Vec::new());
+        for case in 0..300 {
+            let case_chain = sample(&strategy, &mut runner).chain;
+            let reach = case_chain.reach();
+            // The first free joint's pivot: the origin of the frame after its link.
+            let first = case_chain.links.iter().position(|l| !l.joint.dof.is_none()).expect("a free joint");
+            let mut frames = Vec::new();
+            case_chain.frames(&mut frames);
+            let pivot = Vec3::from(frames[first + 1].translation);
+            let direction = Vec3::new(0.3, 1.0, -0.5 + case as f32 / 300.0).normalize();
+            let target = pivot + direction * reach * (1.2 + case as f32 / 100.0);
+            let floor = target.distance(pivot) - reach;
+            let mut chain = case_chain.clone();
+            let report = solver.solve(&mut chain, target, &settings).expect("valid chain");
+            let measured = chain.effector_position().distance(target);
+            assert!(
+                measured >= floor - 1e-5 * reach,
+                "{method:?}, case {case}: {measured} below the floor {floor}"
+            );
+            assert!(!report.reached, "{method:?}, case {case}: reached beyond reach");
+            if report.stop == StopReason::OutOfReach {
+                assert!(
+                    report.error <= floor + report.epsilon * (1.0 + 1e-4),
+                    "{method:?}, case {case}: stopped at {} with the floor at {floor}",
+                    report.error
+                );
+                at_floor += 1;
+            }
+            iterations.push(report.iterations);
+            // The batch takes the same decisions.
+            let mut batched = [case_chain.clone(), case_chain.clone(), case_chain.clone(), case_chain];
+            let mut reports = Vec::new();
+            solver.solve_batch(batched.iter_mut().map(|c| (c, target)), &settings, &mut reports);
+            for r in &reports {
+                assert_eq!(r.as_ref().expect("valid chain"), &report, "{method:?}, case {case}: batch");
+            }
+        }
+        iterations.sort_unstable();
+        println!(
+            "beyond reach, ball joints {unlimited_ball}, {method:?}: {at_floor} of 300 within epsilon of the \
+             floor, median {} iterations, p95 {}",
+            iterations[150], iterations[285]
+        );
+        if unlimited_ball && matches!(method, Method::DampedLeastSquares { .. }) {
+            assert!(at_floor >= 250, "only {at_floor} of 300 came within epsilon of the floor");
+        }
+    }
+}
+
 /// A target so far that the square of its distance overflows f32 (2e19 from the base): the
 /// error is that distance, not infinity, and the chain turns towards it exactly as towards one
 /// at 1e19 in the same direction, one at a time and in a batch alike (both stop as stalled
