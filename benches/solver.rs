@@ -143,10 +143,15 @@ impl Contender {
     }
 }
 
-const CONTENDERS: [Contender; 7] = [
+const CONTENDERS: [Contender; 8] = [
     Contender::Ours("ours DLS", Method::damped_least_squares()),
     Contender::OursBatch,
     Contender::Ours("ours SDLS", Method::selectively_damped()),
+    // The paper's γ_max, against the default π.
+    Contender::Ours(
+        "ours SDLS, `gamma_max` π/4",
+        Method::SelectivelyDamped { gamma_max: core::f32::consts::FRAC_PI_4 },
+    ),
     Contender::Ours("ours pseudo-inverse", Method::pseudo_inverse()),
     Contender::KDefault,
     Contender::KTuned,

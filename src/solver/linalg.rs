@@ -35,6 +35,27 @@ pub fn solve_damped_f32(cols: [Vec3A; 3], damping: f32, r: Vec3A) -> Option<Vec3
     y.is_finite().then_some(y)
 }
 
+/// What [`Sym3::sdls_split`] tells of a selectively damped least-squares step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SdlsSplit {
+    /// No direction is clamped: the step is this, `A⁻¹·e`.
+    Unclamped(DVec3),
+    /// No direction but the lowest is clamped: the step is `rest + u·s`, `s` being `along`
+    /// clamped as SDLS clamps the direction `u` of eigenvalue `lambda`.
+    Lowest {
+        /// `A⁻¹·e` less its part along `u`: the other directions' part of the step, unclamped.
+        rest: DVec3,
+        /// The lowest unit eigenvector of `A`.
+        u: DVec3,
+        /// The lowest eigenvalue of `A`.
+        lambda: f64,
+        /// `u·A⁻¹·e = (u·e)/lambda`: the step along `u` before the clamp.
+        along: f64,
+    },
+    /// The bounds cannot tell: SDLS needs the full eigen-decomposition.
+    Unknown,
+}
+
 /// Symmetric 3×3 matrix stored as its six distinct entries.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Sym3 {
@@ -180,32 +201,79 @@ impl Sym3 {
         adjugate.solve(r)
     }
 
-    /// `A⁻¹·e` where a bound shows that selectively damped least squares with `gamma_max`
-    /// would clamp none of the singular directions of `A = Ĵ·Ĵᵀ` (any `Ĵ`), so that its step is
-    /// the inverse's; `None` when the bound cannot tell, or for input that is not finite.
+    /// What can be said of selectively damped least squares with `gamma_max` on `A = Ĵ·Ĵᵀ`
+    /// (any `Ĵ`) without the full eigen-decomposition: that it clamps no direction, so that its
+    /// step is `A⁻¹·e`; or none but the lowest, whose eigenpair this then computes alone;
+    /// [`SdlsSplit::Unknown`] when its bounds cannot tell, or for input that is not finite.
     ///
     /// Direction `i` (eigenvalue `σᵢ²`, eigenvector `uᵢ`) is clamped when
     /// `|uᵢ·e|/σᵢ² · maxₖ |ĉₖ·uᵢ|` exceeds `γᵢ = γ_max · min(1, 1/Mᵢ)`, with
     /// `Mᵢ = Σₖ |ĉₖ·uᵢ|·‖ĉₖ‖ / σᵢ²` over the columns `ĉₖ` of `Ĵ`. Since `Σₖ (ĉₖ·uᵢ)² = σᵢ²` and
-    /// `Σₖ ‖ĉₖ‖² = tr A`, the largest `|ĉₖ·uᵢ|` is at most `σᵢ` and (Cauchy-Schwarz)
-    /// `Mᵢ ≤ √(tr A)/σᵢ`: no direction is clamped when `‖e‖·√(tr A) ≤ γ_max·σ_min²`. With `A`
-    /// positive definite (leading minors), `σ_min² ≥ det A / (sum of the 2×2 principal minors)`.
-    /// That bound also keeps every eigenvalue above `10⁻¹²` of the largest, the ones SDLS keeps.
+    /// `Σₖ ‖ĉₖ‖² = tr A`, the largest `|ĉₖ·uᵢ|` is at most `σᵢ` (so at most `√(tr A)`) and
+    /// (Cauchy-Schwarz) `Mᵢ ≤ √(tr A)/σᵢ`, so that either way the clamp needs
+    /// `|uᵢ·e|/σᵢ² · √(tr A) > γ_max`. With `y = A⁻¹·e`, `uᵢ·e/σᵢ² = uᵢ·y`: no direction is
+    /// clamped when `‖y‖·√(tr A) ≤ γ_max` (`Unclamped`: the inverse's step is small). Otherwise,
+    /// with `u` the lowest unit eigenvector and `y⊥ = y − u·(u·y)`, the other two directions have
+    /// `uᵢ·y = uᵢ·y⊥`, and are unclamped when `‖y⊥‖·√(tr A) ≤ γ_max` (`Lowest`): SDLS's step is
+    /// then `y⊥ + u·s`, with `s = u·y` clamped as SDLS clamps that direction (which needs the
+    /// columns, so it is the caller's). The lowest eigenvalue is the smallest root of the
+    /// characteristic polynomial, by Newton's method from 0 (monotone from below: the
+    /// polynomial is convex up to that root), and its eigenvector the longest cross product of
+    /// two rows of `A − λ·I`. `Unknown` where `A` is not positive definite (leading minors) with
+    /// `det A` above `10⁻⁹·(tr A)³` (which keeps every eigenvalue above `10⁻⁹` of the largest,
+    /// where SDLS keeps those above `10⁻¹²`, and the rounding of `y` below the bound's margin of
+    /// 0.1%), where the lowest eigenvalue is within `10⁻³·tr A` of the middle one
+    /// (its eigenvector is then not accurate), or where the other directions may be clamped.
     #[must_use]
-    pub fn solve_if_unclamped(self, e: DVec3, gamma_max: f64) -> Option<DVec3> {
+    pub fn sdls_split(self, e: DVec3, gamma_max: f64) -> SdlsSplit {
         let adjugate = Adjugate::of(self, 0.0);
         let trace = adjugate.trace;
-        let minors = adjugate.cof[0] + adjugate.cof[3] + adjugate.cof[5];
-        if !adjugate.definite_above(self, 1e-12 * trace * trace * trace) {
-            return None;
+        if !adjugate.definite_above(self, 1e-9 * trace * trace * trace) {
+            return SdlsSplit::Unknown;
         }
+        let Some(y) = adjugate.solve(e) else {
+            return SdlsSplit::Unknown;
+        };
         // (A margin of 0.1% for the rounding of the bound.)
-        let lowest = adjugate.det / minors;
-        let bound = 0.999 * gamma_max * lowest;
-        if !(e.length_squared() * trace <= bound * bound) {
-            return None;
+        let bound = 0.999 * gamma_max;
+        let bound2 = bound * bound;
+        if y.length_squared() * trace <= bound2 {
+            return SdlsSplit::Unclamped(y);
         }
-        adjugate.solve(e)
+        // c(λ) = det − minors·λ + tr·λ² − λ³ is decreasing and convex on [0, λ_min] (its slope
+        // is −(minors − 2·tr·λ + 3·λ²)): Newton's method from 0 climbs to λ_min, its first step
+        // to det/minors. It converges quadratically, with an error after a step of δ below
+        // δ²·tr/((λ₂ − λ)·(λ₁ − λ)) (λ₁, λ₂ the others): once δ is 10⁻⁹·λ, with the gap checked
+        // below, what is left is under 10⁻¹²·λ.
+        let (det, minors) = (adjugate.det, adjugate.cof[0] + adjugate.cof[3] + adjugate.cof[5]);
+        let mut lambda = 0.0;
+        let mut converged = false;
+        for _ in 0..16 {
+            let c = det - lambda * (minors - lambda * (trace - lambda));
+            let slope = minors - lambda * (2.0 * trace - 3.0 * lambda);
+            let step = c / slope;
+            lambda += step;
+            if !(step > 1e-9 * lambda) {
+                converged = true;
+                break;
+            }
+        }
+        // The other two eigenvalues sum to tr − λ and multiply to det/λ: the middle one from
+        // that quadratic, written without cancellation.
+        let (sum, product) = (trace - lambda, det / lambda);
+        let middle = 2.0 * product / (sum + (sum * sum - 4.0 * product).max(0.0).sqrt());
+        if !(converged && lambda > 0.0 && middle - lambda >= 1e-3 * trace) {
+            return SdlsSplit::Unknown;
+        }
+        let Some(u) = self.far_eigenvector(lambda) else {
+            return SdlsSplit::Unknown;
+        };
+        let along = u.dot(y);
+        let rest = y - u * along;
+        if !(rest.length_squared() * trace <= bound2) {
+            return SdlsSplit::Unknown;
+        }
+        SdlsSplit::Lowest { rest, u, lambda, along }
     }
 
     /// Symmetric eigen-decomposition by cyclic Jacobi rotations.
@@ -791,23 +859,44 @@ mod tests {
         assert!(vals.iter().all(|v| v.is_nan()), "an infinite entry is not an eigenvalue");
     }
 
-    /// Where `solve_if_unclamped` answers, selectively damped least squares computed in full
-    /// (eigen-decomposition, per-direction clamps) clamps nothing and gives the same step; and it
-    /// answers for a good share of the small errors (near a target, where SDLS spends its last
-    /// iterations).
+    /// SDLS's clamp of direction `u` (eigenvalue `s2`, step `s` along it) computed from the
+    /// columns, as `Solver::sdls` does it: the clamped step and whether it was cut.
+    fn clamp_direction(columns: &[DVec3], u: DVec3, s2: f64, s: f64, gamma_max: f64) -> (f64, bool) {
+        let p: Vec<f64> = columns.iter().map(|c| c.dot(u).abs()).collect();
+        let m = p.iter().zip(columns).map(|(p, c)| p * c.length()).sum::<f64>() / s2;
+        let gamma = if m > 1.0 { gamma_max / m } else { gamma_max };
+        let largest = (s * p.iter().copied().fold(0.0, f64::max)).abs();
+        if largest > gamma { (s * gamma / largest, true) } else { (s, false) }
+    }
+
+    /// Where `sdls_split` answers, selectively damped least squares computed in full
+    /// (eigen-decomposition, per-direction clamps) agrees: `Unclamped` where it clamps nothing,
+    /// with the same step; `Lowest` where it clamps no direction but the lowest, with that
+    /// eigenpair and, once the caller clamps that direction, the same step. And it answers
+    /// often: for most small errors (near a target, where SDLS spends its last iterations) and
+    /// for most of the steps that clamp only the lowest direction. Columns at random, half of
+    /// the sets flattened along a random direction (down to 10⁻³: small lowest eigenvalues),
+    /// errors from 10⁻⁴ to 1 of the size, `γ_max` π/4 and π.
     #[test]
-    fn the_unclamped_shortcut_is_sdls_where_it_answers() {
+    fn the_sdls_split_is_sdls_where_it_answers() {
         let mut state = 0x5eed_u64;
         let mut next = || {
             state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             ((state >> 33) as f64 / (1u64 << 31) as f64) * 2.0 - 1.0
         };
-        let gamma_max = core::f64::consts::FRAC_PI_4;
-        let (mut answered, mut small) = (0, 0);
-        for case in 0..4000 {
+        let (mut unclamped, mut small) = (0, 0);
+        let (mut lowest, mut lowest_only) = (0, 0);
+        for case in 0..8000 {
+            let gamma_max = if case % 4 < 2 { core::f64::consts::FRAC_PI_4 } else { core::f64::consts::PI };
             let count = 3 + case % 28;
-            let columns: Vec<DVec3> =
-                (0..count).map(|_| DVec3::new(next(), next(), next()) * (0.2 + next().abs()) * 0.3).collect();
+            let flat = DVec3::new(next(), next(), next()).normalize_or(DVec3::Z);
+            let keep = if case % 2 == 0 { 10f64.powf(-3.0 * next().abs()) } else { 1.0 };
+            let columns: Vec<DVec3> = (0..count)
+                .map(|_| {
+                    let c = DVec3::new(next(), next(), next()) * (0.2 + next().abs()) * 0.3;
+                    c - flat * (c.dot(flat) * (1.0 - keep))
+                })
+                .collect();
             let mut a = Sym3::ZERO;
             for c in &columns {
                 a.xx += c.x * c.x;
@@ -819,36 +908,57 @@ mod tests {
             }
             let size = 10f64.powf(-4.0 * next().abs());
             let e = DVec3::new(next(), next(), next()) * size * a.trace().sqrt();
-            // SDLS in full, as `Solver::sdls` does it.
             let (vals, vecs) = a.eigen();
-            let (mut y, mut clamped) = (DVec3::ZERO, false);
+            let (mut y, mut clamped) = (DVec3::ZERO, [false; 3]);
             for i in 0..3 {
                 if !(vals[i] > vals[0] * 1e-12) {
-                    clamped = true; // (a direction SDLS leaves out: not the inverse)
+                    clamped[i] = true; // (a direction SDLS leaves out: not the inverse)
                     continue;
                 }
-                let p: Vec<f64> = columns.iter().map(|c| c.dot(vecs[i]).abs()).collect();
-                let m = p.iter().zip(&columns).map(|(p, c)| p * c.length()).sum::<f64>() / vals[i];
-                let gamma = if m > 1.0 { gamma_max / m } else { gamma_max };
-                let mut step = vecs[i].dot(e) / vals[i];
-                let largest = (step * p.iter().copied().fold(0.0, f64::max)).abs();
-                if largest > gamma {
-                    clamped = true;
-                    step *= gamma / largest;
-                }
+                let (step, cut) =
+                    clamp_direction(&columns, vecs[i], vals[i], vecs[i].dot(e) / vals[i], gamma_max);
+                clamped[i] = cut;
                 y += vecs[i] * step;
             }
             small += usize::from(size < 1e-2);
-            if let Some(direct) = a.solve_if_unclamped(e, gamma_max) {
-                answered += usize::from(size < 1e-2);
-                assert!(!clamped, "case {case}: answered where SDLS clamps");
-                assert!(
-                    (direct - y).length() <= 1e-9 * y.length(),
-                    "case {case}: {direct} against SDLS's {y}"
-                );
+            let conditioned = vals[2] > 1e-6 * vals[0] && vals[1] - vals[2] > 1e-2 * vals[0];
+            lowest_only += usize::from(clamped == [false, false, true] && conditioned);
+            match a.sdls_split(e, gamma_max) {
+                SdlsSplit::Unclamped(direct) => {
+                    unclamped += usize::from(size < 1e-2);
+                    assert!(clamped == [false; 3], "case {case}: unclamped where SDLS clamps");
+                    assert!(
+                        (direct - y).length() <= 1e-9 * y.length(),
+                        "case {case}: {direct} against SDLS's {y}"
+                    );
+                }
+                SdlsSplit::Lowest { rest, u, lambda, along } => {
+                    lowest += usize::from(clamped == [false, false, true] && conditioned);
+                    assert!(
+                        !clamped[0] && !clamped[1],
+                        "case {case}: lowest only where SDLS clamps {clamped:?}"
+                    );
+                    assert!(
+                        (lambda - vals[2]).abs() <= 1e-10 * vals[0],
+                        "case {case}: λ {lambda} for {}",
+                        vals[2]
+                    );
+                    assert!(u.dot(vecs[2]).abs() >= 1.0 - 1e-12, "case {case}: u {u} for {}", vecs[2]);
+                    let direct = rest + u * clamp_direction(&columns, u, lambda, along, gamma_max).0;
+                    // (The split takes the lowest direction's part out of `A⁻¹·e`, so it rounds
+                    // relative to that, which a clamp can make far larger than the step; the
+                    // solver rounds the step to f32 next.)
+                    let unclamped = (rest + u * along).length();
+                    assert!(
+                        (direct - y).length() <= 1e-9 * unclamped,
+                        "case {case}: {direct} against SDLS's {y}"
+                    );
+                }
+                SdlsSplit::Unknown => {}
             }
         }
-        assert!(answered * 3 >= small, "answered {answered} of {small} errors below 1% of the size");
+        assert!(unclamped * 3 >= small, "unclamped {unclamped} of {small} errors below 1% of the size");
+        assert!(lowest * 10 >= lowest_only * 9, "lowest {lowest} of {lowest_only} steps clamping only it");
     }
 
     #[test]

@@ -60,7 +60,10 @@
 //!   `σᵢ < threshold·σ_max`; where a bound on `A` shows that none would be
 //!   dropped (`det A / (tr A)³ > threshold²`, the usual case away from singular poses), by
 //!   the adjugate instead, which is the same `A⁻¹·e` without the decomposition;
-//! - selectively damped: per singular direction, clamped by how far it would turn the joints;
+//! - selectively damped: per singular direction, clamped by how far it would turn the joints
+//!   (Buss & Kim 2005); where a bound on `y = A⁻¹·e` shows that no direction is clamped, or
+//!   none but the lowest, it needs no decomposition or only the lowest eigenpair
+//!   ([`linalg::Sym3::sdls_split`]);
 //! - transpose: `y = α·e`, `α = (e·Ae)/‖Ae‖²`.
 //!
 //! The cost is O(N) per iteration with no N×N matrix and no allocation.

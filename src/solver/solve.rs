@@ -7,7 +7,7 @@ use glam::{DVec3, Vec3, Vec3A, Vec4};
 use super::batch::V3x4;
 use super::chain::{Chain, Kinematics, pivot_frame, same_joints};
 use super::joint::Dof;
-use super::linalg::{Sym3, solve_damped_f32};
+use super::linalg::{SdlsSplit, Sym3, solve_damped_f32};
 
 /// How each iteration turns the error into joint-angle changes.
 ///
@@ -37,7 +37,10 @@ pub enum Method {
     /// how far a unit of effector motion along it would turn the joints, and no angle changes
     /// by more than `gamma_max` per iteration.
     SelectivelyDamped {
-        /// Largest joint-angle change per iteration, radians (Buss & Kim use π/4).
+        /// Largest joint-angle change per iteration, radians, before the damping per
+        /// direction (`γᵢ = γ_max·min(1, 1/Mᵢ)`); the step's overall cap is also
+        /// [`SolveSettings::max_angle_step`]. Buss & Kim use π/4; the default is π (see
+        /// [`Method::DEFAULT_GAMMA_MAX`]).
         gamma_max: f32,
     },
     /// The Jacobian transpose `Δθ = α·W·Jᵀ·e` with the step `α` that minimises the linearised
@@ -51,8 +54,13 @@ impl Method {
     pub const DEFAULT_THRESHOLD: f32 = 1e-3;
     /// Default relative damping of [`Method::DampedLeastSquares`].
     pub const DEFAULT_LAMBDA: f32 = 0.05;
-    /// Default `gamma_max` of [`Method::SelectivelyDamped`], radians.
-    pub const DEFAULT_GAMMA_MAX: f32 = core::f32::consts::FRAC_PI_4;
+    /// Default `gamma_max` of [`Method::SelectivelyDamped`], radians: π, not the paper's π/4,
+    /// as measured on 1,000 random chains of 2–30 joints (reachable targets, cold start): the
+    /// same solve rate (997 of the limited chains, all 1,000 ball-jointed ones) with a p95 of 10
+    /// iterations instead of 13 (limited) and 8 instead of 9 (ball); on the benchmark's 7-DOF arm
+    /// a median of 6 iterations instead of 9 (p95 8 instead of 18). The overall step stays
+    /// within [`SolveSettings::max_angle_step`] (0.5 rad by default) either way.
+    pub const DEFAULT_GAMMA_MAX: f32 = core::f32::consts::PI;
 
     /// The pseudo-inverse with its default threshold.
     #[must_use]
@@ -1354,9 +1362,22 @@ impl Solver {
             Method::SelectivelyDamped { gamma_max } => {
                 cap = cap.min(gamma_max);
                 // Where a bound on `A` shows that no direction would be clamped (near the
-                // target, at a pose away from singular ones), SDLS is the inverse: no
-                // eigen-decomposition, unless the null-space part needs it.
-                let direct = if null_space { None } else { a.solve_if_unclamped(e64, f64::from(gamma_max)) };
+                // target, at a pose away from singular ones), SDLS is the inverse; where it
+                // shows that none but the lowest would be (the usual case on the way there),
+                // it needs that direction's eigenpair alone. The full eigen-decomposition is
+                // left to the other steps, and to the null-space part.
+                let direct = if null_space {
+                    None
+                } else {
+                    match a.sdls_split(e64, f64::from(gamma_max)) {
+                        SdlsSplit::Unclamped(y) => Some(y),
+                        SdlsSplit::Lowest { rest, u, lambda, along } => {
+                            let ([sum], [max]) = self.clamp_sums([u]);
+                            Some(rest + u * sdls_clamped(along, lambda, sum, max, f64::from(gamma_max)))
+                        }
+                        SdlsSplit::Unknown => None,
+                    }
+                };
                 to_f32(direct.unwrap_or_else(|| self.sdls(eigen(), e64, gamma_max)))
             }
             Method::Transpose => {
@@ -1447,11 +1468,24 @@ impl Solver {
         if !(vals[0] > 0.0) {
             return DVec3::ZERO;
         }
-        // Per direction: Σₖ |ĉₖ·uᵢ|·‖ĉₖ‖ and maxₖ |ĉₖ·uᵢ|, with ĉₖ = cₖ·√wₖ, four angles at a
-        // time in f32 lanes (these only size the clamp; an angle left out has w = 0 and adds
-        // nothing, as do the zero columns past the last angle).
-        let u = vecs.map(|u| V3x4::splat(Vec3A::from(u.as_vec3())));
-        let (mut sums, mut maxes) = ([Vec4::ZERO; 3], [Vec4::ZERO; 3]);
+        let (sum, max) = self.clamp_sums(vecs);
+        let mut y = DVec3::ZERO;
+        for i in 0..3 {
+            let s2 = vals[i];
+            if !(s2 > vals[0] * 1e-12) {
+                continue;
+            }
+            y += vecs[i] * sdls_clamped(vecs[i].dot(e) / s2, s2, sum[i], max[i], f64::from(gamma_max));
+        }
+        y
+    }
+
+    /// Per direction `uᵢ`: `Σₖ |ĉₖ·uᵢ|·‖ĉₖ‖` and `maxₖ |ĉₖ·uᵢ|`, with `ĉₖ = cₖ·√wₖ`, four angles
+    /// at a time in f32 lanes (these only size SDLS's clamp; an angle left out has w = 0 and
+    /// adds nothing, as do the zero columns past the last angle).
+    fn clamp_sums<const N: usize>(&self, u: [DVec3; N]) -> ([f64; N], [f64; N]) {
+        let u = u.map(|u| V3x4::splat(Vec3A::from(u.as_vec3())));
+        let (mut sums, mut maxes) = ([Vec4::ZERO; N], [Vec4::ZERO; N]);
         for chunk in &self.chunks {
             let (c, w) = (chunk.col, chunk.active);
             // (Masked, not only weighted: an angle left out adds nothing even where its column
@@ -1459,7 +1493,7 @@ impl Solver {
             let active = w.cmpgt(Vec4::ZERO);
             let norm_w = c.dot(c).sqrt() * w;
             let root_w = w.sqrt();
-            for i in 0..3 {
+            for i in 0..N {
                 let p = Vec4::select(active, c.dot(u[i]).abs(), Vec4::ZERO);
                 sums[i] += Vec4::select(active, p * norm_w, Vec4::ZERO);
                 // (`select`, not `max`: a NaN never wins.)
@@ -1467,27 +1501,18 @@ impl Solver {
                 maxes[i] = Vec4::select(scaled.cmpgt(maxes[i]), scaled, maxes[i]);
             }
         }
-        let sum = sums.map(|s| f64::from(s.element_sum()));
-        let max = maxes.map(|m| f64::from(m.max_element()));
-        let gamma_max = f64::from(gamma_max);
-        let mut y = DVec3::ZERO;
-        for i in 0..3 {
-            let s2 = vals[i];
-            if !(s2 > vals[0] * 1e-12) {
-                continue;
-            }
-            let alpha = vecs[i].dot(e);
-            let m = sum[i] / s2;
-            let gamma = if m > 1.0 { gamma_max / m } else { gamma_max };
-            let mut s = alpha / s2;
-            let largest = (s * max[i]).abs();
-            if largest > gamma {
-                s *= gamma / largest;
-            }
-            y += vecs[i] * s;
-        }
-        y
+        (sums.map(|s| f64::from(s.element_sum())), maxes.map(|m| f64::from(m.max_element())))
     }
+}
+
+/// SDLS's clamp of one direction: the step `s = αᵢ/σᵢ²` along it (eigenvalue `s2 = σᵢ²`), cut
+/// so that no angle turns by more than `γᵢ = γ_max·min(1, 1/Mᵢ)`, `Mᵢ = sum/σᵢ²`; `sum` and
+/// `max` as [`Solver::clamp_sums`] gives them.
+fn sdls_clamped(s: f64, s2: f64, sum: f64, max: f64, gamma_max: f64) -> f64 {
+    let m = sum / s2;
+    let gamma = if m > 1.0 { gamma_max / m } else { gamma_max };
+    let largest = (s * max).abs();
+    if largest > gamma { s * (gamma / largest) } else { s }
 }
 
 /// `A⁺·r` from the eigen-decomposition of `A`, dropping singular values below
