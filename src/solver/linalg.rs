@@ -222,8 +222,9 @@ impl Sym3 {
     /// two rows of `A − λ·I`. `Unknown` where `A` is not positive definite (leading minors) with
     /// `det A` above `10⁻⁹·(tr A)³` (which keeps every eigenvalue above `10⁻⁹` of the largest,
     /// where SDLS keeps those above `10⁻¹²`, and the rounding of `y` below the bound's margin of
-    /// 0.1%), where the lowest eigenvalue is within `10⁻³·tr A` of the middle one
-    /// (its eigenvector is then not accurate), or where the other directions may be clamped.
+    /// 0.1%), where the lowest eigenvalue may be within `10⁻³·tr A` of the middle one (the
+    /// polynomial's slope there, `(λ₁ − λ)·(λ₂ − λ)`, below `10⁻³·(tr A)²`: its eigenvector is
+    /// then not accurate), or where the other directions may be clamped.
     #[must_use]
     pub fn sdls_split(self, e: DVec3, gamma_max: f64) -> SdlsSplit {
         let adjugate = Adjugate::of(self, 0.0);
@@ -246,11 +247,11 @@ impl Sym3 {
         // δ²·tr/((λ₂ − λ)·(λ₁ − λ)) (λ₁, λ₂ the others): once δ is 10⁻⁹·λ, with the gap checked
         // below, what is left is under 10⁻¹²·λ.
         let (det, minors) = (adjugate.det, adjugate.cof[0] + adjugate.cof[3] + adjugate.cof[5]);
-        let mut lambda = 0.0;
+        let (mut lambda, mut slope) = (0.0, minors);
         let mut converged = false;
         for _ in 0..16 {
             let c = det - lambda * (minors - lambda * (trace - lambda));
-            let slope = minors - lambda * (2.0 * trace - 3.0 * lambda);
+            slope = minors - lambda * (2.0 * trace - 3.0 * lambda);
             let step = c / slope;
             lambda += step;
             if !(step > 1e-9 * lambda) {
@@ -258,11 +259,9 @@ impl Sym3 {
                 break;
             }
         }
-        // The other two eigenvalues sum to tr − λ and multiply to det/λ: the middle one from
-        // that quadratic, written without cancellation.
-        let (sum, product) = (trace - lambda, det / lambda);
-        let middle = 2.0 * product / (sum + (sum * sum - 4.0 * product).max(0.0).sqrt());
-        if !(converged && lambda > 0.0 && middle - lambda >= 1e-3 * trace) {
+        // The slope there is (λ₁ − λ)·(λ₂ − λ), with λ₁ − λ ≤ tr A: at least 10⁻³·(tr A)² keeps
+        // the middle eigenvalue 10⁻³·tr A away.
+        if !(converged && lambda > 0.0 && slope >= 1e-3 * trace * trace) {
             return SdlsSplit::Unknown;
         }
         let Some(u) = self.far_eigenvector(lambda) else {
