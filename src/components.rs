@@ -22,6 +22,9 @@ mod reflect_solver_types {
     bevy::reflect::impl_reflect_opaque!(
         (in bevy_jacobian_ik::solver) crate::solver::Priority(Clone, Debug, PartialEq, Hash, Default)
     );
+    bevy::reflect::impl_reflect_opaque!(
+        (in bevy_jacobian_ik::solver) crate::solver::StopReason(Clone, Debug, PartialEq, Hash)
+    );
 }
 
 /// The least-squares method of a chain: an alias of [`solver::Method`](crate::solver::Method).
@@ -193,6 +196,10 @@ impl IkTarget {
 
 /// Priority of a chain's goal when several chains of one skeleton are solved together.
 pub use crate::solver::Priority as IkPriority;
+
+/// Why a chain's solve stopped, in [`IkStatus::stop`]: an alias of
+/// [`solver::StopReason`](crate::solver::StopReason).
+pub use crate::solver::StopReason as IkStopReason;
 
 /// Marks a character's root inside a larger hierarchy: the plugin's walks up from the bones stop
 /// here, so a character parented under a level entity, a vehicle or a moving platform is a
@@ -559,6 +566,16 @@ pub struct IkStatus {
     pub error: f32,
     /// Iterations this frame.
     pub iterations: u32,
+    /// Why this frame's solve stopped: [`Reached`](IkStopReason::Reached) (a chain already
+    /// there stops at once), [`OutOfReach`](IkStopReason::OutOfReach) (the target is beyond the
+    /// chain's reach and the end as near it as any pose can come), [`Stalled`](IkStopReason::Stalled)
+    /// (limits or a local minimum) or [`MaxIterations`](IkStopReason::MaxIterations). It is the
+    /// solve's: with a [`weight`](IkChain::weight) below 1 the pose applied is blended, so
+    /// [`reached`](Self::reached) can be false with `Reached` here. For a chain solved as part of
+    /// a full-body problem, `Reached` when its own goal is within tolerance, else why that
+    /// problem stopped. `None` when nothing was solved: with a [`problem`](Self::problem), or
+    /// at weight 0 (the chain is only measured).
+    pub stop: Option<IkStopReason>,
     /// Why the chain could not be solved, if it could not. The pose is then left as it was.
     pub problem: Option<IkProblem>,
     /// The error before each iteration and after the last, when [`IkChain::record_errors`].

@@ -6,7 +6,7 @@ use bevy::transform::TransformSystems;
 
 use crate::components::{
     Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPinStatus, IkPriority, IkProblem, IkProblemReported,
-    IkRoot, IkRootMotion, IkStatus, IkTarget,
+    IkRoot, IkRootMotion, IkStatus, IkStopReason, IkTarget,
 };
 use crate::systems;
 
@@ -66,6 +66,7 @@ impl Plugin for IkPlugin {
             .register_type::<IkProblem>()
             .register_type::<ChainRole>()
             .register_type::<IkPriority>()
+            .register_type::<IkStopReason>()
             .add_message::<IkProblemReported>()
             .init_resource::<systems::IkFrame>()
             .insert_resource(systems::IkConfig { parallel: self.parallel })

@@ -3,7 +3,7 @@
 
 pub use crate::components::{
     Bone, ChainRole, IkChain, IkChainByName, IkPin, IkPinStatus, IkPriority, IkProblem, IkProblemReported,
-    IkRoot, IkRootMotion, IkSolver, IkStatus, IkTarget,
+    IkRoot, IkRootMotion, IkSolver, IkStatus, IkStopReason, IkTarget,
 };
 #[cfg(feature = "gizmos")]
 pub use crate::debug::{IkGizmos, IkGizmosPlugin};

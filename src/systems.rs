@@ -270,6 +270,7 @@ fn problem_status(problem: IkProblem, full_body: bool) -> IkStatus {
         reached: false,
         error: f32::INFINITY,
         iterations: 0,
+        stop: None,
         problem: Some(problem),
         errors: Vec::new(),
         full_body,
@@ -2074,29 +2075,31 @@ pub(crate) fn write_back(
     mut reported: MessageWriter<IkProblemReported>,
 ) {
     let frame = &mut *frame;
-    let mut set_status = |entity: Entity, outcome: Result<SolveReport, IkProblem>, full_body: bool| {
-        let Ok(mut status) = statuses.get_mut(entity) else { return };
-        let new = match outcome {
-            Ok(report) => IkStatus {
-                reached: report.reached,
-                error: report.error,
-                iterations: report.iterations,
-                problem: None,
-                errors: report.errors,
-                full_body,
-            },
-            Err(problem) => {
-                if status.problem != Some(problem) {
-                    warn!("IK chain {entity}: {problem}");
-                    reported.write(IkProblemReported { chain: entity, problem });
+    let mut set_status =
+        |entity: Entity, outcome: Result<SolveReport, IkProblem>, full_body: bool, solved: bool| {
+            let Ok(mut status) = statuses.get_mut(entity) else { return };
+            let new = match outcome {
+                Ok(report) => IkStatus {
+                    reached: report.reached,
+                    error: report.error,
+                    iterations: report.iterations,
+                    stop: solved.then_some(report.stop),
+                    problem: None,
+                    errors: report.errors,
+                    full_body,
+                },
+                Err(problem) => {
+                    if status.problem != Some(problem) {
+                        warn!("IK chain {entity}: {problem}");
+                        reported.write(IkProblemReported { chain: entity, problem });
+                    }
+                    problem_status(problem, full_body)
                 }
-                problem_status(problem, full_body)
-            }
+            };
+            status.set_if_neq(new);
         };
-        status.set_if_neq(new);
-    };
     for (entity, problem) in frame.problems.drain(..) {
-        set_status(entity, Err(problem), false);
+        set_status(entity, Err(problem), false, false);
     }
     for group in &mut frame.groups[..frame.used] {
         for &pin in &group.pins {
@@ -2167,7 +2170,8 @@ pub(crate) fn write_back(
         }
         for job in &mut group.chains {
             if let Some(outcome) = job.outcome.take() {
-                set_status(job.entity, outcome, job.full_body);
+                // (A chain at weight 0 is measured, not solved.)
+                set_status(job.entity, outcome, job.full_body, job.weight > 0.0);
             }
         }
     }

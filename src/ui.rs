@@ -27,7 +27,9 @@ use bevy::prelude::*;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPostUpdateSet, EguiPrimaryContextPass, egui};
 use egui_plot::{Line, Plot, PlotPoints, Points};
 
-use crate::components::{Bone, IkChain, IkChainByName, IkPriority, IkRoot, IkSolver, IkStatus, IkTarget};
+use crate::components::{
+    Bone, IkChain, IkChainByName, IkPriority, IkRoot, IkSolver, IkStatus, IkStopReason, IkTarget,
+};
 use crate::solver::{Dof, MAX_DEPTH, euler_factors, find_path};
 
 /// Adds the tuning panel (and `bevy_egui`'s `EguiPlugin` when the app has none yet: add yours
@@ -442,11 +444,18 @@ fn panel(
         ui.colored_label(
             colour,
             format!(
-                "{}  error {:.2e} m  {} iteration{}",
+                "{}  error {:.2e} m  {} iteration{}{}",
                 if status.reached { "reached" } else { "not reached" },
                 status.error,
                 status.iterations,
-                if status.iterations == 1 { "" } else { "s" }
+                if status.iterations == 1 { "" } else { "s" },
+                // Why a solve that did not reach stopped.
+                match status.stop {
+                    Some(IkStopReason::OutOfReach) if !status.reached => "  (out of reach)",
+                    Some(IkStopReason::Stalled) if !status.reached => "  (stalled)",
+                    Some(IkStopReason::MaxIterations) if !status.reached => "  (iterations ran out)",
+                    _ => "",
+                }
             ),
         );
         if let Some(problem) = status.problem {

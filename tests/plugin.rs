@@ -50,6 +50,61 @@ fn reaches_random_hierarchies() {
     assert!(all_transforms_finite(app.world_mut()), "non-finite transform");
 }
 
+/// A target beyond reach: the status says why the solve stopped (the end as near as any pose can
+/// bring it), on a chain of ball joints and on random limited ones; a reachable target says
+/// `Reached`.
+#[test]
+fn the_status_says_why_the_solve_stopped() {
+    let mut app = test_app();
+    // Two separate lines of four ball joints 0.3 m apart (reach 0.9 m).
+    let mut line = |origin: Vec3| {
+        let mut parent = app.world_mut().spawn(Transform::from_translation(origin)).id();
+        let mut bones = Vec::new();
+        for i in 0..4 {
+            let at = if i == 0 { Vec3::ZERO } else { Vec3::Y * 0.3 };
+            let bone = app
+                .world_mut()
+                .spawn((Transform::from_translation(at), Bone::new(Dof::XYZ), ChildOf(parent)))
+                .id();
+            bones.push(bone);
+            parent = bone;
+        }
+        bones
+    };
+    let (far_line, near_line) = (line(Vec3::ZERO), line(Vec3::new(-5.0, 0.0, 0.0)));
+    // The far target 3 m out, off the chain's line.
+    let far = spawn_target(&mut app, Vec3::new(2.0, 1.5, 1.6));
+    let chain = app.world_mut().spawn(IkChain::new(far_line[0], far_line[3], far)).id();
+    let near = spawn_target(&mut app, Vec3::new(-4.7, 0.5, 0.2));
+    let reached = app.world_mut().spawn(IkChain::new(near_line[0], near_line[3], near)).id();
+    let mut rng = Rng(11);
+    let mut limited = Vec::new();
+    for k in 0..20 {
+        let origin = Vec3::new(10.0 + 5.0 * k as f32, 0.0, 0.0);
+        let (_, bones, _, reach) = spawn_random_chain(app.world_mut(), &mut rng, 6, origin);
+        let t = spawn_target(&mut app, origin + Vec3::new(0.6, 0.8, 0.0) * (3.0 * reach));
+        limited.push(app.world_mut().spawn(IkChain::new(bones[0], bones[5], t)).id());
+    }
+    app.update();
+    let status = |chain: Entity| app.world().get::<IkStatus>(chain).expect("status").clone();
+    let far_status = status(chain);
+    assert_eq!(far_status.stop, Some(IkStopReason::OutOfReach), "{far_status:?}");
+    assert!(!far_status.reached && far_status.problem.is_none(), "{far_status:?}");
+    assert_eq!(status(reached).stop, Some(IkStopReason::Reached), "{:?}", status(reached));
+    for chain in limited {
+        let s = status(chain);
+        // Limits may hold the end short of the floor: then it stalls; never "reached".
+        assert!(
+            matches!(
+                s.stop,
+                Some(IkStopReason::OutOfReach | IkStopReason::Stalled | IkStopReason::MaxIterations)
+            ),
+            "{s:?}"
+        );
+        assert!(!s.reached, "{s:?}");
+    }
+}
+
 /// Moves a target and the character root in `Update`.
 #[derive(Resource)]
 struct Moving {
@@ -305,6 +360,7 @@ fn expect_problem(
         let status = app.world().get::<IkStatus>(bad).expect("status");
         let problem = status.problem.expect("the bad chain reports a problem");
         assert!(expected(&problem), "unexpected problem {problem:?}");
+        assert_eq!(status.stop, None, "nothing was solved");
         assert!(!problem.to_string().is_empty(), "problems explain themselves");
         let good_status = app.world().get::<IkStatus>(good).expect("status");
         assert!(
@@ -1058,8 +1114,10 @@ fn status_describes_the_blended_pose() {
                     format!("both {both}, weight {weight}: {status:?}, hand {distance} from its target");
                 assert!((status.error - distance).abs() < 1e-4, "{what}");
                 assert_eq!(status.reached, weight == 1.0, "{what}");
-                // At weight 0 the chain is measured where it stands, not solved.
+                // At weight 0 the chain is measured where it stands, not solved; at 0.5 its solve
+                // reaches the target though the blended pose does not.
                 assert!(weight > 0.0 || status.iterations == 0, "{what}");
+                assert_eq!(status.stop, (weight > 0.0).then_some(IkStopReason::Reached), "{what}");
             }
         }
     }
