@@ -37,6 +37,7 @@ pub fn solve_damped_f32(cols: [Vec3A; 3], damping: f32, r: Vec3A) -> Option<Vec3
 
 /// What [`Sym3::sdls_split`] tells of a selectively damped least-squares step.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub enum SdlsSplit {
     /// No direction is clamped: the step is this, `A⁻¹·e`.
     Unclamped(DVec3),
