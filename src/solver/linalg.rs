@@ -265,7 +265,7 @@ impl Sym3 {
         if !(converged && lambda > 0.0 && slope >= 1e-3 * trace * trace) {
             return SdlsSplit::Unknown;
         }
-        let Some(u) = self.far_eigenvector(lambda) else {
+        let Some(u) = self.simple_eigenvector(lambda) else {
             return SdlsSplit::Unknown;
         };
         let along = u.dot(y);
@@ -343,7 +343,7 @@ impl Sym3 {
             // 2·cos(φ + 2π/3) = −cos φ − √3·sin φ: at least √3·p from the other two either way.
             let beta = if half_det >= 0.0 { 2.0 * cos } else { -cos - SQRT_3 * sin };
             let far = q + p * beta;
-            match m.far_eigenvector(far) {
+            match m.simple_eigenvector(far) {
                 Some(u) => (far, u),
                 // Only for a matrix within about 10⁻⁵⁰ (relative) of a multiple of I, whose rows of
                 // A − λ·I are all too small (or whose p³ underflows, making `far` NaN and the
@@ -394,7 +394,7 @@ impl Sym3 {
 
     /// The unit eigenvector of an eigenvalue `lambda` of multiplicity one: the longest cross
     /// product of two rows of `A − λ·I` (`None` if it is too short to normalize accurately).
-    fn far_eigenvector(self, lambda: f64) -> Option<DVec3> {
+    fn simple_eigenvector(self, lambda: f64) -> Option<DVec3> {
         let r0 = DVec3::new(self.xx - lambda, self.xy, self.xz);
         let r1 = DVec3::new(self.xy, self.yy - lambda, self.yz);
         let r2 = DVec3::new(self.xz, self.yz, self.zz - lambda);
