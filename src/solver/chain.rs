@@ -312,6 +312,13 @@ fn rotate_columns(m: &mut Mat3A, axis: u8, s: f32, c: f32) {
     }
 }
 
+/// Whether `a` and `b` are the same matrix bit for bit.
+#[inline]
+fn same_bits(a: Mat3A, b: Mat3A) -> bool {
+    let bits = |m: Mat3A| m.to_cols_array().map(f32::to_bits);
+    bits(a) == bits(b)
+}
+
 /// Whether `m` is a rotation times a positive uniform scale; returns that scale.
 pub(crate) fn similarity_scale(m: Mat3A) -> Option<f32> {
     let s2 = m.x_axis.length_squared();
@@ -463,6 +470,12 @@ impl Kinematics {
     /// base that is not a similarity on the similarity path, or the other way round): then
     /// returns `false` and changes nothing.
     pub fn rebase(&mut self, base: &Affine3A) -> bool {
+        // The usual case: the base has only moved (or not at all), and the scale and path it
+        // gave are still right.
+        if same_bits(base.matrix3, self.base.matrix3) {
+            self.base.translation = base.translation;
+            return true;
+        }
         let base_scale = similarity_scale(base.matrix3);
         if (base_scale.is_some() && self.uniform_links) != self.similarity {
             return false;
@@ -814,7 +827,7 @@ impl Kinematics {
     /// effector; [`pivot_frame`] says which frame a link's pivot is.
     pub fn reach(&self, chain: &Chain, below: &mut Vec<f32>) -> (f32, Option<usize>) {
         let n = chain.links.len();
-        below.clear();
+        // (Every entry is written below.)
         below.resize(n + 1, 0.0);
         let mut acc = self.effector_offset_length();
         below[n] = acc;

@@ -162,7 +162,8 @@ pub struct SolveSettings {
     /// grows the error with the damping at its largest, or one that removes less than 5% of it
     /// near the target; without the trust region, the pseudo-inverse and SDLS, a step that
     /// grows the error), then given its full strength back (for a target out of reach it ends
-    /// up weak). From a pose within epsilon where a step of the pull at its own gain turns no
+    /// up weak; with damped least squares, a solve that has come within epsilon of the least
+    /// error any pose can have stops at the first pulled step that makes the error grow). From a pose within epsilon where a step of the pull at its own gain turns no
     /// angle by more than 1e-3 rad, a solve takes 0 iterations and leaves the chain as it was.
     pub rest_weight: f32,
     /// Most iterations a solve goes on for the rest-pose pull once the target is reached,
@@ -486,10 +487,9 @@ impl fmt::Display for SolveError {
 impl core::error::Error for SolveError {}
 
 /// A free angle (an unknown of the solve, in the same order as the kinematics' `theta`): its
-/// link, its weight (inverse stiffness) and its limits.
+/// weight (inverse stiffness) and its limits.
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct FreeDof {
-    pub link: u32,
     pub weight: f32,
     /// The angle's limits (copied from the joint: read in every step's inner loops).
     pub min: f32,
@@ -607,6 +607,11 @@ pub(crate) struct Control {
     /// The iteration of the first pose within epsilon of the least error any pose can have, for
     /// a target beyond reach (see [`Floor`]; `u32::MAX` until there is one).
     near_floor_since: u32,
+    /// Whether the accepted pose of the trust region is within epsilon of that floor.
+    accepted_at_floor: bool,
+    /// Whether a pulled step from a pose at the floor made the error grow (see
+    /// [`undo_step`](Self::undo_step)): the solve stops at that pose.
+    floor_settled: bool,
     /// Iterations (angle updates) so far.
     iterations: u32,
     restarts: u32,
@@ -671,6 +676,8 @@ impl Control {
         self.accepted_error = f32::INFINITY;
         self.allow_restarts(settings, reach, pivot_distance);
         self.near_floor_since = u32::MAX;
+        self.accepted_at_floor = false;
+        self.floor_settled = false;
         self.iterations = 0;
         self.restarts = 0;
         self.best_error = f32::INFINITY;
@@ -714,7 +721,12 @@ impl Control {
     /// accepted step near the target that removes less than 5% of the error (however damped)
     /// halves it (see [`SLOW_PROGRESS`]). The first pose within epsilon gives the pull its full
     /// strength back (see [`adjust_pull`](Self::adjust_pull)). A target out of reach is never
-    /// within epsilon: there the pull ends up weak.
+    /// within epsilon: there the pull ends up weak. Once the accepted pose is at the floor of a
+    /// target beyond reach (within epsilon of the least error any pose can have, see
+    /// [`Floor`]), a pulled step that makes the error grow is undone and the solve stops at that
+    /// pose: there the growth is the pull's second-order drift, which the task cannot take back
+    /// (it already does the best it can) and which damping does not shrink. A solve from its own
+    /// result then takes one iteration, where cutting the pull step by step took eight.
     #[inline]
     pub fn undo_step(&mut self, error: f32) -> bool {
         if self.adaptive && self.iterations > 0 {
@@ -723,6 +735,12 @@ impl Control {
             // (`null_motion` is 0 after a step that did not pull, or once the pull is cut off.)
             let pulled = self.pulling && self.pull > MIN_PULL && self.null_motion > 0.0;
             if worse {
+                // At the floor beyond reach: back to the accepted pose, and stop there.
+                if pulled && self.accepted_at_floor {
+                    self.current_is_saved = true;
+                    self.floor_settled = true;
+                    return true;
+                }
                 // The pull is cut, not the damping raised, when the step left epsilon from a
                 // pose within it (there it is the pull that took the effector out: the task
                 // part aims at the target, though an angle clamped at a limit can also break
@@ -804,12 +822,13 @@ impl Control {
 
     /// What to do with the current pose, whose error (distance to the target) is `error`, that
     /// error less the least any pose can have being `excess` (see [`Floor::excess`]).
-    #[inline]
+    #[inline(always)]
     pub fn decide(&mut self, error: f32, excess: f32) -> Decision {
         // The trust region accepts a pose that lowers the error, and any pose within epsilon
         // (see `undo_step`): a later step leaving epsilon goes back to the latest such pose.
         if self.adaptive && (error <= self.accepted_error || error <= self.epsilon) {
             self.accepted_error = error;
+            self.accepted_at_floor = excess <= self.epsilon;
             self.current_is_saved = true;
         }
         if self.record_errors {
@@ -841,6 +860,7 @@ impl Control {
         if excess <= self.epsilon {
             self.near_floor_since = self.near_floor_since.min(self.iterations);
             if self.null_motion <= NULL_SPACE_SETTLED
+                || self.floor_settled
                 || self.iterations >= self.max_iterations
                 || self.iterations - self.near_floor_since >= self.settle_iterations
             {
@@ -1199,8 +1219,7 @@ impl Solver {
             let unknown = free & weight.cmpgt(Vec3A::ZERO).bitmask();
             for axis in 0..3 {
                 if unknown & 1 << axis != 0 {
-                    dofs[count] =
-                        FreeDof { link: i as u32, weight: weight[axis], min: min[axis], max: max[axis] };
+                    dofs[count] = FreeDof { weight: weight[axis], min: min[axis], max: max[axis] };
                     count += 1;
                 }
             }
@@ -1261,12 +1280,16 @@ impl Solver {
         let total = self.below[0];
         let last = chain.links.len() - 1;
         let mut any_useful = false;
-        for d in &self.dofs {
-            let i = d.link as usize;
-            let length = self.below[pivot_frame(&chain.links[i], i)];
+        // Link by link (the free angles are listed in link order): each link with a free angle.
+        for (i, (link, &unknown)) in chain.links.iter().zip(&self.prepared.unknown).enumerate() {
+            if unknown == 0 {
+                continue;
+            }
+            let frame = pivot_frame(link, i);
+            let length = self.below[frame];
             if length > ZERO_LENGTH * total && length > 0.0 {
                 any_useful = true;
-            } else if !(i == last && pivot_frame(&chain.links[i], i) == last + 1) {
+            } else if !(i == last && frame == last + 1) {
                 // The end bone's own angles cannot move a point at its origin: that is normal.
                 // Any other free joint on the effector is a modelling error.
                 return Err(SolveError::ZeroLengthBone { link: i });

@@ -1813,6 +1813,20 @@ fn batches_report_bad_input_like_single_solves() {
     assert!(reports.is_empty(), "an empty batch clears the reports");
 }
 
+/// A target beyond reach of `chain` and its floor (the least error any pose can have): from the
+/// first free joint's pivot (the origin of the frame after its link), from 1.2 reaches out for
+/// case 0 to 4.2 for case `cases`, in a direction that turns with the case.
+fn beyond_reach(chain: &Chain, case: usize, cases: usize) -> (Vec3, f32) {
+    let reach = chain.reach();
+    let first = chain.links.iter().position(|l| !l.joint.dof.is_none()).expect("a free joint");
+    let mut frames = Vec::new();
+    chain.frames(&mut frames);
+    let pivot = Vec3::from(frames[first + 1].translation);
+    let direction = Vec3::new(0.3, 1.0, -0.5 + case as f32 / cases as f32).normalize();
+    let target = pivot + direction * reach * (1.2 + case as f32 / (cases as f32 / 3.0));
+    (target, target.distance(pivot) - reach)
+}
+
 /// A target beyond reach has a floor no pose goes below: the distance from the first free pivot
 /// to it less the reach. Within epsilon of it the solve stops (`OutOfReach`) instead of crawling
 /// on towards the straight, singular pose; the floor is never undercut, and limits that keep a
@@ -1834,14 +1848,7 @@ fn a_target_beyond_reach_stops_within_epsilon_of_the_floor() {
         for case in 0..300 {
             let case_chain = sample(&strategy, &mut runner).chain;
             let reach = case_chain.reach();
-            // The first free joint's pivot: the origin of the frame after its link.
-            let first = case_chain.links.iter().position(|l| !l.joint.dof.is_none()).expect("a free joint");
-            let mut frames = Vec::new();
-            case_chain.frames(&mut frames);
-            let pivot = Vec3::from(frames[first + 1].translation);
-            let direction = Vec3::new(0.3, 1.0, -0.5 + case as f32 / 300.0).normalize();
-            let target = pivot + direction * reach * (1.2 + case as f32 / 100.0);
-            let floor = target.distance(pivot) - reach;
+            let (target, floor) = beyond_reach(&case_chain, case, 300);
             let mut chain = case_chain.clone();
             let report = solver.solve(&mut chain, target, &settings).expect("valid chain");
             let measured = chain.effector_position().distance(target);
@@ -1877,6 +1884,69 @@ fn a_target_beyond_reach_stops_within_epsilon_of_the_floor() {
             assert!(at_floor >= 250, "only {at_floor} of 300 came within epsilon of the floor");
         }
     }
+}
+
+/// Beyond reach, with a rest-pose pull (damped least squares): at the floor a pulled step that
+/// makes the error grow is the pull's second-order drift, which the task can no longer take
+/// back. It is undone and the solve stops there (`OutOfReach`), so that a solve from its own
+/// result, as in a scene that stands still, takes one iteration. Before, every such solve
+/// raised the damping three times and cut the pull three times, each a rejected step, and
+/// returned the same pose: on the fifth solve from the first result 8 iterations (median over
+/// 200 chains, p95 12; now 1 and 1). The pose stays nearer the rest pose than without the pull
+/// (mean Σθ² 20.43 against 21.84; before, 20.76), and the first solve is shorter (median 38
+/// iterations, p95 88; before, 45 and 100).
+#[test]
+fn a_pull_at_the_floor_settles_beyond_reach() {
+    let mut solver = Solver::new();
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(2..=12, true);
+    let pulled = SolveSettings::default().with_rest_weight(0.05);
+    let (mut first, mut later) = (Vec::new(), Vec::new());
+    let (mut norm_pulled, mut norm_free) = (0.0f64, 0.0f64);
+    let norm = |chain: &Chain| chain.angles().map(|a| f64::from(a.length_squared())).sum::<f64>();
+    for case in 0..200 {
+        let case_chain = sample(&strategy, &mut runner).chain;
+        let reach = case_chain.reach();
+        let (target, floor) = beyond_reach(&case_chain, case, 200);
+        let mut chain = case_chain.clone();
+        first.push(solver.solve(&mut chain, target, &pulled).expect("valid chain").iterations);
+        let mut report = None;
+        for frame in 1..=5 {
+            let before = chain.clone();
+            let r = solver.solve(&mut chain, target, &pulled).expect("valid chain");
+            assert!(
+                r.error <= before.effector_position().distance(target) + 1e-6 * reach,
+                "case {case}: a solve from its own result ended worse: {r:?}"
+            );
+            if frame == 5 {
+                later.push(r.iterations);
+            }
+            report = Some(r);
+        }
+        let report = report.expect("five solves");
+        if report.stop == StopReason::OutOfReach {
+            assert!(report.error <= floor + report.epsilon * (1.0 + 1e-4), "case {case}: {report:?}");
+        }
+        norm_pulled += norm(&chain);
+        let mut free = case_chain;
+        solver.solve(&mut free, target, &SolveSettings::default()).expect("valid chain");
+        norm_free += norm(&free);
+    }
+    first.sort_unstable();
+    later.sort_unstable();
+    let (median, p95) = (later[later.len() / 2], later[later.len() * 95 / 100]);
+    println!(
+        "beyond reach with a pull of 0.05, 200 chains: first solve median {} iterations, p95 {}; \
+         the fifth solve from its result median {median}, p95 {p95}, max {}; mean sum of squared angles {:.2} \
+         (without the pull {:.2})",
+        first[100],
+        first[190],
+        later[later.len() - 1],
+        norm_pulled / 200.0,
+        norm_free / 200.0
+    );
+    assert!(median <= 1 && p95 <= 2, "a settled pose beyond reach took a median {median}, p95 {p95}");
+    assert!(norm_pulled < norm_free, "the pull must keep the pose nearer rest: {norm_pulled} vs {norm_free}");
 }
 
 /// A target so far that the square of its distance overflows f32 (2e19 from the base): the
