@@ -181,6 +181,42 @@ fn goals_weighted_far_apart_that_do_not_conflict_are_reached() {
 /// used to count every goal alike: at weights 1 and 10 the hand ended 0.224 from the heavier
 /// target, where the compromise is 0.003 from it, and rotation weight 10 ended 0.56 rad off
 /// against 0.18 at weight 1.)
+/// A hand goal beyond the reach of its chain (farther from the top movable joint than the
+/// chain is long, the root fixed): no pose does better for it than stretching towards it, so
+/// the solve takes no restarts, as a chain's does not. A scene that stands still then costs
+/// stall detection's 12 iterations per solve from the last result, where restarts from random
+/// poses took every solve to `max_iterations` (100). On this humanoid: the first solve 34
+/// iterations (before: 100, two restarts), the reachable hand 2.6 cm from its target (before
+/// 3.5 cm: it does not come within its tolerance while the other hand stretches, either way)
+/// and the far one 0.8 mm farther from its own, 3.2650 m.
+#[test]
+fn a_goal_beyond_reach_takes_no_restarts() {
+    let (mut skeleton, mut problem, [_, left, right]) = two_hands();
+    let (near, far) = (position(&skeleton, left) + Vec3::new(0.1, 0.15, 0.2), Vec3::new(-4.0, 1.5, 1.0));
+    problem.goals.push(Goal::position(left, near));
+    problem.goals.push(Goal::position(right, far));
+    let settings = BodySettings::default();
+    let mut solver = BodySolver::new();
+    let first = solver.solve(&mut skeleton, &problem, &settings).expect("valid");
+    let mut iterations = Vec::new();
+    let mut last = first.clone();
+    for _ in 0..5 {
+        let before: Vec<f32> = last.goals.iter().map(|g| g.error).collect();
+        last = solver.solve(&mut skeleton, &problem, &settings).expect("valid");
+        for (g, b) in last.goals.iter().zip(&before) {
+            assert!(g.error <= b + 1e-6 * last.reach, "a solve from its own result ended worse: {last:?}");
+        }
+        iterations.push(last.iterations);
+    }
+    println!("a hand beyond reach: first solve {first:?}; the next five solves {iterations:?} iterations");
+    assert_eq!((first.restarts, last.restarts), (0, 0), "restarts beyond reach");
+    assert!(!last.goals[1].reached, "the far goal cannot be reached");
+    assert!(
+        iterations.iter().all(|&i| i <= settings.stall_iterations),
+        "solves from the last result took {iterations:?} iterations"
+    );
+}
+
 #[test]
 fn weights_set_the_compromise_between_goals_that_conflict() {
     let (skeleton, index) = humanoid();
@@ -664,13 +700,14 @@ fn bad_input_is_an_error_value() {
     let before = locked.clone();
     assert_eq!(solver.solve(&mut locked, &only_locked, &settings).err(), Some(BodyError::NoFreeDof));
     assert_eq!(locked, before, "a locked angle is not moved");
-    // Beside free angles, through restarts (a target out of reach): it keeps its value (restarts
-    // used to give it a random one).
+    // Beside free angles, through restarts (a target within reach that the free angle cannot
+    // turn to: it is off the plane the angle turns in, and the solve stalls): it keeps its value
+    // (restarts used to give it a random one).
     let c = locked.add(Some(b), Joint::fixed(Vec3::X)).expect("a child");
     locked.joints_mut()[b] = Joint::new(Vec3::X, Dof::Z);
     let mut with_free = BodyProblem::new(&locked);
     with_free.add_chain(&locked, a, c).expect("connected");
-    with_free.goals.push(Goal::position(c, Vec3::new(0.0, 5.0, 0.0)));
+    with_free.goals.push(Goal::position(c, Vec3::new(1.25, 0.6, 0.5)));
     let report = solver.solve(&mut locked, &with_free, &settings).expect("valid");
     assert!(!report.goals[0].reached && report.restarts > 0, "{report:?}");
     assert_eq!(locked.joints()[a].angles.z, 0.3, "the locked angle kept its value");
@@ -1168,6 +1205,10 @@ fn goals_whose_squared_distance_overflows_are_reported_and_turned_to() {
         assert!(apart <= 1e-6, "2e19 as 1e19 (angles {apart} rad apart)");
         let moved =
             far_pose.joints().iter().zip(skeleton.joints()).filter(|(a, b)| a.angles != b.angles).count();
-        assert!(moved >= 2, "the limb turned ({moved} joints)");
+        assert!(moved >= 1, "the limb turned");
+        if !look {
+            // Beyond reach no restart can do better than stretching towards the goal.
+            assert!(far.restarts == 0 && near.restarts == 0, "restarts beyond reach: {far:?}");
+        }
     }
 }

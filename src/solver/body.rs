@@ -388,7 +388,10 @@ pub struct BodySettings {
     pub stall_iterations: u32,
     /// When a solve stalls away from the goals (a local minimum, or limits in the way), start
     /// again from up to this many deterministic pseudo-random poses within the limits, sharing
-    /// the `max_iterations` budget; the best pose over all attempts is kept.
+    /// the `max_iterations` budget; the best pose over all attempts is kept. None are taken
+    /// when a position goal is beyond the reach of its chain (farther from its top movable
+    /// joint than the chain is long, the root fixed): no pose does better for it than
+    /// stretching towards it.
     pub restarts: u32,
     /// Record the largest position error of the goals (world units) before each iteration.
     pub record_errors: bool,
@@ -871,6 +874,9 @@ impl BodySolver {
         self.prepare(skeleton, problem, settings)?;
         let reach = self.reach(skeleton, problem);
         let tolerances = Tolerances::new(settings, reach);
+        // Beyond reach no restart can do better than stretching out (as for a chain).
+        let restarts_allowed =
+            if self.a_goal_beyond_reach(skeleton, problem) { 0 } else { settings.restarts };
         // Scaled by the lightest weight: every weight times c is the same problem.
         let lightest = problem
             .goals
@@ -1030,7 +1036,7 @@ impl BodySolver {
                 }
                 None if all => break StopReason::Reached,
                 None => {
-                    if restarts >= settings.restarts {
+                    if restarts >= restarts_allowed {
                         break StopReason::Stalled;
                     }
                     restarts += 1;
@@ -1405,21 +1411,8 @@ impl BodySolver {
         self.forward(skeleton);
         let mut reach = 0.0f32;
         for g in &problem.goals {
-            // (A look-at does not use its offset.)
-            let offset = if g.aim.is_some() { Vec3A::ZERO } else { Vec3A::from(g.offset) };
-            let mut length = self.world[g.joint].matrix3.mul_vec3a(offset).length();
-            let mut node = g.joint;
-            // The goal's own joint swings its offset.
-            let mut top_length =
-                if problem.movable.get(g.joint).copied().unwrap_or(false) { length } else { 0.0 };
-            while let Some(p) = skeleton.parent(node) {
-                length += self.world[node].translation.distance(self.world[p].translation);
-                if problem.movable.get(p).copied().unwrap_or(false) {
-                    top_length = length;
-                }
-                node = p;
-            }
-            reach = reach.max(if problem.floating_root { length } else { top_length });
+            let (length, top) = self.goal_chain(skeleton, problem, g);
+            reach = reach.max(if problem.floating_root { length } else { top.map_or(0.0, |(_, l)| l) });
         }
         if reach > 0.0 && reach.is_finite() {
             return reach;
@@ -1449,6 +1442,46 @@ impl BodySolver {
             })
             .sum();
         if whole > 0.0 && whole.is_finite() { whole } else { 1.0 }
+    }
+
+    /// A goal's chain after the forward pass: the summed world lengths from its effector up to
+    /// the skeleton's root, and its top movable joint (the goal's own joint swings its offset)
+    /// with the length from the effector up to that joint's pivot. A look-at's offset is not
+    /// used.
+    fn goal_chain(
+        &self,
+        skeleton: &Skeleton,
+        problem: &BodyProblem,
+        g: &Goal,
+    ) -> (f32, Option<(usize, f32)>) {
+        let movable = |j: usize| problem.movable.get(j).copied().unwrap_or(false);
+        let offset = if g.aim.is_some() { Vec3A::ZERO } else { Vec3A::from(g.offset) };
+        let mut length = self.world[g.joint].matrix3.mul_vec3a(offset).length();
+        let mut top = movable(g.joint).then_some((g.joint, length));
+        let mut node = g.joint;
+        while let Some(p) = skeleton.parent(node) {
+            length += self.world[node].translation.distance(self.world[p].translation);
+            if movable(p) {
+                top = Some((p, length));
+            }
+            node = p;
+        }
+        (length, top)
+    }
+
+    /// Whether some position goal's target is beyond the reach of its chain (after the forward
+    /// pass): farther from its top movable joint's pivot than the chain is long, the root
+    /// fixed. No pose does better for it than stretching towards it, and restarts from other
+    /// poses cannot help.
+    fn a_goal_beyond_reach(&self, skeleton: &Skeleton, problem: &BodyProblem) -> bool {
+        !problem.floating_root
+            && problem.goals.iter().any(|g| {
+                let position = g.aim.is_none() && g.weight > 0.0;
+                let top = if position { self.goal_chain(skeleton, problem, g).1 } else { None };
+                top.is_some_and(|(top, length)| {
+                    Vec3A::from(g.position).distance(self.world[top].translation) > length
+                })
+            })
     }
 
     /// World transforms and world Euler axes of the relevant joints.

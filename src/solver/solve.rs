@@ -182,6 +182,8 @@ pub struct SolveSettings {
     /// When a solve stalls away from the target (a local minimum, or limits in the way), start
     /// again from up to this many deterministic pseudo-random poses within the limits, sharing
     /// the `max_iterations` budget. The best pose over all attempts is kept. `0` disables it.
+    /// None are taken for a target beyond the reach sphere about the first free pivot: no pose
+    /// does better than stretching towards it.
     pub restarts: u32,
     /// Whether to record the error before each iteration in [`SolveReport::errors`].
     pub record_errors: bool,
