@@ -163,8 +163,9 @@ pub struct SolveSettings {
     /// near the target; without the trust region, the pseudo-inverse and SDLS, a step that
     /// grows the error), then given its full strength back (for a target out of reach it ends
     /// up weak; with damped least squares, a solve that has come within epsilon of the least
-    /// error any pose can have stops at the first pulled step that makes the error grow). From a pose within epsilon where a step of the pull at its own gain turns no
-    /// angle by more than 1e-3 rad, a solve takes 0 iterations and leaves the chain as it was.
+    /// error any pose can have stops at the first pulled step that makes the error grow). From
+    /// a pose within epsilon where a step of the pull at its own gain turns no angle by more
+    /// than 1e-3 rad, a solve takes 0 iterations and leaves the chain as it was.
     pub rest_weight: f32,
     /// Most iterations a solve goes on for the rest-pose pull once the target is reached,
     /// counted from the first pose within epsilon of the attempt. A scene that stands still
@@ -824,6 +825,10 @@ impl Control {
 
     /// What to do with the current pose, whose error (distance to the target) is `error`, that
     /// error less the least any pose can have being `excess` (see [`Floor::excess`]).
+    ///
+    /// Always inlined: called, it returned its `Decision` through the stack, and the step read
+    /// it back at once with wider loads than the stores that wrote it (a store-forwarding
+    /// stall: 8% of the samples in `Solver::solve` on the 7-DOF arm under `perf record`).
     #[inline(always)]
     pub fn decide(&mut self, error: f32, excess: f32) -> Decision {
         // The trust region accepts a pose that lowers the error, and any pose within epsilon
