@@ -121,7 +121,8 @@ fn k_position_only() -> k::Constraints {
 /// The solvers compared.
 #[derive(Clone, Copy)]
 enum Contender {
-    Ours(&'static str, Method),
+    /// Ours, one solve at a time: the name, the method and the rest-pose pull.
+    Ours(&'static str, Method, f32),
     /// Damped least squares through `Solver::solve_batch`: four solves in SIMD lanes.
     OursBatch,
     KDefault,
@@ -134,7 +135,7 @@ enum Contender {
 impl Contender {
     fn name(self) -> &'static str {
         match self {
-            Self::Ours(name, _) => name,
+            Self::Ours(name, ..) => name,
             Self::OursBatch => "ours DLS, 4 lanes (`solve_batch`)",
             Self::KDefault => "k (defaults)",
             Self::KTuned => "k (tuned: ×1.0, 100 tries)",
@@ -143,16 +144,19 @@ impl Contender {
     }
 }
 
-const CONTENDERS: [Contender; 8] = [
-    Contender::Ours("ours DLS", Method::damped_least_squares()),
+const CONTENDERS: [Contender; 9] = [
+    Contender::Ours("ours DLS", Method::damped_least_squares(), 0.0),
+    // With the example's rest-pose pull: a reached solve goes on until the pull settles.
+    Contender::Ours("ours DLS, rest pull 0.05", Method::damped_least_squares(), 0.05),
     Contender::OursBatch,
-    Contender::Ours("ours SDLS", Method::selectively_damped()),
+    Contender::Ours("ours SDLS", Method::selectively_damped(), 0.0),
     // The paper's γ_max, against the default π.
     Contender::Ours(
         "ours SDLS, `gamma_max` π/4",
         Method::SelectivelyDamped { gamma_max: core::f32::consts::FRAC_PI_4 },
+        0.0,
     ),
-    Contender::Ours("ours pseudo-inverse", Method::pseudo_inverse()),
+    Contender::Ours("ours pseudo-inverse", Method::pseudo_inverse(), 0.0),
     Contender::KDefault,
     Contender::KTuned,
     Contender::UnrolledArm,
@@ -195,8 +199,8 @@ fn measure(bench: &Bench, contender: Contender) -> Row {
     let mut total_iterations = 0u64;
     let total_time;
     match contender {
-        Contender::Ours(_, method) => {
-            let settings = SolveSettings::default().with_method(method);
+        Contender::Ours(_, method, rest_weight) => {
+            let settings = SolveSettings::default().with_method(method).with_rest_weight(rest_weight);
             let mut solver = Solver::new();
             let mut chain = bench.chain.clone();
             // Each solve timed on its own, for the median.
@@ -579,8 +583,8 @@ fn criterion_benches(c: &mut Criterion, benches: &[Bench]) {
         let reach = bench.chain.reach();
         for contender in CONTENDERS {
             match contender {
-                Contender::Ours(name, method) => {
-                    let settings = SolveSettings::default().with_method(method);
+                Contender::Ours(name, method, rest_weight) => {
+                    let settings = SolveSettings::default().with_method(method).with_rest_weight(rest_weight);
                     let mut solver = Solver::new();
                     let mut chain = bench.chain.clone();
                     let mut i = 0;

@@ -1384,9 +1384,9 @@ impl Solver {
             Method::PseudoInverse { threshold } => {
                 // With no singular value below the threshold (as a bound on `A` shows, the
                 // usual case away from singular poses) the pseudo-inverse is the inverse: no
-                // eigen-decomposition, unless the null-space part needs it.
+                // eigen-decomposition.
                 let cut = f64::from(threshold) * f64::from(threshold);
-                let direct = if null_space { None } else { a.solve_if_conditioned(cut, e64) };
+                let direct = a.solve_if_conditioned(cut, e64);
                 to_f32(direct.unwrap_or_else(|| pseudo_inverse(eigen(), threshold, e64)))
             }
             Method::SelectivelyDamped { gamma_max } => {
@@ -1395,18 +1395,14 @@ impl Solver {
                 // target, at a pose away from singular ones), SDLS is the inverse; where it
                 // shows that none but the lowest would be (the usual case on the way there),
                 // it needs that direction's eigenpair alone. The full eigen-decomposition is
-                // left to the other steps, and to the null-space part.
-                let direct = if null_space {
-                    None
-                } else {
-                    match a.sdls_split(e64, f64::from(gamma_max)) {
-                        SdlsSplit::Unclamped(y) => Some(y),
-                        SdlsSplit::Lowest { rest, u, lambda, along } => {
-                            let ([sum], [max]) = self.clamp_sums([u]);
-                            Some(rest + u * sdls_clamped(along, lambda, sum, max, f64::from(gamma_max)))
-                        }
-                        SdlsSplit::Unknown => None,
+                // left to the other steps (and to a null-space part that needs it).
+                let direct = match a.sdls_split(e64, f64::from(gamma_max)) {
+                    SdlsSplit::Unclamped(y) => Some(y),
+                    SdlsSplit::Lowest { rest, u, lambda, along } => {
+                        let ([sum], [max]) = self.clamp_sums([u]);
+                        Some(rest + u * sdls_clamped(along, lambda, sum, max, f64::from(gamma_max)))
                     }
+                    SdlsSplit::Unknown => None,
                 };
                 to_f32(direct.unwrap_or_else(|| self.sdls(eigen(), e64, gamma_max)))
             }
@@ -1426,7 +1422,11 @@ impl Solver {
                 Method::PseudoInverse { threshold } => threshold,
                 _ => Method::DEFAULT_THRESHOLD,
             };
-            to_f32(pseudo_inverse(eigen(), threshold, jz64))
+            // As for the pseudo-inverse's task part: the inverse where a bound shows that no
+            // singular value is to be dropped.
+            let cut = f64::from(threshold) * f64::from(threshold);
+            let direct = a.solve_if_conditioned(cut, jz64);
+            to_f32(direct.unwrap_or_else(|| pseudo_inverse(eigen(), threshold, jz64)))
         } else {
             Vec3A::ZERO
         };
