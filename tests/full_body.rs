@@ -1212,3 +1212,56 @@ fn goals_whose_squared_distance_overflows_are_reported_and_turned_to() {
         }
     }
 }
+
+/// Follows a right-hand target moving on a circle about the right hand's rest position (much
+/// of it behind the body, where the limits keep the arm from it; the left hand's target stays
+/// put), frame by frame: from the last result, or from the rest pose each time. Returns the
+/// frames that missed and the pops: frames whose pose jumped (some angle by more than 0.1 rad;
+/// the target moves about 9 mm per frame) from that of a frame before that also missed.
+fn follow_with_the_right_hand(warm: bool, restarts: u32) -> (u32, u32) {
+    let (mut skeleton, mut problem, [_, left, right]) = two_hands();
+    let centre = position(&skeleton, right);
+    problem.goals.push(Goal::position(left, position(&skeleton, left) + Vec3::new(0.1, 0.15, 0.2)));
+    problem.goals.push(Goal::position(right, centre));
+    let settings = BodySettings { restarts, ..BodySettings::default() };
+    let mut solver = BodySolver::new();
+    let (mut missed, mut pops) = (0, 0);
+    let mut before: Option<(Vec<Vec3>, bool)> = None;
+    let frames = 300;
+    for f in 0..frames {
+        let t = f as f32 / frames as f32 * core::f32::consts::TAU;
+        problem.goals[1].position = centre + 0.45 * Vec3::new(t.cos(), 0.2 * (3.0 * t).sin(), t.sin());
+        if !warm {
+            rest_pose(&mut skeleton);
+        }
+        let report = solver.solve(&mut skeleton, &problem, &settings).expect("valid");
+        let angles: Vec<Vec3> = skeleton.joints().iter().map(|j| j.angles).collect();
+        if let Some((last, last_reached)) = &before {
+            let jump =
+                angles.iter().zip(last).map(|(a, b)| (*a - *b).abs().max_element()).fold(0.0, f32::max);
+            pops += u32::from(jump > 0.1 && !report.reached && !last_reached);
+        }
+        missed += u32::from(!report.reached);
+        before = Some((angles, report.reached));
+    }
+    (missed, pops)
+}
+
+#[test]
+fn restarts_do_not_make_a_blocked_arm_jump() {
+    // As for a single chain: a restart's pose replaces that of the attempts before it only when
+    // it meets every goal or is clearly better (its goals 10% nearer their targets, in
+    // cost terms). Before, the pose kept jumped between restarts' poses that missed about
+    // as much as each other: 11 pops from the last result and 39 from the rest pose (now 3 and
+    // 7, as without restarts).
+    for warm in [true, false] {
+        let (missed, pops) = follow_with_the_right_hand(warm, SolveSettings::DEFAULT_RESTARTS);
+        let (missed_alone, pops_alone) = follow_with_the_right_hand(warm, 0);
+        println!(
+            "right hand on a circle, {}: missed {missed} of 300 frames (without restarts {missed_alone}), pops {pops} ({pops_alone})",
+            if warm { "from the last result" } else { "from the rest pose" }
+        );
+        let bound = pops_alone + 3;
+        assert!(pops <= bound, "{pops} pops, at most {bound}");
+    }
+}

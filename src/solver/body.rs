@@ -52,7 +52,9 @@ use super::linalg::{
     cholesky_columns, cholesky_in_place, cholesky_solve, dot, solve_lower_6, solve_lower_transposed,
 };
 use super::skeleton::{PathError, Skeleton, find_path};
-use super::solve::{SolveSettings, StopReason, Tolerance, by_largest, error_length, random_angle};
+use super::solve::{
+    RESTART_MARGIN, SolveSettings, StopReason, Tolerance, by_largest, error_length, random_angle,
+};
 
 /// Which goals win when not all can be met.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -388,7 +390,10 @@ pub struct BodySettings {
     pub stall_iterations: u32,
     /// When a solve stalls away from the goals (a local minimum, or limits in the way), start
     /// again from up to this many deterministic pseudo-random poses within the limits, sharing
-    /// the `max_iterations` budget; the best pose over all attempts is kept. None are taken
+    /// the `max_iterations` budget; the best pose over all attempts is kept, but a restart's
+    /// pose replaces that of the attempts before it only when it meets every goal or is clearly
+    /// better (its goals 10% nearer, as the cost counts them), so that the pose does not jump
+    /// between restarts' poses that miss a moving goal about as much. None are taken
     /// when a position goal is beyond the reach of its chain (farther from its top movable
     /// joint than the chain is long, the root fixed): no pose does better for it than
     /// stretching towards it.
@@ -901,6 +906,10 @@ impl BodySolver {
         let mut iterations = 0;
         let mut restarts = 0;
         let mut best_cost = f64::INFINITY;
+        // The cost a pose must be below to replace the best pose (as for a chain, see
+        // `RESTART_MARGIN`): the best cost within the attempt that found it, a margin below it
+        // for a later attempt.
+        let mut best_bar = f64::INFINITY;
         let mut best_all = false;
         let mut best_placement = skeleton.placement;
         let mut stall_reference = f64::INFINITY;
@@ -973,9 +982,10 @@ impl BodySolver {
             }
             // The latest pose that meets every goal is the best (with null-space tasks it is the
             // most settled); otherwise the one of least weighted error.
-            if all || (!best_all && cost < best_cost) {
+            if all || (!best_all && cost < best_bar) {
                 best_all = all;
                 best_cost = cost;
+                best_bar = cost;
                 best_placement = skeleton.placement;
                 let joints = skeleton.joints();
                 for (b, &j) in self.best_angles.iter_mut().zip(&self.moved) {
@@ -1040,6 +1050,8 @@ impl BodySolver {
                         break StopReason::Stalled;
                     }
                     restarts += 1;
+                    // (The cost is quadratic in the errors: the margin squared.)
+                    best_bar = best_cost * f64::from((1.0 - RESTART_MARGIN) * (1.0 - RESTART_MARGIN));
                     self.random_pose(skeleton, restarts);
                     skeleton.placement = initial_placement;
                     accepted_merit = f64::INFINITY;
@@ -1058,7 +1070,9 @@ impl BodySolver {
         // Keep the best pose seen (the goal reports are those of the current pose: every exit
         // of the loop comes right after `rows`).
         let (cost, all) = last;
-        if !all && (best_all || best_cost < cost) {
+        // (A pose of a later attempt that did not clear the bar is not the best, though its cost
+        // may be below `best_cost`.)
+        if !all && (best_all || best_cost.is_finite() && !(cost <= best_bar)) {
             skeleton.placement = best_placement;
             let joints = skeleton.joints_mut();
             for (&j, b) in self.moved.iter().zip(&self.best_angles) {

@@ -182,7 +182,11 @@ pub struct SolveSettings {
     pub stall_iterations: u32,
     /// When a solve stalls away from the target (a local minimum, or limits in the way), start
     /// again from up to this many deterministic pseudo-random poses within the limits, sharing
-    /// the `max_iterations` budget. The best pose over all attempts is kept. `0` disables it.
+    /// the `max_iterations` budget. The best pose over all attempts is kept, but a restart's
+    /// pose replaces that of the attempts before it only when it reaches the target or misses
+    /// it by at least 10% less: where limits keep the chain from a target that moves, restarts
+    /// find poses that miss it by about as much as each other, and the pose kept would jump
+    /// between them from one solve to the next. `0` disables restarts.
     /// None are taken for a target beyond the reach sphere about the first free pivot: no pose
     /// does better than stretching towards it.
     pub restarts: u32,
@@ -619,6 +623,10 @@ pub(crate) struct Control {
     iterations: u32,
     restarts: u32,
     best_error: f32,
+    /// The error a pose must be below to replace the best pose (one within epsilon always
+    /// does): the best error within the attempt that found it, and a margin below it
+    /// ([`RESTART_MARGIN`]) for a later attempt.
+    best_bar: f32,
     /// Largest null-space angle change of the last step (infinite until a step is taken).
     null_motion: f32,
     /// The factor of the rest-pose pull (see [`undo_step`](Self::undo_step) and
@@ -684,6 +692,7 @@ impl Control {
         self.iterations = 0;
         self.restarts = 0;
         self.best_error = f32::INFINITY;
+        self.best_bar = f32::INFINITY;
         self.pulling = settings.rest_weight > 0.0;
         self.null_motion = if self.pulling { f32::INFINITY } else { 0.0 };
         self.pull = 1.0;
@@ -845,8 +854,9 @@ impl Control {
         // a rest-pose pull, later poses within epsilon are more natural). With the trust
         // region the accepted pose is the best of this attempt and is saved only when an
         // attempt ends (a restart), not every iteration.
-        if !self.adaptive && (error < self.best_error || error <= self.epsilon) {
+        if !self.adaptive && (error < self.best_bar || error <= self.epsilon) {
             self.best_error = error;
+            self.best_bar = error;
             self.current_is_saved = true;
         }
         if self.pulling {
@@ -925,11 +935,11 @@ impl Control {
                 return Some(StopReason::Stalled);
             }
             self.restarts += 1;
-            if self.adaptive && (self.accepted_error < self.best_error || self.accepted_error <= self.epsilon)
-            {
+            if self.adaptive && (self.accepted_error < self.best_bar || self.accepted_error <= self.epsilon) {
                 self.best_error = self.accepted_error;
                 poses.save_best(self.current_is_saved);
             }
+            self.best_bar = self.best_error * (1.0 - RESTART_MARGIN);
             if self.current_is_saved {
                 // Keep the saved pose (the best so far without the trust region).
                 poses.swap_saved();
@@ -971,7 +981,7 @@ impl Control {
             poses.swap_saved();
             error = self.accepted_error;
         }
-        if self.best_error.is_finite() && !(error <= self.best_error) && !(error <= epsilon) {
+        if self.best_error.is_finite() && !(error <= self.best_bar) && !(error <= epsilon) {
             if self.adaptive {
                 poses.restore_best();
             } else {
@@ -1065,6 +1075,10 @@ impl Poses for Solver {
 
 /// An error that does not fall below this fraction of the best so far is no progress.
 const STALL_FACTOR: f32 = 0.999;
+
+/// How much nearer the target (relative to its error) a restart's pose must come than the best
+/// pose of the attempts before it to replace it, unless it reaches.
+pub(crate) const RESTART_MARGIN: f32 = 0.1;
 /// With a rest-pose pull, a reached solve goes on while the pull still turns some angle by more
 /// than this many radians per iteration.
 const NULL_SPACE_SETTLED: f32 = 1e-3;

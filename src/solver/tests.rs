@@ -840,6 +840,79 @@ fn limits_block_only_what_they_must() {
     assert!(within_limits(&chain), "elbow limit respected");
 }
 
+/// A human-like arm with limits (shoulder 3, elbow 1, wrist 3; metres): much of the space
+/// within its reach it cannot get to.
+fn limited_arm() -> Chain {
+    let d = f32::to_radians;
+    Chain::new(Affine3A::IDENTITY)
+        .with_joint(
+            Joint::new(Vec3::ZERO, Dof::XYZ)
+                .with_limits(Vec3::new(d(-90.0), d(-60.0), d(-30.0)), Vec3::new(d(90.0), d(60.0), d(120.0))),
+        )
+        .with_joint(
+            Joint::new(Vec3::X * 0.30, Dof::Y).with_limits(Vec3::new(0.0, d(-150.0), 0.0), Vec3::ZERO),
+        )
+        .with_joint(
+            Joint::new(Vec3::X * 0.25, Dof::XYZ).with_limits(Vec3::splat(d(-40.0)), Vec3::splat(d(40.0))),
+        )
+        .with_effector(Vec3::X * 0.08)
+}
+
+/// Follows a target along a closed path, frame by frame: from the last result (a scene that
+/// stands still but for the target) or from the rest pose each time (a held animation pose).
+/// Returns the frames the arm missed, and the pops: frames whose pose jumped (some angle by more
+/// than 0.1 rad; the target moves about 2 mm per frame) from that of a frame before that also
+/// missed.
+fn follow_blocked_path(warm: bool, restarts: u32) -> (u32, u32) {
+    let settings = SolveSettings::default().with_restarts(restarts);
+    let mut solver = Solver::new();
+    let (mut missed, mut pops) = (0, 0);
+    for radius in [0.3f32, 0.45, 0.55] {
+        let mut chain = limited_arm();
+        let mut before: Option<(Vec<Vec3>, bool)> = None;
+        let frames = 1000;
+        for f in 0..frames {
+            let t = f as f32 / frames as f32 * core::f32::consts::TAU;
+            let target = Vec3::new(0.15 * (3.0 * t).sin(), radius * t.cos(), radius * t.sin());
+            if !warm {
+                chain = limited_arm();
+            }
+            let report = solver.solve(&mut chain, target, &settings).expect("valid chain");
+            let angles: Vec<Vec3> = chain.angles().collect();
+            if let Some((last, last_reached)) = &before {
+                let jump =
+                    angles.iter().zip(last).map(|(a, b)| (*a - *b).abs().max_element()).fold(0.0, f32::max);
+                pops += u32::from(jump > 0.1 && !report.reached && !last_reached);
+            }
+            missed += u32::from(!report.reached);
+            before = Some((angles, report.reached));
+        }
+    }
+    (missed, pops)
+}
+
+#[test]
+fn restarts_do_not_make_a_blocked_arm_jump() {
+    // Where the limits keep the arm from its target, each frame's restarts find other poses
+    // that miss it by about as much. A restart's pose replaces that of the attempts before it
+    // only when it reaches, or misses by at least `RESTART_MARGIN` less: otherwise, as the
+    // target moved, the pose kept jumped between them (before the margin: 49 pops from the
+    // last result, 171 from the rest pose; now 7 and 50; without restarts 4 and 10). The
+    // frames missed are the same: a pose that reaches always wins.
+    for warm in [true, false] {
+        let (missed, pops) = follow_blocked_path(warm, SolveSettings::DEFAULT_RESTARTS);
+        let (missed_alone, pops_alone) = follow_blocked_path(warm, 0);
+        println!(
+            "{}: missed {missed} of 3000 frames (without restarts {missed_alone}), pops {pops} ({pops_alone})",
+            if warm { "from the last result" } else { "from the rest pose" }
+        );
+        // The restarts still find the poses that reach.
+        assert!(missed + 200 < missed_alone, "restarts help: {missed} vs {missed_alone}");
+        let bound = if warm { 15 } else { 80 };
+        assert!(pops <= bound, "{pops} pops, at most {bound}");
+    }
+}
+
 #[test]
 fn rest_weight_pulls_towards_rest_without_losing_the_target() {
     // A redundant 4-joint planar-ish arm: many poses reach the target.
