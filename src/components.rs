@@ -326,6 +326,15 @@ pub struct IkChain {
     pub epsilon: Option<f32>,
     /// Most iterations per frame.
     pub max_iterations: u32,
+    /// Restarts from other poses when a solve stalls short of the target (see
+    /// [`SolveSettings::restarts`](crate::solver::SolveSettings::restarts); default
+    /// [`DEFAULT_RESTARTS`](crate::solver::SolveSettings::DEFAULT_RESTARTS)). They find the poses
+    /// a local minimum or a limit hides from the pose the frame starts from, but a chain whose
+    /// limits keep it from its target spends `max_iterations` on them every frame, also in a
+    /// scene that stands still, where each frame repeats the last (a limited arm in the headless
+    /// tests: 100 iterations a frame, against 12 without restarts). 0 turns them off; chains
+    /// solved together as one full-body problem take the first chain's value.
+    pub restarts: u32,
     /// The least-squares method of single-chain solves. A chain solved as part of a full-body
     /// problem (shared bones, pins, root motion, orientation, look-at or pole) is solved by
     /// damped least squares: with this `lambda` when the method is damped least squares, else
@@ -395,6 +404,7 @@ impl IkChain {
             step: 1.0,
             epsilon: None,
             max_iterations: crate::solver::SolveSettings::DEFAULT_MAX_ITERATIONS,
+            restarts: crate::solver::SolveSettings::DEFAULT_RESTARTS,
             solver: IkSolver::default(),
             effector_offset: Vec3::ZERO,
             weight: 1.0,
@@ -427,6 +437,13 @@ impl IkChain {
     #[must_use]
     pub const fn with_max_iterations(mut self, max_iterations: u32) -> Self {
         self.max_iterations = max_iterations;
+        self
+    }
+
+    /// Sets the number of restarts (see [`restarts`](Self::restarts)).
+    #[must_use]
+    pub const fn with_restarts(mut self, restarts: u32) -> Self {
+        self.restarts = restarts;
         self
     }
 
@@ -541,6 +558,7 @@ impl IkChain {
             .with_method(self.solver)
             .with_step(self.step)
             .with_max_iterations(self.max_iterations)
+            .with_restarts(self.restarts)
             .with_rest_weight(self.rest_weight)
             .with_settle_iterations(self.settle_iterations)
             .with_limits(self.use_limits)

@@ -393,6 +393,16 @@ fn panel(
                 chain.max_iterations = n;
             }
             ui.end_row();
+            ui.label("restarts");
+            let (response, n) = slider(ui, chain.restarts, 0..=16, |s| s);
+            response.on_hover_text(
+                "other poses tried when a solve stalls short of the target; a chain its limits \
+                 keep from the target spends max iterations on them every frame",
+            );
+            if let Some(n) = n {
+                chain.restarts = n;
+            }
+            ui.end_row();
             ui.label("joint limits");
             let mut use_limits = chain.use_limits;
             if ui.checkbox(&mut use_limits, "on").changed() {

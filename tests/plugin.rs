@@ -1991,3 +1991,70 @@ fn bad_orientation_and_return_weights_are_reported() {
         });
     }
 }
+
+#[test]
+fn restarts_can_be_turned_off_for_a_chain_its_limits_keep_from_its_target() {
+    // A limited arm (shoulder 3, elbow 1, wrist 3, as in the solver's tests) and a target within
+    // its reach that its limits keep it from: with restarts, every frame of a scene that stands
+    // still spends them all again, and ends where the last did.
+    let mut app = test_app();
+    let d = f32::to_radians;
+    let mut arm = |origin: Vec3, restarts: Option<u32>| {
+        let world = app.world_mut();
+        let shoulder = world
+            .spawn((
+                Transform::from_translation(origin),
+                Bone::new(Dof::XYZ).with_limits(
+                    Vec3::new(d(-90.0), d(-60.0), d(-30.0)),
+                    Vec3::new(d(90.0), d(60.0), d(120.0)),
+                ),
+            ))
+            .id();
+        let elbow = world
+            .spawn((
+                Transform::from_xyz(0.3, 0.0, 0.0),
+                Bone::new(Dof::Y).with_limits(Vec3::new(0.0, d(-150.0), 0.0), Vec3::ZERO),
+                ChildOf(shoulder),
+            ))
+            .id();
+        let wrist = world
+            .spawn((
+                Transform::from_xyz(0.25, 0.0, 0.0),
+                Bone::new(Dof::XYZ).with_limits(Vec3::splat(d(-40.0)), Vec3::splat(d(40.0))),
+                ChildOf(elbow),
+            ))
+            .id();
+        let target = world
+            .spawn((Transform::from_translation(origin + Vec3::new(0.1, -0.3, -0.3)), IkTarget::default()))
+            .id();
+        let chain = IkChain::new(shoulder, wrist, target).with_effector_offset(Vec3::X * 0.08);
+        let chain = match restarts {
+            Some(n) => chain.with_restarts(n),
+            None => chain,
+        };
+        world.spawn(chain).id()
+    };
+    let (with, without) = (arm(Vec3::ZERO, None), arm(Vec3::new(3.0, 0.0, 0.0), Some(0)));
+    let mut frames = Vec::new();
+    for _ in 0..4 {
+        app.update();
+        let status = |chain: Entity| app.world().get::<IkStatus>(chain).expect("status").clone();
+        frames.push((status(with), status(without)));
+    }
+    let iterations: Vec<(u32, u32)> = frames.iter().map(|(a, b)| (a.iterations, b.iterations)).collect();
+    println!("a blocked arm, iterations per frame with restarts and without: {iterations:?}");
+    let (with_last, without_last) = frames.last().expect("frames");
+    println!("last errors: {} and {} m", with_last.error, without_last.error);
+    for (a, b) in &frames[1..] {
+        assert!(!a.reached && !b.reached, "{a:?} {b:?}");
+        assert_eq!(
+            a.iterations,
+            bevy_jacobian_ik::solver::SolveSettings::DEFAULT_MAX_ITERATIONS,
+            "restarts every frame: {a:?}"
+        );
+        assert!(
+            b.iterations <= bevy_jacobian_ik::solver::SolveSettings::DEFAULT_STALL_ITERATIONS,
+            "no restarts: {b:?}"
+        );
+    }
+}
