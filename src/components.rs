@@ -332,8 +332,12 @@ pub struct IkChain {
     /// a local minimum or a limit hides from the pose the frame starts from, but a chain whose
     /// limits keep it from its target spends `max_iterations` on them every frame, also in a
     /// scene that stands still, where each frame repeats the last (a limited arm in the headless
-    /// tests: 100 iterations a frame, against 12 without restarts). 0 turns them off; chains
-    /// solved together as one full-body problem take the first chain's value.
+    /// tests: 100 iterations a frame, against 12 without restarts). Under animation, where
+    /// each frame starts again from the animated pose, a restart's pose that wins in one frame
+    /// and not the next makes the limb jump (a limited arm following a target its limits keep
+    /// it from, 3,000 frames each from the same start pose: 50 jumps of over 0.1 rad, 10
+    /// without restarts). 0 turns them off; chains solved together as one full-body problem
+    /// take the first chain's value.
     pub restarts: u32,
     /// The least-squares method of single-chain solves. A chain solved as part of a full-body
     /// problem (shared bones, pins, root motion, orientation, look-at or pole) is solved by
