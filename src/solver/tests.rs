@@ -914,6 +914,28 @@ fn restarts_do_not_make_a_blocked_arm_jump() {
 }
 
 #[test]
+fn batches_keep_a_restart_pose_as_single_solves_do() {
+    // The lanes of a batch take the same decisions as single solves (one `Control` each),
+    // among them which attempt's pose to keep: on the limited arm, targets along a circle where
+    // its limits keep it from most of them, from the rest pose.
+    let jobs: Vec<(Chain, Vec3)> = (0..64)
+        .map(|k| {
+            let t = k as f32 / 64.0 * core::f32::consts::TAU;
+            (limited_arm(), Vec3::new(0.15 * (3.0 * t).sin(), 0.45 * t.cos(), 0.45 * t.sin()))
+        })
+        .collect();
+    let (batched, reports, alone, expected) = batch_and_single(&jobs, &SolveSettings::default());
+    let mut restarted_and_missed = 0;
+    for k in 0..jobs.len() {
+        assert_eq!(reports[k], expected[k], "job {k}: report");
+        assert_eq!(batched[k], alone[k], "job {k}: angles");
+        restarted_and_missed += usize::from(reports[k].as_ref().is_ok_and(|r| r.restarts > 0 && !r.reached));
+    }
+    println!("{restarted_and_missed} of 64 solves missed after restarts, batched as single");
+    assert!(restarted_and_missed >= 10, "{restarted_and_missed} solves chose among restarts");
+}
+
+#[test]
 fn rest_weight_pulls_towards_rest_without_losing_the_target() {
     // A redundant 4-joint planar-ish arm: many poses reach the target.
     let make = || {
