@@ -208,7 +208,14 @@ fn panel(
     if state.chain.is_none_or(|c| !chain_ids.iter().any(|(e, _)| *e == c)) {
         state.chain = chain_ids.first().map(|(e, _)| *e);
     }
-    egui::Window::new("IK").default_open(!state.collapsed).default_width(330.0).show(ctx, |ui| {
+    // As tall as the window lets it be, and scrolling when it needs more (a full-body chain's
+    // panel is about 760 points tall, more than a 720-pixel window).
+    let window = egui::Window::new("IK")
+        .default_open(!state.collapsed)
+        .default_width(330.0)
+        .default_height(ctx.content_rect().height())
+        .vscroll(true);
+    window.show(ctx, |ui| {
         let Some(selected) = state.chain else {
             ui.label("No IkChain in the world.");
             return;
