@@ -330,7 +330,7 @@ pub struct IkChain {
     /// [`SolveSettings::restarts`](crate::solver::SolveSettings::restarts); default
     /// [`DEFAULT_RESTARTS`](crate::solver::SolveSettings::DEFAULT_RESTARTS)). They find the poses
     /// a local minimum or a limit hides from the pose the frame starts from, but a chain whose
-    /// limits keep it from its target spends `max_iterations` on them every frame, also in a
+    /// limits keep it from its target spends up to `max_iterations` on them every frame, also in a
     /// scene that stands still, where each frame repeats the last (a limited arm in the headless
     /// tests: 100 iterations a frame, against 12 without restarts). Under animation, where
     /// each frame starts again from the animated pose, a restart's pose that wins in one frame

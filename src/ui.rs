@@ -209,11 +209,15 @@ fn panel(
         state.chain = chain_ids.first().map(|(e, _)| *e);
     }
     // As tall as the window lets it be, and scrolling when it needs more (a full-body chain's
-    // panel is about 760 points tall, more than a 720-pixel window).
+    // panel is about 760 points tall, more than a 720-pixel window). (Without a default height
+    // a scrolling window starts about 400 points tall; the panel is made while the scene may
+    // still be loading, so with no chain to show it is that tall too.)
+    let height = ctx.content_rect().height();
     let window = egui::Window::new("IK")
         .default_open(!state.collapsed)
         .default_width(330.0)
-        .default_height(ctx.content_rect().height())
+        .default_height(height)
+        .max_height(height)
         .vscroll(true);
     window.show(ctx, |ui| {
         let Some(selected) = state.chain else {
@@ -404,7 +408,8 @@ fn panel(
             let (response, n) = slider(ui, chain.restarts, 0..=16, |s| s);
             response.on_hover_text(
                 "other poses tried when a solve stalls short of the target; a chain its limits \
-                 keep from the target spends max iterations on them every frame",
+                 keep from the target spends up to max iterations on them every frame (a \
+                 full-body set takes its first chain's value)",
             );
             if let Some(n) = n {
                 chain.restarts = n;

@@ -2045,6 +2045,8 @@ fn restarts_can_be_turned_off_for_a_chain_its_limits_keep_from_its_target() {
     println!("a blocked arm, iterations per frame with restarts and without: {iterations:?}");
     let (with_last, without_last) = frames.last().expect("frames");
     println!("last errors: {} and {} m", with_last.error, without_last.error);
+    // Every frame's restarts are for nothing: the same error, within 0.1 mm (epsilon 0.63 mm).
+    assert!((with_last.error - without_last.error).abs() < 1e-4, "{with_last:?} {without_last:?}");
     for (a, b) in &frames[1..] {
         assert!(!a.reached && !b.reached, "{a:?} {b:?}");
         assert_eq!(

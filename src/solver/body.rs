@@ -391,9 +391,10 @@ pub struct BodySettings {
     /// When a solve stalls away from the goals (a local minimum, or limits in the way), start
     /// again from up to this many deterministic pseudo-random poses within the limits, sharing
     /// the `max_iterations` budget; the best pose over all attempts is kept, but a restart's
-    /// pose replaces that of the attempts before it only when it meets every goal or is clearly
-    /// better (its goals 10% nearer, as the cost counts them), so that the pose does not jump
-    /// between restarts' poses that miss a moving goal about as much. None are taken
+    /// pose replaces that of the attempts before it only when it meets every goal or its cost
+    /// is at most 0.81 of theirs (the cost is quadratic in the errors: 90% of the distances),
+    /// so that the pose does not jump between restarts' poses that miss a moving goal about as
+    /// much. None are taken
     /// when a position goal is beyond the reach of its chain (farther from its top movable
     /// joint than the chain is long, the root fixed): no pose does better for it than
     /// stretching towards it.

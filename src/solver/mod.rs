@@ -105,7 +105,8 @@
 //! reach when the error is within epsilon of the least any pose can have (the distance from the
 //! first free pivot to the target less the reach: `StopReason::OutOfReach`, with a pull on the
 //! same terms), at `max_iterations`, or when the error has not dropped by 0.1% for
-//! `stall_iterations`. The best pose seen is kept.
+//! `stall_iterations`. The best pose seen is kept (a restart's only where it reaches or its error
+//! is at most 90% of the earlier attempts' best).
 
 mod batch;
 pub mod body;

@@ -183,8 +183,8 @@ pub struct SolveSettings {
     /// When a solve stalls away from the target (a local minimum, or limits in the way), start
     /// again from up to this many deterministic pseudo-random poses within the limits, sharing
     /// the `max_iterations` budget. The best pose over all attempts is kept, but a restart's
-    /// pose replaces that of the attempts before it only when it reaches the target or misses
-    /// it by at least 10% less: where limits keep the chain from a target that moves, restarts
+    /// pose replaces that of the attempts before it only when it reaches the target or its
+    /// error is at most 90% of theirs: where limits keep the chain from a target that moves, restarts
     /// find poses that miss it by about as much as each other, and the pose kept would jump
     /// between them from one solve to the next. `0` disables restarts.
     /// None are taken for a target beyond the reach sphere about the first free pivot: no pose
@@ -850,8 +850,9 @@ impl Control {
         if self.record_errors {
             self.errors.push(error);
         }
-        // The best pose is the one with least error, or the latest one within epsilon (with
-        // a rest-pose pull, later poses within epsilon are more natural). With the trust
+        // The best pose is the one with least error (after a restart, only one below the bar,
+        // see `best_bar`), or the latest one within epsilon (with a rest-pose pull, later
+        // poses within epsilon are more natural). With the trust
         // region the accepted pose is the best of this attempt and is saved only when an
         // attempt ends (a restart), not every iteration.
         if !self.adaptive && (error < self.best_bar || error <= self.epsilon) {
@@ -959,9 +960,9 @@ impl Control {
     }
 
     /// Ends the solve, whose current pose has error `error`: puts the pose to keep in the
-    /// current buffer (the best pose seen: a diverging step never leaves the chain worse than
-    /// it started; a final pose within epsilon is kept as it is, being the most natural one)
-    /// and reports.
+    /// current buffer (the best pose seen, a later attempt's only where it cleared
+    /// [`RESTART_MARGIN`]: a diverging step never leaves the chain worse than it started; a
+    /// final pose within epsilon is kept as it is, being the most natural one) and reports.
     pub fn finish(
         &mut self,
         mut error: f32,
@@ -1105,7 +1106,8 @@ impl Solver {
 
     /// Moves the chain's free angles so that its effector reaches `target` (world space).
     ///
-    /// On `Err` nothing was changed. On `Ok` the angles are the best pose found, always within
+    /// On `Err` nothing was changed. On `Ok` the angles are the best pose found (a restart's
+    /// only where it reaches or is clearly better, see [`SolveSettings::restarts`]), always within
     /// limits when [`SolveSettings::use_limits`] is set: its error is never above that of the
     /// starting pose (clamped into the limits), except that with a rest-pose pull a pose within
     /// epsilon nearer the rest pose is kept over a closer one.

@@ -863,8 +863,7 @@ fn limited_arm() -> Chain {
 /// Returns the frames the arm missed, and the pops: frames whose pose jumped (some angle by more
 /// than 0.1 rad; the target moves about 2 mm per frame) from that of a frame before that also
 /// missed.
-fn follow_blocked_path(warm: bool, restarts: u32) -> (u32, u32) {
-    let settings = SolveSettings::default().with_restarts(restarts);
+fn follow_blocked_path(warm: bool, settings: &SolveSettings) -> (u32, u32) {
     let mut solver = Solver::new();
     let (mut missed, mut pops) = (0, 0);
     for radius in [0.3f32, 0.45, 0.55] {
@@ -877,7 +876,7 @@ fn follow_blocked_path(warm: bool, restarts: u32) -> (u32, u32) {
             if !warm {
                 chain = limited_arm();
             }
-            let report = solver.solve(&mut chain, target, &settings).expect("valid chain");
+            let report = solver.solve(&mut chain, target, settings).expect("valid chain");
             let angles: Vec<Vec3> = chain.angles().collect();
             if let Some((last, last_reached)) = &before {
                 let jump =
@@ -900,8 +899,9 @@ fn restarts_do_not_make_a_blocked_arm_jump() {
     // last result, 171 from the rest pose; now 7 and 50; without restarts 4 and 10). The
     // frames missed are the same: a pose that reaches always wins.
     for warm in [true, false] {
-        let (missed, pops) = follow_blocked_path(warm, SolveSettings::DEFAULT_RESTARTS);
-        let (missed_alone, pops_alone) = follow_blocked_path(warm, 0);
+        let settings = SolveSettings::default();
+        let (missed, pops) = follow_blocked_path(warm, &settings);
+        let (missed_alone, pops_alone) = follow_blocked_path(warm, &settings.with_restarts(0));
         println!(
             "{}: missed {missed} of 3000 frames (without restarts {missed_alone}), pops {pops} ({pops_alone})",
             if warm { "from the last result" } else { "from the rest pose" }
@@ -910,6 +910,19 @@ fn restarts_do_not_make_a_blocked_arm_jump() {
         assert!(missed + 200 < missed_alone, "restarts help: {missed} vs {missed_alone}");
         let bound = if warm { 15 } else { 80 };
         assert!(pops <= bound, "{pops} pops, at most {bound}");
+        // The methods without the trust region keep their best pose at every iteration (not
+        // only when an attempt ends), under the same rule. They jump more without restarts too
+        // (no step is undone). Before the margin: the pseudo-inverse 59 and 151 pops, SDLS 51
+        // and 372; now 34 and 103, 20 and 194; without restarts 21 and 57, 30 and 657.
+        for (method, bounds) in
+            [(Method::pseudo_inverse(), [45, 125]), (Method::selectively_damped(), [30, 260])]
+        {
+            let (missed, pops) = follow_blocked_path(warm, &settings.with_method(method));
+            let (_, pops_alone) = follow_blocked_path(warm, &settings.with_method(method).with_restarts(0));
+            println!("  {method:?}: missed {missed}, pops {pops} ({pops_alone})");
+            let bound = bounds[usize::from(!warm)];
+            assert!(pops <= bound, "{method:?}: {pops} pops, at most {bound}");
+        }
     }
 }
 
