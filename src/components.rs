@@ -588,6 +588,10 @@ pub struct IkStatus {
     pub error: f32,
     /// Iterations this frame.
     pub iterations: u32,
+    /// Restarts this frame's solve took (see [`IkChain::restarts`]): a chain its limits keep
+    /// from its target spends its iterations on them. For a chain solved as part of a full-body
+    /// problem, that problem's.
+    pub restarts: u32,
     /// Why this frame's solve stopped: [`Reached`](IkStopReason::Reached) (a chain already
     /// there stops at once), [`OutOfReach`](IkStopReason::OutOfReach) (the target is beyond the
     /// chain's reach and the end as near it as any pose can come), [`Stalled`](IkStopReason::Stalled)

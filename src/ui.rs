@@ -466,11 +466,16 @@ fn panel(
         ui.colored_label(
             colour,
             format!(
-                "{}  error {:.2e} m  {} iteration{}{}",
+                "{}  error {:.2e} m  {} iteration{}{}{}",
                 if status.reached { "reached" } else { "not reached" },
                 status.error,
                 status.iterations,
                 if status.iterations == 1 { "" } else { "s" },
+                match status.restarts {
+                    0 => String::new(),
+                    1 => ", 1 restart".to_owned(),
+                    n => format!(", {n} restarts"),
+                },
                 // Why a solve that did not reach stopped.
                 match status.stop {
                     Some(IkStopReason::OutOfReach) if !status.reached => "  (out of reach)",

@@ -2044,7 +2044,10 @@ fn restarts_can_be_turned_off_for_a_chain_its_limits_keep_from_its_target() {
     let iterations: Vec<(u32, u32)> = frames.iter().map(|(a, b)| (a.iterations, b.iterations)).collect();
     println!("a blocked arm, iterations per frame with restarts and without: {iterations:?}");
     let (with_last, without_last) = frames.last().expect("frames");
-    println!("last errors: {} and {} m", with_last.error, without_last.error);
+    println!(
+        "last errors: {} and {} m, restarts {} and {}",
+        with_last.error, without_last.error, with_last.restarts, without_last.restarts
+    );
     // Every frame's restarts are for nothing: the same error, within 0.1 mm (epsilon 0.63 mm).
     assert!((with_last.error - without_last.error).abs() < 1e-4, "{with_last:?} {without_last:?}");
     for (a, b) in &frames[1..] {
@@ -2058,5 +2061,6 @@ fn restarts_can_be_turned_off_for_a_chain_its_limits_keep_from_its_target() {
             b.iterations <= bevy_jacobian_ik::solver::SolveSettings::DEFAULT_STALL_ITERATIONS,
             "no restarts: {b:?}"
         );
+        assert!(a.restarts > 0 && b.restarts == 0, "the status counts them: {a:?} {b:?}");
     }
 }
