@@ -704,6 +704,9 @@ pub struct BodySolver {
     best_angles: Vec<Vec3>,
     accepted_angles: Vec<Vec3>,
     goal_reports: Vec<GoalReport>,
+    /// Whether some position goal's target is beyond the reach of its chain (set by `reach`,
+    /// see [`a_goal_beyond_reach`](Self::a_goal_beyond_reach)).
+    beyond_reach: bool,
     /// The last step's way home: the root's motion over the gain (0 without one).
     home_motion: f64,
     /// Whether every primary and every secondary goal was met at the last evaluation (the
@@ -881,8 +884,7 @@ impl BodySolver {
         let reach = self.reach(skeleton, problem);
         let tolerances = Tolerances::new(settings, reach);
         // Beyond reach no restart can do better than stretching out (as for a chain).
-        let restarts_allowed =
-            if self.a_goal_beyond_reach(skeleton, problem) { 0 } else { settings.restarts };
+        let restarts_allowed = if self.beyond_reach { 0 } else { settings.restarts };
         // Scaled by the lightest weight: every weight times c is the same problem.
         let lightest = problem
             .goals
@@ -1425,9 +1427,11 @@ impl BodySolver {
     fn reach(&mut self, skeleton: &Skeleton, problem: &BodyProblem) -> f32 {
         self.forward(skeleton);
         let mut reach = 0.0f32;
+        self.beyond_reach = false;
         for g in &problem.goals {
             let (length, top) = self.goal_chain(skeleton, problem, g);
             reach = reach.max(if problem.floating_root { length } else { top.map_or(0.0, |(_, l)| l) });
+            self.beyond_reach |= self.a_goal_beyond_reach(problem, g, top);
         }
         if reach > 0.0 && reach.is_finite() {
             return reach;
@@ -1484,18 +1488,16 @@ impl BodySolver {
         (length, top)
     }
 
-    /// Whether some position goal's target is beyond the reach of its chain (after the forward
-    /// pass): farther from its top movable joint's pivot than the chain is long, the root
-    /// fixed. No pose does better for it than stretching towards it, and restarts from other
-    /// poses cannot help.
-    fn a_goal_beyond_reach(&self, skeleton: &Skeleton, problem: &BodyProblem) -> bool {
-        !problem.floating_root
-            && problem.goals.iter().any(|g| {
-                let position = g.aim.is_none() && g.weight > 0.0;
-                let top = if position { self.goal_chain(skeleton, problem, g).1 } else { None };
-                top.is_some_and(|(top, length)| {
-                    Vec3A::from(g.position).distance(self.world[top].translation) > length
-                })
+    /// Whether position goal `g`, whose chain's top movable joint and length to it are `top`
+    /// (from [`goal_chain`](Self::goal_chain)), has its target beyond the chain's reach:
+    /// farther from that joint's pivot than the chain is long, the root fixed. No pose does
+    /// better for it than stretching towards it, and restarts from other poses cannot help.
+    fn a_goal_beyond_reach(&self, problem: &BodyProblem, g: &Goal, top: Option<(usize, f32)>) -> bool {
+        let position = g.aim.is_none() && g.weight > 0.0;
+        position
+            && !problem.floating_root
+            && top.is_some_and(|(top, length)| {
+                Vec3A::from(g.position).distance(self.world[top].translation) > length
             })
     }
 
