@@ -8,23 +8,97 @@ use bevy::prelude::*;
 
 use crate::solver::{Dof, Method};
 
-// The solver types are plain Rust (no bevy import in `solver`); give them reflection here.
-#[allow(unused_qualifications, reason = "the macro needs a path to register the solver's type path")]
+// The solver types are plain Rust (no bevy import in `solver`); give them reflection here, and
+// what a scene needs to save and load them: the enums as enums (an inspector can switch a
+// chain's method and edit its parameter), a DOF mask as the letters of its free axes.
+#[allow(unused_qualifications, reason = "the macros need paths to register the solver's type paths")]
 mod reflect_solver_types {
+    use core::fmt;
+
     use bevy::prelude::ReflectDefault;
+    use bevy::reflect::{ReflectDeserialize, ReflectSerialize};
+    use serde::de::{self, Visitor};
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    use crate::solver::{Dof, Method, Priority, StopReason};
 
     bevy::reflect::impl_reflect_opaque!(
-        (in bevy_jacobian_ik::solver) crate::solver::Dof(Clone, Debug, PartialEq, Hash, Default)
+        (in bevy_jacobian_ik::solver) crate::solver::Dof(Clone, Debug, PartialEq, Hash, Default, Serialize, Deserialize)
     );
-    bevy::reflect::impl_reflect_opaque!(
-        (in bevy_jacobian_ik::solver) crate::solver::Method(Clone, Debug, PartialEq, Default)
+    bevy::reflect::impl_reflect!(
+        #[reflect(Clone, Debug, PartialEq, Default)]
+        #[type_path = "bevy_jacobian_ik::solver"]
+        enum Method {
+            PseudoInverse { threshold: f32 },
+            DampedLeastSquares { lambda: f32 },
+            SelectivelyDamped { gamma_max: f32 },
+            Transpose,
+        }
     );
-    bevy::reflect::impl_reflect_opaque!(
-        (in bevy_jacobian_ik::solver) crate::solver::Priority(Clone, Debug, PartialEq, Hash, Default)
+    bevy::reflect::impl_reflect!(
+        #[reflect(Clone, Debug, PartialEq, Hash, Default)]
+        #[type_path = "bevy_jacobian_ik::solver"]
+        enum Priority {
+            Primary,
+            Secondary,
+        }
     );
-    bevy::reflect::impl_reflect_opaque!(
-        (in bevy_jacobian_ik::solver) crate::solver::StopReason(Clone, Debug, PartialEq, Hash)
+    bevy::reflect::impl_reflect!(
+        #[reflect(Clone, Debug, PartialEq, Hash)]
+        #[type_path = "bevy_jacobian_ik::solver"]
+        enum StopReason {
+            Reached,
+            MaxIterations,
+            Stalled,
+            OutOfReach,
+        }
     );
+
+    /// The letters of each mask, by its bits.
+    const LETTERS: [&str; 8] = ["", "X", "Y", "XY", "Z", "XZ", "YZ", "XYZ"];
+
+    /// Saved as the letters of its free angles in order: `"XYZ"` (a ball joint), `"Y"` (a hinge),
+    /// `""` (rigid).
+    impl Serialize for Dof {
+        fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+            serializer.serialize_str(LETTERS[usize::from(self.bits() & 7)])
+        }
+    }
+
+    /// Read from the letters [`Serialize`] writes, in any order and case; anything else (another
+    /// letter, one given twice) is an error that says what a DOF mask is.
+    impl<'de> Deserialize<'de> for Dof {
+        fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+            struct Letters;
+            impl Visitor<'_> for Letters {
+                type Value = Dof;
+
+                fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                    f.write_str(
+                        r#"the letters of the free angles, each at most once: "XYZ", "Y", "XZ", "" for none"#,
+                    )
+                }
+
+                fn visit_str<E: de::Error>(self, v: &str) -> Result<Dof, E> {
+                    let mut bits = 0u8;
+                    for c in v.chars() {
+                        let bit = match c.to_ascii_uppercase() {
+                            'X' => 1,
+                            'Y' => 2,
+                            'Z' => 4,
+                            _ => return Err(E::invalid_value(de::Unexpected::Str(v), &self)),
+                        };
+                        if bits & bit != 0 {
+                            return Err(E::invalid_value(de::Unexpected::Str(v), &self));
+                        }
+                        bits |= bit;
+                    }
+                    Ok(Dof::from_bits(bits))
+                }
+            }
+            deserializer.deserialize_str(Letters)
+        }
+    }
 }
 
 /// The least-squares method of a chain: an alias of [`solver::Method`](crate::solver::Method).
@@ -308,7 +382,7 @@ pub struct IkPinStatus {
 /// ancestor when the start is not an ancestor of the end: then the start keeps its world pose and
 /// the rest of the body follows). Put it on any entity, typically its own.
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
-#[reflect(Component, Debug, PartialEq)]
+#[reflect(Component, Debug, PartialEq, Default)]
 #[require(IkStatus)]
 pub struct IkChain {
     /// The first bone that may move.
@@ -395,6 +469,17 @@ pub struct IkChain {
     /// tenth of that for a primary chain), while [`IkStatus::error`] is the distance of the
     /// aimed point (on the axis, at the target's range) from the target.
     pub aim: Option<Vec3>,
+}
+
+/// A chain with default settings whose `start`, `end` and `target` are
+/// [`Entity::PLACEHOLDER`]: what reflection builds on when it has no whole chain to copy (an
+/// inspector adding the component, or a scene saved before a setting existed, whose missing
+/// settings take these values). Until its entities are set it is not solved, and its
+/// [`IkStatus::problem`] names the missing entity.
+impl Default for IkChain {
+    fn default() -> Self {
+        Self::new(Entity::PLACEHOLDER, Entity::PLACEHOLDER, Entity::PLACEHOLDER)
+    }
 }
 
 impl IkChain {
@@ -701,7 +786,10 @@ pub enum IkProblem {
     PoleMovesWithChain,
     /// The chain's settings are out of range (a NaN blend weight, a non-finite effector offset,
     /// a zero or non-finite look-at axis) or the solver's settings made from them are.
-    InvalidSettings(&'static str),
+    ///
+    /// The text says which. Reflection leaves it out (a `&'static str` cannot be read back
+    /// from a saved scene): a loaded one is empty until the next frame's solve writes it again.
+    InvalidSettings(#[reflect(ignore)] &'static str),
     /// An [`IkChainByName`] names a bone that the character does not have (the warning names it).
     UnknownBoneName {
         /// Which of the two names.
@@ -789,7 +877,7 @@ pub struct IkProblemReported {
 /// is removed; it is made again once the character exists again. Changing the component
 /// resolves it again.
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
-#[reflect(Component, Debug, PartialEq)]
+#[reflect(Component, Debug, PartialEq, Default)]
 #[require(IkStatus, ByNameResolved)]
 pub struct IkChainByName {
     /// The character: the root the names are looked up under.
@@ -823,6 +911,15 @@ impl MapEntities for IkChain {
         self.end.map_entities(mapper);
         self.target.map_entities(mapper);
         self.pole.map_entities(mapper);
+    }
+}
+
+/// No character and no names, with [`IkChain`]'s default settings: what reflection builds on
+/// (see [`IkChain`'s `Default`](IkChain::default)). Until its character is set it is reported as
+/// [`IkProblem::MissingEntity`].
+impl Default for IkChainByName {
+    fn default() -> Self {
+        Self::new(Entity::PLACEHOLDER, "", "", Entity::PLACEHOLDER)
     }
 }
 

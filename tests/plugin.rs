@@ -1826,6 +1826,131 @@ fn reflection_keeps_every_chain_setting() {
 }
 
 #[test]
+fn a_scene_saved_before_a_setting_existed_loads_with_its_default() {
+    // A scene, prefab or save game written before a chain setting existed (here `restarts`, on
+    // an `IkChain` and inside an `IkChainByName`'s template) loads with that setting's default
+    // and solves. Without `Default` on the chain types reflection had no way to make one from
+    // the fields the file has, and loading the scene panicked.
+    use bevy::asset::{AssetPath, LoadFromPath, UntypedHandle};
+    use bevy::world_serialization::{DynamicWorldBuilder, serde::WorldDeserializer};
+    struct NoAssets;
+    impl LoadFromPath for NoAssets {
+        fn load_from_path_erased(&mut self, _: core::any::TypeId, path: AssetPath<'static>) -> UntypedHandle {
+            panic!("the scene names no asset, yet {path} was asked for")
+        }
+    }
+    let mut app = test_app();
+    let (chain, target) = good_chain(&mut app);
+    app.world_mut().entity_mut(chain).get_mut::<IkChain>().expect("chain").restarts = 7;
+    // A chain reporting a problem is saved too (its status with the rest).
+    let (hips, _, right) = body(app.world_mut());
+    let bad = app.world_mut().spawn(IkChain::new(hips, right, target).with_weight(f32::NAN)).id();
+    app.update();
+    let nan_weight = Some(IkProblem::InvalidSettings("weight is NaN"));
+    assert_eq!(app.world().get::<IkStatus>(bad).expect("status").problem, nan_weight);
+    let by_name = app
+        .world_mut()
+        .spawn(IkChainByName::new(target, "Hips", "RightHand", target).with_chain(|c| c.with_restarts(5)))
+        .id();
+    let saved = {
+        let world = app.world();
+        let registry = world.resource::<AppTypeRegistry>().read();
+        DynamicWorldBuilder::from_world(world, &registry)
+            .extract_entities(world.iter_entities().map(|e| e.id()))
+            .build()
+            .serialize(&registry)
+            .expect("the scene serializes")
+    };
+    // Written before `restarts` existed: without the two chains' lines (what `IkStatus` reports
+    // is another field of that name).
+    let setting = |line: &&str| ["restarts: 7,", "restarts: 5,"].contains(&line.trim());
+    assert_eq!(saved.lines().filter(setting).count(), 2, "{saved}");
+    let old = saved.lines().filter(|line| !setting(line)).collect::<Vec<_>>().join("\n");
+
+    let mut loaded = test_app();
+    let world = {
+        let registry = loaded.world().resource::<AppTypeRegistry>().read();
+        ron::Options::default()
+            .from_str_seed(
+                &old,
+                WorldDeserializer { type_registry: &registry, load_from_path: &mut NoAssets },
+            )
+            .expect("the old scene deserializes")
+    };
+    let mut map = Default::default();
+    world.write_to_world(loaded.world_mut(), &mut map).expect("the old scene is written to a world");
+    // Every bone comes back as it was saved (its DOF mask written as letters, "XYZ", "Y").
+    let mut bones = 0;
+    for (&from, &to) in &map {
+        let (Some(saved), loaded) = (app.world().get::<Bone>(from), loaded.world().get::<Bone>(to)) else {
+            continue;
+        };
+        assert_eq!(Some(saved), loaded);
+        bones += 1;
+    }
+    assert_eq!(bones, 18, "the two bodies' bones");
+    let (chain, by_name) = (map[&chain], map[&by_name]);
+    let default = bevy_jacobian_ik::solver::SolveSettings::DEFAULT_RESTARTS;
+    let made = loaded.world().get::<IkChain>(chain).expect("the chain is loaded");
+    assert_eq!(made.restarts, default, "a setting the file lacks takes its default");
+    assert_eq!(made.target, map[&target], "its entities are mapped");
+    let template = &loaded.world().get::<IkChainByName>(by_name).expect("the chain by name is loaded").chain;
+    assert_eq!(template.restarts, default);
+    for _ in 0..3 {
+        loaded.update();
+    }
+    let status = loaded.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.reached && status.problem.is_none(), "the loaded chain solves: {status:?}");
+    assert_eq!(loaded.world().get::<IkStatus>(map[&bad]).expect("status").problem, nan_weight);
+
+    // A malformed DOF mask is an error that says what one is, not a panic.
+    assert_eq!(old.matches(r#"dof: "Y","#).count(), 4, "the elbows");
+    let bad = old.replacen(r#"dof: "Y","#, r#"dof: "YY","#, 1);
+    let registry = loaded.world().resource::<AppTypeRegistry>().read();
+    let Err(error) = ron::Options::default()
+        .from_str_seed(&bad, WorldDeserializer { type_registry: &registry, load_from_path: &mut NoAssets })
+    else {
+        panic!("a DOF mask with an axis twice is read")
+    };
+    assert!(error.to_string().contains(r#"the letters of the free angles, each at most once"#), "{error}");
+}
+
+#[test]
+fn a_chain_made_by_default_is_reported_until_its_entities_are_set() {
+    // What an inspector's "add component" inserts: placeholders, reported once, then solved
+    // once the game (or the inspector) fills them in.
+    let mut app = test_app();
+    let (good, good_target) = good_chain(&mut app);
+    let bad = app.world_mut().spawn(IkChain::default()).id();
+    let by_name = app.world_mut().spawn(IkChainByName::default()).id();
+    let mut reports = [0, 0];
+    for _ in 0..4 {
+        app.update();
+        let messages = app.world().resource::<Messages<IkProblemReported>>();
+        for m in messages.get_cursor().read(messages) {
+            reports[0] += usize::from(m.chain == bad);
+            reports[1] += usize::from(m.chain == by_name);
+        }
+        app.world_mut().resource_mut::<Messages<IkProblemReported>>().clear();
+        for (entity, role) in [(bad, ChainRole::Start), (by_name, ChainRole::Character)] {
+            let status = app.world().get::<IkStatus>(entity).expect("status");
+            assert_eq!(status.problem, Some(IkProblem::MissingEntity { entity: Entity::PLACEHOLDER, role }));
+        }
+        assert!(app.world().get::<IkStatus>(good).expect("status").reached);
+    }
+    assert_eq!(reports, [1, 1], "one report each, not one per frame");
+    let (hips, _, right) = body(app.world_mut());
+    let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
+    let _ = good_target;
+    *app.world_mut().get_mut::<IkChain>(bad).expect("chain") =
+        IkChain { start: hips, end: right, target, ..default() };
+    app.update();
+    app.update();
+    let status = app.world().get::<IkStatus>(bad).expect("status");
+    assert!(status.reached && status.problem.is_none(), "{status:?}");
+}
+
+#[test]
 fn components_can_be_written_as_struct_literals() {
     // Every field of the public components is public configuration (the plugin's bookkeeping
     // lives in private components they require), so the usual Bevy idiom compiles and works.

@@ -30,8 +30,8 @@ impl Default for AsfSpawnSettings {
 }
 
 /// On every entity [`spawn_asf_skeleton`] makes: which bone of the file it is and its segment.
-#[derive(Component, Clone, Debug, PartialEq, Reflect)]
-#[reflect(Component, Debug, PartialEq)]
+#[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
+#[reflect(Component, Debug, PartialEq, Default)]
 pub struct AsfJoint {
     /// Index into [`AsfSkeleton::bones`]; `None` for the root.
     pub bone: Option<usize>,
