@@ -408,10 +408,13 @@ pub struct IkChain {
     /// scene that stands still, where each frame repeats the last (a limited arm in the headless
     /// tests: 100 iterations a frame, against 12 without restarts). Under animation, where
     /// each frame starts again from the animated pose, a restart's pose that wins in one frame
-    /// and not the next makes the limb jump (a limited arm following a target its limits keep
-    /// it from, 3,000 frames each from the same start pose: 50 jumps of over 0.1 rad, 10
-    /// without restarts). 0 turns them off; chains solved together as one full-body problem
-    /// take the first chain's value.
+    /// and not the next would make the limb jump: a chain solved alone starts its first restart
+    /// from last frame's result (see [`Chain::previous`](crate::solver::Chain::previous)), so
+    /// it finds that pose again (a limited arm under an animation holding its rest pose,
+    /// following a target its limits keep it from for 600 frames in the headless tests: 6
+    /// jumps of over 0.1 rad, 13 before, 3 without restarts, which miss the target in 313
+    /// frames against 177). 0 turns them off; chains solved together as one full-body problem
+    /// take the first chain's value (and do not start from last frame's result).
     pub restarts: u32,
     /// The least-squares method of single-chain solves. A chain solved as part of a full-body
     /// problem (shared bones, pins, root motion, orientation, look-at or pole) is solved by

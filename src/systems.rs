@@ -81,6 +81,9 @@ struct LineJoint {
     movable: bool,
     /// Whether its `Bone` must be refreshed from its `Transform` (see `GroupJob::stale`).
     stale: bool,
+    /// The angles IK last read or wrote (`Bone::angles`, wrapped as the joint's are): last
+    /// frame's result where IK wrote the bone and something (an animation) set it since.
+    previous: Vec3,
 }
 
 /// The solvers of one parallel task.
@@ -112,6 +115,9 @@ struct GroupJob {
     movable: Vec<bool>,
     /// Each joint's angles as gathered, to write back only what changed.
     gathered: Vec<Vec3>,
+    /// Per joint, [`LineJoint::previous`]: a single chain's previous pose (see
+    /// [`Chain::previous`](crate::solver::Chain::previous)).
+    previous: Vec<Vec3>,
     index: EntityHashMap<usize>,
     chains: Vec<ChainJob>,
     /// `(joint index, new rotation)` of every bone the solve changed, computed in the task.
@@ -754,6 +760,7 @@ impl GroupJob {
         self.entities.clear();
         self.movable.clear();
         self.gathered.clear();
+        self.previous.clear();
         self.index.clear();
         self.changed.clear();
         self.stale.clear();
@@ -865,6 +872,11 @@ impl GroupJob {
                     b.angles != joint.angles
                         || w.rotation != Some(bone_transform(transform, w, root).rotation)
                 }),
+                // (Not finite only where the game set it so: then the start pose.)
+                previous: bone
+                    .map(|(b, _)| wrap_unlimited(b.angles, b.min, b.max))
+                    .filter(|a| a.is_finite())
+                    .unwrap_or(joint.angles),
             });
             // An `IkRoot` is the top of its skeleton: what is above it is the skeleton's base.
             match parent.filter(|_| !is_root) {
@@ -891,6 +903,7 @@ impl GroupJob {
             self.movable.push(read.movable);
             self.stale.push(read.stale);
             self.gathered.push(read.joint.angles);
+            self.previous.push(read.previous);
             self.index.insert(entity, i);
             parent = Some(i);
         }
@@ -1253,6 +1266,8 @@ fn problem_of(error: SolveError, sc: &SkeletonChain, entities: &[Entity]) -> IkP
         SolveError::ZeroLengthBone { link } => IkProblem::ZeroLengthBone { bone: entity(link) },
         SolveError::InvalidSettings(what) => IkProblem::InvalidSettings(what),
         SolveError::NonFiniteBase => IkProblem::NonFiniteTransform { entity: entities[0] },
+        // (The plugin gives only finite previous poses, one per link.)
+        SolveError::InvalidPrevious => IkProblem::InvalidSettings("the bones' previous angles"),
         _ => IkProblem::NoMovableJoint,
     }
 }
@@ -1935,6 +1950,12 @@ impl GroupJob {
         let g = job.gathered.as_ref().expect("only gathered chains are built");
         let sc = &mut self.scratch;
         self.skeleton.chain_into(g.start, g.end, job.effector, sc).map_err(path_problem)?;
+        // Where the bones were set since IK last wrote them (an animation), its first restart
+        // starts from last frame's result.
+        sc.chain.previous.clear();
+        if job.settings.restarts > 0 && sc.joints.iter().any(|&j| self.previous[j] != self.gathered[j]) {
+            sc.chain.previous.extend(sc.joints.iter().map(|&j| self.previous[j]));
+        }
         self.incoming.clear();
         if job.weight.clamp(0.0, 1.0) < 1.0 {
             self.incoming.extend(sc.chain.links.iter().map(|l| l.joint));

@@ -2117,38 +2117,43 @@ fn bad_orientation_and_return_weights_are_reported() {
     }
 }
 
+/// The solver tests' limited arm (shoulder 3, elbow 1, wrist 3, human-like limits) with its
+/// shoulder at `origin`: its shoulder, elbow and wrist.
+fn spawn_limited_arm(world: &mut World, origin: Vec3) -> [Entity; 3] {
+    let d = f32::to_radians;
+    let shoulder = world
+        .spawn((
+            Transform::from_translation(origin),
+            Bone::new(Dof::XYZ)
+                .with_limits(Vec3::new(d(-90.0), d(-60.0), d(-30.0)), Vec3::new(d(90.0), d(60.0), d(120.0))),
+        ))
+        .id();
+    let elbow = world
+        .spawn((
+            Transform::from_xyz(0.3, 0.0, 0.0),
+            Bone::new(Dof::Y).with_limits(Vec3::new(0.0, d(-150.0), 0.0), Vec3::ZERO),
+            ChildOf(shoulder),
+        ))
+        .id();
+    let wrist = world
+        .spawn((
+            Transform::from_xyz(0.25, 0.0, 0.0),
+            Bone::new(Dof::XYZ).with_limits(Vec3::splat(d(-40.0)), Vec3::splat(d(40.0))),
+            ChildOf(elbow),
+        ))
+        .id();
+    [shoulder, elbow, wrist]
+}
+
 #[test]
 fn restarts_can_be_turned_off_for_a_chain_its_limits_keep_from_its_target() {
     // A limited arm (shoulder 3, elbow 1, wrist 3, as in the solver's tests) and a target within
     // its reach that its limits keep it from: with restarts, every frame of a scene that stands
     // still spends them all again, and ends where the last did.
     let mut app = test_app();
-    let d = f32::to_radians;
     let mut arm = |origin: Vec3, restarts: Option<u32>| {
         let world = app.world_mut();
-        let shoulder = world
-            .spawn((
-                Transform::from_translation(origin),
-                Bone::new(Dof::XYZ).with_limits(
-                    Vec3::new(d(-90.0), d(-60.0), d(-30.0)),
-                    Vec3::new(d(90.0), d(60.0), d(120.0)),
-                ),
-            ))
-            .id();
-        let elbow = world
-            .spawn((
-                Transform::from_xyz(0.3, 0.0, 0.0),
-                Bone::new(Dof::Y).with_limits(Vec3::new(0.0, d(-150.0), 0.0), Vec3::ZERO),
-                ChildOf(shoulder),
-            ))
-            .id();
-        let wrist = world
-            .spawn((
-                Transform::from_xyz(0.25, 0.0, 0.0),
-                Bone::new(Dof::XYZ).with_limits(Vec3::splat(d(-40.0)), Vec3::splat(d(40.0))),
-                ChildOf(elbow),
-            ))
-            .id();
+        let [shoulder, _, wrist] = spawn_limited_arm(world, origin);
         let target = world
             .spawn((Transform::from_translation(origin + Vec3::new(0.1, -0.3, -0.3)), IkTarget::default()))
             .id();
@@ -2188,4 +2193,63 @@ fn restarts_can_be_turned_off_for_a_chain_its_limits_keep_from_its_target() {
         );
         assert!(a.restarts > 0 && b.restarts == 0, "the status counts them: {a:?} {b:?}");
     }
+}
+
+#[test]
+fn an_animated_arm_its_limits_keep_from_its_target_holds_its_pose() {
+    // The limited arm of the test above under an animation that sets every bone back to its
+    // rest pose each frame, following a target along a circle its limits keep it from most of
+    // the way. Each frame starts from the animated pose; the chain's first restart starts from
+    // last frame's result (`Chain::previous`, from `Bone::angles`), so a frame that misses keeps
+    // the pose the last one had instead of jumping to another that misses by as much: 6 jumps
+    // of over 0.1 rad and 177 frames missed, where without the previous pose it was 13 and 212
+    // (without restarts 3 and 313).
+    let run = |restarts: u32| -> (u32, u32) {
+        let mut app = test_app();
+        let world = app.world_mut();
+        let [shoulder, elbow, wrist] = spawn_limited_arm(world, Vec3::ZERO);
+        let target = world.spawn((Transform::default(), IkTarget::default())).id();
+        let chain = world
+            .spawn(
+                IkChain::new(shoulder, wrist, target)
+                    .with_effector_offset(Vec3::X * 0.08)
+                    .with_restarts(restarts),
+            )
+            .id();
+        // The animation: every bone at its rest rotation, every frame, before IK.
+        app.add_systems(Update, |mut bones: Query<&mut Transform, With<Bone>>| {
+            for mut transform in &mut bones {
+                transform.rotation = Quat::IDENTITY;
+            }
+        });
+        let (mut missed, mut pops) = (0, 0);
+        let mut before: Option<(Vec<Vec3>, bool)> = None;
+        let frames = 600;
+        for f in 0..frames {
+            let t = f as f32 / frames as f32 * core::f32::consts::TAU;
+            app.world_mut().get_mut::<Transform>(target).expect("target").translation =
+                Vec3::new(0.15 * (3.0 * t).sin(), 0.45 * t.cos(), 0.45 * t.sin());
+            app.update();
+            let reached = app.world().get::<IkStatus>(chain).expect("status").reached;
+            let angles: Vec<Vec3> = [shoulder, elbow, wrist]
+                .iter()
+                .map(|&b| app.world().get::<Bone>(b).expect("bone").angles)
+                .collect();
+            if let Some((last, last_reached)) = &before {
+                let jump =
+                    angles.iter().zip(last).map(|(a, b)| (*a - *b).abs().max_element()).fold(0.0, f32::max);
+                pops += u32::from(jump > 0.1 && !reached && !last_reached);
+            }
+            missed += u32::from(!reached);
+            before = Some((angles, reached));
+        }
+        (missed, pops)
+    };
+    let (missed, pops) = run(bevy_jacobian_ik::solver::SolveSettings::DEFAULT_RESTARTS);
+    let (missed_alone, pops_alone) = run(0);
+    println!(
+        "an animated blocked arm: missed {missed} of 600 frames, pops {pops} (without restarts {missed_alone}, {pops_alone})"
+    );
+    assert!(missed + 40 < missed_alone, "restarts help: {missed} vs {missed_alone}");
+    assert!(pops <= pops_alone + 3, "{pops} pops against {pops_alone} without restarts");
 }

@@ -17,7 +17,8 @@ use glam::{Affine3A, BVec4A, Mat3A, Mat4, Vec3, Vec3A, Vec4};
 use super::chain::{Chain, same_joints, similarity_scale, start_angles};
 use super::solve::{
     Control, Decision, Floor, FreeDof, LIMIT_TOLERANCE, Method, Poses, SolveError, SolveReport,
-    SolveSettings, Solver, damped_solve, error_length, f32_damping, random_pose,
+    SolveSettings, Solver, damped_solve, error_length, f32_damping, previous_pose, random_pose,
+    valid_previous,
 };
 
 /// Solves in flight at once (the lanes of a 128-bit register).
@@ -271,6 +272,12 @@ pub(crate) struct Batch {
     template: Chain,
     /// For chains that cannot share the lanes.
     single: Option<Box<Solver>>,
+    /// The template's free angles (their limits), for the lanes' previous poses.
+    dofs: Vec<FreeDof>,
+    /// Each lane's previous pose (see [`Chain::previous`]), where `has_previous` says it has one
+    /// that is not its start pose: its first restart starts there.
+    previous: Vec<Vec4>,
+    has_previous: [bool; LANES],
 }
 
 /// The pose buffers of one lane.
@@ -305,7 +312,13 @@ impl Poses for LanePoses<'_> {
 
     fn randomize(&mut self, seed: u32) {
         let (i, batch) = (self.lane, &mut *self.batch);
-        random_pose(self.dofs, seed, |k, angle| batch.kin.theta[k].as_mut()[i] = angle);
+        if seed == 1 && batch.has_previous[i] {
+            for (t, p) in batch.kin.theta.iter_mut().zip(&batch.previous) {
+                t.as_mut()[i] = p.as_ref()[i];
+            }
+        } else {
+            random_pose(self.dofs, seed, |k, angle| batch.kin.theta[k].as_mut()[i] = angle);
+        }
         for c in &mut batch.clamped {
             c.as_mut()[i] = 0.0;
         }
@@ -529,6 +542,16 @@ impl Batch {
             t.as_mut()[0] = theta;
         }
         self.unknown.clone_from(solver.prepared_unknowns());
+        self.dofs.clone_from(&solver.dofs);
+        self.previous.clear();
+        self.previous.resize(n, Vec4::ZERO);
+        self.has_previous = [false; LANES];
+        if let Some(previous) = solver.previous_theta() {
+            for (p, &angle) in self.previous.iter_mut().zip(previous) {
+                p.as_mut()[0] = angle;
+            }
+            self.has_previous[0] = true;
+        }
     }
 
     /// Puts `chain`'s start pose in lane `lane` if it has the template's joints (any finite
@@ -547,7 +570,7 @@ impl Batch {
         {
             return false;
         }
-        if !same_joints(chain, template, &self.unknown) {
+        if !(same_joints(chain, template, &self.unknown) && valid_previous(chain)) {
             return false;
         }
         // The start pose, as `Kinematics::prepare` takes it.
@@ -561,6 +584,17 @@ impl Batch {
                 self.clamped[k].as_mut()[lane] = 0.0;
                 k += 1;
             }
+        }
+        // Its previous pose, unless it is the start pose (as `Solver::solve` takes it).
+        self.has_previous[lane] = false;
+        if !chain.previous.is_empty() {
+            let (theta, previous) = (&self.kin.theta, &mut self.previous);
+            let mut same = true;
+            previous_pose(chain, &self.unknown, &self.dofs, settings.use_limits, |k, angle| {
+                put(&mut previous[k], lane, angle);
+                same &= angle.to_bits() == theta[k].as_ref()[lane].to_bits();
+            });
+            self.has_previous[lane] = !same;
         }
         // The lane works relative to its base's origin (its target is moved likewise).
         self.kin.set_base(lane, &Affine3A { translation: Vec3A::ZERO, ..chain.base }, scale.recip());

@@ -48,13 +48,23 @@ pub struct Chain {
     /// The effector, in the last frame's coordinates (the end bone's origin by default).
     #[doc(alias = "end_effector")]
     pub effector: Vec3,
+    /// A previous result of this chain, per link its angles (as [`angles`](Self::angles) gives
+    /// them), typically last frame's: where a solve stalls short of the target, its first
+    /// restart ([`SolveSettings::restarts`](super::SolveSettings::restarts)) starts from this pose
+    /// (clamped into the limits) instead of a pseudo-random one, unless it is the start pose.
+    /// Under animation, where each frame starts from the animated pose, a limb its limits keep
+    /// from its target then finds last frame's pose again rather than jumping between the poses
+    /// the restarts find (see the README). Empty (the default) for none; not used by the
+    /// full-body solver. A length other than the links' count, or a non-finite angle, is
+    /// [`SolveError::InvalidPrevious`](super::SolveError::InvalidPrevious).
+    pub previous: Vec<Vec3>,
 }
 
 impl Chain {
     /// An empty chain on `base`.
     #[must_use]
     pub fn new(base: Affine3A) -> Self {
-        Self { base, links: Vec::new(), effector: Vec3::ZERO }
+        Self { base, links: Vec::new(), effector: Vec3::ZERO, previous: Vec::new() }
     }
 
     /// Appends a forward link.

@@ -186,7 +186,9 @@ pub struct SolveSettings {
     /// pose replaces that of the attempts before it only when it reaches the target or its
     /// error is at most 90% of theirs: where limits keep the chain from a target that moves, restarts
     /// find poses that miss it by about as much as each other, and the pose kept would jump
-    /// between them from one solve to the next. `0` disables restarts.
+    /// between them from one solve to the next. With a [`Chain::previous`](super::Chain::previous)
+    /// pose (say last frame's result) the first restart starts there instead. `0` disables
+    /// restarts.
     /// None are taken for a target beyond the reach sphere about the first free pivot: no pose
     /// does better than stretching towards it.
     pub restarts: u32,
@@ -438,6 +440,9 @@ pub enum SolveError {
     },
     /// No joint on the chain has a free angle.
     NoFreeDof,
+    /// [`Chain::previous`](super::Chain::previous) is not empty and does not have one finite
+    /// set of angles per link.
+    InvalidPrevious,
     /// A joint with free angles coincides with the effector (every bone between them has zero
     /// length), so turning it cannot move the effector.
     ZeroLengthBone {
@@ -481,6 +486,9 @@ impl fmt::Display for SolveError {
                 )
             }
             Self::NoFreeDof => write!(f, "no joint on the chain has a free angle: give at least one a Dof"),
+            Self::InvalidPrevious => {
+                write!(f, "the chain's previous pose must be empty or one finite set of angles per link")
+            }
             Self::ZeroLengthBone { link } => write!(
                 f,
                 "joint {link} sits on the effector (zero-length bones), so it cannot move it; \
@@ -528,6 +536,9 @@ pub struct Solver {
     pub(super) batch: super::batch::Batch,
     /// The base translation of the chain prepared last: the kinematics work relative to it.
     pub(super) origin: Vec3A,
+    /// The first restart's pose, from [`Chain::previous`](super::Chain::previous), laid out as
+    /// `theta`; empty when there is none or it is the start pose.
+    previous: Vec<f32>,
 }
 
 /// The chain a [`Solver`] last prepared without error. A chain with the same joints (any start
@@ -1067,7 +1078,11 @@ impl Poses for Solver {
     }
 
     fn randomize(&mut self, seed: u32) {
-        random_pose(&self.dofs, seed, |k, angle| self.kin.theta[k] = angle);
+        if seed == 1 && !self.previous.is_empty() {
+            self.kin.theta[..self.previous.len()].copy_from_slice(&self.previous);
+        } else {
+            random_pose(&self.dofs, seed, |k, angle| self.kin.theta[k] = angle);
+        }
         for chunk in &mut self.chunks {
             chunk.clamped = Vec4::ZERO;
         }
@@ -1175,6 +1190,9 @@ impl Solver {
         if !(chain.base.is_finite() && chain.effector.is_finite()) {
             return Err(SolveError::NonFiniteBase);
         }
+        if !valid_previous(chain) {
+            return Err(SolveError::InvalidPrevious);
+        }
         let prepared = &self.prepared;
         if prepared.valid
             && prepared.use_limits == settings.use_limits
@@ -1185,6 +1203,7 @@ impl Solver {
             // pose changes (and the base, which `rebase` took).
             self.kin.restart(chain, &prepared.unknown, settings.use_limits);
             self.clear_poses();
+            self.take_previous(chain, settings.use_limits);
             self.origin = self.kin.recenter();
             return Ok(());
         }
@@ -1273,8 +1292,24 @@ impl Solver {
         self.prepared.chain.clone_from(chain);
         self.prepared.use_limits = settings.use_limits;
         self.prepared.valid = true;
+        self.take_previous(chain, settings.use_limits);
         self.origin = self.kin.recenter();
         Ok(())
+    }
+
+    /// Lays out the chain's previous pose (validated) as `theta`, into `previous`; empty when
+    /// there is none or it is the start pose (a restart from there would repeat the first
+    /// attempt).
+    fn take_previous(&mut self, chain: &Chain, clamp: bool) {
+        self.previous.clear();
+        if chain.previous.is_empty() {
+            return;
+        }
+        previous_pose(chain, &self.prepared.unknown, &self.dofs, clamp, |_, angle| self.previous.push(angle));
+        let start = &self.kin.theta[..self.previous.len()];
+        if self.previous.iter().zip(start).all(|(a, b)| a.to_bits() == b.to_bits()) {
+            self.previous.clear();
+        }
     }
 
     /// The state a solve starts from, besides the start pose: no saved or best pose, no clamped
@@ -1285,6 +1320,12 @@ impl Solver {
         }
         self.best.fill(0.0);
         self.saved.fill(0.0);
+    }
+
+    /// The previous pose of the chain prepared last, laid out as `theta`, if it has one that
+    /// is not its start pose.
+    pub(super) fn previous_theta(&self) -> Option<&[f32]> {
+        (!self.previous.is_empty()).then_some(&self.previous[..])
     }
 
     /// The bitmask of each link's unknowns in the chain prepared last.
@@ -1647,6 +1688,33 @@ pub(crate) fn random_pose(dofs: &[FreeDof], seed: u32, mut set: impl FnMut(usize
         z ^= z >> 31;
         let u = (z >> 40) as f32 / (1u64 << 24) as f32;
         set(k, random_angle(d.min, d.max, u));
+    }
+}
+
+/// Whether [`Chain::previous`](super::Chain::previous) is empty or one finite set of angles per
+/// link.
+pub(crate) fn valid_previous(chain: &Chain) -> bool {
+    chain.previous.is_empty()
+        || (chain.previous.len() == chain.links.len() && chain.previous.iter().all(|a| a.is_finite()))
+}
+
+/// The chain's previous pose (validated, not empty), unknown by unknown in `theta`'s order
+/// (`unknown`: each link's bitmask, `dofs` the unknowns' limits), clamped into the limits with
+/// `clamp`, into `set(k, angle)`.
+pub(crate) fn previous_pose(
+    chain: &Chain,
+    unknown: &[u8],
+    dofs: &[FreeDof],
+    clamp: bool,
+    mut set: impl FnMut(usize, f32),
+) {
+    let mut k = 0;
+    for (angles, &unknown) in chain.previous.iter().zip(unknown) {
+        for axis in (0..3).filter(|&axis| unknown & 1 << axis != 0) {
+            let d = &dofs[k];
+            set(k, if clamp { angles[axis].clamp(d.min, d.max) } else { angles[axis] });
+            k += 1;
+        }
     }
 }
 

@@ -863,7 +863,18 @@ fn limited_arm() -> Chain {
 /// Returns the frames the arm missed, and the pops: frames whose pose jumped (some angle by more
 /// than 0.1 rad; the target moves about 2 mm per frame) from that of a frame before that also
 /// missed.
-fn follow_blocked_path(warm: bool, settings: &SolveSettings) -> (u32, u32) {
+/// Where each frame of [`follow_blocked_path`] starts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum FrameStart {
+    /// From the last frame's result.
+    Last,
+    /// From the rest pose (as under an animation that holds it).
+    Rest,
+    /// From the rest pose, with the last frame's result as the chain's previous pose.
+    RestWithPrevious,
+}
+
+fn follow_blocked_path(start: FrameStart, settings: &SolveSettings) -> (u32, u32) {
     let mut solver = Solver::new();
     let (mut missed, mut pops) = (0, 0);
     for radius in [0.3f32, 0.45, 0.55] {
@@ -873,8 +884,12 @@ fn follow_blocked_path(warm: bool, settings: &SolveSettings) -> (u32, u32) {
         for f in 0..frames {
             let t = f as f32 / frames as f32 * core::f32::consts::TAU;
             let target = Vec3::new(0.15 * (3.0 * t).sin(), radius * t.cos(), radius * t.sin());
-            if !warm {
+            if start != FrameStart::Last {
+                let last: Vec<Vec3> = chain.angles().collect();
                 chain = limited_arm();
+                if start == FrameStart::RestWithPrevious && f > 0 {
+                    chain.previous = last;
+                }
             }
             let report = solver.solve(&mut chain, target, settings).expect("valid chain");
             let angles: Vec<Vec3> = chain.angles().collect();
@@ -897,33 +912,75 @@ fn restarts_do_not_make_a_blocked_arm_jump() {
     // only when it reaches, or misses by at least `RESTART_MARGIN` less: otherwise, as the
     // target moved, the pose kept jumped between them (before the margin: 49 pops from the
     // last result, 171 from the rest pose; now 7 and 50; without restarts 4 and 10). The
-    // frames missed are the same: a pose that reaches always wins.
-    for warm in [true, false] {
+    // frames missed are the same: a pose that reaches always wins. From the rest pose with
+    // last frame's result as the chain's previous pose (the first restart starts there), as
+    // under animation: 11 pops, and 902 frames missed as from the last result (before, 50
+    // and 1,048).
+    for start in [FrameStart::Last, FrameStart::Rest, FrameStart::RestWithPrevious] {
         let settings = SolveSettings::default();
-        let (missed, pops) = follow_blocked_path(warm, &settings);
-        let (missed_alone, pops_alone) = follow_blocked_path(warm, &settings.with_restarts(0));
+        let (missed, pops) = follow_blocked_path(start, &settings);
+        let (missed_alone, pops_alone) = follow_blocked_path(start, &settings.with_restarts(0));
         println!(
-            "{}: missed {missed} of 3000 frames (without restarts {missed_alone}), pops {pops} ({pops_alone})",
-            if warm { "from the last result" } else { "from the rest pose" }
+            "{start:?}: missed {missed} of 3000 frames (without restarts {missed_alone}), pops {pops} ({pops_alone})"
         );
         // The restarts still find the poses that reach.
         assert!(missed + 200 < missed_alone, "restarts help: {missed} vs {missed_alone}");
-        let bound = if warm { 15 } else { 80 };
-        assert!(pops <= bound, "{pops} pops, at most {bound}");
+        let (bound, most_missed) = match start {
+            FrameStart::Last => (15, 950),
+            FrameStart::Rest => (80, 1100),
+            FrameStart::RestWithPrevious => (20, 950),
+        };
+        assert!(pops <= bound, "{start:?}: {pops} pops, at most {bound}");
+        assert!(missed <= most_missed, "{start:?}: {missed} frames missed, at most {most_missed}");
         // The methods without the trust region keep their best pose at every iteration (not
         // only when an attempt ends), under the same rule. They jump more without restarts too
         // (no step is undone). Before the margin: the pseudo-inverse 59 and 151 pops, SDLS 51
-        // and 372; now 34 and 103, 20 and 194; without restarts 21 and 57, 30 and 657.
+        // and 372; now 34 and 103, 20 and 194; without restarts 21 and 57, 30 and 657; from the
+        // rest pose with the previous pose 39 and 34.
         for (method, bounds) in
-            [(Method::pseudo_inverse(), [45, 125]), (Method::selectively_damped(), [30, 260])]
+            [(Method::pseudo_inverse(), [45, 125, 50]), (Method::selectively_damped(), [30, 260, 45])]
         {
-            let (missed, pops) = follow_blocked_path(warm, &settings.with_method(method));
-            let (_, pops_alone) = follow_blocked_path(warm, &settings.with_method(method).with_restarts(0));
+            let (missed, pops) = follow_blocked_path(start, &settings.with_method(method));
+            let (_, pops_alone) = follow_blocked_path(start, &settings.with_method(method).with_restarts(0));
             println!("  {method:?}: missed {missed}, pops {pops} ({pops_alone})");
-            let bound = bounds[usize::from(!warm)];
+            let bound = bounds[start as usize];
             assert!(pops <= bound, "{method:?}: {pops} pops, at most {bound}");
         }
     }
+}
+
+#[test]
+fn a_previous_pose_is_checked_and_one_equal_to_the_start_changes_nothing() {
+    let target = Vec3::new(0.1, -0.3, -0.3);
+    let settings = SolveSettings::default();
+    let plain = limited_arm();
+    for bad in [vec![Vec3::ZERO; plain.links.len() - 1], {
+        let mut p = vec![Vec3::ZERO; plain.links.len()];
+        p[1].y = f32::NAN;
+        p
+    }] {
+        let mut chain = plain.clone();
+        chain.previous = bad;
+        let before = chain.clone();
+        assert_eq!(Solver::new().solve(&mut chain, target, &settings), Err(SolveError::InvalidPrevious));
+        // (Compared as text: a NaN is not equal to itself.)
+        assert_eq!(format!("{chain:?}"), format!("{before:?}"), "on Err nothing changes");
+        // In a batch too, beside chains that are fine.
+        let mut jobs = [plain.clone(), plain.clone(), chain.clone(), plain.clone(), plain.clone()];
+        let mut reports = Vec::new();
+        Solver::new().solve_batch(jobs.iter_mut().map(|c| (c, target)), &settings, &mut reports);
+        assert_eq!(reports[2], Err(SolveError::InvalidPrevious));
+        assert!(reports.iter().enumerate().all(|(i, r)| i == 2 || r.is_ok()), "{reports:?}");
+    }
+    // A previous pose equal to the start pose would repeat the first attempt: the restarts are
+    // those of a chain without one, bit for bit (this target takes restarts).
+    let mut alone = plain.clone();
+    let mut same = plain.clone();
+    same.previous = plain.angles().collect();
+    let a = Solver::new().solve(&mut alone, target, &settings).expect("valid");
+    let b = Solver::new().solve(&mut same, target, &settings).expect("valid");
+    assert!(a.restarts > 0, "{a:?}");
+    assert_eq!((a, alone.angles().collect::<Vec<_>>()), (b, same.angles().collect::<Vec<_>>()));
 }
 
 #[test]
@@ -946,6 +1003,34 @@ fn batches_keep_a_restart_pose_as_single_solves_do() {
     }
     println!("{restarted_and_missed} of 64 solves missed after restarts, batched as single");
     assert!(restarted_and_missed >= 10, "{restarted_and_missed} solves chose among restarts");
+    // With each chain's previous pose the result of the job before it (every other job: lanes
+    // with and without one side by side; the first chain, which every lane's kinematics come
+    // from, has one), the lanes still give the single solves' results, and the previous poses
+    // change some of them.
+    let with_previous: Vec<(Chain, Vec3)> = jobs
+        .iter()
+        .enumerate()
+        .map(|(k, (chain, target))| {
+            let mut chain = chain.clone();
+            if k % 2 == 0 {
+                chain.previous = alone[(k + jobs.len() - 1) % jobs.len()].angles().collect();
+            }
+            (chain, *target)
+        })
+        .collect();
+    let (batched, reports, alone_now, expected) = batch_and_single(&with_previous, &SolveSettings::default());
+    let mut changed = 0;
+    for k in 0..jobs.len() {
+        assert_eq!(reports[k], expected[k], "job {k} with a previous pose: report");
+        assert_eq!(
+            batched[k].angles().collect::<Vec<_>>(),
+            alone_now[k].angles().collect::<Vec<_>>(),
+            "job {k}"
+        );
+        changed += usize::from(alone_now[k].angles().ne(alone[k].angles()));
+    }
+    println!("{changed} of 64 solves changed by a previous pose, batched as single");
+    assert!(changed >= 5, "{changed}");
 }
 
 #[test]
