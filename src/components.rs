@@ -384,15 +384,13 @@ pub struct IkPinStatus {
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 #[require(IkStatus)]
+#[component(map_entities)]
 pub struct IkChain {
     /// The first bone that may move.
-    #[entities]
     pub start: Entity,
     /// The bone that must touch the target.
-    #[entities]
     pub end: Entity,
     /// The entity whose world position is the target.
-    #[entities]
     pub target: Entity,
     /// Fraction of each computed angle change applied per iteration.
     pub step: f32,
@@ -404,12 +402,16 @@ pub struct IkChain {
     /// [`SolveSettings::restarts`](crate::solver::SolveSettings::restarts); default
     /// [`DEFAULT_RESTARTS`](crate::solver::SolveSettings::DEFAULT_RESTARTS)). They find the poses
     /// a local minimum or a limit hides from the pose the frame starts from, but a chain whose
-    /// limits keep it from its target spends up to `max_iterations` on them every frame, also in a
-    /// scene that stands still, where each frame repeats the last (a limited arm in the headless
-    /// tests: 100 iterations a frame, against 12 without restarts). Under animation, where
+    /// limits keep it from its target spends up to `max_iterations` on them in every frame that
+    /// changes its problem. In a scene that stands still a chain solved alone whose solve left
+    /// its pose as it was is not solved again until its bones, base, target or settings change
+    /// (the solve would repeat exactly; its [`IkStatus`] repeats that solve's with 0 iterations):
+    /// a limited arm in the headless tests takes 100 iterations in each of its first three
+    /// frames, then 0. Under animation, where
     /// each frame starts again from the animated pose, a restart's pose that wins in one frame
     /// and not the next would make the limb jump: a chain solved alone starts its first restart
-    /// from last frame's result (see [`Chain::previous`](crate::solver::Chain::previous)), so
+    /// from last frame's pose as IK left it (blended by `weight`; see
+    /// [`Chain::previous`](crate::solver::Chain::previous)), so
     /// it finds that pose again (a limited arm under an animation holding its rest pose,
     /// following a target its limits keep it from for 600 frames in the headless tests: 6
     /// jumps of over 0.1 rad, 13 before, 3 without restarts, which miss the target in 313
@@ -463,7 +465,6 @@ pub struct IkChain {
     /// from the body above the chain's start (it follows bones a chain solved earlier in the
     /// frame moved, as a target does), not from bones the chain moves
     /// ([`IkProblem::PoleMovesWithChain`]).
-    #[entities]
     pub pole: Option<Entity>,
     /// Look-at: instead of touching the target, this axis of the end bone (in its own frame)
     /// points at it, e.g. a head's forward axis. The axis starts at the end bone's origin (the
@@ -674,7 +675,8 @@ pub struct IkStatus {
     /// Distance from effector to target in the pose applied (after blending), world units;
     /// infinite with a [`problem`](Self::problem) (nothing was solved or measured).
     pub error: f32,
-    /// Iterations this frame.
+    /// Iterations this frame: 0 where the chain was not solved because the solve would
+    /// repeat last frame's exactly (see [`IkChain::restarts`]), or at its target.
     pub iterations: u32,
     /// Restarts this frame's solve took (see [`IkChain::restarts`]): a chain its limits keep
     /// from its target spends its iterations on them. For a chain solved as part of a full-body
@@ -882,19 +884,17 @@ pub struct IkProblemReported {
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 #[require(IkStatus, ByNameResolved)]
+#[component(map_entities)]
 pub struct IkChainByName {
     /// The character: the root the names are looked up under.
-    #[entities]
     pub character: Entity,
     /// Name of the start bone.
     pub start: String,
     /// Name of the end bone.
     pub end: String,
     /// The target entity.
-    #[entities]
     pub target: Entity,
     /// Settings of the chain to make (its `start`, `end` and `target` are replaced).
-    #[entities]
     pub chain: IkChain,
 }
 
@@ -906,14 +906,25 @@ pub struct IkChainByName {
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq)]
 pub(crate) struct ByNameResolved(pub(crate) bool, pub(crate) Option<IkProblem>, pub(crate) bool);
 
-/// The entities a chain names, for copies of it (a cloned prefab, a scene): `#[entities]` on an
-/// [`IkChainByName::chain`] maps them like the component's own.
+/// The entities a chain names, mapped when it is copied (a cloned prefab, a scene): its start,
+/// end, target and pole. An [`Entity::PLACEHOLDER`] (a chain not filled in yet) stays one: a
+/// mapper would make up an entity for it, which the copy would then name.
 impl MapEntities for IkChain {
     fn map_entities<E: EntityMapper>(&mut self, mapper: &mut E) {
-        self.start.map_entities(mapper);
-        self.end.map_entities(mapper);
-        self.target.map_entities(mapper);
-        self.pole.map_entities(mapper);
+        for entity in [&mut self.start, &mut self.end, &mut self.target].into_iter().chain(self.pole.as_mut())
+        {
+            map_unless_placeholder(entity, mapper);
+        }
+    }
+}
+
+/// As [`IkChain`'s](IkChain::map_entities): the character, the target and the template chain's
+/// entities.
+impl MapEntities for IkChainByName {
+    fn map_entities<E: EntityMapper>(&mut self, mapper: &mut E) {
+        map_unless_placeholder(&mut self.character, mapper);
+        map_unless_placeholder(&mut self.target, mapper);
+        self.chain.map_entities(mapper);
     }
 }
 
@@ -923,6 +934,13 @@ impl MapEntities for IkChain {
 impl Default for IkChainByName {
     fn default() -> Self {
         Self::new(Entity::PLACEHOLDER, "", "", Entity::PLACEHOLDER)
+    }
+}
+
+/// Maps `entity`, unless it is [`Entity::PLACEHOLDER`].
+fn map_unless_placeholder<E: EntityMapper>(entity: &mut Entity, mapper: &mut E) {
+    if *entity != Entity::PLACEHOLDER {
+        *entity = mapper.get_mapped(*entity);
     }
 }
 

@@ -49,6 +49,24 @@ struct ChainJob {
     outcome: Option<Result<SolveReport, IkProblem>>,
     /// Whether `outcome` comes from the full-body solver.
     full_body: bool,
+    /// The last solve of this chain alone that left its pose as it was (a fixed point: a
+    /// blocked limb standing still, or one at its target): see [`Repeat`].
+    repeat: Option<Box<Repeat>>,
+}
+
+/// A solve of a chain alone that left the pose it started from as it was, bit for bit: the
+/// chain as built, its target and settings, and the report. The solver is deterministic, so
+/// the same chain built again (its bones still hold that pose, nothing above them moved), for
+/// the same target and settings, would give the same pose and report again: it is not solved,
+/// and reports that outcome with no iteration. A limb its limits keep from its target in a
+/// scene that stands still then stops spending its restarts (up to `max_iterations`) every
+/// frame.
+#[derive(Debug)]
+struct Repeat {
+    chain: Chain,
+    target: Vec3,
+    settings: SolveSettings,
+    report: SolveReport,
 }
 
 /// A chain read into its group's skeleton.
@@ -149,6 +167,8 @@ struct GroupJob {
     /// The next chain to solve, and the chain built into `scratch` awaiting its solve.
     next: usize,
     pending: Option<usize>,
+    /// Whether the chain last built into `scratch` repeats its [`ChainJob::repeat`].
+    repeats: bool,
     /// Whether the pending chain is in the batch being solved.
     selected: bool,
     /// Scratch buffers.
@@ -1126,6 +1146,7 @@ impl ChainJob {
             gathered: None,
             outcome: None,
             full_body: false,
+            repeat: None,
         }
     }
 }
@@ -1429,6 +1450,19 @@ impl GroupJob {
             let alone = (c + 1..chains.len()).all(|k| self.component[k] != c);
             if alone && !self.floating_root && self.pin_joints.is_empty() && !chains[c].needs_body {
                 match self.build_one(&chains[c]) {
+                    Ok(()) if self.repeats => {
+                        // The solve would repeat the last one (see `Repeat`): its outcome, with
+                        // no iteration this frame, and the pose as it is.
+                        let repeat = chains[c].repeat.as_ref().expect("repeats");
+                        let mut report = repeat.report.clone();
+                        report.iterations = 0;
+                        report.restarts = 0;
+                        report.errors.clear();
+                        if repeat.settings.record_errors {
+                            report.errors.push(report.error);
+                        }
+                        chains[c].outcome = Some(Ok(report));
+                    }
                     Ok(()) => {
                         self.pending = Some(c);
                         pending = true;
@@ -1462,6 +1496,34 @@ impl GroupJob {
         let Some(c) = self.pending.take() else { return };
         let weight = self.chains[c].weight;
         let target = self.chains[c].gathered.as_ref().expect("pending chains are gathered").target;
+        // A solve at full weight that left every angle as it was (the skeleton still holds the
+        // pose the chain was built from) is remembered for the next frame.
+        let job = &mut self.chains[c];
+        let sc = &self.scratch;
+        let joints = self.skeleton.joints();
+        match &result {
+            Ok(report)
+                if weight >= 1.0
+                    && sc.chain.links.iter().zip(&sc.joints).all(|(link, &j)| {
+                        let (a, b) = (link.joint.angles, joints[j].angles);
+                        a.to_array().map(f32::to_bits) == b.to_array().map(f32::to_bits)
+                    }) =>
+            {
+                let settings = job.settings;
+                match &mut job.repeat {
+                    Some(repeat) => {
+                        repeat.chain.clone_from(&sc.chain);
+                        (repeat.target, repeat.settings) = (target, settings);
+                        repeat.report.clone_from(report);
+                    }
+                    None => {
+                        let (chain, report) = (sc.chain.clone(), report.clone());
+                        job.repeat = Some(Box::new(Repeat { chain, target, settings, report }));
+                    }
+                }
+            }
+            _ => job.repeat = None,
+        }
         let outcome = self.apply_one(weight, target, result);
         self.chains[c].outcome = Some(outcome);
     }
@@ -1956,6 +2018,10 @@ impl GroupJob {
         if job.settings.restarts > 0 && sc.joints.iter().any(|&j| self.previous[j] != self.gathered[j]) {
             sc.chain.previous.extend(sc.joints.iter().map(|&j| self.previous[j]));
         }
+        self.repeats = job
+            .repeat
+            .as_ref()
+            .is_some_and(|r| r.target == g.target && r.settings == job.settings && r.chain == sc.chain);
         self.incoming.clear();
         if job.weight.clamp(0.0, 1.0) < 1.0 {
             self.incoming.extend(sc.chain.links.iter().map(|l| l.joint));

@@ -511,8 +511,9 @@ fn cmu_hand_chain_reaches_within_the_files_limits() {
     let rate = reaches_fk_targets(&mut app, chain, Vec3::ZERO, 200, 5);
     println!("CMU backflip skeleton, lhumerus → lhand: {:.1}% of 200 FK targets reached", rate * 100.0);
     // Every pose stays within the file's limits (checked in every case above); the reach rate
-    // is lower than on the sample (97.5% in the last run, 98.5% with 400 iterations): from a
-    // cold start at the T-pose a few targets stall against the CMU shoulder's limits.
+    // is lower than on the sample (99.0% in the last run, 97.5% before the first restart started
+    // from the previous case's result): from a cold start at the T-pose a few targets stall
+    // against the CMU shoulder's limits.
     assert!(rate >= 0.95, "reach rate {rate}");
 }
 

@@ -1852,6 +1852,10 @@ fn a_scene_saved_before_a_setting_existed_loads_with_its_default() {
         .world_mut()
         .spawn(IkChainByName::new(target, "Hips", "RightHand", target).with_chain(|c| c.with_restarts(5)))
         .id();
+    // Chains not filled in yet (an inspector's "add component"): their placeholders stay
+    // placeholders through the round trip (a mapper would make up entities for them).
+    let unset = app.world_mut().spawn(IkChain::default()).id();
+    let unset_by_name = app.world_mut().spawn(IkChainByName::default()).id();
     let saved = {
         let world = app.world();
         let registry = world.resource::<AppTypeRegistry>().read();
@@ -1896,6 +1900,8 @@ fn a_scene_saved_before_a_setting_existed_loads_with_its_default() {
     assert_eq!(made.target, map[&target], "its entities are mapped");
     let template = &loaded.world().get::<IkChainByName>(by_name).expect("the chain by name is loaded").chain;
     assert_eq!(template.restarts, default);
+    assert_eq!(loaded.world().get::<IkChain>(map[&unset]), Some(&IkChain::default()));
+    assert_eq!(loaded.world().get::<IkChainByName>(map[&unset_by_name]), Some(&IkChainByName::default()));
     for _ in 0..3 {
         loaded.update();
     }
@@ -2146,14 +2152,17 @@ fn spawn_limited_arm(world: &mut World, origin: Vec3) -> [Entity; 3] {
 }
 
 #[test]
-fn restarts_can_be_turned_off_for_a_chain_its_limits_keep_from_its_target() {
+fn a_blocked_chain_in_a_still_scene_stops_solving_once_its_pose_repeats() {
     // A limited arm (shoulder 3, elbow 1, wrist 3, as in the solver's tests) and a target within
-    // its reach that its limits keep it from: with restarts, every frame of a scene that stands
-    // still spends them all again, and ends where the last did.
+    // its reach that its limits keep it from. With restarts every solve spends `max_iterations`
+    // (100) on them. In a scene that stands still a solve that leaves the pose as it found it
+    // would do so again next frame (the solver is deterministic): from then on the chain is not
+    // solved, and its status repeats that solve's with 0 iterations, until something changes
+    // (here the target, moved 1 cm at frame 5). `IkChain::restarts` 0 is the other arm.
     let mut app = test_app();
     let mut arm = |origin: Vec3, restarts: Option<u32>| {
         let world = app.world_mut();
-        let [shoulder, _, wrist] = spawn_limited_arm(world, origin);
+        let [shoulder, elbow, wrist] = spawn_limited_arm(world, origin);
         let target = world
             .spawn((Transform::from_translation(origin + Vec3::new(0.1, -0.3, -0.3)), IkTarget::default()))
             .id();
@@ -2162,37 +2171,60 @@ fn restarts_can_be_turned_off_for_a_chain_its_limits_keep_from_its_target() {
             Some(n) => chain.with_restarts(n),
             None => chain,
         };
-        world.spawn(chain).id()
+        (world.spawn(chain).id(), target, [shoulder, elbow, wrist])
     };
-    let (with, without) = (arm(Vec3::ZERO, None), arm(Vec3::new(3.0, 0.0, 0.0), Some(0)));
+    let ((with, target, bones), (without, _, _)) =
+        (arm(Vec3::ZERO, None), arm(Vec3::new(3.0, 0.0, 0.0), Some(0)));
+    track_changed_bones(&mut app);
     let mut frames = Vec::new();
-    for _ in 0..4 {
+    for frame in 0..9 {
+        if frame == 5 {
+            app.world_mut().get_mut::<Transform>(target).expect("target").translation.x += 0.01;
+        }
         app.update();
         let status = |chain: Entity| app.world().get::<IkStatus>(chain).expect("status").clone();
-        frames.push((status(with), status(without)));
+        let pose = bones.map(|b| app.world().get::<Transform>(b).expect("bone").rotation);
+        frames.push((status(with), status(without), pose, changed_bones(&app)));
     }
-    let iterations: Vec<(u32, u32)> = frames.iter().map(|(a, b)| (a.iterations, b.iterations)).collect();
-    println!("a blocked arm, iterations per frame with restarts and without: {iterations:?}");
-    let (with_last, without_last) = frames.last().expect("frames");
+    let per_frame: Vec<_> =
+        frames.iter().map(|(a, b, _, changed)| (a.iterations, a.restarts, b.iterations, *changed)).collect();
     println!(
-        "last errors: {} and {} m, restarts {} and {}",
-        with_last.error, without_last.error, with_last.restarts, without_last.restarts
+        "a blocked arm standing still, per frame (iterations, restarts; iterations without restarts; bones changed): {per_frame:?}"
     );
-    // Every frame's restarts are for nothing: the same error, within 0.1 mm (epsilon 0.63 mm).
-    assert!((with_last.error - without_last.error).abs() < 1e-4, "{with_last:?} {without_last:?}");
-    for (a, b) in &frames[1..] {
-        assert!(!a.reached && !b.reached, "{a:?} {b:?}");
-        assert_eq!(
-            a.iterations,
-            bevy_jacobian_ik::solver::SolveSettings::DEFAULT_MAX_ITERATIONS,
-            "restarts every frame: {a:?}"
-        );
-        assert!(
-            b.iterations <= bevy_jacobian_ik::solver::SolveSettings::DEFAULT_STALL_ITERATIONS,
-            "no restarts: {b:?}"
-        );
-        assert!(a.restarts > 0 && b.restarts == 0, "the status counts them: {a:?} {b:?}");
+    let max = bevy_jacobian_ik::solver::SolveSettings::DEFAULT_MAX_ITERATIONS;
+    let stall = bevy_jacobian_ik::solver::SolveSettings::DEFAULT_STALL_ITERATIONS;
+    for (frame, (a, b, pose, changed)) in frames.iter().enumerate() {
+        assert!(!a.reached && !b.reached && a.problem.is_none(), "{a:?} {b:?}");
+        assert!(b.iterations <= 2 * stall && b.restarts == 0, "no restarts: {b:?}");
+        let (last_a, last_b, last_pose, _) = if frame > 0 { &frames[frame - 1] } else { &frames[0] };
+        match frame {
+            // A new problem (the first frame, the target moved): the restarts, and the next
+            // frames from that result again until one leaves it as it is.
+            0..=2 | 5 | 6 => assert!(a.iterations == max && a.restarts > 0, "frame {frame}: solved: {a:?}"),
+            // Then nothing to do: the same status and pose, bit for bit.
+            _ => {
+                assert!(a.iterations == 0 && a.restarts == 0, "frame {frame}: {a:?}");
+                assert_eq!(
+                    (a.error.to_bits(), a.stop),
+                    (last_a.error.to_bits(), last_a.stop),
+                    "frame {frame}"
+                );
+                assert_eq!(pose, last_pose, "frame {frame}");
+            }
+        }
+        // The arm without restarts settles too (a dozen iterations a frame until then), and
+        // once both repeat no bone is written.
+        if frame >= 4 {
+            assert!(b.iterations == 0 && b.error.to_bits() == last_b.error.to_bits(), "frame {frame}: {b:?}");
+        }
+        if matches!(frame, 4 | 7 | 8) {
+            assert_eq!(*changed, 0, "frame {frame}: no bone written");
+        }
     }
+    // The restarts are for nothing here: the same error as without, within 0.1 mm (epsilon
+    // 0.63 mm).
+    let (a, b, _, _) = &frames[4];
+    assert!((a.error - b.error).abs() < 1e-4, "{a:?} {b:?}");
 }
 
 #[test]
@@ -2204,46 +2236,61 @@ fn an_animated_arm_its_limits_keep_from_its_target_holds_its_pose() {
     // the pose the last one had instead of jumping to another that misses by as much: 6 jumps
     // of over 0.1 rad and 177 frames missed, where without the previous pose it was 13 and 212
     // (without restarts 3 and 313).
+    // Four such arms side by side (moved, not turned), which the plugin solves together in the
+    // SIMD lanes of a batch: each follows its own target the same way.
     let run = |restarts: u32| -> (u32, u32) {
         let mut app = test_app();
         let world = app.world_mut();
-        let [shoulder, elbow, wrist] = spawn_limited_arm(world, Vec3::ZERO);
-        let target = world.spawn((Transform::default(), IkTarget::default())).id();
-        let chain = world
-            .spawn(
-                IkChain::new(shoulder, wrist, target)
-                    .with_effector_offset(Vec3::X * 0.08)
-                    .with_restarts(restarts),
-            )
-            .id();
+        let arms: Vec<_> = (0..4)
+            .map(|k| {
+                let origin = Vec3::new(3.0 * k as f32, 0.0, 0.0);
+                let bones = spawn_limited_arm(world, origin);
+                let target = world.spawn((Transform::default(), IkTarget::default())).id();
+                let chain = world
+                    .spawn(
+                        IkChain::new(bones[0], bones[2], target)
+                            .with_effector_offset(Vec3::X * 0.08)
+                            .with_restarts(restarts),
+                    )
+                    .id();
+                (origin, bones, target, chain)
+            })
+            .collect();
         // The animation: every bone at its rest rotation, every frame, before IK.
         app.add_systems(Update, |mut bones: Query<&mut Transform, With<Bone>>| {
             for mut transform in &mut bones {
                 transform.rotation = Quat::IDENTITY;
             }
         });
-        let (mut missed, mut pops) = (0, 0);
-        let mut before: Option<(Vec<Vec3>, bool)> = None;
+        let mut counts = [(0, 0); 4];
+        let mut before: [Option<(Vec<Vec3>, bool)>; 4] = Default::default();
         let frames = 600;
         for f in 0..frames {
             let t = f as f32 / frames as f32 * core::f32::consts::TAU;
-            app.world_mut().get_mut::<Transform>(target).expect("target").translation =
-                Vec3::new(0.15 * (3.0 * t).sin(), 0.45 * t.cos(), 0.45 * t.sin());
-            app.update();
-            let reached = app.world().get::<IkStatus>(chain).expect("status").reached;
-            let angles: Vec<Vec3> = [shoulder, elbow, wrist]
-                .iter()
-                .map(|&b| app.world().get::<Bone>(b).expect("bone").angles)
-                .collect();
-            if let Some((last, last_reached)) = &before {
-                let jump =
-                    angles.iter().zip(last).map(|(a, b)| (*a - *b).abs().max_element()).fold(0.0, f32::max);
-                pops += u32::from(jump > 0.1 && !reached && !last_reached);
+            for &(origin, _, target, _) in &arms {
+                app.world_mut().get_mut::<Transform>(target).expect("target").translation =
+                    origin + Vec3::new(0.15 * (3.0 * t).sin(), 0.45 * t.cos(), 0.45 * t.sin());
             }
-            missed += u32::from(!reached);
-            before = Some((angles, reached));
+            app.update();
+            for (k, (_, bones, _, chain)) in arms.iter().enumerate() {
+                let reached = app.world().get::<IkStatus>(*chain).expect("status").reached;
+                let angles: Vec<Vec3> =
+                    bones.iter().map(|&b| app.world().get::<Bone>(b).expect("bone").angles).collect();
+                let (missed, pops) = &mut counts[k];
+                if let Some((last, last_reached)) = &before[k] {
+                    let jump = angles
+                        .iter()
+                        .zip(last)
+                        .map(|(a, b)| (*a - *b).abs().max_element())
+                        .fold(0.0, f32::max);
+                    *pops += u32::from(jump > 0.1 && !reached && !last_reached);
+                }
+                *missed += u32::from(!reached);
+                before[k] = Some((angles, reached));
+            }
         }
-        (missed, pops)
+        assert!(counts.iter().all(|&c| c == counts[0]), "every arm alike: {counts:?}");
+        counts[0]
     };
     let (missed, pops) = run(bevy_jacobian_ik::solver::SolveSettings::DEFAULT_RESTARTS);
     let (missed_alone, pops_alone) = run(0);
@@ -2251,5 +2298,6 @@ fn an_animated_arm_its_limits_keep_from_its_target_holds_its_pose() {
         "an animated blocked arm: missed {missed} of 600 frames, pops {pops} (without restarts {missed_alone}, {pops_alone})"
     );
     assert!(missed + 40 < missed_alone, "restarts help: {missed} vs {missed_alone}");
-    assert!(pops <= pops_alone + 3, "{pops} pops against {pops_alone} without restarts");
+    // (Without the previous pose: 13 pops, 212 frames missed.)
+    assert!(pops <= 9 && missed <= 195, "{pops} pops, {missed} frames missed");
 }

@@ -272,8 +272,6 @@ pub(crate) struct Batch {
     template: Chain,
     /// For chains that cannot share the lanes.
     single: Option<Box<Solver>>,
-    /// The template's free angles (their limits), for the lanes' previous poses.
-    dofs: Vec<FreeDof>,
     /// Each lane's previous pose (see [`Chain::previous`]), where `has_previous` says it has one
     /// that is not its start pose: its first restart starts there.
     previous: Vec<Vec4>,
@@ -542,7 +540,6 @@ impl Batch {
             t.as_mut()[0] = theta;
         }
         self.unknown.clone_from(solver.prepared_unknowns());
-        self.dofs.clone_from(&solver.dofs);
         self.previous.clear();
         self.previous.resize(n, Vec4::ZERO);
         self.has_previous = [false; LANES];
@@ -590,7 +587,7 @@ impl Batch {
         if !chain.previous.is_empty() {
             let (theta, previous) = (&self.kin.theta, &mut self.previous);
             let mut same = true;
-            previous_pose(chain, &self.unknown, &self.dofs, settings.use_limits, |k, angle| {
+            previous_pose(chain, &self.unknown, settings.use_limits, |k, angle| {
                 put(&mut previous[k], lane, angle);
                 same &= angle.to_bits() == theta[k].as_ref()[lane].to_bits();
             });

@@ -51,7 +51,9 @@ pub struct Chain {
     /// A previous result of this chain, per link its angles (as [`angles`](Self::angles) gives
     /// them), typically last frame's: where a solve stalls short of the target, its first
     /// restart ([`SolveSettings::restarts`](super::SolveSettings::restarts)) starts from this pose
-    /// (clamped into the limits) instead of a pseudo-random one, unless it is the start pose.
+    /// (taken as the start pose is: clamped into the limits where they are used, an angle wound
+    /// beyond ±[`WOUND`](super::WOUND) unwound) instead of a pseudo-random one, unless it is the
+    /// start pose.
     /// Under animation, where each frame starts from the animated pose, a limb its limits keep
     /// from its target then finds last frame's pose again rather than jumping between the poses
     /// the restarts find (see the README). Empty (the default) for none; not used by the

@@ -387,6 +387,7 @@ impl Skeleton {
         };
         out.chain.effector = effector;
         out.chain.links.clear();
+        out.chain.previous.clear();
         out.joints.clear();
         for (i, direction) in out.path.links() {
             out.chain.links.push(super::chain::Link { joint: self.joints[i], direction });

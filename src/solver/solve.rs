@@ -5,8 +5,8 @@ use core::fmt;
 use glam::{DVec3, Vec3, Vec3A, Vec4};
 
 use super::batch::V3x4;
-use super::chain::{Chain, Kinematics, pivot_frame, same_joints};
-use super::joint::Dof;
+use super::chain::{Chain, Kinematics, pivot_frame, same_joints, start_angles};
+use super::joint::{Dof, Joint};
 use super::linalg::{SdlsSplit, Sym3, solve_damped_f32};
 
 /// How each iteration turns the error into joint-angle changes.
@@ -1305,7 +1305,7 @@ impl Solver {
         if chain.previous.is_empty() {
             return;
         }
-        previous_pose(chain, &self.prepared.unknown, &self.dofs, clamp, |_, angle| self.previous.push(angle));
+        previous_pose(chain, &self.prepared.unknown, clamp, |_, angle| self.previous.push(angle));
         let start = &self.kin.theta[..self.previous.len()];
         if self.previous.iter().zip(start).all(|(a, b)| a.to_bits() == b.to_bits()) {
             self.previous.clear();
@@ -1699,20 +1699,18 @@ pub(crate) fn valid_previous(chain: &Chain) -> bool {
 }
 
 /// The chain's previous pose (validated, not empty), unknown by unknown in `theta`'s order
-/// (`unknown`: each link's bitmask, `dofs` the unknowns' limits), clamped into the limits with
-/// `clamp`, into `set(k, angle)`.
-pub(crate) fn previous_pose(
-    chain: &Chain,
-    unknown: &[u8],
-    dofs: &[FreeDof],
-    clamp: bool,
-    mut set: impl FnMut(usize, f32),
-) {
+/// (`unknown`: each link's bitmask), taken as a start pose is ([`start_angles`]: clamped into
+/// the limits with `clamp`, whole turns off an angle wound beyond ±`WOUND`), into
+/// `set(k, angle)`.
+pub(crate) fn previous_pose(chain: &Chain, unknown: &[u8], clamp: bool, mut set: impl FnMut(usize, f32)) {
     let mut k = 0;
-    for (angles, &unknown) in chain.previous.iter().zip(unknown) {
+    for ((angles, &unknown), link) in chain.previous.iter().zip(unknown).zip(&chain.links) {
+        if unknown == 0 {
+            continue;
+        }
+        let a = start_angles(&Joint { angles: *angles, ..link.joint }, clamp);
         for axis in (0..3).filter(|&axis| unknown & 1 << axis != 0) {
-            let d = &dofs[k];
-            set(k, if clamp { angles[axis].clamp(d.min, d.max) } else { angles[axis] });
+            set(k, a[axis]);
             k += 1;
         }
     }

@@ -966,12 +966,28 @@ fn a_previous_pose_is_checked_and_one_equal_to_the_start_changes_nothing() {
         // (Compared as text: a NaN is not equal to itself.)
         assert_eq!(format!("{chain:?}"), format!("{before:?}"), "on Err nothing changes");
         // In a batch too, beside chains that are fine.
-        let mut jobs = [plain.clone(), plain.clone(), chain.clone(), plain.clone(), plain.clone()];
-        let mut reports = Vec::new();
-        Solver::new().solve_batch(jobs.iter_mut().map(|c| (c, target)), &settings, &mut reports);
-        assert_eq!(reports[2], Err(SolveError::InvalidPrevious));
-        assert!(reports.iter().enumerate().all(|(i, r)| i == 2 || r.is_ok()), "{reports:?}");
+        // In a batch too, beside chains that are fine, in a lane or as the first chain (whose
+        // kinematics the lanes share).
+        for at in [2, 0] {
+            let mut jobs = vec![plain.clone(); 5];
+            jobs[at] = chain.clone();
+            let mut reports = Vec::new();
+            Solver::new().solve_batch(jobs.iter_mut().map(|c| (c, target)), &settings, &mut reports);
+            assert_eq!(reports[at], Err(SolveError::InvalidPrevious));
+            assert!(reports.iter().enumerate().all(|(i, r)| i == at || r.is_ok()), "{reports:?}");
+        }
     }
+    // Angles wound far beyond a turn are taken as a start pose is: unwound, within the limits.
+    let mut wound = plain.clone();
+    wound.previous = vec![Vec3::splat(3.0e4); plain.links.len()];
+    let report = Solver::new().solve(&mut wound, target, &settings).expect("valid");
+    assert!(report.error.is_finite() && wound.links.iter().all(|l| l.joint.angles.is_finite()), "{report:?}");
+    assert!(
+        wound
+            .links
+            .iter()
+            .all(|l| l.joint.angles.cmpge(l.joint.min).all() && l.joint.angles.cmple(l.joint.max).all())
+    );
     // A previous pose equal to the start pose would repeat the first attempt: the restarts are
     // those of a chain without one, bit for bit (this target takes restarts).
     let mut alone = plain.clone();
@@ -981,6 +997,17 @@ fn a_previous_pose_is_checked_and_one_equal_to_the_start_changes_nothing() {
     let b = Solver::new().solve(&mut same, target, &settings).expect("valid");
     assert!(a.restarts > 0, "{a:?}");
     assert_eq!((a, alone.angles().collect::<Vec<_>>()), (b, same.angles().collect::<Vec<_>>()));
+    // And in the lanes of a batch (chains at the start pose again).
+    let mut same = plain.clone();
+    same.previous = plain.angles().collect();
+    let (mut plain_jobs, mut same_jobs) = (vec![plain.clone(); 5], vec![same; 5]);
+    let (mut plain_reports, mut same_reports) = (Vec::new(), Vec::new());
+    Solver::new().solve_batch(plain_jobs.iter_mut().map(|c| (c, target)), &settings, &mut plain_reports);
+    Solver::new().solve_batch(same_jobs.iter_mut().map(|c| (c, target)), &settings, &mut same_reports);
+    assert_eq!(plain_reports, same_reports);
+    for (p, q) in plain_jobs.iter().zip(&same_jobs) {
+        assert_eq!(p.angles().collect::<Vec<_>>(), q.angles().collect::<Vec<_>>());
+    }
 }
 
 #[test]
