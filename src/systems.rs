@@ -134,7 +134,8 @@ struct GroupJob {
     /// Each joint's angles as gathered, to write back only what changed.
     gathered: Vec<Vec3>,
     /// Per joint, [`LineJoint::previous`]: a single chain's previous pose (see
-    /// [`Chain::previous`](crate::solver::Chain::previous)).
+    /// [`Chain::previous`](crate::solver::Chain::previous)). Empty while every joint's is its
+    /// angles as gathered (no restart would start from it).
     previous: Vec<Vec3>,
     index: EntityHashMap<usize>,
     chains: Vec<ChainJob>,
@@ -883,21 +884,20 @@ impl GroupJob {
             }
             let root = Some(node) == self.root;
             let joint = joint_of(node, transform, bone, root)?;
-            self.line_joints.push(LineJoint {
-                joint,
-                movable: bone.is_some(),
-                // Angles recovered from the rotation (not the ones IK wrote): store them and
-                // the rotation once, so later frames skip the Euler recovery.
-                stale: bone.is_some_and(|(b, w)| {
-                    b.angles != joint.angles
-                        || w.rotation != Some(bone_transform(transform, w, root).rotation)
-                }),
-                // (Not finite only where the game set it so: then the start pose.)
-                previous: bone
-                    .map(|(b, _)| wrap_unlimited(b.angles, b.min, b.max))
+            // Angles recovered from the rotation (not the ones IK wrote): store them and the
+            // rotation once, so later frames skip the Euler recovery.
+            let stale = bone.is_some_and(|(b, w)| {
+                b.angles != joint.angles || w.rotation != Some(bone_transform(transform, w, root).rotation)
+            });
+            // Unchanged since IK wrote it, the joint's angles are those. (Not finite only where
+            // the game set them so: then the start pose.)
+            let previous = match bone {
+                Some((b, _)) if stale => Some(wrap_unlimited(b.angles, b.min, b.max))
                     .filter(|a| a.is_finite())
                     .unwrap_or(joint.angles),
-            });
+                _ => joint.angles,
+            };
+            self.line_joints.push(LineJoint { joint, movable: bone.is_some(), stale, previous });
             // An `IkRoot` is the top of its skeleton: what is above it is the skeleton's base.
             match parent.filter(|_| !is_root) {
                 Some(p) => {
@@ -923,7 +923,14 @@ impl GroupJob {
             self.movable.push(read.movable);
             self.stale.push(read.stale);
             self.gathered.push(read.joint.angles);
-            self.previous.push(read.previous);
+            // Kept only once some joint's differs from its angles as gathered (under animation):
+            // then one per joint.
+            if !self.previous.is_empty() || read.previous != read.joint.angles {
+                if self.previous.is_empty() {
+                    self.previous.extend_from_slice(&self.gathered[..i]);
+                }
+                self.previous.push(read.previous);
+            }
             self.index.insert(entity, i);
             parent = Some(i);
         }
@@ -2015,7 +2022,10 @@ impl GroupJob {
         // Where the bones were set since IK last wrote them (an animation), its first restart
         // starts from last frame's result.
         sc.chain.previous.clear();
-        if job.settings.restarts > 0 && sc.joints.iter().any(|&j| self.previous[j] != self.gathered[j]) {
+        if job.settings.restarts > 0
+            && !self.previous.is_empty()
+            && sc.joints.iter().any(|&j| self.previous[j] != self.gathered[j])
+        {
             sc.chain.previous.extend(sc.joints.iter().map(|&j| self.previous[j]));
         }
         self.repeats = job
