@@ -709,6 +709,11 @@ pub struct IkStatus {
     /// [`solver`](IkChain::solver) is damped least squares, else the default); the other
     /// chains' solver settings do not apply.
     pub full_body: bool,
+    /// Whether this frame's outcome is last frame's solve's, not run again: the chain (solved
+    /// alone) was built exactly as then, from the pose that solve left as it was, for the same
+    /// target and settings, so the solve would repeat (see [`IkChain::restarts`]). Its
+    /// `iterations` and `restarts` are then 0, its `stop` that solve's.
+    pub repeated: bool,
 }
 
 /// The role of an entity in a chain, for [`IkProblem::MissingEntity`].

@@ -49,6 +49,8 @@ struct ChainJob {
     outcome: Option<Result<SolveReport, IkProblem>>,
     /// Whether `outcome` comes from the full-body solver.
     full_body: bool,
+    /// Whether `outcome` repeats [`repeat`](Self::repeat)'s (this frame's solve was skipped).
+    repeated: bool,
     /// The last solve of this chain alone that left its pose as it was (a fixed point: a
     /// blocked limb standing still, or one at its target): see [`Repeat`].
     repeat: Option<Box<Repeat>>,
@@ -302,6 +304,7 @@ fn problem_status(problem: IkProblem, full_body: bool) -> IkStatus {
         problem: Some(problem),
         errors: Vec::new(),
         full_body,
+        repeated: false,
     }
 }
 
@@ -790,6 +793,7 @@ impl GroupJob {
             job.gathered = None;
             job.outcome = None;
             job.full_body = false;
+            job.repeated = false;
         }
     }
 
@@ -1153,6 +1157,7 @@ impl ChainJob {
             gathered: None,
             outcome: None,
             full_body: false,
+            repeated: false,
             repeat: None,
         }
     }
@@ -1469,6 +1474,7 @@ impl GroupJob {
                             report.errors.push(report.error);
                         }
                         chains[c].outcome = Some(Ok(report));
+                        chains[c].repeated = true;
                     }
                     Ok(()) => {
                         self.pending = Some(c);
@@ -2173,32 +2179,36 @@ pub(crate) fn write_back(
     mut reported: MessageWriter<IkProblemReported>,
 ) {
     let frame = &mut *frame;
-    let mut set_status =
-        |entity: Entity, outcome: Result<SolveReport, IkProblem>, full_body: bool, solved: bool| {
-            let Ok(mut status) = statuses.get_mut(entity) else { return };
-            let new = match outcome {
-                Ok(report) => IkStatus {
-                    reached: report.reached,
-                    error: report.error,
-                    iterations: report.iterations,
-                    restarts: report.restarts,
-                    stop: solved.then_some(report.stop),
-                    problem: None,
-                    errors: report.errors,
-                    full_body,
-                },
-                Err(problem) => {
-                    if status.problem != Some(problem) {
-                        warn!("IK chain {entity}: {problem}");
-                        reported.write(IkProblemReported { chain: entity, problem });
-                    }
-                    problem_status(problem, full_body)
+    let mut set_status = |entity: Entity,
+                          outcome: Result<SolveReport, IkProblem>,
+                          full_body: bool,
+                          solved: bool,
+                          repeated: bool| {
+        let Ok(mut status) = statuses.get_mut(entity) else { return };
+        let new = match outcome {
+            Ok(report) => IkStatus {
+                reached: report.reached,
+                error: report.error,
+                iterations: report.iterations,
+                restarts: report.restarts,
+                stop: solved.then_some(report.stop),
+                problem: None,
+                errors: report.errors,
+                full_body,
+                repeated,
+            },
+            Err(problem) => {
+                if status.problem != Some(problem) {
+                    warn!("IK chain {entity}: {problem}");
+                    reported.write(IkProblemReported { chain: entity, problem });
                 }
-            };
-            status.set_if_neq(new);
+                problem_status(problem, full_body)
+            }
         };
+        status.set_if_neq(new);
+    };
     for (entity, problem) in frame.problems.drain(..) {
-        set_status(entity, Err(problem), false, false);
+        set_status(entity, Err(problem), false, false, false);
     }
     for group in &mut frame.groups[..frame.used] {
         for &pin in &group.pins {
@@ -2270,7 +2280,7 @@ pub(crate) fn write_back(
         for job in &mut group.chains {
             if let Some(outcome) = job.outcome.take() {
                 // (A chain at weight 0 is measured, not solved.)
-                set_status(job.entity, outcome, job.full_body, job.weight > 0.0);
+                set_status(job.entity, outcome, job.full_body, job.weight > 0.0, job.repeated);
             }
         }
     }

@@ -476,11 +476,13 @@ fn panel(
                     1 => ", 1 restart".to_owned(),
                     n => format!(", {n} restarts"),
                 },
-                // Why a solve that did not reach stopped.
-                match status.stop {
-                    Some(IkStopReason::OutOfReach) if !status.reached => "  (out of reach)",
-                    Some(IkStopReason::Stalled) if !status.reached => "  (stalled)",
-                    Some(IkStopReason::MaxIterations) if !status.reached => "  (iterations ran out)",
+                // Why a solve that did not reach stopped (the last one run, for a repeat).
+                match (status.stop, status.repeated) {
+                    _ if status.reached => "",
+                    (Some(IkStopReason::OutOfReach), false) => "  (out of reach)",
+                    (Some(IkStopReason::Stalled), false) => "  (stalled)",
+                    (Some(IkStopReason::MaxIterations), false) => "  (iterations ran out)",
+                    (Some(_), true) => "  (nothing changed since the last solve)",
                     _ => "",
                 }
             ),

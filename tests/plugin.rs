@@ -2200,10 +2200,12 @@ fn a_blocked_chain_in_a_still_scene_stops_solving_once_its_pose_repeats() {
         match frame {
             // A new problem (the first frame, the target moved): the restarts, and the next
             // frames from that result again until one leaves it as it is.
-            0..=2 | 5 | 6 => assert!(a.iterations == max && a.restarts > 0, "frame {frame}: solved: {a:?}"),
+            0..=2 | 5 | 6 => {
+                assert!(a.iterations == max && a.restarts > 0 && !a.repeated, "frame {frame}: solved: {a:?}");
+            }
             // Then nothing to do: the same status and pose, bit for bit.
             _ => {
-                assert!(a.iterations == 0 && a.restarts == 0, "frame {frame}: {a:?}");
+                assert!(a.iterations == 0 && a.restarts == 0 && a.repeated, "frame {frame}: {a:?}");
                 assert_eq!(
                     (a.error.to_bits(), a.stop),
                     (last_a.error.to_bits(), last_a.stop),
