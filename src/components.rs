@@ -403,8 +403,8 @@ pub struct IkChain {
     /// [`DEFAULT_RESTARTS`](crate::solver::SolveSettings::DEFAULT_RESTARTS)). They find the poses
     /// a local minimum or a limit hides from the pose the frame starts from, but a chain whose
     /// limits keep it from its target spends up to `max_iterations` on them in every frame that
-    /// changes its problem. In a scene that stands still a chain solved alone whose solve left
-    /// its pose as it was is not solved again until its bones, base, target or settings change
+    /// changes its problem. In a scene that stands still a chain (or full-body set) whose solve
+    /// left its pose as it was is not solved again until its bones, base, target or settings change
     /// (the solve would repeat exactly; its [`IkStatus`] repeats that solve's with 0 iterations):
     /// a limited arm in the headless tests takes 100 iterations in each of its first three
     /// frames, then 0. Under animation, where
@@ -709,10 +709,10 @@ pub struct IkStatus {
     /// [`solver`](IkChain::solver) is damped least squares, else the default); the other
     /// chains' solver settings do not apply.
     pub full_body: bool,
-    /// Whether this frame's outcome is last frame's solve's, not run again: the chain (solved
-    /// alone) was built exactly as then, from the pose that solve left as it was, for the same
-    /// target and settings, so the solve would repeat (see [`IkChain::restarts`]). Its
-    /// `iterations` and `restarts` are then 0, its `stop` that solve's.
+    /// Whether this frame's outcome is last frame's solve's, not run again: the chain (or its
+    /// full-body set) was built exactly as then, from the pose that solve left as it was, for
+    /// the same targets and settings, so the solve would repeat (see [`IkChain::restarts`]).
+    /// Its `iterations` and `restarts` are then 0, its `stop` that solve's.
     pub repeated: bool,
 }
 

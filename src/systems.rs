@@ -54,6 +54,20 @@ struct ChainJob {
     /// The last solve of this chain alone that left its pose as it was (a fixed point: a
     /// blocked limb standing still, or one at its target): see [`Repeat`].
     repeat: Option<Box<Repeat>>,
+    /// The same for the full-body set this chain is the first of: see [`BodyRepeat`].
+    body_repeat: Option<Box<BodyRepeat>>,
+}
+
+/// A full-body solve that left the skeleton as it was, bit for bit (its angles and placement):
+/// the skeleton, problem and settings it was given, and each chain's outcome (by chain index,
+/// with its goal's index). As with [`Repeat`], the same input again is not solved.
+#[derive(Debug)]
+struct BodyRepeat {
+    skeleton: Skeleton,
+    body: BodyProblem,
+    settings: BodySettings,
+    goal_of: Vec<usize>,
+    outcomes: Vec<(usize, SolveReport)>,
 }
 
 /// A solve of a chain alone that left the pose it started from as it was, bit for bit: the
@@ -1159,6 +1173,7 @@ impl ChainJob {
             full_body: false,
             repeated: false,
             repeat: None,
+            body_repeat: None,
         }
     }
 }
@@ -1808,6 +1823,31 @@ impl GroupJob {
         self.incoming.extend_from_slice(self.skeleton.joints());
         let placement = self.skeleton.placement;
         let end = chains.len();
+        // The solve would repeat the last one, which left the skeleton as it was (see
+        // `BodyRepeat`): its outcomes, with no iteration this frame.
+        if !faded
+            && let Some(repeat) = chains[c].body_repeat.take_if(|r| {
+                r.settings == settings
+                    && r.goal_of == self.goal_of
+                    && r.body == self.body
+                    && r.skeleton == self.skeleton
+            })
+        {
+            for (k, report) in &repeat.outcomes {
+                let mut report = report.clone();
+                report.iterations = 0;
+                report.restarts = 0;
+                report.errors.clear();
+                if chains[*k].settings.record_errors {
+                    report.errors.push(report.error);
+                }
+                chains[*k].full_body = true;
+                chains[*k].repeated = true;
+                chains[*k].outcome = Some(Ok(report));
+            }
+            chains[c].body_repeat = Some(repeat);
+            return;
+        }
         match solver.solve(&mut self.skeleton, &self.body, &settings) {
             Ok(mut report) => {
                 // A blend moves the effectors off the solved pose: the status describes the pose
@@ -1851,6 +1891,27 @@ impl GroupJob {
                             Vec::new()
                         },
                     }));
+                }
+                // Left as it was, bit for bit: remembered for the next frame.
+                let bits = |m: Affine3A| m.to_cols_array().map(f32::to_bits);
+                let same = bits(self.skeleton.placement) == bits(placement)
+                    && self.skeleton.joints().iter().zip(&self.incoming).all(|(a, b)| {
+                        a.angles.to_array().map(f32::to_bits) == b.angles.to_array().map(f32::to_bits)
+                    });
+                if !faded {
+                    chains[c].body_repeat = same.then(|| {
+                        let outcomes = (c..end)
+                            .filter(|&k| self.goal_of[k] != usize::MAX)
+                            .filter_map(|k| Some((k, chains[k].outcome.clone()?.ok()?)))
+                            .collect();
+                        Box::new(BodyRepeat {
+                            skeleton: self.skeleton.clone(),
+                            body: self.body.clone(),
+                            settings,
+                            goal_of: self.goal_of.clone(),
+                            outcomes,
+                        })
+                    });
                 }
             }
             Err(error) => {

@@ -597,7 +597,7 @@ fn the_full_body_scene_holds_every_goal() {
 
 /// The `full_body` scene with still targets: once every goal is met and the pulls (rest pose,
 /// poles, root return) have settled, a frame takes 0 iterations and writes no transform
-/// (measured: 54, 52, 32 and 24 iterations in frames 0-3, then 0, with at most
+/// (measured: 54, 52, 32 and 25 iterations in frames 0-3, then 0, with at most
 /// `settle_iterations` (32) spent settling per frame; 100, 58, 32, 20 and 8 before a lower
 /// level stopped locking angles at a limit that a higher one needs; before the bound, 1
 /// iteration and 19 bones changed every frame through frame 59).
@@ -756,4 +756,56 @@ fn a_re_placed_root_bone_that_is_no_longer_the_root_is_read_whole() {
     assert!(s.reached && s.iterations == 0, "read as it is on screen: {s:?}");
     let after = global(&app, hand);
     assert!(after.translation().distance(before.translation()) < 1e-4, "the hand stays: {after:?}");
+}
+
+/// Two hands from the spine, the right one's target far beyond its reach, in a scene that
+/// stands still: the full-body set never meets that goal, and each frame solved again from its
+/// own result spends iterations on it (stall detection). Once a solve leaves the skeleton as it
+/// was, bit for bit, nothing the next one depends on has changed, so it is not run: the status
+/// repeats it with 0 iterations (`IkStatus::repeated`) and no bone is written, until a target
+/// moves.
+#[test]
+fn a_still_full_body_set_that_cannot_meet_a_goal_stops_solving_once_it_repeats() {
+    let mut app = test_app();
+    let (_, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+    let left = target(&mut app, Transform::from_xyz(0.35, 1.2, 0.35), IkTarget::POSITION);
+    let right = target(&mut app, Transform::from_xyz(-3.5, 1.2, 0.5), IkTarget::POSITION);
+    let chains = [
+        app.world_mut().spawn(IkChain::new(bones["Spine"], bones["LeftHand"], left)).id(),
+        app.world_mut().spawn(IkChain::new(bones["Spine"], bones["RightHand"], right)).id(),
+    ];
+    track_changed_bones(&mut app);
+    let mut frames = Vec::new();
+    for frame in 0..12 {
+        if frame == 8 {
+            app.world_mut().get_mut::<Transform>(left).expect("target").translation.y += 0.01;
+        }
+        app.update();
+        frames.push((chains.map(|c| status(&app, c)), changed_bones(&app)));
+    }
+    let per_frame: Vec<_> =
+        frames.iter().map(|(s, changed)| (s[0].iterations, s[0].repeated, *changed)).collect();
+    println!(
+        "plugin: a still full-body set with a goal beyond reach, per frame (iterations, repeated, bones changed): {per_frame:?}"
+    );
+    let first_repeat = frames.iter().position(|(s, _)| s[0].repeated).expect("the set repeats");
+    assert!(first_repeat < 8, "repeats before the target moves: {per_frame:?}");
+    for (frame, (s, changed)) in frames.iter().enumerate() {
+        assert!(s[0].full_body && s[1].full_body && s[0].reached && !s[1].reached, "frame {frame}: {s:?}");
+        if (first_repeat..8).contains(&frame) {
+            let (last, _) = &frames[frame - 1];
+            for (now, then) in s.iter().zip(last) {
+                assert!(now.repeated && now.iterations == 0, "frame {frame}: {now:?}");
+                assert_eq!(
+                    (now.error.to_bits(), now.stop),
+                    (then.error.to_bits(), then.stop),
+                    "frame {frame}"
+                );
+            }
+            assert_eq!(*changed, 0, "frame {frame}: no bone written");
+        }
+        if frame == 8 {
+            assert!(!s[0].repeated && !s[1].repeated, "the target moved: solved again: {s:?}");
+        }
+    }
 }
