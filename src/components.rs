@@ -709,7 +709,8 @@ pub struct IkStatus {
     /// [`solver`](IkChain::solver) is damped least squares, else the default); the other
     /// chains' solver settings do not apply.
     pub full_body: bool,
-    /// Whether this frame's outcome is last frame's solve's, not run again: the chain (or its
+    /// Whether this frame's outcome is that of the last solve run (last frame's, or earlier),
+    /// not run again: the chain (or its
     /// full-body set) was built exactly as then, from the pose that solve left as it was, for
     /// the same targets and settings, so the solve would repeat (see [`IkChain::restarts`]).
     /// Its `iterations` and `restarts` are then 0, its `stop` that solve's.

@@ -67,6 +67,9 @@ struct BodyRepeat {
     body: BodyProblem,
     settings: BodySettings,
     goal_of: Vec<usize>,
+    /// The blend weight of each joint, and of the root's placement.
+    weights: Vec<f32>,
+    root_weight: f32,
     outcomes: Vec<(usize, SolveReport)>,
 }
 
@@ -1829,6 +1832,8 @@ impl GroupJob {
             && let Some(repeat) = chains[c].body_repeat.take_if(|r| {
                 r.settings == settings
                     && r.goal_of == self.goal_of
+                    && r.root_weight.to_bits() == root_weight.to_bits()
+                    && r.weights == self.weights
                     && r.body == self.body
                     && r.skeleton == self.skeleton
             })
@@ -1909,6 +1914,8 @@ impl GroupJob {
                             body: self.body.clone(),
                             settings,
                             goal_of: self.goal_of.clone(),
+                            weights: self.weights.clone(),
+                            root_weight,
                             outcomes,
                         })
                     });
@@ -2095,10 +2102,11 @@ impl GroupJob {
         {
             sc.chain.previous.extend(sc.joints.iter().map(|&j| self.previous[j]));
         }
-        self.repeats = job
-            .repeat
-            .as_ref()
-            .is_some_and(|r| r.target == g.target && r.settings == job.settings && r.chain == sc.chain);
+        // (The target bit for bit: a coordinate going from 0.0 to -0.0 is another input.)
+        let bits = |v: Vec3| v.to_array().map(f32::to_bits);
+        self.repeats = job.repeat.as_ref().is_some_and(|r| {
+            bits(r.target) == bits(g.target) && r.settings == job.settings && r.chain == sc.chain
+        });
         self.incoming.clear();
         if job.weight.clamp(0.0, 1.0) < 1.0 {
             self.incoming.extend(sc.chain.links.iter().map(|l| l.joint));

@@ -477,13 +477,17 @@ fn panel(
                     n => format!(", {n} restarts"),
                 },
                 // Why a solve that did not reach stopped (the last one run, for a repeat).
-                match (status.stop, status.repeated) {
-                    _ if status.reached => "",
-                    (Some(IkStopReason::OutOfReach), false) => "  (out of reach)",
-                    (Some(IkStopReason::Stalled), false) => "  (stalled)",
-                    (Some(IkStopReason::MaxIterations), false) => "  (iterations ran out)",
-                    (Some(_), true) => "  (nothing changed since the last solve)",
-                    _ => "",
+                match (status.stop, status.reached) {
+                    (_, true) | (None | Some(IkStopReason::Reached), _) => String::new(),
+                    (Some(stop), false) => format!(
+                        "  ({}{})",
+                        match stop {
+                            IkStopReason::OutOfReach => "out of reach",
+                            IkStopReason::Stalled => "stalled",
+                            _ => "iterations ran out",
+                        },
+                        if status.repeated { "; nothing changed since" } else { "" }
+                    ),
                 }
             ),
         );

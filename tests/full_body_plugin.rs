@@ -790,6 +790,14 @@ fn a_still_full_body_set_that_cannot_meet_a_goal_stops_solving_once_it_repeats()
     );
     let first_repeat = frames.iter().position(|(s, _)| s[0].repeated).expect("the set repeats");
     assert!(first_repeat < 8, "repeats before the target moves: {per_frame:?}");
+    // Solved until then (stall detection ends the later solves), and again once a target moved.
+    let stall = bevy_jacobian_ik::solver::SolveSettings::DEFAULT_STALL_ITERATIONS;
+    for (frame, (s, _)) in frames.iter().enumerate().filter(|&(f, _)| f < first_repeat || f >= 8) {
+        assert!(!s[0].repeated && !s[1].repeated && s[0].iterations > 0, "frame {frame}: {s:?}");
+        if frame > 0 {
+            assert!(s[0].iterations <= stall + 2, "frame {frame}: {s:?}");
+        }
+    }
     for (frame, (s, changed)) in frames.iter().enumerate() {
         assert!(s[0].full_body && s[1].full_body && s[0].reached && !s[1].reached, "frame {frame}: {s:?}");
         if (first_repeat..8).contains(&frame) {
@@ -808,4 +816,15 @@ fn a_still_full_body_set_that_cannot_meet_a_goal_stops_solving_once_it_repeats()
             assert!(!s[0].repeated && !s[1].repeated, "the target moved: solved again: {s:?}");
         }
     }
+    // Once it repeats again, a blend weight changed on the set's second chain is another input.
+    for _ in 0..8 {
+        app.update();
+    }
+    assert!(status(&app, chains[0]).repeated, "{:?}", status(&app, chains[0]));
+    app.world_mut().get_mut::<IkChain>(chains[1]).expect("chain").weight = 0.5;
+    app.update();
+    assert!(
+        !status(&app, chains[0]).repeated && !status(&app, chains[1]).repeated,
+        "solved with the new weight"
+    );
 }
