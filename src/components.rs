@@ -664,8 +664,12 @@ impl IkChain {
 }
 
 /// What the last solve of a chain did. Written by the plugin every frame the chain is solved.
+///
+/// The plugin's output, read by the game: `#[non_exhaustive]`, so that what it reports can grow
+/// without breaking code that reads it (it is made with `Default`, not a struct literal).
 #[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
+#[non_exhaustive]
 pub struct IkStatus {
     /// Whether the effector is within epsilon of the target in the pose applied (for a look-at
     /// chain, the aim within its angle tolerance: see [`IkChain::aim`]): with a
