@@ -766,14 +766,20 @@ fn a_re_placed_root_bone_that_is_no_longer_the_root_is_read_whole() {
 /// moves.
 #[test]
 fn a_still_full_body_set_that_cannot_meet_a_goal_stops_solving_once_it_repeats() {
+    // Two hands from the spine, the right one's target out of reach: the chains and the left
+    // target.
+    let set = |app: &mut App| {
+        let (_, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
+        let left = target(app, Transform::from_xyz(0.35, 1.2, 0.35), IkTarget::POSITION);
+        let right = target(app, Transform::from_xyz(-3.5, 1.2, 0.5), IkTarget::POSITION);
+        let chains = [
+            app.world_mut().spawn(IkChain::new(bones["Spine"], bones["LeftHand"], left)).id(),
+            app.world_mut().spawn(IkChain::new(bones["Spine"], bones["RightHand"], right)).id(),
+        ];
+        (chains, left)
+    };
     let mut app = test_app();
-    let (_, bones) = spawn_humanoid(app.world_mut(), Vec3::ZERO);
-    let left = target(&mut app, Transform::from_xyz(0.35, 1.2, 0.35), IkTarget::POSITION);
-    let right = target(&mut app, Transform::from_xyz(-3.5, 1.2, 0.5), IkTarget::POSITION);
-    let chains = [
-        app.world_mut().spawn(IkChain::new(bones["Spine"], bones["LeftHand"], left)).id(),
-        app.world_mut().spawn(IkChain::new(bones["Spine"], bones["RightHand"], right)).id(),
-    ];
+    let (chains, left) = set(&mut app);
     track_changed_bones(&mut app);
     let mut frames = Vec::new();
     for frame in 0..12 {
@@ -816,15 +822,21 @@ fn a_still_full_body_set_that_cannot_meet_a_goal_stops_solving_once_it_repeats()
             assert!(!s[0].repeated && !s[1].repeated, "the target moved: solved again: {s:?}");
         }
     }
-    // Once it repeats again, a blend weight changed on the set's second chain is another input.
-    for _ in 0..8 {
+    // Once it repeats, a blend weight changed on either chain of the set is another input
+    // (on the chain that holds the set's memory, which is made again with the change, and on
+    // the other, whose weight the memory compares).
+    for k in 0..2 {
+        let mut app = test_app();
+        let (chains, _) = set(&mut app);
+        for _ in 0..8 {
+            app.update();
+        }
+        assert!(status(&app, chains[0]).repeated, "{:?}", status(&app, chains[0]));
+        app.world_mut().get_mut::<IkChain>(chains[k]).expect("chain").weight = 0.5;
         app.update();
+        assert!(
+            !status(&app, chains[0]).repeated && !status(&app, chains[1]).repeated,
+            "chain {k}: solved with the new weight"
+        );
     }
-    assert!(status(&app, chains[0]).repeated, "{:?}", status(&app, chains[0]));
-    app.world_mut().get_mut::<IkChain>(chains[1]).expect("chain").weight = 0.5;
-    app.update();
-    assert!(
-        !status(&app, chains[0]).repeated && !status(&app, chains[1]).repeated,
-        "solved with the new weight"
-    );
 }
