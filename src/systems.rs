@@ -88,6 +88,24 @@ struct Repeat {
     report: SolveReport,
 }
 
+/// The outcome of a solve that is repeated (see [`Repeat`]): its report with no iteration or
+/// restart this frame, and an error history (with `record_errors`) of its one error.
+fn repeated_report(report: &SolveReport, record_errors: bool) -> SolveReport {
+    let mut report = report.clone();
+    report.iterations = 0;
+    report.restarts = 0;
+    report.errors.clear();
+    if record_errors {
+        report.errors.push(report.error);
+    }
+    report
+}
+
+/// Whether `a` and `b` are the same bit for bit (`-0.0` is not `0.0`).
+fn same_bits(a: Vec3, b: Vec3) -> bool {
+    a.to_array().map(f32::to_bits) == b.to_array().map(f32::to_bits)
+}
+
 /// A chain read into its group's skeleton.
 #[derive(Clone, Copy, Debug)]
 struct Gathered {
@@ -1484,13 +1502,7 @@ impl GroupJob {
                         // The solve would repeat the last one (see `Repeat`): its outcome, with
                         // no iteration this frame, and the pose as it is.
                         let repeat = chains[c].repeat.as_ref().expect("repeats");
-                        let mut report = repeat.report.clone();
-                        report.iterations = 0;
-                        report.restarts = 0;
-                        report.errors.clear();
-                        if repeat.settings.record_errors {
-                            report.errors.push(report.error);
-                        }
+                        let report = repeated_report(&repeat.report, repeat.settings.record_errors);
                         chains[c].outcome = Some(Ok(report));
                         chains[c].repeated = true;
                     }
@@ -1535,10 +1547,12 @@ impl GroupJob {
         match &result {
             Ok(report)
                 if weight >= 1.0
-                    && sc.chain.links.iter().zip(&sc.joints).all(|(link, &j)| {
-                        let (a, b) = (link.joint.angles, joints[j].angles);
-                        a.to_array().map(f32::to_bits) == b.to_array().map(f32::to_bits)
-                    }) =>
+                    && sc
+                        .chain
+                        .links
+                        .iter()
+                        .zip(&sc.joints)
+                        .all(|(link, &j)| same_bits(link.joint.angles, joints[j].angles)) =>
             {
                 let settings = job.settings;
                 match &mut job.repeat {
@@ -1839,13 +1853,7 @@ impl GroupJob {
             })
         {
             for (k, report) in &repeat.outcomes {
-                let mut report = report.clone();
-                report.iterations = 0;
-                report.restarts = 0;
-                report.errors.clear();
-                if chains[*k].settings.record_errors {
-                    report.errors.push(report.error);
-                }
+                let report = repeated_report(report, chains[*k].settings.record_errors);
                 chains[*k].full_body = true;
                 chains[*k].repeated = true;
                 chains[*k].outcome = Some(Ok(report));
@@ -1900,9 +1908,12 @@ impl GroupJob {
                 // Left as it was, bit for bit: remembered for the next frame.
                 let bits = |m: Affine3A| m.to_cols_array().map(f32::to_bits);
                 let same = bits(self.skeleton.placement) == bits(placement)
-                    && self.skeleton.joints().iter().zip(&self.incoming).all(|(a, b)| {
-                        a.angles.to_array().map(f32::to_bits) == b.angles.to_array().map(f32::to_bits)
-                    });
+                    && self
+                        .skeleton
+                        .joints()
+                        .iter()
+                        .zip(&self.incoming)
+                        .all(|(a, b)| same_bits(a.angles, b.angles));
                 if !faded {
                     chains[c].body_repeat = same.then(|| {
                         let outcomes = (c..end)
@@ -2103,9 +2114,8 @@ impl GroupJob {
             sc.chain.previous.extend(sc.joints.iter().map(|&j| self.previous[j]));
         }
         // (The target bit for bit: a coordinate going from 0.0 to -0.0 is another input.)
-        let bits = |v: Vec3| v.to_array().map(f32::to_bits);
         self.repeats = job.repeat.as_ref().is_some_and(|r| {
-            bits(r.target) == bits(g.target) && r.settings == job.settings && r.chain == sc.chain
+            same_bits(r.target, g.target) && r.settings == job.settings && r.chain == sc.chain
         });
         self.incoming.clear();
         if job.weight.clamp(0.0, 1.0) < 1.0 {
