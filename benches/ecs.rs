@@ -4,7 +4,8 @@
 //! `cargo bench --bench ecs` runs each configuration in its own process (Bevy's compute task
 //! pool is set once per process) and prints ms per frame of the IK systems alone, measured from
 //! a system just before `IkSystems::Prepare` to one just after `IkSystems::Writeback`, and the
-//! 1 → 2 thread speed-up. `ECS_BENCH_FRAMES=N` changes the number of measured frames.
+//! 1 → 2 thread speed-up. `ECS_BENCH_FRAMES=N` changes the number of measured frames, and
+//! `ECS_BENCH_REST=w` gives every chain a rest-pose pull of weight `w` (none by default).
 
 #[path = "support/ecs_harness.rs"]
 mod ecs_harness;
@@ -21,6 +22,7 @@ struct Orbit {
 
 /// hips → 5 spine joints → head; four limbs of 6 joints from the chest and the hips (30 joints).
 fn spawn_character(commands: &mut Commands, origin: Vec3, index: usize) {
+    let rest_weight: f32 = std::env::var("ECS_BENCH_REST").ok().and_then(|s| s.parse().ok()).unwrap_or(0.0);
     let hips = commands.spawn((Transform::from_translation(origin + Vec3::Y), Bone::new(Dof::XYZ))).id();
     let mut spine = hips;
     let mut chest = hips;
@@ -77,6 +79,7 @@ fn spawn_character(commands: &mut Commands, origin: Vec3, index: usize) {
             .id();
         commands.spawn(IkChain {
             record_errors: std::env::var_os("ECS_BENCH_DEBUG").is_some(),
+            rest_weight,
             ..IkChain::new(first, joint, target)
         });
     }

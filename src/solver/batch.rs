@@ -15,10 +15,11 @@
 use glam::{Affine3A, BVec4A, Mat3A, Mat4, Vec3, Vec3A, Vec4};
 
 use super::chain::{Chain, same_joints, similarity_scale, start_angles};
+use super::linalg::Sym3;
 use super::solve::{
     Control, Decision, Floor, FreeDof, LIMIT_TOLERANCE, Method, Poses, SolveError, SolveReport,
-    SolveSettings, Solver, damped_solve, error_length, f32_damping, previous_pose, random_pose,
-    valid_previous,
+    SolveSettings, Solver, damped_solve, error_length, f32_damping, null_space_solve, previous_pose,
+    random_pose, sym_columns, valid_previous,
 };
 
 /// Solves in flight at once (the lanes of a 128-bit register).
@@ -238,6 +239,8 @@ struct StepLanes {
     e: V3x4,
     /// The damping of each lane.
     lambda: [f64; LANES],
+    /// The rest-pose pull's gain `β` of each lane (0: no pull).
+    beta: Vec4,
 }
 
 /// The lanes of bitmask `bits` as a mask.
@@ -276,6 +279,9 @@ pub(crate) struct Batch {
     /// that is not its start pose: its first restart starts there.
     previous: Vec<Vec4>,
     has_previous: [bool; LANES],
+    /// Solves finished in the lanes (for the tests: that the lanes ran).
+    #[cfg(test)]
+    pub lane_solves: usize,
 }
 
 /// The pose buffers of one lane.
@@ -331,9 +337,9 @@ impl Solver {
     /// rotations, limits, stiffness, Euler orders and locked angles; any start angles; any base
     /// of the first chain's uniform scale: turned and moved anywhere) are solved four at a time
     /// in SIMD lanes, which does 1.3× to 1.6× the work per second of one solve at a time, the
-    /// most on short chains (see the README's benchmark). Any other chain, every chain when the method is
-    /// not [`Method::DampedLeastSquares`] or a rest-pose pull is set, and a batch of fewer than
-    /// three chains are solved one by one.
+    /// most on short chains (see the README's benchmark), with or without a rest-pose pull. Any
+    /// other chain, every chain when the method is not [`Method::DampedLeastSquares`], and a
+    /// batch of fewer than three chains are solved one by one.
     /// Each lane runs its own chain's forward kinematics from its own base, with the operations
     /// of `Solver::solve` in the same order, relative to its base's origin: a chain whose start
     /// pose and base rotation give the reach the first chain gives (the same pose and rotation
@@ -350,9 +356,8 @@ impl Solver {
     ) {
         reports.clear();
         let mut jobs = jobs.into_iter();
-        let lanes_apply = matches!(settings.method, Method::DampedLeastSquares { .. })
-            && settings.rest_weight == 0.0
-            && settings.validate().is_ok();
+        let lanes_apply =
+            matches!(settings.method, Method::DampedLeastSquares { .. }) && settings.validate().is_ok();
         if !lanes_apply {
             reports.extend(jobs.map(|(chain, target)| self.solve(chain, target, settings)));
             return;
@@ -472,6 +477,7 @@ impl Solver {
             let mut stop = [None; LANES];
             let mut request = StepLanes::default();
             let mut scale = [1.0f32; LANES];
+            let mut beta = [0.0f32; LANES];
             for (i, control) in controls.iter_mut().enumerate() {
                 if !live[i] {
                     continue;
@@ -480,17 +486,20 @@ impl Solver {
                 match control.decide(error[i], excess) {
                     Decision::Stop(reason) => stop[i] = Some(reason),
                     Decision::Skip => {}
-                    // (No rest-pose pull in the lanes: `pull` is unused.)
-                    Decision::Step { scale: s, lambda, keep_current, .. } => {
+                    Decision::Step { scale: s, lambda, keep_current, pull } => {
                         request.stepping |= 1 << i;
                         request.keep |= u32::from(keep_current) << i;
                         scale[i] = s;
                         request.lambda[i] = lambda;
+                        // The rest-pose pull's gain, as `Solver::solve` passes it to its step.
+                        beta[i] = (settings.rest_weight * pull).min(1.0);
                     }
                 }
             }
             request.e = e.scale(Vec4::from_array(scale));
-            let taken = if request.stepping != 0 { batch.step(self, &request, settings) } else { 0 };
+            request.beta = Vec4::from_array(beta);
+            let (taken, null) =
+                if request.stepping != 0 { batch.step(self, &request, settings) } else { (0, Vec4::ZERO) };
             for (i, control) in controls.iter_mut().enumerate() {
                 if !live[i] {
                     continue;
@@ -498,7 +507,7 @@ impl Solver {
                 let error = error[i];
                 if stop[i].is_none() {
                     let poses = &mut LanePoses { batch: &mut batch, dofs: &self.dofs, lane: i };
-                    let step = (taken & 1 << i != 0).then_some(0.0);
+                    let step = (taken & 1 << i != 0).then_some(null.as_ref()[i]);
                     stop[i] = control.after_step(step, error, poses);
                 }
                 let Some(reason) = stop[i] else { continue };
@@ -508,6 +517,10 @@ impl Solver {
                     batch.write_lane(self, i, chain, settings.use_limits);
                 }
                 reports[index[i]] = Ok(report);
+                #[cfg(test)]
+                {
+                    batch.lane_solves += 1;
+                }
                 if let Some((chain, k)) = next(&mut batch, reports, i, control) {
                     (chains[i], index[i], fresh[i]) = (Some(chain), k, true);
                 }
@@ -604,14 +617,20 @@ impl Batch {
     }
 
     /// One least-squares step in the lanes of `lanes.stepping`, as `Solver::step` takes it for
-    /// damped least squares without a rest-pose pull. Returns the bitmask of the lanes that
-    /// moved (the others could not).
-    fn step(&mut self, solver: &Solver, lanes: &StepLanes, settings: &SolveSettings) -> u32 {
+    /// damped least squares, with each lane's rest-pose pull. Returns the bitmask of the lanes
+    /// that moved (the others could not) and, per lane, the largest angle change due to the pull
+    /// alone (0 without one).
+    fn step(&mut self, solver: &Solver, lanes: &StepLanes, settings: &SolveSettings) -> (u32, Vec4) {
         let use_limits = settings.use_limits;
         solver.kin.columns_lanes(&self.kin, &mut self.cols);
         let e = lanes.e;
         let (mut diag, mut off) = (V3x4::ZERO, V3x4::ZERO);
         let mut any = BVec4A::FALSE;
+        // The lanes with a rest-pose pull, and `J·z` with `z = −β·θ` over the angles that take
+        // part (added angle by angle in order, as `Solver::step` does).
+        let pulling = lanes.beta.cmpgt(Vec4::ZERO) & lane_mask(lanes.stepping);
+        let any_pull = pulling.any();
+        let mut jz = V3x4::ZERO;
         let n = solver.dofs.len();
         let (cols, active, theta, clamped) =
             (&self.cols[..n], &mut self.active[..n], &self.kin.theta[..n], &self.clamped[..n]);
@@ -634,6 +653,15 @@ impl Batch {
             let wc = c.scale(w);
             diag = diag.add(wc.mul(*c));
             off = off.add(wc.mul(c.yzx()));
+            if any_pull {
+                let pulled = jz.add(c.scale(-lanes.beta * theta));
+                let moving = w.cmpgt(Vec4::ZERO);
+                jz = V3x4 {
+                    x: Vec4::select(moving, pulled.x, jz.x),
+                    y: Vec4::select(moving, pulled.y, jz.y),
+                    z: Vec4::select(moving, pulled.z, jz.z),
+                };
+            }
         }
         // The damping of each lane as `damped_solve` picks it; lanes whose `A` it would solve in
         // f64 are solved one by one below.
@@ -668,9 +696,34 @@ impl Batch {
                 ok |= 1 << i;
             }
         }
+        // The null-space part of each pulling lane, as `Solver::step` solves it (a lane whose
+        // result is not finite does not move, as there).
+        let mut y_null = V3x4::ZERO;
+        let pulled = ok & pulling.bitmask();
+        for i in (0..LANES).filter(|&i| pulled & 1 << i != 0) {
+            let [ax, ay, az] = sym_columns(diag.lane(i), off.lane(i));
+            let a = Sym3::from_cols_f32(ax, ay, az);
+            let v = null_space_solve(&a, Method::DEFAULT_THRESHOLD, jz.lane(i), || a.eigen_closed_form());
+            if v.is_finite() {
+                y_null.set_lane(i, v);
+            } else {
+                ok &= !(1 << i);
+            }
+        }
         let mut largest = Vec4::ZERO;
-        for ((&w, c), out) in self.active.iter().zip(&self.cols).zip(&mut self.delta) {
-            let delta = w * c.dot(y);
+        let mut null_largest = Vec4::ZERO;
+        let lanes_theta = &self.kin.theta;
+        for (((&w, c), out), &theta) in
+            self.active.iter().zip(&self.cols).zip(&mut self.delta).zip(lanes_theta)
+        {
+            let mut delta = w * c.dot(y);
+            if any_pull {
+                let moving = w.cmpgt(Vec4::ZERO) & pulling;
+                let null = -lanes.beta * theta - w * c.dot(y_null);
+                let null_size = Vec4::select(moving, null.abs(), Vec4::ZERO);
+                null_largest = Vec4::select(null_size.cmpgt(null_largest), null_size, null_largest);
+                delta = Vec4::select(moving, delta + null, delta);
+            }
             *out = delta;
             let size = delta.abs();
             largest = Vec4::select(size.cmpgt(largest), size, largest);
@@ -709,6 +762,6 @@ impl Batch {
                 clamped[k] = Vec4::select(update, flag, clamped[k]);
             }
         }
-        taken
+        (taken, null_largest * scale)
     }
 }

@@ -1428,7 +1428,6 @@ impl Solver {
         let [ax, ay, az] = sym_columns(diag, off);
         let a = Sym3::from_cols_f32(ax, ay, az);
         let e64 = DVec3::from(Vec3::from(e));
-        let jz64 = DVec3::from(Vec3::from(jz));
         let null_space = beta > 0.0 && settings.method != Method::Transpose;
         let mut cap = settings.max_angle_step;
         let to_f32 = |v: DVec3| Vec3A::from(v.as_vec3());
@@ -1472,18 +1471,13 @@ impl Solver {
                 to_f32(e64 * (e64.dot(ae) / den))
             }
         };
-        // Null-space part: Δθ_null = z − W·Jᵀ·A⁺·J·z, z = −β·θ. It goes through the undamped
-        // pseudo-inverse so that it is an exact projection and never drags the effector off.
+        // Null-space part: Δθ_null = z − W·Jᵀ·A⁺·J·z, z = −β·θ.
         let y_null = if null_space {
             let threshold = match settings.method {
                 Method::PseudoInverse { threshold } => threshold,
                 _ => Method::DEFAULT_THRESHOLD,
             };
-            // As for the pseudo-inverse's task part: the inverse where a bound shows that no
-            // singular value is to be dropped.
-            let cut = f64::from(threshold) * f64::from(threshold);
-            let direct = a.solve_if_conditioned(cut, jz64);
-            to_f32(direct.unwrap_or_else(|| pseudo_inverse(eigen(), threshold, jz64)))
+            null_space_solve(&a, threshold, jz, &mut eigen)
         } else {
             Vec3A::ZERO
         };
@@ -1602,6 +1596,23 @@ fn sdls_clamped(s: f64, s2: f64, sum: f64, max: f64, gamma_max: f64) -> f64 {
     if largest > gamma { s * (gamma / largest) } else { s }
 }
 
+/// The null-space part of a step, `A⁺·(J·z)` (`Δθ_null = z − W·Jᵀ·A⁺·J·z`, `z = −β·θ`), from
+/// `A = J·W·Jᵀ` and its eigen-decomposition (asked for only when it is needed). It goes through
+/// the undamped pseudo-inverse (singular values below `threshold · σ_max` dropped), so that it
+/// is an exact projection and never drags the effector off; as for the pseudo-inverse's task
+/// part, that is the inverse where a bound on `A` shows that no singular value is to be dropped.
+pub(crate) fn null_space_solve(
+    a: &Sym3,
+    threshold: f32,
+    jz: Vec3A,
+    eigen: impl FnOnce() -> ([f64; 3], [DVec3; 3]),
+) -> Vec3A {
+    let jz = DVec3::from(Vec3::from(jz));
+    let cut = f64::from(threshold) * f64::from(threshold);
+    let direct = a.solve_if_conditioned(cut, jz);
+    Vec3A::from(direct.unwrap_or_else(|| pseudo_inverse(eigen(), threshold, jz)).as_vec3())
+}
+
 /// `A⁺·r` from the eigen-decomposition of `A`, dropping singular values below
 /// `threshold · σ_max` (eigenvalues below `threshold² · λ_max`).
 fn pseudo_inverse((vals, vecs): ([f64; 3], [DVec3; 3]), threshold: f32, r: DVec3) -> DVec3 {
@@ -1658,7 +1669,7 @@ pub(crate) fn damped_solve(diag: Vec3A, off: Vec3A, lambda: f64, e: Vec3A) -> Op
 
 /// The columns of the symmetric `A` given by its diagonal and its (xy, yz, zx) entries.
 #[inline]
-fn sym_columns(diag: Vec3A, off: Vec3A) -> [Vec3A; 3] {
+pub(crate) fn sym_columns(diag: Vec3A, off: Vec3A) -> [Vec3A; 3] {
     [Vec3A::new(diag.x, off.x, off.z), Vec3A::new(off.x, diag.y, off.y), Vec3A::new(off.z, off.y, diag.z)]
 }
 

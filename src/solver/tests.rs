@@ -1774,14 +1774,27 @@ fn batch_and_single(
     jobs: &[(Chain, Vec3)],
     settings: &SolveSettings,
 ) -> (Vec<Chain>, Vec<Result<SolveReport, SolveError>>, Vec<Chain>, Vec<Result<SolveReport, SolveError>>) {
+    batch_and_single_counted(jobs, settings).0
+}
+
+/// [`batch_and_single`], and the number of solves that ran in the batch's SIMD lanes.
+#[expect(clippy::type_complexity, reason = "a test helper returning both runs")]
+fn batch_and_single_counted(
+    jobs: &[(Chain, Vec3)],
+    settings: &SolveSettings,
+) -> (
+    (Vec<Chain>, Vec<Result<SolveReport, SolveError>>, Vec<Chain>, Vec<Result<SolveReport, SolveError>>),
+    usize,
+) {
     let mut batched: Vec<Chain> = jobs.iter().map(|(c, _)| c.clone()).collect();
     let mut reports = Vec::new();
-    Solver::new().solve_batch(batched.iter_mut().zip(jobs.iter().map(|j| j.1)), settings, &mut reports);
+    let mut solver = Solver::new();
+    solver.solve_batch(batched.iter_mut().zip(jobs.iter().map(|j| j.1)), settings, &mut reports);
     assert_eq!(reports.len(), jobs.len(), "one report per chain");
     let mut single = Solver::new();
     let mut alone: Vec<Chain> = jobs.iter().map(|(c, _)| c.clone()).collect();
     let expected = alone.iter_mut().zip(jobs).map(|(c, (_, t))| single.solve(c, *t, settings)).collect();
-    (batched, reports, alone, expected)
+    ((batched, reports, alone, expected), solver.batch.lane_solves)
 }
 
 #[test]
@@ -1862,14 +1875,51 @@ fn batches_give_bit_for_bit_the_single_solves() {
         } else {
             SolveSettings::default().with_recorded_errors(true)
         };
-        let (batched, reports, alone, expected) = batch_and_single(&jobs, &settings);
+        let ((batched, reports, alone, expected), lanes) = batch_and_single_counted(&jobs, &settings);
         for k in 0..jobs.len() {
             assert_eq!(reports[k], expected[k], "rig {rig}, job {k}: report");
             assert_eq!(batched[k], alone[k], "rig {rig}, job {k}: angles");
         }
-        lanes_used += reports.iter().filter(|r| r.is_ok()).count();
+        lanes_used += lanes;
     }
-    assert!(lanes_used > 900, "the batches ran ({lanes_used} solves)");
+    assert!(lanes_used > 900, "the lanes ran ({lanes_used} of 1,040 solves)");
+}
+
+#[test]
+fn batches_with_a_rest_pose_pull_give_bit_for_bit_the_single_solves() {
+    // As above, with a rest-pose pull of each strength (weak, the examples' 0.05, strong, and
+    // one that saturates the gain), with and without limits: the lanes take the pull's steps,
+    // its cuts and its settling exactly as single solves do.
+    let mut runner = TestRunner::deterministic();
+    let strategy = case_strategy(2..=12, false);
+    let (mut lanes_used, mut total, mut reached, mut pulled) = (0, 0, 0, 0);
+    for rig in 0..32 {
+        let case = sample(&strategy, &mut runner);
+        let jobs = batch_jobs(&case.chain, &strategy, &mut runner, 21, 3);
+        let rest_weight = [0.01, 0.05, 0.3, 2.0][rig % 4];
+        let settings = SolveSettings::default()
+            .with_rest_weight(rest_weight)
+            .with_limits(rig % 8 != 7)
+            .with_recorded_errors(rig % 3 == 0);
+        let ((batched, reports, alone, expected), lanes) = batch_and_single_counted(&jobs, &settings);
+        for k in 0..jobs.len() {
+            assert_eq!(reports[k], expected[k], "rig {rig}, job {k}: report");
+            assert_eq!(batched[k], alone[k], "rig {rig}, job {k}: angles");
+        }
+        lanes_used += lanes;
+        total += jobs.len();
+        reached += reports.iter().filter(|r| r.as_ref().is_ok_and(|r| r.reached)).count();
+        // The pull is at work: the same batch without it ends elsewhere.
+        let ((unpulled, ..), _) = batch_and_single_counted(&jobs, &settings.with_rest_weight(0.0));
+        pulled += batched.iter().zip(&unpulled).filter(|(a, b)| a != b).count();
+    }
+    println!(
+        "rest-pose pull in the lanes: {lanes_used} of {total} solves in the lanes, {reached} reached, \
+         {pulled} ended elsewhere than without the pull"
+    );
+    assert!(lanes_used > total * 9 / 10, "the lanes ran ({lanes_used} of {total} solves)");
+    assert!(reached > total / 2, "the solves reached ({reached} of {total})");
+    assert!(pulled > total * 3 / 4, "the pull changed the poses ({pulled} of {total})");
 }
 
 /// As [`batches_give_bit_for_bit_the_single_solves`], on rigs with what the random chains there
