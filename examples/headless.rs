@@ -1,10 +1,10 @@
 //! No window, no ECS: builds an arm as a solver `Chain`, solves for a target and prints the
-//! report and the error after each iteration.
+//! report, the error at the start and after each iteration, and the angles found.
 //!
 //! Run with `cargo run --example headless`.
 
+use bevy_jacobian_ik::solver::glam::{Affine3A, Vec3};
 use bevy_jacobian_ik::solver::{Chain, Dof, Joint, SolveSettings, Solver};
-use glam::{Affine3A, Vec3};
 
 fn main() {
     // Shoulder (ball joint with limits), elbow (hinge that only bends one way), wrist, hand.
@@ -24,7 +24,8 @@ fn main() {
                 report.reached, report.error, report.epsilon, report.iterations, report.reach
             );
             for (i, e) in report.errors.iter().enumerate() {
-                println!("  iteration {i:>2}: error {e:.3e} m");
+                // (The first is the start pose's, before any iteration.)
+                println!("  after {i:>2} iterations: error {e:.3e} m");
             }
             for (i, angles) in chain.angles().enumerate() {
                 println!("  joint {i}: angles {angles:.3} rad");

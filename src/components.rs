@@ -225,6 +225,25 @@ impl Bone {
         self.frame = frame;
         self
     }
+
+    /// Puts the bone back in its rest pose: the `Transform`'s rotation becomes
+    /// [`rest`](Self::rest) (normalised, as the solver uses it) and [`angles`](Self::angles)
+    /// zero; its translation and scale are left alone. Returns `false` and changes nothing when
+    /// the rest is not known yet (the plugin captures it the first frame it sees the bone) or is
+    /// a zero or non-finite quaternion.
+    ///
+    /// A chain turned off (its [`weight`](IkChain::weight) at 0, the chain entity `Disabled`, or
+    /// its `IkChain` removed) leaves its bones where IK last put them, unless an animation
+    /// writes them: this takes them back (the tuning panel's "Reset pose" does it for a chain's
+    /// bones).
+    pub fn reset_to_rest(&mut self, transform: &mut Transform) -> bool {
+        let Some(rest) = self.rest.and_then(|q| Vec4::from(q).try_normalize()) else {
+            return false;
+        };
+        transform.rotation = Quat::from_vec4(rest);
+        self.angles = Vec3::ZERO;
+        true
+    }
 }
 
 /// An entity whose world position is an IK target. Any entity with a `Transform` can be a
@@ -233,7 +252,11 @@ impl Bone {
 ///
 /// With [`rotation_weight`](Self::rotation_weight) above 0 the chain's end bone should also take
 /// the target's world rotation (a foot flat on sloped ground, a hand on a handle): three more
-/// rows in the solve, so the chain is solved by the full-body solver.
+/// rows in the solve, so the chain is solved by the full-body solver. It is the bone's own world
+/// rotation that is matched, with no offset: give the target the rotation the bone should have.
+/// A foot bone's axes are the exporter's, so "flat" is the foot's world rotation in the rest
+/// pose (read from its `GlobalTransform` once), turned by the slope; only on a rig whose foot
+/// bones rest unrotated, as the bundled humanoid's do, is a target's identity rotation flat.
 #[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 #[require(Transform)]
@@ -366,11 +389,16 @@ pub(crate) struct RootMotionState {
 #[require(IkPinStatus)]
 pub struct IkPin;
 
-/// Whether an [`IkPin`] is in use: added with it, and updated each frame its skeleton is solved
-/// (a skeleton with at least one [`IkChain`]).
+/// Whether an [`IkPin`] is in use: added with it, and updated each frame the plugin groups or
+/// solves its skeleton.
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 pub struct IkPinStatus {
+    /// Whether the pin held its bone in this frame's solve. False until its skeleton is first
+    /// solved, while the pin finds no skeleton with an [`IkChain`] (a pin acts only on those: one
+    /// not in a hierarchy yet, or on a character without chains), and while it has a
+    /// [`problem`](Self::problem).
+    pub in_use: bool,
     /// Why the pin is left out of the solve, if it is: the problem of the bone that could not
     /// be read (the pin itself, or a bone above it), as a chain would report it.
     pub problem: Option<IkProblem>,
@@ -394,7 +422,10 @@ pub struct IkChain {
     pub target: Entity,
     /// Fraction of each computed angle change applied per iteration.
     pub step: f32,
-    /// Tolerance in world units; `None` for 1e-3 of the chain's reach.
+    /// Tolerance in world units; `None` for 1e-3 of the chain's reach. Chains solved together
+    /// as one full-body problem take the first chain's value (see [`order`](Self::order)), and
+    /// `None` is then 1e-3 of that problem's reach; a primary goal there is held to 2e-5 of the
+    /// reach whatever this says (see [`priority`](Self::priority)).
     pub epsilon: Option<f32>,
     /// Most iterations per frame.
     pub max_iterations: u32,
@@ -663,11 +694,17 @@ impl IkChain {
     }
 }
 
-/// What the last solve of a chain did. Written by the plugin every frame the chain is solved.
+/// What the last solve of a chain did. Written by the plugin every frame the chain is solved,
+/// in [`IkSystems::Writeback`](crate::plugin::IkSystems::Writeback) (`PostUpdate`): a system in
+/// `Update` reads last frame's outcome, one ordered `.after(IkSystems::Writeback)` this frame's.
+/// It is written only when it changes, so `Changed<IkStatus>` finds the chains whose outcome
+/// changed. Until the chain's first solve (a chain just spawned, or one made by an
+/// [`IkChainByName`] whose character is still loading) it is the [`Default`]: not reached, an
+/// infinite error, no `stop` and no `problem`.
 ///
 /// The plugin's output, read by the game: `#[non_exhaustive]`, so that what it reports can grow
 /// without breaking code that reads it (it is made with `Default`, not a struct literal).
-#[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
+#[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 #[non_exhaustive]
 pub struct IkStatus {
@@ -677,7 +714,8 @@ pub struct IkStatus {
     /// a chain fading in reports `false` until its weight brings the effector there).
     pub reached: bool,
     /// Distance from effector to target in the pose applied (after blending), world units;
-    /// infinite with a [`problem`](Self::problem) (nothing was solved or measured).
+    /// infinite with a [`problem`](Self::problem), and before the first solve (nothing was
+    /// solved or measured).
     pub error: f32,
     /// Iterations this frame: 0 where the chain was not solved because the solve would
     /// repeat last frame's exactly (see [`IkChain::restarts`]), or at its target.
@@ -700,9 +738,11 @@ pub struct IkStatus {
     pub problem: Option<IkProblem>,
     /// The error before each iteration and after the last, when [`IkChain::record_errors`].
     /// For a chain solved with others as one full-body problem: this chain's own error at each
-    /// iteration of that problem (`iterations` counts the problem's iterations). The last value
-    /// is that of the last pose tried; when the solver keeps an earlier, better pose, `error`
-    /// is that pose's.
+    /// iteration of that problem (`iterations` counts the problem's iterations). The history
+    /// ends at the pose the solve returned (when the solver keeps an earlier, better pose, its
+    /// last value is that pose's error); it is the solve's, so with a
+    /// [`weight`](IkChain::weight) below 1, where `error` is measured on the blended pose, the
+    /// two differ.
     pub errors: Vec<f32>,
     /// Whether the chain was solved (or, with a [`problem`](Self::problem) that the full-body
     /// solve found, was to be solved) as part of a full-body problem this frame: with other
@@ -719,6 +759,24 @@ pub struct IkStatus {
     /// the same targets and settings, so the solve would repeat (see [`IkChain::restarts`]).
     /// Its `iterations` and `restarts` are then 0, its `stop` that solve's.
     pub repeated: bool,
+}
+
+impl Default for IkStatus {
+    /// The status of a chain not solved yet: not reached, an infinite error (nothing was
+    /// measured), no iteration, no `stop` and no `problem`.
+    fn default() -> Self {
+        Self {
+            reached: false,
+            error: f32::INFINITY,
+            iterations: 0,
+            restarts: 0,
+            stop: None,
+            problem: None,
+            errors: Vec::new(),
+            full_body: false,
+            repeated: false,
+        }
+    }
 }
 
 /// The role of an entity in a chain, for [`IkProblem::MissingEntity`].
@@ -740,7 +798,8 @@ pub enum ChainRole {
 #[derive(Clone, Copy, Debug, PartialEq, Reflect)]
 #[non_exhaustive]
 pub enum IkProblem {
-    /// The start, end or target entity does not exist or has no `Transform`.
+    /// The start, end, target or pole entity (or a by-name chain's character) does not exist
+    /// or has no `Transform`, or is still [`Entity::PLACEHOLDER`] (a chain made by `Default`).
     MissingEntity {
         /// The entity.
         entity: Entity,
@@ -819,7 +878,18 @@ impl fmt::Display for IkProblem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::MissingEntity { entity, role } => {
-                write!(f, "the {role:?} entity {entity} does not exist or has no Transform")
+                let role = match role {
+                    ChainRole::Start => "start",
+                    ChainRole::End => "end",
+                    ChainRole::Target => "target",
+                    ChainRole::Pole => "pole",
+                    ChainRole::Character => "character",
+                };
+                if *entity == Entity::PLACEHOLDER {
+                    write!(f, "the chain's {role} entity is not set (it is Entity::PLACEHOLDER)")
+                } else {
+                    write!(f, "the {role} entity {entity} does not exist or has no Transform")
+                }
             }
             Self::NonFiniteTarget => write!(
                 f,
@@ -891,6 +961,13 @@ pub struct IkProblemReported {
 /// [`IkProblem::MissingEntity`] with [`ChainRole::Character`], and the [`IkChain`] made for it
 /// is removed; it is made again once the character exists again. Changing the component
 /// resolves it again.
+///
+/// Edit the settings here, on [`chain`](Self::chain): each lookup makes the [`IkChain`] from it
+/// again, so an edit to the made `IkChain` itself (a weight faded) lasts only until the next
+/// lookup (this component changed, the character's hierarchy changed while a name was missing,
+/// a bone of the chain gone). The names are the file's own: `"RightUpperArm"` and
+/// `"RightHand"` are the bundled humanoid's; on a Mixamo character the right arm runs from
+/// `"RightArm"`, on a VRM one from `"rightUpperArm"`.
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 #[require(IkStatus, ByNameResolved)]

@@ -248,6 +248,8 @@ pub(crate) struct IkFrame {
     solvers: Vec<Solvers>,
     /// While grouping: the pins that failed and were warned about (see `GroupJob::failed_pins`).
     failed_pins: Vec<(Entity, IkProblem)>,
+    /// The pins that grouping found no skeleton with chains for (not in use).
+    unplaced_pins: Vec<Entity>,
 }
 
 /// Plugin-wide options.
@@ -328,19 +330,18 @@ fn enter_problem(status: &mut IkStatus, problem: IkProblem) {
     *status = problem_status(problem, false);
 }
 
+/// A chain as a warning names it: its entity, and its [`Name`] when it has one
+/// (`IK chain 12v1 ("Right arm"): ...`).
+fn label(entity: Entity, names: &Query<&Name>) -> String {
+    match names.get(entity) {
+        Ok(name) => format!("{entity} ({:?})", name.as_str()),
+        Err(_) => entity.to_string(),
+    }
+}
+
 /// The status of a chain with `problem`: nothing reached, solved or measured.
 fn problem_status(problem: IkProblem, full_body: bool) -> IkStatus {
-    IkStatus {
-        reached: false,
-        error: f32::INFINITY,
-        iterations: 0,
-        restarts: 0,
-        stop: None,
-        problem: Some(problem),
-        errors: Vec::new(),
-        full_body,
-        repeated: false,
-    }
+    IkStatus { problem: Some(problem), full_body, ..IkStatus::default() }
 }
 
 /// What [`resolve_chains_by_name`] reads of each by-name chain (and the chain made from it).
@@ -414,7 +415,11 @@ pub(crate) fn resolve_chains_by_name(
         if !exists.contains(by_name.character) {
             let problem = IkProblem::MissingEntity { entity: by_name.character, role: ChainRole::Character };
             if status.problem != Some(problem) {
-                warn!("IK chain {entity}: the character {} does not exist", by_name.character);
+                warn!(
+                    "IK chain {}: the character {} does not exist",
+                    label(entity, &names),
+                    by_name.character
+                );
                 reported.write(IkProblemReported { chain: entity, problem });
                 enter_problem(&mut status, problem);
                 // A chain made earlier would go on driving (or reporting) bones of the old
@@ -483,7 +488,8 @@ pub(crate) fn resolve_chains_by_name(
                         let problem = IkProblem::SceneFailedToLoad;
                         if status.problem != Some(problem) {
                             warn!(
-                                "IK chain {entity}: the scene of character {} failed to load: {error}",
+                                "IK chain {}: the scene of character {} failed to load: {error}",
+                                label(entity, &names),
                                 by_name.character
                             );
                             reported.write(IkProblemReported { chain: entity, problem });
@@ -505,7 +511,11 @@ pub(crate) fn resolve_chains_by_name(
                 };
                 let problem = IkProblem::UnknownBoneName { role };
                 if status.problem != Some(problem) {
-                    warn!("IK chain {entity}: character {} has no bone named {name:?}", by_name.character);
+                    warn!(
+                        "IK chain {}: character {} has no bone named {name:?}",
+                        label(entity, &names),
+                        by_name.character
+                    );
                     reported.write(IkProblemReported { chain: entity, problem });
                     enter_problem(&mut status, problem);
                     commands.entity(entity).try_remove::<IkChain>();
@@ -1250,6 +1260,7 @@ pub(crate) fn gather_chains(
     frame.group_of.clear();
     frame.chain_count = 0;
     frame.pin_count = 0;
+    frame.unplaced_pins.clear();
     frame.seen.clear();
     frame.slot_of.clear();
     let mut pins_placed = true;
@@ -1306,6 +1317,7 @@ pub(crate) fn gather_chains(
             }
         } else {
             pins_placed = false;
+            frame.unplaced_pins.push(pin);
         }
     }
     // The documented order within a skeleton: `IkChain::order`, then entity; the chains at
@@ -2256,6 +2268,7 @@ pub(crate) fn write_back(
     mut pin_statuses: Query<&mut IkPinStatus>,
     mut root_motion: Query<&mut RootMotionState>,
     mut reported: MessageWriter<IkProblemReported>,
+    names: Query<&Name>,
 ) {
     let frame = &mut *frame;
     let mut set_status = |entity: Entity,
@@ -2278,7 +2291,7 @@ pub(crate) fn write_back(
             },
             Err(problem) => {
                 if status.problem != Some(problem) {
-                    warn!("IK chain {entity}: {problem}");
+                    warn!("IK chain {}: {problem}", label(entity, &names));
                     reported.write(IkProblemReported { chain: entity, problem });
                 }
                 problem_status(problem, full_body)
@@ -2289,11 +2302,16 @@ pub(crate) fn write_back(
     for (entity, problem) in frame.problems.drain(..) {
         set_status(entity, Err(problem), false, false, false);
     }
+    for &pin in &frame.unplaced_pins {
+        if let Ok(mut status) = pin_statuses.get_mut(pin) {
+            status.set_if_neq(IkPinStatus { in_use: false, problem: None });
+        }
+    }
     for group in &mut frame.groups[..frame.used] {
         for &pin in &group.pins {
             if let Ok(mut status) = pin_statuses.get_mut(pin) {
                 let problem = group.failed_pins.iter().find(|(p, _)| *p == pin).map(|&(_, problem)| problem);
-                status.set_if_neq(IkPinStatus { problem });
+                status.set_if_neq(IkPinStatus { in_use: problem.is_none(), problem });
             }
         }
         let joints = group.skeleton.joints();

@@ -582,12 +582,8 @@ fn panel(
         if ui.button("Reset pose").clicked() {
             for (e, _) in &movable {
                 if let (Ok(mut b), Ok(mut t)) = (bones.get_mut(*e), transforms.get_mut(*e)) {
-                    // Used normalised, as the solver does (a file's rotation need not be unit
-                    // length); a rest that cannot be is left alone (the chain reports it).
-                    if let Some(rest) = b.rest.and_then(|q| Vec4::from(q).try_normalize()) {
-                        t.rotation = Quat::from_vec4(rest);
-                    }
-                    b.angles = Vec3::ZERO;
+                    // (A rest not captured yet, or one the chain reports as invalid, is left.)
+                    b.reset_to_rest(&mut t);
                 }
             }
         }

@@ -1945,6 +1945,9 @@ fn a_chain_made_by_default_is_reported_until_its_entities_are_set() {
         assert!(app.world().get::<IkStatus>(good).expect("status").reached);
     }
     assert_eq!(reports, [1, 1], "one report each, not one per frame");
+    // The warning says what is wrong: not an entity that is gone, one never set.
+    let problem = app.world().get::<IkStatus>(bad).expect("status").problem.expect("reported");
+    assert_eq!(problem.to_string(), "the chain's start entity is not set (it is Entity::PLACEHOLDER)");
     let (hips, _, right) = body(app.world_mut());
     let target = spawn_target(&mut app, Vec3::new(0.4, 1.4, 0.3));
     let _ = good_target;
@@ -2302,4 +2305,56 @@ fn an_animated_arm_its_limits_keep_from_its_target_holds_its_pose() {
     assert!(missed + 40 < missed_alone, "restarts help: {missed} vs {missed_alone}");
     // (Without the previous pose: 13 pops, 212 frames missed.)
     assert!(pops <= 9 && missed <= 195, "{pops} pops, {missed} frames missed");
+}
+
+/// Before its first solve a chain's status is the default (not reached, an infinite error, no
+/// stop, no problem). A chain turned off (weight 0) leaves its bones where IK put them;
+/// `Bone::reset_to_rest` takes them back, and they stay there.
+#[test]
+fn a_chain_turned_off_keeps_its_pose_until_its_bones_are_reset_to_rest() {
+    use bevy::ecs::system::RunSystemOnce;
+    let mut app = test_app();
+    let (hips, _, right) = body(app.world_mut());
+    let target = spawn_target(&mut app, Vec3::new(0.45, 1.25, 0.3));
+    let chain = app.world_mut().spawn(IkChain::new(hips, right, target)).id();
+    let status = app.world().get::<IkStatus>(chain).expect("required").clone();
+    assert!(!status.reached && status.error == f32::INFINITY, "{status:?}");
+    assert!(status.stop.is_none() && status.problem.is_none(), "{status:?}");
+    // The rest is captured by the plugin's first frame: before it there is nothing to go back to.
+    let reset_all = |app: &mut App| {
+        app.world_mut()
+            .run_system_once(|mut bones: Query<(&mut Bone, &mut Transform)>| {
+                bones
+                    .iter_mut()
+                    .map(|(mut bone, mut transform)| bone.reset_to_rest(&mut transform))
+                    .collect::<Vec<bool>>()
+            })
+            .expect("runs")
+    };
+    let reset: Vec<bool> = reset_all(&mut app);
+    assert!(!reset.is_empty() && reset.iter().all(|r| !r), "no rest captured yet: {reset:?}");
+    app.update();
+    assert!(app.world().get::<IkStatus>(chain).expect("required").reached);
+    let poses = |app: &mut App| {
+        let mut q = app.world_mut().query::<(Entity, &Bone, &Transform)>();
+        let mut poses: Vec<(Entity, Quat, Quat)> =
+            q.iter(app.world()).map(|(e, b, t)| (e, b.rest.expect("captured"), t.rotation)).collect();
+        poses.sort_by_key(|p| p.0);
+        poses
+    };
+    let solved = poses(&mut app);
+    assert!(solved.iter().any(|(_, rest, now)| rest.angle_between(*now) > 0.05), "IK moved the bones");
+    app.world_mut().get_mut::<IkChain>(chain).expect("spawned").weight = 0.0;
+    app.update();
+    app.update();
+    assert_eq!(poses(&mut app), solved, "turned off, the chain leaves its pose");
+    let reset: Vec<bool> = reset_all(&mut app);
+    assert!(reset.iter().all(|&r| r), "{reset:?}");
+    app.update();
+    app.update();
+    for (e, rest, now) in poses(&mut app) {
+        assert_eq!(now, rest.normalize(), "bone {e} back at its rest");
+    }
+    let status = app.world().get::<IkStatus>(chain).expect("required");
+    assert!(!status.reached && status.error > 0.1, "measured at rest: {status:?}");
 }

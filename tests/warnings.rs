@@ -97,10 +97,22 @@ fn a_failing_pin_is_warned_about_once_across_regrouping() {
     assert!(warned[0].contains(&pin.to_string()), "names the pin: {warned:?}");
     let unreadable = Some(IkProblem::NonFiniteTransform { entity: pin });
     assert_eq!(pin_problem(&app), unreadable, "the pin's status says why it is ignored");
+    let in_use = |app: &App| app.world().get::<IkPinStatus>(pin).expect("a pin has a status").in_use;
+    assert!(!in_use(&app));
     app.world_mut().get_mut::<Transform>(pin).expect("pin").translation = Vec3::new(0.05, 0.0, 0.0);
     let warned = frames(&mut app, 3);
     assert!(warned.is_empty(), "a pin that can be read is not warned about: {warned:?}");
     assert_eq!(pin_problem(&app), None, "and its status is clear");
+    assert!(in_use(&app), "and it is in use");
+    // Without a chain on its skeleton a pin does nothing, and says so (with no problem).
+    app.world_mut().entity_mut(chain).remove::<IkChain>();
+    app.update();
+    assert_eq!(pin_problem(&app), None);
+    assert!(!in_use(&app), "a pin on a skeleton without chains is not in use");
+    assert!(take_warnings_about("IK pin").is_empty());
+    app.world_mut().entity_mut(chain).insert(IkChain::new(hips, right, target));
+    app.update();
+    assert!(in_use(&app), "in use again with a chain");
     app.world_mut().get_mut::<Transform>(pin).expect("pin").translation.y = f32::INFINITY;
     let warned = frames(&mut app, 4);
     assert_eq!(warned.len(), 1, "broken again: warned again, once: {warned:?}");
@@ -113,7 +125,7 @@ fn a_chain_problem_is_warned_about_once_per_occurrence() {
     let mut app = test_app();
     let (_, left, right) = body(app.world_mut());
     let target = spawn_target(&mut app, Vec3::new(f32::NAN, 1.4, 0.3));
-    let chain = app.world_mut().spawn(IkChain::new(left, right, target)).id();
+    let chain = app.world_mut().spawn((IkChain::new(left, right, target), Name::new("Both hands"))).id();
     let frames = |app: &mut App, count: usize| {
         for _ in 0..count {
             app.update();
@@ -122,7 +134,10 @@ fn a_chain_problem_is_warned_about_once_per_occurrence() {
     };
     let warned = frames(&mut app, 5);
     assert_eq!(warned.len(), 1, "one warning over five frames: {warned:?}");
-    assert!(warned[0].contains(&chain.to_string()), "names the chain: {warned:?}");
+    assert!(
+        warned[0].contains(&format!("IK chain {chain} (\"Both hands\"): ")),
+        "names the chain: {warned:?}"
+    );
     app.world_mut().get_mut::<Transform>(target).expect("target").translation = Vec3::new(0.3, 1.2, 0.3);
     assert!(frames(&mut app, 2).is_empty(), "no warning while it solves");
     assert!(app.world().get::<IkStatus>(chain).expect("status").problem.is_none());
