@@ -953,8 +953,12 @@ pub struct IkProblemReported {
 /// or on one of its descendants; at once for a hierarchy with no scene still loading) the
 /// plugin finds the two bones among the character's
 /// descendants by [`Name`] (exactly, or after a `namespace:` prefix, so `"RightHand"` finds
-/// `"mixamorig:RightHand"`) and inserts an [`IkChain`] with [`chain`](Self::chain)'s settings on
-/// the same entity. A name that no descendant has is reported on [`IkStatus::problem`]
+/// `"mixamorig:RightHand"`, or else as the one bone of the same body part and side by
+/// [`rig::classify`](crate::rig::classify), so the bundled humanoid's `"RightUpperArm"` finds
+/// Mixamo's `mixamorig:RightArm`, VRM's `rightUpperArm` and Blender's `upper_arm.R`: for the
+/// parts a humanoid has one of per side, not spine joints, fingers or thumbs) and inserts an
+/// [`IkChain`] with [`chain`](Self::chain)'s settings on the same entity. A name that no
+/// descendant has (nor, where that applies, one bone of its body part) is reported on [`IkStatus::problem`]
 /// ([`IkProblem::UnknownBoneName`]) with one warning that names it, and looked up again
 /// whenever a hierarchy changes (bones that come a frame later are found then). A character
 /// that does not exist (despawned, or `Disabled`) is reported once as
@@ -965,9 +969,7 @@ pub struct IkProblemReported {
 /// Edit the settings here, on [`chain`](Self::chain): each lookup makes the [`IkChain`] from it
 /// again, so an edit to the made `IkChain` itself (a weight faded) lasts only until the next
 /// lookup (this component changed, the character's hierarchy changed while a name was missing,
-/// a bone of the chain gone). The names are the file's own: `"RightUpperArm"` and
-/// `"RightHand"` are the bundled humanoid's; on a Mixamo character the right arm runs from
-/// `"RightArm"`, on a VRM one from `"rightUpperArm"`.
+/// a bone of the chain gone).
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 #[require(IkStatus, ByNameResolved)]

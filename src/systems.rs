@@ -278,7 +278,8 @@ fn find_descendant(root: Entity, children: &Query<&Children>, mut visit: impl Fn
 }
 
 /// The first descendant of `root` (breadth first, `root` included) named `name`, or else the
-/// first whose name after a `namespace:` prefix is `name`.
+/// first whose name after a `namespace:` prefix is `name`, or else the one descendant whose name
+/// is the same body part and side (see [`find_by_part`]).
 pub(crate) fn find_named(
     root: Entity,
     name: &str,
@@ -297,7 +298,36 @@ pub(crate) fn find_named(
         }
         false
     });
-    exact.or(suffix_match)
+    exact.or(suffix_match).or_else(|| find_by_part(root, name, children, names))
+}
+
+/// The one descendant of `root` (`root` included) whose name [`classify`](crate::rig::classify)
+/// reads as the body part and side that `name` reads as, so that one name finds a bone in any
+/// naming convention (`"RightUpperArm"` finds Mixamo's `mixamorig:RightArm`, VRM's
+/// `rightUpperArm`, Blender's `upper_arm.R`). Only for the parts a humanoid has one of (on each
+/// side): not the spine's joints, fingers or thumbs. `None` when no descendant is that part, or
+/// several are (the CMU skeleton's `rwrist` and `rhand` are both a right hand).
+fn find_by_part(
+    root: Entity,
+    name: &str,
+    children: &Query<&Children>,
+    names: &Query<&Name>,
+) -> Option<Entity> {
+    use crate::rig::{BodyPart, classify};
+    let class = classify(name)?;
+    if matches!(class.part, BodyPart::Spine | BodyPart::Finger | BodyPart::Thumb) {
+        return None;
+    }
+    let (mut found, mut count) = (None, 0);
+    find_descendant(root, children, |e| {
+        if names.get(e).is_ok_and(|n| classify(n.as_str()) == Some(class)) {
+            found.get_or_insert(e);
+            count += 1;
+        }
+        // (A second one: ambiguous, no need to look further.)
+        count > 1
+    });
+    if count == 1 { found } else { None }
 }
 
 /// Whether the character's bones may not have been spawned yet (a glTF scene still loading).

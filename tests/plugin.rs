@@ -2358,3 +2358,67 @@ fn a_chain_turned_off_keeps_its_pose_until_its_bones_are_reset_to_rest() {
     let status = app.world().get::<IkStatus>(chain).expect("required");
     assert!(!status.reached && status.error > 0.1, "measured at rest: {status:?}");
 }
+
+/// A chain by name finds its bones in other naming conventions by body part and side when no
+/// bone has the name itself: the bundled humanoid's `"RightUpperArm"` and `"RightHand"` on a Mixamo,
+/// a VRM and a Blender skeleton; a part that two bones could be is not guessed.
+#[test]
+fn a_chain_by_name_finds_the_same_body_part_in_other_naming_conventions() {
+    let mut app = test_app();
+    let mut cases = Vec::new();
+    let conventions = [
+        [
+            "mixamorig:Hips",
+            "mixamorig:RightShoulder",
+            "mixamorig:RightArm",
+            "mixamorig:RightForeArm",
+            "mixamorig:RightHand",
+        ],
+        ["hips", "rightShoulder", "rightUpperArm", "rightLowerArm", "rightHand"],
+        ["pelvis", "shoulder.R", "upper_arm.R", "forearm.R", "hand.R"],
+        // Two bones that are the right hand (as CMU's rwrist and rhand): not guessed.
+        ["root", "rclavicle", "rhumerus", "rwrist", "rhand"],
+    ];
+    for (k, names) in conventions.iter().enumerate() {
+        let origin = Vec3::new(3.0 * k as f32, 0.0, 0.0);
+        let mut parent =
+            app.world_mut().spawn((Transform::from_translation(origin), Name::new(names[0]))).id();
+        let character = parent;
+        let mut bones = vec![parent];
+        for (i, name) in names.iter().enumerate().skip(1) {
+            let at = [
+                Vec3::ZERO,
+                Vec3::new(-0.15, 1.4, 0.0),
+                Vec3::new(-0.05, 0.0, 0.0),
+                Vec3::new(-0.3, 0.0, 0.0),
+                Vec3::new(-0.28, 0.0, 0.0),
+            ][i];
+            parent = app
+                .world_mut()
+                .spawn((
+                    Transform::from_translation(at),
+                    Bone::new(Dof::XYZ),
+                    Name::new(*name),
+                    ChildOf(parent),
+                ))
+                .id();
+            bones.push(parent);
+        }
+        let target = spawn_target(&mut app, origin + Vec3::new(-0.45, 1.55, 0.25));
+        let chain =
+            app.world_mut().spawn(IkChainByName::new(character, "RightUpperArm", "RightHand", target)).id();
+        cases.push((chain, bones));
+    }
+    app.update();
+    app.update();
+    for (k, (chain, bones)) in cases.iter().enumerate().take(3) {
+        let made = app.world().get::<IkChain>(*chain).expect("made");
+        assert_eq!((made.start, made.end), (bones[2], bones[4]), "convention {k}");
+        let status = app.world().get::<IkStatus>(*chain).expect("status");
+        assert!(status.problem.is_none() && status.reached, "convention {k}: {status:?}");
+    }
+    let (ambiguous, _) = &cases[3];
+    assert!(app.world().get::<IkChain>(*ambiguous).is_none(), "no chain made for an ambiguous part");
+    let status = app.world().get::<IkStatus>(*ambiguous).expect("status");
+    assert_eq!(status.problem, Some(IkProblem::UnknownBoneName { role: ChainRole::End }));
+}
