@@ -48,6 +48,9 @@ fn setup(
         Pickable::IGNORE,
     ));
 
+    // The five chains share the spine or the root, so they are solved together, with the
+    // settings of the first spawned (the left foot: see `IkStatus::settings_from`); the poles
+    // and the root's way home settle the pose, so no rest-pose pull is set.
     // Foot targets: where each foot joint stands (8 cm above its sole), flat. Their rotation is
     // part of the goal (`IkTarget::WITH_ROTATION`).
     let feet = [
@@ -67,9 +70,8 @@ fn setup(
             commands.spawn((Name::new(format!("{name} knee pole")), Transform::from_xyz(x, 0.5, 1.5))).id();
         commands.spawn((
             Name::new(name),
-            IkChainByName::new(character, thigh, foot, target).with_chain(move |chain| {
-                chain.with_priority(IkPriority::Primary).with_pole(pole).with_rest_weight(0.05)
-            }),
+            IkChainByName::new(character, thigh, foot, target)
+                .with_chain(move |chain| chain.with_priority(IkPriority::Primary).with_pole(pole)),
         ));
     }
 
@@ -95,7 +97,7 @@ fn setup(
         commands.spawn((
             Name::new(name),
             IkChainByName::new(character, "Spine", hand, target)
-                .with_chain(move |chain| chain.with_effector_offset(palm).with_rest_weight(0.05)),
+                .with_chain(move |chain| chain.with_effector_offset(palm)),
         ));
     }
 

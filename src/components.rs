@@ -480,7 +480,7 @@ pub struct IkChain {
     /// Whether bone limits are enforced.
     pub use_limits: bool,
     /// Chains on one skeleton that are solved separately (they share no movable bone) are
-    /// solved in increasing `order`, then by entity; a set solved together comes at the place of
+    /// solved in increasing `order`, then in spawn order (by entity index); a set solved together comes at the place of
     /// its first chain. Chains at weight 0, which move nothing, are measured after the others.
     /// A chain whose target hangs from bones another chain moves (the left hand on a rifle the
     /// right hand holds) follows that chain's result only when it solves after it: give the
@@ -753,6 +753,12 @@ pub struct IkStatus {
     /// [`solver`](IkChain::solver) is damped least squares, else the default); the other
     /// chains' solver settings do not apply.
     pub full_body: bool,
+    /// With [`full_body`](Self::full_body): the chain whose settings that problem was solved
+    /// with, the first of its set (the lowest [`IkChain::order`], then the first spawned; this chain
+    /// itself, or another whose `step`, `epsilon`, iterations, restarts, rest-pose pull, limits
+    /// and damping this chain's own do not override). `None` otherwise. The tuning panel
+    /// offers to tune that chain instead.
+    pub settings_from: Option<Entity>,
     /// Whether this frame's outcome is that of the last solve run (last frame's, or earlier),
     /// not run again: the chain (or its
     /// full-body set) was built exactly as then, from the pose that solve left as it was, for
@@ -774,6 +780,7 @@ impl Default for IkStatus {
             problem: None,
             errors: Vec::new(),
             full_body: false,
+            settings_from: None,
             repeated: false,
         }
     }

@@ -22,7 +22,7 @@ use crate::systems;
 ///    moves a bone above the other's start (hips to hand beside thigh to foot), all chains of
 ///    a skeleton with [`IkPin`]s or [`IkRootMotion`], and a chain with an orientation goal, a
 ///    look-at or a pole, are solved as full-body problems ([`solver::body`](crate::solver::body));
-///    the other chains one after the other in increasing [`IkChain::order`], then entity order;
+///    the other chains one after the other in increasing [`IkChain::order`], then spawn order (entity index);
 /// 3. [`IkSystems::Writeback`]: changed bone rotations, a pinned skeleton's root and every
 ///    [`IkStatus`] are written.
 ///

@@ -49,6 +49,8 @@ struct ChainJob {
     outcome: Option<Result<SolveReport, IkProblem>>,
     /// Whether `outcome` comes from the full-body solver.
     full_body: bool,
+    /// With `full_body`: the chain whose settings that solve took (its set's first).
+    settings_from: Option<Entity>,
     /// Whether `outcome` repeats [`repeat`](Self::repeat)'s (this frame's solve was skipped).
     repeated: bool,
     /// The last solve of this chain alone that left its pose as it was (a fixed point: a
@@ -868,6 +870,7 @@ impl GroupJob {
             job.gathered = None;
             job.outcome = None;
             job.full_body = false;
+            job.settings_from = None;
             job.repeated = false;
         }
     }
@@ -1232,6 +1235,7 @@ impl ChainJob {
             gathered: None,
             outcome: None,
             full_body: false,
+            settings_from: None,
             repeated: false,
             repeat: None,
             body_repeat: None,
@@ -1350,10 +1354,12 @@ pub(crate) fn gather_chains(
             frame.unplaced_pins.push(pin);
         }
     }
-    // The documented order within a skeleton: `IkChain::order`, then entity; the chains at
-    // weight 0, which move nothing, last, so that they are measured on the pose the others
-    // leave.
-    let key = |job: &ChainJob| (job.weight <= 0.0, job.order, job.entity);
+    // The documented order within a skeleton: `IkChain::order`, then spawn order (the entity's
+    // index: `Entity`'s own order is not, its index being stored inverted); the chains at weight
+    // 0, which move nothing, last, so that they are measured on the pose the others leave.
+    let key = |job: &ChainJob| {
+        (job.weight <= 0.0, job.order, job.entity.index_u32(), job.entity.generation().to_bits())
+    };
     for (g, group) in frame.groups[..frame.used].iter_mut().enumerate() {
         if !group.chains.is_sorted_by_key(key) {
             group.chains.sort_by_key(key);
@@ -1781,6 +1787,8 @@ impl GroupJob {
         self.weights.clear();
         self.weights.resize(self.skeleton.len(), 0.0);
         let mut settings = None;
+        // The chain that gives the set its settings.
+        let mut first = None;
         let mut root_weight = 0.0f32;
         self.skeleton.world_transforms_into(&mut self.worlds);
         for (k, job) in chains.iter_mut().enumerate().skip(c) {
@@ -1830,9 +1838,15 @@ impl GroupJob {
             {
                 self.body.poles.push(PoleHint::new(g.end, pole));
             }
-            settings.get_or_insert_with(|| body_settings(&job.settings));
+            if settings.is_none() {
+                settings = Some(body_settings(&job.settings));
+                first = Some(job.entity);
+            }
         }
         let Some(settings) = settings else { return };
+        for k in (c..chains.len()).filter(|&k| self.goal_of[k] != usize::MAX) {
+            chains[k].settings_from = first;
+        }
         let mut settings = settings;
         // The first chain gives the settings; every chain that records errors gets its own.
         settings.record_errors =
@@ -2303,6 +2317,7 @@ pub(crate) fn write_back(
     let frame = &mut *frame;
     let mut set_status = |entity: Entity,
                           outcome: Result<SolveReport, IkProblem>,
+                          settings_from: Option<Entity>,
                           full_body: bool,
                           solved: bool,
                           repeated: bool| {
@@ -2317,6 +2332,7 @@ pub(crate) fn write_back(
                 problem: None,
                 errors: report.errors,
                 full_body,
+                settings_from,
                 repeated,
             },
             Err(problem) => {
@@ -2324,13 +2340,13 @@ pub(crate) fn write_back(
                     warn!("IK chain {}: {problem}", label(entity, &names));
                     reported.write(IkProblemReported { chain: entity, problem });
                 }
-                problem_status(problem, full_body)
+                IkStatus { settings_from, ..problem_status(problem, full_body) }
             }
         };
         status.set_if_neq(new);
     };
     for (entity, problem) in frame.problems.drain(..) {
-        set_status(entity, Err(problem), false, false, false);
+        set_status(entity, Err(problem), None, false, false, false);
     }
     for &pin in &frame.unplaced_pins {
         if let Ok(mut status) = pin_statuses.get_mut(pin) {
@@ -2407,7 +2423,8 @@ pub(crate) fn write_back(
         for job in &mut group.chains {
             if let Some(outcome) = job.outcome.take() {
                 // (A chain at weight 0 is measured, not solved.)
-                set_status(job.entity, outcome, job.full_body, job.weight > 0.0, job.repeated);
+                let settings_from = job.settings_from.filter(|_| job.full_body);
+                set_status(job.entity, outcome, settings_from, job.full_body, job.weight > 0.0, job.repeated);
             }
         }
     }

@@ -204,7 +204,8 @@ fn panel(
             )
         })
         .collect();
-    chain_ids.sort_by_key(|(e, _)| *e);
+    // In spawn order (the entity's index; `Entity`'s own order is the reverse for new entities).
+    chain_ids.sort_by_key(|(e, _)| (e.index_u32(), e.generation().to_bits()));
     if state.chain.is_none_or(|c| !chain_ids.iter().any(|(e, _)| *e == c)) {
         state.chain = chain_ids.first().map(|(e, _)| *e);
     }
@@ -354,6 +355,21 @@ fn panel(
                      least squares, else the default λ): the others' solver settings do not apply.",
                 );
                 ui.end_row();
+                if let Some(first) = status.settings_from.filter(|&first| first != selected) {
+                    ui.label("");
+                    let tune = ui.button(format!("settings: {}'s (tune them)", label_of(first, &chain_ids)));
+                    if tune
+                        .on_hover_text(
+                            "the set is solved with its first chain's step, epsilon, iterations, \
+                             restarts, rest-pose pull, limits and damping: this chain's own do not apply",
+                        )
+                        .clicked()
+                    {
+                        state.chain = Some(first);
+                        state.bone = None;
+                    }
+                    ui.end_row();
+                }
             }
             match &mut solver {
                 IkSolver::DampedLeastSquares { lambda } => {

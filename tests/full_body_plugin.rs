@@ -538,10 +538,8 @@ fn full_body_scene(app: &mut App) -> Vec<(Entity, Entity, &'static str)> {
     ] {
         let t = target(app, Transform::from_translation(at), IkTarget::WITH_ROTATION);
         let pole = app.world_mut().spawn(Transform::from_xyz(x, 0.5, 1.5)).id();
-        let chain = IkChain::new(bones[thigh], bones[foot], t)
-            .with_priority(IkPriority::Primary)
-            .with_pole(pole)
-            .with_rest_weight(0.05);
+        let chain =
+            IkChain::new(bones[thigh], bones[foot], t).with_priority(IkPriority::Primary).with_pole(pole);
         chains.push((app.world_mut().spawn(chain).id(), t, "foot"));
     }
     for (hand, at, palm) in [
@@ -549,8 +547,7 @@ fn full_body_scene(app: &mut App) -> Vec<(Entity, Entity, &'static str)> {
         ("RightHand", Vec3::new(-0.36, 0.8, 0.45), Vec3::new(-0.08, 0.0, 0.0)),
     ] {
         let t = target(app, Transform::from_translation(at), IkTarget::POSITION);
-        let chain =
-            IkChain::new(bones["Spine"], bones[hand], t).with_effector_offset(palm).with_rest_weight(0.05);
+        let chain = IkChain::new(bones["Spine"], bones[hand], t).with_effector_offset(palm);
         chains.push((app.world_mut().spawn(chain).id(), t, "hand"));
     }
     let t = target(app, Transform::from_xyz(-0.6, 1.3, 1.4), IkTarget::POSITION);
@@ -560,7 +557,8 @@ fn full_body_scene(app: &mut App) -> Vec<(Entity, Entity, &'static str)> {
 }
 
 /// The `full_body`-like scene: every goal is met every frame while the targets move, and a
-/// warm frame takes few iterations (measured: a median of 1, at most 5; 2 and 8 before a lower
+/// warm frame takes few iterations (measured: a median of 1, at most 10; at most 5 with the
+/// chains solved in the opposite order, the look-at's goal first; 2 and 8 before a lower
 /// level stopped locking angles at a limit that a higher one needs).
 #[test]
 fn the_full_body_scene_holds_every_goal() {
@@ -597,8 +595,9 @@ fn the_full_body_scene_holds_every_goal() {
 
 /// The `full_body` scene with still targets: once every goal is met and the pulls (rest pose,
 /// poles, root return) have settled, a frame takes 0 iterations and writes no transform
-/// (measured: 54, 52, 32 and 25 iterations in frames 0-3, then 0, with at most
-/// `settle_iterations` (32) spent settling per frame; 100, 58, 32, 20 and 8 before a lower
+/// (measured: 54, 76, 100, 86 and 32 iterations in frames 0-4, then 0; with the chains in the
+/// opposite order, the look-at's goal first, 54, 52, 32 and 25, then 0; 100, 58, 32, 20 and 8
+/// before a lower
 /// level stopped locking angles at a limit that a higher one needs; before the bound, 1
 /// iteration and 19 bones changed every frame through frame 59).
 #[test]
@@ -838,5 +837,41 @@ fn a_still_full_body_set_that_cannot_meet_a_goal_stops_solving_once_it_repeats()
             !status(&app, chains[0]).repeated && !status(&app, chains[1]).repeated,
             "chain {k}: solved with the new weight"
         );
+    }
+}
+
+/// Chains solved together take their set's first chain's settings, and each one's status names
+/// that chain (the lowest `order`, then the first spawned: `Entity`'s own order is the reverse);
+/// a chain solved alone names none.
+#[test]
+fn a_full_body_status_names_the_chain_whose_settings_it_took() {
+    let mut app = test_app();
+    let (hips, left, right) = body(app.world_mut());
+    let left_target = target(&mut app, Transform::from_xyz(-0.45, 1.35, 0.3), IkTarget::default());
+    let right_target = target(&mut app, Transform::from_xyz(0.45, 1.35, 0.3), IkTarget::default());
+    let a = app.world_mut().spawn(IkChain::new(hips, left, left_target)).id();
+    let b = app.world_mut().spawn(IkChain::new(hips, right, right_target).with_max_iterations(1)).id();
+    // Alone on a skeleton of its own.
+    let (lone_hips, _, lone_right) = body(app.world_mut());
+    app.world_mut().entity_mut(lone_hips).insert(Transform::from_xyz(3.0, 1.0, 0.0));
+    let lone_target = target(&mut app, Transform::from_xyz(3.45, 1.35, 0.3), IkTarget::default());
+    let lone = app.world_mut().spawn(IkChain::new(lone_hips, lone_right, lone_target)).id();
+    app.update();
+    for chain in [a, b] {
+        let s = status(&app, chain);
+        assert!(s.full_body && s.reached, "{s:?}");
+        assert_eq!(s.settings_from, Some(a), "the first spawned chain gives the settings");
+    }
+    assert!(status(&app, b).iterations > 1, "b's own max_iterations (1) does not apply");
+    let s = status(&app, lone);
+    assert!(!s.full_body && s.settings_from.is_none(), "{s:?}");
+    // A lower order makes the other chain the first: its settings (one iteration) now apply.
+    app.world_mut().get_mut::<IkChain>(b).expect("chain").order = -1;
+    app.world_mut().get_mut::<Transform>(left_target).expect("target").translation.z += 0.1;
+    app.update();
+    for chain in [a, b] {
+        let s = status(&app, chain);
+        assert_eq!(s.settings_from, Some(b), "{s:?}");
+        assert_eq!(s.iterations, 1, "b's max_iterations rule the set");
     }
 }
