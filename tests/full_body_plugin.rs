@@ -595,9 +595,9 @@ fn the_full_body_scene_holds_every_goal() {
 
 /// The `full_body` scene with still targets: once every goal is met and the pulls (rest pose,
 /// poles, root return) have settled, a frame takes 0 iterations and writes no transform
-/// (measured: 54, 76, 100, 86 and 32 iterations in frames 0-4, then 0; with the chains in the
-/// opposite order, the look-at's goal first, 54, 52, 32 and 25, then 0; 100, 58, 32, 20 and 8
-/// before a lower
+/// (measured: 54, 76, 100, 86 and 32 iterations in frames 0-4, then 0; the path depends on
+/// rounding: with the chains in the opposite order 54, 52, 32 and 25, with the look target
+/// moved by 1 µm 54, 100, 72, 27 and 7; 100, 58, 32, 20 and 8 before a lower
 /// level stopped locking angles at a limit that a higher one needs; before the bound, 1
 /// iteration and 19 bones changed every frame through frame 59).
 #[test]
