@@ -480,7 +480,9 @@ pub struct IkChain {
     /// Whether bone limits are enforced.
     pub use_limits: bool,
     /// Chains on one skeleton that are solved separately (they share no movable bone) are
-    /// solved in increasing `order`, then in spawn order (by entity index); a set solved together comes at the place of
+    /// solved in increasing `order`, then by entity index (spawn order, except that Bevy gives a
+    /// new entity the index of one despawned before: set `order` where it matters); a set
+    /// solved together comes at the place of
     /// its first chain. Chains at weight 0, which move nothing, are measured after the others.
     /// A chain whose target hangs from bones another chain moves (the left hand on a rifle the
     /// right hand holds) follows that chain's result only when it solves after it: give the
@@ -756,8 +758,10 @@ pub struct IkStatus {
     /// With [`full_body`](Self::full_body): the chain whose settings that problem was solved
     /// with, the first of its set (the lowest [`IkChain::order`], then the first spawned; this chain
     /// itself, or another whose `step`, `epsilon`, iterations, restarts, rest-pose pull, limits
-    /// and damping this chain's own do not override). `None` otherwise. The tuning panel
-    /// offers to tune that chain instead.
+    /// and damping this chain's own do not override). `None` otherwise, and for a chain at
+    /// weight 0 (only measured). The tuning panel offers to tune that chain instead. Not saved
+    /// with a scene (an entity of the world it was written in): the next solve writes it.
+    #[reflect(ignore)]
     pub settings_from: Option<Entity>,
     /// Whether this frame's outcome is that of the last solve run (last frame's, or earlier),
     /// not run again: the chain (or its

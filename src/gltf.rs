@@ -85,11 +85,9 @@ pub struct IkRigReady {
 
 /// The first descendant of `root` (breadth first, `root` included) named `name`, or else the
 /// first whose name after a `namespace:` prefix is `name` (so `"RightHand"` finds
-/// `"mixamorig:RightHand"`), or else the one descendant whose name is the same body part and
-/// side as `name` by [`classify`](crate::rig::classify) (so `"RightUpperArm"` finds Mixamo's
-/// `mixamorig:RightArm` or Blender's `upper_arm.R`): only for the parts a humanoid has one of
-/// per side (not spine joints, fingers or thumbs), and only when exactly one descendant is
-/// that part.
+/// `"mixamorig:RightHand"`). [`IkRig::with_bone`] names are found so (a bone written for one
+/// exporter's axes is not put on another's by body part, as an
+/// [`IkChainByName`](crate::components::IkChainByName) may find its bones).
 #[must_use]
 pub fn find_named(
     root: Entity,

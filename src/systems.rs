@@ -188,6 +188,9 @@ struct GroupJob {
     /// Pinned bones (`IkPin`) of this skeleton, and their joint indices once read.
     pins: Vec<Entity>,
     pin_joints: Vec<usize>,
+    /// Whether this frame's solve (or a repeat of the last one) held the pins: a set with them,
+    /// at a weight above 0, that solved.
+    pins_used: bool,
     /// Pins that could not be read (a NaN `Transform` on their line), warned about once, and
     /// why.
     failed_pins: Vec<(Entity, IkProblem)>,
@@ -280,8 +283,7 @@ fn find_descendant(root: Entity, children: &Query<&Children>, mut visit: impl Fn
 }
 
 /// The first descendant of `root` (breadth first, `root` included) named `name`, or else the
-/// first whose name after a `namespace:` prefix is `name`, or else the one descendant whose name
-/// is the same body part and side (see [`find_by_part`]).
+/// first whose name after a `namespace:` prefix is `name`.
 pub(crate) fn find_named(
     root: Entity,
     name: &str,
@@ -300,36 +302,45 @@ pub(crate) fn find_named(
         }
         false
     });
-    exact.or(suffix_match).or_else(|| find_by_part(root, name, children, names))
+    exact.or(suffix_match)
 }
 
-/// The one descendant of `root` (`root` included) whose name [`classify`](crate::rig::classify)
+/// A by-name chain's bone: [`find_named`], or else the one descendant of `root` (`root`
+/// included) whose name [`classify`](crate::rig::classify)
 /// reads as the body part and side that `name` reads as, so that one name finds a bone in any
 /// naming convention (`"RightUpperArm"` finds Mixamo's `mixamorig:RightArm`, VRM's
 /// `rightUpperArm`, Blender's `upper_arm.R`). Only for the parts a humanoid has one of (on each
-/// side): not the spine's joints, fingers or thumbs. `None` when no descendant is that part, or
-/// several are (the CMU skeleton's `rwrist` and `rhand` are both a right hand).
-fn find_by_part(
+/// side): not the spine's joints, fingers or thumbs. The entities with a [`Bone`] are asked
+/// first (a socket or a mesh node named like a hand, `hand.R.socket`, has none), then, where
+/// none is that part (a skeleton without `Bone`s), every named one. `None` when none is that
+/// part, or several are (the CMU skeleton's `rwrist` and `rhand` are both a right hand).
+fn find_bone(
     root: Entity,
     name: &str,
     children: &Query<&Children>,
     names: &Query<&Name>,
+    bones: &Query<(), With<Bone>>,
 ) -> Option<Entity> {
     use crate::rig::{BodyPart, classify};
+    if let Some(found) = find_named(root, name, children, names) {
+        return Some(found);
+    }
     let class = classify(name)?;
     if matches!(class.part, BodyPart::Spine | BodyPart::Finger | BodyPart::Thumb) {
         return None;
     }
-    let (mut found, mut count) = (None, 0);
+    let mut matches = Vec::new();
     find_descendant(root, children, |e| {
         if names.get(e).is_ok_and(|n| classify(n.as_str()) == Some(class)) {
-            found.get_or_insert(e);
-            count += 1;
+            matches.push(e);
         }
-        // (A second one: ambiguous, no need to look further.)
-        count > 1
+        false
     });
-    if count == 1 { found } else { None }
+    let with_bone: Vec<Entity> = matches.iter().copied().filter(|&e| bones.contains(e)).collect();
+    match (with_bone.as_slice(), matches.as_slice()) {
+        ([one], _) | ([], [one]) => Some(*one),
+        _ => None,
+    }
 }
 
 /// Whether the character's bones may not have been spawned yet (a glTF scene still loading).
@@ -393,6 +404,7 @@ pub(crate) fn resolve_chains_by_name(
     exists: Query<()>,
     children: Query<&Children>,
     names: Query<&Name>,
+    bones: Query<(), With<Bone>>,
     changed_children: Query<(), Changed<Children>>,
     changed_names: Query<(), Changed<Name>>,
     mut enabled: RemovedComponents<Disabled>,
@@ -447,11 +459,7 @@ pub(crate) fn resolve_chains_by_name(
         if !exists.contains(by_name.character) {
             let problem = IkProblem::MissingEntity { entity: by_name.character, role: ChainRole::Character };
             if status.problem != Some(problem) {
-                warn!(
-                    "IK chain {}: the character {} does not exist",
-                    label(entity, &names),
-                    by_name.character
-                );
+                warn!("IK chain {}: {problem}", label(entity, &names));
                 reported.write(IkProblemReported { chain: entity, problem });
                 enter_problem(&mut status, problem);
                 // A chain made earlier would go on driving (or reporting) bones of the old
@@ -461,8 +469,8 @@ pub(crate) fn resolve_chains_by_name(
             resolved.0 = true;
             continue;
         }
-        let start = find_named(by_name.character, &by_name.start, &children, &names);
-        let end = find_named(by_name.character, &by_name.end, &children, &names);
+        let start = find_bone(by_name.character, &by_name.start, &children, &names, &bones);
+        let end = find_bone(by_name.character, &by_name.end, &children, &names, &bones);
         match (start, end) {
             (Some(start), Some(end)) => {
                 // (An error recording turned on for the chain itself, by the panel, stays on; one
@@ -857,6 +865,7 @@ impl GroupJob {
     /// Clears what is read and solved each frame, keeping the chains and pins (in the parallel
     /// task, at the start of [`begin`](Self::begin)).
     fn clear_frame(&mut self) {
+        self.pins_used = false;
         self.skeleton.clear(Affine3A::IDENTITY);
         self.entities.clear();
         self.movable.clear();
@@ -1844,7 +1853,8 @@ impl GroupJob {
             }
         }
         let Some(settings) = settings else { return };
-        for k in (c..chains.len()).filter(|&k| self.goal_of[k] != usize::MAX) {
+        // (Chains at weight 0 are only measured: no chain's settings drive them.)
+        for k in (c..chains.len()).filter(|&k| self.goal_of[k] != usize::MAX && !faded) {
             chains[k].settings_from = first;
         }
         let mut settings = settings;
@@ -1915,10 +1925,12 @@ impl GroupJob {
                 chains[*k].outcome = Some(Ok(report));
             }
             chains[c].body_repeat = Some(repeat);
+            self.pins_used |= !self.pin_joints.is_empty();
             return;
         }
         match solver.solve(&mut self.skeleton, &self.body, &settings) {
             Ok(mut report) => {
+                self.pins_used |= !faded && !self.pin_joints.is_empty();
                 // A blend moves the effectors off the solved pose: the status describes the pose
                 // applied, so its goals are measured again there. So are those of a measure
                 // with no iteration, whose pose is put back as it was (its start clamped
@@ -2002,6 +2014,10 @@ impl GroupJob {
                         chains[k].full_body = true;
                         chains[k].outcome = Some(Err(problem));
                         chains[k].gathered = None;
+                        // (Left out of the set solved again without it.)
+                        if !whole {
+                            chains[k].settings_from = None;
+                        }
                     }
                 }
                 if !whole {
@@ -2305,6 +2321,7 @@ pub(crate) fn solve_chains(mut frame: ResMut<IkFrame>, joints: JointQuery, confi
 }
 
 /// Writes changed bone rotations (and a pinned skeleton's root) and every chain's status.
+#[expect(clippy::too_many_arguments, reason = "a system's queries")]
 pub(crate) fn write_back(
     mut frame: ResMut<IkFrame>,
     mut transforms: Query<(&mut Transform, Option<(&mut Bone, &mut BoneWritten)>)>,
@@ -2313,8 +2330,15 @@ pub(crate) fn write_back(
     mut root_motion: Query<&mut RootMotionState>,
     mut reported: MessageWriter<IkProblemReported>,
     names: Query<&Name>,
+    mut removed_pins: RemovedComponents<IkPin>,
 ) {
     let frame = &mut *frame;
+    // A pin removed holds nothing (its status stays with the entity).
+    for pin in removed_pins.read() {
+        if let Ok(mut status) = pin_statuses.get_mut(pin) {
+            status.set_if_neq(IkPinStatus::default());
+        }
+    }
     let mut set_status = |entity: Entity,
                           outcome: Result<SolveReport, IkProblem>,
                           settings_from: Option<Entity>,
@@ -2357,7 +2381,7 @@ pub(crate) fn write_back(
         for &pin in &group.pins {
             if let Ok(mut status) = pin_statuses.get_mut(pin) {
                 let problem = group.failed_pins.iter().find(|(p, _)| *p == pin).map(|&(_, problem)| problem);
-                status.set_if_neq(IkPinStatus { in_use: problem.is_none(), problem });
+                status.set_if_neq(IkPinStatus { in_use: group.pins_used && problem.is_none(), problem });
             }
         }
         let joints = group.skeleton.joints();

@@ -874,4 +874,8 @@ fn a_full_body_status_names_the_chain_whose_settings_it_took() {
         assert_eq!(s.settings_from, Some(b), "{s:?}");
         assert_eq!(s.iterations, 1, "b's max_iterations rule the set");
     }
+    // At weight 0 a chain is only measured: no chain's settings drive it.
+    app.world_mut().get_mut::<IkChain>(a).expect("chain").weight = 0.0;
+    app.update();
+    assert_eq!(status(&app, a).settings_from, None, "{:?}", status(&app, a));
 }

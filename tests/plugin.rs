@@ -2404,6 +2404,10 @@ fn a_chain_by_name_finds_the_same_body_part_in_other_naming_conventions() {
                 .id();
             bones.push(parent);
         }
+        if k == 2 {
+            // A socket named like the hand, without a `Bone`: the bone is the one found.
+            app.world_mut().spawn((Transform::default(), Name::new("hand.R.socket"), ChildOf(parent)));
+        }
         let target = spawn_target(&mut app, origin + Vec3::new(-0.45, 1.55, 0.25));
         let chain =
             app.world_mut().spawn(IkChainByName::new(character, "RightUpperArm", "RightHand", target)).id();

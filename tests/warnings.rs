@@ -113,6 +113,20 @@ fn a_failing_pin_is_warned_about_once_across_regrouping() {
     app.world_mut().entity_mut(chain).insert(IkChain::new(hips, right, target));
     app.update();
     assert!(in_use(&app), "in use again with a chain");
+    // A chain turned off (weight 0) solves nothing: the pin holds nothing either.
+    app.world_mut().get_mut::<IkChain>(chain).expect("chain").weight = 0.0;
+    app.update();
+    assert!(!in_use(&app), "with its only chain at weight 0 a pin is not in use");
+    app.world_mut().get_mut::<IkChain>(chain).expect("chain").weight = 1.0;
+    app.update();
+    assert!(in_use(&app));
+    // Removed, it holds nothing (its status stays on the entity).
+    app.world_mut().entity_mut(pin).remove::<IkPin>();
+    app.update();
+    assert!(!in_use(&app), "a removed pin is not in use");
+    app.world_mut().entity_mut(pin).insert(IkPin);
+    app.update();
+    assert!(in_use(&app), "added again, it holds again");
     app.world_mut().get_mut::<Transform>(pin).expect("pin").translation.y = f32::INFINITY;
     let warned = frames(&mut app, 4);
     assert_eq!(warned.len(), 1, "broken again: warned again, once: {warned:?}");

@@ -1897,10 +1897,15 @@ fn batches_with_a_rest_pose_pull_give_bit_for_bit_the_single_solves() {
         let case = sample(&strategy, &mut runner);
         let jobs = batch_jobs(&case.chain, &strategy, &mut runner, 21, 3);
         let rest_weight = [0.01, 0.05, 0.3, 2.0][rig % 4];
-        let settings = SolveSettings::default()
+        let mut settings = SolveSettings::default()
             .with_rest_weight(rest_weight)
             .with_limits(rig % 8 != 7)
             .with_recorded_errors(rig % 3 == 0);
+        if rig % 5 == 4 {
+            // No damping: `f32_damping` declines every step, so each lane is solved in f64
+            // one by one (`damped_solve`), then takes the pull in the lanes.
+            settings = settings.with_method(Method::DampedLeastSquares { lambda: 0.0 });
+        }
         let ((batched, reports, alone, expected), lanes) = batch_and_single_counted(&jobs, &settings);
         for k in 0..jobs.len() {
             assert_eq!(reports[k], expected[k], "rig {rig}, job {k}: report");
