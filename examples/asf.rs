@@ -19,6 +19,8 @@ use bevy_jacobian_ik::prelude::*;
 
 /// The files to load: positional arguments, or the repo's sample pair.
 fn files() -> (PathBuf, Option<PathBuf>) {
+    // Stops at an unknown flag, and prints the usage for `-h` (before the files are read).
+    support::check_args(&[], true);
     let mut positional = Vec::new();
     // (As `OsString`s: a path need not be UTF-8.)
     let mut args = std::env::args_os().skip(1);
@@ -26,13 +28,8 @@ fn files() -> (PathBuf, Option<PathBuf>) {
         let a = arg.to_string_lossy();
         if a == "--screenshot" {
             args.next();
-        } else if !a.starts_with("--") {
+        } else if !a.starts_with('-') {
             positional.push(PathBuf::from(arg));
-        } else if !a.starts_with("--screenshot=") {
-            eprintln!(
-                "error: unknown option {a} (usage: asf [SKELETON.asf [MOTION.amc]] [--screenshot PATH])"
-            );
-            std::process::exit(2);
         }
     }
     let mocap = support::repo_dir::repo_dir().join("assets/mocap");

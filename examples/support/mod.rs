@@ -50,7 +50,7 @@ pub fn arg(name: &str) -> Option<String> {
 /// Stops the example with an error and its usage if the command line holds anything but
 /// `--screenshot PATH` and the value flags `flags` (each as `--name VALUE` or `--name=VALUE`),
 /// and, with `positional`, arguments that are not flags: a mistyped flag (`--cuont 500`) is
-/// not silently ignored.
+/// not silently ignored. `-h` or `--help` prints the usage and exits.
 pub fn check_args(flags: &[&str], positional: bool) {
     let known = |a: &str| {
         std::iter::once("--screenshot")
@@ -70,13 +70,18 @@ pub fn check_args(flags: &[&str], positional: bool) {
     }
     while let Some(a) = args.next() {
         let text = a.to_string_lossy();
+        if text == "-h" || text == "--help" {
+            println!("{usage}");
+            std::process::exit(0);
+        }
         match known(&text) {
             // The value is checked by `arg` (there, a missing one is an error too).
             Some(flag) if text == flag => {
                 args.next();
             }
             Some(_) => {}
-            None if positional && !text.starts_with("--") => {}
+            // (`-x` is a mistyped flag too, not a file.)
+            None if positional && !text.starts_with('-') => {}
             None => {
                 eprintln!("error: unknown argument {text}\n{usage}");
                 std::process::exit(2);
