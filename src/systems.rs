@@ -321,26 +321,34 @@ fn find_bone(
     names: &Query<&Name>,
     bones: &Query<(), With<Bone>>,
 ) -> Option<Entity> {
-    use crate::rig::{BodyPart, classify};
     if let Some(found) = find_named(root, name, children, names) {
         return Some(found);
     }
-    let class = classify(name)?;
-    if matches!(class.part, BodyPart::Spine | BodyPart::Finger | BodyPart::Thumb) {
-        return None;
+    let matches = same_part(root, name, children, names);
+    let with_bone: Vec<Entity> = matches.iter().copied().filter(|&e| bones.contains(e)).collect();
+    match (with_bone.as_slice(), matches.as_slice()) {
+        ([one], _) | ([], [one]) => Some(*one),
+        _ => None,
     }
+}
+
+/// The descendants of `root` (`root` included) whose names [`classify`](crate::rig::classify)
+/// reads as the body part and side `name` reads as, breadth first; none for a name that is not
+/// such a part, or is one a humanoid has several of (see [`find_bone`]).
+fn same_part(root: Entity, name: &str, children: &Query<&Children>, names: &Query<&Name>) -> Vec<Entity> {
+    use crate::rig::{BodyPart, classify};
     let mut matches = Vec::new();
+    let Some(class) = classify(name) else { return matches };
+    if matches!(class.part, BodyPart::Spine | BodyPart::Finger | BodyPart::Thumb) {
+        return matches;
+    }
     find_descendant(root, children, |e| {
         if names.get(e).is_ok_and(|n| classify(n.as_str()) == Some(class)) {
             matches.push(e);
         }
         false
     });
-    let with_bone: Vec<Entity> = matches.iter().copied().filter(|&e| bones.contains(e)).collect();
-    match (with_bone.as_slice(), matches.as_slice()) {
-        ([one], _) | ([], [one]) => Some(*one),
-        _ => None,
-    }
+    matches
 }
 
 /// Whether the character's bones may not have been spawned yet (a glTF scene still loading).
@@ -551,8 +559,18 @@ pub(crate) fn resolve_chains_by_name(
                 };
                 let problem = IkProblem::UnknownBoneName { role };
                 if status.problem != Some(problem) {
+                    // Where the name is a body part that several bones could be, say which.
+                    let candidates: Vec<String> = same_part(by_name.character, name, &children, &names)
+                        .iter()
+                        .filter_map(|&e| names.get(e).ok().map(|n| format!("{:?}", n.as_str())))
+                        .collect();
+                    let hint = if candidates.len() > 1 {
+                        format!(" (the bones of that body part are {}: name one)", candidates.join(", "))
+                    } else {
+                        String::new()
+                    };
                     warn!(
-                        "IK chain {}: character {} has no bone named {name:?}",
+                        "IK chain {}: character {} has no bone named {name:?}{hint}",
                         label(entity, &names),
                         by_name.character
                     );

@@ -173,4 +173,19 @@ fn a_chain_by_name_with_an_unknown_bone_is_warned_about_once() {
     }
     let warned = take_warnings_about("no such hand");
     assert_eq!(warned.len(), 1, "one warning over five frames: {warned:?}");
+    // A body part that two bones are (as CMU's `rwrist` and `rhand`): the warning names both.
+    let (hips, left, right) = body(app.world_mut());
+    for (bone, name) in [(hips, "root"), (left, "rhand")] {
+        app.world_mut().entity_mut(bone).insert(Name::new(name));
+    }
+    let elbow = app.world().get::<ChildOf>(right).expect("hand").parent();
+    app.world_mut().entity_mut(elbow).insert(Name::new("rwrist"));
+    app.world_mut().spawn(IkChainByName::new(hips, "root", "RightHand", target));
+    app.update();
+    let warned = take_warnings_about("\"RightHand\"");
+    assert_eq!(warned.len(), 1, "{warned:?}");
+    assert!(
+        warned[0].contains("the bones of that body part are \"rwrist\", \"rhand\": name one"),
+        "{warned:?}"
+    );
 }
