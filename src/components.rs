@@ -759,7 +759,8 @@ pub struct IkStatus {
     /// with, the first of its set (the lowest [`IkChain::order`], then the first spawned; this chain
     /// itself, or another whose `step`, `epsilon`, iterations, restarts, rest-pose pull, limits
     /// and damping this chain's own do not override). `None` otherwise, and for a chain at
-    /// weight 0 (only measured). The tuning panel offers to tune that chain instead. Not saved
+    /// weight 0 (only measured). A chain whose own settings differ from that chain's is warned
+    /// about once while they do. The tuning panel offers to tune that chain instead. Not saved
     /// with a scene (an entity of the world it was written in): the next solve writes it.
     #[reflect(ignore)]
     pub settings_from: Option<Entity>,

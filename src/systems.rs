@@ -255,6 +255,10 @@ pub(crate) struct IkFrame {
     failed_pins: Vec<(Entity, IkProblem)>,
     /// The pins that grouping found no skeleton with chains for (not in use).
     unplaced_pins: Vec<Entity>,
+    /// Chains solved with others whose own settings differ from the set's first chain's (which
+    /// apply), warned about once while it lasts; and the same for this frame, being gathered.
+    settings_warned: EntityHashSet,
+    settings_differ: EntityHashSet,
 }
 
 /// Plugin-wide options.
@@ -2469,5 +2473,31 @@ pub(crate) fn write_back(
                 set_status(job.entity, outcome, settings_from, job.full_body, job.weight > 0.0, job.repeated);
             }
         }
+        // A chain whose own settings are not those its set is solved with (the first chain's):
+        // one warning while that lasts.
+        for job in &group.chains {
+            let Some(first) = job.settings_from.filter(|&f| job.full_body && f != job.entity) else {
+                continue;
+            };
+            let Some(first_job) = group.chains.iter().find(|j| j.entity == first) else { continue };
+            // (Error recording is each chain's own, also in a set.)
+            let (mut own, theirs) = (job.settings, first_job.settings);
+            own.record_errors = theirs.record_errors;
+            if own == theirs {
+                continue;
+            }
+            frame.settings_differ.insert(job.entity);
+            if !frame.settings_warned.contains(&job.entity) {
+                warn!(
+                    "IK chain {} is solved together with chain {} as one full-body problem, with that chain's \
+                     settings: its own (step, epsilon, iterations, restarts, rest-pose pull, limits, damping) \
+                     differ and are not used (see IkStatus::settings_from)",
+                    label(job.entity, &names),
+                    label(first, &names)
+                );
+            }
+        }
     }
+    core::mem::swap(&mut frame.settings_warned, &mut frame.settings_differ);
+    frame.settings_differ.clear();
 }

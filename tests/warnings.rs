@@ -67,6 +67,42 @@ fn each_problem_is_warned_about_once() {
     a_failing_pin_is_warned_about_once_across_regrouping();
     a_chain_problem_is_warned_about_once_per_occurrence();
     a_chain_by_name_with_an_unknown_bone_is_warned_about_once();
+    settings_a_full_body_set_does_not_use_are_warned_about_once();
+}
+
+/// Two hands from the spine are solved together with the first chain's settings: the other
+/// chain's own, where they differ, are warned about once while they do (its error recording,
+/// which is its own, does not count).
+fn settings_a_full_body_set_does_not_use_are_warned_about_once() {
+    let mut app = test_app();
+    let (hips, left, right) = body(app.world_mut());
+    let a_target = spawn_target(&mut app, Vec3::new(-0.45, 1.35, 0.3));
+    let b_target = spawn_target(&mut app, Vec3::new(0.45, 1.35, 0.3));
+    let a = app.world_mut().spawn((IkChain::new(hips, left, a_target), Name::new("Left hand"))).id();
+    let b = app
+        .world_mut()
+        .spawn((IkChain::new(hips, right, b_target).with_recorded_errors(true), Name::new("Right hand")))
+        .id();
+    let frames = |app: &mut App, count: usize| {
+        for _ in 0..count {
+            app.update();
+        }
+        take_warnings_about("full-body problem")
+    };
+    assert!(frames(&mut app, 3).is_empty(), "the same settings but error recording: no warning");
+    app.world_mut().get_mut::<IkChain>(b).expect("chain").rest_weight = 0.05;
+    let warned = frames(&mut app, 4);
+    assert_eq!(warned.len(), 1, "once over four frames: {warned:?}");
+    assert!(
+        warned[0].starts_with(&format!(
+            "IK chain {b} (\"Right hand\") is solved together with chain {a} (\"Left hand\")"
+        )),
+        "{warned:?}"
+    );
+    app.world_mut().get_mut::<IkChain>(b).expect("chain").rest_weight = 0.0;
+    assert!(frames(&mut app, 2).is_empty(), "the same again: no warning");
+    app.world_mut().get_mut::<IkChain>(b).expect("chain").max_iterations = 50;
+    assert_eq!(frames(&mut app, 3).len(), 1, "different again: warned again, once");
 }
 
 /// A pin that cannot be read (a NaN in its `Transform`) is ignored with one warning, however
