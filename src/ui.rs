@@ -357,7 +357,7 @@ fn panel(
                 ui.end_row();
                 if let Some(first) = status.settings_from.filter(|&first| first != selected) {
                     ui.label("");
-                    let tune = ui.button(format!("settings: {}'s (tune them)", label_of(first, &chain_ids)));
+                    let tune = ui.button(format!("settings from {}: tune", label_of(first, &chain_ids)));
                     if tune
                         .on_hover_text(
                             "the set is solved with its first chain's step, epsilon, iterations, \
