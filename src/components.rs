@@ -391,8 +391,12 @@ pub struct IkPin;
 
 /// Whether an [`IkPin`] is in use: added with it, and updated each frame the plugin groups or
 /// solves its skeleton.
+///
+/// The plugin's output, like [`IkStatus`]: `#[non_exhaustive]`, so that it can grow without
+/// breaking code that reads it.
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
+#[non_exhaustive]
 pub struct IkPinStatus {
     /// Whether the pin held its bone in this frame's solve. False until its skeleton is first
     /// solved, while the pin finds no skeleton with an [`IkChain`] (a pin acts only on those: one
