@@ -227,7 +227,7 @@ impl Bone {
     }
 
     /// Puts the bone back in its rest pose: the `Transform`'s rotation becomes
-    /// [`rest`](Self::rest) (normalised, as the solver uses it) and [`angles`](Self::angles)
+    /// [`rest`](Self::rest) (normalised where it is not unit length, as the plugin uses it) and [`angles`](Self::angles)
     /// zero; its translation and scale are left alone. Returns `false` and changes nothing when
     /// the rest is not known yet (the plugin captures it the first frame it sees the bone) or is
     /// a zero or non-finite quaternion.
@@ -237,12 +237,23 @@ impl Bone {
     /// writes them: this takes them back (the tuning panel's "Reset pose" does it for a chain's
     /// bones).
     pub fn reset_to_rest(&mut self, transform: &mut Transform) -> bool {
-        let Some(rest) = self.rest.and_then(|q| Vec4::from(q).try_normalize()) else {
-            return false;
-        };
-        transform.rotation = Quat::from_vec4(rest);
+        let Some(rest) = self.rest.and_then(unit_rotation) else { return false };
+        transform.rotation = rest;
         self.angles = Vec3::ZERO;
         true
+    }
+}
+
+/// A bone's rotation as the plugin uses it: as it is when it is unit length to within 1e-5,
+/// else normalised; `None` for a zero or non-finite quaternion.
+pub(crate) fn unit_rotation(q: Quat) -> Option<Quat> {
+    let length_squared = q.length_squared();
+    if (length_squared - 1.0).abs() <= 1e-5 {
+        Some(q)
+    } else if length_squared.is_finite() && length_squared > 1e-12 {
+        Some(q / length_squared.sqrt())
+    } else {
+        None
     }
 }
 

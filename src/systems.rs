@@ -734,16 +734,8 @@ fn joint_of(
         None => transform,
     };
     let mut joint = Joint::fixed(transform.translation).with_scale(transform.scale);
-    let unit = |q: Quat| {
-        let length_squared = q.length_squared();
-        if (length_squared - 1.0).abs() <= 1e-5 {
-            Ok(q)
-        } else if length_squared.is_finite() && length_squared > 1e-12 {
-            Ok(q / length_squared.sqrt())
-        } else {
-            Err(IkProblem::InvalidRotation { bone: entity })
-        }
-    };
+    let unit =
+        |q: Quat| crate::components::unit_rotation(q).ok_or(IkProblem::InvalidRotation { bone: entity });
     match bone {
         Some((bone, written)) => {
             let rotation = unit(transform.rotation)?;
@@ -2480,8 +2472,9 @@ pub(crate) fn write_back(
                 continue;
             };
             let Some(first_job) = group.chains.iter().find(|j| j.entity == first) else { continue };
-            // (Error recording is each chain's own, also in a set.)
-            let (mut own, theirs) = (job.settings, first_job.settings);
+            // What the set is solved with, as the full-body solve takes it (the method only for
+            // its damping; error recording is each chain's own, also in a set).
+            let (mut own, theirs) = (body_settings(&job.settings), body_settings(&first_job.settings));
             own.record_errors = theirs.record_errors;
             if own == theirs {
                 continue;

@@ -90,6 +90,15 @@ fn settings_a_full_body_set_does_not_use_are_warned_about_once() {
         take_warnings_about("full-body problem")
     };
     assert!(frames(&mut app, 3).is_empty(), "the same settings but error recording: no warning");
+    // Methods other than damped least squares apply to single-chain solves only: two of them
+    // give a set the same settings (the default damping).
+    app.world_mut().get_mut::<IkChain>(a).expect("chain").solver = IkSolver::pseudo_inverse();
+    app.world_mut().get_mut::<IkChain>(b).expect("chain").solver = IkSolver::selectively_damped();
+    assert!(frames(&mut app, 2).is_empty(), "two methods the set does not use: no warning");
+    for chain in [a, b] {
+        app.world_mut().get_mut::<IkChain>(chain).expect("chain").solver = IkSolver::default();
+    }
+    assert!(frames(&mut app, 1).is_empty());
     app.world_mut().get_mut::<IkChain>(b).expect("chain").rest_weight = 0.05;
     let warned = frames(&mut app, 4);
     assert_eq!(warned.len(), 1, "once over four frames: {warned:?}");
