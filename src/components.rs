@@ -392,6 +392,11 @@ pub(crate) struct RootMotionState {
 /// [`IkRootMotion`] it stays wherever the pins last needed it (as with a pinned chain), with it
 /// the root is also pulled back towards where the game put it, as far as the pins allow.
 ///
+/// Where nothing but IK moved the bone since the last frame (it is where that solve left it,
+/// to rounding), it is held where it was held then: a primary goal is met within its
+/// tolerance, and a hold taken afresh from there every frame would walk away while the rest
+/// of the body moves.
+///
 /// A pin that cannot be used (a NaN or infinite `Transform` on its line, or a bone above it
 /// that cannot be solved) is left out of the solve with one warning, and its
 /// [`IkPinStatus::problem`] says why until it can be used again.
@@ -423,7 +428,10 @@ pub struct IkPinStatus {
 ///
 /// The joints are the path from the end bone up to the start bone (through their lowest common
 /// ancestor when the start is not an ancestor of the end: then the start keeps its world pose and
-/// the rest of the body follows). Put it on any entity, typically its own.
+/// the rest of the body follows, held where it was held last frame if nothing but IK moved it
+/// since, as an [`IkPin`] is; across a bone scaled unevenly above the start such a chain is
+/// solved by the full-body solver, which moves the root rigidly). Put it on any entity,
+/// typically its own.
 #[derive(Component, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
 #[require(IkStatus)]

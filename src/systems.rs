@@ -194,6 +194,12 @@ struct GroupJob {
     /// Pins that could not be read (a NaN `Transform` on their line), warned about once, and
     /// why.
     failed_pins: Vec<(Entity, IkProblem)>,
+    /// The pose each bone pinned last frame was held at, and where the solve left it (see
+    /// [`PinAnchor`]); and this frame's, being recorded.
+    anchors: Vec<PinAnchor>,
+    next_anchors: Vec<PinAnchor>,
+    /// The pin goals of the full-body problem being solved (indices into its goals).
+    pin_goals: Vec<usize>,
     /// Whether the root has `IkRootMotion`, its home (world transform of the root) and gain.
     floating_root: bool,
     root_home: Option<Transform>,
@@ -225,6 +231,45 @@ struct GroupJob {
     /// whether it is a link's pivot, its length to the effector), for the zero-length check.
     worlds: Vec<Affine3A>,
     origins: Vec<(usize, bool, f32)>,
+}
+
+/// A pinned bone's hold (an [`IkPin`], or the start of a chain solved by the full-body solver
+/// whose start is not an ancestor of its end): the world pose it was held at and the pose the
+/// solve left it in. A pin holds the pose its bone has when IK runs, which, where nothing else
+/// moves the skeleton, is where IK left it last frame. A primary goal is met within its
+/// tolerance, not exactly, and re-taking the pin from there every frame let the hold walk away:
+/// a hand pinned while the other one followed a moving target slid 13.8 mm and turned 0.66° in
+/// 20,000 frames. So where the bone is found where the solve left it (within rounding: the pose
+/// went through the `Transform`s), it is held where it was held before.
+#[derive(Clone, Copy, Debug)]
+struct PinAnchor {
+    /// The pinned bone.
+    entity: Entity,
+    /// Where it was held.
+    held: Hold,
+    /// Its world pose as the solve left it.
+    left: Affine3A,
+}
+
+/// Where a [`PinAnchor`]'s bone was held.
+#[derive(Clone, Copy, Debug)]
+enum Hold {
+    /// A full-body pin goal's world position and rotation.
+    Goal { position: Vec3, rotation: Quat },
+    /// A pinned chain's base (the start's world transform) for the chain solver.
+    Base(Affine3A),
+}
+
+/// Whether two world poses are the same but for the rounding of a trip through `Transform`s:
+/// positions within a millionth of their distance from the origin (plus 1 µm), axes within
+/// 1e-5 of their length.
+fn same_pose(a: &Affine3A, b: &Affine3A) -> bool {
+    let (ta, tb) = (a.translation, b.translation);
+    let near = ta.distance(tb) <= 1e-6 * (ta.length() + 1.0);
+    near && (0..3).all(|c| {
+        let (u, v) = (a.matrix3.col(c), b.matrix3.col(c));
+        u.distance(v) <= 1e-5 * u.length()
+    })
 }
 
 /// This frame's work, passed from gathering and solving to writing back.
@@ -773,6 +818,34 @@ pub(crate) fn placed_root<'a>(
     offset.is_finite().then_some((local, offset))
 }
 
+/// The root's `Transform` for its own local transform `local` re-placed by `offset` (relative
+/// to its parent). A rigid offset, the usual case (a pinned chain, pins and root motion move the
+/// skeleton without scaling it), is composed with `local` part by part, so the root keeps its
+/// scale bit for bit: decomposing the product would round the scale every time IK re-places
+/// the skeleton, and a character pinned by a hand grew by 0.09% in 20,000 frames of a moving
+/// target. Any other offset (under a parent scaled unevenly) is decomposed.
+fn placed_transform(offset: Affine3A, local: &Transform) -> Transform {
+    let m = offset.matrix3;
+    let (x, y, z) = (m.x_axis, m.y_axis, m.z_axis);
+    let tolerance = 1e-4;
+    let rigid = [x.length_squared(), y.length_squared(), z.length_squared()]
+        .iter()
+        .all(|&l| (l - 1.0).abs() <= tolerance)
+        && x.dot(y).abs() <= tolerance
+        && y.dot(z).abs() <= tolerance
+        && z.dot(x).abs() <= tolerance
+        && m.determinant() > 0.0;
+    if rigid {
+        Transform {
+            translation: Vec3::from(offset.transform_point3a(local.translation.into())),
+            rotation: (Quat::from_mat3a(&m) * local.rotation).normalize(),
+            scale: local.scale,
+        }
+    } else {
+        Transform::from_matrix(Mat4::from(offset * local.compute_affine()))
+    }
+}
+
 /// A bone's own local transform: its `Transform`, or on the skeleton's `root` its own part of
 /// it (see [`placed_root`]).
 fn bone_transform<'a>(transform: &'a Transform, written: &'a BoneWritten, root: bool) -> &'a Transform {
@@ -880,6 +953,8 @@ impl GroupJob {
     /// task, at the start of [`begin`](Self::begin)).
     fn clear_frame(&mut self) {
         self.pins_used = false;
+        core::mem::swap(&mut self.anchors, &mut self.next_anchors);
+        self.next_anchors.clear();
         self.skeleton.clear(Affine3A::IDENTITY);
         self.entities.clear();
         self.movable.clear();
@@ -1567,7 +1642,12 @@ impl GroupJob {
                 }
             }
             let alone = (c + 1..chains.len()).all(|k| self.component[k] != c);
-            if alone && !self.floating_root && self.pin_joints.is_empty() && !chains[c].needs_body {
+            if alone
+                && !self.floating_root
+                && self.pin_joints.is_empty()
+                && !chains[c].needs_body
+                && !self.shears_when_pinned(&chains[c])
+            {
                 match self.build_one(&chains[c]) {
                     Ok(()) if self.repeats => {
                         // The solve would repeat the last one (see `Repeat`): its outcome, with
@@ -1576,6 +1656,9 @@ impl GroupJob {
                         let report = repeated_report(&repeat.report, repeat.settings.record_errors);
                         chains[c].outcome = Some(Ok(report));
                         chains[c].repeated = true;
+                        if let Some(g) = chains[c].gathered {
+                            self.record_chain_anchor(g.start);
+                        }
                     }
                     Ok(()) => {
                         self.pending = Some(c);
@@ -1590,6 +1673,78 @@ impl GroupJob {
         }
         self.chains = chains;
         pending
+    }
+
+    /// The pin goals of the problem being built (as [`Goal::pin`] makes them, from the bone's
+    /// pose as read), listed in `pin_goals`; those whose bone is where the solve left it last
+    /// frame are held where they were held then (see [`PinAnchor`]).
+    fn anchor_pins(&mut self) {
+        self.pin_goals.clear();
+        for (k, goal) in self.body.goals.iter_mut().enumerate() {
+            if Goal::pin(&self.skeleton, goal.joint).ok() != Some(*goal) {
+                continue;
+            }
+            self.pin_goals.push(k);
+            let entity = self.entities[goal.joint];
+            let now = self.skeleton.world_transform(goal.joint);
+            if let Some(PinAnchor { held: Hold::Goal { position, rotation }, .. }) =
+                self.anchors.iter().find(|a| a.entity == entity && same_pose(&a.left, &now))
+            {
+                goal.position = *position;
+                goal.orientation = Some(*rotation);
+            }
+        }
+    }
+
+    /// After a full-body solve: each pin goal's hold and where the solve left its bone, for the
+    /// next frame (see [`PinAnchor`]).
+    fn record_anchors(&mut self) {
+        for &k in &self.pin_goals {
+            let goal = &self.body.goals[k];
+            let Some(rotation) = goal.orientation else { continue };
+            let entity = self.entities[goal.joint];
+            if !self.next_anchors.iter().any(|a| a.entity == entity) {
+                let (held, left) = (
+                    Hold::Goal { position: goal.position, rotation },
+                    self.skeleton.world_transform(goal.joint),
+                );
+                self.next_anchors.push(PinAnchor { entity, held, left });
+            }
+        }
+    }
+
+    /// Whether chain `job` is pinned (its start is not an ancestor of its end) with a bone
+    /// scaled unevenly above its start, or under a parent scaled so. The chain solver keeps
+    /// the start's whole world matrix and re-places the root from it: where joints turn inside
+    /// an uneven scale that matrix cannot be kept by moving a rigid body, and the root would
+    /// take the shear (measured: a hand pinned with an elbow scaled (1.2, 1, 0.8) moved by
+    /// 3-10 cm and the hips were scaled (0.93, 1.04, 1.08)). The full-body solver moves the
+    /// root rigidly and holds the start as a pin goal: such a chain is solved by it.
+    fn shears_when_pinned(&mut self, job: &ChainJob) -> bool {
+        let Some(g) = job.gathered.as_ref() else { return false };
+        let sc = &mut self.scratch;
+        if find_path_into(g.start, g.end, |i| self.skeleton.parent(i), &mut sc.path).is_err()
+            || !sc.path.is_pinned()
+        {
+            return false;
+        }
+        let uneven = |s: Vec3| {
+            let a = s.abs();
+            (a.y - a.x).abs() > 1e-6 * a.x || (a.z - a.x).abs() > 1e-6 * a.x
+        };
+        let m = self.skeleton.placement.matrix3;
+        let scales = Vec3::new(m.x_axis.length(), m.y_axis.length(), m.z_axis.length());
+        let joints = self.skeleton.joints();
+        let mut node = self.skeleton.parent(g.start);
+        while let Some(i) = node {
+            if uneven(joints[i].scale) {
+                return true;
+            }
+            node = self.skeleton.parent(i);
+        }
+        uneven(scales)
+            || m.x_axis.dot(m.y_axis).abs() + m.y_axis.dot(m.z_axis).abs() + m.z_axis.dot(m.x_axis).abs()
+                > 1e-5 * scales.x * scales.x
     }
 
     /// The pending chain and its target.
@@ -1641,7 +1796,25 @@ impl GroupJob {
             _ => job.repeat = None,
         }
         let outcome = self.apply_one(weight, target, result);
+        if outcome.is_ok()
+            && let Some(g) = self.chains[c].gathered
+        {
+            self.record_chain_anchor(g.start);
+        }
         self.chains[c].outcome = Some(outcome);
+    }
+
+    /// After a pinned chain in `scratch` was solved (or repeated) by the chain solver: its
+    /// start's hold (the chain's base) and where the solve left it (see [`PinAnchor`]).
+    fn record_chain_anchor(&mut self, start: usize) {
+        if !self.scratch.path.is_pinned() {
+            return;
+        }
+        let (entity, held) = (self.entities[start], Hold::Base(self.scratch.chain.base));
+        if !self.next_anchors.iter().any(|a| a.entity == entity) {
+            let left = self.skeleton.world_transform(start);
+            self.next_anchors.push(PinAnchor { entity, held, left });
+        }
     }
 
     /// The new rotations of the bones the solve changed, here in the parallel task rather than
@@ -1916,6 +2089,9 @@ impl GroupJob {
                 }
             }
         }
+        if !faded {
+            self.anchor_pins();
+        }
         self.incoming.clear();
         self.incoming.extend_from_slice(self.skeleton.joints());
         let placement = self.skeleton.placement;
@@ -1940,6 +2116,7 @@ impl GroupJob {
             }
             chains[c].body_repeat = Some(repeat);
             self.pins_used |= !self.pin_joints.is_empty();
+            self.record_anchors();
             return;
         }
         match solver.solve(&mut self.skeleton, &self.body, &settings) {
@@ -1959,6 +2136,9 @@ impl GroupJob {
                 if moved {
                     report.goals.clear();
                     report.goals.extend_from_slice(solver.measure(&mut self.skeleton, &self.body, &settings));
+                }
+                if !faded {
+                    self.record_anchors();
                 }
                 for k in (c..end).filter(|&k| self.goal_of[k] != usize::MAX) {
                     let goal = report.goals[self.goal_of[k]];
@@ -2190,6 +2370,16 @@ impl GroupJob {
         let g = job.gathered.as_ref().expect("only gathered chains are built");
         let sc = &mut self.scratch;
         self.skeleton.chain_into(g.start, g.end, job.effector, sc).map_err(path_problem)?;
+        if sc.path.is_pinned() {
+            // Held where it was held last frame if it is where the solve left it (see
+            // `PinAnchor`).
+            let entity = self.entities[g.start];
+            if let Some(PinAnchor { held: Hold::Base(base), .. }) =
+                self.anchors.iter().find(|a| a.entity == entity && same_pose(&a.left, &sc.chain.base))
+            {
+                sc.chain.base = *base;
+            }
+        }
         // Where the bones were set since IK last wrote them (an animation), its first restart
         // starts from last frame's result.
         sc.chain.previous.clear();
@@ -2431,8 +2621,7 @@ pub(crate) fn write_back(
             let joint = &joints[0];
             let local =
                 Transform { translation: joint.translation, rotation: joint.rotation(), scale: joint.scale };
-            let root = group.base.inverse() * placement * local.compute_affine();
-            let new = Transform::from_matrix(Mat4::from(root));
+            let new = placed_transform(group.base.inverse() * placement, &local);
             if let Some(Ok((mut transform, bone))) = group.root.map(|r| transforms.get_mut(r))
                 && transform_is_finite(&new)
             {

@@ -557,9 +557,10 @@ fn full_body_scene(app: &mut App) -> Vec<(Entity, Entity, &'static str)> {
 }
 
 /// The `full_body`-like scene: every goal is met every frame while the targets move, and a
-/// warm frame takes few iterations (measured: a median of 1, at most 10; at most 5 with the
-/// chains solved in the opposite order, the look-at's goal first; 2 and 8 before a lower
-/// level stopped locking angles at a limit that a higher one needs).
+/// warm frame takes few iterations (measured: a median of 1, at most 100, in frames 6-14 of a
+/// start-up the rounding decides; at most 10 before the root kept its scale bit for bit; at
+/// most 5 with the chains solved in the opposite order, the look-at's goal first; 2 and 8
+/// before a lower level stopped locking angles at a limit that a higher one needs).
 #[test]
 fn the_full_body_scene_holds_every_goal() {
     let mut app = test_app();

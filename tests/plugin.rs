@@ -172,6 +172,111 @@ fn pinned_start_keeps_its_world_pose() {
     }
 }
 
+/// A pinned chain whose target stands still: once reached, its skeleton is left as it is, and
+/// the root keeps its scale bit for bit (before, the root was re-placed every frame from the
+/// start's pose with rounding, written every frame, and its scale crept).
+#[test]
+fn a_still_pinned_chain_stops_writing_its_root() {
+    let mut app = test_app();
+    let (hips, left, right) = body(app.world_mut());
+    track_changed_bones(&mut app);
+    let target = spawn_target(&mut app, Vec3::new(0.25, 1.1, 0.35));
+    let chain = app.world_mut().spawn(IkChain::new(left, right, target).with_epsilon(1e-4)).id();
+    let mut written = Vec::new();
+    for _ in 0..8 {
+        app.update();
+        assert!(app.world().get::<IkStatus>(chain).expect("status").reached);
+        written.push(changed_bones(&app));
+    }
+    println!("pinned chain, still target: bones and root written per frame {written:?}");
+    assert!(written[0] > 0 && written[2..].iter().all(|&n| n == 0), "{written:?}");
+    assert_eq!(app.world().get::<Transform>(hips).expect("hips").scale, Vec3::ONE, "the root's scale");
+}
+
+/// A pinned chain with a bone scaled unevenly (1.2, 1, 0.8) above its start, on each bone from
+/// the elbow up to the hips (the root): the chain solver could only keep the start's whole world
+/// matrix by shearing the root, so such a chain goes to the full-body solver, which moves the
+/// root rigidly. The pinned hand stays where it was, and the root's scale is what it was (before:
+/// the hand moved by 3-10 cm and the hips took a scale of up to (0.93, 1.04, 1.08)).
+#[test]
+fn a_pinned_chain_across_an_uneven_scale_moves_the_root_rigidly() {
+    for up in 1..=5 {
+        let mut app = test_app();
+        let (hips, left, right) = body(app.world_mut());
+        // 1: the elbow, 2 the shoulder, 3 the chest (the common ancestor), 4 the spine, 5 the hips.
+        let scaled = (0..up).fold(left, |e, _| app.world().get::<ChildOf>(e).expect("a parent").parent());
+        app.world_mut().get_mut::<Transform>(scaled).expect("bone").scale = Vec3::new(1.2, 1.0, 0.8);
+        app.update();
+        let before = app.world().get::<GlobalTransform>(left).expect("left hand").translation();
+        let hips_scale = app.world().get::<Transform>(hips).expect("hips").scale;
+        let goal = Vec3::new(0.25, 1.1, 0.35);
+        let target = spawn_target(&mut app, goal);
+        let chain = app.world_mut().spawn(IkChain::new(left, right, target).with_epsilon(1e-4)).id();
+        for _ in 0..3 {
+            app.update();
+        }
+        let status = app.world().get::<IkStatus>(chain).expect("status").clone();
+        let moved =
+            app.world().get::<GlobalTransform>(left).expect("left hand").translation().distance(before);
+        let end = app.world().get::<GlobalTransform>(right).expect("right hand").translation();
+        println!(
+            "uneven scale {up} bones above the pinned hand: it moved {moved:.2e} m, the end is {:.2e} m off",
+            end.distance(goal)
+        );
+        assert!(status.reached && status.full_body, "{status:?}");
+        assert!(moved < 1e-4, "the pinned hand moved by {moved} m");
+        assert!(end.distance(goal) < 2e-4, "the end at the target");
+        assert_eq!(app.world().get::<Transform>(hips).expect("hips").scale, hips_scale, "the root's scale");
+    }
+}
+
+/// A hand held by a pinned chain (the chain solver) and one held by an `IkPin` (the full-body
+/// solver) while the other hand follows a moving target for 5,000 frames: neither walks away,
+/// and the root keeps its scale bit for bit. A pin holds the pose its bone has when IK runs,
+/// which is where IK left it; re-taken from there every frame, the rounding of the chain
+/// solver's re-placement and the primary tolerance of the full-body solve added up (measured
+/// before, over 20,000 frames: the chain's hand 0.24 mm with the root scaled by up to 1.00089,
+/// the pinned hand 13.8 mm and 0.66°). Moved by something else, the hold follows.
+#[test]
+fn pinned_hands_hold_their_pose_while_the_other_hand_moves() {
+    for pin in [false, true] {
+        let mut app = test_app();
+        let (hips, left, right) = body(app.world_mut());
+        let target = spawn_target(&mut app, Vec3::new(0.35, 1.2, 0.35));
+        let chain = if pin {
+            app.world_mut().spawn((IkPin, Transform::default(), ChildOf(left)));
+            app.world_mut().spawn(IkChain::new(hips, right, target)).id()
+        } else {
+            app.world_mut().spawn(IkChain::new(left, right, target)).id()
+        };
+        app.update();
+        let held = |app: &App| *app.world().get::<GlobalTransform>(left).expect("left hand");
+        let before = held(&app);
+        for frame in 0..5000 {
+            let t = frame as f32 / 60.0;
+            app.world_mut().get_mut::<Transform>(target).expect("target").translation =
+                Vec3::new(0.35 + 0.1 * t.cos(), 1.2 + 0.1 * t.sin(), 0.35);
+            app.update();
+            assert!(app.world().get::<IkStatus>(chain).expect("status").reached, "frame {frame}");
+        }
+        let after = held(&app);
+        let moved = after.translation().distance(before.translation());
+        let turned = before.rotation().angle_between(after.rotation());
+        println!(
+            "{}: the held hand moved {moved:.2e} m and turned {turned:.2e} rad in 5,000 frames",
+            if pin { "IkPin" } else { "pinned chain" }
+        );
+        assert!(moved < 1e-5 && turned < 1e-4, "moved {moved} m, turned {turned} rad");
+        assert_eq!(app.world().get::<Transform>(hips).expect("hips").scale, Vec3::ONE, "the root's scale");
+        // The root moved by hand: the hand goes with it and is held there.
+        app.world_mut().get_mut::<Transform>(hips).expect("hips").translation.x += 0.05;
+        app.update();
+        app.update();
+        let shifted = held(&app).translation() - after.translation();
+        assert!(shifted.distance(Vec3::X * 0.05) < 1e-4, "the hold follows the root: {shifted}");
+    }
+}
+
 #[test]
 fn characters_under_a_level_are_skeletons_of_their_own_with_ik_root() {
     // Two characters under a moved and turned level entity, each root marked `IkRoot`: a pinned

@@ -397,16 +397,21 @@ impl Skeleton {
     }
 
     /// Writes a solved chain's angles back and, for a pinned chain, re-places the skeleton so
-    /// the start joint keeps the world pose the chain was based on.
+    /// the start joint keeps the world pose the chain was based on. A pinned chain whose angles
+    /// all came back as they were (bit for bit) leaves the placement as it is: computed again,
+    /// it would differ by rounding, and a still scene would creep by that every frame.
     ///
     /// # Panics
     /// If `solved` was not built by [`chain`](Self::chain) or [`chain_into`](Self::chain_into)
     /// on this skeleton (its joint indices or links do not fit it).
     pub fn apply(&mut self, solved: &SkeletonChain) {
+        let mut moved = false;
         for (&i, link) in solved.joints.iter().zip(&solved.chain.links) {
-            self.joints[i].angles = link.joint.angles;
+            let angles = &mut self.joints[i].angles;
+            moved |= angles.to_array().map(f32::to_bits) != link.joint.angles.to_array().map(f32::to_bits);
+            *angles = link.joint.angles;
         }
-        if !solved.path.is_pinned() {
+        if !(solved.path.is_pinned() && moved) {
             return;
         }
         // The frame after the reversed links is the common ancestor's new world transform.

@@ -1646,6 +1646,34 @@ fn pinned_start_keeps_its_world_pose() {
     assert!(reached >= 97, "pinned chains reached only {reached}/100");
 }
 
+/// A pinned chain applied with every angle as it was (a solve that started at its target)
+/// leaves the placement bit for bit: recomputed from the start's pose it differs by rounding,
+/// and a still scene re-placed every frame would creep by that.
+#[test]
+fn a_pinned_chain_that_did_not_move_keeps_the_placement() {
+    let (skeleton, _, left, right) = upper_body();
+    let mut runner = TestRunner::deterministic();
+    let u = prop::array::uniform3(-1.0f32..1.0);
+    for case in 0..50 {
+        let mut s = skeleton.clone();
+        for joint in s.joints_mut() {
+            let a = Vec3::from(sample(&u, &mut runner));
+            joint.angles =
+                Vec3::from_array(core::array::from_fn(|i| if joint.dof.has(i) { a[i] } else { 0.0 }));
+        }
+        let turn = Quat::from_rotation_y(case as f32 * 0.1);
+        s.placement = Affine3A::from_rotation_translation(turn, Vec3::new(1e3, 0.3, -2.0));
+        let placement = s.placement;
+        let sc = s.chain(left, right, Vec3::ZERO).expect("connected");
+        s.apply(&sc);
+        assert_eq!(s.placement, placement, "case {case}: no angle changed, the placement is kept");
+        let mut moved = sc.clone();
+        moved.chain.links[0].joint.angles.x += 0.1;
+        s.apply(&moved);
+        assert_ne!(s.placement, placement, "case {case}: an angle changed, the skeleton is re-placed");
+    }
+}
+
 /// The classic study of `step` and `epsilon` on a three-joint planar arm: prints the table that
 /// README shows, and checks what it teaches.
 #[test]
