@@ -329,6 +329,127 @@ fn named(app: &mut App, name: &str) -> Entity {
         .unwrap_or_else(|| panic!("no entity `{name}`"))
 }
 
+/// The skeleton root and the playback are registered for reflection: an inspector can read and
+/// set the playback's speed, and a copied skeleton root (a spawned scene, a cloned prefab) maps
+/// its joints to the copy's entities.
+#[test]
+fn skeleton_roots_and_playback_are_reflected() {
+    use bevy::ecs::entity::EntityHashMap;
+    use bevy::ecs::reflect::ReflectComponent;
+    use bevy::reflect::{ReflectMut, TypeRegistry};
+    use bevy_jacobian_ik::asf::AsfSkeletonRoot;
+    let (skeleton, motion) = sample();
+    let mut app = asf_app();
+    let root = spawn(&mut app, &skeleton);
+    app.world_mut().entity_mut(root).insert(AmcPlayback::new(motion));
+    let registry = app.world().resource::<AppTypeRegistry>().clone();
+    let registry: &TypeRegistry = &registry.read();
+    for type_name in [core::any::type_name::<AsfSkeletonRoot>(), core::any::type_name::<AmcPlayback>()] {
+        let registration =
+            registry.get_with_type_path(type_name).unwrap_or_else(|| panic!("{type_name} registered"));
+        assert!(registration.data::<ReflectComponent>().is_some(), "{type_name} reflects as a component");
+    }
+    // Through reflection, as an inspector sets it.
+    let reflect = registry
+        .get_type_data::<ReflectComponent>(core::any::TypeId::of::<AmcPlayback>())
+        .expect("component");
+    let mut entity = app.world_mut().entity_mut(root);
+    let mut playback = reflect.reflect_mut(&mut entity).expect("the root plays");
+    let ReflectMut::Struct(fields) = playback.reflect_mut() else { panic!("a struct") };
+    *fields.field_mut("speed").expect("speed").try_downcast_mut::<f32>().expect("f32") = 0.5;
+    assert_eq!(app.world().get::<AmcPlayback>(root).expect("playback").speed, 0.5);
+    // A copy's joints are the copy's.
+    let mut copy = app.world().get::<AsfSkeletonRoot>(root).expect("root").clone();
+    let mut map = EntityHashMap::default();
+    let others: Vec<Entity> = copy.joints.iter().map(|_| app.world_mut().spawn_empty().id()).collect();
+    for (&from, &to) in copy.joints.iter().zip(&others) {
+        map.insert(from, to);
+    }
+    Component::map_entities(&mut copy, &mut map);
+    assert_eq!(copy.joints, others);
+}
+
+/// A scene (a save game, a prefab) holding a playing ASF skeleton saves and loads: the
+/// playback's settings and the root's placement come back, its joints are the loaded bones, and
+/// with no parsed files (not saved) the loaded playback poses nothing, where the original does.
+#[test]
+fn a_saved_scene_with_a_playing_skeleton_loads_and_plays_nothing() {
+    use bevy::asset::{AssetPath, LoadFromPath, UntypedHandle};
+    use bevy::world_serialization::{DynamicWorldBuilder, serde::WorldDeserializer};
+    use bevy_jacobian_ik::asf::AsfSkeletonRoot;
+    struct NoAssets;
+    impl LoadFromPath for NoAssets {
+        fn load_from_path_erased(&mut self, _: core::any::TypeId, path: AssetPath<'static>) -> UntypedHandle {
+            panic!("the scene names no asset, yet {path} was asked for")
+        }
+    }
+    let (skeleton, motion) = sample();
+    let mut app = asf_app();
+    let root = spawn(&mut app, &skeleton);
+    let mut playback = AmcPlayback::new(motion);
+    playback.speed = 0.0;
+    playback.looping = false;
+    playback.time = 37.0 / playback.frame_rate;
+    app.world_mut().entity_mut(root).insert(playback);
+    app.update();
+    let saved = {
+        let world = app.world();
+        let registry = world.resource::<AppTypeRegistry>().read();
+        DynamicWorldBuilder::from_world(world, &registry)
+            .extract_entities(world.iter_entities().map(|e| e.id()))
+            .build()
+            .serialize(&registry)
+            .expect("the scene serializes")
+    };
+    let mut loaded = asf_app();
+    let world = {
+        let registry = loaded.world().resource::<AppTypeRegistry>().read();
+        ron::Options::default()
+            .from_str_seed(
+                &saved,
+                WorldDeserializer { type_registry: &registry, load_from_path: &mut NoAssets },
+            )
+            .expect("the scene deserializes")
+    };
+    let mut map = Default::default();
+    world.write_to_world(loaded.world_mut(), &mut map).expect("the scene is written to a world");
+    let (original, copy) = (app.world(), loaded.world());
+    let playback = copy.get::<AmcPlayback>(map[&root]).expect("the playback is loaded");
+    assert_eq!((playback.speed, playback.looping, playback.time), (0.0, false, 37.0 / 120.0));
+    assert!(playback.motion.frames().is_empty(), "the motion is not saved");
+    let (from, to) = (
+        original.get::<AsfSkeletonRoot>(root).expect("root"),
+        copy.get::<AsfSkeletonRoot>(map[&root]).expect("the skeleton root is loaded"),
+    );
+    assert_eq!((to.scale, to.placement), (from.scale, from.placement));
+    assert_eq!(to.joints.len(), skeleton.bones().len());
+    for (&a, &b) in from.joints.iter().zip(&to.joints) {
+        assert_eq!(map[&a], b, "a joint is the loaded bone");
+        assert_eq!(original.get::<Name>(a), copy.get::<Name>(b));
+    }
+
+    // Another frame of the motion: the original takes it, the loaded copy (no motion) keeps the
+    // pose it was saved with.
+    let joints = to.joints.clone();
+    let poses = |world: &World, joints: &[Entity]| -> Vec<Transform> {
+        joints.iter().map(|&j| *world.get::<Transform>(j).expect("transform")).collect()
+    };
+    let before = poses(loaded.world(), &joints);
+    let original_before = poses(app.world(), &from.joints.clone());
+    for world in [app.world_mut(), loaded.world_mut()] {
+        let mut q = world.query::<&mut AmcPlayback>();
+        for mut playback in q.iter_mut(world) {
+            playback.time = 100.0 / 120.0;
+        }
+    }
+    app.update();
+    loaded.update();
+    let original_joints = app.world().get::<AsfSkeletonRoot>(root).expect("root").joints.clone();
+    assert_ne!(poses(app.world(), &original_joints), original_before, "the original plays frame 100");
+    assert_eq!(poses(loaded.world(), &joints), before, "the loaded copy plays nothing");
+    assert!(all_transforms_finite(loaded.world_mut()));
+}
+
 #[test]
 fn spawned_bones_carry_the_files_dof_and_limits() {
     let (skeleton, _) = sample();

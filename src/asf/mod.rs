@@ -60,5 +60,7 @@ use crate::plugin::IkSystems;
 /// Registers AMC playback: it runs in `PostUpdate` after Bevy's animation and before IK.
 pub(crate) fn plugin(app: &mut App) {
     app.register_type::<AsfJoint>()
+        .register_type::<AsfSkeletonRoot>()
+        .register_type::<AmcPlayback>()
         .add_systems(PostUpdate, spawn::play_amc.after(AnimationSystems).before(IkSystems::Prepare));
 }

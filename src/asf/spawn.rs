@@ -2,6 +2,7 @@
 
 use std::sync::Arc;
 
+use bevy::ecs::entity::{EntityMapper, MapEntities};
 use bevy::prelude::*;
 
 use super::parse::{AmcMotion, AsfChannel, AsfError, AsfSkeleton, channel_angles, channel_translation};
@@ -51,9 +52,15 @@ impl AsfJoint {
 }
 
 /// On the root entity of a spawned skeleton: what AMC playback needs to pose it.
-#[derive(Component, Clone, Debug)]
+///
+/// Reflected for inspectors (the parsed skeleton is not: it is shared data, not a setting), and
+/// its joints are mapped when a scene is spawned.
+#[derive(Component, Clone, Debug, Default, Reflect)]
+#[reflect(Component, Debug, Default)]
+#[component(map_entities)]
 pub struct AsfSkeletonRoot {
     /// The parsed skeleton.
+    #[reflect(ignore)]
     pub skeleton: Arc<AsfSkeleton>,
     /// Metres per file length unit.
     pub scale: f32,
@@ -61,6 +68,15 @@ pub struct AsfSkeletonRoot {
     pub placement: Transform,
     /// The entity of every bone, by index into [`AsfSkeleton::bones`].
     pub joints: Vec<Entity>,
+}
+
+/// The joints are entities of the spawned skeleton.
+impl MapEntities for AsfSkeletonRoot {
+    fn map_entities<E: EntityMapper>(&mut self, mapper: &mut E) {
+        for joint in &mut self.joints {
+            *joint = mapper.get_mapped(*joint);
+        }
+    }
 }
 
 /// Plays an [`AmcMotion`] on the skeleton whose root entity carries this component (next to
@@ -71,9 +87,14 @@ pub struct AsfSkeletonRoot {
 /// skeleton work on top of it exactly as on a glTF clip. Frames are interpolated (spherically for
 /// rotations). Translation and length channels of bones (`tx ty tz l`) are parsed but not
 /// played: the CMU skeletons animate none.
-#[derive(Component, Clone, Debug)]
+///
+/// Reflected for inspectors (speed, looping and time can be tuned live; the motion itself is
+/// not reflected).
+#[derive(Component, Clone, Debug, Reflect)]
+#[reflect(Component, Debug)]
 pub struct AmcPlayback {
     /// The motion.
+    #[reflect(ignore)]
     pub motion: Arc<AmcMotion>,
     /// Frames per second (CMU captures are 120).
     pub frame_rate: f32,
