@@ -392,10 +392,13 @@ pub(crate) struct RootMotionState {
 /// [`IkRootMotion`] it stays wherever the pins last needed it (as with a pinned chain), with it
 /// the root is also pulled back towards where the game put it, as far as the pins allow.
 ///
-/// Where nothing but IK moved the bone since the last frame (it is where that solve left it,
-/// to rounding), it is held where it was held then: a primary goal is met within its
-/// tolerance, and a hold taken afresh from there every frame would walk away while the rest
-/// of the body moves.
+/// Where nothing but IK moved the bone since the last frame, it is held where it was held
+/// then: a primary goal is met within its tolerance, and a hold taken afresh from there every
+/// frame would walk away while the rest of the body moves. Nothing else moved it where the
+/// root's `Transform` is as IK left it, no bone from the root down to it was set by anything
+/// else, and it is where the solve left it to rounding; the hold moves with the skeleton's
+/// parent (a platform, a level) as it moves, and any other motion, however slow, takes the
+/// hold afresh from where the bone is.
 ///
 /// A pin that cannot be used (a NaN or infinite `Transform` on its line, or a bone above it
 /// that cannot be solved) is left out of the solve with one warning, and its

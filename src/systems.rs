@@ -9,7 +9,7 @@ use bevy::asset::LoadState;
 use bevy::ecs::entity::{EntityHashMap, EntityHashSet};
 use bevy::ecs::entity_disabling::Disabled;
 use bevy::ecs::system::SystemParam;
-use bevy::math::Affine3A;
+use bevy::math::{Affine3A, Mat3A};
 use bevy::prelude::*;
 use bevy::tasks::{ComputeTaskPool, TaskPool};
 #[cfg(feature = "gltf")]
@@ -163,6 +163,10 @@ struct GroupJob {
     /// The skeleton's placement as read: the base, or where IK last placed a root that is a
     /// bone (see [`BoneWritten::placed`]).
     placement_read: Affine3A,
+    /// The root's `Transform` as the last write-back left it, and whether it was found so this
+    /// frame (nothing but IK moved the root since: see [`PinAnchor`]).
+    root_left: Option<Transform>,
+    root_untouched: bool,
     /// Why the base could not be read this frame (a NaN above the root), for every chain.
     base_problem: Option<IkProblem>,
     skeleton: Skeleton,
@@ -197,9 +201,14 @@ struct GroupJob {
     /// The pose each bone pinned last frame was held at, and where the solve left it (see
     /// [`PinAnchor`]); and this frame's, being recorded.
     anchors: Vec<PinAnchor>,
+    /// This frame's holds, for the next.
     next_anchors: Vec<PinAnchor>,
-    /// The pin goals of the full-body problem being solved (indices into its goals).
+    /// The pin goals of the full-body problem being solved (indices into its goals), and the
+    /// anchored hold of each (the hold and its base, as last frame's anchor had them).
     pin_goals: Vec<usize>,
+    pin_holds: Vec<Option<(Hold, Affine3A)>>,
+    /// The anchored hold of the pinned chain last built into `scratch` (the same).
+    chain_hold: Option<(Hold, Affine3A)>,
     /// Whether the root has `IkRootMotion`, its home (world transform of the root) and gain.
     floating_root: bool,
     root_home: Option<Transform>,
@@ -233,29 +242,79 @@ struct GroupJob {
     origins: Vec<(usize, bool, f32)>,
 }
 
-/// A pinned bone's hold (an [`IkPin`], or the start of a chain solved by the full-body solver
-/// whose start is not an ancestor of its end): the world pose it was held at and the pose the
-/// solve left it in. A pin holds the pose its bone has when IK runs, which, where nothing else
-/// moves the skeleton, is where IK left it last frame. A primary goal is met within its
-/// tolerance, not exactly, and re-taking the pin from there every frame let the hold walk away:
-/// a hand pinned while the other one followed a moving target slid 13.8 mm and turned 0.66° in
-/// 20,000 frames. So where the bone is found where the solve left it (within rounding: the pose
-/// went through the `Transform`s), it is held where it was held before.
+/// A pinned bone's hold (an [`IkPin`]; the start of a chain whose start is not an ancestor of
+/// its end, for the full-body solver a pin goal, for the chain solver the chain's base): the
+/// world pose it was held at and the pose the solve left it in. A pin holds the pose its bone
+/// has when IK runs, which, where nothing else moves the skeleton, is where IK left it last
+/// frame. A primary goal is met within its tolerance, not exactly, and re-taking the pin from
+/// there every frame let the hold walk away: a hand pinned while the other one followed a
+/// moving target slid 13.8 mm and turned 0.66° in 20,000 frames. So where nothing but IK moved
+/// the bone since, it is held where it was held before. Nothing else moved it where, exactly,
+/// its root's `Transform` is as IK's write-back left it and no bone between the root and it was
+/// set by anything else (see [`GroupJob::stale`]); and, within rounding (the pose went through
+/// the `Transform`s), it is where the solve left it. (A tolerance alone swallowed slow outside
+/// motion: a character on a platform 1 km from the origin moving under 1 mm a frame was held
+/// still in the world and slid off it.) The skeleton's base (a platform, a level: see
+/// [`GroupJob::base`]) may move: the hold goes with it, carried from the base it was taken on
+/// (not from last frame's, so rounding does not add up), as long as the base moves rigidly.
 #[derive(Clone, Copy, Debug)]
 struct PinAnchor {
     /// The pinned bone.
     entity: Entity,
-    /// Where it was held.
+    /// Where it was held, on base `held_on`.
     held: Hold,
-    /// Its world pose as the solve left it.
+    held_on: Affine3A,
+    /// Its world pose as the solve left it, on base `left_on`.
     left: Affine3A,
+    left_on: Affine3A,
+}
+
+impl Hold {
+    /// The hold carried by the rigid motion `carry` (`None`: where it is).
+    fn carried(self, carry: Option<Affine3A>) -> Self {
+        let Some(carry) = carry else { return self };
+        match self {
+            Self::Goal { position, rotation } => Self::Goal {
+                position: carry.transform_point3(position),
+                rotation: (Quat::from_mat3a(&carry.matrix3) * rotation).normalize(),
+            },
+            Self::Base(base) => Self::Base(carry * base),
+        }
+    }
+}
+
+/// The motion carrying what is on base `from` to base `to`: `Some(None)` for none (equal bit for
+/// bit), `None` where it is not rigid (a base scaled on the way).
+#[allow(clippy::option_option, reason = "no motion and no rigid motion are two answers")]
+fn base_motion(from: &Affine3A, to: &Affine3A) -> Option<Option<Affine3A>> {
+    if from == to {
+        return Some(None);
+    }
+    let carry = *to * from.inverse();
+    (carry.is_finite() && is_rigid(carry.matrix3)).then_some(Some(carry))
+}
+
+/// Whether `m` is a rotation to rounding (unit, orthogonal axes, not a mirror).
+fn is_rigid(m: Mat3A) -> bool {
+    let (x, y, z) = (m.x_axis, m.y_axis, m.z_axis);
+    let tolerance = 1e-4;
+    [x.length_squared(), y.length_squared(), z.length_squared()].iter().all(|&l| (l - 1.0).abs() <= tolerance)
+        && x.dot(y).abs() <= tolerance
+        && y.dot(z).abs() <= tolerance
+        && z.dot(x).abs() <= tolerance
+        && m.determinant() > 0.0
 }
 
 /// Where a [`PinAnchor`]'s bone was held.
 #[derive(Clone, Copy, Debug)]
 enum Hold {
     /// A full-body pin goal's world position and rotation.
-    Goal { position: Vec3, rotation: Quat },
+    Goal {
+        /// The goal's world position.
+        position: Vec3,
+        /// The goal's world rotation.
+        rotation: Quat,
+    },
     /// A pinned chain's base (the start's world transform) for the chain solver.
     Base(Affine3A),
 }
@@ -826,16 +885,7 @@ pub(crate) fn placed_root<'a>(
 /// target. Any other offset (under a parent scaled unevenly) is decomposed.
 fn placed_transform(offset: Affine3A, local: &Transform) -> Transform {
     let m = offset.matrix3;
-    let (x, y, z) = (m.x_axis, m.y_axis, m.z_axis);
-    let tolerance = 1e-4;
-    let rigid = [x.length_squared(), y.length_squared(), z.length_squared()]
-        .iter()
-        .all(|&l| (l - 1.0).abs() <= tolerance)
-        && x.dot(y).abs() <= tolerance
-        && y.dot(z).abs() <= tolerance
-        && z.dot(x).abs() <= tolerance
-        && m.determinant() > 0.0;
-    if rigid {
+    if is_rigid(m) {
         Transform {
             translation: Vec3::from(offset.transform_point3a(local.translation.into())),
             rotation: (Quat::from_mat3a(&m) * local.rotation).normalize(),
@@ -943,6 +993,12 @@ fn world_of(line: &[Entity], joints: &JointQuery) -> Affine3A {
 impl GroupJob {
     /// Starts the group of skeleton `root`, with no chains yet.
     fn reset(&mut self, root: Entity) {
+        if self.root != Some(root) {
+            // Holds belong to the skeleton that made them.
+            self.anchors.clear();
+            self.next_anchors.clear();
+            self.root_left = None;
+        }
         self.root = Some(root);
         self.chains.clear();
         self.pins.clear();
@@ -1007,6 +1063,8 @@ impl GroupJob {
             }
         }
         self.skeleton.placement = self.base;
+        let root_now = self.root.and_then(|r| joints.get(r).ok()).map(|(transform, ..)| *transform);
+        self.root_untouched = root_now.is_some() && root_now == self.root_left;
         // A root IK re-placed (and a bone, read as its own part of the transform): the rest of
         // the transform is where IK placed the skeleton.
         if let Some((transform, _, Some((_, written)), _)) = self.root.and_then(|r| joints.get(r).ok())
@@ -1675,40 +1733,67 @@ impl GroupJob {
         pending
     }
 
-    /// The pin goals of the problem being built (as [`Goal::pin`] makes them, from the bone's
-    /// pose as read), listed in `pin_goals`; those whose bone is where the solve left it last
-    /// frame are held where they were held then (see [`PinAnchor`]).
+    /// The anchor of pinned bone `entity` (joint `joint`, found at `now`) from last frame, if
+    /// nothing but IK moved it since (see [`PinAnchor`]).
+    /// Returns the hold carried to this frame's base, and the anchor's.
+    fn anchor_of(&self, entity: Entity, joint: usize, now: &Affine3A) -> Option<(Hold, PinAnchor)> {
+        if !self.root_untouched {
+            return None;
+        }
+        let mut node = Some(joint);
+        while let Some(i) = node {
+            if self.stale[i] {
+                return None;
+            }
+            node = self.skeleton.parent(i);
+        }
+        let anchor = *self.anchors.iter().find(|a| a.entity == entity)?;
+        let left = match base_motion(&anchor.left_on, &self.base)? {
+            Some(carry) => carry * anchor.left,
+            None => anchor.left,
+        };
+        let held = anchor.held.carried(base_motion(&anchor.held_on, &self.base)?);
+        same_pose(&left, now).then_some((held, anchor))
+    }
+
+    /// The pin goals of the problem being built (`pin_goals`: as [`Goal::pin`] makes them, from
+    /// the bone's pose as read) whose bone nothing but IK moved since last frame are held where
+    /// they were held then (see [`PinAnchor`]).
     fn anchor_pins(&mut self) {
-        self.pin_goals.clear();
-        for (k, goal) in self.body.goals.iter_mut().enumerate() {
-            if Goal::pin(&self.skeleton, goal.joint).ok() != Some(*goal) {
-                continue;
-            }
-            self.pin_goals.push(k);
-            let entity = self.entities[goal.joint];
-            let now = self.skeleton.world_transform(goal.joint);
-            if let Some(PinAnchor { held: Hold::Goal { position, rotation }, .. }) =
-                self.anchors.iter().find(|a| a.entity == entity && same_pose(&a.left, &now))
+        self.pin_holds.clear();
+        for p in 0..self.pin_goals.len() {
+            let k = self.pin_goals[p];
+            let joint = self.body.goals[k].joint;
+            let now = self.skeleton.world_transform(joint);
+            let mut kept = None;
+            if let Some((Hold::Goal { position, rotation }, anchor)) =
+                self.anchor_of(self.entities[joint], joint, &now)
             {
-                goal.position = *position;
-                goal.orientation = Some(*rotation);
+                let goal = &mut self.body.goals[k];
+                goal.position = position;
+                goal.orientation = Some(rotation);
+                kept = Some((anchor.held, anchor.held_on));
             }
+            self.pin_holds.push(kept);
         }
     }
 
     /// After a full-body solve: each pin goal's hold and where the solve left its bone, for the
     /// next frame (see [`PinAnchor`]).
     fn record_anchors(&mut self) {
-        for &k in &self.pin_goals {
+        for (p, &k) in self.pin_goals.iter().enumerate() {
             let goal = &self.body.goals[k];
             let Some(rotation) = goal.orientation else { continue };
             let entity = self.entities[goal.joint];
             if !self.next_anchors.iter().any(|a| a.entity == entity) {
-                let (held, left) = (
-                    Hold::Goal { position: goal.position, rotation },
-                    self.skeleton.world_transform(goal.joint),
-                );
-                self.next_anchors.push(PinAnchor { entity, held, left });
+                let (held, held_on) = self
+                    .pin_holds
+                    .get(p)
+                    .copied()
+                    .flatten()
+                    .unwrap_or((Hold::Goal { position: goal.position, rotation }, self.base));
+                let left = self.skeleton.world_transform(goal.joint);
+                self.next_anchors.push(PinAnchor { entity, held, held_on, left, left_on: self.base });
             }
         }
     }
@@ -1728,10 +1813,13 @@ impl GroupJob {
         {
             return false;
         }
-        let uneven = |s: Vec3| {
+        // A joint's scale is read as written; the placement's, composed along the hierarchy
+        // above, carries rounding (about 1e-7 per turned parent), so it is given more room.
+        let uneven_by = |s: Vec3, tolerance: f32| {
             let a = s.abs();
-            (a.y - a.x).abs() > 1e-6 * a.x || (a.z - a.x).abs() > 1e-6 * a.x
+            (a.y - a.x).abs() > tolerance * a.x || (a.z - a.x).abs() > tolerance * a.x
         };
+        let uneven = |s: Vec3| uneven_by(s, 1e-6);
         let m = self.skeleton.placement.matrix3;
         let scales = Vec3::new(m.x_axis.length(), m.y_axis.length(), m.z_axis.length());
         let joints = self.skeleton.joints();
@@ -1742,7 +1830,7 @@ impl GroupJob {
             }
             node = self.skeleton.parent(i);
         }
-        uneven(scales)
+        uneven_by(scales, 1e-5)
             || m.x_axis.dot(m.y_axis).abs() + m.y_axis.dot(m.z_axis).abs() + m.z_axis.dot(m.x_axis).abs()
                 > 1e-5 * scales.x * scales.x
     }
@@ -1810,10 +1898,11 @@ impl GroupJob {
         if !self.scratch.path.is_pinned() {
             return;
         }
-        let (entity, held) = (self.entities[start], Hold::Base(self.scratch.chain.base));
+        let entity = self.entities[start];
         if !self.next_anchors.iter().any(|a| a.entity == entity) {
+            let (held, held_on) = self.chain_hold.unwrap_or((Hold::Base(self.scratch.chain.base), self.base));
             let left = self.skeleton.world_transform(start);
-            self.next_anchors.push(PinAnchor { entity, held, left });
+            self.next_anchors.push(PinAnchor { entity, held, held_on, left, left_on: self.base });
         }
     }
 
@@ -1978,6 +2067,7 @@ impl GroupJob {
     /// iteration, the pose left as it was.
     fn solve_set(&mut self, solver: &mut BodySolver, chains: &mut [ChainJob], c: usize, faded: bool) {
         self.body.clear(&self.skeleton);
+        self.pin_goals.clear();
         self.goal_of.clear();
         self.goal_of.resize(chains.len(), usize::MAX);
         self.weights.clear();
@@ -2002,10 +2092,15 @@ impl GroupJob {
                 continue;
             }
             let weight = job.weight.clamp(0.0, 1.0);
+            let goals = self.body.goals.len();
             match self.body.add_chain(&self.skeleton, g.start, g.end) {
                 Ok(pinned) => {
                     if pinned {
                         root_weight = root_weight.max(weight);
+                    }
+                    // The start's pin, unless another chain pinned it already.
+                    if self.body.goals.len() > goals {
+                        self.pin_goals.push(goals);
                     }
                 }
                 Err(error) => {
@@ -2078,7 +2173,11 @@ impl GroupJob {
             self.was_movable.clone_from(&self.body.movable);
             for &p in &self.pin_joints {
                 // Only an unknown joint fails, and pins were read into the skeleton.
+                let goals = self.body.goals.len();
                 let _ = self.body.add_pin(&self.skeleton, p);
+                if self.body.goals.len() > goals {
+                    self.pin_goals.push(goals);
+                }
             }
             let strongest = self.weights.iter().copied().fold(root_weight, f32::max);
             root_weight = strongest;
@@ -2116,7 +2215,9 @@ impl GroupJob {
             }
             chains[c].body_repeat = Some(repeat);
             self.pins_used |= !self.pin_joints.is_empty();
-            self.record_anchors();
+            if !faded {
+                self.record_anchors();
+            }
             return;
         }
         match solver.solve(&mut self.skeleton, &self.body, &settings) {
@@ -2368,18 +2469,19 @@ impl GroupJob {
     /// blending).
     fn build_one(&mut self, job: &ChainJob) -> Result<(), IkProblem> {
         let g = job.gathered.as_ref().expect("only gathered chains are built");
-        let sc = &mut self.scratch;
-        self.skeleton.chain_into(g.start, g.end, job.effector, sc).map_err(path_problem)?;
-        if sc.path.is_pinned() {
-            // Held where it was held last frame if it is where the solve left it (see
-            // `PinAnchor`).
-            let entity = self.entities[g.start];
-            if let Some(PinAnchor { held: Hold::Base(base), .. }) =
-                self.anchors.iter().find(|a| a.entity == entity && same_pose(&a.left, &sc.chain.base))
-            {
-                sc.chain.base = *base;
+        self.chain_hold = None;
+        self.skeleton.chain_into(g.start, g.end, job.effector, &mut self.scratch).map_err(path_problem)?;
+        if self.scratch.path.is_pinned() {
+            // Held where it was held last frame if nothing but IK moved it since (see
+            // `PinAnchor`); the placement keeps that hold already, to rounding.
+            let (entity, now) = (self.entities[g.start], self.scratch.chain.base);
+            if let Some((Hold::Base(base), anchor)) = self.anchor_of(entity, g.start, &now) {
+                self.scratch.chain.base = base;
+                self.scratch.placed_base = base;
+                self.chain_hold = Some((anchor.held, anchor.held_on));
             }
         }
+        let sc = &mut self.scratch;
         // Where the bones were set since IK last wrote them (an animation), its first restart
         // starts from last frame's result.
         sc.chain.previous.clear();
@@ -2647,6 +2749,8 @@ pub(crate) fn write_back(
                 motion.written = written;
             }
         }
+        // How this write-back leaves the root: found so next frame, nothing else moved it.
+        group.root_left = group.root.and_then(|r| transforms.get(r).ok()).map(|(transform, _)| *transform);
         for job in &mut group.chains {
             if let Some(outcome) = job.outcome.take() {
                 // (A chain at weight 0 is measured, not solved.)

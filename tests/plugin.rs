@@ -237,18 +237,29 @@ fn a_pinned_chain_across_an_uneven_scale_moves_the_root_rigidly() {
 /// solver's re-placement and the primary tolerance of the full-body solve added up (measured
 /// before, over 20,000 frames: the chain's hand 0.24 mm with the root scaled by up to 1.00089,
 /// the pinned hand 13.8 mm and 0.66°). Moved by something else, the hold follows.
+/// The left hand of `body` held while the right one reaches `target`: by an `IkPin` (the chain
+/// from the hips) or by a pinned chain from hand to hand. Returns the chain.
+fn hold_left_hand(
+    app: &mut App,
+    (hips, left, right): (Entity, Entity, Entity),
+    target: Entity,
+    pin: bool,
+) -> Entity {
+    if pin {
+        app.world_mut().spawn((IkPin, Transform::default(), ChildOf(left)));
+        app.world_mut().spawn(IkChain::new(hips, right, target)).id()
+    } else {
+        app.world_mut().spawn(IkChain::new(left, right, target)).id()
+    }
+}
+
 #[test]
 fn pinned_hands_hold_their_pose_while_the_other_hand_moves() {
     for pin in [false, true] {
         let mut app = test_app();
         let (hips, left, right) = body(app.world_mut());
         let target = spawn_target(&mut app, Vec3::new(0.35, 1.2, 0.35));
-        let chain = if pin {
-            app.world_mut().spawn((IkPin, Transform::default(), ChildOf(left)));
-            app.world_mut().spawn(IkChain::new(hips, right, target)).id()
-        } else {
-            app.world_mut().spawn(IkChain::new(left, right, target)).id()
-        };
+        let chain = hold_left_hand(&mut app, (hips, left, right), target, pin);
         app.update();
         let held = |app: &App| *app.world().get::<GlobalTransform>(left).expect("left hand");
         let before = held(&app);
@@ -274,6 +285,59 @@ fn pinned_hands_hold_their_pose_while_the_other_hand_moves() {
         app.update();
         let shifted = held(&app).translation() - after.translation();
         assert!(shifted.distance(Vec3::X * 0.05) < 1e-4, "the hold follows the root: {shifted}");
+    }
+}
+
+#[test]
+fn slow_outside_motion_carries_a_pinned_hold_with_it() {
+    // A character on a platform 1 km from the origin, held by a pinned hand (an `IkPin`, and a
+    // chain from hand to hand) while the other hand reaches a target on the platform. The
+    // platform moves 0.2 mm a frame, then the game moves the character on it 0.2 mm a frame:
+    // each under the 1 mm that the hold's pose tolerance allows there. The held hand goes with
+    // them; a tolerance alone held it still in the world and the character slid along the
+    // platform (by the whole 4 cm).
+    for pin in [false, true] {
+        let mut app = test_app();
+        let platform = app.world_mut().spawn(Transform::from_xyz(1000.0, 0.0, 0.0)).id();
+        let (hips, left, right) = body(app.world_mut());
+        let root = app.world_mut().spawn((Transform::default(), IkRoot, ChildOf(platform))).id();
+        app.world_mut().entity_mut(hips).insert(ChildOf(root));
+        let target = app
+            .world_mut()
+            .spawn((Transform::from_xyz(0.35, 1.2, 0.35), IkTarget::default(), ChildOf(platform)))
+            .id();
+        let chain = hold_left_hand(&mut app, (hips, left, right), target, pin);
+        app.update();
+        app.update();
+        // Where an entity is on the platform.
+        let on_platform = |app: &App, e: Entity| {
+            let platform = app.world().get::<GlobalTransform>(platform).expect("platform").affine();
+            let at = app.world().get::<GlobalTransform>(e).expect("global").translation();
+            platform.inverse().transform_point3(at)
+        };
+        let kind = if pin { "IkPin" } else { "pinned chain" };
+        let before = on_platform(&app, left);
+        for frame in 0..200 {
+            app.world_mut().get_mut::<Transform>(platform).expect("platform").translation.x += 2e-4;
+            app.update();
+            assert!(app.world().get::<IkStatus>(chain).expect("status").reached, "{kind}: frame {frame}");
+        }
+        let slid = on_platform(&app, left).distance(before);
+        // Each frame the hand is where the game's move took it, and held there.
+        let hand = on_platform(&app, left);
+        for frame in 0..200 {
+            app.world_mut().get_mut::<Transform>(root).expect("root").translation.z += 2e-4;
+            app.update();
+            assert!(app.world().get::<IkStatus>(chain).expect("status").reached, "{kind}: frame {frame}");
+        }
+        let carried = on_platform(&app, left) - hand;
+        let off = carried.distance(Vec3::Z * 0.04);
+        println!(
+            "{kind}: with the platform moved 4 cm the held hand slid {slid:.2e} m on it; with the \
+             character moved 4 cm on it the hand went {carried} ({off:.2e} m off)"
+        );
+        assert!(slid < 2e-3, "{kind}: the hand slid {slid} m on the platform");
+        assert!(off < 2e-3, "{kind}: the hand went {carried} with the character moved 4 cm along z");
     }
 }
 

@@ -429,12 +429,27 @@ impl First {
         } else if let Some(chain) = &self.chain {
             entity.insert(chain.clone());
         }
+        // (Not under itself: an edit may have put its old parent below it.)
         if let Some(parent) = self.parent
             && world.get_entity(parent).is_ok()
+            && !below(world, self.entity).contains(&parent)
         {
             world.entity_mut(self.entity).insert(ChildOf(parent));
         }
     }
+}
+
+/// `e` and every entity below it.
+fn below(world: &World, e: Entity) -> Vec<Entity> {
+    let mut below = vec![e];
+    let mut k = 0;
+    while k < below.len() {
+        if let Some(children) = world.get::<Children>(below[k]) {
+            below.extend(children.iter());
+        }
+        k += 1;
+    }
+    below
 }
 
 /// One random edit; returns what it did.
@@ -591,14 +606,7 @@ fn random_edit(world: &mut World, rng: &mut Rng, pool: &mut Vec<Entity>, first: 
         17 => {
             let Some(e) = moved else { return "nothing".into() };
             // A new parent that is not `e` or below it: no cycle.
-            let mut below = vec![e];
-            let mut k = 0;
-            while k < below.len() {
-                if let Some(children) = world.get::<Children>(below[k]) {
-                    below.extend(children.iter());
-                }
-                k += 1;
-            }
+            let below = below(world, e);
             if rng.unit() < 0.2 {
                 world.entity_mut(e).remove::<ChildOf>();
                 format!("{e} detached")

@@ -147,6 +147,9 @@ pub struct SkeletonChain {
     pub joints: Vec<usize>,
     /// The path it was built from.
     pub path: JointPath<usize>,
+    /// The base the skeleton's placement keeps as it is: the start's world pose as
+    /// [`chain_into`](Skeleton::chain_into) read it (see [`Skeleton::apply`]).
+    pub(crate) placed_base: Affine3A,
 }
 
 impl Skeleton {
@@ -385,6 +388,7 @@ impl Skeleton {
         } else {
             self.parent(start).map_or(self.placement, |p| self.world_transform(p))
         };
+        out.placed_base = out.chain.base;
         out.chain.effector = effector;
         out.chain.links.clear();
         out.chain.previous.clear();
@@ -398,8 +402,10 @@ impl Skeleton {
 
     /// Writes a solved chain's angles back and, for a pinned chain, re-places the skeleton so
     /// the start joint keeps the world pose the chain was based on. A pinned chain whose angles
-    /// all came back as they were (bit for bit) leaves the placement as it is: computed again,
-    /// it would differ by rounding, and a still scene would creep by that every frame.
+    /// all came back as they were (bit for bit), on the base it was built with, leaves the
+    /// placement as it is: computed again, it would differ by rounding, and a still scene would
+    /// creep by that every frame. A base set after the chain was built (to move the character:
+    /// the start is put there) re-places it whether or not an angle changed.
     ///
     /// # Panics
     /// If `solved` was not built by [`chain`](Self::chain) or [`chain_into`](Self::chain_into)
@@ -411,7 +417,7 @@ impl Skeleton {
             moved |= angles.to_array().map(f32::to_bits) != link.joint.angles.to_array().map(f32::to_bits);
             *angles = link.joint.angles;
         }
-        if !(solved.path.is_pinned() && moved) {
+        if !(solved.path.is_pinned() && (moved || solved.chain.base != solved.placed_base)) {
             return;
         }
         // The frame after the reversed links is the common ancestor's new world transform.

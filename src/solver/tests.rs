@@ -1667,10 +1667,30 @@ fn a_pinned_chain_that_did_not_move_keeps_the_placement() {
         let sc = s.chain(left, right, Vec3::ZERO).expect("connected");
         s.apply(&sc);
         assert_eq!(s.placement, placement, "case {case}: no angle changed, the placement is kept");
+        // An angle changed: re-placed so that the start stays where the chain was based.
         let mut moved = sc.clone();
-        moved.chain.links[0].joint.angles.x += 0.1;
-        s.apply(&moved);
-        assert_ne!(s.placement, placement, "case {case}: an angle changed, the skeleton is re-placed");
+        let link =
+            moved.chain.links.iter_mut().find(|l| l.joint.dof.has(0)).expect("a joint turning about x");
+        link.joint.angles.x += 0.1;
+        let mut turned = s.clone();
+        turned.apply(&moved);
+        assert_ne!(turned.placement, placement, "case {case}: an angle changed, the skeleton is re-placed");
+        let start = turned.world_transform(left);
+        assert!(start.translation.distance(sc.chain.base.translation) < 1e-3, "case {case}: the start stays");
+        assert!(
+            start.matrix3.abs_diff_eq(sc.chain.base.matrix3, 1e-5),
+            "case {case}: the start keeps its axes"
+        );
+        // A base set after the chain was built, no angle changed: the start is put there.
+        let mut rebased = sc.clone();
+        rebased.chain.base = Affine3A::from_translation(Vec3::new(0.0, 0.5, 0.25)) * sc.chain.base;
+        let mut shifted = s.clone();
+        shifted.apply(&rebased);
+        let start = shifted.world_transform(left);
+        assert!(
+            start.translation.distance(rebased.chain.base.translation) < 1e-3,
+            "case {case}: a new base moves the skeleton"
+        );
     }
 }
 
