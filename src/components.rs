@@ -395,8 +395,8 @@ pub(crate) struct RootMotionState {
 /// Where nothing but IK moved the bone since the last frame, it is held where it was held
 /// then: a primary goal is met within its tolerance, and a hold taken afresh from there every
 /// frame would walk away while the rest of the body moves. Nothing else moved it where the
-/// root's `Transform` is as IK left it, no bone from the root down to it was set by anything
-/// else, and it is where the solve left it to rounding; the hold moves with the skeleton's
+/// `Transform`s from the skeleton's root down to it are as IK left them, bit for bit, and it is
+/// where the solve left it to rounding; the hold moves with the skeleton's
 /// parent (a platform, a level) as it moves, and any other motion, however slow, takes the
 /// hold afresh from where the bone is.
 ///

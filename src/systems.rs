@@ -141,6 +141,8 @@ struct LineJoint {
     /// The angles IK last read or wrote (`Bone::angles`, wrapped as the joint's are): last
     /// frame's result where IK wrote the bone and something (an animation) set it since.
     previous: Vec3,
+    /// Its `Transform` as read, bit for bit ([`transform_print`]).
+    print: u64,
 }
 
 /// The solvers of one parallel task.
@@ -163,10 +165,8 @@ struct GroupJob {
     /// The skeleton's placement as read: the base, or where IK last placed a root that is a
     /// bone (see [`BoneWritten::placed`]).
     placement_read: Affine3A,
-    /// The root's `Transform` as the last write-back left it, and whether it was found so this
-    /// frame (nothing but IK moved the root since: see [`PinAnchor`]).
-    root_left: Option<Transform>,
-    root_untouched: bool,
+    /// Each joint's `Transform` as read, bit for bit ([`transform_print`]).
+    prints: Vec<u64>,
     /// Why the base could not be read this frame (a NaN above the root), for every chain.
     base_problem: Option<IkProblem>,
     skeleton: Skeleton,
@@ -250,11 +250,11 @@ struct GroupJob {
 /// there every frame let the hold walk away: a hand pinned while the other one followed a
 /// moving target slid 13.8 mm and turned 0.66° in 20,000 frames. So where nothing but IK moved
 /// the bone since, it is held where it was held before. Nothing else moved it where, exactly,
-/// its root's `Transform` is as IK's write-back left it and no bone between the root and it was
-/// set by anything else (see [`GroupJob::stale`]); and, within rounding (the pose went through
-/// the `Transform`s), it is where the solve left it. (A tolerance alone swallowed slow outside
-/// motion: a character on a platform 1 km from the origin moving under 1 mm a frame was held
-/// still in the world and slid off it.) The skeleton's base (a platform, a level: see
+/// the `Transform` of every entity from it up to the root is as IK's write-back left it (their
+/// prints, [`transform_print`], the same bit for bit); and, within rounding (the pose went
+/// through the `Transform`s), it is where the solve left it. (A tolerance alone swallowed slow
+/// outside motion: a character on a platform 1 km from the origin moving under 1 mm a frame
+/// was held still in the world and slid off it.) The skeleton's base (a platform, a level: see
 /// [`GroupJob::base`]) may move: the hold goes with it, carried from the base it was taken on
 /// (not from last frame's, so rounding does not add up), as long as the base moves rigidly.
 #[derive(Clone, Copy, Debug)]
@@ -267,6 +267,26 @@ struct PinAnchor {
     /// Its world pose as the solve left it, on base `left_on`.
     left: Affine3A,
     left_on: Affine3A,
+    /// Its joint index in the frame it was recorded, and the print of the `Transform`s of the
+    /// line from it up to the root as that frame's write-back left them (`None` until then, or
+    /// where the line was not whole).
+    joint: usize,
+    line: Option<u64>,
+}
+
+/// FNV-1a's start and step, over 64-bit words.
+const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+fn fnv(hash: u64, word: u64) -> u64 {
+    (hash ^ word).wrapping_mul(0x0000_0100_0000_01b3)
+}
+
+/// A print of entity `entity` with `transform`, bit for bit: equal prints are the same
+/// `Transform` on the same entity (but for a 64-bit hash's chance).
+fn transform_print(entity: Entity, transform: &Transform) -> u64 {
+    let Transform { translation: t, rotation: r, scale: s } = *transform;
+    [t.x, t.y, t.z, r.x, r.y, r.z, r.w, s.x, s.y, s.z]
+        .iter()
+        .fold(fnv(FNV_OFFSET, entity.to_bits()), |hash, v| fnv(hash, u64::from(v.to_bits())))
 }
 
 impl Hold {
@@ -995,14 +1015,30 @@ impl GroupJob {
     fn reset(&mut self, root: Entity) {
         if self.root != Some(root) {
             // Holds belong to the skeleton that made them.
-            self.anchors.clear();
-            self.next_anchors.clear();
-            self.root_left = None;
+            self.forget_holds();
         }
         self.root = Some(root);
         self.chains.clear();
         self.pins.clear();
         self.failed_pins.clear();
+    }
+
+    /// Drops the holds of the skeleton this slot had (see [`PinAnchor`]).
+    fn forget_holds(&mut self) {
+        self.anchors.clear();
+        self.next_anchors.clear();
+    }
+
+    /// The print of the line from joint `i` up to the root, from the prints `print_of` gives
+    /// (by joint index; `None` if one is missing): see [`PinAnchor::line`].
+    fn line_print(&self, i: usize, mut print_of: impl FnMut(usize) -> Option<u64>) -> Option<u64> {
+        let mut line = FNV_OFFSET;
+        let mut node = Some(i);
+        while let Some(j) = node {
+            line = fnv(line, print_of(j)?);
+            node = self.skeleton.parent(j);
+        }
+        Some(line)
     }
 
     /// Clears what is read and solved each frame, keeping the chains and pins (in the parallel
@@ -1019,6 +1055,7 @@ impl GroupJob {
         self.index.clear();
         self.changed.clear();
         self.stale.clear();
+        self.prints.clear();
         self.refreshed.clear();
         for job in &mut self.chains {
             job.gathered = None;
@@ -1063,8 +1100,6 @@ impl GroupJob {
             }
         }
         self.skeleton.placement = self.base;
-        let root_now = self.root.and_then(|r| joints.get(r).ok()).map(|(transform, ..)| *transform);
-        self.root_untouched = root_now.is_some() && root_now == self.root_left;
         // A root IK re-placed (and a bone, read as its own part of the transform): the rest of
         // the transform is where IK placed the skeleton.
         if let Some((transform, _, Some((_, written)), _)) = self.root.and_then(|r| joints.get(r).ok())
@@ -1135,7 +1170,8 @@ impl GroupJob {
                     .unwrap_or(joint.angles),
                 _ => joint.angles,
             };
-            self.line_joints.push(LineJoint { joint, movable: bone.is_some(), stale, previous });
+            let print = transform_print(node, transform);
+            self.line_joints.push(LineJoint { joint, movable: bone.is_some(), stale, previous, print });
             // An `IkRoot` is the top of its skeleton: what is above it is the skeleton's base.
             match parent.filter(|_| !is_root) {
                 Some(p) => {
@@ -1160,6 +1196,7 @@ impl GroupJob {
             self.entities.push(entity);
             self.movable.push(read.movable);
             self.stale.push(read.stale);
+            self.prints.push(read.print);
             self.gathered.push(read.joint.angles);
             // Kept only once some joint's differs from its angles as gathered (under animation):
             // then one per joint.
@@ -1522,6 +1559,11 @@ pub(crate) fn gather_chains(
         }
         frame.slot_of.extend(group.chains.iter().enumerate().map(|(i, job)| (job.entity, (g, i))));
     }
+    // A slot left unused forgets its skeleton: its holds would be stale when it is used again.
+    for group in &mut frame.groups[frame.used..] {
+        group.forget_holds();
+        group.root = None;
+    }
     frame.reusable = frame.problems.is_empty() && pins_placed;
 }
 
@@ -1737,17 +1779,10 @@ impl GroupJob {
     /// nothing but IK moved it since (see [`PinAnchor`]).
     /// Returns the hold carried to this frame's base, and the anchor's.
     fn anchor_of(&self, entity: Entity, joint: usize, now: &Affine3A) -> Option<(Hold, PinAnchor)> {
-        if !self.root_untouched {
+        let anchor = *self.anchors.iter().find(|a| a.entity == entity)?;
+        if anchor.line.is_none() || self.line_print(joint, |i| self.prints.get(i).copied()) != anchor.line {
             return None;
         }
-        let mut node = Some(joint);
-        while let Some(i) = node {
-            if self.stale[i] {
-                return None;
-            }
-            node = self.skeleton.parent(i);
-        }
-        let anchor = *self.anchors.iter().find(|a| a.entity == entity)?;
         let left = match base_motion(&anchor.left_on, &self.base)? {
             Some(carry) => carry * anchor.left,
             None => anchor.left,
@@ -1793,7 +1828,16 @@ impl GroupJob {
                     .flatten()
                     .unwrap_or((Hold::Goal { position: goal.position, rotation }, self.base));
                 let left = self.skeleton.world_transform(goal.joint);
-                self.next_anchors.push(PinAnchor { entity, held, held_on, left, left_on: self.base });
+                let joint = goal.joint;
+                self.next_anchors.push(PinAnchor {
+                    entity,
+                    held,
+                    held_on,
+                    left,
+                    left_on: self.base,
+                    joint,
+                    line: None,
+                });
             }
         }
     }
@@ -1902,7 +1946,9 @@ impl GroupJob {
         if !self.next_anchors.iter().any(|a| a.entity == entity) {
             let (held, held_on) = self.chain_hold.unwrap_or((Hold::Base(self.scratch.chain.base), self.base));
             let left = self.skeleton.world_transform(start);
-            self.next_anchors.push(PinAnchor { entity, held, held_on, left, left_on: self.base });
+            let anchor =
+                PinAnchor { entity, held, held_on, left, left_on: self.base, joint: start, line: None };
+            self.next_anchors.push(anchor);
         }
     }
 
@@ -2749,8 +2795,15 @@ pub(crate) fn write_back(
                 motion.written = written;
             }
         }
-        // How this write-back leaves the root: found so next frame, nothing else moved it.
-        group.root_left = group.root.and_then(|r| transforms.get(r).ok()).map(|(transform, _)| *transform);
+        // How this write-back leaves each hold's line: found so next frame, nothing else moved
+        // the bone (see `PinAnchor`).
+        for k in 0..group.next_anchors.len() {
+            let print_of = |i: usize| {
+                let entity = *group.entities.get(i)?;
+                transforms.get(entity).ok().map(|(transform, _)| transform_print(entity, transform))
+            };
+            group.next_anchors[k].line = group.line_print(group.next_anchors[k].joint, print_of);
+        }
         for job in &mut group.chains {
             if let Some(outcome) = job.outcome.take() {
                 // (A chain at weight 0 is measured, not solved.)

@@ -295,7 +295,7 @@ fn slow_outside_motion_carries_a_pinned_hold_with_it() {
     // platform moves 0.2 mm a frame, then the game moves the character on it 0.2 mm a frame:
     // each under the 1 mm that the hold's pose tolerance allows there. The held hand goes with
     // them; a tolerance alone held it still in the world and the character slid along the
-    // platform (by the whole 4 cm).
+    // platform (by the whole 4 cm). Then the hips (a bone) are moved so: the hand goes too.
     for pin in [false, true] {
         let mut app = test_app();
         let platform = app.world_mut().spawn(Transform::from_xyz(1000.0, 0.0, 0.0)).id();
@@ -332,12 +332,25 @@ fn slow_outside_motion_carries_a_pinned_hold_with_it() {
         }
         let carried = on_platform(&app, left) - hand;
         let off = carried.distance(Vec3::Z * 0.04);
+        // The same with a bone's translation (the hips, below the root): no rotation changes.
+        // The hips move along the root's x axis, which IK may have turned.
+        let (hand, mut moved) = (on_platform(&app, left), Vec3::ZERO);
+        for frame in 0..200 {
+            moved += app.world().get::<Transform>(root).expect("root").rotation * Vec3::X * 2e-4;
+            app.world_mut().get_mut::<Transform>(hips).expect("hips").translation.x += 2e-4;
+            app.update();
+            assert!(app.world().get::<IkStatus>(chain).expect("status").reached, "{kind}: frame {frame}");
+        }
+        let shifted = on_platform(&app, left) - hand;
+        let hips_off = shifted.distance(moved);
         println!(
             "{kind}: with the platform moved 4 cm the held hand slid {slid:.2e} m on it; with the \
-             character moved 4 cm on it the hand went {carried} ({off:.2e} m off)"
+             character moved 4 cm on it the hand went {carried} ({off:.2e} m off); with the hips \
+             moved 4 cm, {shifted} ({hips_off:.2e} m off)"
         );
         assert!(slid < 2e-3, "{kind}: the hand slid {slid} m on the platform");
         assert!(off < 2e-3, "{kind}: the hand went {carried} with the character moved 4 cm along z");
+        assert!(hips_off < 5e-3, "{kind}: the hand went {shifted} with the hips moved {moved}");
     }
 }
 

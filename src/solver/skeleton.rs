@@ -147,9 +147,12 @@ pub struct SkeletonChain {
     pub joints: Vec<usize>,
     /// The path it was built from.
     pub path: JointPath<usize>,
-    /// The base the skeleton's placement keeps as it is: the start's world pose as
-    /// [`chain_into`](Skeleton::chain_into) read it (see [`Skeleton::apply`]).
-    pub(crate) placed_base: Affine3A,
+    /// The base the skeleton's placement already keeps: the start's world pose as
+    /// [`chain_into`](Skeleton::chain_into) read it. [`Skeleton::apply`] re-places a pinned
+    /// chain when an angle changed or `chain.base` differs from this. To hold the start where
+    /// it was held before (a pose the placement keeps to rounding) without re-placing a chain
+    /// that did not move, set both to that pose.
+    pub placed_base: Affine3A,
 }
 
 impl Skeleton {
