@@ -396,9 +396,9 @@ pub(crate) struct RootMotionState {
 /// then: a primary goal is met within its tolerance, and a hold taken afresh from there every
 /// frame would walk away while the rest of the body moves. Nothing else moved it where the
 /// `Transform`s from the skeleton's root down to it are as IK left them, bit for bit, and it is
-/// where the solve left it to rounding; the hold moves with the skeleton's
-/// parent (a platform, a level) as it moves, and any other motion, however slow, takes the
-/// hold afresh from where the bone is.
+/// where the solve left it to rounding; the hold moves with the skeleton's parent (a platform,
+/// a level) as it moves, and any other motion, however slow, takes the hold afresh from where
+/// the bone is (while that lasts, the hold may walk by the pin's tolerance each frame).
 ///
 /// A pin that cannot be used (a NaN or infinite `Transform` on its line, or a bone above it
 /// that cannot be solved) is left out of the solve with one warning, and its
