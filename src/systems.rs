@@ -377,6 +377,9 @@ pub(crate) struct IkFrame {
     solvers: Vec<Solvers>,
     /// While grouping: the pins that failed and were warned about (see `GroupJob::failed_pins`).
     failed_pins: Vec<(Entity, IkProblem)>,
+    /// While grouping: last frame's pin holds of each skeleton, by root (see [`PinAnchor`]), for
+    /// whichever slot it gets now.
+    holds: EntityHashMap<Vec<PinAnchor>>,
     /// The pins that grouping found no skeleton with chains for (not in use).
     unplaced_pins: Vec<Entity>,
     /// Chains solved with others whose own settings differ from the set's first chain's (which
@@ -1013,10 +1016,6 @@ fn world_of(line: &[Entity], joints: &JointQuery) -> Affine3A {
 impl GroupJob {
     /// Starts the group of skeleton `root`, with no chains yet.
     fn reset(&mut self, root: Entity) {
-        if self.root != Some(root) {
-            // Holds belong to the skeleton that made them.
-            self.forget_holds();
-        }
         self.root = Some(root);
         self.chains.clear();
         self.pins.clear();
@@ -1479,8 +1478,13 @@ pub(crate) fn gather_chains(
     // A failing pin was warned about once: that is remembered by pin, whichever slot its
     // skeleton gets now.
     frame.failed_pins.clear();
+    frame.holds.clear();
     for group in &mut frame.groups[..used] {
         frame.failed_pins.append(&mut group.failed_pins);
+        // (`next_anchors` holds last frame's until this frame's `clear_frame`.)
+        if let Some(root) = group.root {
+            frame.holds.insert(root, core::mem::take(&mut group.next_anchors));
+        }
     }
     frame.used = 0;
     frame.problems.clear();
@@ -1519,6 +1523,8 @@ pub(crate) fn gather_chains(
                 frame.used += 1;
                 let group = &mut frame.groups[g];
                 group.reset(root);
+                group.anchors.clear();
+                group.next_anchors = frame.holds.remove(&root).unwrap_or_default();
                 group.read_root_motion(&root_motion);
                 frame.group_of.insert(root, g);
                 g
@@ -1559,11 +1565,12 @@ pub(crate) fn gather_chains(
         }
         frame.slot_of.extend(group.chains.iter().enumerate().map(|(i, job)| (job.entity, (g, i))));
     }
-    // A slot left unused forgets its skeleton: its holds would be stale when it is used again.
+    // A slot left unused forgets its skeleton and holds (those of skeletons gone are dropped).
     for group in &mut frame.groups[frame.used..] {
         group.forget_holds();
         group.root = None;
     }
+    frame.holds.clear();
     frame.reusable = frame.problems.is_empty() && pins_placed;
 }
 

@@ -289,6 +289,47 @@ fn pinned_hands_hold_their_pose_while_the_other_hand_moves() {
 }
 
 #[test]
+fn a_hold_is_kept_when_its_skeleton_changes_slot() {
+    // Two characters; one holds its left hand with an `IkPin` while its right hand follows a
+    // moving target. Every other frame the other character's chain is despawned or spawned
+    // again (and the held character's chain re-inserted after it), so the grouping is made
+    // again and the held skeleton changes slot each time. Its hold goes with it: taken afresh at
+    // each change, it walked.
+    let mut app = test_app();
+    let (hips, left, right) = body(app.world_mut());
+    let (other_hips, _, other_right) = body(app.world_mut());
+    app.world_mut().get_mut::<Transform>(other_hips).expect("hips").translation.x = 3.0;
+    let target = spawn_target(&mut app, Vec3::new(0.35, 1.2, 0.35));
+    let other_target = spawn_target(&mut app, Vec3::new(3.35, 1.2, 0.35));
+    let other = || IkChain::new(other_hips, other_right, other_target);
+    let mut other_chain = Some(app.world_mut().spawn(other()).id());
+    let chain = hold_left_hand(&mut app, (hips, left, right), target, true);
+    app.update();
+    let held = |app: &App| app.world().get::<GlobalTransform>(left).expect("left hand").translation();
+    let before = held(&app);
+    for frame in 0..2000 {
+        let t = frame as f32 / 60.0;
+        app.world_mut().get_mut::<Transform>(target).expect("target").translation =
+            Vec3::new(0.35 + 0.1 * t.cos(), 1.2 + 0.1 * t.sin(), 0.35);
+        match other_chain.take() {
+            Some(entity) => {
+                app.world_mut().despawn(entity);
+            }
+            None => {
+                other_chain = Some(app.world_mut().spawn(other()).id());
+                let held_chain = app.world_mut().entity_mut(chain).take::<IkChain>().expect("chain");
+                app.world_mut().entity_mut(chain).insert(held_chain);
+            }
+        }
+        app.update();
+        assert!(app.world().get::<IkStatus>(chain).expect("status").reached, "frame {frame}");
+    }
+    let moved = held(&app).distance(before);
+    println!("the held hand moved {moved:.2e} m in 2,000 frames, its skeleton changing slot 2,000 times");
+    assert!(moved < 1e-5, "the hand moved {moved} m");
+}
+
+#[test]
 fn slow_outside_motion_carries_a_pinned_hold_with_it() {
     // A character on a platform 1 km from the origin, held by a pinned hand (an `IkPin`, and a
     // chain from hand to hand) while the other hand reaches a target on the platform. The
