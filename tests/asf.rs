@@ -18,7 +18,7 @@ use bevy_jacobian_ik::asf::{
     AmcMotion, AmcPlayback, AsfError, AsfJoint, AsfSkeleton, AsfSpawnSettings, spawn_asf_skeleton,
 };
 use bevy_jacobian_ik::prelude::*;
-use common::{Rng, all_transforms_finite, reaches_fk_targets, test_app};
+use common::{Rng, all_transforms_finite, load_scene, reaches_fk_targets, save_scene, test_app};
 use proptest::prelude::*;
 
 fn repo_file(name: &str) -> String {
@@ -374,15 +374,7 @@ fn skeleton_roots_and_playback_are_reflected() {
 /// with no parsed files (not saved) the loaded playback poses nothing, where the original does.
 #[test]
 fn a_saved_scene_with_a_playing_skeleton_loads_and_plays_nothing() {
-    use bevy::asset::{AssetPath, LoadFromPath, UntypedHandle};
-    use bevy::world_serialization::{DynamicWorldBuilder, serde::WorldDeserializer};
     use bevy_jacobian_ik::asf::AsfSkeletonRoot;
-    struct NoAssets;
-    impl LoadFromPath for NoAssets {
-        fn load_from_path_erased(&mut self, _: core::any::TypeId, path: AssetPath<'static>) -> UntypedHandle {
-            panic!("the scene names no asset, yet {path} was asked for")
-        }
-    }
     let (skeleton, motion) = sample();
     let mut app = asf_app();
     let root = spawn(&mut app, &skeleton);
@@ -392,27 +384,8 @@ fn a_saved_scene_with_a_playing_skeleton_loads_and_plays_nothing() {
     playback.time = 37.0 / playback.frame_rate;
     app.world_mut().entity_mut(root).insert(playback);
     app.update();
-    let saved = {
-        let world = app.world();
-        let registry = world.resource::<AppTypeRegistry>().read();
-        DynamicWorldBuilder::from_world(world, &registry)
-            .extract_entities(world.iter_entities().map(|e| e.id()))
-            .build()
-            .serialize(&registry)
-            .expect("the scene serializes")
-    };
     let mut loaded = asf_app();
-    let world = {
-        let registry = loaded.world().resource::<AppTypeRegistry>().read();
-        ron::Options::default()
-            .from_str_seed(
-                &saved,
-                WorldDeserializer { type_registry: &registry, load_from_path: &mut NoAssets },
-            )
-            .expect("the scene deserializes")
-    };
-    let mut map = Default::default();
-    world.write_to_world(loaded.world_mut(), &mut map).expect("the scene is written to a world");
+    let map = load_scene(&mut loaded, &save_scene(&app));
     let (original, copy) = (app.world(), loaded.world());
     let playback = copy.get::<AmcPlayback>(map[&root]).expect("the playback is loaded");
     assert_eq!((playback.speed, playback.looping, playback.time), (0.0, false, 37.0 / 120.0));

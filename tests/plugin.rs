@@ -2054,14 +2054,6 @@ fn a_scene_saved_before_a_setting_existed_loads_with_its_default() {
     // an `IkChain` and inside an `IkChainByName`'s template) loads with that setting's default
     // and solves. Without `Default` on the chain types reflection had no way to make one from
     // the fields the file has, and loading the scene panicked.
-    use bevy::asset::{AssetPath, LoadFromPath, UntypedHandle};
-    use bevy::world_serialization::{DynamicWorldBuilder, serde::WorldDeserializer};
-    struct NoAssets;
-    impl LoadFromPath for NoAssets {
-        fn load_from_path_erased(&mut self, _: core::any::TypeId, path: AssetPath<'static>) -> UntypedHandle {
-            panic!("the scene names no asset, yet {path} was asked for")
-        }
-    }
     let mut app = test_app();
     let (chain, target) = good_chain(&mut app);
     app.world_mut().entity_mut(chain).get_mut::<IkChain>().expect("chain").restarts = 7;
@@ -2079,15 +2071,7 @@ fn a_scene_saved_before_a_setting_existed_loads_with_its_default() {
     // placeholders through the round trip (a mapper would make up entities for them).
     let unset = app.world_mut().spawn(IkChain::default()).id();
     let unset_by_name = app.world_mut().spawn(IkChainByName::default()).id();
-    let saved = {
-        let world = app.world();
-        let registry = world.resource::<AppTypeRegistry>().read();
-        DynamicWorldBuilder::from_world(world, &registry)
-            .extract_entities(world.iter_entities().map(|e| e.id()))
-            .build()
-            .serialize(&registry)
-            .expect("the scene serializes")
-    };
+    let saved = save_scene(&app);
     // Written before `restarts` existed: without the two chains' lines (what `IkStatus` reports
     // is another field of that name).
     let setting = |line: &&str| ["restarts: 7,", "restarts: 5,"].contains(&line.trim());
@@ -2095,17 +2079,7 @@ fn a_scene_saved_before_a_setting_existed_loads_with_its_default() {
     let old = saved.lines().filter(|line| !setting(line)).collect::<Vec<_>>().join("\n");
 
     let mut loaded = test_app();
-    let world = {
-        let registry = loaded.world().resource::<AppTypeRegistry>().read();
-        ron::Options::default()
-            .from_str_seed(
-                &old,
-                WorldDeserializer { type_registry: &registry, load_from_path: &mut NoAssets },
-            )
-            .expect("the old scene deserializes")
-    };
-    let mut map = Default::default();
-    world.write_to_world(loaded.world_mut(), &mut map).expect("the old scene is written to a world");
+    let map = load_scene(&mut loaded, &old);
     // Every bone comes back as it was saved (its DOF mask written as letters, "XYZ", "Y").
     let mut bones = 0;
     for (&from, &to) in &map {
@@ -2135,12 +2109,7 @@ fn a_scene_saved_before_a_setting_existed_loads_with_its_default() {
     // A malformed DOF mask is an error that says what one is, not a panic.
     assert_eq!(old.matches(r#"dof: "Y","#).count(), 4, "the elbows");
     let bad = old.replacen(r#"dof: "Y","#, r#"dof: "YY","#, 1);
-    let registry = loaded.world().resource::<AppTypeRegistry>().read();
-    let Err(error) = ron::Options::default()
-        .from_str_seed(&bad, WorldDeserializer { type_registry: &registry, load_from_path: &mut NoAssets })
-    else {
-        panic!("a DOF mask with an axis twice is read")
-    };
+    let Err(error) = read_scene(&loaded, &bad) else { panic!("a DOF mask with an axis twice is read") };
     assert!(error.to_string().contains(r#"the letters of the free angles, each at most once"#), "{error}");
 }
 

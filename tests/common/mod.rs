@@ -275,3 +275,40 @@ pub fn body(world: &mut World) -> (Entity, Entity, Entity) {
 pub fn spawn_target(app: &mut App, at: Vec3) -> Entity {
     app.world_mut().spawn((Transform::from_translation(at), IkTarget::default())).id()
 }
+
+/// Every entity of `app`'s world saved as a scene (RON, through reflection), as a save game or a
+/// prefab would be.
+pub fn save_scene(app: &App) -> String {
+    use bevy::world_serialization::DynamicWorldBuilder;
+    let world = app.world();
+    let registry = world.resource::<AppTypeRegistry>().read();
+    DynamicWorldBuilder::from_world(world, &registry)
+        .extract_entities(world.iter_entities().map(|e| e.id()))
+        .build()
+        .serialize(&registry)
+        .expect("the scene serializes")
+}
+
+/// A scene (naming no asset) read with `app`'s type registry.
+pub fn read_scene(app: &App, text: &str) -> Result<DynamicWorld, ron::error::SpannedError> {
+    use bevy::asset::{AssetPath, LoadFromPath, UntypedHandle};
+    use bevy::world_serialization::serde::WorldDeserializer;
+    struct NoAssets;
+    impl LoadFromPath for NoAssets {
+        fn load_from_path_erased(&mut self, _: core::any::TypeId, path: AssetPath<'static>) -> UntypedHandle {
+            panic!("the scene names no asset, yet {path} was asked for")
+        }
+    }
+    let registry = app.world().resource::<AppTypeRegistry>().read();
+    ron::Options::default()
+        .from_str_seed(text, WorldDeserializer { type_registry: &registry, load_from_path: &mut NoAssets })
+}
+
+/// Scene `text` read and written into `app`'s world; returns the map from the saved entities to
+/// the loaded ones.
+pub fn load_scene(app: &mut App, text: &str) -> bevy::ecs::entity::EntityHashMap<Entity> {
+    let world = read_scene(app, text).expect("the scene deserializes");
+    let mut map = Default::default();
+    world.write_to_world(app.world_mut(), &mut map).expect("the scene is written to a world");
+    map
+}
