@@ -141,7 +141,8 @@ struct LineJoint {
     /// The angles IK last read or wrote (`Bone::angles`, wrapped as the joint's are): last
     /// frame's result where IK wrote the bone and something (an animation) set it since.
     previous: Vec3,
-    /// Its `Transform` as read, bit for bit ([`transform_print`]).
+    /// Its `Transform` as read, bit for bit ([`transform_print`]; 0 on a skeleton without holds
+    /// from last frame, which compares none).
     print: u64,
 }
 
@@ -1169,7 +1170,8 @@ impl GroupJob {
                     .unwrap_or(joint.angles),
                 _ => joint.angles,
             };
-            let print = transform_print(node, transform);
+            // Only a skeleton with holds from last frame compares prints (see `PinAnchor`).
+            let print = if self.anchors.is_empty() { 0 } else { transform_print(node, transform) };
             self.line_joints.push(LineJoint { joint, movable: bone.is_some(), stale, previous, print });
             // An `IkRoot` is the top of its skeleton: what is above it is the skeleton's base.
             match parent.filter(|_| !is_root) {
