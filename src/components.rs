@@ -227,8 +227,8 @@ impl Bone {
     }
 
     /// Puts the bone back in its rest pose: the `Transform`'s rotation becomes
-    /// [`rest`](Self::rest) (normalised where it is not unit length, as the plugin uses it) and [`angles`](Self::angles)
-    /// zero; its translation and scale are left alone. Returns `false` and changes nothing when
+    /// [`rest`](Self::rest) (normalised where it is not unit length, as the plugin uses it) and
+    /// [`angles`](Self::angles) zero; its translation and scale are left alone. Returns `false` and changes nothing when
     /// the rest is not known yet (the plugin captures it the first frame it sees the bone) or is
     /// a zero or non-finite quaternion.
     ///

@@ -166,7 +166,7 @@ struct GroupJob {
     /// The skeleton's placement as read: the base, or where IK last placed a root that is a
     /// bone (see [`BoneWritten::placed`]).
     placement_read: Affine3A,
-    /// Each joint's `Transform` as read, bit for bit ([`transform_print`]).
+    /// Each joint's `Transform` as read, bit for bit ([`LineJoint::print`]).
     prints: Vec<u64>,
     /// Why the base could not be read this frame (a NaN above the root), for every chain.
     base_problem: Option<IkProblem>,
