@@ -228,9 +228,9 @@ impl Bone {
 
     /// Puts the bone back in its rest pose: the `Transform`'s rotation becomes
     /// [`rest`](Self::rest) (normalised where it is not unit length, as the plugin uses it) and
-    /// [`angles`](Self::angles) zero; its translation and scale are left alone. Returns `false` and changes nothing when
-    /// the rest is not known yet (the plugin captures it the first frame it sees the bone) or is
-    /// a zero or non-finite quaternion.
+    /// [`angles`](Self::angles) zero; its translation and scale are left alone. Returns `false`
+    /// and changes nothing when the rest is not known yet (the plugin captures it the first
+    /// frame it sees the bone) or is a zero or non-finite quaternion.
     ///
     /// A chain turned off (its [`weight`](IkChain::weight) at 0, the chain entity `Disabled`, or
     /// its `IkChain` removed) leaves its bones where IK last put them, unless an animation
