@@ -102,6 +102,7 @@ mod reflect_solver_types {
 }
 
 /// The least-squares method of a chain: an alias of [`solver::Method`](crate::solver::Method).
+/// The default is damped least squares with `lambda` 0.05 (of the chain's reach).
 ///
 /// `IkSolver::DampedLeastSquares { lambda: 0.1 }` damps by a tenth of the chain's reach.
 pub type IkSolver = Method;
@@ -351,7 +352,8 @@ pub struct IkRoot;
 #[reflect(Component, Debug, PartialEq, Default)]
 #[require(IkRoot, RootMotionState)]
 pub struct IkRootMotion {
-    /// Gain of the pull back home per iteration (0: the root stays wherever IK moved it).
+    /// Gain of the pull back home per iteration (default 0.1; 0: the root stays wherever IK
+    /// moved it).
     /// Negative or not finite is reported as [`IkProblem::InvalidSettings`] on the skeleton's
     /// chains, which are then not solved.
     pub return_weight: f32,
@@ -446,7 +448,10 @@ pub struct IkChain {
     pub end: Entity,
     /// The entity whose world position is the target.
     pub target: Entity,
-    /// Fraction of each computed angle change applied per iteration.
+    /// Fraction of each computed angle change applied per iteration (default 1, the full
+    /// step; finite and above 0, else [`IkProblem::InvalidSettings`]). Smaller is slower and
+    /// smoother; above about 2 the iteration overshoots and diverges (see the README's step and
+    /// epsilon table).
     pub step: f32,
     /// Tolerance in world units; `None` for 1e-3 of the chain's reach. Chains solved together
     /// as one full-body problem take the first chain's value (see [`order`](Self::order)), and
@@ -480,7 +485,9 @@ pub struct IkChain {
     /// damped least squares: with this `lambda` when the method is damped least squares, else
     /// with [`BodySettings::DEFAULT_LAMBDA`](crate::solver::BodySettings::DEFAULT_LAMBDA).
     pub solver: IkSolver,
-    /// The point that must touch the target, in the end bone's frame.
+    /// The point that must touch the target, in the end bone's frame and its local units (the
+    /// bone's world scale applies: under a glTF armature scaled ×0.01, an offset of 8 cm is
+    /// `8.0`). Default zero: the end bone's origin.
     #[doc(alias = "effector")]
     pub effector_offset: Vec3,
     /// Blend with the incoming (animated) pose: 0 leaves it, 1 is full IK. Clamped to `0..=1`
@@ -493,7 +500,11 @@ pub struct IkChain {
     /// in the full-body solve of the chains it shares bones with (it moves neither those bones
     /// nor the root).
     pub weight: f32,
-    /// Null-space pull towards the rest pose (0 disables it).
+    /// Gain per iteration of the null-space pull towards the rest pose (default 0: none; the
+    /// examples use 0.05). It acts only where the target leaves the pose free, so it never
+    /// pulls the end off the target; above 1 it acts as 1, [`Method::Transpose`] ignores it,
+    /// and negative or not finite is [`IkProblem::InvalidSettings`] (see
+    /// [`SolveSettings::rest_weight`](crate::solver::SolveSettings::rest_weight)).
     pub rest_weight: f32,
     /// Most iterations per frame the rest-pose pull (and a pole, or a root's way home) may go
     /// on once every goal is met, on top of those that reach the target (see
@@ -546,7 +557,12 @@ impl Default for IkChain {
 }
 
 impl IkChain {
-    /// A chain with default settings.
+    /// A chain with default settings: `start` is the first bone that may move (a shoulder),
+    /// `end` the bone that must touch (a hand), `target` the entity it reaches for.
+    ///
+    /// `start` is normally an ancestor of `end`. When it is not (the two swapped, or the other
+    /// hand), the start is *pinned*: it keeps its world pose and IK moves the skeleton's root
+    /// instead (see [`IkChain`]).
     #[must_use]
     pub fn new(start: Entity, end: Entity, target: Entity) -> Self {
         Self {
@@ -606,7 +622,8 @@ impl IkChain {
         self
     }
 
-    /// Sets the effector offset (end bone's frame).
+    /// Sets the effector offset (end bone's frame and local units, see
+    /// [`effector_offset`](Self::effector_offset)).
     #[must_use]
     pub const fn with_effector_offset(mut self, offset: Vec3) -> Self {
         self.effector_offset = offset;
@@ -830,6 +847,8 @@ pub enum ChainRole {
     Pole,
     /// [`IkChainByName::character`].
     Character,
+    /// An [`IkPin`]'s own entity (for [`IkPinStatus::problem`]).
+    Pin,
 }
 
 /// Why a chain could not be solved this frame.
@@ -922,6 +941,7 @@ impl fmt::Display for IkProblem {
                     ChainRole::Target => "target",
                     ChainRole::Pole => "pole",
                     ChainRole::Character => "character",
+                    ChainRole::Pin => "pin",
                 };
                 if *entity == Entity::PLACEHOLDER {
                     write!(f, "the chain's {role} entity is not set (it is Entity::PLACEHOLDER)")

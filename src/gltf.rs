@@ -4,7 +4,8 @@
 //! Every spawned glTF scene is read, with no user code: a node whose `extras` hold an `ik` object
 //! gets a [`Bone`] from it (the schema is in the crate's README, section "IK data in glTF
 //! extras"). Skeletons without extras can take the humanoid presets of [`crate::rig`]
-//! (Mixamo, VRM, Blender, CMU and the bundled model's names) or explicit bones by name through
+//! (Mixamo, VRM, Blender, CMU, 3ds Max Biped, the Unreal mannequin, Human IK and the bundled
+//! model's names) or explicit bones by name through
 //! [`IkRig`] on the scene's root:
 //!
 //! ```no_run
@@ -36,6 +37,7 @@ use serde_json::Value;
 use crate::components::{Bone, IkRoot, IkRootMotion};
 use crate::rig::{self, BodyPart, BoneGeometry, Side};
 use crate::solver::Dof;
+use crate::systems::find_descendant;
 
 /// Bones to attach to the descendants of this entity once its scene instance is ready (on
 /// [`WorldInstanceReady`]). A bone without a rest rotation takes the node's rotation in the freshly
@@ -97,6 +99,35 @@ pub fn find_named(
 ) -> Option<Entity> {
     crate::systems::find_named(root, name, children, names)
 }
+
+/// The names `ik.euler` takes: glam's 24 `EulerRot` orders, the intrinsic ones (`XYZ`, and the
+/// proper Euler orders such as `ZXZ`) and the extrinsic ones (`XYZEx`).
+const EULER_ORDERS: [(&str, EulerRot); 24] = [
+    ("XYZ", EulerRot::XYZ),
+    ("XZY", EulerRot::XZY),
+    ("YXZ", EulerRot::YXZ),
+    ("YZX", EulerRot::YZX),
+    ("ZXY", EulerRot::ZXY),
+    ("ZYX", EulerRot::ZYX),
+    ("XYX", EulerRot::XYX),
+    ("XZX", EulerRot::XZX),
+    ("YXY", EulerRot::YXY),
+    ("YZY", EulerRot::YZY),
+    ("ZXZ", EulerRot::ZXZ),
+    ("ZYZ", EulerRot::ZYZ),
+    ("XYZEx", EulerRot::XYZEx),
+    ("XZYEx", EulerRot::XZYEx),
+    ("YXZEx", EulerRot::YXZEx),
+    ("YZXEx", EulerRot::YZXEx),
+    ("ZXYEx", EulerRot::ZXYEx),
+    ("ZYXEx", EulerRot::ZYXEx),
+    ("XYXEx", EulerRot::XYXEx),
+    ("XZXEx", EulerRot::XZXEx),
+    ("YXYEx", EulerRot::YXYEx),
+    ("YZYEx", EulerRot::YZYEx),
+    ("ZXZEx", EulerRot::ZXZEx),
+    ("ZYZEx", EulerRot::ZYZEx),
+];
 
 /// Reads the `ik` object of a node's glTF extras (see the README for the schema) into a
 /// [`Bone`]. `Ok(None)` when the extras have no `ik` key.
@@ -174,14 +205,13 @@ pub fn bone_from_extras(extras: &str) -> Result<Option<Bone>, String> {
     }
     let euler = match ik.get("euler") {
         None => EulerRot::XYZ,
-        Some(Value::String(s)) => match s.to_ascii_uppercase().as_str() {
-            "XYZ" => EulerRot::XYZ,
-            "XZY" => EulerRot::XZY,
-            "YXZ" => EulerRot::YXZ,
-            "YZX" => EulerRot::YZX,
-            "ZXY" => EulerRot::ZXY,
-            "ZYX" => EulerRot::ZYX,
-            _ => return Err(format!("`ik.euler` {s:?}: expected one of XYZ, XZY, YXZ, YZX, ZXY, ZYX")),
+        Some(Value::String(s)) => match EULER_ORDERS.iter().find(|(name, _)| name.eq_ignore_ascii_case(s)) {
+            Some(&(_, order)) => order,
+            None => {
+                return Err(format!(
+                    "`ik.euler` {s:?}: expected a glam `EulerRot` name, such as XYZ, ZXZ or XYZEx (24 of them)"
+                ));
+            }
         },
         Some(_) => return Err("`ik.euler` must be a string such as \"XYZ\"".into()),
     };
@@ -220,6 +250,10 @@ fn rest_world(
             * transforms.get(e).map_or(Affine3A::IDENTITY, |t| {
                 Transform { rotation: unit_rotation(t.rotation), ..*t }.compute_affine()
             });
+        // Each node once: a cyclic hierarchy ends instead of growing the stack without end.
+        if world.contains_key(&e) {
+            continue;
+        }
         world.insert(e, here);
         if let Ok(c) = children.get(e) {
             stack.extend(c.iter().map(|child| (child, here)));
@@ -433,8 +467,12 @@ fn attach_bones(
     // Nodes whose extras are malformed: skipped, not rigged by the preset instead (their author
     // meant to set them up, and the warning says how).
     let mut invalid = Vec::new();
-    for entity in children.iter_descendants(root) {
-        let Ok((_, extra, name)) = extras.get(entity) else { continue };
+    // (Each node once: a hierarchy made cyclic by the game ends instead of hanging.)
+    find_descendant(root, &children, |entity| {
+        let Ok((_, extra, name)) = extras.get(entity) else { return false };
+        if entity == root {
+            return false;
+        }
         match bone_from_extras(&extra.value) {
             Ok(Some(bone)) => {
                 chosen.entry(entity).or_insert((bone, BoneSource::Extras));
@@ -447,7 +485,8 @@ fn attach_bones(
                 invalid.push(entity);
             }
         }
-    }
+        false
+    });
     if rig.is_some_and(|r| r.humanoid_preset) {
         let input = PresetInput {
             root,
@@ -468,7 +507,8 @@ fn attach_bones(
     // character, not what carries it. Not where the game made the scene root an `IkRoot`
     // itself, nor where the entity holding it has `IkRootMotion` (that one is then the
     // character's root). A respawn as a scene without bones takes an automatic root away.
-    let rigged = !chosen.is_empty() || children.iter_descendants(root).any(|e| existing.contains(e));
+    let rigged =
+        !chosen.is_empty() || find_descendant(root, &children, |e| e != root && existing.contains(e));
     let auto = roots.get(root) == Ok(true);
     let game_root = roots.get(root) == Ok(false);
     if opted_out.contains(root) {
@@ -493,7 +533,15 @@ fn attach_bones(
             BoneSource::Preset => report.from_preset += 1,
         }
         if bone.rest.is_none() {
-            bone.rest = transforms.get(entity).ok().map(|t| t.rotation);
+            // Only a rotation that is one (finite, not zero): a node matrix with a zero-scale
+            // axis decomposes to a NaN rotation. Left `None`, the rest is taken later from
+            // whatever the bone's `Transform` holds then (see `capture_rest`), as for a `Bone`
+            // the game inserts; stored, it would fail the chain every frame for good.
+            bone.rest = transforms
+                .get(entity)
+                .ok()
+                .map(|t| t.rotation)
+                .filter(|q| q.is_finite() && q.length_squared() > 1e-12);
         }
         // (Another observer of the same event may have despawned the scene.)
         commands.entity(entity).try_insert(bone);
@@ -586,4 +634,44 @@ pub(crate) fn plugin(app: &mut App) {
         .add_observer(reparented_scene)
         .add_observer(detached_scene)
         .add_observer(game_took_root);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn euler_names_are_glam_s_24_orders() {
+        let mut orders: Vec<EulerRot> = Vec::new();
+        for (name, order) in EULER_ORDERS {
+            // Each name is the variant's own, so the table cannot pair a name with another order.
+            assert_eq!(format!("{order:?}"), name);
+            assert!(!orders.contains(&order), "{name} listed twice");
+            orders.push(order);
+        }
+        assert_eq!(orders.len(), 24);
+    }
+
+    #[test]
+    fn rest_world_ends_on_a_cyclic_hierarchy() {
+        // Bevy does not rule out a cycle (a character parented to its own hand socket): each
+        // node is visited once.
+        let mut world = World::new();
+        let root = world.spawn(Transform::from_xyz(0.0, 1.0, 0.0)).id();
+        let arm = world.spawn((Transform::from_xyz(1.0, 0.0, 0.0), ChildOf(root))).id();
+        let hand = world.spawn((Transform::from_xyz(1.0, 0.0, 0.0), ChildOf(arm))).id();
+        world.entity_mut(root).insert(ChildOf(hand));
+        let mut state =
+            bevy::ecs::system::SystemState::<(Query<&Children>, Query<&Transform>)>::new(&mut world);
+        let (children, transforms) = state.get(&world).expect("valid queries");
+        let rest = rest_world(root, &children, &transforms);
+        assert_eq!(rest.len(), 3);
+        assert_eq!(rest[&hand].translation, Vec3A::new(2.0, 1.0, 0.0), "through the root, once");
+        let mut visited = 0;
+        assert!(!find_descendant(root, &children, |_| {
+            visited += 1;
+            false
+        }));
+        assert_eq!(visited, 3);
+    }
 }

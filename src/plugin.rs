@@ -15,7 +15,10 @@ use crate::systems;
 /// Works with `DefaultPlugins` or with `MinimalPlugins` + `TransformPlugin`. Every frame, in
 /// [`PostUpdate`], after [`AnimationSystems`] and before [`TransformSystems::Propagate`]:
 /// 1. [`IkSystems::Prepare`]: [`IkChainByName`]s whose bones exist become [`IkChain`]s, and
-///    bones without a rest rotation take their `Transform`'s;
+///    bones without a rest rotation take their `Transform`'s. (A `Bone` added before
+///    [`AnimationSystems`] takes its rest there, before animation, so a clip playing from that
+///    frame does not become the rest; one added after animation in the frame takes the animated
+///    pose as its rest, unless [`Bone::with_rest`](crate::components::Bone::with_rest) gives one.)
 /// 2. [`IkSystems::Solve`]: every [`IkChain`] is read into plain data, grouped by skeleton
 ///    (hierarchy root), and solved: skeletons in parallel on the compute task pool. On one
 ///    skeleton, chains whose paths share a movable bone (two hands from the spine) or where one

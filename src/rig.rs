@@ -18,7 +18,7 @@
 //! [`preset_bone`] turns a classified bone into a [`Bone`]. Local bone axes differ between
 //! exporters, so the limits are not written against the bone's own X, Y and Z: the bone's axis
 //! [`frame`](Bone::frame) is derived from the rest pose instead. With `d` the bone's direction
-//! (towards its children), `f` the character's forward and `u` its up (all in the bone's frame):
+//! (towards its children) and `f` the character's forward (both in the bone's frame):
 //! - angle `x` turns about `e₁ = normalize(f × d)`: flexion and extension (forward and back);
 //! - angle `y` turns about `e₂ = d`: twist;
 //! - angle `z` turns about `e₃ = e₁ × d`: abduction and adduction (sideways).

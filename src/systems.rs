@@ -381,8 +381,10 @@ pub(crate) struct IkFrame {
     /// While grouping: last frame's pin holds of each skeleton, by root (see [`PinAnchor`]), for
     /// whichever slot it gets now.
     holds: EntityHashMap<Vec<PinAnchor>>,
-    /// The pins that grouping found no skeleton with chains for (not in use).
-    unplaced_pins: Vec<Entity>,
+    /// The pins that grouping found no skeleton with chains for (not in use), with the problem
+    /// that kept it from finding their skeleton's root, if one did (warned about once while it
+    /// lasts).
+    unplaced_pins: Vec<(Entity, Option<IkProblem>)>,
     /// Chains solved with others whose own settings differ from the set's first chain's (which
     /// apply), warned about once while it lasts; and the same for this frame, being gathered.
     settings_warned: EntityHashSet,
@@ -397,7 +399,11 @@ pub(crate) struct IkConfig {
 
 /// Visits `root` and its descendants breadth first until `visit` returns true, each entity once
 /// (a cyclic hierarchy, which Bevy does not rule out, ends instead of hanging); whether one did.
-fn find_descendant(root: Entity, children: &Query<&Children>, mut visit: impl FnMut(Entity) -> bool) -> bool {
+pub(crate) fn find_descendant(
+    root: Entity,
+    children: &Query<&Children>,
+    mut visit: impl FnMut(Entity) -> bool,
+) -> bool {
     let mut queue = std::collections::VecDeque::from([root]);
     let mut seen = EntityHashSet::default();
     while let Some(e) = queue.pop_front() {
@@ -1493,7 +1499,8 @@ pub(crate) fn gather_chains(
     frame.group_of.clear();
     frame.chain_count = 0;
     frame.pin_count = 0;
-    frame.unplaced_pins.clear();
+    // Last grouping's, to warn about a pin's problem once while it lasts.
+    let unplaced_before = core::mem::take(&mut frame.unplaced_pins);
     frame.seen.clear();
     frame.slot_of.clear();
     let mut pins_placed = true;
@@ -1541,7 +1548,8 @@ pub(crate) fn gather_chains(
     // (an ancestor gaining a `Transform`): then the grouping is made again every frame.
     for pin in &pins {
         frame.pin_count += 1;
-        if let Ok(root) = root_of(pin, &joints, ChainRole::Start)
+        let root = root_of(pin, &joints, ChainRole::Pin);
+        if let Ok(root) = root
             && let Some(&g) = frame.group_of.get(&root)
         {
             mark_line(pin, root, &joints, &mut frame.seen);
@@ -1552,7 +1560,17 @@ pub(crate) fn gather_chains(
             }
         } else {
             pins_placed = false;
-            frame.unplaced_pins.push(pin);
+            // A pin whose skeleton cannot be found (a hierarchy too deep, or a cycle) is a
+            // problem; one on a skeleton without chains is only not in use.
+            let problem = root.err();
+            let known = unplaced_before.contains(&(pin, problem))
+                || frame.failed_pins.iter().any(|&(p, known)| p == pin && Some(known) == problem);
+            if let Some(problem) = problem
+                && !known
+            {
+                warn!("IK pin {pin} is ignored: {problem}");
+            }
+            frame.unplaced_pins.push((pin, problem));
         }
     }
     // The documented order within a skeleton: `IkChain::order`, then spawn order (the entity's
@@ -1689,7 +1707,7 @@ impl GroupJob {
         self.pin_joints.clear();
         for k in 0..self.pins.len() {
             let pin = self.pins[k];
-            match self.walk_line(pin, joints, ChainRole::Start) {
+            match self.walk_line(pin, joints, ChainRole::Pin) {
                 Ok(known) => {
                     let joint = self.add_line(known);
                     // The bones a pin makes movable must be fit to solve: a bad one would fail
@@ -2733,9 +2751,9 @@ pub(crate) fn write_back(
     for (entity, problem) in frame.problems.drain(..) {
         set_status(entity, Err(problem), None, false, false, false);
     }
-    for &pin in &frame.unplaced_pins {
+    for &(pin, problem) in &frame.unplaced_pins {
         if let Ok(mut status) = pin_statuses.get_mut(pin) {
-            status.set_if_neq(IkPinStatus { in_use: false, problem: None });
+            status.set_if_neq(IkPinStatus { in_use: false, problem });
         }
     }
     for group in &mut frame.groups[..frame.used] {

@@ -15,7 +15,8 @@ use std::sync::Arc;
 use bevy::math::Mat3;
 use bevy::prelude::*;
 use bevy_jacobian_ik::asf::{
-    AmcMotion, AmcPlayback, AsfError, AsfJoint, AsfSkeleton, AsfSpawnSettings, spawn_asf_skeleton,
+    AmcMotion, AmcPlayback, AsfError, AsfJoint, AsfSkeleton, AsfSkeletonRoot, AsfSpawnSettings,
+    spawn_asf_skeleton,
 };
 use bevy_jacobian_ik::prelude::*;
 use common::{Rng, all_transforms_finite, load_scene, reaches_fk_targets, save_scene, test_app};
@@ -659,6 +660,22 @@ fn root_playback_keeps_unanimated_axes_and_the_placement() {
     app.update();
     let played = app.world().get::<Transform>(root).expect("root").translation;
     assert!(played.distance(Vec3::new(11.0, 4.0, 0.6)) < 1e-5, "x from the motion, y and z kept: {played}");
+    // The placement is a public field the game may set to a rotation that is not one: one not of
+    // unit length is normalised, not written as a scaling quaternion; a zero one (or a NaN
+    // anywhere in the placement) skips the root motion instead of writing it.
+    let root_of = |app: &App| *app.world().get::<Transform>(root).expect("root");
+    app.world_mut().get_mut::<AsfSkeletonRoot>(root).expect("root").placement.rotation =
+        Quat::from_xyzw(0.0, 0.0, 0.0, 2.0);
+    app.update();
+    let t = root_of(&app);
+    assert!((t.rotation.length() - 1.0).abs() < 1e-6, "a unit rotation written: {}", t.rotation);
+    assert!(t.translation.distance(played) < 1e-5, "the same placement: {}", t.translation);
+    for rotation in [Quat::from_xyzw(0.0, 0.0, 0.0, 0.0), Quat::from_xyzw(f32::NAN, 0.0, 0.0, 1.0)] {
+        app.world_mut().get_mut::<AsfSkeletonRoot>(root).expect("root").placement.rotation = rotation;
+        app.update();
+        let now = root_of(&app);
+        assert_eq!(now, t, "{rotation}: the root is left as it was");
+    }
 }
 
 #[test]
@@ -689,6 +706,13 @@ fn playback_time_wraps_and_survives_a_bad_speed() {
         let before = playback.time;
         playback.advance(1.0 / 60.0);
         assert_eq!(playback.time, before, "speed {speed}");
+    }
+    // A NaN or infinite time set by the game plays on from the start, instead of freezing.
+    playback.speed = 1.0;
+    for time in [f32::NAN, f32::INFINITY] {
+        playback.time = time;
+        playback.advance(0.01);
+        assert!((playback.time - 0.01).abs() < 1e-6, "time {time}: from 0, {}", playback.time);
     }
     // Not looping: held between the first and the last frame.
     playback.looping = false;

@@ -354,6 +354,46 @@ fn humanoid_extras_become_bones() {
 }
 
 #[test]
+fn a_node_without_a_rotation_takes_its_rest_once_it_has_one() {
+    let mut app = gltf_app(repo_assets());
+    // A scene made in code: an arm whose rotation is no rotation (a zero quaternion, as a glTF
+    // node matrix with a zero-scale axis decomposes to), with IK extras, and a hand on it.
+    let mut scene = World::new();
+    let zero = Quat::from_xyzw(0.0, 0.0, 0.0, 0.0);
+    let arm = scene
+        .spawn((
+            Transform::from_rotation(zero),
+            Name::new("Arm"),
+            GltfExtras { value: r#"{"ik": {"dof": "z"}}"#.into() },
+        ))
+        .id();
+    scene.spawn((Transform::from_xyz(1.0, 0.0, 0.0), Name::new("Hand"), ChildOf(arm)));
+    let scene = app.world_mut().resource_mut::<Assets<WorldAsset>>().add(WorldAsset::new(scene));
+    let character = app.world_mut().spawn(WorldAssetRoot(scene)).id();
+    let ready = wait_ready(&mut app, character);
+    assert_eq!(ready.from_extras, 1, "the arm's extras make a Bone");
+    let (arm, hand) = (named(&mut app, character, "Arm"), named(&mut app, character, "Hand"));
+    assert_eq!(app.world().get::<Bone>(arm).expect("a bone").rest, None, "no rest from a zero quaternion");
+    let target = app.world_mut().spawn((Transform::from_xyz(0.0, 1.0, 0.0), IkTarget::default())).id();
+    let chain = app.world_mut().spawn(IkChain::new(arm, hand, target)).id();
+    app.update();
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(
+        matches!(status.problem, Some(IkProblem::InvalidRotation { bone }) if bone == arm),
+        "reported: {:?}",
+        status.problem
+    );
+    // The game (or an animation) gives the arm a rotation: that becomes its rest, and the
+    // chain solves. (Stored as the rest, the zero quaternion failed the chain for good.)
+    app.world_mut().get_mut::<Transform>(arm).expect("arm").rotation = Quat::IDENTITY;
+    app.update();
+    app.update();
+    assert_eq!(app.world().get::<Bone>(arm).expect("a bone").rest, Some(Quat::IDENTITY));
+    let status = app.world().get::<IkStatus>(chain).expect("status");
+    assert!(status.reached && status.problem.is_none(), "{status:?}");
+}
+
+#[test]
 fn a_scene_spawned_without_a_parent_is_left_alone() {
     // `WorldInstanceSpawner::spawn` gives the instance no entity to hold it: its ready event is
     // for `Entity::PLACEHOLDER`, and rigging it used to insert `IkRigReady` there, a command
@@ -753,7 +793,8 @@ fn extras_errors_are_clear() {
         (r#"{"ik": {"dof": "x", "min": [1, 2]}}"#, "array of 3 numbers"),
         (r#"{"ik": {"dof": "x", "min": ["a", 0, 0]}}"#, "must hold numbers"),
         (r#"{"ik": {"dof": "x", "stiffness": 0}}"#, "must be positive"),
-        (r#"{"ik": {"dof": "x", "euler": "XYX"}}"#, "expected one of"),
+        (r#"{"ik": {"dof": "x", "euler": "XYW"}}"#, "expected a glam `EulerRot` name"),
+        (r#"{"ik": {"dof": "x", "euler": "XYZE"}}"#, "expected a glam `EulerRot` name"),
         (r#"{"ik": {"dof": "x", "frame": [0, 0, 0, 0]}}"#, "quaternion"),
         (r#"{"ik": {"dof": "x", "min": [1e39, 0, 0]}}"#, "not a finite 32-bit number"),
         (r#"{"ik": {"dof": "x", "Min": [-10, 0, 0]}}"#, "unknown key `ik.Min`"),
@@ -775,6 +816,17 @@ fn extras_errors_are_clear() {
     assert_eq!(bone.dof, Dof::XZ, "dof letters");
     assert!((bone.min.x + core::f32::consts::FRAC_PI_2).abs() < 1e-6, "degrees to radians");
     assert_eq!(bone.euler, EulerRot::ZYX, "euler order");
+    // Any of glam's 24 orders, by its name in any case: proper Euler and extrinsic ones too.
+    for (name, order) in [
+        ("zxz", EulerRot::ZXZ),
+        ("XYX", EulerRot::XYX),
+        ("XYZEx", EulerRot::XYZEx),
+        ("yzyex", EulerRot::YZYEx),
+    ] {
+        let json = format!(r#"{{"ik": {{"dof": "x", "euler": "{name}"}}}}"#);
+        let bone = bone_from_extras(&json).expect("valid").expect("a bone");
+        assert_eq!(bone.euler, order, "{name}");
+    }
     // Extreme but finite values stay finite: limits near f32's range (π·x would overflow before
     // the division by 180), a frame with huge or tiny components (whose length over- or
     // underflows).

@@ -178,6 +178,27 @@ fn a_failing_pin_is_warned_about_once_across_regrouping() {
     let warned = frames(&mut app, 4);
     assert_eq!(warned.len(), 1, "broken again: warned again, once: {warned:?}");
     assert_eq!(pin_problem(&app), unreadable, "and reported again");
+    // A pin whose skeleton cannot be found (a hierarchy that loops: the pin's bone parented to
+    // a bone below it) is a problem too, said once and on its status, not only "not in use".
+    app.world_mut().get_mut::<Transform>(pin).expect("pin").translation.y = 0.0;
+    let below = app.world_mut().spawn((Transform::from_xyz(0.0, -0.1, 0.0), ChildOf(pin))).id();
+    app.world_mut().entity_mut(pin).insert(ChildOf(below));
+    let warned = frames(&mut app, 4);
+    assert_eq!(warned.len(), 1, "a pin in a cycle: warned once: {warned:?}");
+    assert!(warned[0].contains(&pin.to_string()), "names the pin: {warned:?}");
+    assert_eq!(pin_problem(&app), Some(IkProblem::HierarchyTooDeep), "and says why");
+    assert!(!in_use(&app));
+    app.world_mut().entity_mut(pin).insert(ChildOf(left));
+    let warned = frames(&mut app, 3);
+    assert!(warned.is_empty(), "back on the body: {warned:?}");
+    assert_eq!(pin_problem(&app), None);
+    assert!(in_use(&app), "and in use again");
+    // A pin entity without a `Transform` is named as the pin, not as a chain's start.
+    app.world_mut().entity_mut(pin).remove::<ChildOf>().remove::<Transform>();
+    let warned = frames(&mut app, 3);
+    assert_eq!(warned.len(), 1, "no Transform: warned once: {warned:?}");
+    assert!(warned[0].contains("the pin entity"), "{warned:?}");
+    assert_eq!(pin_problem(&app), Some(IkProblem::MissingEntity { entity: pin, role: ChainRole::Pin }));
 }
 
 /// A chain's problem is warned about when it appears, not every frame it lasts; once solved

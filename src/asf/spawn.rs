@@ -133,8 +133,12 @@ impl AmcPlayback {
     /// Moves [`time`](Self::time) on by `seconds` at [`speed`](Self::speed): wrapped into the
     /// motion when looping (so it never grows large enough to lose precision, and a negative
     /// speed plays backwards), held between the first and last frame otherwise. A NaN or
-    /// infinite speed leaves the time where it was.
+    /// infinite speed leaves the time where it was; a NaN or infinite time (set by the game)
+    /// starts again from 0.
     pub fn advance(&mut self, seconds: f32) {
+        if !self.time.is_finite() {
+            self.time = 0.0;
+        }
         let time = self.time + seconds * self.speed;
         if !time.is_finite() {
             return;
@@ -339,19 +343,32 @@ pub(crate) fn play_amc(
         let translation = root_translation(order, ra, rest).lerp(root_translation(order, rb, rest), s)
             * skeleton_root.scale;
         let rotation = root_rotation(ra).slerp(root_rotation(rb), s);
-        let placement = skeleton_root.placement;
+        // (The placement is a public field: the game may have set a rotation that is not one.
+        // One not of unit length is normalised: it would scale the root's frames and motion.)
+        let mut placement = skeleton_root.placement;
+        let placement_ok = placement.is_finite() && placement.rotation.length_squared() > 1e-12;
+        if placement_ok && (placement.rotation.length_squared() - 1.0).abs() > 1e-4 {
+            placement.rotation = placement.rotation.normalize();
+        }
         let translation = placement.transform_point(translation);
+        let placed = placement.rotation * rotation;
         if !ra.is_empty() {
-            if !(translation.is_finite() && rotation.is_finite()) {
-                // In file units the value was finite; in metres, at this scale, it is not.
+            if !(placement_ok && translation.is_finite() && placed.is_finite()) {
                 if out_of_range.insert(root) {
-                    warn!(
-                        "AMC motion on {root}: frame {i0} puts the root beyond f32 range at this scale; its root motion is skipped"
-                    );
+                    if placement_ok {
+                        // In file units the value was finite; in metres, at this scale, it is not.
+                        warn!(
+                            "AMC motion on {root}: frame {i0} puts the root beyond f32 range at this scale; its root motion is skipped"
+                        );
+                    } else {
+                        warn!(
+                            "AMC motion on {root}: `AsfSkeletonRoot::placement` is not finite or its rotation is zero; the root motion is skipped"
+                        );
+                    }
                 }
             } else if let Ok(mut t) = transforms.get_mut(root) {
                 t.translation = translation;
-                t.rotation = placement.rotation * rotation;
+                t.rotation = placed;
             }
         }
 
