@@ -14,7 +14,7 @@ struct Circling {
     radius: f32,
 }
 
-fn main() {
+fn main() -> AppExit {
     App::new()
         .add_plugins(support::ExamplePlugin {
             title: "bevy_jacobian_ik: animated",
@@ -23,7 +23,7 @@ fn main() {
         })
         .add_systems(Startup, setup)
         .add_systems(Update, circle)
-        .run();
+        .run()
 }
 
 fn setup(
@@ -43,7 +43,7 @@ fn setup(
     commands.spawn((
         Name::new("Left arm"),
         IkChainByName::new(character, "LeftUpperArm", "LeftHand", target)
-            .with_chain(|chain| chain.with_effector_offset(Vec3::new(0.08, 0.0, 0.0))),
+            .with_chain(|chain| chain.with_effector_offset(support::LEFT_PALM)),
     ));
 }
 

@@ -17,10 +17,13 @@ use bevy_jacobian_ik::asf::{
 };
 use bevy_jacobian_ik::prelude::*;
 
+/// The positional arguments, as the usage shows them.
+const USAGE: &str = "[SKELETON.asf [MOTION.amc]]";
+
 /// The files to load: positional arguments, or the repo's sample pair.
 fn files() -> (PathBuf, Option<PathBuf>) {
     // Stops at an unknown flag, and prints the usage for `-h` (before the files are read).
-    support::check_args(&[], true);
+    support::check_args(&[], Some(USAGE));
     let mut positional = Vec::new();
     // (As `OsString`s: a path need not be UTF-8.)
     let mut args = std::env::args_os().skip(1);
@@ -70,7 +73,7 @@ fn main() -> AppExit {
     App::new()
         .add_plugins(support::ExamplePlugin {
             title: "bevy_jacobian_ik: ASF/AMC",
-            positional: true,
+            positional: Some(USAGE),
             camera: (Vec3::new(-0.9, 1.5, 2.6), Vec3::new(0.0, 1.0, 0.0)),
             ..default()
         })
@@ -91,10 +94,11 @@ fn setup(
 ) {
     let Loaded(skeleton, motion) = &*loaded;
     // Default settings place any skeleton that parsed (the parser checks its size in metres).
-    let root = spawn_asf_skeleton(&mut commands, skeleton, AsfSpawnSettings::default())
+    let settings = AsfSpawnSettings::default();
+    // Metres per file unit, as the spawn scales the bones (the file's own unit by default).
+    let scale = settings.scale.unwrap_or_else(|| skeleton.meters_per_unit());
+    let root = spawn_asf_skeleton(&mut commands, skeleton, settings)
         .expect("a parsed skeleton spawns with the default settings");
-    // The capsules are the bones' children: every entity above a mesh needs visibility too.
-    commands.entity(root).insert(Visibility::default());
     if let Some(motion) = motion {
         commands.entity(root).insert(AmcPlayback::new(motion.clone()));
     }
@@ -106,12 +110,13 @@ fn setup(
         Color::srgb(0.9, 0.15, 0.1),
     );
     // The left arm, shoulder to the tip of the hand, within the file's limits.
-    let tip =
-        skeleton.bone("lhand").map_or(Vec3::ZERO, |b| b.direction * b.length * skeleton.meters_per_unit());
+    // (The spawned joint's `AsfJoint::tip()` is the same offset; the chain is made before the
+    // bones exist, so it is computed here from the file.)
+    let tip = skeleton.bone("lhand").map_or(Vec3::ZERO, |b| b.direction * b.length * scale);
     commands.spawn((
         Name::new("Left arm"),
         IkChainByName::new(root, "lhumerus", "lhand", target)
-            .with_chain(|c| c.with_effector_offset(tip).with_rest_weight(0.02)),
+            .with_chain(|c| c.with_effector_offset(tip).with_rest_weight(0.05)),
     ));
 }
 

@@ -30,8 +30,8 @@ struct Timings {
 #[derive(Component)]
 struct Readout;
 
-fn main() {
-    support::check_args(&["--count"], false);
+fn main() -> AppExit {
+    support::check_args(&["--count"], None);
     let count: usize = match support::arg("--count").map(|c| c.parse::<usize>()) {
         None => 200,
         Some(Ok(count @ 1..=20_000)) => count,
@@ -50,14 +50,15 @@ fn main() {
                 Vec3::new(side * 0.45, side * 0.5 + 2.0, side * 1.3 + 2.5),
                 Vec3::new(0.0, 0.6, side * 0.2),
             ),
-            positional: false,
+            ..default()
         })
         .insert_resource(Count(count))
         .init_resource::<Timings>()
         .add_systems(Startup, (setup, no_gizmos))
         .add_systems(Update, (orbit, readout))
-        // Right before the first IK phase and right after the last, so the reading is IK's
-        // alone (not other PostUpdate systems).
+        // Right before the first IK phase and right after the last: the wall time from before
+        // `IkSystems::Prepare` to after `IkSystems::Writeback` (other PostUpdate systems not
+        // ordered against them may run in between on the multi-threaded executor).
         .add_systems(
             PostUpdate,
             (
@@ -65,7 +66,7 @@ fn main() {
                 ik_finished.after(IkSystems::Writeback).before(TransformSystems::Propagate),
             ),
         )
-        .run();
+        .run()
 }
 
 #[derive(Resource)]
@@ -96,7 +97,7 @@ fn setup(
         commands.entity(target).insert(Orbit { centre, phase: i as f32 * 0.7 });
         commands.spawn(
             IkChainByName::new(character, "RightUpperArm", "RightHand", target)
-                .with_chain(|chain| chain.with_effector_offset(Vec3::new(-0.08, 0.0, 0.0))),
+                .with_chain(|chain| chain.with_effector_offset(support::RIGHT_PALM)),
         );
     }
     commands.spawn((

@@ -19,7 +19,7 @@ use bevy_jacobian_ik::prelude::*;
 /// Height of the step under the left foot, metres.
 const STEP: f32 = 0.18;
 
-fn main() {
+fn main() -> AppExit {
     App::new()
         .add_plugins(support::ExamplePlugin {
             title: "bevy_jacobian_ik: full body",
@@ -27,7 +27,7 @@ fn main() {
             ..default()
         })
         .add_systems(Startup, setup)
-        .run();
+        .run()
 }
 
 fn setup(
@@ -81,14 +81,14 @@ fn setup(
             "Left hand",
             "LeftHand",
             Vec3::new(0.3, 1.12, 0.4),
-            Vec3::new(0.08, 0.0, 0.0),
+            support::LEFT_PALM,
             Color::srgb(0.15, 0.35, 0.9),
         ),
         (
             "Right hand",
             "RightHand",
             Vec3::new(-0.34, 0.98, 0.42),
-            Vec3::new(-0.08, 0.0, 0.0),
+            support::RIGHT_PALM,
             Color::srgb(0.9, 0.15, 0.1),
         ),
     ];

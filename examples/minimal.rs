@@ -7,8 +7,11 @@ mod support;
 use bevy::prelude::*;
 use bevy_jacobian_ik::prelude::*;
 
-fn main() {
+fn main() -> AppExit {
     App::new()
+        // The examples' shared set-up: `DefaultPlugins`, `MeshPickingPlugin` (to drag the
+        // target), `IkPlugin::default()` and `IkGizmosPlugin`, a camera, a light and the ground.
+        // In your own app, IK needs only `app.add_plugins((DefaultPlugins, IkPlugin::default()))`.
         .add_plugins(support::ExamplePlugin {
             title: "bevy_jacobian_ik: minimal",
             panel: false,
@@ -16,7 +19,7 @@ fn main() {
             ..default()
         })
         .add_systems(Startup, setup)
-        .run();
+        .run()
 }
 
 fn setup(

@@ -8,7 +8,7 @@ mod support;
 use bevy::prelude::*;
 use bevy_jacobian_ik::prelude::*;
 
-fn main() {
+fn main() -> AppExit {
     App::new()
         .add_plugins(support::ExamplePlugin {
             title: "bevy_jacobian_ik: pinned",
@@ -16,7 +16,7 @@ fn main() {
             ..default()
         })
         .add_systems(Startup, setup)
-        .run();
+        .run()
 }
 
 fn setup(
@@ -42,8 +42,7 @@ fn setup(
     );
     commands.spawn((
         Name::new("Hand to hand"),
-        IkChainByName::new(character, "LeftHand", "RightHand", target).with_chain(|chain| {
-            chain.with_effector_offset(Vec3::new(-0.08, 0.0, 0.0)).with_rest_weight(0.05)
-        }),
+        IkChainByName::new(character, "LeftHand", "RightHand", target)
+            .with_chain(|chain| chain.with_effector_offset(support::RIGHT_PALM).with_rest_weight(0.05)),
     ));
 }

@@ -8,11 +8,11 @@ mod support;
 use bevy::prelude::*;
 use bevy_jacobian_ik::prelude::*;
 
-fn main() {
+fn main() -> AppExit {
     App::new()
         .add_plugins(support::ExamplePlugin { title: "bevy_jacobian_ik: reach", ..default() })
         .add_systems(Startup, setup)
-        .run();
+        .run()
 }
 
 fn setup(
@@ -33,8 +33,7 @@ fn setup(
     // scene is ready. The effector is the palm, 8 cm past the wrist along the hand.
     commands.spawn((
         Name::new("Right arm"),
-        IkChainByName::new(character, "RightUpperArm", "RightHand", target).with_chain(|chain| {
-            chain.with_effector_offset(Vec3::new(-0.08, 0.0, 0.0)).with_rest_weight(0.05)
-        }),
+        IkChainByName::new(character, "RightUpperArm", "RightHand", target)
+            .with_chain(|chain| chain.with_effector_offset(support::RIGHT_PALM).with_rest_weight(0.05)),
     ));
 }

@@ -501,7 +501,7 @@ pub struct IkChain {
     /// nor the root).
     pub weight: f32,
     /// Gain per iteration of the null-space pull towards the rest pose (default 0: none; the
-    /// examples use 0.05). It acts only where the target leaves the pose free, so it never
+    /// `reach`, `pinned` and `asf` examples use 0.05). It acts only where the target leaves the pose free, so it never
     /// pulls the end off the target; above 1 it acts as 1, [`Method::Transpose`] ignores it,
     /// and negative or not finite is [`IkProblem::InvalidSettings`] (see
     /// [`SolveSettings::rest_weight`](crate::solver::SolveSettings::rest_weight)).

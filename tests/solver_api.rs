@@ -71,3 +71,30 @@ fn errors_are_values_with_messages() {
         "negative damping is rejected"
     );
 }
+
+#[test]
+fn a_chain_that_does_not_fit_the_skeleton_is_an_error_to_apply() {
+    let (skeleton, _, left, right) = body();
+    let mut chain = skeleton.chain(left, right, Vec3::ZERO).expect("connected");
+    Solver::new()
+        .solve(&mut chain.chain, Vec3::new(0.3, 1.2, 0.4), &SolveSettings::default())
+        .expect("valid");
+    // Applied to a skeleton with fewer joints (another one, or this one rebuilt smaller).
+    let mut small = Skeleton::new(Affine3A::IDENTITY);
+    let top = small.add(None, Joint::new(Vec3::ZERO, Dof::XYZ)).expect("top joint");
+    small.add(Some(top), Joint::new(Vec3::X, Dof::Z)).expect("ok");
+    let before = small.clone();
+    assert_eq!(small.try_apply(&chain), Err(PathError::UnknownJoint));
+    assert_eq!(small.world_transforms(), before.world_transforms(), "nothing written");
+    // Edited by hand so that its links and joints no longer agree.
+    let mut edited = chain.clone();
+    edited.chain.links.pop();
+    let mut whole = skeleton.clone();
+    assert_eq!(whole.try_apply(&edited), Err(PathError::UnknownJoint));
+    assert_eq!(whole.world_transforms(), skeleton.world_transforms(), "nothing written");
+    // The chain it was built from fits.
+    assert_eq!(whole.try_apply(&chain), Ok(()));
+    // No joint is the ancestor of one that does not exist, nor is it itself.
+    assert!(!skeleton.is_ancestor_or_self(99, 99));
+    assert!(skeleton.is_ancestor_or_self(left, left));
+}

@@ -19,6 +19,13 @@ pub mod repo_dir;
 /// Path of the bundled humanoid inside `assets/`.
 pub const HUMANOID: &str = "models/humanoid.glb";
 
+/// The palm of the humanoid's right hand in the hand bone's frame, an effector offset: the hand
+/// bone's origin is the wrist, and the palm is 8 cm along the hand (the bone's −X), so a chain
+/// with this offset touches the target with its palm rather than its wrist.
+pub const RIGHT_PALM: Vec3 = Vec3::new(-0.08, 0.0, 0.0);
+/// The palm of the humanoid's left hand (along the bone's +X): see [`RIGHT_PALM`].
+pub const LEFT_PALM: Vec3 = Vec3::new(0.08, 0.0, 0.0);
+
 /// The value after `--name` on the command line (a flag given without a value, or with one
 /// that is not UTF-8, stops the example with an error, rather than being ignored or panicking).
 #[must_use]
@@ -49,9 +56,10 @@ pub fn arg(name: &str) -> Option<String> {
 
 /// Stops the example with an error and its usage if the command line holds anything but
 /// `--screenshot PATH` and the value flags `flags` (each as `--name VALUE` or `--name=VALUE`),
-/// and, with `positional`, arguments that are not flags: a mistyped flag (`--cuont 500`) is
-/// not silently ignored. `-h` or `--help` prints the usage and exits.
-pub fn check_args(flags: &[&str], positional: bool) {
+/// and, with `positional` (their usage text, such as `[FILE.asf [FILE.amc]]`), arguments that
+/// are not flags: a mistyped flag (`--cuont 500`) is not silently ignored, nor is a flag given
+/// twice (`--count 5 --count 7`). `-h` or `--help` prints the usage and exits.
+pub fn check_args(flags: &[&str], positional: Option<&str>) {
     let known = |a: &str| {
         std::iter::once("--screenshot")
             .chain(flags.iter().copied())
@@ -61,18 +69,27 @@ pub fn check_args(flags: &[&str], positional: bool) {
     let program = args.next().map(PathBuf::from);
     let name = program.as_ref().and_then(|p| p.file_stem()).map_or("example".into(), |n| n.to_string_lossy());
     let mut usage = format!("usage: cargo run --release --example {name} --");
-    if positional {
-        usage.push_str(" [FILE...]");
+    if let Some(text) = positional {
+        usage.push(' ');
+        usage.push_str(text);
     }
     for flag in std::iter::once("--screenshot").chain(flags.iter().copied()) {
         let value = if flag == "--screenshot" { "PATH" } else { "VALUE" };
         usage.push_str(&format!(" [{flag} {value}]"));
     }
+    let mut given = Vec::new();
     while let Some(a) = args.next() {
         let text = a.to_string_lossy();
         if text == "-h" || text == "--help" {
             println!("{usage}");
             std::process::exit(0);
+        }
+        if let Some(flag) = known(&text) {
+            if given.contains(&flag) {
+                eprintln!("error: {flag} given twice\n{usage}");
+                std::process::exit(2);
+            }
+            given.push(flag);
         }
         match known(&text) {
             // The value is checked by `arg` (there, a missing one is an error too).
@@ -81,7 +98,7 @@ pub fn check_args(flags: &[&str], positional: bool) {
             }
             Some(_) => {}
             // (`-x` is a mistyped flag too, not a file.)
-            None if positional && !text.starts_with('-') => {}
+            None if positional.is_some() && !text.starts_with('-') => {}
             None => {
                 eprintln!("error: unknown argument {text}\n{usage}");
                 std::process::exit(2);
@@ -101,8 +118,9 @@ pub struct ExamplePlugin {
     pub camera: (Vec3, Vec3),
     /// The example's own value flags besides `--screenshot` (see [`check_args`]).
     pub flags: &'static [&'static str],
-    /// Whether the example takes arguments that are not flags (file paths).
-    pub positional: bool,
+    /// The usage text of the arguments that are not flags (file paths) the example takes, if
+    /// any.
+    pub positional: Option<&'static str>,
 }
 
 impl Default for ExamplePlugin {
@@ -112,7 +130,7 @@ impl Default for ExamplePlugin {
             panel: true,
             camera: (Vec3::new(-1.0, 1.55, 2.4), Vec3::new(-0.15, 1.1, 0.0)),
             flags: &[],
-            positional: false,
+            positional: None,
         }
     }
 }
@@ -135,6 +153,31 @@ impl Plugin for ExamplePlugin {
         // Read first: a bad flag stops the example before a window is opened.
         check_args(self.flags, self.positional);
         let screenshot_path = arg("--screenshot");
+        // Checked before the window opens, as the flags are.
+        let screenshot_mode = screenshot_path.map(|path| {
+            // A picture left by an earlier run must not pass for this one's.
+            let path = PathBuf::from(path);
+            // Only PNG is written (the renderer's image encoder), and a path that cannot be
+            // written is said now, not after the frames a screenshot waits for.
+            if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+                eprintln!(
+                    "error: --screenshot writes PNG: give a path ending in .png, not {}",
+                    path.display()
+                );
+                std::process::exit(2);
+            }
+            if let Err(e) = std::fs::remove_file(&path)
+                && e.kind() != std::io::ErrorKind::NotFound
+            {
+                eprintln!("error: cannot remove the old {}: {e}", path.display());
+                std::process::exit(1);
+            }
+            if let Err(e) = std::fs::File::create(&path).and_then(|_| std::fs::remove_file(&path)) {
+                eprintln!("error: cannot write the screenshot {}: {e}", path.display());
+                std::process::exit(2);
+            }
+            ScreenshotMode { path, frame: 0, taken_at: None }
+        });
         app.add_plugins(DefaultPlugins.set(WindowPlugin {
             primary_window: Some(Window {
                 title: self.title.into(),
@@ -150,17 +193,8 @@ impl Plugin for ExamplePlugin {
         if self.panel {
             app.add_plugins(IkEguiPlugin::default());
         }
-        if let Some(path) = screenshot_path {
-            // A picture left by an earlier run must not pass for this one's.
-            let path = PathBuf::from(path);
-            if let Err(e) = std::fs::remove_file(&path)
-                && e.kind() != std::io::ErrorKind::NotFound
-            {
-                eprintln!("error: cannot remove the old {}: {e}", path.display());
-                std::process::exit(1);
-            }
-            app.insert_resource(ScreenshotMode { path, frame: 0, taken_at: None })
-                .add_systems(Update, screenshot);
+        if let Some(mode) = screenshot_mode {
+            app.insert_resource(mode).add_systems(Update, screenshot);
         }
     }
 }
@@ -266,7 +300,11 @@ fn drag_target(
     }
     let Ok((camera, camera_transform)) = cameras.single() else { return };
     let Ok((mut transform, global, parent)) = transforms.get_mut(drag.entity) else { return };
-    let Ok(ray) = camera.viewport_to_world(camera_transform, drag.pointer_location.position) else { return };
+    // A pointer dragged out of the window still reports positions: kept within the viewport, the
+    // target stays on screen, where it can be grabbed again.
+    let position = drag.pointer_location.position;
+    let position = camera.logical_viewport_rect().map_or(position, |r| position.clamp(r.min, r.max));
+    let Ok(ray) = camera.viewport_to_world(camera_transform, position) else { return };
     let plane = InfinitePlane3d::new(camera_transform.forward());
     let Some(distance) = ray.intersect_plane(global.translation(), plane) else { return };
     let world = ray.get_point(distance);

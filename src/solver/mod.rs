@@ -32,6 +32,12 @@
 //! - Distances (`error`, `epsilon`, reach) are world units. Defaults that need a length are
 //!   relative to the chain's *reach* (see [`Chain::reach`]) so that a chain scaled ×0.01 or ×100
 //!   converges in the same iterations.
+//! - Bad input is an error value, never a panic: [`SolveError`], [`PathError`] and
+//!   [`body::BodyError`] say what is wrong. One exception is outside this crate: with glam's
+//!   `glam-assert` feature on (Bevy's `glam_assert`, which any crate in a build can turn on),
+//!   glam itself asserts on some of that input (a zero scale, a rotation that is not unit
+//!   length) before the solver can report it, so leave that debugging feature off in builds
+//!   that must not panic on bad data.
 //!
 //! # Theory
 //! **Forward kinematics.** Frame 0 is the chain's base; frame `i+1 = frame i · Xᵢ` where `Xᵢ` is

@@ -265,9 +265,13 @@ impl Skeleton {
         up_free(common)
     }
 
-    /// Whether `ancestor` is `node` or one of its ancestors.
+    /// Whether `ancestor` is `node` or one of its ancestors (`false` for an index that is not a
+    /// joint).
     #[must_use]
     pub fn is_ancestor_or_self(&self, ancestor: usize, node: usize) -> bool {
+        if ancestor >= self.len() || node >= self.len() {
+            return false;
+        }
         let mut at = Some(node);
         for _ in 0..=self.joints.len() {
             match at {
@@ -374,7 +378,9 @@ impl Skeleton {
         Ok(out)
     }
 
-    /// [`chain`](Self::chain) into an existing [`SkeletonChain`], reusing its buffers.
+    /// [`chain`](Self::chain) into an existing [`SkeletonChain`], reusing its buffers. On `Err`
+    /// what `out` holds is unspecified (its path may be cleared): it is not a chain to solve or
+    /// apply.
     pub fn chain_into(
         &self,
         start: usize,
@@ -412,8 +418,31 @@ impl Skeleton {
     ///
     /// # Panics
     /// If `solved` was not built by [`chain`](Self::chain) or [`chain_into`](Self::chain_into)
-    /// on this skeleton (its joint indices or links do not fit it).
+    /// on this skeleton (its joint indices or links do not fit it); [`try_apply`](Self::try_apply)
+    /// returns an error instead.
     pub fn apply(&mut self, solved: &SkeletonChain) {
+        if let Err(error) = self.try_apply(solved) {
+            panic!("Skeleton::apply: {error}: the chain was not built on this skeleton");
+        }
+    }
+
+    /// [`apply`](Self::apply), with an error instead of a panic for a chain that does not fit
+    /// this skeleton (built on another one, or before this one lost joints, or edited by hand):
+    /// then nothing is written.
+    ///
+    /// # Errors
+    /// [`PathError::UnknownJoint`] if a link's joint index is not one of this skeleton's, the
+    /// links and their joint indices differ in number, or the path's reversed part or common
+    /// ancestor does not fit them.
+    pub fn try_apply(&mut self, solved: &SkeletonChain) -> Result<(), PathError> {
+        let fits = solved.joints.len() == solved.chain.links.len()
+            && solved.joints.iter().all(|&i| i < self.len())
+            && (!solved.path.is_pinned()
+                || (solved.path.up.len() <= solved.chain.links.len()
+                    && solved.path.common_ancestor < self.len()));
+        if !fits {
+            return Err(PathError::UnknownJoint);
+        }
         let mut moved = false;
         for (&i, link) in solved.joints.iter().zip(&solved.chain.links) {
             let angles = &mut self.joints[i].angles;
@@ -421,7 +450,7 @@ impl Skeleton {
             *angles = link.joint.angles;
         }
         if !(solved.path.is_pinned() && (moved || solved.chain.base != solved.placed_base)) {
-            return;
+            return Ok(());
         }
         // The frame after the reversed links is the common ancestor's new world transform.
         let mut world = solved.chain.base;
@@ -435,5 +464,6 @@ impl Skeleton {
             node = self.parent(i);
         }
         self.placement = world;
+        Ok(())
     }
 }
