@@ -50,6 +50,9 @@ fn main() -> AppExit {
                 Vec3::new(side * 0.45, side * 0.5 + 2.0, side * 1.3 + 2.5),
                 Vec3::new(0.0, 0.6, side * 0.2),
             ),
+            // The rows run 0.9 m apart from z = 0 back and across x = 0: ground under all of them
+            // (up to 20,000 characters, 127 m deep).
+            ground: (4.0 * 0.9 * side + 10.0).max(60.0),
             ..default()
         })
         .insert_resource(Count(count))

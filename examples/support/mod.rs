@@ -121,6 +121,8 @@ pub struct ExamplePlugin {
     /// The usage text of the arguments that are not flags (file paths) the example takes, if
     /// any.
     pub positional: Option<&'static str>,
+    /// Side of the square ground, centred on the origin, metres.
+    pub ground: f32,
 }
 
 impl Default for ExamplePlugin {
@@ -131,6 +133,7 @@ impl Default for ExamplePlugin {
             camera: (Vec3::new(-1.0, 1.55, 2.4), Vec3::new(-0.15, 1.1, 0.0)),
             flags: &[],
             positional: None,
+            ground: 60.0,
         }
     }
 }
@@ -147,6 +150,9 @@ struct ScreenshotMode {
 
 #[derive(Resource, Clone, Copy)]
 struct CameraSpot(Vec3, Vec3);
+
+#[derive(Resource, Clone, Copy)]
+struct GroundSize(f32);
 
 impl Plugin for ExamplePlugin {
     fn build(&self, app: &mut App) {
@@ -188,6 +194,7 @@ impl Plugin for ExamplePlugin {
         }))
         .add_plugins((MeshPickingPlugin, IkPlugin::default(), IkGizmosPlugin))
         .insert_resource(CameraSpot(self.camera.0, self.camera.1))
+        .insert_resource(GroundSize(self.ground))
         .insert_resource(GlobalAmbientLight { brightness: 350.0, ..default() })
         .add_systems(Startup, stage);
         if self.panel {
@@ -202,6 +209,7 @@ impl Plugin for ExamplePlugin {
 fn stage(
     mut commands: Commands,
     spot: Res<CameraSpot>,
+    ground: Res<GroundSize>,
     mut meshes: ResMut<Assets<Mesh>>,
     mut materials: ResMut<Assets<StandardMaterial>>,
 ) {
@@ -211,7 +219,7 @@ fn stage(
         Transform::from_xyz(2.0, 4.0, 3.0).looking_at(Vec3::ZERO, Vec3::Y),
     ));
     commands.spawn((
-        Mesh3d(meshes.add(Plane3d::default().mesh().size(60.0, 60.0))),
+        Mesh3d(meshes.add(Plane3d::default().mesh().size(ground.0, ground.0))),
         MeshMaterial3d(materials.add(StandardMaterial {
             base_color: Color::srgb(0.42, 0.45, 0.40),
             perceptual_roughness: 0.95,
