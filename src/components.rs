@@ -402,8 +402,9 @@ pub(crate) struct RootMotionState {
 /// a level) as it moves, and any other motion, however slow, takes the hold afresh from where
 /// the bone is (while that lasts, the hold may walk by the pin's tolerance each frame).
 ///
-/// A pin that cannot be used (a NaN or infinite `Transform` on its line, or a bone above it
-/// that cannot be solved) is left out of the solve with one warning, and its
+/// A pin that cannot be used (a NaN or infinite `Transform` on its line, a bone above it that
+/// cannot be solved, or no skeleton root to be found: a `ChildOf` cycle through it, a hierarchy
+/// too deep, no `Transform` of its own) is left out of the solve with one warning, and its
 /// [`IkPinStatus::problem`] says why until it can be used again.
 #[derive(Component, Clone, Debug, Default, PartialEq, Eq, Reflect)]
 #[reflect(Component, Debug, PartialEq, Default)]
@@ -834,8 +835,10 @@ impl Default for IkStatus {
     }
 }
 
-/// The role of an entity in a chain, for [`IkProblem::MissingEntity`].
+/// The role of an entity in a chain, for [`IkProblem::MissingEntity`]. `#[non_exhaustive]`,
+/// like [`IkProblem`]: a new role does not break a `match` on it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Reflect)]
+#[non_exhaustive]
 pub enum ChainRole {
     /// [`IkChain::start`].
     Start,
@@ -855,8 +858,9 @@ pub enum ChainRole {
 #[derive(Clone, Copy, Debug, PartialEq, Reflect)]
 #[non_exhaustive]
 pub enum IkProblem {
-    /// The start, end, target or pole entity (or a by-name chain's character) does not exist
-    /// or has no `Transform`, or is still [`Entity::PLACEHOLDER`] (a chain made by `Default`).
+    /// The start, end, target or pole entity (or a by-name chain's character, or an [`IkPin`]'s
+    /// own entity) does not exist or has no `Transform`, or is still [`Entity::PLACEHOLDER`] (a
+    /// chain made by `Default`).
     MissingEntity {
         /// The entity.
         entity: Entity,

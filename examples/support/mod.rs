@@ -176,7 +176,7 @@ impl Plugin for ExamplePlugin {
                 && e.kind() != std::io::ErrorKind::NotFound
             {
                 eprintln!("error: cannot remove the old {}: {e}", path.display());
-                std::process::exit(1);
+                std::process::exit(2);
             }
             if let Err(e) = std::fs::File::create(&path).and_then(|_| std::fs::remove_file(&path)) {
                 eprintln!("error: cannot write the screenshot {}: {e}", path.display());

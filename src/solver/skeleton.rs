@@ -417,18 +417,19 @@ impl Skeleton {
     /// the start is put there) re-places it whether or not an angle changed.
     ///
     /// # Panics
-    /// If `solved` was not built by [`chain`](Self::chain) or [`chain_into`](Self::chain_into)
-    /// on this skeleton (its joint indices or links do not fit it); [`try_apply`](Self::try_apply)
-    /// returns an error instead.
+    /// If `solved`'s joint indices or links do not fit this skeleton (see
+    /// [`try_apply`](Self::try_apply), which returns an error instead).
     pub fn apply(&mut self, solved: &SkeletonChain) {
         if let Err(error) = self.try_apply(solved) {
-            panic!("Skeleton::apply: {error}: the chain was not built on this skeleton");
+            panic!("Skeleton::apply: {error}: the chain's joint indices or links do not fit this skeleton");
         }
     }
 
-    /// [`apply`](Self::apply), with an error instead of a panic for a chain that does not fit
-    /// this skeleton (built on another one, or before this one lost joints, or edited by hand):
-    /// then nothing is written.
+    /// [`apply`](Self::apply), with an error instead of a panic for a chain whose joint indices
+    /// or links do not fit this skeleton (built on a smaller one, or before this one lost
+    /// joints, or edited by hand): then nothing is written. Only the indices and lengths are
+    /// checked: a chain built on another skeleton at least as large fits them, and writes its
+    /// angles into this one's joints of those indices.
     ///
     /// # Errors
     /// [`PathError::UnknownJoint`] if a link's joint index is not one of this skeleton's, the
