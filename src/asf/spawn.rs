@@ -301,13 +301,17 @@ pub(crate) fn play_amc(
     time: Option<Res<Time>>,
     mut players: Query<(Entity, &mut AmcPlayback, &AsfSkeletonRoot)>,
     mut transforms: Query<&mut Transform>,
-    // Skeletons whose motion put the root out of range, warned about once.
+    // Skeletons whose motion put the root out of range, and those whose placement is not one,
+    // each warned about once.
     mut out_of_range: Local<bevy::ecs::entity::EntityHashSet>,
+    mut bad_placement: Local<bevy::ecs::entity::EntityHashSet>,
 ) {
     let Some(time) = time else { return };
     // A skeleton gone (or no longer playing) is forgotten: back, it is warned about again.
-    if !out_of_range.is_empty() {
-        out_of_range.retain(|&root| players.contains(root));
+    for warned in [&mut *out_of_range, &mut *bad_placement] {
+        if !warned.is_empty() {
+            warned.retain(|&root| players.contains(root));
+        }
     }
     for (root, mut playback, skeleton_root) in &mut players {
         playback.advance(time.delta_secs());
@@ -353,18 +357,18 @@ pub(crate) fn play_amc(
         let translation = placement.transform_point(translation);
         let placed = placement.rotation * rotation;
         if !ra.is_empty() {
-            if !(placement_ok && translation.is_finite() && placed.is_finite()) {
+            if !placement_ok {
+                if bad_placement.insert(root) {
+                    warn!(
+                        "AMC motion on {root}: `AsfSkeletonRoot::placement` is not finite or its rotation is zero; the root motion is skipped"
+                    );
+                }
+            } else if !(translation.is_finite() && placed.is_finite()) {
+                // In file units the value was finite; in metres, at this scale, it is not.
                 if out_of_range.insert(root) {
-                    if placement_ok {
-                        // In file units the value was finite; in metres, at this scale, it is not.
-                        warn!(
-                            "AMC motion on {root}: frame {i0} puts the root beyond f32 range at this scale; its root motion is skipped"
-                        );
-                    } else {
-                        warn!(
-                            "AMC motion on {root}: `AsfSkeletonRoot::placement` is not finite or its rotation is zero; the root motion is skipped"
-                        );
-                    }
+                    warn!(
+                        "AMC motion on {root}: frame {i0} puts the root beyond f32 range at this scale; its root motion is skipped"
+                    );
                 }
             } else if let Ok(mut t) = transforms.get_mut(root) {
                 t.translation = translation;
