@@ -92,7 +92,20 @@ fn a_chain_that_does_not_fit_the_skeleton_is_an_error_to_apply() {
     let mut whole = skeleton.clone();
     assert_eq!(whole.try_apply(&edited), Err(PathError::UnknownJoint));
     assert_eq!(whole.world_transforms(), skeleton.world_transforms(), "nothing written");
-    // The chain it was built from fits.
+    // Another skeleton as large, whose parents differ along the path (a chain of joints one
+    // under the other): the indices fit, the path does not.
+    let mut other = Skeleton::new(Affine3A::IDENTITY);
+    let mut parent = None;
+    for _ in 0..skeleton.len() {
+        parent = Some(other.add(parent, Joint::new(Vec3::X * 0.1, Dof::XYZ)).expect("ok"));
+    }
+    let line = other.clone();
+    assert_eq!(other.try_apply(&chain), Err(PathError::UnknownJoint));
+    assert_eq!(other.world_transforms(), line.world_transforms(), "nothing written");
+    // The skeleton it was built on fits, and so does a copy placed elsewhere.
+    let mut placed = skeleton.clone();
+    placed.placement = Affine3A::from_translation(Vec3::new(5.0, 0.0, 0.0));
+    assert_eq!(placed.try_apply(&chain), Ok(()));
     assert_eq!(whole.try_apply(&chain), Ok(()));
     // No joint is the ancestor of one that does not exist, nor is it itself.
     assert!(!skeleton.is_ancestor_or_self(99, 99));

@@ -265,6 +265,30 @@ impl Skeleton {
         up_free(common)
     }
 
+    /// Whether `solved` is a chain of this skeleton: its links, joint indices and path agree, and
+    /// the path follows this skeleton's parents (see [`try_apply`](Self::try_apply)).
+    fn fits(&self, solved: &SkeletonChain) -> bool {
+        let path = &solved.path;
+        let links = &solved.chain.links;
+        let known = |i: usize| i < self.len();
+        if !(solved.joints.len() == links.len() && known(path.common_ancestor)) {
+            return false;
+        }
+        // The links are the path's, in its order and directions.
+        let mut listed = path.links();
+        let same =
+            solved.joints.iter().zip(links).all(|(&i, link)| listed.next() == Some((i, link.direction)));
+        if !(same && listed.next().is_none() && solved.joints.iter().all(|&i| known(i))) {
+            return false;
+        }
+        // Up from the start to the common ancestor, and down from it to the end, parent by parent.
+        let mut above = path.up.iter().skip(1).copied().chain(core::iter::once(path.common_ancestor));
+        let up = path.up.iter().all(|&i| self.parent(i) == above.next());
+        let mut before = core::iter::once(path.common_ancestor).chain(path.down.iter().copied());
+        let down = path.down.iter().all(|&i| self.parent(i) == before.next());
+        up && down
+    }
+
     /// Whether `ancestor` is `node` or one of its ancestors (`false` for an index that is not a
     /// joint).
     #[must_use]
@@ -417,31 +441,26 @@ impl Skeleton {
     /// the start is put there) re-places it whether or not an angle changed.
     ///
     /// # Panics
-    /// If `solved`'s joint indices or links do not fit this skeleton (see
-    /// [`try_apply`](Self::try_apply), which returns an error instead).
+    /// If `solved` does not fit this skeleton (see [`try_apply`](Self::try_apply), which returns
+    /// an error instead).
     pub fn apply(&mut self, solved: &SkeletonChain) {
         if let Err(error) = self.try_apply(solved) {
-            panic!("Skeleton::apply: {error}: the chain's joint indices or links do not fit this skeleton");
+            panic!("Skeleton::apply: {error}: the chain does not fit this skeleton (see `try_apply`)");
         }
     }
 
-    /// [`apply`](Self::apply), with an error instead of a panic for a chain whose joint indices
-    /// or links do not fit this skeleton (built on a smaller one, or before this one lost
-    /// joints, or edited by hand): then nothing is written. Only the indices and lengths are
-    /// checked: a chain built on another skeleton at least as large fits them, and writes its
-    /// angles into this one's joints of those indices.
+    /// [`apply`](Self::apply), with an error instead of a panic for a chain that does not fit
+    /// this skeleton: built on another skeleton (or on this one before its joints changed
+    /// parents or were cleared), or edited by hand so that its links, joint indices and path no
+    /// longer agree. Then nothing is written. The check is the path's own: each joint's parent
+    /// here is the next one up the path, in O(links). (A copy of the skeleton it was built on,
+    /// placed or posed differently, fits; so does another skeleton with the same parents along
+    /// that path.)
     ///
     /// # Errors
-    /// [`PathError::UnknownJoint`] if a link's joint index is not one of this skeleton's, the
-    /// links and their joint indices differ in number, or the path's reversed part or common
-    /// ancestor does not fit them.
+    /// [`PathError::UnknownJoint`] if the chain does not fit (as above).
     pub fn try_apply(&mut self, solved: &SkeletonChain) -> Result<(), PathError> {
-        let fits = solved.joints.len() == solved.chain.links.len()
-            && solved.joints.iter().all(|&i| i < self.len())
-            && (!solved.path.is_pinned()
-                || (solved.path.up.len() <= solved.chain.links.len()
-                    && solved.path.common_ancestor < self.len()));
-        if !fits {
+        if !self.fits(solved) {
             return Err(PathError::UnknownJoint);
         }
         let mut moved = false;
