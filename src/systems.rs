@@ -2610,7 +2610,7 @@ impl GroupJob {
             report.reached = report.error <= report.epsilon;
         }
         if weight > 0.0 {
-            self.skeleton.apply(sc);
+            self.skeleton.apply_fitted(sc);
         }
         Ok(report)
     }

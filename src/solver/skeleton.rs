@@ -463,6 +463,14 @@ impl Skeleton {
         if !self.fits(solved) {
             return Err(PathError::UnknownJoint);
         }
+        self.apply_fitted(solved);
+        Ok(())
+    }
+
+    /// [`try_apply`](Self::try_apply) without its check, for a chain this crate has just built on
+    /// this skeleton (the plugin's write-back: the check cost 1.3% of a crowd's instructions).
+    pub(crate) fn apply_fitted(&mut self, solved: &SkeletonChain) {
+        debug_assert!(self.fits(solved), "a chain built on this skeleton");
         let mut moved = false;
         for (&i, link) in solved.joints.iter().zip(&solved.chain.links) {
             let angles = &mut self.joints[i].angles;
@@ -470,7 +478,7 @@ impl Skeleton {
             *angles = link.joint.angles;
         }
         if !(solved.path.is_pinned() && (moved || solved.chain.base != solved.placed_base)) {
-            return Ok(());
+            return;
         }
         // The frame after the reversed links is the common ancestor's new world transform.
         let mut world = solved.chain.base;
@@ -484,6 +492,5 @@ impl Skeleton {
             node = self.parent(i);
         }
         self.placement = world;
-        Ok(())
     }
 }
