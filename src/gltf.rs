@@ -36,7 +36,7 @@ use serde_json::Value;
 
 use crate::components::{Bone, IkRoot, IkRootMotion};
 use crate::rig::{self, BodyPart, BoneGeometry, Side};
-use crate::solver::Dof;
+use crate::solver::{ALL_EULER_ORDERS, Dof};
 use crate::systems::find_descendant;
 
 /// Bones to attach to the descendants of this entity once its scene instance is ready (on
@@ -99,35 +99,6 @@ pub fn find_named(
 ) -> Option<Entity> {
     crate::systems::find_named(root, name, children, names)
 }
-
-/// The names `ik.euler` takes: glam's 24 `EulerRot` orders, the intrinsic ones (`XYZ`, and the
-/// proper Euler orders such as `ZXZ`) and the extrinsic ones (`XYZEx`).
-const EULER_ORDERS: [(&str, EulerRot); 24] = [
-    ("XYZ", EulerRot::XYZ),
-    ("XZY", EulerRot::XZY),
-    ("YXZ", EulerRot::YXZ),
-    ("YZX", EulerRot::YZX),
-    ("ZXY", EulerRot::ZXY),
-    ("ZYX", EulerRot::ZYX),
-    ("XYX", EulerRot::XYX),
-    ("XZX", EulerRot::XZX),
-    ("YXY", EulerRot::YXY),
-    ("YZY", EulerRot::YZY),
-    ("ZXZ", EulerRot::ZXZ),
-    ("ZYZ", EulerRot::ZYZ),
-    ("XYZEx", EulerRot::XYZEx),
-    ("XZYEx", EulerRot::XZYEx),
-    ("YXZEx", EulerRot::YXZEx),
-    ("YZXEx", EulerRot::YZXEx),
-    ("ZXYEx", EulerRot::ZXYEx),
-    ("ZYXEx", EulerRot::ZYXEx),
-    ("XYXEx", EulerRot::XYXEx),
-    ("XZXEx", EulerRot::XZXEx),
-    ("YXYEx", EulerRot::YXYEx),
-    ("YZYEx", EulerRot::YZYEx),
-    ("ZXZEx", EulerRot::ZXZEx),
-    ("ZYZEx", EulerRot::ZYZEx),
-];
 
 /// Reads the `ik` object of a node's glTF extras (see the README for the schema) into a
 /// [`Bone`]. `Ok(None)` when the extras have no `ik` key.
@@ -205,14 +176,18 @@ pub fn bone_from_extras(extras: &str) -> Result<Option<Bone>, String> {
     }
     let euler = match ik.get("euler") {
         None => EulerRot::XYZ,
-        Some(Value::String(s)) => match EULER_ORDERS.iter().find(|(name, _)| name.eq_ignore_ascii_case(s)) {
-            Some(&(_, order)) => order,
-            None => {
-                return Err(format!(
-                    "`ik.euler` {s:?}: expected a glam `EulerRot` name, such as XYZ, ZXZ or XYZEx (24 of them)"
-                ));
+        // Any of glam's 24 orders, by its variant's name (`XYZ`, the proper `ZXZ`, the extrinsic
+        // `XYZEx`), case ignored.
+        Some(Value::String(s)) => {
+            match ALL_EULER_ORDERS.into_iter().find(|o| format!("{o:?}").eq_ignore_ascii_case(s)) {
+                Some(order) => order,
+                None => {
+                    return Err(format!(
+                        "`ik.euler` {s:?}: expected a glam `EulerRot` name, such as XYZ, ZXZ or XYZEx (24 of them)"
+                    ));
+                }
             }
-        },
+        }
         Some(_) => return Err("`ik.euler` must be a string such as \"XYZ\"".into()),
     };
     // `to_radians` is one multiplication by π/180: it cannot overflow a finite limit.
@@ -641,15 +616,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn euler_names_are_glam_s_24_orders() {
-        let mut orders: Vec<EulerRot> = Vec::new();
-        for (name, order) in EULER_ORDERS {
-            // Each name is the variant's own, so the table cannot pair a name with another order.
-            assert_eq!(format!("{order:?}"), name);
-            assert!(!orders.contains(&order), "{name} listed twice");
-            orders.push(order);
+    fn every_glam_euler_order_is_read_by_its_name() {
+        for order in ALL_EULER_ORDERS {
+            for name in [format!("{order:?}"), format!("{order:?}").to_ascii_lowercase()] {
+                let json = format!(r#"{{"ik": {{"dof": "x", "euler": "{name}"}}}}"#);
+                let bone = bone_from_extras(&json).expect("valid").expect("a bone");
+                assert_eq!(bone.euler, order, "{name}");
+            }
         }
-        assert_eq!(orders.len(), 24);
     }
 
     #[test]
