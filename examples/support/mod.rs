@@ -84,19 +84,18 @@ pub fn check_args(flags: &[&str], positional: Option<&str>) {
             println!("{usage}");
             std::process::exit(0);
         }
-        if let Some(flag) = known(&text) {
-            if given.contains(&flag) {
+        match known(&text) {
+            Some(flag) if given.contains(&flag) => {
                 eprintln!("error: {flag} given twice\n{usage}");
                 std::process::exit(2);
             }
-            given.push(flag);
-        }
-        match known(&text) {
             // The value is checked by `arg` (there, a missing one is an error too).
-            Some(flag) if text == flag => {
-                args.next();
+            Some(flag) => {
+                given.push(flag);
+                if text == flag {
+                    args.next();
+                }
             }
-            Some(_) => {}
             // (`-x` is a mistyped flag too, not a file.)
             None if positional.is_some() && !text.starts_with('-') => {}
             None => {
